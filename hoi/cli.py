@@ -1,0 +1,71 @@
+"""The ``hoi`` command line.
+
+Each sub-command lives in ``hoi/commands/<name>.py`` and defines::
+
+    HELP: str                                   # one line for ``hoi --help``
+    def add_arguments(parser) -> None           # its argparse options
+    def run(args) -> int                        # the exit code
+
+Exit codes: 0 success, 1 runtime failure (stage error), 2 bad usage or bad input.
+"""
+
+from __future__ import annotations
+
+from hoi._threads import apply_thread_limits
+
+apply_thread_limits()
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+#: Sub-commands in the order ``hoi --help`` lists them.
+COMMANDS = (
+    "info", "calibrate", "synth", "track", "train", "infer", "evaluate", "retarget",
+    "process", "report", "demo",
+)
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hoi", description="Learn hand-object manipulation from RGB-D video.")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars, only errors")
+    parser.add_argument("--json", action="store_true", help="print a machine-readable JSON result")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"hoi.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"hoi.commands.{name}":
+                continue  # not built yet
+            raise
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return EXIT_USAGE
+    from hoi.errors import report_error
+
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("hoi: interrupted; finished work is kept and a rerun resumes", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI boundary turns errors into exit codes
+        return report_error(exc, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,330 @@
+"""Data types produced by :mod:`perception` (frozen dataclasses).
+
+Conventions
+-----------
+- Pixel coordinates ``(u, v)``: ``u`` to the right (column), ``v`` down (row); the centre of the
+  top-left pixel is ``(0, 0)`` (OpenCV convention).
+- Camera frame: x right, y down, z forward along the optical axis, metres.
+- Table frame: origin at the first inner chessboard corner, x along the board's rows, y along
+  its columns, z up out of the table, metres.
+- ``T_a_b`` is a (4, 4) homogeneous transform mapping points expressed in frame ``b`` into
+  frame ``a``: ``p_a = T_a_b @ p_b``.
+- Colour images are uint8 RGB (H, W, 3); depth images are float32 metres (H, W), NaN where invalid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+
+class SessionFormatError(ValueError):
+    """A session on disk does not match its format: names the file and what was expected."""
+
+
+class CalibrationError(RuntimeError):
+    """Calibration could not be computed (e.g. too few chessboards found)."""
+
+
+def _check_pose(name: str, T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name}: expected a (4, 4) transform, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name}: transform has non-finite entries")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
+        raise ValueError(f"{name}: rotation block is not a proper rotation (det={np.linalg.det(R):.4f})")
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        raise ValueError(f"{name}: last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    return T
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole camera with OpenCV distortion.
+
+    Parameters
+    ----------
+    fx, fy : float
+        Focal lengths in pixels.
+    cx, cy : float
+        Principal point in pixels (pixel-centre convention above).
+    width, height : int
+        Image size in pixels.
+    distortion : tuple of float
+        OpenCV distortion coefficients ``(k1, k2, p1, p2[, k3, ...])``; empty or zeros for none.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"CameraIntrinsics.{name}: expected a positive focal length, got {v!r}")
+        for name in ("cx", "cy"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"CameraIntrinsics.{name}: expected a finite value")
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise ValueError(
+                f"CameraIntrinsics: expected positive width/height, got {self.width}x{self.height}"
+            )
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "distortion", tuple(float(d) for d in self.distortion))
+
+    @property
+    def K(self) -> np.ndarray:
+        """Camera matrix, shape (3, 3)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist_coeffs(self) -> np.ndarray:
+        """Distortion coefficients as an OpenCV array, shape (n,)."""
+        d = np.asarray(self.distortion, dtype=np.float64)
+        return d if d.size else np.zeros(5)
+
+    def scaled(self, factor: float) -> CameraIntrinsics:
+        """Intrinsics for the image resized by ``factor`` (pixel-centre convention kept)."""
+        return CameraIntrinsics(
+            fx=self.fx * factor,
+            fy=self.fy * factor,
+            cx=(self.cx + 0.5) * factor - 0.5,
+            cy=(self.cy + 0.5) * factor - 0.5,
+            width=int(round(self.width * factor)),
+            height=int(round(self.height * factor)),
+            distortion=self.distortion,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
+            "width": self.width, "height": self.height, "distortion": list(self.distortion),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CameraIntrinsics:
+        try:
+            return cls(
+                fx=float(d["fx"]), fy=float(d["fy"]), cx=float(d["cx"]), cy=float(d["cy"]),
+                width=int(d["width"]), height=int(d["height"]),
+                distortion=tuple(float(x) for x in d.get("distortion", ())),
+            )
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"CameraIntrinsics: bad dict {d!r}: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """Chessboard: ``pattern_size`` = inner corners (columns, rows), ``square_size_m`` in metres."""
+
+    pattern_size: tuple[int, int] = (9, 6)
+    square_size_m: float = 0.025
+
+    def __post_init__(self) -> None:
+        c, r = self.pattern_size
+        if int(c) < 2 or int(r) < 2:
+            raise ValueError(f"BoardSpec.pattern_size: expected >= 2x2 inner corners, got {self.pattern_size}")
+        if not (self.square_size_m > 0):
+            raise ValueError(f"BoardSpec.square_size_m: expected > 0, got {self.square_size_m}")
+        object.__setattr__(self, "pattern_size", (int(c), int(r)))
+
+    def object_points(self) -> np.ndarray:
+        """Inner corners in the table frame (z = 0), shape (cols*rows, 3), row-major as OpenCV."""
+        c, r = self.pattern_size
+        grid = np.zeros((r * c, 3), np.float64)
+        grid[:, :2] = np.mgrid[0:c, 0:r].T.reshape(-1, 2) * self.square_size_m
+        return grid
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Camera calibration of an RGB-D session.
+
+    Parameters
+    ----------
+    color : CameraIntrinsics
+        Colour camera.
+    depth : CameraIntrinsics
+        Depth camera (equal to ``color`` when depth is registered to colour).
+    T_color_depth : ndarray, shape (4, 4)
+        Maps depth-camera points into the colour-camera frame (identity when registered).
+    depth_scale : float
+        Metres per raw depth unit (e.g. 0.001 for millimetre PNGs, 1/5000 for TUM).
+    T_table_camera : ndarray, shape (4, 4) or None
+        Maps colour-camera points into the table frame; None until located.
+    rms_px : float or None
+        RMS reprojection error of the intrinsic calibration (pixels).
+    per_view_errors_px : tuple of float
+        Per-view RMS reprojection errors of the views kept.
+    board : BoardSpec or None
+        The chessboard used.
+    """
+
+    color: CameraIntrinsics
+    depth: CameraIntrinsics
+    T_color_depth: np.ndarray = field(default_factory=lambda: np.eye(4))
+    depth_scale: float = 0.001
+    T_table_camera: np.ndarray | None = None
+    rms_px: float | None = None
+    per_view_errors_px: tuple[float, ...] = ()
+    board: BoardSpec | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "T_color_depth", _check_pose("T_color_depth", self.T_color_depth))
+        if self.T_table_camera is not None:
+            object.__setattr__(self, "T_table_camera", _check_pose("T_table_camera", self.T_table_camera))
+        if not (self.depth_scale > 0):
+            raise ValueError(f"Calibration.depth_scale: expected > 0, got {self.depth_scale}")
+        object.__setattr__(self, "per_view_errors_px", tuple(float(e) for e in self.per_view_errors_px))
+
+    @property
+    def has_table(self) -> bool:
+        return self.T_table_camera is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "color": self.color.to_dict(),
+            "depth": self.depth.to_dict(),
+            "T_color_depth": np.asarray(self.T_color_depth).tolist(),
+            "depth_scale": self.depth_scale,
+            "T_table_camera": None if self.T_table_camera is None else np.asarray(self.T_table_camera).tolist(),
+            "rms_px": self.rms_px,
+            "per_view_errors_px": list(self.per_view_errors_px),
+            "board": None if self.board is None else {
+                "pattern_size": list(self.board.pattern_size),
+                "square_size_m": self.board.square_size_m,
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Calibration:
+        try:
+            board = d.get("board")
+            return cls(
+                color=CameraIntrinsics.from_dict(d["color"]),
+                depth=CameraIntrinsics.from_dict(d.get("depth", d["color"])),
+                T_color_depth=np.asarray(d.get("T_color_depth", np.eye(4)), dtype=np.float64),
+                depth_scale=float(d.get("depth_scale", 0.001)),
+                T_table_camera=None if d.get("T_table_camera") is None
+                else np.asarray(d["T_table_camera"], dtype=np.float64),
+                rms_px=None if d.get("rms_px") is None else float(d["rms_px"]),
+                per_view_errors_px=tuple(d.get("per_view_errors_px", ())),
+                board=None if board is None else BoardSpec(tuple(board["pattern_size"]), float(board["square_size_m"])),
+            )
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"Calibration: bad dict: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One RGB-D frame.
+
+    Parameters
+    ----------
+    index : int
+        Frame index in the session (0-based).
+    timestamp_s : float
+        Capture time in seconds.
+    color : ndarray, uint8, shape (H, W, 3)
+        RGB image.
+    depth_m : ndarray, float32, shape (H, W)
+        Depth in metres along the optical axis, NaN where invalid (registered to ``color`` when
+        the session's calibration has identical colour and depth intrinsics).
+    """
+
+    index: int
+    timestamp_s: float
+    color: np.ndarray
+    depth_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.color)
+        d = np.asarray(self.depth_m)
+        if c.ndim != 3 or c.shape[2] != 3 or c.dtype != np.uint8:
+            raise ValueError(f"Frame.color: expected uint8 (H, W, 3), got {c.dtype} {c.shape}")
+        if d.ndim != 2 or d.dtype != np.float32:
+            raise ValueError(f"Frame.depth_m: expected float32 (H, W), got {d.dtype} {d.shape}")
+
+
+@dataclass(frozen=True)
+class FrameLabel:
+    """Ground-truth labels of one frame (names from the activity grammar)."""
+
+    frame: int
+    ap: str
+    adl: str
+
+
+@dataclass(frozen=True)
+class Session:
+    """A recorded RGB-D session with lazy frame access.
+
+    Frames are decoded on demand by ``loader`` (never all in memory). ``len(session)`` is the
+    number of frames; ``session[i]`` or ``session.frames()`` decode them.
+
+    Parameters
+    ----------
+    path : str
+        Where the session lives (folder or bag file).
+    format : str
+        ``"hoi"``, ``"tum"``, ``"rosbag1"`` or ``"rosbag2"``.
+    n_frames : int
+        Number of frames.
+    fps : float
+        Nominal frame rate (Hz).
+    timestamps_s : tuple of float
+        Per-frame timestamps (seconds).
+    calibration : Calibration or None
+        Camera calibration, if known.
+    loader : callable(int) -> Frame
+        Decodes frame ``i``.
+    metadata : dict
+        Format-specific extras (e.g. object class, topics).
+    labels : tuple of FrameLabel or None
+        Per-frame ground truth when present.
+    """
+
+    path: str
+    format: str
+    n_frames: int
+    fps: float
+    timestamps_s: tuple[float, ...]
+    calibration: Calibration | None
+    loader: Callable[[int], Frame] = field(repr=False, compare=False)
+    metadata: dict[str, Any] = field(default_factory=dict, compare=False)
+    labels: tuple[FrameLabel, ...] | None = None
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __getitem__(self, i: int) -> Frame:
+        if not isinstance(i, (int, np.integer)):
+            raise TypeError(f"Session index must be an int, got {type(i).__name__}")
+        i = int(i)
+        if i < 0:
+            i += self.n_frames
+        if not 0 <= i < self.n_frames:
+            raise IndexError(f"frame {i} out of range for a session of {self.n_frames} frames")
+        return self.loader(i)
+
+    def frames(self, indices: Sequence[int] | None = None) -> Iterator[Frame]:
+        """Yield frames one at a time (streamed)."""
+        for i in range(self.n_frames) if indices is None else indices:
+            yield self[i]
+
+    @property
+    def object_class(self) -> str | None:
+        return self.metadata.get("object_class")
