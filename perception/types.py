@@ -190,6 +190,23 @@ class Calibration:
             raise ValueError(f"Calibration.depth_scale: expected > 0, got {self.depth_scale}")
         object.__setattr__(self, "per_view_errors_px", tuple(float(e) for e in self.per_view_errors_px))
 
+    def __eq__(self, other: object) -> bool:
+        # the generated __eq__ would compare the (4, 4) arrays element-wise and fail
+        if not isinstance(other, Calibration):
+            return NotImplemented
+        if (self.T_table_camera is None) != (other.T_table_camera is None):
+            return False
+        return (
+            self.color == other.color and self.depth == other.depth
+            and np.array_equal(self.T_color_depth, other.T_color_depth)
+            and self.depth_scale == other.depth_scale
+            and (self.T_table_camera is None or np.array_equal(self.T_table_camera, other.T_table_camera))
+            and self.rms_px == other.rms_px and self.per_view_errors_px == other.per_view_errors_px
+            and self.board == other.board
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays: not hashable
+
     @property
     def has_table(self) -> bool:
         return self.T_table_camera is not None
@@ -328,3 +345,91 @@ class Session:
     @property
     def object_class(self) -> str | None:
         return self.metadata.get("object_class")
+
+
+@dataclass(frozen=True)
+class IntrinsicsResult:
+    """Result of :func:`perception.calibration.calibrate_intrinsics`.
+
+    Parameters
+    ----------
+    intrinsics : CameraIntrinsics
+        Recovered camera model.
+    rms_px : float
+        RMS reprojection error over the views kept (pixels).
+    per_view_errors_px : tuple of float
+        RMS reprojection error of each kept view, in the order of ``used``.
+    used : tuple of int
+        Indices (into the input images) of the views the final calibration used.
+    rejected : tuple of int
+        Views with a board whose per-view error was an outlier (dropped, then re-calibrated).
+    failed : tuple of int
+        Views where no board was found.
+    T_camera_table : tuple of ndarray (4, 4)
+        Board pose of each kept view in OpenCV's board frame for the detected corner order
+        (equal to the table frame of :func:`perception.calibration.locate_table` up to the
+        board's symmetries; use ``locate_table`` for the table pose).
+    names : tuple of str
+        Name of every input image (file name or ``"image <i>"``), for messages.
+    """
+
+    intrinsics: CameraIntrinsics
+    rms_px: float
+    per_view_errors_px: tuple[float, ...]
+    used: tuple[int, ...]
+    rejected: tuple[int, ...] = ()
+    failed: tuple[int, ...] = ()
+    T_camera_table: tuple[np.ndarray, ...] = field(default=(), compare=False, repr=False)
+    names: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class TablePlane:
+    """A plane ``normal . p + offset = 0`` in the camera frame (unit ``normal`` towards the camera side).
+
+    Parameters
+    ----------
+    normal : ndarray, shape (3,)
+        Unit normal in the camera frame, pointing up out of the table (towards the camera).
+    offset : float
+        Plane offset in metres (``-normal . p`` for any point ``p`` on the plane).
+    inlier_fraction : float
+        Fraction of the valid depth points within the RANSAC threshold (0 when not refined).
+    rms_m : float
+        RMS point-to-plane distance of the inliers (metres).
+    """
+
+    normal: np.ndarray
+    offset: float
+    inlier_fraction: float = 0.0
+    rms_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.normal, dtype=np.float64).reshape(-1)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or not np.isclose(np.linalg.norm(n), 1.0, atol=1e-6):
+            raise ValueError(f"TablePlane.normal: expected a unit 3-vector, got {n.tolist()}")
+        object.__setattr__(self, "normal", n)
+        object.__setattr__(self, "offset", float(self.offset))
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Height above the plane (metres, positive towards the camera), shape (...,)."""
+        return np.asarray(points, dtype=np.float64) @ self.normal + self.offset
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Per-frame segmentation (see :func:`perception.segmentation.segment_frame`).
+
+    Parameters
+    ----------
+    hand_mask, object_mask, above_table_mask : ndarray of bool, shape (H, W)
+        Pixels of the hand, the (blue) object, and everything valid above the table plane.
+    hand_points_table, object_points_table : ndarray, float64, shape (N, 3)
+        The masks' back-projected depth points in the table frame (metres).
+    """
+
+    hand_mask: np.ndarray
+    object_mask: np.ndarray
+    above_table_mask: np.ndarray
+    hand_points_table: np.ndarray
+    object_points_table: np.ndarray
