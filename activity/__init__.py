@@ -1,19 +1,43 @@
 """activity: hierarchical HMMs and baselines on plain feature arrays (stand-alone)."""
 
+from activity.emissions import CategoricalNode, EmissionNode, GaussianNode
 from activity.grammar import Grammar
+from activity.hhmm import HierarchicalHMM, OnlineFilter, init_params
+from activity.kernels import forward_filter, smooth, viterbi
 from activity.types import (
     ActivityInputError,
+    EMMonitor,
+    FilterResult,
     GrammarError,
+    HHMMParams,
+    HHMMStructure,
     LabelledSequence,
     Segment,
+    SmoothResult,
+    ViterbiResult,
     segments_from_labels,
 )
 
 __all__ = [
     "ActivityInputError",
+    "CategoricalNode",
+    "EMMonitor",
+    "EmissionNode",
+    "FilterResult",
+    "GaussianNode",
     "Grammar",
     "GrammarError",
+    "HHMMParams",
+    "HHMMStructure",
+    "HierarchicalHMM",
     "LabelledSequence",
+    "OnlineFilter",
     "Segment",
+    "SmoothResult",
+    "ViterbiResult",
+    "forward_filter",
+    "init_params",
     "segments_from_labels",
+    "smooth",
+    "viterbi",
 ]

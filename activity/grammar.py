@@ -217,6 +217,36 @@ class Grammar:
         ref = resources.files("activity") / "data" / "thesis_grammar.yaml"
         return cls.from_dict(yaml.safe_load(ref.read_text()), source="thesis_grammar.yaml")
 
+    def to_dict(self) -> dict[str, Any]:
+        """The grammar as a mapping that :meth:`from_dict` reads back (schema version 1)."""
+
+        def step(st: Step) -> Any:
+            if st.kind == "ap" and st.repeat == (1, 1) and not st.optional:
+                return st.aps[0]
+            if st.kind == "seq":
+                d: dict[str, Any] = {"seq": [step(c) for c in st.children]}
+            elif st.kind == "any":
+                d = {"any": list(st.aps)}
+            else:
+                d = {"ap": st.aps[0]}
+            if st.repeat != (1, 1):
+                d["repeat"] = list(st.repeat)
+            if st.optional:
+                d["optional"] = True
+            return d
+
+        adls: dict[str, Any] = {}
+        for s in self.adl_specs:
+            body: dict[str, Any] = {"description": s.description, "role": s.role,
+                                    "objects": list(s.objects),
+                                    "steps": [step(x) for x in s.steps]}
+            if s.approaches:
+                body["approaches"] = list(s.approaches)
+            adls[s.name] = body
+        return {"schema_version": GRAMMAR_SCHEMA_VERSION, "name": self.name,
+                "objects": list(self.objects),
+                "aps": {a: self.ap_descriptions.get(a, "") for a in self.aps}, "adls": adls}
+
     # ---- lookups ------------------------------------------------------------------------
     @property
     def adls(self) -> tuple[str, ...]:
