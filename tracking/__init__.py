@@ -1,1 +1,58 @@
-"""tracking package."""
+"""tracking package: hand and object models, rendering, the feature vector (and the tracker).
+
+Light modules are imported eagerly; :mod:`tracking.render` (numba, Open3D) is imported on first
+use of one of its names.
+"""
+
+from .features import (
+    extract,
+    feature_frame,
+    features_from_state,
+    read_features_parquet,
+    select_columns,
+    write_features_parquet,
+)
+from .hand_model import (
+    JOINT_LIMITS,
+    KEYPOINT_NAMES,
+    HandShape,
+    clamp_to_limits,
+    forward_kinematics,
+    keypoints,
+    matrix_to_quat,
+    neutral_pose,
+    quat_to_matrix,
+)
+from .objects import load_object, load_object_from_yaml
+from .types import (
+    FEATURE_NAMES,
+    GRASP_APS,
+    HAND_PARAM_NAMES,
+    OBJECT_CLASSES,
+    THESIS_FEATURES,
+    GraspSpec,
+    ObjectModel,
+    ObjectModelError,
+    Track,
+    TrackingError,
+)
+
+_RENDER_NAMES = ("render_depth", "render_color", "render_hand_hypotheses", "render_spheres")
+
+
+def __getattr__(name: str):  # lazy import of the renderer
+    if name in _RENDER_NAMES:
+        from . import render
+
+        return getattr(render, name)
+    raise AttributeError(f"module 'tracking' has no attribute {name!r}")
+
+
+__all__ = [
+    "FEATURE_NAMES", "GRASP_APS", "HAND_PARAM_NAMES", "JOINT_LIMITS", "KEYPOINT_NAMES",
+    "OBJECT_CLASSES", "THESIS_FEATURES", "GraspSpec", "HandShape", "ObjectModel",
+    "ObjectModelError", "Track", "TrackingError", "clamp_to_limits", "extract", "feature_frame",
+    "features_from_state", "forward_kinematics", "keypoints", "load_object", "load_object_from_yaml",
+    "matrix_to_quat", "neutral_pose", "quat_to_matrix", "read_features_parquet", "select_columns",
+    "write_features_parquet", *_RENDER_NAMES,
+]

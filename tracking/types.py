@@ -111,3 +111,159 @@ class Track:
 
     def __len__(self) -> int:
         return len(self.timestamps_s)
+
+
+#: Grasp action primitives an object model may define a grasp frame for.
+GRASP_APS: tuple[str, ...] = ("GRTOP", "GRMID", "GRHDL", "GRBOT", "GRTUE")
+
+
+class ObjectModelError(ValueError):
+    """An object description (YAML or mesh) is invalid: names the file and what was expected."""
+
+
+@dataclass(frozen=True)
+class GraspSpec:
+    """A named grasp of an object.
+
+    Parameters
+    ----------
+    name : str
+        The grasp AP (one of :data:`GRASP_APS`).
+    T_object_palm : ndarray, shape (4, 4)
+        Palm pose at the grasp, relative to the object: maps palm-frame points into the canonical
+        object frame (palm frame as documented in :mod:`tracking.hand_model`).
+    preshape : ndarray, shape (20,)
+        Finger angles at the grasp (hand parameters 7-26: thumb, index, middle, ring, little),
+        radians.
+    """
+
+    name: str
+    T_object_palm: np.ndarray
+    preshape: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.name not in GRASP_APS:
+            raise ObjectModelError(f"GraspSpec.name: expected one of {GRASP_APS}, got {self.name!r}")
+        T = np.array(self.T_object_palm, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ObjectModelError(f"GraspSpec.T_object_palm: expected a finite (4, 4), got {T.shape}")
+        R = T[:3, :3]
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0:
+            raise ObjectModelError("GraspSpec.T_object_palm: rotation block is not a proper rotation")
+        s = np.array(self.preshape, dtype=np.float64)
+        if s.shape != (20,) or not np.all(np.isfinite(s)):
+            raise ObjectModelError(f"GraspSpec.preshape: expected 20 finite angles, got shape {s.shape}")
+        T.setflags(write=False)
+        s.setflags(write=False)
+        object.__setattr__(self, "T_object_palm", T)
+        object.__setattr__(self, "preshape", s)
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectModel:
+    """A rigid object model in its canonical frame.
+
+    The canonical object frame has its origin at the centre of the mesh's axis-aligned bounding
+    box, ``+z`` along the object's up axis when it rests on the table, ``+x`` towards its front
+    (handle, nozzle, hammer head; see the YAML files in ``tracking/data/objects``), metres.
+    Compared by identity (usable as a cache key).
+
+    Parameters
+    ----------
+    name : str
+        Model name (the YAML's ``name``).
+    obj_class : str
+        One of :data:`OBJECT_CLASSES`.
+    vertices : ndarray, shape (V, 3)
+        Canonical-frame vertices (m).
+    faces : ndarray, int, shape (F, 3)
+        Triangles (indices into ``vertices``), outward-facing.
+    grasps : dict of str to GraspSpec
+        The grasp APs this object supports.
+    axis_xy : ndarray, shape (2,)
+        Where the body's vertical axis pierces the ``xy`` plane (canonical frame).
+    T_object_mesh : ndarray, shape (4, 4)
+        Maps the source mesh's coordinates (after unit scaling) into the canonical frame.
+    source : str
+        Mesh file or procedure it was built from.
+    """
+
+    name: str
+    obj_class: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    grasps: dict[str, GraspSpec] = field(default_factory=dict)
+    axis_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    T_object_mesh: np.ndarray = field(default_factory=lambda: np.eye(4))
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.obj_class not in OBJECT_CLASSES:
+            raise ObjectModelError(
+                f"ObjectModel.obj_class: expected one of {OBJECT_CLASSES}, got {self.obj_class!r}")
+        v = np.array(self.vertices, dtype=np.float64)
+        f = np.array(self.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.all(np.isfinite(v)):
+            raise ObjectModelError(f"ObjectModel.vertices: expected finite (V>=4, 3), got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) < 4 or f.min() < 0 or f.max() >= len(v):
+            raise ObjectModelError(f"ObjectModel.faces: expected (F, 3) indices < {len(v)}, got {f.shape}")
+        for k, g in self.grasps.items():
+            if not isinstance(g, GraspSpec) or g.name != k:
+                raise ObjectModelError(f"ObjectModel.grasps[{k!r}]: expected a GraspSpec named {k!r}")
+        for a in (v, f):
+            a.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+        object.__setattr__(self, "grasps", dict(self.grasps))
+        object.__setattr__(self, "axis_xy", np.array(self.axis_xy, dtype=np.float64).reshape(2))
+        object.__setattr__(self, "T_object_mesh", np.array(self.T_object_mesh, dtype=np.float64))
+
+    @property
+    def height_m(self) -> float:
+        """Extent along the up axis ``z`` (m)."""
+        return float(np.ptp(self.vertices[:, 2]))
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of the bounding cylinder about the body axis (through ``axis_xy``, along z) (m)."""
+        return float(np.max(np.linalg.norm(self.vertices[:, :2] - self.axis_xy, axis=1)))
+
+    @property
+    def extents_m(self) -> np.ndarray:
+        """Bounding-box size ``(dx, dy, dz)`` (m), shape (3,)."""
+        return np.ptp(self.vertices, axis=0)
+
+    def trimesh(self):  # -> trimesh.Trimesh (not imported at module level)
+        """The mesh as a ``trimesh.Trimesh`` in the canonical frame (a new object each call)."""
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)
+
+    def sample_surface(self, n: int, seed: int = 0) -> np.ndarray:
+        """``n`` points sampled uniformly (by area) on the surface, canonical frame, shape (n, 3)."""
+        if int(n) <= 0:
+            raise ValueError(f"sample_surface: expected n > 0, got {n}")
+        rng = np.random.default_rng(seed)
+        tri = self.vertices[self.faces]                                   # (F,3,3)
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        idx = rng.choice(len(tri), size=int(n), p=area / area.sum())
+        r1 = np.sqrt(rng.random(int(n)))
+        r2 = rng.random(int(n))
+        t = tri[idx]
+        return ((1 - r1)[:, None] * t[:, 0] + (r1 * (1 - r2))[:, None] * t[:, 1]
+                + (r1 * r2)[:, None] * t[:, 2])
+
+    def rest_T_table_object(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
+        """Pose of the object standing on the table at ``(x, y)`` (m), turned by ``yaw`` (rad).
+
+        Returns
+        -------
+        ndarray, shape (4, 4)
+            ``T_table_object``: the object's bottom touches the table plane ``z = 0``; ``yaw`` turns
+            the object about the table's ``z`` axis (``yaw = 0``: object ``+x`` along table ``+x``).
+        """
+        c, s = np.cos(yaw), np.sin(yaw)
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[:3, 3] = (x, y, -float(self.vertices[:, 2].min()))
+        return T

@@ -1,0 +1,177 @@
+"""Feature vector: round trips from known poses, invariants, NaN handling, Parquet files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tracking.features import (
+    FeatureError,
+    extract,
+    feature_frame,
+    features_from_state,
+    read_features_parquet,
+    select_columns,
+    write_features_parquet,
+)
+from tracking.hand_model import matrix_to_quat, neutral_pose, quat_to_matrix
+from tracking.objects import load_object, surface_distance
+from tracking.types import FEATURE_NAMES, OBJECT_CLASSES, THESIS_FEATURES, Track
+
+
+def _hand_at(T_table_palm: np.ndarray, preshape: np.ndarray) -> np.ndarray:
+    p = neutral_pose(T_table_palm[:3, 3], matrix_to_quat(T_table_palm[:3, :3]))
+    p[7:] = preshape
+    return p
+
+
+@pytest.mark.parametrize("name", OBJECT_CLASSES)
+def test_hand_at_grasp_frame_gives_expected_features(name: str) -> None:
+    obj = load_object(name)
+    yaws = np.linspace(-3.0, 3.0, len(obj.grasps))
+    hands, poses, grasps = [], [], []
+    for yaw, g in zip(yaws, obj.grasps.values()):
+        Tto = obj.rest_T_table_object(0.2, -0.1, yaw)
+        hands.append(_hand_at(Tto @ g.T_object_palm, g.preshape))
+        poses.append(Tto)
+        grasps.append(g)
+    X = features_from_state(np.array(hands), np.array(poses), name)
+    assert X.shape == (len(grasps), 26)
+    for i, (yaw, g) in enumerate(zip(yaws, grasps)):
+        Tto = poses[i]
+        np.testing.assert_allclose(X[i, 24], g.T_object_palm[2, 3], atol=1e-9)
+        expected_d = surface_distance(obj, g.T_object_palm[:3, 3][None], exact=True)[0]
+        np.testing.assert_allclose(X[i, 25], expected_d, atol=2e-3)
+        assert 0.01 <= X[i, 25] <= 0.06
+        np.testing.assert_allclose(X[i, 11:14], Tto[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(X[i, 14:18], np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]) * np.sign(np.cos(yaw / 2)), atol=1e-9)
+        np.testing.assert_allclose(quat_to_matrix(X[i, 3:7]), (Tto @ g.T_object_palm)[:3, :3], atol=1e-9)
+        # finger means over index, middle, ring
+        f = g.preshape[4:16].reshape(3, 4)
+        np.testing.assert_allclose(X[i, 7:11], f.mean(0), atol=1e-12)
+    onehot = np.zeros(6)
+    onehot[OBJECT_CLASSES.index(name)] = 1
+    np.testing.assert_array_equal(X[:, 18:24], np.broadcast_to(onehot, (len(grasps), 6)))
+
+
+def test_relation_features_invariant_to_moving_the_whole_scene() -> None:
+    rng = np.random.default_rng(1)
+    obj = load_object("bottle")
+    n = 40
+    hand = np.tile(neutral_pose(), (n, 1))
+    hand[:, :3] = rng.uniform(-0.2, 0.2, (n, 3))
+    hand[:, 3:7] = rng.normal(size=(n, 4))
+    P = np.tile(np.eye(4), (n, 1, 1))
+    P[:, :3, :3] = quat_to_matrix(rng.normal(size=(n, 4)))
+    P[:, :3, 3] = rng.uniform(-0.1, 0.1, (n, 3))
+    X = features_from_state(hand, P, "bottle", obj)
+    # move hand and object together by one rigid motion
+    G = np.eye(4)
+    G[:3, :3] = quat_to_matrix(rng.normal(size=4))
+    G[:3, 3] = (0.3, -0.2, 0.1)
+    P2 = G @ P
+    hand2 = hand.copy()
+    hand2[:, :3] = hand[:, :3] @ G[:3, :3].T + G[:3, 3]
+    hand2[:, 3:7] = matrix_to_quat(G[:3, :3] @ quat_to_matrix(hand[:, 3:7]))
+    X2 = features_from_state(hand2, P2, "bottle", obj)
+    np.testing.assert_allclose(X2[:, 24:26], X[:, 24:26], atol=1e-9)
+    # axial offset: projection onto the object's (tilted) up axis, by brute force
+    ref = np.einsum("ni,ni->n", hand[:, :3] - P[:, :3, 3], P[:, :3, 2])
+    np.testing.assert_allclose(X[:, 24], ref, atol=1e-12)
+    # distance against the exact point-to-mesh distance
+    local = np.einsum("nji,nj->ni", P[:, :3, :3], hand[:, :3] - P[:, :3, 3])
+    np.testing.assert_allclose(X[:, 25], surface_distance(obj, local, exact=True), atol=2.5e-3)
+
+
+def test_quaternions_have_non_negative_w_and_unit_norm() -> None:
+    rng = np.random.default_rng(2)
+    hand = np.tile(neutral_pose(), (30, 1))
+    hand[:, 3:7] = rng.normal(size=(30, 4)) * 3
+    P = np.tile(np.eye(4), (30, 1, 1))
+    P[:, :3, :3] = quat_to_matrix(rng.normal(size=(30, 4)))
+    X = features_from_state(hand, P, "mug")
+    for s in (slice(3, 7), slice(14, 18)):
+        assert np.all(X[:, s][:, 0] >= 0)
+        np.testing.assert_allclose(np.linalg.norm(X[:, s], axis=1), 1.0, atol=1e-12)
+    neg = hand.copy()
+    neg[:, 3:7] *= -1
+    np.testing.assert_allclose(features_from_state(neg, P, "mug"), X, atol=1e-12)
+
+
+def test_missing_parts_become_nan() -> None:
+    hand = np.tile(neutral_pose(), (4, 1))
+    P = np.tile(load_object("cup").rest_T_table_object(), (4, 1, 1))
+    hand[1] = np.nan
+    P[2] = np.nan
+    X = features_from_state(hand, P, "cup")
+    assert np.all(np.isfinite(X[[0, 3]]))
+    assert np.all(np.isnan(X[1, 0:11])) and np.all(np.isfinite(X[1, 11:24])) and np.all(np.isnan(X[1, 24:]))
+    assert np.all(np.isnan(X[2, 11:18])) and np.all(np.isfinite(X[2, 0:11])) and np.all(np.isnan(X[2, 24:]))
+    Xu = features_from_state(hand, P, None)
+    assert np.all(np.isnan(Xu[:, 18:24])) and np.all(np.isnan(Xu[:, 25]))
+    np.testing.assert_allclose(Xu[:, :18], X[:, :18], equal_nan=True, atol=0)
+
+
+def test_extract_from_track_and_selection() -> None:
+    hand = np.tile(neutral_pose(), (5, 1))
+    P = np.tile(load_object("hammer").rest_T_table_object(), (5, 1, 1))
+    tr = Track(timestamps_s=np.arange(5) / 30.0, hand=hand, T_table_object=P, obj_class="hammer")
+    X = extract(tr)
+    np.testing.assert_allclose(X, features_from_state(hand, P, "hammer"), atol=0)
+    assert select_columns(X, THESIS_FEATURES).shape == (5, 24)
+    with pytest.raises(FeatureError):
+        select_columns(X, ["hand_w"])
+    with pytest.raises(FeatureError):
+        features_from_state(hand[:, :26], P, "hammer")
+    with pytest.raises(FeatureError):
+        features_from_state(hand, P[:4], "hammer")
+    with pytest.raises(FeatureError):
+        features_from_state(hand, P, "teapot")
+
+
+def test_inputs_not_mutated() -> None:
+    hand = np.tile(neutral_pose(), (3, 1))
+    hand[:, 3:7] *= -2
+    P = np.tile(np.eye(4), (3, 1, 1))
+    h0, p0 = hand.copy(), P.copy()
+    features_from_state(hand, P, "mug")
+    np.testing.assert_array_equal(hand, h0)
+    np.testing.assert_array_equal(P, p0)
+
+
+def test_parquet_round_trip_and_validation(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(50, 26))
+    X[3, 5] = np.nan
+    t = np.arange(50) / 30.0
+    f = write_features_parquet(tmp_path / "d" / "features.parquet", X, timestamps_s=t,
+                               metadata={"session": "s1", "obj_class": "mug"})
+    assert [p.name for p in f.parent.iterdir()] == ["features.parquet"]   # no temp files left
+    df = read_features_parquet(f)
+    assert list(df.columns) == ["timestamp_s", *FEATURE_NAMES]
+    np.testing.assert_array_equal(df[list(FEATURE_NAMES)].to_numpy(), X)
+    np.testing.assert_array_equal(df["timestamp_s"].to_numpy(), t)
+    assert df.attrs["metadata"] == {"session": "s1", "obj_class": "mug"}
+    df2 = read_features_parquet(write_features_parquet(tmp_path / "n.parquet", X))
+    assert list(df2.columns) == list(FEATURE_NAMES)
+    assert list(feature_frame(X).columns) == list(FEATURE_NAMES)
+    # wrong columns / version / file
+    bad = pa.Table.from_pandas(feature_frame(X).rename(columns={"hand_x": "hx"}))
+    pq.write_table(bad.replace_schema_metadata({b"hoi.features.schema_version": b"1"}), tmp_path / "b.parquet")
+    with pytest.raises(FeatureError, match="columns"):
+        read_features_parquet(tmp_path / "b.parquet")
+    pq.write_table(pa.Table.from_pandas(feature_frame(X)), tmp_path / "v.parquet")
+    with pytest.raises(FeatureError, match="schema version"):
+        read_features_parquet(tmp_path / "v.parquet")
+    (tmp_path / "junk.parquet").write_text("not parquet")
+    with pytest.raises(FeatureError):
+        read_features_parquet(tmp_path / "junk.parquet")
+    with pytest.raises(FeatureError):
+        read_features_parquet(tmp_path / "missing.parquet")
+    with pytest.raises(FeatureError):
+        write_features_parquet(tmp_path / "x.parquet", X[:, :24])

@@ -1,0 +1,257 @@
+"""Model-based articulated hand tracking by particle swarm optimisation (Oikonomidis et al. 2011).
+
+Per frame, :class:`HandTracker` minimises :class:`tracking.objective.HandObjective` over the 27
+hand parameters with :func:`tracking.pso.pso_minimise`, seeded from the previous frame's solution
+and its (damped) velocity; joint limits are the box constraints, the palm quaternion is
+re-normalised after every move.
+
+Initialisation (documented choice):
+
+- **known pose** (:meth:`HandTracker.reset` with parameters): as in the thesis, the first frame's
+  pose is given; for synthetic sessions this is the ground truth of frame 0.
+- **automatic** (:meth:`HandTracker.auto_initialise`): a coarse grid of palm poses above the skin
+  blob (palm centre under the blob's median point, the blob's principal axis and 8 yaw angles as
+  finger directions, palm facing down or sideways, open and half-closed fingers) is scored in one
+  batch; the best hypotheses seed a longer PSO run.
+
+Per-frame confidence is ``dice * (1 - depth)`` of the winning hypothesis (silhouette agreement
+times depth agreement, both in [0, 1]). The lost-track detector counts frames with a confidence
+below ``lost_confidence``; after ``lost_frames`` such frames the tracker re-initialises
+automatically (keeping the last solution as one of the seeds) instead of drifting.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracking._se3 import R_to_quat_wxyz
+from tracking.hand_model import JOINT_LIMITS, HandShape, clamp_to_limits, neutral_pose
+from tracking.objective import HandObjective, HandObjectiveConfig, HandObservation
+from tracking.pso import PSOConfig, pso_minimise
+
+log = logging.getLogger(__name__)
+
+N_PARAMS = 27
+
+
+@dataclass(frozen=True)
+class HandTrackerConfig:
+    """Parameters of the hand tracker.
+
+    Parameters
+    ----------
+    pso : PSOConfig
+        Per-frame budget (default 64 particles x 25 generations).
+    objective : HandObjectiveConfig
+    spread_position_m, spread_quaternion, spread_angle_rad : float
+        Standard deviations of the initial swarm around the prediction.
+    velocity_damping : float
+        Fraction of the last frame's motion added to the prediction.
+    init_pso : PSOConfig
+        Budget of the automatic (re-)initialisation search.
+    init_yaw_steps : int
+        Finger directions tried by the grid (plus the blob's principal axis both ways).
+    lost_confidence : float
+        Frames below this confidence count towards a lost track.
+    lost_frames : int
+        Consecutive low-confidence frames before re-initialisation.
+    seed : int
+        Seed of the tracker's random generator.
+    """
+
+    pso: PSOConfig = field(default_factory=PSOConfig)
+    objective: HandObjectiveConfig = field(default_factory=HandObjectiveConfig)
+    spread_position_m: float = 0.01
+    spread_quaternion: float = 0.04
+    spread_angle_rad: float = 0.15
+    velocity_damping: float = 0.5
+    init_pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=64, n_generations=40))
+    init_yaw_steps: int = 8
+    lost_confidence: float = 0.35
+    lost_frames: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("spread_position_m", "spread_quaternion", "spread_angle_rad"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"HandTrackerConfig.{name}: expected > 0, got {getattr(self, name)}")
+        if not 0 <= self.velocity_damping <= 1:
+            raise ValueError(f"HandTrackerConfig.velocity_damping: expected in [0, 1], got {self.velocity_damping}")
+        if self.lost_frames < 1:
+            raise ValueError(f"HandTrackerConfig.lost_frames: expected >= 1, got {self.lost_frames}")
+
+    def spread(self, scale: float = 1.0) -> np.ndarray:
+        """Per-parameter swarm spread, shape (27,)."""
+        s = np.full(N_PARAMS, self.spread_angle_rad)
+        s[:3] = self.spread_position_m
+        s[3:7] = self.spread_quaternion
+        return s * scale
+
+
+@dataclass(frozen=True)
+class HandStep:
+    """Result of one frame: ``params`` (27,) (NaN when not tracked), ``confidence`` in [0, 1],
+    ``status`` (``"ok"``, ``"no-hand"``, ``"hand-lost"``, ``"re-initialised"``), ``reason``,
+    ``objective`` value and objective evaluations used."""
+
+    params: np.ndarray
+    confidence: float
+    status: str
+    reason: str = ""
+    objective: float = float("nan")
+    n_evaluations: int = 0
+
+
+def _project(X: np.ndarray) -> np.ndarray:
+    return clamp_to_limits(X)
+
+
+def palm_quaternion(finger_dir: np.ndarray, palm_normal: np.ndarray) -> np.ndarray:
+    """Palm quaternion ``(qw, qx, qy, qz)`` with palm ``+x`` along ``finger_dir`` and palm ``+z``
+    (out of the palm) along ``palm_normal`` (both table frame; ``finger_dir`` is orthogonalised)."""
+    z = np.asarray(palm_normal, float)
+    z = z / np.linalg.norm(z)
+    x = np.asarray(finger_dir, float)
+    x = x - z * (x @ z)
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    return R_to_quat_wxyz(np.stack([x, y, z], axis=1))
+
+
+def init_grid(skin_points_table: np.ndarray, n_yaw: int = 8,
+              camera_centre_table: np.ndarray | None = None) -> np.ndarray:
+    """Coarse grid of hand hypotheses above a skin blob, shape (K, 27).
+
+    Parameters
+    ----------
+    skin_points_table : ndarray, shape (M, 3)
+        Observed hand points, table frame.
+    n_yaw : int
+        Evenly spaced finger directions in the table plane (the blob's principal axis, both ways,
+        is always added).
+    camera_centre_table : ndarray, shape (3,), optional
+        The palm centre is placed 1 cm behind the observed surface, away from the camera.
+    """
+    pts = np.asarray(skin_points_table, float)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) < 3:
+        raise ValueError(f"init_grid: expected >= 3 skin points, got {len(pts)}")
+    centre = np.median(pts, axis=0)
+    if camera_centre_table is not None:
+        view = centre - np.asarray(camera_centre_table, float)
+        centre = centre + 0.01 * view / np.linalg.norm(view)
+    xy = pts[:, :2] - pts[:, :2].mean(0)
+    _, _, vt = np.linalg.svd(xy, full_matrices=False)
+    major = np.array([vt[0, 0], vt[0, 1], 0.0])
+    dirs = [major, -major] + [np.array([np.cos(a), np.sin(a), 0.0])
+                              for a in np.linspace(0, 2 * np.pi, n_yaw, endpoint=False)]
+    half = neutral_pose(centre)
+    half[7:11] = (0.4, 0.2, 0.4, 0.4)
+    half[11:27] = np.tile([0.7, 0.0, 0.8, 0.4], 4)
+    shapes = [neutral_pose(centre)[7:], half[7:]]
+    out = []
+    for d in dirs:
+        side = np.cross([0, 0, 1.0], d)
+        for normal in (np.array([0, 0, -1.0]), side, -side):
+            q = palm_quaternion(d, normal)
+            for s in shapes:
+                p = np.concatenate([centre, q, s])
+                out.append(p)
+    return clamp_to_limits(np.asarray(out))
+
+
+class HandTracker:
+    """Frame-to-frame hand tracker (see module docstring).
+
+    Parameters
+    ----------
+    shape : HandShape, optional
+        The user's hand model (default average hand).
+    config : HandTrackerConfig, optional
+    """
+
+    def __init__(self, shape: HandShape | None = None, config: HandTrackerConfig | None = None) -> None:
+        self.shape = shape or HandShape.default()
+        self.config = config or HandTrackerConfig()
+        self.rng = np.random.default_rng(self.config.seed)
+        self.x: np.ndarray | None = None
+        self.x_prev: np.ndarray | None = None
+        self.n_low = 0
+        self.n_reinit = 0
+
+    # ------------------------------------------------------------------ state
+    def reset(self, params: np.ndarray | None = None) -> None:
+        """Forget the history; with ``params`` (27,), start from that known pose."""
+        if params is None:
+            self.x = None
+        else:
+            p = np.asarray(params, dtype=np.float64)
+            if p.shape != (N_PARAMS,) or not np.all(np.isfinite(p)):
+                raise ValueError(f"HandTracker.reset: expected 27 finite parameters, got shape {p.shape}")
+            self.x = clamp_to_limits(p)
+        self.x_prev = None
+        self.n_low = 0
+
+    def _confidence(self, f: HandObjective, x: np.ndarray) -> float:
+        t = f.terms(x[None])
+        return float(np.clip(t["dice"][0], 0, 1) * np.clip(1.0 - t["depth"][0], 0, 1))
+
+    # ------------------------------------------------------------------ initialisation
+    def auto_initialise(self, obs: HandObservation, extra_seeds: np.ndarray | None = None) -> HandStep:
+        """Find the hand without a prior: grid of palm poses above the blob, then a longer PSO."""
+        cfg = self.config
+        cam = np.linalg.inv(obs.T_camera_table)[:3, 3]
+        grid = init_grid(obs.skin_points_table, cfg.init_yaw_steps, cam)
+        if extra_seeds is not None:
+            grid = np.vstack([np.atleast_2d(extra_seeds), grid])
+        f = HandObjective(obs, self.shape, cfg.objective)
+        e = f(grid)
+        order = np.argsort(e)
+        best = grid[order[0]]
+        res = pso_minimise(f, best, cfg.spread(2.0), cfg.init_pso, self.rng,
+                           lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], project=_project,
+                           extra_seeds=grid[order[1:cfg.init_pso.n_particles // 4]])
+        self.x_prev = None
+        self.x = res.x
+        self.n_low = 0
+        conf = self._confidence(f, res.x)
+        return HandStep(res.x.copy(), conf, "ok", "automatic initialisation", res.f,
+                        len(grid) + res.n_evaluations)
+
+    # ------------------------------------------------------------------ tracking
+    def update(self, obs: HandObservation | None) -> HandStep:
+        """Track one frame; ``obs`` None means no hand was segmented (status ``"no-hand"``)."""
+        cfg = self.config
+        nan = np.full(N_PARAMS, np.nan)
+        if obs is None:
+            self.n_low += 1
+            return HandStep(nan, 0.0, "no-hand", "too few skin pixels")
+        if self.x is None:
+            step = self.auto_initialise(obs)
+            return step
+        velocity = None if self.x_prev is None else cfg.velocity_damping * (self.x - self.x_prev)
+        f = HandObjective(obs, self.shape, cfg.objective, prior=self.x)
+        res = pso_minimise(f, self.x, cfg.spread(), cfg.pso, self.rng,
+                           lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], velocity=velocity,
+                           project=_project)
+        conf = self._confidence(f, res.x)
+        n_eval = res.n_evaluations
+        if conf < cfg.lost_confidence:
+            self.n_low += 1
+        else:
+            self.n_low = 0
+        if self.n_low >= cfg.lost_frames:
+            log.info("hand lost (confidence %.2f for %d frames): re-initialising", conf, self.n_low)
+            self.n_reinit += 1
+            step = self.auto_initialise(obs, extra_seeds=res.x[None])
+            status = "re-initialised" if step.confidence >= cfg.lost_confidence else "hand-lost"
+            return HandStep(step.params, step.confidence, status,
+                            f"confidence below {cfg.lost_confidence} for {cfg.lost_frames} frames",
+                            step.objective, n_eval + step.n_evaluations)
+        self.x_prev, self.x = self.x, res.x
+        status = "ok" if conf >= cfg.lost_confidence else "hand-lost"
+        return HandStep(res.x.copy(), conf, status, "" if status == "ok" else f"confidence {conf:.2f}",
+                        res.f, n_eval)

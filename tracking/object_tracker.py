@@ -1,0 +1,732 @@
+"""Rigid object registration, class selection and frame-to-frame tracking on point clouds.
+
+Pipeline (thesis Section 5.4; global registration in the spirit of Papazov and Burschka):
+
+1. **Global registration** (:func:`register_object`): the observed object points (table frame,
+   e.g. the blue-segmented points above the table) are voxel-downsampled; FPFH features are matched
+   against the model's sampled surface with Open3D's RANSAC; in addition a small set of "standing
+   on the table" hypotheses (the observed blob's footprint, 12 yaw angles) is tried, since table-top
+   objects start upright. Every candidate is refined with point-to-plane ICP and scored; the best
+   score wins.
+2. **Class selection** (:func:`classify_object`): step 1 for every candidate model; the class with
+   the best score is the object's class, with a softmax confidence over the scores.
+3. **Tracking** (:class:`ObjectTracker`): point-to-plane ICP from a constant-velocity prediction of
+   the previous pose, with a Gaussian motion prior (so that occlusion by the hand or a symmetric
+   shape cannot make the pose run away); hand pixels are excluded upstream and only model points
+   that face the camera are used as ICP targets. When the fit degrades (inlier fraction, RMSE or
+   too few points) the object is re-registered globally, and the reason is logged and returned.
+
+Score of a pose: ``fitness * coverage`` where ``fitness`` is the fraction of observed points within
+``inlier_m`` of the model surface and ``coverage`` the fraction of model points that face the
+camera and have an observed point within ``inlier_m``. Fitness alone would prefer a model larger
+than the object (it explains every point); coverage alone a smaller one.
+
+Conventions: points are (N, 3) float arrays in the table frame (metres); ``T_table_object`` maps
+object-frame points into the table frame; ``camera_centre_table`` (3,) is the optical centre in the
+table frame (``T_table_camera[:3, 3]``). Model meshes are in the canonical object frame (origin at
+the bounding-box centre, z up).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from tracking._se3 import R_to_rotvec, inv_T, make_T, rotvec_to_R
+
+log = logging.getLogger(__name__)
+
+
+class MeshLike(Protocol):
+    """Anything with ``vertices (V, 3)`` and ``faces (F, 3)`` (e.g. ``tracking.types.ObjectModel``)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
+@dataclass(frozen=True)
+class ObjectTrackerConfig:
+    """Parameters of object registration and tracking (lengths in metres, angles in radians).
+
+    Parameters
+    ----------
+    voxel_m : float
+        Voxel size for downsampling the observed cloud (and the FPFH scale).
+    n_model_points : int
+        Points sampled on the model surface (with face normals).
+    normal_radius_m, fpfh_radius_m : float
+        Radii for normal estimation and FPFH features.
+    ransac_distance_m : float
+        RANSAC inlier distance.
+    ransac_max_iteration : int
+        RANSAC iterations per model.
+    icp_max_iteration : int
+        Gauss-Newton iterations of point-to-plane ICP.
+    icp_distance_start_m, icp_distance_end_m : float
+        Correspondence rejection distance, shrunk geometrically over the ICP iterations.
+    inlier_m : float
+        Distance under which an observed point counts as explained (fitness, coverage, RMSE).
+    point_sigma_m : float
+        Expected point-to-plane residual (scales the data term against the prior).
+    prior_sigma_translation_m, prior_sigma_rotation_rad : float
+        Standard deviations of the motion prior around the constant-velocity prediction.
+    motion_damping : float
+        Fraction of the last frame's motion kept in the prediction (0 = static prior).
+    min_points : int
+        Fewer observed points than this: the frame is not tracked (reason ``"no-object"``).
+    min_fitness : float
+        Below this inlier fraction the object is re-registered.
+    max_rmse_m : float
+        Above this inlier RMSE the object is re-registered.
+    zbuffer_bin_m : float
+        Bin size of the point z-buffer that removes self-occluded model points (0: back-face
+        culling only).
+    upright_yaw_steps : int
+        Yaw angles tried in the "standing on the table" hypotheses (0 disables them).
+    class_temperature : float
+        Softmax temperature over pose scores for the class confidence.
+    seed : int
+        Seed for surface sampling and Open3D's RANSAC.
+    """
+
+    voxel_m: float = 0.005
+    n_model_points: int = 2500
+    normal_radius_m: float = 0.012
+    fpfh_radius_m: float = 0.025
+    ransac_distance_m: float = 0.0075
+    ransac_max_iteration: int = 20000
+    icp_max_iteration: int = 30
+    icp_distance_start_m: float = 0.03
+    icp_distance_end_m: float = 0.008
+    inlier_m: float = 0.005
+    point_sigma_m: float = 0.003
+    prior_sigma_translation_m: float = 0.02
+    prior_sigma_rotation_rad: float = 0.2
+    motion_damping: float = 0.7
+    min_points: int = 30
+    min_fitness: float = 0.6
+    max_rmse_m: float = 0.005
+    zbuffer_bin_m: float = 0.008
+    upright_yaw_steps: int = 12
+    class_temperature: float = 0.05
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("voxel_m", "normal_radius_m", "fpfh_radius_m", "ransac_distance_m",
+                     "icp_distance_start_m", "icp_distance_end_m", "inlier_m", "point_sigma_m",
+                     "prior_sigma_translation_m", "prior_sigma_rotation_rad", "max_rmse_m",
+                     "class_temperature"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"ObjectTrackerConfig.{name}: expected > 0, got {v!r}")
+        if not 0 <= self.motion_damping <= 1:
+            raise ValueError(f"ObjectTrackerConfig.motion_damping: expected in [0, 1], got {self.motion_damping}")
+        if not 0 <= self.min_fitness <= 1:
+            raise ValueError(f"ObjectTrackerConfig.min_fitness: expected in [0, 1], got {self.min_fitness}")
+        if self.n_model_points < 100 or self.min_points < 3 or self.icp_max_iteration < 1:
+            raise ValueError("ObjectTrackerConfig: n_model_points >= 100, min_points >= 3, icp_max_iteration >= 1")
+
+
+@dataclass(frozen=True)
+class FitQuality:
+    """How well a posed model explains an observed cloud.
+
+    Parameters
+    ----------
+    fitness : float
+        Fraction of observed points within ``inlier_m`` of the model surface.
+    rmse_m : float
+        RMS distance of those inliers (metres; NaN when none).
+    coverage : float
+        Fraction of camera-facing model points with an observed point within ``inlier_m``.
+    score : float
+        ``fitness * coverage`` in [0, 1].
+    """
+
+    fitness: float
+    rmse_m: float
+    coverage: float
+    score: float
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A registered pose with its quality and how it was found (``"fpfh-ransac"``, ``"upright"``,
+    ``"icp"``, ``"hint"``)."""
+
+    T_table_object: np.ndarray
+    quality: FitQuality
+    method: str
+
+
+@dataclass(frozen=True)
+class ClassificationResult:
+    """Best-fitting class among the candidate models.
+
+    Parameters
+    ----------
+    obj_class : str
+        Name of the best model.
+    confidence : float
+        Softmax probability of ``obj_class`` over the candidates' scores.
+    scores : dict of str to float
+        Score of each candidate model.
+    registrations : dict of str to Registration
+        The best pose per candidate.
+    """
+
+    obj_class: str
+    confidence: float
+    scores: dict[str, float]
+    registrations: dict[str, Registration]
+
+
+@dataclass(frozen=True)
+class ObjectStep:
+    """Result of tracking one frame: pose (NaN when not tracked), confidence in [0, 1], status
+    (``"ok"``, ``"re-registered"``, ``"no-object"``, ``"object-lost"``) and a human-readable
+    reason when not ``"ok"``."""
+
+    T_table_object: np.ndarray
+    confidence: float
+    status: str
+    reason: str = ""
+    quality: FitQuality | None = None
+
+
+# --------------------------------------------------------------------------------------------
+# model surface samples
+# --------------------------------------------------------------------------------------------
+
+_CLOUD_CACHE: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, cKDTree]] = {}
+
+
+def model_cloud(model: MeshLike, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, cKDTree]:
+    """Points and outward normals sampled uniformly on a model's surface (object frame).
+
+    Parameters
+    ----------
+    model : MeshLike
+        Mesh with ``vertices (V, 3)`` and ``faces (F, 3)``.
+    n : int
+        Number of samples.
+    seed : int
+        Sampling seed.
+
+    Returns
+    -------
+    points : ndarray, shape (n, 3)
+    normals : ndarray, shape (n, 3)
+        Unit face normals at the samples.
+    tree : scipy.spatial.cKDTree
+        KD-tree over ``points``.
+    """
+    verts = np.asarray(model.vertices, dtype=np.float64)
+    faces = np.asarray(model.faces, dtype=np.int64)
+    key = (id(model), int(n), int(seed))
+    hit = _CLOUD_CACHE.get(key)
+    if hit is not None and hit[0].shape == (n, 3):
+        return hit
+    if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"model mesh: expected vertices (V,3), faces (F,3); got {verts.shape}, {faces.shape}")
+    tri = verts[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    if not area.sum() > 0:
+        raise ValueError("model mesh: total surface area is zero")
+    rng = np.random.default_rng(seed)
+    fi = rng.choice(len(faces), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    a, b, c = 1 - s, s * (1 - r2), s * r2
+    pts = a[:, None] * tri[fi, 0] + b[:, None] * tri[fi, 1] + c[:, None] * tri[fi, 2]
+    nrm = cross[fi] / np.maximum(np.linalg.norm(cross[fi], axis=1, keepdims=True), 1e-12)
+    out = (pts, nrm, cKDTree(pts))
+    if len(_CLOUD_CACHE) > 64:
+        _CLOUD_CACHE.clear()
+    _CLOUD_CACHE[key] = out
+    return out
+
+
+def _model_dims(model: MeshLike) -> tuple[float, float, float]:
+    """(height, horizontal radius, z of the lowest vertex) in the object frame."""
+    v = np.asarray(model.vertices, dtype=np.float64)
+    height = float(getattr(model, "height_m", v[:, 2].max() - v[:, 2].min()))
+    radius = float(getattr(model, "radius_m", np.max(np.linalg.norm(v[:, :2], axis=1))))
+    return height, radius, float(v[:, 2].min())
+
+
+# --------------------------------------------------------------------------------------------
+# fit quality and ICP
+# --------------------------------------------------------------------------------------------
+
+
+def facing_mask(points_table: np.ndarray, normals_table: np.ndarray,
+                camera_centre_table: np.ndarray | None, *, zbuffer_bin_m: float = 0.0,
+                zbuffer_tolerance_m: float = 0.004) -> np.ndarray:
+    """Model points visible from the camera, shape (N,) bool.
+
+    A point is visible when its normal faces the camera (back-face culling) and, with
+    ``zbuffer_bin_m > 0``, when no other point lies clearly in front of it along nearly the same
+    line of sight (a point z-buffer over viewing directions, bins of ``zbuffer_bin_m`` at the
+    points' median distance): this removes self-occluded parts such as a mug's inside or a handle
+    behind the body. All True when the camera centre is unknown.
+    """
+    if camera_centre_table is None:
+        return np.ones(len(points_table), bool)
+    view = np.asarray(camera_centre_table, float)[None, :] - points_table
+    face = np.einsum("ij,ij->i", view, normals_table) > 0
+    if zbuffer_bin_m <= 0 or not face.any():
+        return face
+    r = np.linalg.norm(view, axis=1)
+    u = -view / np.maximum(r, 1e-12)[:, None]
+    b = zbuffer_bin_m / float(np.median(r))
+    az = np.floor(np.arctan2(u[:, 1], u[:, 0]) / b).astype(np.int64)
+    el = np.floor(np.arcsin(np.clip(u[:, 2], -1, 1)) / b).astype(np.int64)
+    key = (az - az.min()) * (el.max() - el.min() + 1) + (el - el.min())
+    _, inv = np.unique(key, return_inverse=True)
+    inv = inv.reshape(-1)
+    rmin = np.full(inv.max() + 1, np.inf)
+    np.minimum.at(rmin, inv, np.where(face, r, np.inf))
+    return face & (r <= rmin[inv] + zbuffer_tolerance_m)
+
+
+def fit_quality(observed: np.ndarray, T_table_object: np.ndarray, model: MeshLike,
+                config: ObjectTrackerConfig,
+                camera_centre_table: np.ndarray | None = None) -> FitQuality:
+    """Score a posed model against an observed cloud (see module docstring)."""
+    pts, nrm, tree = model_cloud(model, config.n_model_points, config.seed)
+    Tinv = inv_T(T_table_object)
+    obs_obj = observed @ Tinv[:3, :3].T + Tinv[:3, 3]
+    d, j = tree.query(obs_obj, k=1)
+    inl = d < config.inlier_m
+    fitness = float(inl.mean()) if len(d) else 0.0
+    # RMSE of the point-to-plane distance (independent of the surface sampling density)
+    dp = np.einsum("ij,ij->i", obs_obj[inl] - pts[j[inl]], nrm[j[inl]])
+    rmse = float(np.sqrt(np.mean(dp**2))) if inl.any() else float("nan")
+    R, t = T_table_object[:3, :3], T_table_object[:3, 3]
+    face = facing_mask(pts @ R.T + t, nrm @ R.T, camera_centre_table,
+                       zbuffer_bin_m=config.zbuffer_bin_m)
+    if face.any() and len(observed):
+        dm, _ = cKDTree(obs_obj).query(pts[face], k=1, distance_upper_bound=config.inlier_m)
+        coverage = float(np.mean(np.isfinite(dm)))
+    else:
+        coverage = 0.0
+    return FitQuality(fitness=fitness, rmse_m=rmse, coverage=coverage, score=fitness * coverage)
+
+
+def icp_point_to_plane(
+    observed: np.ndarray,
+    model: MeshLike,
+    T_init: np.ndarray,
+    config: ObjectTrackerConfig,
+    *,
+    T_prior: np.ndarray | None = None,
+    camera_centre_table: np.ndarray | None = None,
+    max_iteration: int | None = None,
+) -> np.ndarray:
+    """Point-to-plane ICP (Gauss-Newton) with an optional Gaussian prior on the pose.
+
+    Observed points (table frame) are matched to their nearest camera-facing model point; the
+    residual is the distance along the model normal. The update is a twist about the object's
+    origin in the table frame, so translation and rotation of the prior are decoupled. Residuals
+    are Huber-weighted and correspondences further than a shrinking distance are dropped.
+
+    Parameters
+    ----------
+    observed : ndarray, shape (N, 3)
+        Observed object points, table frame.
+    model : MeshLike
+        Model mesh in the object frame.
+    T_init : ndarray, shape (4, 4)
+        Start ``T_table_object``.
+    config : ObjectTrackerConfig
+    T_prior : ndarray, shape (4, 4), optional
+        Predicted pose; adds ``|dt|^2 / sigma_t^2 + |dR|^2 / sigma_r^2`` to the cost.
+    camera_centre_table : ndarray, shape (3,), optional
+        For back-face culling of the model points.
+    max_iteration : int, optional
+        Overrides ``config.icp_max_iteration``.
+
+    Returns
+    -------
+    T_table_object : ndarray, shape (4, 4)
+    """
+    pts, nrm, _ = model_cloud(model, config.n_model_points, config.seed)
+    T = np.array(T_init, dtype=np.float64)
+    n_it = int(max_iteration or config.icp_max_iteration)
+    dists = np.geomspace(config.icp_distance_start_m, config.icp_distance_end_m, max(n_it, 1))
+    sp = config.point_sigma_m
+    refresh = {0, n_it // 2}  # visibility is recomputed at the start and half-way
+    for it in range(n_it):
+        R, c = T[:3, :3], T[:3, 3]
+        if it in refresh:
+            face = facing_mask(pts @ R.T + c, nrm @ R.T, camera_centre_table,
+                               zbuffer_bin_m=config.zbuffer_bin_m)
+            if face.sum() < 10:
+                face = np.ones(len(pts), bool)
+            tree = cKDTree(pts[face])
+            sub_p, sub_n = pts[face], nrm[face]
+        obs_obj = (observed - c) @ R  # R^T (p - c)
+        d, j = tree.query(obs_obj, k=1, distance_upper_bound=dists[it])
+        ok = np.isfinite(d)
+        H = np.zeros((6, 6))
+        g = np.zeros(6)
+        if ok.sum() >= 6:
+            q = sub_p[j[ok]] @ R.T + c  # table frame
+            n = sub_n[j[ok]] @ R.T
+            p = observed[ok]
+            r = np.einsum("ij,ij->i", n, q - p)
+            J = np.hstack([np.cross(q - c, n), n])
+            w = np.minimum(1.0, 1.5 * sp / np.maximum(np.abs(r), 1e-12))  # Huber
+            Jw = J * (w / sp**2)[:, None]
+            H += J.T @ Jw
+            g += Jw.T @ r
+        if T_prior is not None:
+            rt = c - T_prior[:3, 3]
+            rr = R_to_rotvec(R @ T_prior[:3, :3].T)
+            lt = 1.0 / config.prior_sigma_translation_m**2
+            lr = 1.0 / config.prior_sigma_rotation_rad**2
+            H[:3, :3] += lr * np.eye(3)
+            H[3:, 3:] += lt * np.eye(3)
+            g[:3] += lr * rr
+            g[3:] += lt * rt
+        if not H.any():
+            break
+        H += 1e-6 * np.trace(H) / 6 * np.eye(6) + 1e-9 * np.eye(6)
+        xi = -np.linalg.solve(H, g)
+        w_, v_ = xi[:3], xi[3:]
+        T = make_T(rotvec_to_R(w_) @ R, c + v_)
+        if np.linalg.norm(w_) < 1e-6 and np.linalg.norm(v_) < 1e-7 and it >= 3:
+            break
+    return T
+
+
+# --------------------------------------------------------------------------------------------
+# global registration
+# --------------------------------------------------------------------------------------------
+
+
+def _o3d_cloud(points: np.ndarray, normals: np.ndarray | None, radius: float,
+               camera_centre: np.ndarray | None) -> Any:
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, np.float64)))
+    if normals is None:
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=30))
+        if camera_centre is not None:
+            pc.orient_normals_towards_camera_location(np.asarray(camera_centre, np.float64))
+    else:
+        pc.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals, np.float64))
+    return pc
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Mean point per occupied voxel, shape (M, 3) (NaN rows are dropped first)."""
+    pts = np.asarray(points, dtype=np.float64)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        return pts.reshape(0, 3)
+    keys = np.floor(pts / voxel_m).astype(np.int64)
+    _, inv, cnt = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    out = np.zeros((len(cnt), 3))
+    np.add.at(out, inv, pts)
+    return out / cnt[:, None]
+
+
+def _fpfh_candidate(obs_down: np.ndarray, model: MeshLike, config: ObjectTrackerConfig,
+                    camera_centre: np.ndarray | None) -> np.ndarray | None:
+    """FPFH + RANSAC: returns a ``T_table_object`` candidate or None."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    pts, nrm, _ = model_cloud(model, config.n_model_points, config.seed)
+    mdl_down = voxel_downsample(pts, config.voxel_m)
+    # normals of the downsampled model: nearest original sample's normal
+    _, j = cKDTree(pts).query(mdl_down, k=1)
+    src = _o3d_cloud(obs_down, None, config.normal_radius_m, camera_centre)
+    tgt = _o3d_cloud(mdl_down, nrm[j], config.normal_radius_m, None)
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius=config.fpfh_radius_m, max_nn=100)
+    fs = reg.compute_fpfh_feature(src, param)
+    ft = reg.compute_fpfh_feature(tgt, param)
+    o3d.utility.random.seed(int(config.seed))
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    res = reg.registration_ransac_based_on_feature_matching(
+        src, tgt, fs, ft, True, config.ransac_distance_m,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+         reg.CorrespondenceCheckerBasedOnDistance(config.ransac_distance_m)],
+        reg.RANSACConvergenceCriteria(config.ransac_max_iteration, 0.999),
+    )
+    T_obj_table = np.asarray(res.transformation)
+    if not np.all(np.isfinite(T_obj_table)) or res.fitness <= 0:
+        return None
+    return inv_T(T_obj_table)
+
+
+def _upright_candidates(obs: np.ndarray, model: MeshLike, n_yaw: int,
+                        camera_centre: np.ndarray | None) -> list[np.ndarray]:
+    """Poses standing on the table (z up) under the observed blob, ``n_yaw`` yaw angles."""
+    if n_yaw <= 0:
+        return []
+    _, radius, zmin = _model_dims(model)
+    xy = np.median(obs[:, :2], axis=0)
+    if camera_centre is not None:
+        away = xy - np.asarray(camera_centre, float)[:2]
+        nrm = np.linalg.norm(away)
+        if nrm > 1e-6:
+            xy = xy + 0.5 * radius * away / nrm  # visible points lie on the camera side
+    z = -zmin  # lowest vertex on the table plane
+    out = []
+    for yaw in np.linspace(0, 2 * np.pi, n_yaw, endpoint=False):
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        R = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1.0]])
+        out.append(make_T(R, np.array([xy[0], xy[1], z])))
+    return out
+
+
+def _check_cloud(name: str, points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{name}: expected points of shape (N, 3), got {pts.shape}")
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+def register_object(
+    observed: np.ndarray,
+    model: MeshLike,
+    config: ObjectTrackerConfig | None = None,
+    *,
+    camera_centre_table: np.ndarray | None = None,
+    T_hint: np.ndarray | None = None,
+    use_fpfh: bool = True,
+) -> Registration:
+    """Globally register a model to an observed (possibly occluded) cloud.
+
+    Parameters
+    ----------
+    observed : ndarray, shape (N, 3)
+        Object points in the table frame (NaN rows ignored).
+    model : MeshLike
+        Model in its canonical object frame.
+    config : ObjectTrackerConfig, optional
+    camera_centre_table : ndarray, shape (3,), optional
+        Optical centre in the table frame (normal orientation, visibility, upright hypotheses).
+    T_hint : ndarray, shape (4, 4), optional
+        An extra candidate (e.g. the last tracked pose).
+    use_fpfh : bool
+        Include the FPFH + RANSAC candidate (the upright and hint candidates are always tried).
+
+    Returns
+    -------
+    Registration
+        Best candidate after ICP, by :func:`fit_quality` score.
+
+    Raises
+    ------
+    ValueError
+        If fewer than ``config.min_points`` valid points are given.
+    """
+    cfg = config or ObjectTrackerConfig()
+    obs = _check_cloud("register_object: observed", observed)
+    if len(obs) < cfg.min_points:
+        raise ValueError(f"register_object: expected >= {cfg.min_points} observed points, got {len(obs)}")
+    down = voxel_downsample(obs, cfg.voxel_m)
+    cands: list[tuple[np.ndarray, str]] = []
+    if use_fpfh and len(down) >= 10:
+        try:
+            T = _fpfh_candidate(down, model, cfg, camera_centre_table)
+        except RuntimeError as exc:  # Open3D failure on degenerate input
+            log.debug("FPFH registration failed: %s", exc)
+            T = None
+        if T is not None:
+            cands.append((T, "fpfh-ransac"))
+    cands += [(T, "upright") for T in _upright_candidates(down, model, cfg.upright_yaw_steps, camera_centre_table)]
+    if T_hint is not None:
+        cands.append((np.asarray(T_hint, float), "hint"))
+    if not cands:
+        raise ValueError("register_object: no pose candidate (enable FPFH or upright hypotheses)")
+    # stage 1: a short ICP from every candidate; stage 2: full ICP from the best few
+    short = max(3, cfg.icp_max_iteration // 4)
+    stage1 = []
+    for T0, method in cands:
+        T = icp_point_to_plane(down, model, T0, cfg, camera_centre_table=camera_centre_table,
+                               max_iteration=short)
+        stage1.append((fit_quality(down, T, model, cfg, camera_centre_table).score, T, method))
+    stage1.sort(key=lambda s: -s[0])
+    best: Registration | None = None
+    for _, T0, method in stage1[:3]:
+        T = icp_point_to_plane(down, model, T0, cfg, camera_centre_table=camera_centre_table)
+        q = fit_quality(down, T, model, cfg, camera_centre_table)
+        if best is None or q.score > best.quality.score:
+            best = Registration(T_table_object=T, quality=q, method=method)
+    assert best is not None
+    # final polish on the full-resolution cloud with a tight distance
+    T = icp_point_to_plane(obs if len(obs) < 4000 else down, model, best.T_table_object, cfg,
+                           camera_centre_table=camera_centre_table, max_iteration=10)
+    q = fit_quality(down, T, model, cfg, camera_centre_table)
+    if q.score >= best.quality.score:
+        best = Registration(T_table_object=T, quality=q, method=best.method)
+    return best
+
+
+def classify_object(
+    observed: np.ndarray,
+    models: Mapping[str, MeshLike],
+    config: ObjectTrackerConfig | None = None,
+    *,
+    camera_centre_table: np.ndarray | None = None,
+    use_fpfh: bool = True,
+) -> ClassificationResult:
+    """Register every candidate model and pick the best-fitting one.
+
+    Parameters
+    ----------
+    observed : ndarray, shape (N, 3)
+        Object points, table frame.
+    models : mapping of str to MeshLike
+        Candidate models by class name (e.g. all six of ``OBJECT_CLASSES``).
+    config, camera_centre_table, use_fpfh
+        As in :func:`register_object`.
+
+    Returns
+    -------
+    ClassificationResult
+    """
+    if not models:
+        raise ValueError("classify_object: expected at least one candidate model, got none")
+    cfg = config or ObjectTrackerConfig()
+    regs = {name: register_object(observed, m, cfg, camera_centre_table=camera_centre_table,
+                                  use_fpfh=use_fpfh) for name, m in models.items()}
+    names = list(regs)
+    scores = np.array([regs[n].quality.score for n in names])
+    z = (scores - scores.max()) / cfg.class_temperature
+    p = np.exp(z) / np.exp(z).sum()
+    k = int(np.argmax(scores))
+    log.info("object class %s (confidence %.2f; scores %s)", names[k], p[k],
+             ", ".join(f"{n}={s:.3f}" for n, s in zip(names, scores)))
+    return ClassificationResult(obj_class=names[k], confidence=float(p[k]),
+                                scores={n: float(s) for n, s in zip(names, scores)},
+                                registrations=regs)
+
+
+# --------------------------------------------------------------------------------------------
+# tracking
+# --------------------------------------------------------------------------------------------
+
+
+class ObjectTracker:
+    """Frame-to-frame rigid tracker with a constant-velocity motion prior and re-registration.
+
+    Parameters
+    ----------
+    model : MeshLike
+        The object's model (its class already chosen).
+    config : ObjectTrackerConfig, optional
+    camera_centre_table : ndarray, shape (3,), optional
+        Optical centre in the table frame.
+
+    Notes
+    -----
+    Call :meth:`update` once per frame with that frame's object points (hand points removed).
+    The first call (or any call after the track was lost) registers globally.
+    """
+
+    def __init__(self, model: MeshLike, config: ObjectTrackerConfig | None = None,
+                 camera_centre_table: np.ndarray | None = None) -> None:
+        self.model = model
+        self.config = config or ObjectTrackerConfig()
+        self.camera_centre_table = None if camera_centre_table is None else np.asarray(camera_centre_table, float)
+        self.T_prev: np.ndarray | None = None
+        self.T_prev2: np.ndarray | None = None
+        self.n_reregistrations = 0
+
+    def reset(self, T_table_object: np.ndarray | None = None) -> None:
+        """Forget the motion history; optionally set a known pose (e.g. ground truth)."""
+        self.T_prev = None if T_table_object is None else np.asarray(T_table_object, float).copy()
+        self.T_prev2 = None
+
+    def predict(self) -> np.ndarray | None:
+        """Constant-velocity prediction of the next pose (damped), or None before the first."""
+        if self.T_prev is None:
+            return None
+        if self.T_prev2 is None:
+            return self.T_prev.copy()
+        a = self.config.motion_damping
+        dR = self.T_prev[:3, :3] @ self.T_prev2[:3, :3].T
+        dt = self.T_prev[:3, 3] - self.T_prev2[:3, 3]
+        R = rotvec_to_R(a * R_to_rotvec(dR)) @ self.T_prev[:3, :3]
+        return make_T(R, self.T_prev[:3, 3] + a * dt)
+
+    def _confidence(self, q: FitQuality) -> float:
+        c = self.config
+        f = np.clip((q.fitness - 0.3) / max(c.min_fitness - 0.3, 1e-6), 0, 1) * 0.5 + 0.5 * q.fitness
+        r = 1.0 if not np.isfinite(q.rmse_m) else float(np.clip(1.5 - q.rmse_m / c.max_rmse_m, 0, 1))
+        return float(np.clip(f * r, 0, 1))
+
+    def _accept(self, T: np.ndarray) -> None:
+        self.T_prev2, self.T_prev = self.T_prev, T
+
+    def _degraded(self, q: FitQuality, n: int) -> str:
+        c = self.config
+        if q.fitness < c.min_fitness:
+            return f"fitness {q.fitness:.2f} < {c.min_fitness:.2f}"
+        if np.isfinite(q.rmse_m) and q.rmse_m > c.max_rmse_m:
+            return f"rmse {q.rmse_m * 1e3:.1f} mm > {c.max_rmse_m * 1e3:.1f} mm"
+        return ""
+
+    def update(self, observed: np.ndarray) -> ObjectStep:
+        """Track one frame.
+
+        Parameters
+        ----------
+        observed : ndarray, shape (N, 3)
+            Object points of this frame in the table frame (hand pixels excluded).
+
+        Returns
+        -------
+        ObjectStep
+        """
+        c = self.config
+        obs = _check_cloud("ObjectTracker.update: observed", observed)
+        nan_T = np.full((4, 4), np.nan)
+        if len(obs) < c.min_points:
+            # keep the prediction as prior for later frames but report no measurement
+            return ObjectStep(nan_T, 0.0, "no-object", f"{len(obs)} object points < {c.min_points}")
+        down = voxel_downsample(obs, c.voxel_m)
+        if len(down) < max(6, c.min_points // 4):
+            return ObjectStep(nan_T, 0.0, "no-object", f"{len(down)} voxels after downsampling")
+        T_pred = self.predict()
+        if T_pred is None:
+            reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table)
+            self._accept(reg.T_table_object)
+            self.T_prev2 = None
+            return ObjectStep(reg.T_table_object, self._confidence(reg.quality), "ok",
+                              f"initial registration ({reg.method})", reg.quality)
+        T = icp_point_to_plane(down, self.model, T_pred, c, T_prior=T_pred,
+                               camera_centre_table=self.camera_centre_table)
+        q = fit_quality(down, T, self.model, c, self.camera_centre_table)
+        why = self._degraded(q, len(down))
+        if not why:
+            self._accept(T)
+            return ObjectStep(T, self._confidence(q), "ok", "", q)
+        log.info("object fit degraded (%s): re-registering", why)
+        self.n_reregistrations += 1
+        reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
+                              T_hint=T)
+        if reg.quality.score >= q.score and not self._degraded(reg.quality, len(down)):
+            self._accept(reg.T_table_object)
+            self.T_prev2 = None
+            return ObjectStep(reg.T_table_object, self._confidence(reg.quality), "re-registered",
+                              f"{why}; re-registered by {reg.method}", reg.quality)
+        # neither fits well: keep the better pose, flag low confidence
+        best_T, best_q = (reg.T_table_object, reg.quality) if reg.quality.score > q.score else (T, q)
+        self._accept(best_T)
+        return ObjectStep(best_T, 0.5 * self._confidence(best_q), "object-lost",
+                          f"{why}; re-registration did not recover", best_q)

@@ -1,0 +1,536 @@
+"""The hand-tracking objective: rendered hypotheses against the observed depth and skin mask.
+
+After Oikonomidis, Kyriazis and Argyros (BMVC 2011), with the hand-object interpenetration
+penalty of their ICCV 2011 paper. For a hypothesis ``h`` (27 hand parameters), in the hand's
+region of interest (ROI, rendered at low resolution):
+
+.. math::
+
+    E(h) = \\frac{\\sum_{U} \\min(|o_d - r_d|, d_M)}{d_M\\,(|U| + \\epsilon)}
+         + \\lambda_s \\Big(1 - \\frac{2 \\sum o_s \\wedge r_m}{\\sum o_s \\wedge r_m + \\sum o_s \\vee r_m + \\epsilon}\\Big)
+         + \\lambda_p\\,P_{\\mathrm{obj}}(h) + \\lambda_k\\,k_c(h) + \\lambda_t\\,\\|h - h_{\\mathrm{prior}}\\|^2_{\\Sigma}
+
+- ``o_d`` observed depth, ``o_s`` observed skin mask, ``r_m`` pixels where the rendered hand is
+  visible (in front of the tracked object, which is rendered as an occluder), ``r_d`` the rendered
+  depth of hand, object and table together, ``U = o_s \\vee r_m``; invalid depths count as ``d_M``.
+  The depth term is divided by ``d_M`` so both image terms are in [0, 1].
+- ``P_obj``: sum over hand spheres of their penetration depth into the object (per cm), plus the
+  same for the table plane ``z = 0``.
+- ``k_c``: adjacent fingers crossing each other (abduction order violated), radians.
+- The last term is a weak Gaussian prior towards the previous solution (temporal smoothness);
+  joint limits are box constraints of the optimiser.
+
+Rendering: every hypothesis's 48 spheres are ray-cast exactly (front surface of each sphere) into
+the low-resolution ROI camera and compared with the observation in one fused numba kernel,
+optionally in parallel over hypotheses (:func:`set_workers`); no (N, h, w) images are stored on
+the hot path. :func:`render_spheres` gives the images themselves (tests, overlays); a test checks
+them against :func:`tracking.render.render_hand_hypotheses`.
+
+Conventions: camera frame x right, y down, z forward; ``T_camera_table`` maps table points into
+the camera frame; the ROI is ``(u0, v0, u1, v1)`` in full-resolution pixels (``u1``, ``v1``
+exclusive) and is rendered with ``k x k`` full-resolution pixels per low-resolution pixel.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from perception.types import CameraIntrinsics
+from tracking._se3 import apply_T, inv_T
+from tracking.hand_model import HandShape, forward_kinematics
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class HandObjectiveConfig:
+    """Weights and resolution of the hand objective.
+
+    Parameters
+    ----------
+    clamp_m : float
+        ``d_M``, the clamp of per-pixel depth differences (BMVC 2011: 4 cm).
+    silhouette_weight : float
+        ``lambda_s`` (BMVC 2011 uses 20 with depths in mm and ``d_M = 40``, i.e. 0.5 here).
+    penetration_weight : float
+        ``lambda_p`` per centimetre of sphere penetration into the object or table.
+    collision_weight : float
+        ``lambda_k`` per radian of adjacent-finger crossing.
+    temporal_weight : float
+        ``lambda_t`` of the prior towards the previous solution.
+    temporal_sigma_position_m, temporal_sigma_quaternion, temporal_sigma_angle_rad : float
+        Scales of that prior.
+    roi_step : int
+        ``k``: full-resolution pixels per low-resolution pixel side (4 -> 1/16 of the pixels);
+        0 picks ``k`` per frame so that the ROI's longer side has about ``roi_target_px`` pixels.
+    roi_target_px : int
+        Target low-resolution size of the ROI's longer side when ``roi_step = 0``.
+    roi_margin : float
+        ROI padding around the skin blob, as a fraction of its size (plus 8 pixels).
+    min_skin_px : int
+        Fewer skin pixels (full resolution) than this: no hand observation.
+    """
+
+    clamp_m: float = 0.04
+    silhouette_weight: float = 0.5
+    penetration_weight: float = 0.05
+    collision_weight: float = 0.2
+    temporal_weight: float = 0.002
+    temporal_sigma_position_m: float = 0.02
+    temporal_sigma_quaternion: float = 0.1
+    temporal_sigma_angle_rad: float = 0.3
+    roi_step: int = 0
+    roi_target_px: int = 48
+    roi_margin: float = 0.25
+    min_skin_px: int = 60
+
+    def __post_init__(self) -> None:
+        if not self.clamp_m > 0:
+            raise ValueError(f"HandObjectiveConfig.clamp_m: expected > 0, got {self.clamp_m}")
+        for name in ("silhouette_weight", "penetration_weight", "collision_weight", "temporal_weight",
+                     "roi_margin"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"HandObjectiveConfig.{name}: expected >= 0, got {getattr(self, name)}")
+        if int(self.roi_step) < 0 or int(self.roi_target_px) < 4:
+            raise ValueError(
+                f"HandObjectiveConfig: expected roi_step >= 0 and roi_target_px >= 4, got "
+                f"{self.roi_step} and {self.roi_target_px}")
+
+
+def roi_intrinsics(intrinsics: CameraIntrinsics, roi: tuple[int, int, int, int], step: int) -> CameraIntrinsics:
+    """The pinhole camera of a ROI crop downsampled by an integer ``step``.
+
+    Low-resolution pixel ``(j, i)`` covers full-resolution pixels ``u0 + j*step ... u0 + (j+1)*step - 1``
+    (same for rows); its centre is at full-resolution ``u = u0 + (j + 0.5) * step - 0.5``.
+    Distortion is ignored (the depth camera is assumed undistorted at this resolution).
+    """
+    u0, v0, u1, v1 = roi
+    s = 1.0 / step
+    return CameraIntrinsics(
+        fx=intrinsics.fx * s, fy=intrinsics.fy * s,
+        cx=(intrinsics.cx - u0 + 0.5) * s - 0.5, cy=(intrinsics.cy - v0 + 0.5) * s - 0.5,
+        width=(u1 - u0) // step, height=(v1 - v0) // step, distortion=(),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# numba kernels
+# --------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, inline="always")
+def _splat(zbuf: np.ndarray, cx_: float, cy_: float, cz: float, r: float, fx: float, fy: float,
+           px: float, py: float) -> None:
+    """Ray-cast one sphere (camera frame) into ``zbuf`` (h, w), keeping the nearest surface."""
+    h, w = zbuf.shape
+    if cz <= r * 1.05:
+        return
+    # conservative pixel bounding box of the sphere's silhouette
+    ext = r / np.sqrt(max(cz * cz - r * r, 1e-12)) * cz
+    u_c = fx * cx_ / cz + px
+    v_c = fy * cy_ / cz + py
+    du = fx * ext / cz * 1.2 + 1.0
+    dv = fy * ext / cz * 1.2 + 1.0
+    j0 = max(int(np.floor(u_c - du)), 0)
+    j1 = min(int(np.ceil(u_c + du)), w - 1)
+    i0 = max(int(np.floor(v_c - dv)), 0)
+    i1 = min(int(np.ceil(v_c + dv)), h - 1)
+    cc = cx_ * cx_ + cy_ * cy_ + cz * cz - r * r
+    for i in range(i0, i1 + 1):
+        dy = (i - py) / fy
+        for j in range(j0, j1 + 1):
+            dx = (j - px) / fx
+            dd = dx * dx + dy * dy + 1.0
+            dc = dx * cx_ + dy * cy_ + cz
+            disc = dc * dc - dd * cc
+            if disc >= 0.0:
+                t = (dc - np.sqrt(disc)) / dd  # ray (dx, dy, 1) * t: t is the z depth
+                if t < zbuf[i, j]:
+                    zbuf[i, j] = t
+
+
+@numba.njit(cache=True)
+def _render_batch(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float, px: float,
+                  py: float, h: int, w: int) -> np.ndarray:
+    n, s = centres.shape[0], centres.shape[1]
+    out = np.full((n, h, w), np.inf, dtype=np.float32)
+    for k in range(n):
+        for m in range(s):
+            _splat(out[k], centres[k, m, 0], centres[k, m, 1], centres[k, m, 2], radii[m], fx, fy, px, py)
+    return out
+
+
+def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float, px: float, py: float,
+                 obs_depth: np.ndarray, obs_skin: np.ndarray, occluder: np.ndarray,
+                 clamp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per hypothesis: (sum of clamped depth differences over U, |o_s & r_m|, |o_s | r_m|)."""
+    n, s = centres.shape[0], centres.shape[1]
+    h, w = obs_depth.shape
+    dsum = np.zeros(n)
+    inter = np.zeros(n)
+    union = np.zeros(n)
+    for k in numba.prange(n):
+        zbuf = np.full((h, w), np.inf, dtype=np.float32)
+        for m in range(s):
+            _splat(zbuf, centres[k, m, 0], centres[k, m, 1], centres[k, m, 2], radii[m], fx, fy, px, py)
+        ds = 0.0
+        ni = 0.0
+        nu = 0.0
+        for i in range(h):
+            for j in range(w):
+                hz = zbuf[i, j]
+                oc = occluder[i, j]
+                rm = hz < oc
+                os_ = obs_skin[i, j]
+                if rm or os_:
+                    nu += 1.0
+                    if rm and os_:
+                        ni += 1.0
+                    rd = hz if rm else oc
+                    od = obs_depth[i, j]
+                    if np.isfinite(rd) and np.isfinite(od):
+                        d = abs(od - rd)
+                        ds += d if d < clamp else clamp
+                    else:
+                        ds += clamp
+        dsum[k] = ds
+        inter[k] = ni
+        union[k] = nu
+    return dsum, inter, union
+
+
+_score_batch = numba.njit(cache=True)(_score_batch_py)
+_score_batch_parallel = numba.njit(cache=True, parallel=True)(_score_batch_py)
+
+
+def set_workers(n: int) -> None:
+    """Evaluate hypotheses on ``n`` threads (numba); 1 = serial (the default)."""
+    global _WORKERS
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"set_workers: expected n >= 1, got {n}")
+    _WORKERS = n
+    if n > 1:
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
+_WORKERS = 1
+
+
+def render_spheres(centres_table: np.ndarray, radii: np.ndarray, intrinsics: CameraIntrinsics,
+                   T_camera_table: np.ndarray) -> np.ndarray:
+    """Depth images of sphere sets, exact ray casting.
+
+    Parameters
+    ----------
+    centres_table : ndarray, shape (N, S, 3)
+        Sphere centres in the table frame (m).
+    radii : ndarray, shape (S,)
+        Sphere radii (m).
+    intrinsics : CameraIntrinsics
+        The (e.g. ROI, low-resolution) camera; distortion ignored.
+    T_camera_table : ndarray, shape (4, 4)
+
+    Returns
+    -------
+    ndarray, float32, shape (N, H, W)
+        z depth (m), ``inf`` where no sphere is hit.
+    """
+    c = np.asarray(centres_table, dtype=np.float64)
+    if c.ndim != 3 or c.shape[2] != 3:
+        raise ValueError(f"render_spheres: expected centres (N, S, 3), got {c.shape}")
+    cam = c @ T_camera_table[:3, :3].T + T_camera_table[:3, 3]
+    return _render_batch(np.ascontiguousarray(cam), np.ascontiguousarray(radii, dtype=np.float64),
+                         intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
+                         intrinsics.height, intrinsics.width)
+
+
+def render_object_depth(obj: object, T_camera_object: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """Depth of an object mesh (Open3D ray casting), float32 (H, W), ``inf`` where missed."""
+    import open3d as o3d
+
+    from tracking.objects import raycasting_scene
+
+    h, w = intrinsics.height, intrinsics.width
+    jj, ii = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    d = np.stack([(jj - intrinsics.cx) / intrinsics.fx, (ii - intrinsics.cy) / intrinsics.fy,
+                  np.ones_like(jj)], axis=-1).reshape(-1, 3)
+    T_oc = inv_T(T_camera_object)
+    o = np.broadcast_to(T_oc[:3, 3], d.shape)
+    dirs = d @ T_oc[:3, :3].T
+    rays = o3d.core.Tensor(np.hstack([o, dirs]).astype(np.float32))
+    t = raycasting_scene(obj).cast_rays(rays)["t_hit"].numpy().astype(np.float32)
+    return np.where(np.isfinite(t), t, np.inf).reshape(h, w).astype(np.float32)  # t along (dx,dy,1) = z
+
+
+def render_table_depth(T_camera_table: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """Depth of the table plane ``z = 0`` (float32 (H, W), ``inf`` where the ray misses it)."""
+    h, w = intrinsics.height, intrinsics.width
+    jj, ii = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    d = np.stack([(jj - intrinsics.cx) / intrinsics.fx, (ii - intrinsics.cy) / intrinsics.fy,
+                  np.ones_like(jj)], axis=-1)
+    n_c = T_camera_table[:3, 2]  # table normal in camera frame
+    # plane: n_c . x + c = 0 with x in camera frame; c = -n_c . origin_of_table_in_camera
+    c = -float(n_c @ T_camera_table[:3, 3])
+    denom = d @ n_c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -c / denom
+    t = np.where((t > 0) & np.isfinite(t), t, np.inf)
+    return t.astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# observation
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HandObservation:
+    """What the hand objective compares hypotheses with, for one frame.
+
+    Parameters
+    ----------
+    roi : tuple of int
+        ``(u0, v0, u1, v1)`` full-resolution pixels (exclusive ends), multiples of ``step`` wide.
+    step : int
+        Full-resolution pixels per low-resolution pixel side.
+    intrinsics : CameraIntrinsics
+        The low-resolution ROI camera (:func:`roi_intrinsics`).
+    T_camera_table : ndarray, shape (4, 4)
+    depth_m : ndarray, float32, shape (h, w)
+        Observed depth (block median of valid pixels), NaN where invalid.
+    skin : ndarray, bool, shape (h, w)
+        Observed skin (hand) mask (block majority).
+    occluder_m : ndarray, float32, shape (h, w)
+        Depth of everything but the hand (rendered tracked object and table), ``inf`` where none.
+    skin_points_table : ndarray, shape (M, 3)
+        Valid hand points in the table frame (full resolution, for initialisation).
+    obj : object or None
+        The tracked object's model (for the interpenetration penalty), or None.
+    T_table_object : ndarray, shape (4, 4) or None
+        The tracked object's pose in this frame.
+    """
+
+    roi: tuple[int, int, int, int]
+    step: int
+    intrinsics: CameraIntrinsics
+    T_camera_table: np.ndarray
+    depth_m: np.ndarray
+    skin: np.ndarray
+    occluder_m: np.ndarray
+    skin_points_table: np.ndarray
+    obj: object | None = None
+    T_table_object: np.ndarray | None = None
+
+    @property
+    def n_skin(self) -> int:
+        return int(self.skin.sum())
+
+
+def _block_reduce(depth: np.ndarray, skin: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
+    h, w = depth.shape[0] // step, depth.shape[1] // step
+    d = depth[: h * step, : w * step].reshape(h, step, w, step).transpose(0, 2, 1, 3).reshape(h, w, -1)
+    s = skin[: h * step, : w * step].reshape(h, step, w, step).mean(axis=(1, 3))
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            dm = np.nanmedian(d, axis=2)
+    return dm.astype(np.float32), s >= 0.5
+
+
+def hand_roi(skin_mask: np.ndarray, step: int, margin: float) -> tuple[int, int, int, int] | None:
+    """ROI around the skin blob, padded, clipped to the image, sides multiples of ``step``."""
+    vs, us = np.nonzero(skin_mask)
+    if len(us) == 0:
+        return None
+    H, W = skin_mask.shape
+    u0, u1, v0, v1 = us.min(), us.max() + 1, vs.min(), vs.max() + 1
+    pad_u = int(margin * (u1 - u0)) + 8
+    pad_v = int(margin * (v1 - v0)) + 8
+    u0, u1 = max(u0 - pad_u, 0), min(u1 + pad_u, W)
+    v0, v1 = max(v0 - pad_v, 0), min(v1 + pad_v, H)
+    u1 = u0 + max((u1 - u0) // step, 1) * step
+    v1 = v0 + max((v1 - v0) // step, 1) * step
+    if u1 > W:
+        u0, u1 = max(W - (u1 - u0), 0), W
+    if v1 > H:
+        v0, v1 = max(H - (v1 - v0), 0), H
+    return int(u0), int(v0), int(u1), int(v1)
+
+
+def make_observation(
+    depth_m: np.ndarray,
+    skin_mask: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    T_camera_table: np.ndarray,
+    config: HandObjectiveConfig | None = None,
+    *,
+    obj: object | None = None,
+    T_table_object: np.ndarray | None = None,
+    table: bool = True,
+    roi: tuple[int, int, int, int] | None = None,
+) -> HandObservation | None:
+    """Crop, downsample and package one frame for the hand objective.
+
+    Parameters
+    ----------
+    depth_m : ndarray, float32, shape (H, W)
+        Depth registered to the camera of ``intrinsics`` (m, NaN invalid).
+    skin_mask : ndarray, bool, shape (H, W)
+        Hand pixels.
+    intrinsics : CameraIntrinsics
+        Camera of ``depth_m``.
+    T_camera_table : ndarray, shape (4, 4)
+    config : HandObjectiveConfig, optional
+    obj, T_table_object : optional
+        Tracked object (rendered as occluder, used for interpenetration); skipped when the pose
+        is missing or not finite.
+    table : bool
+        Render the table plane into the occluder depth.
+    roi : tuple, optional
+        Force a ROI (else the padded skin bounding box).
+
+    Returns
+    -------
+    HandObservation or None
+        None when fewer than ``config.min_skin_px`` skin pixels are present.
+    """
+    cfg = config or HandObjectiveConfig()
+    depth = np.asarray(depth_m, dtype=np.float32)
+    skin = np.asarray(skin_mask, dtype=bool)
+    if depth.shape != (intrinsics.height, intrinsics.width) or skin.shape != depth.shape:
+        raise ValueError(
+            f"make_observation: expected depth and mask of shape {(intrinsics.height, intrinsics.width)}, "
+            f"got {depth.shape} and {skin.shape}")
+    skin = skin & np.isfinite(depth) & (depth > 0)
+    if skin.sum() < cfg.min_skin_px:
+        return None
+    step = int(cfg.roi_step)
+    if step == 0:
+        if roi is not None:
+            side = max(roi[2] - roi[0], roi[3] - roi[1])
+        else:
+            r1 = hand_roi(skin, 1, cfg.roi_margin)
+            assert r1 is not None
+            side = max(r1[2] - r1[0], r1[3] - r1[1])
+        step = max(1, int(round(side / cfg.roi_target_px)))
+    roi = roi or hand_roi(skin, step, cfg.roi_margin)
+    assert roi is not None
+    u0, v0, u1, v1 = roi
+    d_lo, s_lo = _block_reduce(depth[v0:v1, u0:u1], skin[v0:v1, u0:u1], step)
+    intr = roi_intrinsics(intrinsics, roi, step)
+    occ = np.full(d_lo.shape, np.inf, np.float32)
+    if table:
+        occ = np.minimum(occ, render_table_depth(T_camera_table, intr))
+    T_obj = None if T_table_object is None else np.asarray(T_table_object, float)
+    if obj is not None and T_obj is not None and np.all(np.isfinite(T_obj)):
+        occ = np.minimum(occ, render_object_depth(obj, T_camera_table @ T_obj, intr))
+    else:
+        obj, T_obj = None, None
+    # skin points in the table frame (for initialisation), full resolution, subsampled
+    vs, us = np.nonzero(skin)
+    if len(us) > 3000:
+        sel = np.linspace(0, len(us) - 1, 3000).astype(int)
+        vs, us = vs[sel], us[sel]
+    z = depth[vs, us].astype(np.float64)
+    pc = np.stack([(us - intrinsics.cx) / intrinsics.fx * z, (vs - intrinsics.cy) / intrinsics.fy * z, z], 1)
+    pts_table = apply_T(inv_T(np.asarray(T_camera_table, float)), pc)
+    return HandObservation(roi=roi, step=step, intrinsics=intr,
+                           T_camera_table=np.asarray(T_camera_table, float), depth_m=d_lo, skin=s_lo,
+                           occluder_m=occ, skin_points_table=pts_table, obj=obj, T_table_object=T_obj)
+
+
+# --------------------------------------------------------------------------------------------
+# objective
+# --------------------------------------------------------------------------------------------
+
+# adjacent finger pairs (index-middle, middle-ring, ring-little): abduction in a common
+# "towards the thumb" direction must not increase from index to little
+_ABD_IDX = np.array([12, 16, 20, 24])
+_ABD_TOWARD_THUMB = np.array([1.0, 1.0, -1.0, -1.0])
+
+
+class HandObjective:
+    """Batched objective ``E(params (N, 27)) -> (N,)`` for one observation (see module docstring).
+
+    Parameters
+    ----------
+    observation : HandObservation
+    shape : HandShape, optional
+    config : HandObjectiveConfig, optional
+    prior : ndarray, shape (27,), optional
+        Previous solution for the temporal term (omitted when None).
+    """
+
+    def __init__(self, observation: HandObservation, shape: HandShape | None = None,
+                 config: HandObjectiveConfig | None = None, prior: np.ndarray | None = None) -> None:
+        self.obs = observation
+        self.shape = shape or HandShape.default()
+        self.config = config or HandObjectiveConfig()
+        self.prior = None if prior is None else np.asarray(prior, dtype=np.float64)
+        c = self.config
+        sig = np.full(27, c.temporal_sigma_angle_rad)
+        sig[:3] = c.temporal_sigma_position_m
+        sig[3:7] = c.temporal_sigma_quaternion
+        self._inv_sig2 = 1.0 / sig**2
+        self._obj_cloud = None
+        if observation.obj is not None and observation.T_table_object is not None:
+            from tracking.object_tracker import model_cloud
+
+            pts, nrm, tree = model_cloud(observation.obj, 4000, 0)  # type: ignore[arg-type]
+            self._obj_cloud = (pts, nrm, tree, inv_T(observation.T_table_object))
+        self.n_evaluations = 0
+
+    def terms(self, params: np.ndarray) -> dict[str, np.ndarray]:
+        """All terms per hypothesis (unweighted): ``depth`` in [0, 1], ``silhouette`` (1 - dice),
+        ``penetration_cm``, ``collision_rad``, ``temporal``; plus ``dice`` and ``total``."""
+        p = np.atleast_2d(np.asarray(params, dtype=np.float64))
+        c = self.config
+        obs = self.obs
+        centres, radii = forward_kinematics(p, self.shape)
+        T = obs.T_camera_table
+        cam = centres @ T[:3, :3].T + T[:3, 3]
+        K = obs.intrinsics
+        kernel = _score_batch_parallel if _WORKERS > 1 else _score_batch
+        dsum, inter, union = kernel(
+            np.ascontiguousarray(cam), np.ascontiguousarray(radii, dtype=np.float64), K.fx, K.fy, K.cx,
+            K.cy, obs.depth_m, obs.skin, obs.occluder_m, float(c.clamp_m))
+        depth = dsum / (c.clamp_m * (union + 1e-6))
+        dice = 2.0 * inter / (inter + union + 1e-6)
+        # penetration (cm): object and table
+        pen = np.clip(radii[None, :] - centres[..., 2], 0, None).sum(axis=1)
+        if self._obj_cloud is not None:
+            pts, nrm, tree, T_ot = self._obj_cloud
+            co = centres.reshape(-1, 3) @ T_ot[:3, :3].T + T_ot[:3, 3]
+            dist, j = tree.query(co, k=1, distance_upper_bound=0.05)
+            ok = np.isfinite(dist)
+            sd = np.full(len(co), np.inf)
+            jj = j[ok]
+            sd[ok] = np.einsum("ij,ij->i", co[ok] - pts[jj], nrm[jj])
+            sd[ok] = np.where(sd[ok] < 0, -dist[ok], dist[ok])
+            pen = pen + np.clip(np.tile(radii, len(p)) - sd, 0, None).reshape(len(p), -1).sum(axis=1)
+        pen_cm = pen * 100.0
+        a = p[:, _ABD_IDX] * _ABD_TOWARD_THUMB
+        coll = np.clip(a[:, 1:] - a[:, :-1], 0, None).sum(axis=1)
+        if self.prior is not None:
+            dq = p[:, 3:7] @ self.prior[3:7]
+            pp = self.prior[None, :].repeat(len(p), 0)
+            pp[:, 3:7] *= np.sign(dq + 1e-12)[:, None]
+            temporal = ((p - pp) ** 2 * self._inv_sig2).sum(axis=1)
+        else:
+            temporal = np.zeros(len(p))
+        total = (depth + c.silhouette_weight * (1 - dice) + c.penetration_weight * pen_cm
+                 + c.collision_weight * coll + c.temporal_weight * temporal)
+        return {"depth": depth, "silhouette": 1 - dice, "dice": dice, "penetration_cm": pen_cm,
+                "collision_rad": coll, "temporal": temporal, "total": total}
+
+    def __call__(self, params: np.ndarray) -> np.ndarray:
+        p = np.atleast_2d(params)
+        self.n_evaluations += len(p)
+        return self.terms(p)["total"]
