@@ -1,0 +1,645 @@
+"""Retarget an AP segmentation of a demonstration to a robot arm: :func:`retarget`.
+
+The plan is built AP by AP from the robot's rest configuration. Each AP becomes one or more
+motion phases (see :mod:`robot_transfer.primitives`):
+
+- *joint* phases (free moves: approach, return to rest) solve IK for the end pose only and
+  interpolate in joint space with the toolbox's ``jtraj`` (quintic);
+- *Cartesian* phases (grasp lines, lifts, tilts, oscillations, ...) sample the TCP path at the
+  plan's sample period along a quintic time scaling (toolbox ``quintic``; straight lines use
+  ``ctraj``) and solve IK at every sample, warm-started from the previous one;
+- *hold* phases keep the arm still while the gripper acts.
+
+Each phase's duration is the demonstrated one (times ``time_scale``), stretched until every
+joint's finite-difference speed stays below ``velocity_fraction`` of its limit. An AP whose IK
+fails, whose target is out of reach, that would need a configuration outside the joint limits,
+that passes near a singularity (manipulability below ``min_manipulability``) or whose TCP would go
+below the table is marked failed with the reason; the robot keeps its configuration and the next
+AP is planned from there (manipulation APs without a successful grasp fail as ``not_grasped``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from activity.types import Segment
+from robot_transfer import primitives as P
+from robot_transfer.robot import RobotModel, load_robot, pose_error
+from robot_transfer.types import (
+    APParameters,
+    APPlan,
+    GripperCommand,
+    RetargetConfig,
+    RetargetError,
+    RobotPlan,
+)
+
+log = logging.getLogger(__name__)
+
+PathFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+class _Failure(Exception):
+    def __init__(self, code: str, reason: str) -> None:
+        super().__init__(reason)
+        self.code, self.reason = code, reason
+
+
+@dataclass
+class _Phase:
+    kind: str  # "joint" | "cartesian" | "hold"
+    weight: float
+    q_target: np.ndarray | None = None  # joint
+    path: PathFn | None = None  # cartesian: s (k,) -> (T_table_ee (k,4,4), T_table_object (k,4,4))
+    gripper: list[tuple[float, float, str]] = field(default_factory=list)  # (fraction, width, action)
+    optional: bool = False  # a via motion: dropped (the next phase starts from here) if infeasible
+
+
+@dataclass
+class _State:
+    q: np.ndarray
+    T_obj: np.ndarray  # planned object pose
+    grasped: bool = False
+    T_obj_ee: np.ndarray | None = None
+    gripper_m: float = 0.08
+    pending: tuple[str, np.ndarray, np.ndarray] | None = None  # (grasp label, T_obj_ee, q_pre)
+
+
+@dataclass
+class _Samples:
+    t: list[np.ndarray] = field(default_factory=list)
+    q: list[np.ndarray] = field(default_factory=list)
+    T_ee: list[np.ndarray] = field(default_factory=list)
+    target: list[np.ndarray] = field(default_factory=list)
+    wp: list[np.ndarray] = field(default_factory=list)
+    T_obj: list[np.ndarray] = field(default_factory=list)
+    grip: list[np.ndarray] = field(default_factory=list)
+    ap: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, t, q, T_ee, target, wp, T_obj, grip, ap) -> None:
+        for lst, v in ((self.t, t), (self.q, q), (self.T_ee, T_ee), (self.target, target),
+                       (self.wp, wp), (self.T_obj, T_obj), (self.grip, grip), (self.ap, ap)):
+            lst.append(np.asarray(v))
+
+    def count(self) -> int:
+        return int(sum(len(x) for x in self.t))
+
+
+# ---------------------------------------------------------------------------------------------
+# input validation
+# ---------------------------------------------------------------------------------------------
+def _validate(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps_s: np.ndarray
+              ) -> tuple[list[Segment], np.ndarray, np.ndarray]:
+    T = np.asarray(T_table_object, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or T.shape[0] == 0:
+        raise RetargetError(f"T_table_object: expected shape (n_frames, 4, 4), got {T.shape}")
+    ts = np.asarray(timestamps_s, dtype=np.float64)
+    if ts.shape != (T.shape[0],):
+        raise RetargetError(f"timestamps_s: expected shape ({T.shape[0]},) to match T_table_object, got {ts.shape}")
+    if not np.all(np.isfinite(ts)) or np.any(np.diff(ts) <= 0):
+        raise RetargetError("timestamps_s: expected finite, strictly increasing times")
+    valid = np.all(np.isfinite(T.reshape(len(T), -1)), axis=1)
+    if valid.any():
+        R = T[valid, :3, :3]
+        err = np.abs(np.einsum("tji,tjk->tik", R, R) - np.eye(3)).max()
+        det = np.linalg.det(R)
+        if err > 1e-3 or np.abs(det - 1).max() > 1e-3:
+            raise RetargetError(f"T_table_object: expected proper rotations (R^T R = I, det 1), found "
+                                f"orthogonality error {err:.2g}, det range [{det.min():.3f}, {det.max():.3f}]")
+    segs = list(segments)
+    if not segs:
+        raise RetargetError("segments: expected at least one AP segment, got none")
+    prev_end = 0
+    for i, s in enumerate(segs):
+        if not isinstance(s, Segment):
+            raise RetargetError(f"segments[{i}]: expected activity.types.Segment, got {type(s).__name__}")
+        if s.level != "ap":
+            raise RetargetError(f"segments[{i}]: expected an AP-level segment, got level {s.level!r}")
+        if s.end > T.shape[0]:
+            raise RetargetError(f"segments[{i}] ({s.label}): end {s.end} beyond the {T.shape[0]} frames of the track")
+        if s.start < prev_end:
+            raise RetargetError(f"segments[{i}] ({s.label}): starts at {s.start}, before the previous "
+                                f"segment ends ({prev_end}); expected sorted, non-overlapping segments")
+        prev_end = s.end
+    return segs, T, ts
+
+
+# ---------------------------------------------------------------------------------------------
+# the planner
+# ---------------------------------------------------------------------------------------------
+class _Planner:
+    def __init__(self, model: RobotModel, cfg: RetargetConfig) -> None:
+        self.m = model
+        self.cfg = cfg
+
+    # ---- IK with failure classification ---------------------------------------------------
+    def _ik(self, T: np.ndarray, q0: np.ndarray, slimit: int = 1) -> np.ndarray | None:
+        c = self.cfg
+        r = self.m.ik(T, q0, method=c.ik_method, ilimit=c.ik_ilimit, slimit=slimit, tol=c.ik_tol,
+                      position_tol_m=c.position_tol_m, rotation_tol_rad=c.rotation_tol_rad)
+        return r.q if r.success else None
+
+    def _classify(self, T: np.ndarray, q0: np.ndarray, what: str) -> _Failure:
+        c = self.cfg
+        d = float(np.linalg.norm(T[:3, 3] - self.m.shoulder_table))
+        pos = np.round(T[:3, 3], 3).tolist()
+        if d > self.m.reach_m:
+            return _Failure("unreachable", f"{what} at {pos} m (table frame) is {d:.3f} m from the "
+                                           f"robot's shoulder; the arm reaches {self.m.reach_m:.3f} m")
+        r = self.m.ik(T, q0, method=c.ik_method, ilimit=c.ik_ilimit, slimit=c.ik_slimit, tol=c.ik_tol,
+                      joint_limits=False, position_tol_m=c.position_tol_m, rotation_tol_rad=c.rotation_tol_rad)
+        if r.success:
+            lo, hi = self.m.qlim
+            bad = [f"{self.m.joint_names[j]}={r.q[j]:.2f} not in [{lo[j]:.2f}, {hi[j]:.2f}]"
+                   for j in range(self.m.n) if not lo[j] <= r.q[j] <= hi[j]]
+            return _Failure("joint_limit", f"{what} at {pos} m is only reachable outside the joint "
+                                           f"limits ({'; '.join(bad) or 'limits'})")
+        return _Failure("ik_failure", f"IK ({c.ik_method}, {c.ik_slimit} searches) did not converge for "
+                                      f"{what} at {pos} m ({d:.3f} m from the shoulder, within reach)")
+
+    def _check_table(self, T_ee: np.ndarray, what: str) -> None:
+        c = self.cfg
+        if c.table_clearance_m < 0:
+            return
+        z = T_ee[:, 2, 3]
+        if z.min() < c.table_clearance_m - 1e-9:
+            k = int(np.argmin(z))
+            raise _Failure("below_table", f"{what}: the TCP would reach z = {z[k]:.3f} m, below the table "
+                                          f"surface + clearance ({c.table_clearance_m:.3f} m)")
+
+    def _check_manip(self, q: np.ndarray, what: str) -> float:
+        w = self.m.manipulability(q)
+        wmin = float(w.min())
+        if wmin < self.cfg.min_manipulability:
+            raise _Failure("low_manipulability", f"{what} passes near a singularity: manipulability "
+                                                 f"{wmin:.4f} < {self.cfg.min_manipulability:.4f}")
+        return wmin
+
+    def solve_pose(self, T: np.ndarray, seeds: Sequence[np.ndarray], what: str) -> np.ndarray:
+        """IK for one pose: local searches from each seed, then random restarts; the solution
+        nearest the first seed among those with acceptable manipulability wins."""
+        sols = [q for s in seeds if (q := self._ik(T, s, 1)) is not None]
+        if not sols:
+            q = self._ik(T, seeds[0], self.cfg.ik_slimit)
+            if q is None:
+                raise self._classify(T, seeds[0], what)
+            sols = [q]
+        w = self.m.manipulability(np.stack(sols))
+        good = [q for q, wi in zip(sols, w) if wi >= self.cfg.min_manipulability]
+        if not good:
+            raise _Failure("low_manipulability", f"{what}: every IK solution is near a singularity "
+                                                 f"(manipulability {w.max():.4f} < {self.cfg.min_manipulability:.4f})")
+        return min(good, key=lambda q: float(np.abs(q - seeds[0]).sum()))
+
+    # ---- phases ---------------------------------------------------------------------------
+    def _vel_ratio(self, q: np.ndarray, dt: float) -> float:
+        if len(q) < 2:
+            return 0.0
+        return float((np.abs(np.diff(q, axis=0)) / (dt * self.m.qd_max)).max())
+
+    def joint_phase(self, q0: np.ndarray, q1: np.ndarray, D: float, what: str
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        import roboticstoolbox as rtb
+
+        frac = self.cfg.velocity_fraction
+        D = max(D, float((1.875 * np.abs(q1 - q0) / (frac * self.m.qd_max)).max()))
+        for _ in range(8):
+            t = self._times(D)
+            q = np.asarray(rtb.jtraj(q0, q1, t).q) if len(t) > 1 else np.stack([q0, q1])
+            r = self._vel_ratio(q, t[1] - t[0]) / frac
+            if r <= 1.0:
+                T_ee = self.m.fk(q)
+                self._check_table(T_ee, what)
+                return t, q
+            D *= r * 1.02
+        raise _Failure("ik_failure", f"{what}: could not meet the velocity limits")  # pragma: no cover
+
+    def cartesian_phase(self, q0: np.ndarray, path: PathFn, D: float, what: str
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        import roboticstoolbox as rtb
+
+        c = self.cfg
+        D0 = D
+        for _ in range(8):
+            t = self._times(D)
+            s = np.asarray(rtb.quintic(0.0, 1.0, t / t[-1]).q, dtype=np.float64).ravel()
+            T_ee, T_obj = path(s)
+            self._check_table(T_ee, what)
+            q = np.empty((len(s), self.m.n))
+            q[0] = q0
+            pe, re = pose_error(self.m.fk(q0), T_ee[0])
+            if pe > c.position_tol_m or re > c.rotation_tol_rad:
+                q[0] = self.solve_pose(T_ee[0], [q0], what)
+            for k in range(1, len(s)):
+                qk = self._ik(T_ee[k], q[k - 1], 1)
+                if qk is None:
+                    qk = self._ik(T_ee[k], q[k - 1], c.ik_slimit)
+                if qk is None:
+                    raise self._classify(T_ee[k], q[k - 1], f"{what} (t = {t[k]:.2f} s into the phase)")
+                q[k] = qk
+            step = np.abs(np.diff(q, axis=0)).max(axis=1) if len(q) > 1 else np.zeros(1)
+            # a branch switch is an isolated large step; a fast but smooth path has large
+            # neighbouring steps too and is slowed down below instead
+            nb = np.maximum(np.r_[0.0, step[:-1]], np.r_[step[1:], 0.0])
+            jump = (step > c.max_joint_step_rad) & (step > 4.0 * nb)
+            if jump.any():
+                k = int(np.argmax(np.where(jump, step, 0.0)))
+                raise _Failure("ik_failure", f"{what}: IK switched solution branch (joint step "
+                                             f"{step[k]:.2f} rad between samples at t = {t[k + 1]:.2f} s)")
+            r = self._vel_ratio(q, t[1] - t[0]) / c.velocity_fraction
+            if r <= 1.0:
+                return t, q, T_ee, T_obj
+            if D * r > 50.0 * max(D0, c.min_duration_s):
+                break
+            D *= r * 1.02
+        raise _Failure("ik_failure", f"{what}: joint speeds did not settle under the limits "
+                                     f"(path too close to a singularity)")
+
+    def _times(self, D: float) -> np.ndarray:
+        n = max(2, int(math.ceil(D / self.cfg.dt_s)) + 1)
+        return np.linspace(0.0, (n - 1) * self.cfg.dt_s, n)
+
+
+def _line(T0: np.ndarray, T1: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """Straight-line TCP path (toolbox ``ctraj``: linear translation, slerp rotation)."""
+    import roboticstoolbox as rtb
+    from spatialmath import SE3
+
+    A, B = SE3(T0, check=False), SE3(T1, check=False)
+
+    def f(s: np.ndarray) -> np.ndarray:
+        tr = rtb.ctraj(A, B, np.asarray(s, dtype=np.float64))
+        return np.stack([np.asarray(x) for x in tr.A]) if len(tr) > 1 else np.asarray(tr.A)[None]
+
+    return f
+
+
+# ---------------------------------------------------------------------------------------------
+# public entry point
+# ---------------------------------------------------------------------------------------------
+def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps_s: np.ndarray,
+             robot: str | RobotModel = "Panda", config: RetargetConfig | None = None) -> RobotPlan:
+    """Plan a robot trajectory that reproduces a demonstration's APs.
+
+    Parameters
+    ----------
+    segments : list of activity.types.Segment
+        AP-level segments (sorted, non-overlapping, frames of the track; end exclusive).
+    T_table_object : ndarray, shape (n_frames, 4, 4)
+        Tracked object poses (object frame -> table frame); frames where tracking was lost may be
+        all-NaN.
+    timestamps_s : ndarray, shape (n_frames,)
+        Frame times (s), strictly increasing.
+    robot : str or RobotModel
+        Toolbox model name (``"Panda"``), a ``.urdf`` path, or a model from
+        :func:`robot_transfer.robot.load_robot` (its base pose then overrides the config's).
+    config : RetargetConfig, optional
+
+    Returns
+    -------
+    RobotPlan
+        Per-AP status and parameters, plus the joint trajectory of all successful APs.
+
+    Raises
+    ------
+    RetargetError
+        On malformed input (shapes, times, segments, unknown robot).
+    """
+    cfg = config if config is not None else RetargetConfig()
+    if not isinstance(cfg, RetargetConfig):
+        raise RetargetError(f"config: expected RetargetConfig, got {type(cfg).__name__}")
+    segs, T_raw, ts = _validate(segments, T_table_object, timestamps_s)
+    if isinstance(robot, RobotModel):
+        model = robot
+    else:
+        model = load_robot(robot, cfg.T_table_base_matrix,
+                           None if cfg.q_rest is None else np.asarray(cfg.q_rest), cfg.default_qd_max)
+    T_filled, valid = P.fill_invalid(T_raw)
+    T_obs = P.smooth_positions(T_filled, cfg.smooth_frames)
+    pl = _Planner(model, cfg)
+    geom = cfg.object
+    hold_w = min(cfg.gripper_open_m, 2 * geom.radius_m)
+    open_w = min(cfg.gripper_open_m, 2 * geom.radius_m + cfg.gripper_clearance_m)
+
+    first_valid = int(np.argmax(valid)) if valid.any() else 0
+    st = _State(q=model.q_rest.copy(), T_obj=T_obs[first_valid].copy(), gripper_m=cfg.gripper_open_m)
+    out = _Samples()
+    T0 = model.fk(st.q)
+    out.add([0.0], st.q[None], T0[None], T0[None], [True], st.T_obj[None], [st.gripper_m], [-1])
+    t_now = 0.0
+    aps: list[APPlan] = []
+
+    for i, seg in enumerate(segs):
+        tic = time.perf_counter()
+        params = P.measure(T_obs, ts, seg.start, seg.end, T_raw=T_filled)
+        n_before = out.count()
+        try:
+            if seg.label not in P.KNOWN_APS:
+                raise _Failure("no_primitive", f"no robot primitive for AP {seg.label!r}; known: "
+                                               f"{sorted(P.KNOWN_APS)}")
+            if seg.label not in ("RELSE", "RETRT") and not valid[seg.start:seg.end].any():
+                raise _Failure("no_object_pose", f"the object was not tracked in frames "
+                                                 f"[{seg.start}, {seg.end})")
+            if seg.label in P.NEEDS_GRASP and not st.grasped:
+                raise _Failure("not_grasped", f"{seg.label} moves a held object, but no grasp "
+                                              f"succeeded before it")
+            phases, new_state = _build(seg, i, segs, params, st, T_obs, pl, model, cfg, open_w, hold_w)
+            D_total = max(cfg.min_duration_s, params.duration_demo_s * cfg.time_scale)
+            t_ap, grip_cmds, wmin, vmax = _execute(phases, st, new_state, D_total, t_now, i, seg.label,
+                                                   pl, model, out, cfg)
+        except _Failure as f:
+            # roll back anything this AP appended
+            _truncate(out, n_before)
+            log.info("AP %d %s failed: %s", i, seg.label, f.reason)
+            aps.append(APPlan(index=i, label=seg.label, start_frame=seg.start, end_frame=seg.end,
+                              status="failed", reason_code=f.code, reason=f.reason, params=params,
+                              t_start_s=t_now, duration_s=0.0, sample_start=n_before, sample_end=n_before,
+                              planning_s=time.perf_counter() - tic))
+            continue
+        n_after = out.count()
+        aps.append(APPlan(index=i, label=seg.label, start_frame=seg.start, end_frame=seg.end,
+                          status="ok", reason_code="", reason="", params=params, t_start_s=t_now,
+                          duration_s=t_ap, sample_start=n_before, sample_end=n_after,
+                          gripper=tuple(grip_cmds), min_manipulability=wmin, max_velocity_fraction=vmax,
+                          planning_s=time.perf_counter() - tic))
+        t_now += t_ap
+        st = new_state
+
+    cat = lambda xs: np.concatenate(xs, axis=0)  # noqa: E731
+    return RobotPlan(
+        robot=model.name, joint_names=model.joint_names, qlim=model.qlim.copy(), qd_max=model.qd_max.copy(),
+        T_table_base=model.T_table_base.copy(), q_rest=model.q_rest.copy(), aps=tuple(aps),
+        t_s=cat(out.t).astype(np.float64), q=cat(out.q), T_table_ee=cat(out.T_ee),
+        T_table_ee_target=cat(out.target), is_waypoint=cat(out.wp).astype(bool),
+        T_table_object_plan=cat(out.T_obj), gripper_width_m=cat(out.grip).astype(np.float64),
+        ap_index=cat(out.ap).astype(np.int64), config=cfg,
+    )
+
+
+def _truncate(out: _Samples, n: int) -> None:
+    while out.count() > n:
+        for lst in (out.t, out.q, out.T_ee, out.target, out.wp, out.T_obj, out.grip, out.ap):
+            lst.pop()
+
+
+def _next_grasp(segs: list[Segment], i: int) -> str:
+    for s in segs[i + 1:i + 3]:
+        if s.label in P.GRASPS:
+            return s.label
+        if s.label not in P.APPROACHES:
+            break
+    return "GRMID"
+
+
+def _observed_grasp_pose(segs: list[Segment], i: int, label: str, T_obs: np.ndarray) -> np.ndarray:
+    """The demonstrated object pose at the grasp: the last frame of the grasp segment."""
+    for s in segs[i:i + 3]:
+        if s.label == label:
+            return T_obs[s.end - 1]
+    return T_obs[segs[i].end - 1]
+
+
+def _choose_grasp(label: str, T_obj: np.ndarray, twist: float, st: _State, pl: _Planner,
+                  model: RobotModel, cfg: RetargetConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pick the grasp candidate whose pre-grasp and grasp IK work with the best manipulability."""
+    cands = P.grasp_candidates(label, T_obj, model.shoulder_table, cfg.object, twist)
+    best: tuple[float, np.ndarray, np.ndarray] | None = None
+    first_fail: _Failure | None = None
+    for T_oe in cands:
+        T_grasp = T_obj @ T_oe
+        T_pre = P.pre_pose(T_grasp, cfg.approach_distance_m)
+        try:
+            pl._check_table(np.stack([T_pre, T_grasp]), f"{label} pre-grasp")
+            q_pre = pl.solve_pose(T_pre, [st.q, model.q_rest], f"{label} pre-grasp pose")
+            q_g = pl.solve_pose(T_grasp, [q_pre], f"{label} grasp pose")
+        except _Failure as f:
+            first_fail = first_fail or f
+            continue
+        w = float(model.manipulability(np.stack([q_pre, q_g])).min())
+        if best is None or w > best[0]:
+            best = (w, T_oe, q_pre)
+    if best is None:
+        assert first_fail is not None
+        raise first_fail
+    return best[1], best[2]
+
+
+def _clear_via(T_via: np.ndarray, q_pre: np.ndarray, q_now: np.ndarray, pl: _Planner, model: RobotModel,
+               cfg: RetargetConfig) -> np.ndarray | None:
+    """An IK solution of the via pose whose joint-space move from ``q_now`` keeps the TCP above the
+    table (local solutions from several seeds first, then random restarts)."""
+    import roboticstoolbox as rtb
+
+    seeds = [q_pre, q_now, model.q_rest]
+    rng = np.random.default_rng(cfg.seed)
+    seeds += [rng.uniform(model.qlim[0], model.qlim[1]) for _ in range(8)]
+    sols = [q for sd in seeds if (q := pl._ik(T_via, sd, 1)) is not None]
+    sols.sort(key=lambda q: float(np.abs(q - q_now).sum()))
+    for q in sols:
+        if pl.m.manipulability(q[None])[0] < cfg.min_manipulability:
+            continue
+        path = np.asarray(rtb.jtraj(q_now, q, 40).q)
+        if cfg.table_clearance_m < 0 or model.fk(path)[:, 2, 3].min() >= cfg.table_clearance_m:
+            return q
+    return None
+
+
+def _approach_phases(T_pre: np.ndarray, q_pre: np.ndarray, T_obj: np.ndarray, st: _State, pl: _Planner,
+                     model: RobotModel, cfg: RetargetConfig, open_w: float, weight: float) -> list[_Phase]:
+    """Joint move to a via pose ``via_height_m`` above the pre-grasp, then straight down to it
+    (keeps the free move clear of the table); a direct joint move when the via pose has no IK."""
+    grip = [(0.0, open_w, "open")]
+    if cfg.via_height_m > 0:
+        T_via = P.transl([0.0, 0.0, cfg.via_height_m]) @ T_pre
+        q_via = _clear_via(T_via, q_pre, st.q, pl, model, cfg)
+        if q_via is not None:
+            down = _line(T_via, T_pre)
+            return [_Phase("joint", 0.6 * weight, q_target=q_via, gripper=grip),
+                    _Phase("cartesian", 0.4 * weight,
+                           path=lambda s: (down(s), np.repeat(T_obj[None], len(s), 0)))]
+    return [_Phase("joint", weight, q_target=q_pre, gripper=grip)]
+
+
+def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _State, T_obs: np.ndarray,
+           pl: _Planner, model: RobotModel, cfg: RetargetConfig, open_w: float, hold_w: float
+           ) -> tuple[list[_Phase], _State]:
+    """The phases of one AP and the state after it (the state's q is filled in by _execute)."""
+    lab = seg.label
+    ns = _State(q=st.q, T_obj=st.T_obj.copy(), grasped=st.grasped, T_obj_ee=st.T_obj_ee,
+                gripper_m=st.gripper_m, pending=None)
+    T_ee_now = model.fk(st.q)
+
+    def held_path(obj_fn: Callable[[np.ndarray], np.ndarray]) -> PathFn:
+        T_oe = st.T_obj_ee
+
+        def f(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            To = obj_fn(s)
+            return To @ T_oe, To
+
+        return f
+
+    if lab in P.APPROACHES:
+        g = _next_grasp(segs, i)
+        T_obj = _observed_grasp_pose(segs, i + 1, g, T_obs)
+        twist = cfg.twist_rad if lab == "APTWH" else 0.0
+        T_oe, q_pre = _choose_grasp(g, T_obj, twist, st, pl, model, cfg)
+        ns.pending = (g, T_oe, q_pre)
+        ns.T_obj = T_obj.copy()
+        T_pre = P.pre_pose(T_obj @ T_oe, cfg.approach_distance_m)
+        return _approach_phases(T_pre, q_pre, T_obj, st, pl, model, cfg, open_w, 1.0), ns
+
+    if lab in P.GRASPS:
+        T_obj = _observed_grasp_pose(segs, i, lab, T_obs)
+        phases: list[_Phase] = []
+        if st.pending is not None and st.pending[0] == lab:
+            T_oe, q_pre = st.pending[1], st.pending[2]
+        else:
+            T_oe, q_pre = _choose_grasp(lab, T_obj, 0.0, st, pl, model, cfg)
+            phases += _approach_phases(P.pre_pose(T_obj @ T_oe, cfg.approach_distance_m), q_pre, T_obj,
+                                       st, pl, model, cfg, open_w, 0.5)
+        T_grasp = T_obj @ T_oe
+        T_pre = P.pre_pose(T_grasp, cfg.approach_distance_m)
+        line = _line(T_pre, T_grasp)
+        phases.append(_Phase("cartesian", 0.7, path=lambda s: (line(s), np.repeat(T_obj[None], len(s), 0))))
+        phases.append(_Phase("hold", 0.3, gripper=[(0.0, hold_w, "close")]))
+        ns.grasped, ns.T_obj_ee, ns.T_obj, ns.gripper_m = True, T_oe, T_obj.copy(), hold_w
+        return phases, ns
+
+    To0 = st.T_obj.copy()
+    if lab == "LIFT":
+        dz = prm.height_change_m
+        fn = lambda s: np.stack([P.transl([0, 0, si * dz]) @ To0 for si in s])  # noqa: E731
+    elif lab == "PUTBK":
+        d = np.array(prm.displacement_m)
+        z_end = float(T_obs[seg.end - 1][2, 3])
+        target = To0[:3, 3] + np.array([d[0], d[1], 0.0])
+        target[2] = z_end
+        delta = target - To0[:3, 3]
+        fn = lambda s: np.stack([P.transl(si * delta) @ To0 for si in s])  # noqa: E731
+    elif lab in P.ROTATIONS:
+        w = np.array(prm.rotation_object)
+        fn = lambda s: np.stack([To0 @ _rot4(si * w) for si in s])  # noqa: E731
+    elif lab in P.DISPLACEMENTS:
+        w, d = np.array(prm.rotation_object), np.array(prm.displacement_m)
+        fn = lambda s: np.stack([P.transl(si * d) @ To0 @ _rot4(si * w) for si in s])  # noqa: E731
+    elif lab == "SHAKE":
+        A, n, ax = prm.oscillation_amplitude_m, max(prm.oscillation_count, 1), np.array(prm.oscillation_axis)
+        fn = lambda s: np.stack([P.transl(A * math.sin(2 * math.pi * n * si) * ax) @ To0 for si in s])  # noqa: E731
+    elif lab == "MVTOU":
+        to_p = np.array(cfg.person_position) - To0[:3, 3]
+        dist_p = float(np.linalg.norm(to_p))
+        u = to_p / dist_p if dist_p > 1e-9 else np.zeros(3)
+        dist = max(0.0, min(float(np.linalg.norm(prm.displacement_m)), dist_p - cfg.min_person_distance_m))
+        fn = lambda s: np.stack([P.transl(si * dist * u) @ To0 for si in s])  # noqa: E731
+    elif lab == "PERLTGR":
+        sq = max(0.0, st.gripper_m - cfg.squeeze_m)
+        return [_Phase("hold", 1.0, gripper=[(0.25, sq, "squeeze"), (0.75, st.gripper_m, "close")])], ns
+    elif lab == "RELSE":
+        ns.grasped, ns.T_obj_ee, ns.gripper_m = False, None, open_w
+        return [_Phase("hold", 1.0, gripper=[(0.0, open_w, "open")])], ns
+    elif lab == "RETRT":
+        phases = []
+        if not st.grasped:
+            T_back = P.pre_pose(T_ee_now, cfg.retreat_distance_m)
+            T_up = P.transl([0.0, 0.0, cfg.via_height_m]) @ T_back
+            line = _line(T_ee_now, T_back)
+            phases.append(_Phase("cartesian", 0.3, path=lambda s: (line(s), np.repeat(To0[None], len(s), 0))))
+            if cfg.via_height_m > 0:
+                up = _line(T_back, T_up)
+                phases.append(_Phase("cartesian", 0.2, optional=True,
+                                     path=lambda s: (up(s), np.repeat(To0[None], len(s), 0))))
+        phases.append(_Phase("joint", 0.5, q_target=model.q_rest.copy()))
+        return phases, ns
+    else:  # pragma: no cover - KNOWN_APS is checked before
+        raise _Failure("no_primitive", f"no robot primitive for AP {lab!r}")
+    ns.T_obj = fn(np.array([1.0]))[0]
+    return [_Phase("cartesian", 1.0, path=held_path(fn))], ns
+
+
+def _rot4(rotvec: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = P.rot_matrix(rotvec)
+    return T
+
+
+def _execute(phases: list[_Phase], st: _State, ns: _State, D_total: float, t0: float, ap_i: int,
+             label: str, pl: _Planner, model: RobotModel, out: _Samples, cfg: RetargetConfig
+             ) -> tuple[float, list[GripperCommand], float, float]:
+    """Plan each phase, append its samples (skipping each phase's first, duplicate, sample)."""
+    wsum = sum(p.weight for p in phases)
+    q = st.q.copy()
+    t_ap = 0.0
+    grip = st.gripper_m
+    cmds: list[GripperCommand] = []
+    wmin, vmax = math.inf, 0.0
+    T_obj_hold = st.T_obj if st.grasped else ns.T_obj
+    for k, ph in enumerate(phases):
+        D = max(cfg.min_duration_s, D_total * ph.weight / wsum)
+        what = f"{label} phase {k + 1}/{len(phases)} ({ph.kind})"
+        if ph.optional:
+            try:
+                return_val = _run_phase(ph, q, D, what, st, T_obj_hold, pl, model)
+            except _Failure as f:
+                log.debug("%s: optional via motion dropped (%s)", what, f.reason)
+                continue
+        else:
+            return_val = _run_phase(ph, q, D, what, st, T_obj_hold, pl, model)
+        t, qs, T_ee, target, wp, T_obj, w = return_val
+        wmin = min(wmin, w)
+        dt = t[1] - t[0]
+        vmax = max(vmax, float((np.abs(np.diff(qs, axis=0)) / (dt * model.qd_max)).max()))
+        g = np.full(len(t), grip)
+        for frac, width, action in sorted(ph.gripper):
+            kk = int(round(frac * (len(t) - 1)))
+            g[kk:] = width
+            grip = width
+            cmds.append(GripperCommand(time_s=t0 + t_ap + t[kk], width_m=width, action=action))
+        out.add(t0 + t_ap + t[1:], qs[1:], T_ee[1:], target[1:], wp[1:], T_obj[1:], g[1:],
+                np.full(len(t) - 1, ap_i))
+        t_ap += float(t[-1])
+        q = qs[-1].copy()
+        T_obj_hold = T_obj[-1]
+    ns.q = q
+    ns.T_obj = T_obj_hold.copy()
+    if ns.pending is not None:  # the approach ends at the chosen pre-grasp configuration
+        ns.pending = (ns.pending[0], ns.pending[1], q.copy())
+    return t_ap, cmds, (wmin if math.isfinite(wmin) else float("nan")), vmax
+
+
+def _run_phase(ph: _Phase, q: np.ndarray, D: float, what: str, st: _State, T_obj_hold: np.ndarray,
+               pl: _Planner, model: RobotModel) -> tuple[np.ndarray, ...]:
+    """Plan one phase: (t, q, T_ee, target, is_waypoint, T_obj, min manipulability)."""
+    wmin = math.inf
+    if ph.kind == "joint":
+        assert ph.q_target is not None
+        t, qs = pl.joint_phase(q, ph.q_target, D, what)
+        T_ee = model.fk(qs)
+        target = T_ee.copy()
+        wp = np.zeros(len(t), bool)
+        wp[-1] = True
+        if st.grasped and st.T_obj_ee is not None:
+            T_obj = T_ee @ np.linalg.inv(st.T_obj_ee)
+        else:
+            T_obj = np.repeat(T_obj_hold[None], len(t), 0)
+        wmin = min(wmin, pl._check_manip(qs[[0, -1]], what))
+    elif ph.kind == "cartesian":
+        assert ph.path is not None
+        t, qs, target, T_obj = pl.cartesian_phase(q, ph.path, D, what)
+        T_ee = model.fk(qs)
+        wp = np.ones(len(t), bool)
+        wmin = min(wmin, pl._check_manip(qs, what))
+    else:
+        t = pl._times(D)
+        qs = np.repeat(q[None], len(t), 0)
+        T_ee = model.fk(qs)
+        target = T_ee.copy()
+        wp = np.ones(len(t), bool)
+        T_obj = np.repeat(T_obj_hold[None], len(t), 0)
+        wmin = float(model.manipulability(q[None])[0])
+    return t, qs, T_ee, target, wp, T_obj, np.float64(wmin)

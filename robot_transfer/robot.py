@@ -1,0 +1,241 @@
+"""Robot arm models from the Robotics Toolbox for Python: kinematics, IK and limits.
+
+The toolbox is imported lazily (it takes seconds to import). A model is loaded by toolbox name
+(``"Panda"``, ``"UR5"``, ``"LBR"``, ... any class in ``roboticstoolbox.models``) or from a URDF
+file path. Frames: ``T_table_base`` places the robot on the table; every pose given to or
+returned by :class:`RobotModel` is in the table frame and refers to the tool centre point (the
+end of the toolbox's ETS, which includes the gripper's tool transform for robots with one).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot_transfer.types import RetargetError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of one IK call: joint vector, success flag and the FK error of the solution."""
+
+    q: np.ndarray
+    success: bool
+    position_error_m: float
+    rotation_error_rad: float
+
+
+@functools.lru_cache(maxsize=8)
+def _load_toolbox_robot(name: str) -> Any:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import roboticstoolbox as rtb
+
+    if name.lower().endswith((".urdf", ".xacro")):
+        p = Path(name)
+        if not p.is_file():
+            raise RetargetError(f"robot URDF {name!r}: file not found")
+        try:
+            return rtb.Robot.URDF(str(p.resolve()))
+        except Exception as exc:  # noqa: BLE001 - the toolbox raises many kinds on bad URDFs
+            raise RetargetError(f"robot URDF {name!r}: the toolbox could not load it: {exc}") from exc
+    cls = getattr(rtb.models, name, None)
+    if cls is None or not callable(cls):
+        known = sorted(m for m in dir(rtb.models) if m[:1].isupper() and m not in ("DH", "ETS", "URDF"))
+        raise RetargetError(f"robot {name!r}: expected a Robotics Toolbox model name (one of {known}) "
+                            f"or a .urdf path")
+    robot = cls()
+    if not hasattr(robot, "ets"):
+        raise RetargetError(f"robot {name!r}: the toolbox model has no ETS kinematics")
+    return robot
+
+
+@dataclass(frozen=True, eq=False)
+class RobotModel:
+    """A toolbox arm placed on the table.
+
+    Use :func:`load_robot`. ``ets`` is the toolbox ETS from the base to the tool centre point.
+    """
+
+    name: str
+    robot: Any = field(repr=False)
+    ets: Any = field(repr=False)
+    T_table_base: np.ndarray
+    qlim: np.ndarray
+    qd_max: np.ndarray
+    q_rest: np.ndarray
+    joint_names: tuple[str, ...]
+    shoulder_table: np.ndarray
+    reach_m: float
+
+    @property
+    def n(self) -> int:
+        return int(self.qlim.shape[1])
+
+    # ---- kinematics ----------------------------------------------------------------------
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """TCP pose(s) in the table frame.
+
+        Parameters
+        ----------
+        q : ndarray, shape (n,) or (N, n)
+
+        Returns
+        -------
+        ndarray, shape (4, 4) or (N, 4, 4)
+        """
+        q = np.asarray(q, dtype=np.float64)
+        if q.ndim == 1:
+            return self.T_table_base @ np.asarray(self.ets.eval(q))
+        out = np.empty((q.shape[0], 4, 4))
+        for i, qi in enumerate(q):
+            out[i] = np.asarray(self.ets.eval(qi))
+        return self.T_table_base @ out
+
+    def manipulability(self, q: np.ndarray) -> np.ndarray:
+        """Yoshikawa manipulability ``sqrt(det(J J^T))`` of the base-frame Jacobian.
+
+        Parameters
+        ----------
+        q : ndarray, shape (N, n)
+
+        Returns
+        -------
+        ndarray, shape (N,)
+        """
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        out = np.empty(len(q))
+        for i, qi in enumerate(q):
+            J = np.asarray(self.ets.jacob0(qi))
+            out[i] = math.sqrt(max(np.linalg.det(J @ J.T), 0.0))
+        return out
+
+    def ik(self, T_table_ee: np.ndarray, q0: np.ndarray, *, method: str = "LM", ilimit: int = 50,
+           slimit: int = 1, tol: float = 1e-10, joint_limits: bool = True,
+           position_tol_m: float = 1e-4, rotation_tol_rad: float = 1e-3) -> IKResult:
+        """Solve IK with the toolbox's C solvers (``ik_LM``, ``ik_NR``, ``ik_GN``).
+
+        Parameters
+        ----------
+        T_table_ee : ndarray, shape (4, 4)
+            Target TCP pose in the table frame.
+        q0 : ndarray, shape (n,)
+            Initial guess (the first search starts here; later ones are random restarts).
+        slimit : int
+            Number of searches (1 = purely local from ``q0``).
+
+        Returns
+        -------
+        IKResult
+            ``success`` requires the solver's flag, the joint limits (when asked) and an FK
+            error within ``position_tol_m`` / ``rotation_tol_rad``.
+        """
+        Tb = np.linalg.solve(self.T_table_base, T_table_ee)
+        solver = getattr(self.ets, f"ik_{method}")
+        sol = solver(Tb, q0=np.asarray(q0, dtype=np.float64), ilimit=int(ilimit), slimit=int(slimit),
+                     tol=float(tol), joint_limits=bool(joint_limits))
+        q = np.asarray(sol.q, dtype=np.float64)
+        T = self.T_table_base @ np.asarray(self.ets.eval(q))
+        pe, re = pose_error(T, T_table_ee)
+        ok = bool(sol.success) and pe <= position_tol_m and re <= rotation_tol_rad
+        if ok and joint_limits:
+            ok = bool(np.all(q >= self.qlim[0] - 1e-9) and np.all(q <= self.qlim[1] + 1e-9))
+        return IKResult(q=q, success=ok, position_error_m=pe, rotation_error_rad=re)
+
+
+def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """Translation distance (m) and rotation angle (rad) between two poses (4, 4)."""
+    pe = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+    R = T_a[:3, :3].T @ T_b[:3, :3]
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+    return pe, float(math.atan2(s, c))
+
+
+def load_robot(name: str = "Panda", T_table_base: np.ndarray | None = None,
+               q_rest: np.ndarray | None = None, default_qd_max: float = 1.0) -> RobotModel:
+    """Load a toolbox arm and place it on the table.
+
+    Parameters
+    ----------
+    name : str
+        Toolbox model name (``roboticstoolbox.models.<name>``) or a ``.urdf`` path.
+    T_table_base : ndarray, shape (4, 4), optional
+        Base pose in the table frame (identity when omitted).
+    q_rest : ndarray, shape (n,), optional
+        Rest configuration; default the model's ``qr`` (else ``qz``).
+    default_qd_max : float
+        Velocity limit for joints the model gives none.
+
+    Returns
+    -------
+    RobotModel
+    """
+    if not isinstance(name, str) or not name:
+        raise RetargetError(f"robot: expected a model name or URDF path, got {name!r}")
+    robot = _load_toolbox_robot(name)
+    ets = robot.ets()
+    n = int(ets.n)
+    qlim = np.asarray(ets.qlim, dtype=np.float64).reshape(2, n)
+    qlim = np.where(np.isfinite(qlim), qlim, np.array([[-2 * math.pi], [2 * math.pi]]))
+    qd = getattr(robot, "qdlim", None)
+    qd = np.full(n, float(default_qd_max)) if qd is None else np.asarray(qd, dtype=np.float64).ravel()[:n]
+    if qd.shape != (n,):
+        qd = np.full(n, float(default_qd_max))
+    qd = np.where(np.isfinite(qd) & (qd > 0), qd, float(default_qd_max))
+    if q_rest is None:
+        qr = getattr(robot, "qr", None)
+        q_rest = np.asarray(qr if qr is not None else np.zeros(n), dtype=np.float64)
+    q_rest = np.asarray(q_rest, dtype=np.float64).ravel()
+    if q_rest.shape != (n,):
+        raise RetargetError(f"q_rest: expected {n} joint values for {name}, got {q_rest.shape[0]}")
+    if np.any(q_rest < qlim[0] - 1e-9) or np.any(q_rest > qlim[1] + 1e-9):
+        raise RetargetError(f"q_rest {np.round(q_rest, 3).tolist()} is outside the joint limits of {name}")
+    T_table_base = np.eye(4) if T_table_base is None else np.asarray(T_table_base, dtype=np.float64)
+    names = tuple(_joint_names(robot, n))
+    shoulder_b, reach = _reach(name, ets, qlim, n)
+    return RobotModel(name=name, robot=robot, ets=ets, T_table_base=T_table_base, qlim=qlim, qd_max=qd,
+                      q_rest=q_rest, joint_names=names,
+                      shoulder_table=(T_table_base @ np.append(shoulder_b, 1.0))[:3], reach_m=reach)
+
+
+def _joint_names(robot: Any, n: int) -> list[str]:
+    names = [f"q{i}" for i in range(n)]
+    for link in getattr(robot, "links", []):
+        j = getattr(link, "jindex", None)
+        if getattr(link, "isjoint", False) and j is not None and 0 <= j < n:
+            names[j] = str(link.name)
+    return names
+
+
+@functools.lru_cache(maxsize=8)
+def _reach_cached(name: str) -> tuple[tuple[float, ...], float]:
+    ets = _load_toolbox_robot(name).ets()
+    n = int(ets.n)
+    qlim = np.asarray(ets.qlim, dtype=np.float64).reshape(2, n)
+    qlim = np.where(np.isfinite(qlim), qlim, np.array([[-math.pi], [math.pi]]))
+    # shoulder: the origin of the frame in which the second joint moves, at q = 0
+    shoulder = np.zeros(3)
+    for k in range(1, len(ets)):
+        if ets[k].isjoint and ets[:k].n >= 1:
+            shoulder = np.asarray(ets[:k].eval(np.zeros(ets[:k].n)))[:3, 3]
+            break
+    rng = np.random.default_rng(12345)
+    qs = rng.uniform(qlim[0], qlim[1], size=(3000, n))
+    d = max(float(np.linalg.norm(np.asarray(ets.eval(q))[:3, 3] - shoulder)) for q in qs)
+    return tuple(float(v) for v in shoulder), 1.03 * d
+
+
+def _reach(name: str, ets: Any, qlim: np.ndarray, n: int) -> tuple[np.ndarray, float]:
+    s, r = _reach_cached(name)
+    return np.asarray(s), r
