@@ -1,0 +1,347 @@
+"""Versioned pipeline artifacts under ``<session>/derived/`` and their content-hash headers.
+
+Every stage writes its outputs atomically (:mod:`perception.atomic`) and then a *stage header*
+``derived/<stage>.stage.json``::
+
+    {"schema_version": 1, "stage": "track", "hoi_version": "0.1.0",
+     "inputs": {"session": "<sha256>", "calibration.json": "<sha256>"},
+     "config": {...}, "config_sha256": "<sha256>",
+     "outputs": {"track.npz": "<sha256>"}, "seconds": 12.3, "created_utc": "..."}
+
+A stage is *up to date* when its header exists, has the current schema version, names the
+same input hashes and config hash, and every output file exists with the recorded hash. A
+file whose bytes no longer match (corruption, a partial copy, a hand edit) makes the stage
+stale and it is recomputed. The header is written last, so a stage interrupted before its
+header lands is rerun (the tracker additionally resumes from its own finished chunks).
+
+The raw session is hashed by content (every file outside ``derived/``); per-file hashes are
+cached in ``derived/session.fingerprint.json`` keyed by size and modification time, like git's
+index, so an unchanged session is not re-read on every run.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoi.io import atomic_write_json, file_sha256
+from hoi.types import InferredLabels
+
+log = logging.getLogger(__name__)
+
+HEADER_SCHEMA_VERSION = 1
+LABELS_SCHEMA_VERSION = 1
+FINGERPRINT_SCHEMA_VERSION = 1
+
+#: File names of the stage outputs inside ``derived/``.
+CALIBRATION_FILE = "calibration.json"
+TRACK_FILE = "track.npz"
+FEATURES_FILE = "features.parquet"
+LABELS_FILE = "labels.json"
+PLAN_FILE = "robot_plan.json"
+FINGERPRINT_FILE = "session.fingerprint.json"
+
+
+class ArtifactError(ValueError):
+    """An artifact on disk is malformed (wrong schema, shapes, or values): names the file."""
+
+
+# ---------------------------------------------------------------------------------------------
+# locations
+# ---------------------------------------------------------------------------------------------
+def session_name(session_path: str | Path) -> str:
+    """A short name of a session: the folder name, or the bag file name without suffix."""
+    p = Path(session_path)
+    return p.stem if p.is_file() else p.name
+
+
+def derived_dir(session_path: str | Path, out: str | Path | None = None) -> Path:
+    """Where the artifacts of a session live.
+
+    ``<out>/<name>/derived`` when ``out`` is given; otherwise ``<session>/derived`` for a session
+    folder and ``<bag>.derived`` next to a single-file session (a ROS1 bag), as
+    :func:`perception.io.derived_dir` does.
+    """
+    p = Path(session_path).resolve()
+    name = session_name(p)
+    if out is not None:
+        return Path(out).resolve() / name / "derived"
+    if p.is_dir():
+        return p / "derived"
+    return p.with_name(p.name + ".derived")
+
+
+def header_path(derived: Path, stage: str) -> Path:
+    return Path(derived) / f"{stage}.stage.json"
+
+
+# ---------------------------------------------------------------------------------------------
+# hashing
+# ---------------------------------------------------------------------------------------------
+def json_sha256(obj: Any) -> str:
+    """sha256 of a canonical JSON encoding (sorted keys, no whitespace)."""
+    data = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()
+    return hashlib.sha256(data).hexdigest()
+
+
+def session_fingerprint(session_path: str | Path, derived: Path) -> str:
+    """Content hash of a raw session (all its files except ``derived/`` and ``*.hoi/``).
+
+    Per-file sha256 values are cached in ``derived/session.fingerprint.json`` and reused while
+    a file's size and ``st_mtime_ns`` are unchanged.
+
+    Returns
+    -------
+    str
+        sha256 hex digest over the sorted ``relative path: file sha256`` lines.
+    """
+    p = Path(session_path).resolve()
+    if not p.exists():
+        raise FileNotFoundError(f"session not found: {p}")
+    derived = Path(derived).resolve()
+    if p.is_file():
+        files = [(p.name, p)]
+    else:
+        files = []
+        for root, dirs, names in os.walk(p):
+            rootp = Path(root)
+            dirs[:] = sorted(d for d in dirs if (rootp / d).resolve() != derived
+                             and d != "derived" and not d.startswith("."))
+            for n in sorted(names):
+                if n.startswith("."):
+                    continue
+                fp = rootp / n
+                files.append((fp.relative_to(p).as_posix(), fp))
+    cache_file = derived / FINGERPRINT_FILE
+    cache: dict[str, Any] = {}
+    if cache_file.is_file():
+        try:
+            raw = json.loads(cache_file.read_text())
+            if raw.get("schema_version") == FINGERPRINT_SCHEMA_VERSION:
+                cache = raw.get("files", {})
+        except (OSError, json.JSONDecodeError, AttributeError):
+            cache = {}
+    new_cache: dict[str, Any] = {}
+    h = hashlib.sha256()
+    changed = False
+    for rel, fp in files:
+        st = fp.stat()
+        ent = cache.get(rel)
+        if ent and ent.get("size") == st.st_size and ent.get("mtime_ns") == st.st_mtime_ns:
+            digest = ent["sha256"]
+        else:
+            digest = file_sha256(fp)
+            changed = True
+        new_cache[rel] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest}
+        h.update(f"{rel}:{digest}\n".encode())
+    if changed or set(new_cache) != set(cache):
+        derived.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(cache_file, {"schema_version": FINGERPRINT_SCHEMA_VERSION, "files": new_cache})
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# stage headers
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StageCheck:
+    """Result of checking a stage's header against its current inputs.
+
+    ``valid`` is True when the cached outputs can be reused; ``reason`` says why not.
+    ``corrupted`` lists output files whose content hash no longer matches the header.
+    """
+
+    valid: bool
+    reason: str
+    corrupted: tuple[str, ...] = ()
+
+
+def read_header(derived: Path, stage: str) -> dict[str, Any] | None:
+    """The stage header, or None when absent or unreadable."""
+    hp = header_path(derived, stage)
+    if not hp.is_file():
+        return None
+    try:
+        d = json.loads(hp.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        log.warning("unreadable stage header %s (%s); the stage will be recomputed", hp, exc)
+        return None
+    return d if isinstance(d, dict) else None
+
+
+def check_stage(derived: Path, stage: str, inputs: dict[str, str], config: dict[str, Any],
+                outputs: tuple[str, ...]) -> StageCheck:
+    """Whether the stage's cached outputs are valid for these inputs and config."""
+    hdr = read_header(derived, stage)
+    if hdr is None:
+        return StageCheck(False, "no stage header (never run, or interrupted)")
+    if hdr.get("schema_version") != HEADER_SCHEMA_VERSION or hdr.get("stage") != stage:
+        return StageCheck(False, f"header schema {hdr.get('schema_version')!r} != {HEADER_SCHEMA_VERSION}")
+    if hdr.get("inputs") != inputs:
+        old = hdr.get("inputs") or {}
+        diff = sorted(k for k in set(old) | set(inputs) if old.get(k) != inputs.get(k))
+        return StageCheck(False, f"inputs changed: {', '.join(diff)}")
+    if hdr.get("config_sha256") != json_sha256(config):
+        return StageCheck(False, "config changed")
+    recorded = hdr.get("outputs") or {}
+    if set(recorded) != set(outputs):
+        return StageCheck(False, f"outputs changed: header has {sorted(recorded)}, expected {sorted(outputs)}")
+    corrupted = []
+    for name in outputs:
+        fp = Path(derived) / name
+        if not fp.is_file():
+            return StageCheck(False, f"output missing: {fp}")
+        if file_sha256(fp) != recorded[name]:
+            corrupted.append(str(fp))
+    if corrupted:
+        return StageCheck(False, "content hash mismatch (corrupted): " + ", ".join(corrupted),
+                          tuple(corrupted))
+    return StageCheck(True, "up to date")
+
+
+def write_header(derived: Path, stage: str, inputs: dict[str, str], config: dict[str, Any],
+                 outputs: tuple[str, ...], seconds: float) -> dict[str, str]:
+    """Hash the outputs and write the stage header atomically; returns ``{output: sha256}``."""
+    from hoi import __version__
+
+    hashes = {name: file_sha256(Path(derived) / name) for name in outputs}
+    atomic_write_json(header_path(derived, stage), {
+        "schema_version": HEADER_SCHEMA_VERSION,
+        "stage": stage,
+        "hoi_version": __version__,
+        "inputs": inputs,
+        "config": config,
+        "config_sha256": json_sha256(config),
+        "outputs": hashes,
+        "seconds": round(float(seconds), 4),
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    })
+    return hashes
+
+
+def output_hash(derived: Path, stage: str, name: str) -> str:
+    """The recorded hash of one output of a finished stage (what downstream stages key on)."""
+    hdr = read_header(derived, stage) or {}
+    h = (hdr.get("outputs") or {}).get(name)
+    if h is None:
+        raise ArtifactError(f"{header_path(derived, stage)}: no recorded hash for {name}")
+    return str(h)
+
+
+# ---------------------------------------------------------------------------------------------
+# track.npz: the tracker's own format (tracking.track.save_track / load_track)
+# ---------------------------------------------------------------------------------------------
+def save_track(path: str | Path, track: Any) -> Path:
+    """Write a :class:`tracking.types.Track` with :func:`tracking.track.save_track` (atomic npz)."""
+    from tracking.track import save_track as _save
+
+    return _save(path, track)
+
+
+def load_track(path: str | Path) -> Any:
+    """Read ``track.npz`` with :func:`tracking.track.load_track` (validated)."""
+    from tracking.track import load_track as _load
+
+    try:
+        return _load(path)
+    except ValueError as exc:
+        raise ArtifactError(str(exc)) from exc
+
+
+# ---------------------------------------------------------------------------------------------
+# labels.json (read by the robot engineer and the report)
+# ---------------------------------------------------------------------------------------------
+def _segs(segs: tuple[tuple[int, int, str], ...]) -> list[dict[str, Any]]:
+    return [{"start": int(s), "end": int(e), "label": str(lab)} for s, e, lab in segs]
+
+
+def labels_to_dict(labels: InferredLabels, *, header: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``labels.json`` document (schema version 1).
+
+    ``segments`` are the offline (Viterbi) segments, ``end`` exclusive, in frames;
+    ``online`` holds the forward-filter labels and segments; ``proba`` holds per-frame
+    posteriors (``offline`` = smoothed, ``online`` = filtered), rows in frame order, columns in
+    ``adl_names`` / ``ap_names`` order.
+    """
+    from activity.types import segments_from_labels
+
+    def seg_of(idx: np.ndarray, names: tuple[str, ...], level: str) -> list[dict[str, Any]]:
+        return [{"start": s.start, "end": s.end, "label": s.label}
+                for s in segments_from_labels([names[i] for i in idx], level)]
+
+    return {
+        "schema_version": LABELS_SCHEMA_VERSION,
+        "header": header or {},
+        "model_kind": labels.model_kind,
+        "n_frames": len(labels),
+        "adl_names": list(labels.adl_names),
+        "ap_names": list(labels.ap_names),
+        "segments": {"ap": _segs(labels.segments_ap), "adl": _segs(labels.segments_adl)},
+        "frames": {"adl": [labels.adl_names[i] for i in labels.adl],
+                   "ap": [labels.ap_names[i] for i in labels.ap]},
+        "online": {
+            "frames": {"adl": [labels.adl_names[i] for i in labels.adl_online],
+                       "ap": [labels.ap_names[i] for i in labels.ap_online]},
+            "segments": {"ap": seg_of(labels.ap_online, labels.ap_names, "ap"),
+                         "adl": seg_of(labels.adl_online, labels.adl_names, "adl")},
+        },
+        "proba": {
+            "offline": {"adl": np.round(labels.p_adl, 6).tolist(), "ap": np.round(labels.p_ap, 6).tolist()},
+            "online": {"adl": np.round(labels.p_adl_online, 6).tolist(),
+                       "ap": np.round(labels.p_ap_online, 6).tolist()},
+        },
+    }
+
+
+def save_labels(path: str | Path, labels: InferredLabels, *, header: dict[str, Any] | None = None) -> Path:
+    """Write ``labels.json`` atomically."""
+    return atomic_write_json(path, labels_to_dict(labels, header=header))
+
+
+def load_labels(path: str | Path) -> InferredLabels:
+    """Read and validate ``labels.json``."""
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{p}: cannot read labels: {exc}") from exc
+    if not isinstance(d, dict) or d.get("schema_version") != LABELS_SCHEMA_VERSION:
+        raise ArtifactError(f"{p}: expected labels schema_version {LABELS_SCHEMA_VERSION}, "
+                            f"found {d.get('schema_version') if isinstance(d, dict) else type(d).__name__!r}")
+    try:
+        adl_names, ap_names = tuple(d["adl_names"]), tuple(d["ap_names"])
+        ai = {n: i for i, n in enumerate(adl_names)}
+        pi = {n: i for i, n in enumerate(ap_names)}
+
+        def idx(names: list[str], table: dict[str, int]) -> np.ndarray:
+            return np.array([table[n] for n in names], dtype=np.int64)
+
+        def segs(lst: list[dict[str, Any]]) -> tuple[tuple[int, int, str], ...]:
+            return tuple((int(s["start"]), int(s["end"]), str(s["label"])) for s in lst)
+
+        T = int(d["n_frames"])
+        K, M = len(adl_names), len(ap_names)
+
+        def proba(x: Any, n: int) -> np.ndarray:
+            a = np.asarray(x, dtype=np.float64)
+            return a.reshape(T, n) if a.size == T * n else a
+
+        return InferredLabels(
+            adl_names=adl_names, ap_names=ap_names,
+            adl=idx(d["frames"]["adl"], ai), ap=idx(d["frames"]["ap"], pi),
+            adl_online=idx(d["online"]["frames"]["adl"], ai), ap_online=idx(d["online"]["frames"]["ap"], pi),
+            p_adl=proba(d["proba"]["offline"]["adl"], K), p_ap=proba(d["proba"]["offline"]["ap"], M),
+            p_adl_online=proba(d["proba"]["online"]["adl"], K), p_ap_online=proba(d["proba"]["online"]["ap"], M),
+            segments_adl=segs(d["segments"]["adl"]), segments_ap=segs(d["segments"]["ap"]),
+            model_kind=str(d.get("model_kind", "hhmm")),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ArtifactError(f"{p}: malformed labels.json: {exc}") from exc

@@ -1,0 +1,122 @@
+"""``hoi evaluate CORPUS --experiments all --out REPORT_DIR``: the thesis's Chapter 5 experiments.
+
+CORPUS is a folder of labelled sessions (features from ``derived/features.parquet``), a
+feature-only corpus written by ``hoi synth corpus --features-only``, a corpus ``.npz``, or the
+word ``synthetic`` (the thesis's data set generated in memory by the feature-only fast path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+HELP = "compare the HHMM with its baselines (accuracy, missing data, unseen repetitions, online)"
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("corpus", metavar="CORPUS",
+                        help="folder of labelled sessions, a feature corpus (folder or .npz), or 'synthetic'")
+    parser.add_argument("--experiments", default="all", metavar="LIST",
+                        help="'all' or a comma list of main,missing,unseen,online,evolution (default all)")
+    parser.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder to write")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer random training sets, rates and drop-out levels (a smoke run)")
+    parser.add_argument("--seeds", type=int, default=1, metavar="N",
+                        help="repeat with N seeds (0..N-1) and report mean +- std (default 1)")
+    parser.add_argument("--models", default=None, metavar="LIST",
+                        help="models of the main comparison (default all: hhmm,hybrid,hybrid_confusion,dbn,svm,flat_hmm)")
+    parser.add_argument("--train-sets", type=int, default=None, metavar="N",
+                        help="random training sets per rate in the missing-data experiment (default 10; 2 with --quick)")
+    parser.add_argument("--no-rate-adapt", action="store_true",
+                        help="do not convert learned durations to the test rate in the missing-data experiment")
+    parser.add_argument("--repetitions", type=int, default=4,
+                        help="with 'synthetic': repetitions per (activity, object) (default 4)")
+    parser.add_argument("--corpus-seed", type=int, default=0, help="with 'synthetic': corpus seed (default 0)")
+    parser.add_argument("--activities", default=None, metavar="LIST",
+                        help="with 'synthetic': comma list of activities (default all)")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="do not keep finished work units under REPORT_DIR/.cache (no resume)")
+
+
+def _parse_list(text: str | None, allowed: tuple[str, ...], what: str) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    items = tuple(t.strip() for t in text.split(",") if t.strip())
+    if items == ("all",):
+        return allowed
+    bad = [t for t in items if t not in allowed]
+    if bad or not items:
+        raise ValueError(f"--{what}: expected 'all' or a comma list of {','.join(allowed)}, got {text!r}")
+    return items
+
+
+def load_evaluation_corpus(spec: str, *, repetitions: int = 4, seed: int = 0,
+                           activities: tuple[str, ...] | None = None, progress: bool = False) -> list:
+    """The labelled sequences of CORPUS (see the module docstring)."""
+    from activity.grammar import Grammar
+
+    if spec == "synthetic":
+        from hoi.synth import synth_feature_corpus
+
+        return synth_feature_corpus(Grammar.thesis(), repetitions=repetitions, seed=seed,
+                                    activities=list(activities) if activities else None)
+    from hoi.model_store import load_corpus
+
+    return load_corpus(Path(spec), Grammar.thesis())
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from activity.baselines import MODEL_NAMES
+    from activity.experiments import EXPERIMENTS, ExperimentConfig, run_experiments
+    from activity.grammar import Grammar
+    from activity.report import write_report
+
+    experiments = _parse_list(args.experiments, EXPERIMENTS, "experiments") or EXPERIMENTS
+    models = _parse_list(args.models, MODEL_NAMES, "models")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds: expected N >= 1, got {args.seeds}")
+    activities = None
+    if args.activities:
+        activities = tuple(a.strip() for a in args.activities.split(",") if a.strip())
+    quiet = args.quiet or args.json
+    con = Console(stderr=True, quiet=quiet)
+    with con.status(f"loading corpus {args.corpus}"):
+        seqs = load_evaluation_corpus(args.corpus, repetitions=args.repetitions, seed=args.corpus_seed,
+                                      activities=activities)
+    if not seqs:
+        raise ValueError(f"{args.corpus}: expected labelled sequences, found none")
+    kw: dict = {"experiments": experiments, "seeds": tuple(range(args.seeds)),
+                "rate_adapt": not args.no_rate_adapt}
+    if models:
+        kw["models"] = models
+    if args.train_sets is not None:
+        kw["n_train_sets"] = args.train_sets
+    cfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(**kw)
+    out = Path(args.out)
+    con.print(f"evaluating {len(seqs)} sequences ({sum(len(s) for s in seqs)} frames): "
+              f"{', '.join(experiments)}")
+    result = run_experiments(seqs, Grammar.thesis(), cfg, progress=not quiet,
+                             cache_dir=None if args.no_cache else out / ".cache")
+    result["corpus"]["source"] = str(args.corpus)
+    written = write_report(result, out)
+    info = {"ok": True, "report": str(out / "report.md"), "json": str(out / "report.json"),
+            "n_figures": len(written["figures"]), "experiments": list(experiments)}
+    main = result["experiments"].get("main")
+    if main:
+        info["main"] = {m: {"adl": main["summary"][m]["adl"]["accuracy"]["mean"],
+                            "ap": main["summary"][m]["ap"]["accuracy"]["mean"]} for m in main["models"]}
+    if args.json:
+        print(json.dumps(info))
+    elif not args.quiet:
+        print(f"report written to {out / 'report.md'} (+ report.html, report.json, "
+              f"{len(written['figures'])} figures)")
+        if main:
+            for m, v in info["main"].items():
+                print(f"  {m:18s} ADL {100 * v['adl']:5.1f} %   AP {100 * v['ap']:5.1f} %")
+    return 0

@@ -1,0 +1,39 @@
+"""``hoi infer SESSION --model MODEL``: ADLs and APs of a processed session -> labels.json."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "infer activities and primitives of a session (writes derived/labels.json)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", metavar="SESSION", help="session folder or bag file")
+    parser.add_argument("--model", required=True, metavar="MODEL", help="model folder from `hoi train`")
+    parser.add_argument("--out", help="artifact root used with `hoi process --out`")
+
+
+def run(args: argparse.Namespace) -> int:
+    from hoi.commands.process import exit_code
+    from hoi.pipeline import process_session
+    from hoi.types import ProcessConfig
+
+    # The same cached stages as `hoi process`: earlier stages are reused when up to date.
+    res = process_session(args.session, ProcessConfig(model=args.model, out=args.out, until="infer"),
+                          raise_on_error=True)
+    summary = res.summary()
+    code = exit_code([summary])
+    rec = res.stage("infer")
+    if args.json:
+        print(json.dumps({"ok": code == 0, "exit_code": code, **summary}))
+    elif not args.quiet:
+        if res.labels is None:
+            print(f"no labels: infer {rec.status}: {rec.reason}")
+        else:
+            lab = res.labels
+            print(f"labels written to {rec.outputs[0]} ({len(lab)} frames, "
+                  f"{len(lab.segments_adl)} ADL and {len(lab.segments_ap)} AP segments)")
+            for s, e, name in lab.segments_adl:
+                print(f"  frames {s:6d}-{e:6d}  {name}")
+    return code

@@ -1,0 +1,134 @@
+"""``hoi process SESSION...``: every stage for every session, locally or on a Dask cluster."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from hoi.types import STAGES
+
+HELP = "run calibrate -> track -> features -> infer -> retarget on sessions (cached, resumable, parallel)"
+
+#: Exit code when every session finished but some stage's code is not installed yet.
+EXIT_INCOMPLETE = 3
+
+
+def parse_budget(text: str | None) -> tuple[int, int] | None:
+    """``"64x25"`` -> ``(64, 25)`` (particles x generations)."""
+    if text is None:
+        return None
+    try:
+        p, g = text.lower().split("x")
+        return int(p), int(g)
+    except ValueError:
+        raise ValueError(f"--budget: expected PARTICLESxGENERATIONS like 64x25, got {text!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sessions", nargs="+", metavar="SESSION", help="session folders or bag files")
+    parser.add_argument("--model", help="model folder from `hoi train` (without it: no infer/retarget)")
+    parser.add_argument("--out", help="write artifacts to OUT/<session>/derived instead of <session>/derived")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="local worker processes (>1 starts a Dask LocalCluster); default 1")
+    parser.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://HOST:8786")
+    parser.add_argument("--budget", help="tracker PSO budget PARTICLESxGENERATIONS (default: tracker's)")
+    parser.add_argument("--chunk-frames", type=int, help="frames per resumable tracking chunk")
+    parser.add_argument("--robot", default="Panda", help="robot model for retargeting (default Panda)")
+    parser.add_argument("--force", action="append", default=[], choices=STAGES,
+                        help="recompute this stage even if its artifact is up to date (repeatable)")
+    parser.add_argument("--until", choices=STAGES, help="stop after this stage")
+    parser.add_argument("--report", metavar="DIR", help="also write a report over the sessions into DIR")
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    from hoi.types import ProcessConfig
+
+    return ProcessConfig(model=args.model, out=args.out, track_budget=parse_budget(args.budget),
+                         track_chunk_frames=args.chunk_frames, robot=args.robot,
+                         force=tuple(args.force), until=args.until)
+
+
+def exit_code(summaries: list[dict[str, Any]]) -> int:
+    """0 all ok, 1 some session/stage failed, 3 finished but some stage's code is missing."""
+    if any(not s.get("ok", False) for s in summaries):
+        return 1
+    if any(st.get("status") == "missing" for s in summaries for st in s.get("stages", [])):
+        return EXIT_INCOMPLETE
+    return 0
+
+
+def print_table(summaries: list[dict[str, Any]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="hoi process")
+    t.add_column("session")
+    for s in STAGES:
+        t.add_column(s)
+    colours = {"computed": "green", "cached": "cyan", "skipped": "dim", "missing": "yellow", "failed": "red"}
+    notes = []
+    for s in summaries:
+        by = {st["stage"]: st for st in s.get("stages", [])}
+        cells = []
+        for stage in STAGES:
+            st = by.get(stage)
+            if st is None:
+                cells.append("-")
+                continue
+            c = colours.get(st["status"], "")
+            extra = f" {st['seconds']:.1f}s" if st["status"] == "computed" else ""
+            cells.append(f"[{c}]{st['status']}{extra}[/{c}]")
+            if st["status"] in ("missing", "failed"):
+                notes.append(f"{s['session']}: {stage}: {st['reason']}")
+        if s.get("error"):
+            notes.append(f"{s['session']}: {s['error']}")
+        t.add_row(str(s.get("session", "?")).rsplit("/", 1)[-1], *cells)
+    con = Console()
+    con.print(t)
+    for n in notes:
+        con.print(f"  {n}", markup=False)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hoi._progress import progress_for
+    from hoi.batch import BatchConfig, process_batch
+
+    config = config_from_args(args)
+    batch = BatchConfig(workers=args.workers, scheduler=args.scheduler)
+    summaries: list[dict[str, Any]] = []
+    with progress_for(args) as prog:
+        if not batch.distributed and len(args.sessions) == 1:
+            from hoi.pipeline import process_session
+
+            res = process_session(args.sessions[0], config, on_event=prog.on_event, raise_on_error=False)
+            summaries = [res.summary()]
+        else:
+            task = prog.add(f"sessions ({'dask ' + (args.scheduler or f'local x{args.workers}') if batch.distributed else 'local'})",
+                            total=len(args.sessions))
+
+            def done(s: dict[str, Any]) -> None:
+                prog.advance(task, 1)
+
+            summaries = process_batch(args.sessions, config, batch, on_done=done)
+    report_path = None
+    if args.report:
+        from hoi.report import build_report
+
+        report_path = build_report([s["derived_dir"] for s in summaries if s.get("derived_dir")],
+                                   args.report).html
+    code = exit_code(summaries)
+    if args.json:
+        print(json.dumps({"ok": code == 0, "exit_code": code, "sessions": summaries,
+                          "report": None if report_path is None else str(report_path)}))
+    elif not args.quiet:
+        print_table(summaries)
+        if report_path:
+            print(f"report: {report_path}")
+    elif code:
+        for s in summaries:
+            for st in s.get("stages", []):
+                if st["status"] in ("failed", "missing"):
+                    print(f"hoi: {s['session']}: {st['stage']} {st['status']}: {st['reason']}", file=sys.stderr)
+    return code

@@ -1,0 +1,202 @@
+"""``hoi retarget SESSION``: turn a session's inferred APs and object track into a robot plan.
+
+Reads ``derived/labels.json`` (AP segments; falls back to the session's ground-truth
+``labels.csv``) and ``derived/track.npz`` (falls back to the synthetic generator's ``gt.npz``),
+and writes ``derived/robot_plan.json``, ``robot_plan.npz`` and ``robot_plan.png``. Exit code 0
+when every AP was planned, 1 when some failed (the plan is still written and names them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from activity.types import Segment, segments_from_labels
+from robot_transfer import (
+    ObjectGeometry,
+    RetargetConfig,
+    RetargetError,
+    RobotPlan,
+    base_pose,
+    plot_plan,
+    retarget,
+    save_plan,
+)
+
+log = logging.getLogger(__name__)
+
+HELP = "retarget a session's inferred APs to a robot arm (derived/robot_plan.json, .npz, .png)"
+
+LABELS_SCHEMA_VERSION = 1
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", help="session folder")
+    parser.add_argument("--robot", default="Panda",
+                        help="Robotics Toolbox model name (Panda, UR5, LBR, ...) or a .urdf path")
+    parser.add_argument("--labels", default=None,
+                        help="AP segments (default: derived/labels.json, else the session's labels.csv)")
+    parser.add_argument("--track", default=None,
+                        help="object track .npz with timestamps_s and T_table_object "
+                             "(default: derived/track.npz, else the session's gt.npz)")
+    parser.add_argument("--out", default=None, help="output folder (default: SESSION/derived)")
+    parser.add_argument("--base", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW_DEG"), default=None,
+                        help="robot base pose on the table (m, m, m, degrees); default -0.45 0 0 0")
+    parser.add_argument("--person", nargs=3, type=float, metavar=("X", "Y", "Z"), default=None,
+                        help="where MVTOU moves the object to (table frame, m)")
+    parser.add_argument("--time-scale", type=float, default=1.0,
+                        help="factor on the demonstrated durations (>1 = slower)")
+    parser.add_argument("--no-plot", action="store_true", help="do not write robot_plan.png")
+
+
+# ---------------------------------------------------------------------------------------------
+# readers
+# ---------------------------------------------------------------------------------------------
+def read_segments(path: str | Path) -> list[Segment]:
+    """AP segments from ``labels.json`` (schema 1) or a per-frame ``labels.csv`` (column ``ap``)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"labels file {p} not found")
+    if p.suffix.lower() == ".csv":
+        with open(p, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows or "ap" not in rows[0]:
+            raise RetargetError(f"{p}: expected a CSV with an 'ap' column (one row per frame), "
+                                f"found columns {list(rows[0]) if rows else []}")
+        if "frame" in rows[0]:
+            rows.sort(key=lambda r: int(r["frame"]))
+        return segments_from_labels([r["ap"] for r in rows], "ap")
+    try:
+        doc = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise RetargetError(f"{p}: not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("schema_version") != LABELS_SCHEMA_VERSION:
+        found = doc.get("schema_version") if isinstance(doc, dict) else type(doc).__name__
+        raise RetargetError(f"{p}: expected labels schema_version {LABELS_SCHEMA_VERSION}, found {found!r}")
+    try:
+        raw = doc["segments"]["ap"]
+        return [Segment(int(s["start"]), int(s["end"]), str(s["label"]), "ap") for s in raw]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RetargetError(f"{p}: expected segments.ap as a list of {{start, end, label}}: {exc}") from exc
+
+
+def read_track(path: str | Path) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """``(timestamps_s (T,), T_table_object (T, 4, 4), object class or None)`` from a track .npz."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"track file {p} not found")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            ts = np.asarray(z["timestamps_s"], dtype=np.float64)
+            T = np.asarray(z["T_table_object"], dtype=np.float64)
+            obj = None
+            if "meta_json" in z.files:
+                obj = json.loads(bytes(z["meta_json"]).decode()).get("obj_class")
+            elif "obj_class" in z.files:
+                obj = str(z["obj_class"])
+    except KeyError as exc:
+        raise RetargetError(f"{p}: expected arrays timestamps_s and T_table_object: missing {exc}") from exc
+    except (OSError, ValueError) as exc:
+        raise RetargetError(f"{p}: not a readable .npz track: {exc}") from exc
+    return ts, T, obj
+
+
+def object_geometry(obj_class: str | None) -> ObjectGeometry:
+    """Dimensions and grasp points of a known object class (tracking's object models), else the
+    defaults."""
+    if not obj_class:
+        return ObjectGeometry()
+    try:
+        from tracking.objects import load_object  # type: ignore[import-not-found]
+
+        obj = load_object(obj_class)
+    except Exception as exc:  # noqa: BLE001 - optional: any failure falls back to defaults
+        log.info("no object model for %r (%s); default object geometry", obj_class, exc)
+        return ObjectGeometry()
+    kw: dict[str, Any] = {"height_m": float(obj.height_m), "radius_m": float(obj.radius_m)}
+    grasps = getattr(obj, "grasps", {}) or {}
+    for ap, key in (("GRHDL", "handle_point"), ("GRTUE", "tool_end_point")):
+        if ap in grasps:
+            kw[key] = tuple(float(v) for v in np.asarray(grasps[ap].T_object_palm)[:3, 3])
+    return ObjectGeometry(**kw)
+
+
+def _session_object_class(session: Path) -> str | None:
+    f = session / "session.json"
+    if f.is_file():
+        try:
+            d = json.loads(f.read_text())
+            return d.get("object_class") or d.get("metadata", {}).get("object_class")
+        except (json.JSONDecodeError, AttributeError):
+            return None
+    return None
+
+
+def retarget_session(session: str | Path, *, robot: str = "Panda", labels: str | Path | None = None,
+                     track: str | Path | None = None, out: str | Path | None = None,
+                     config: RetargetConfig | None = None, plot: bool = True
+                     ) -> tuple[RobotPlan, dict[str, Path]]:
+    """Plan one session and write ``robot_plan.json`` / ``.npz`` (/ ``.png``).
+
+    Returns
+    -------
+    plan : RobotPlan
+    files : dict of name -> Path
+    """
+    s = Path(session)
+    if not s.is_dir():
+        raise FileNotFoundError(f"session folder {s} not found")
+    derived = Path(out) if out is not None else s / "derived"
+    if labels is None:
+        cands = [derived / "labels.json", s / "labels.csv"]
+        labels = next((c for c in cands if c.is_file()), None)
+        if labels is None:
+            raise FileNotFoundError(f"no AP labels: expected {cands[0]} (from `hoi infer`) or {cands[1]}")
+    if track is None:
+        cands = [derived / "track.npz", s / "gt.npz"]
+        track = next((c for c in cands if c.is_file()), None)
+        if track is None:
+            raise FileNotFoundError(f"no object track: expected {cands[0]} (from `hoi track`) or {cands[1]}")
+    segs = read_segments(labels)
+    ts, T, obj = read_track(track)
+    obj = obj or _session_object_class(s)
+    cfg = config if config is not None else RetargetConfig()
+    if config is None or config.object == ObjectGeometry():
+        cfg = replace(cfg, object=object_geometry(obj))
+    log.info("retargeting %d AP segments of %s (object %s) to %s", len(segs), s, obj, robot)
+    plan = retarget(segs, T, ts, robot=robot, config=cfg)
+    json_path, npz_path = save_plan(plan, derived / "robot_plan.json")
+    files = {"json": json_path, "npz": npz_path}
+    if plot:
+        files["png"] = plot_plan(plan, derived / "robot_plan.png", T, title=f"{s.name}: {robot}")
+    return plan, files
+
+
+def run(args: argparse.Namespace) -> int:
+    kw: dict[str, Any] = {"time_scale": float(args.time_scale)}
+    if args.base is not None:
+        x, y, z, yaw = args.base
+        kw["T_table_base"] = base_pose(x, y, z, math.radians(yaw))
+    if args.person is not None:
+        kw["person_position"] = tuple(args.person)
+    cfg = RetargetConfig(**kw)
+    plan, files = retarget_session(args.session, robot=args.robot, labels=args.labels, track=args.track,
+                                   out=args.out, config=cfg,
+                                   plot=not args.no_plot)
+    summ = plan.summary()
+    if getattr(args, "json", False):
+        print(json.dumps({"ok": plan.ok, **summ, "files": {k: str(v) for k, v in files.items()}}))
+    elif not getattr(args, "quiet", False):
+        print(f"{summ['n_ok']}/{summ['n_aps']} APs planned for {plan.robot} "
+              f"({summ['duration_s']:.1f} s, {summ['n_samples']} samples) -> {files['json']}")
+        for f in summ["failures"]:
+            print(f"  AP {f['index']} {f['label']}: {f['reason_code']}: {f['reason']}")
+    return 0 if plan.ok else 1

@@ -1,0 +1,190 @@
+"""``hoi synth``: synthetic demonstrations with exact ground truth.
+
+``hoi synth --out DIR --activity POUR --object mug --repetitions 4 --seed 0`` renders four
+sessions (one per repetition) under ``DIR``; ``--features-only`` writes labelled feature
+sequences instead (no rendering, a tracking-noise model applied). ``hoi synth corpus --out DIR``
+does the thesis's data set: every activity with each object it allows, 4 repetitions, one user
+(``--users N`` for more). Reruns skip sessions and sequences that are already complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+HELP = "generate synthetic demonstrations (rendered sessions or feature-only corpora)"
+
+log = logging.getLogger(__name__)
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 320x240, got {text!r}") from None
+    if w < 16 or h < 12:
+        raise argparse.ArgumentTypeError(f"expected at least 16x12, got {text!r}")
+    return w, h
+
+
+def _objects_per_activity(text: str) -> str | int:
+    if text == "all":
+        return "all"
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'all' or a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected 'all' or a positive integer, got {text!r}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mode", nargs="?", choices=("sessions", "corpus"), default="sessions",
+                        help="'corpus': every activity with each object it allows (default: the "
+                             "--activity/--object given)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--activity", action="append", metavar="ADL",
+                        help="activity to demonstrate (repeatable; default with 'corpus': all)")
+    parser.add_argument("--object", action="append", metavar="OBJ",
+                        help="object to use (repeatable; default: every object the activity allows)")
+    parser.add_argument("--repetitions", type=_positive_int, default=4, metavar="N",
+                        help="repetitions of each activity/object per user (default 4)")
+    parser.add_argument("--users", type=_positive_int, default=1, metavar="N",
+                        help="number of demonstrators, each with its own hand and tempo (default 1)")
+    parser.add_argument("--objects-per-activity", type=_objects_per_activity, default="all",
+                        metavar="all|N", help="objects per activity in a corpus (default all)")
+    parser.add_argument("--seed", type=int, default=0, help="corpus seed (default 0)")
+    parser.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    parser.add_argument("--resolution", type=_resolution, default=(320, 240), metavar="WxH",
+                        help="rendered image size (default 320x240; 640x480 available)")
+    parser.add_argument("--features-only", action="store_true",
+                        help="write feature sequences (no rendering) with a tracking-noise model")
+    parser.add_argument("--exact-features", action="store_true",
+                        help="with --features-only: no tracking noise (ground-truth features)")
+    parser.add_argument("--calibration", choices=("intrinsics", "full", "none"), default="intrinsics",
+                        help="what the rendered session.json holds (default: the true intrinsics; "
+                             "run 'hoi calibrate' to locate the table)")
+    parser.add_argument("--grammar", metavar="FILE", help="grammar file (default: the thesis grammar)")
+
+
+def _specs(args: argparse.Namespace, grammar: Any) -> tuple[list[str] | None, list[str] | None]:
+    from hoi.synth.types import SynthInputError
+
+    acts = args.activity
+    if args.mode == "sessions" and not acts:
+        raise SynthInputError("hoi synth: give --activity ADL (or use 'hoi synth corpus')")
+    for a in acts or []:
+        if a not in grammar.activity_adls:
+            raise SynthInputError(f"--activity: unknown activity {a!r}; expected one of {grammar.activity_adls}")
+    objs = args.object
+    for o in objs or []:
+        if not any(o in grammar.spec(a).objects for a in (acts or grammar.activity_adls)):
+            raise SynthInputError(f"--object: {o!r} is not used by {acts or 'any activity'}; "
+                                  f"objects: {grammar.objects}")
+    return acts, objs
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    from activity.grammar import Grammar
+    from hoi.synth.fastpath import (
+        _iter_specs,
+        sequence_name,
+        sequence_rng,
+        user_profile,
+        write_feature_corpus,
+    )
+    from hoi.synth.plan import plan_session
+    from hoi.synth.render import render_session, session_complete
+    from hoi.synth.types import TrackingNoise
+
+    grammar = Grammar.load(args.grammar) if args.grammar else Grammar.thesis()
+    acts, objs = _specs(args, grammar)
+    out = Path(args.out)
+    quiet = args.quiet or args.json
+    con = Console(stderr=True, quiet=quiet)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    specs = _iter_specs(grammar, args.objects_per_activity, args.repetitions, args.users, args.seed, acts)
+    if objs:
+        specs = [s for s in specs if s[2] in objs]
+    if not specs:
+        from hoi.synth.types import SynthInputError
+
+        raise SynthInputError(f"hoi synth: no (activity, object) combination matches {acts} / {objs}")
+    result: dict[str, Any] = {"ok": True, "out": str(out), "mode": args.mode}
+    if args.features_only:
+        noise = TrackingNoise.none() if args.exact_features else TrackingNoise()
+        pairs = list(dict.fromkeys((a, o) for _, a, o, _ in specs))
+        with Progress(*columns, console=con, disable=quiet) as prog:
+            task = prog.add_task("feature sequences", total=len(specs))
+            skipped = 0
+
+            def tick(done: int, total: int, was_skipped: bool) -> None:
+                nonlocal skipped
+                skipped += int(was_skipped)
+                prog.update(task, completed=done)
+
+            manifest = write_feature_corpus(out, grammar, pairs=pairs, repetitions=args.repetitions,
+                                            users=args.users, seed=args.seed, noise=noise, fps=args.fps,
+                                            progress=tick)
+        result.update(kind="features", sequences=manifest["n_sequences"], frames=manifest["n_frames"],
+                      skipped=skipped, manifest=str(out / "corpus.json"))
+    else:
+        done, skipped = [], 0
+        with Progress(*columns, console=con, disable=quiet) as prog:
+            task = prog.add_task("sessions", total=len(specs))
+            for u, adl, o, r in specs:
+                name = sequence_name(u, adl, o, r)
+                folder = out / name
+                if session_complete(folder):
+                    skipped += 1
+                    done.append(name)
+                    prog.advance(task)
+                    continue
+                prof = user_profile(u, args.seed)
+                plan = plan_session(grammar, [(adl, o)], sequence_rng(args.seed, u, adl, o, r), fps=args.fps,
+                                    hand_shape=prof.hand_shape, config=prof.config)
+                ftask = prog.add_task(f"  {name}", total=len(plan))
+                render_session(plan, folder, resolution=args.resolution, seed=hash_seed(args.seed, name),
+                               calibration=args.calibration, overwrite=True,
+                               metadata={"user": u, "repetition": r, "activity": adl},
+                               progress=lambda d, t, ft=ftask: prog.update(ft, completed=d, total=t))
+                prog.remove_task(ftask)
+                done.append(name)
+                prog.advance(task)
+        result.update(kind="sessions", sessions=len(done), skipped=skipped, names=done)
+    if args.json:
+        print(json.dumps(result))
+    elif not args.quiet:
+        n = result.get("sequences", result.get("sessions"))
+        con.print(f"[bold]hoi synth[/bold]: {n} {result['kind']} in {out} ({result['skipped']} already done)")
+    return 0
+
+
+def hash_seed(seed: int, name: str) -> int:
+    """Rendering seed of one session (stable across runs and platforms)."""
+    import zlib
+
+    return (int(seed) * 1_000_003 + zlib.crc32(name.encode())) % (2**31)

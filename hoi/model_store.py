@@ -1,0 +1,447 @@
+"""Trained activity models on disk (``hoi train`` / ``hoi infer``), without pickle.
+
+A model is a folder::
+
+    MODEL/
+      hoi-model.json     kind, schema version, feature columns, grammar, storage, check values
+      model.npz/.json    "native" storage: the model's own save() (the HHMM: .npz + JSON)
+      training.npz       "retrain" storage: the training set (X, lengths, labels) and, in
+                         hoi-model.json, the hyper-parameters and seed
+
+Storage, honestly stated:
+
+- ``hhmm`` uses the HHMM's own ``save``/``load`` (exact parameters, .npz + JSON).
+- Models built on scikit-learn SVMs (``hybrid``, ``svm2``) and any model without a
+  pickle-free ``save`` use *retrain* storage: the training data and the seeded configuration are
+  stored, and loading refits the model deterministically. At training time hoi records a hash of
+  the model's predictions on the stored training data; loading refits, recomputes that hash and
+  raises :class:`ModelFormatError` if it differs (e.g. a different scikit-learn version gives a
+  different SVM), so a silently different model is never used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoi.io import atomic_save_npz, atomic_write_json, file_sha256
+from hoi.types import MODEL_KINDS, InferredLabels
+
+log = logging.getLogger(__name__)
+
+MODEL_SCHEMA_VERSION = 1
+MANIFEST = "hoi-model.json"
+
+
+class ModelFormatError(ValueError):
+    """A model folder is malformed or does not reproduce its recorded check values."""
+
+
+class InferenceError(RuntimeError):
+    """A model returned invalid output (e.g. non-finite posteriors): names the frames."""
+
+
+# ---------------------------------------------------------------------------------------------
+# features seen by the models
+# ---------------------------------------------------------------------------------------------
+def model_inputs(X26: np.ndarray) -> np.ndarray:
+    """Turn the 26 feature columns into the HHMM's observation: 20 continuous + class index.
+
+    Columns 18-23 (object class one-hot) become one integer column (index into
+    :data:`tracking.types.OBJECT_CLASSES`, NaN when unknown), appended last, so a
+    ``CategoricalNode`` can model it. Output shape (n_frames, 21).
+    """
+    X = np.asarray(X26, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 26:
+        raise ValueError(f"features: expected shape (n_frames, 26), got {X.shape}")
+    onehot = X[:, 18:24]
+    cls = np.argmax(np.nan_to_num(onehot, nan=-1.0), axis=1).astype(np.float64)
+    cls[~np.all(np.isfinite(onehot), axis=1) | (np.nanmax(np.nan_to_num(onehot, nan=0.0), axis=1) <= 0)] = np.nan
+    cont = np.concatenate([X[:, :18], X[:, 24:26]], axis=1)
+    return np.concatenate([cont, cls[:, None]], axis=1)
+
+
+N_CONTINUOUS = 20
+
+
+def _stack(seqs: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    X = np.concatenate([np.asarray(s.X, np.float64) for s in seqs])
+    lengths = np.array([len(s) for s in seqs], np.int64)
+    adl = np.concatenate([s.adl for s in seqs]).astype(np.int64)
+    ap = np.concatenate([s.ap for s in seqs]).astype(np.int64)
+    return X, lengths, adl, ap
+
+
+def _pred_sha(adl: np.ndarray, ap: np.ndarray) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(adl, dtype=np.int64).tobytes())
+    h.update(np.ascontiguousarray(ap, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# building the estimators
+# ---------------------------------------------------------------------------------------------
+def _grammar_from(doc: dict[str, Any] | None) -> Any:
+    from activity.grammar import Grammar
+
+    return Grammar.thesis() if doc is None else Grammar.from_dict(doc, source="model grammar")
+
+
+def _build_hhmm(grammar: Any, seed: int, n_iter: int) -> Any:
+    """The thesis's HHMM: a full-covariance Gaussian node per AP (tied across ADLs) on the
+    continuous columns and a categorical node for the object class conditioned on the ADL (the
+    same observation model as ``activity.baselines.HHMMClassifier``)."""
+    from activity.hhmm import CategoricalNode, GaussianNode, HierarchicalHMM
+    from tracking.types import OBJECT_CLASSES
+
+    emissions = [GaussianNode(tuple(range(N_CONTINUOUS)), covariance="full", condition="ap"),
+                 CategoricalNode(N_CONTINUOUS, len(OBJECT_CLASSES), condition="adl")]
+    return HierarchicalHMM(grammar, emissions=emissions, n_iter=n_iter, min_covar=1e-3, random_state=seed)
+
+
+#: ``hoi train --model`` kinds -> names in :func:`activity.baselines.make_model`.
+BASELINE_NAMES = {"hybrid": "hybrid", "ldbn": "dbn", "svm2": "svm"}
+
+
+def _build_baseline(kind: str, grammar: Any, seed: int) -> Any:
+    """A baseline estimator from :mod:`activity.baselines` (its own defaults), fed raw 26-D features."""
+    try:
+        from activity.baselines import make_model
+    except ImportError as exc:
+        raise ModelFormatError(f"model kind {kind!r} needs activity.baselines.make_model, "
+                               f"which is not available ({exc})") from exc
+    return make_model(BASELINE_NAMES[kind], grammar=grammar, random_state=seed)
+
+
+# ---------------------------------------------------------------------------------------------
+# the trained model
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrainedModel:
+    """A fitted activity model and what is needed to apply it to a feature matrix.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`hoi.types.MODEL_KINDS`.
+    estimator : object
+        The fitted estimator (HHMM or an :mod:`activity.baselines` model).
+    grammar : activity.grammar.Grammar
+    info : dict
+        Training summary (corpus size, seed, ...).
+    """
+
+    kind: str
+    estimator: Any
+    grammar: Any
+    info: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def observe(self, X26: np.ndarray) -> np.ndarray:
+        """What the estimator sees: :func:`model_inputs` for the HHMM, the 26 columns otherwise."""
+        X = np.asarray(X26, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 26:
+            raise ValueError(f"features: expected shape (n_frames, 26), got {X.shape}")
+        return model_inputs(X) if self.kind == "hhmm" else X
+
+    def predict_both(self, X26: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Offline (Viterbi) ADL and AP indices of stacked sequences."""
+        Z = self.observe(X26)
+        est = self.estimator
+        try:
+            adl, ap = est.predict(Z, lengths, algorithm="viterbi")
+        except TypeError:
+            adl, ap = est.predict(Z, lengths)
+        return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
+
+    def infer(self, X26: np.ndarray) -> InferredLabels:
+        """Offline (Viterbi + smoothed posteriors) and online (filter) labels of one session.
+
+        Parameters
+        ----------
+        X26 : ndarray, shape (n_frames, 26)
+            Features (:data:`tracking.types.FEATURE_NAMES` order), NaN where missing.
+        """
+        from activity.types import segments_from_labels
+
+        Z = self.observe(X26)
+        T = Z.shape[0]
+        if T == 0:
+            raise ValueError("infer: expected at least one frame, got 0")
+        lengths = np.array([T])
+        adl, ap = self.predict_both(X26, lengths)
+        est = self.estimator
+        K, M = self.grammar.n_adls, self.grammar.n_aps
+        online_ok = True
+        try:
+            p_adl, p_ap = est.predict_proba(Z, lengths, algorithm="smooth")
+            p_adl_f, p_ap_f = est.predict_proba(Z, lengths, algorithm="filter")
+        except (TypeError, AttributeError, NotImplementedError, ValueError) as exc:
+            log.info("model %s gives no posteriors (%s): one-hot of its labels is reported", self.kind, exc)
+            online_ok = False
+            p_adl, p_ap = np.eye(K)[adl], np.eye(M)[ap]
+            p_adl_f, p_ap_f = p_adl, p_ap
+        for nm, P in (("smoothed ADL", p_adl), ("smoothed AP", p_ap), ("filtered ADL", p_adl_f),
+                      ("filtered AP", p_ap_f)):
+            bad = np.flatnonzero(~np.all(np.isfinite(P), axis=1))
+            if bad.size:
+                raise InferenceError(f"{self.kind} model returned non-finite {nm} posteriors at "
+                                     f"{bad.size} of {T} frames (first: {bad[:5].tolist()})")
+        adl_f = np.argmax(p_adl_f, axis=1) if online_ok else adl
+        ap_f = np.argmax(p_ap_f, axis=1) if online_ok else ap
+        names_adl, names_ap = self.grammar.adls, self.grammar.aps
+        if self.kind == "hhmm":  # the HHMM also splits repeated ADL instances (F = 1 on the path)
+            segs_adl, segs_ap = est.segments(Z, lengths)[0]
+        else:
+            segs_adl = segments_from_labels([names_adl[i] for i in adl], "adl")
+            segs_ap = segments_from_labels([names_ap[i] for i in ap], "ap")
+        seg_adl = tuple((s.start, s.end, s.label) for s in segs_adl)
+        seg_ap = tuple((s.start, s.end, s.label) for s in segs_ap)
+        return InferredLabels(
+            adl_names=names_adl, ap_names=names_ap, adl=adl, ap=ap, adl_online=adl_f, ap_online=ap_f,
+            p_adl=p_adl, p_ap=p_ap, p_adl_online=p_adl_f, p_ap_online=p_ap_f,
+            segments_adl=seg_adl, segments_ap=seg_ap, model_kind=self.kind,
+        )
+
+
+def train_model(kind: str, sequences: Sequence[Any], *, grammar: Any = None, seed: int = 0,
+                n_iter: int = 1) -> TrainedModel:
+    """Fit a model of ``kind`` on labelled feature sequences (supervised).
+
+    Parameters
+    ----------
+    kind : {"hhmm", "hybrid", "ldbn", "svm2"}
+    sequences : sequence of activity.types.LabelledSequence
+        Each with ``X`` of shape (T, 26) and per-frame ``adl``/``ap`` indices.
+    grammar : activity.grammar.Grammar, optional
+        Defaults to the thesis grammar.
+    seed : int
+        Random seed of the estimator.
+    n_iter : int
+        EM iterations of the HHMM (supervised ML needs 1).
+    """
+    if kind not in MODEL_KINDS:
+        raise ValueError(f"model kind: expected one of {MODEL_KINDS}, got {kind!r}")
+    if not sequences:
+        raise ValueError("train: expected at least one labelled sequence, got none")
+    from activity.grammar import Grammar
+
+    grammar = grammar or Grammar.thesis()
+    seqs = [_check_seq(s) for s in sequences]
+    X, lengths, adl, ap = _stack(seqs)
+    if np.any(adl < 0) or np.any(ap < 0):
+        log.info("train: %d unlabelled frames (semi-supervised)", int(np.sum((adl < 0) | (ap < 0))))
+    if kind == "hhmm":
+        est = _build_hhmm(grammar, seed, n_iter)
+        est.fit(model_inputs(X), lengths, labels=(adl, ap))
+    else:
+        est = _build_baseline(kind, grammar, seed)
+        est.fit(X, lengths, labels=(adl, ap))
+    info = {"n_sequences": len(seqs), "n_frames": int(lengths.sum()), "seed": seed, "n_iter": n_iter}
+    return TrainedModel(kind, est, grammar, info)
+
+
+def _check_seq(s: Any) -> Any:
+    X = np.asarray(s.X, np.float64)
+    if X.ndim != 2 or X.shape[1] != 26:
+        raise ValueError(f"train: expected sequences with 26 feature columns, got shape {X.shape} ({s.name})")
+    return s
+
+
+# ---------------------------------------------------------------------------------------------
+# save / load
+# ---------------------------------------------------------------------------------------------
+def save_model(model: TrainedModel, out_dir: str | Path, sequences: Sequence[Any]) -> Path:
+    """Write ``model`` into the folder ``out_dir`` (created; files written atomically).
+
+    ``sequences`` is the training set, stored for the retrain storage and for the check hash.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    seqs = [_check_seq(s) for s in sequences]
+    X, lengths, adl, ap = _stack(seqs)
+    p_adl, p_ap = model.predict_both(X, lengths)
+    storage = "native" if model.kind == "hhmm" else "retrain"
+    files: list[str] = []
+    if storage == "native":
+        files = [model.estimator.save(out / "model.npz").name]
+    else:
+        atomic_save_npz(out / "training.npz", X=X, lengths=lengths, adl=adl, ap=ap)
+        files = ["training.npz"]
+    from activity.grammar import Grammar
+
+    grammar_doc = None if model.grammar == Grammar.thesis() else _grammar_doc(model.grammar)
+    atomic_write_json(out / MANIFEST, {
+        "schema_version": MODEL_SCHEMA_VERSION, "kind": model.kind, "storage": storage,
+        "observation": ("hoi.model_store.model_inputs (20 continuous + object class index)"
+                        if model.kind == "hhmm" else "the 26 feature columns"),
+        "grammar": grammar_doc, "info": model.info, "files": {f: file_sha256(out / f) for f in files},
+        "check": {"train_predictions_sha256": _pred_sha(p_adl, p_ap)},
+    })
+    return out
+
+
+def _grammar_doc(grammar: Any) -> dict[str, Any]:
+    return grammar.to_dict()
+
+
+def model_sha256(model_dir: str | Path) -> str:
+    """Content hash of a model folder (manifest + its files): what ``infer`` keys its cache on."""
+    d = Path(model_dir)
+    mf = d / MANIFEST
+    if not mf.is_file():
+        raise ModelFormatError(f"{d}: not a hoi model folder (expected {MANIFEST})")
+    h = hashlib.sha256()
+    h.update(file_sha256(mf).encode())
+    for f in sorted(json.loads(mf.read_text()).get("files", {})):
+        h.update(f.encode() + file_sha256(d / f).encode())
+    return h.hexdigest()
+
+
+def load_model(model_dir: str | Path) -> TrainedModel:
+    """Load a model folder written by :func:`save_model`, validating hashes and check values."""
+    d = Path(model_dir)
+    mf = d / MANIFEST
+    try:
+        man = json.loads(mf.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelFormatError(f"{mf}: cannot read model manifest: {exc}") from exc
+    if man.get("schema_version") != MODEL_SCHEMA_VERSION:
+        raise ModelFormatError(f"{mf}: expected schema_version {MODEL_SCHEMA_VERSION}, found {man.get('schema_version')!r}")
+    kind = man.get("kind")
+    if kind not in MODEL_KINDS:
+        raise ModelFormatError(f"{mf}: expected kind in {MODEL_KINDS}, found {kind!r}")
+    for f, h in man.get("files", {}).items():
+        if not (d / f).is_file() or file_sha256(d / f) != h:
+            raise ModelFormatError(f"{d / f}: missing or content hash mismatch")
+    grammar = _grammar_from(man.get("grammar"))
+    info = man.get("info", {})
+    if man.get("storage") == "native":
+        from activity.hhmm import HierarchicalHMM
+
+        est = HierarchicalHMM.load(d / "model.npz")
+        return TrainedModel(kind, est, grammar, info)
+    if man.get("storage") != "retrain":
+        raise ModelFormatError(f"{mf}: unknown storage {man.get('storage')!r}")
+    with np.load(d / "training.npz", allow_pickle=False) as z:
+        X, lengths, adl, ap = z["X"], z["lengths"], z["adl"], z["ap"]
+    if X.ndim != 2 or lengths.sum() != len(X) or adl.shape != (len(X),) or ap.shape != (len(X),):
+        raise ModelFormatError(f"{d / 'training.npz'}: inconsistent shapes X {X.shape}, lengths sum {lengths.sum()}")
+    est = _build_baseline(kind, grammar, int(info.get("seed", 0)))
+    est.fit(X, lengths, labels=(adl, ap))
+    model = TrainedModel(kind, est, grammar, info)
+    got = _pred_sha(*model.predict_both(X, lengths))
+    if got != man.get("check", {}).get("train_predictions_sha256"):
+        raise ModelFormatError(f"{d}: the refitted {kind} model does not reproduce the stored predictions "
+                               "(different library version?); retrain it with `hoi train`")
+    return model
+
+
+# ---------------------------------------------------------------------------------------------
+# training corpora on disk
+# ---------------------------------------------------------------------------------------------
+CORPUS_SCHEMA_VERSION = 1
+
+
+def save_corpus(path: str | Path, sequences: Sequence[Any], grammar: Any = None) -> Path:
+    """Write labelled feature sequences as one ``.npz`` (stacked X, lengths, labels + JSON meta).
+
+    Labels are stored as indices with the grammar's ADL/AP names in the metadata, so loading
+    against a different grammar is detected.
+    """
+    from activity.grammar import Grammar
+
+    grammar = grammar or Grammar.thesis()
+    seqs = [_check_seq(s) for s in sequences]
+    if not seqs:
+        raise ValueError("save_corpus: expected at least one sequence")
+    X, lengths, adl, ap = _stack(seqs)
+    meta = {"schema_version": CORPUS_SCHEMA_VERSION, "adl_names": list(grammar.adls),
+            "ap_names": list(grammar.aps),
+            "sequences": [{"name": s.name, "activity": s.activity, "object_class": s.object_class,
+                           "repetition": int(s.repetition), "user": int(s.user), "fps": float(s.fps)}
+                          for s in seqs]}
+    return atomic_save_npz(path, X=X, lengths=lengths, adl=adl, ap=ap,
+                           meta_json=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+
+
+def load_corpus(path: str | Path, grammar: Any = None) -> list[Any]:
+    """Read a training corpus: a ``.npz`` from :func:`save_corpus`, or a folder of sessions.
+
+    A folder is either a ``hoi synth`` feature corpus (``corpus.json`` manifest, read with
+    :func:`hoi.synth.fastpath.load_feature_corpus`) or is searched for session folders
+    (``session.json``) holding ``labels.csv`` and a processed ``derived/features.parquet``
+    (``hoi process --until features``).
+    """
+    from activity.grammar import Grammar
+    from activity.types import LabelledSequence
+
+    grammar = grammar or Grammar.thesis()
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"corpus not found: {p}")
+    if p.is_file():
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                X, lengths, adl, ap = z["X"], z["lengths"], z["adl"], z["ap"]
+                meta = json.loads(bytes(z["meta_json"]).decode())
+        except (KeyError, OSError, ValueError) as exc:
+            raise ModelFormatError(f"{p}: not a hoi feature corpus (.npz from save_corpus): {exc}") from exc
+        if meta.get("schema_version") != CORPUS_SCHEMA_VERSION:
+            raise ModelFormatError(f"{p}: expected corpus schema {CORPUS_SCHEMA_VERSION}, found {meta.get('schema_version')!r}")
+        if tuple(meta["adl_names"]) != grammar.adls or tuple(meta["ap_names"]) != grammar.aps:
+            raise ModelFormatError(f"{p}: corpus labels use a different grammar than {grammar.name!r}")
+        if lengths.sum() != len(X) or len(meta["sequences"]) != len(lengths):
+            raise ModelFormatError(f"{p}: lengths sum {lengths.sum()} != {len(X)} frames or sequence count mismatch")
+        out = []
+        bounds = np.concatenate([[0], np.cumsum(lengths)])
+        for i, m in enumerate(meta["sequences"]):
+            a, b = bounds[i], bounds[i + 1]
+            out.append(LabelledSequence(X=X[a:b], adl=adl[a:b], ap=ap[a:b], activity=m["activity"],
+                                        object_class=m["object_class"], repetition=m["repetition"],
+                                        user=m["user"], fps=m["fps"], name=m["name"]))
+        return out
+    if (p / "corpus.json").is_file():
+        from hoi.synth.fastpath import load_feature_corpus
+
+        return load_feature_corpus(p)
+    return _corpus_from_sessions(p, grammar)
+
+
+def _corpus_from_sessions(root: Path, grammar: Any) -> list[Any]:
+    from activity.types import LabelledSequence
+    from hoi.pipeline import read_features
+    from perception.io import open_session
+
+    dirs = sorted(d.parent for d in root.rglob("session.json") if "derived" not in d.parts)
+    if not dirs:
+        raise FileNotFoundError(f"{root}: no session folders (session.json) found")
+    out = []
+    for d in dirs:
+        feats = d / "derived" / "features.parquet"
+        if not feats.is_file():
+            raise FileNotFoundError(f"{feats}: session not processed; run `hoi process {d} --until features`")
+        sess = open_session(d)
+        if sess.labels is None:
+            raise ValueError(f"{d}: expected labels.csv for training, found none")
+        X = read_features(feats)
+        T = len(X)
+        adl = np.full(T, -1, np.int64)
+        ap = np.full(T, -1, np.int64)
+        for fl in sess.labels:
+            if 0 <= fl.frame < T:
+                adl[fl.frame] = grammar.adl_index(fl.adl)
+                ap[fl.frame] = grammar.ap_index(fl.ap)
+        acts = [a for a in dict.fromkeys(fl.adl for fl in sess.labels) if a in grammar.activity_adls]
+        out.append(LabelledSequence(X=X, adl=adl, ap=ap, activity=acts[0] if acts else "",
+                                    object_class=str(sess.object_class or ""),
+                                    repetition=int(sess.metadata.get("repetition", 0)),
+                                    user=int(sess.metadata.get("user", 0)), fps=float(sess.fps), name=d.name))
+    return out

@@ -1,0 +1,146 @@
+"""Report figures (matplotlib, Agg backend): timelines, posteriors, confusion, tracking."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hoi.types import InferredLabels  # noqa: E402
+
+_DPI = 90
+
+
+def _colors(n: int) -> np.ndarray:
+    cmap = plt.get_cmap("tab20")
+    return np.array([cmap(i % 20) for i in range(n)])
+
+
+def _bar(ax: Any, idx: np.ndarray, colors: np.ndarray, y: float, label: str) -> None:
+    idx = np.asarray(idx)
+    T = len(idx)
+    start = 0
+    for t in range(1, T + 1):
+        if t == T or idx[t] != idx[start]:
+            c = (0.85, 0.85, 0.85, 1.0) if idx[start] < 0 else colors[idx[start]]
+            ax.barh(y, t - start, left=start, height=0.8, color=c, edgecolor="none")
+            start = t
+    ax.text(-0.01 * T, y, label, ha="right", va="center", fontsize=8)
+
+
+def timeline(labels: InferredLabels, true_adl: np.ndarray | None, true_ap: np.ndarray | None,
+             path: Path, title: str) -> Path:
+    """Stacked ADL and AP bars: truth (if known), offline Viterbi, online filter."""
+    fig, axes = plt.subplots(2, 1, figsize=(10, 3.6), sharex=True)
+    for ax, lvl, names, truth, off, on in (
+        (axes[0], "ADL", labels.adl_names, true_adl, labels.adl, labels.adl_online),
+        (axes[1], "AP", labels.ap_names, true_ap, labels.ap, labels.ap_online),
+    ):
+        col = _colors(len(names))
+        rows = [("online", on), ("offline", off)] + ([("truth", truth)] if truth is not None else [])
+        for y, (nm, idx) in enumerate(rows):
+            _bar(ax, idx, col, y, nm)
+        ax.set_yticks([])
+        ax.set_title(f"{lvl}", fontsize=9, loc="left")
+        used = sorted(set(np.concatenate([np.asarray(r[1]) for r in rows]).tolist()) - {-1})
+        handles = [plt.Rectangle((0, 0), 1, 1, color=col[i]) for i in used]
+        ax.legend(handles, [names[i] for i in used], fontsize=6, ncol=min(len(used), 10),
+                  loc="upper center", bbox_to_anchor=(0.5, -0.05), frameon=False)
+    axes[1].set_xlabel("frame")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def probability_evolution(labels: InferredLabels, path: Path, title: str) -> Path:
+    """ADL posteriors over time: smoothed (offline) and filtered (online)."""
+    fig, axes = plt.subplots(2, 1, figsize=(10, 3.8), sharex=True)
+    col = _colors(len(labels.adl_names))
+    for ax, P, nm in ((axes[0], labels.p_adl, "offline (smoothed)"), (axes[1], labels.p_adl_online, "online (filtered)")):
+        for k, name in enumerate(labels.adl_names):
+            if np.nanmax(P[:, k]) > 0.05:
+                ax.plot(P[:, k], color=col[k], lw=1, label=name)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("P(ADL)", fontsize=8)
+        ax.set_title(nm, fontsize=9, loc="left")
+    axes[0].legend(fontsize=6, ncol=6, loc="upper right")
+    axes[1].set_xlabel("frame")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def confusion(C: np.ndarray, names: tuple[str, ...], path: Path, title: str) -> Path:
+    """Row-normalised confusion matrix with counts."""
+    C = np.asarray(C, dtype=np.float64)
+    rows = C.sum(axis=1, keepdims=True)
+    N = np.divide(C, rows, out=np.zeros_like(C), where=rows > 0)
+    n = len(names)
+    fig, ax = plt.subplots(figsize=(0.38 * n + 2.5, 0.38 * n + 2))
+    ax.imshow(N, cmap="Blues", vmin=0, vmax=1)
+    ax.set_xticks(range(n), names, rotation=90, fontsize=7)
+    ax.set_yticks(range(n), names, fontsize=7)
+    for i in range(n):
+        for j in range(n):
+            if C[i, j] > 0:
+                ax.text(j, i, f"{N[i, j]:.2f}", ha="center", va="center", fontsize=5,
+                        color="white" if N[i, j] > 0.5 else "black")
+    ax.set_xlabel("inferred")
+    ax.set_ylabel("truth")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def tracking_confidence(track: Any, path: Path, title: str) -> Path:
+    """Per-frame hand and object confidence, with lost frames marked."""
+    fig, ax = plt.subplots(figsize=(10, 2.2))
+    ax.plot(track.hand_confidence, lw=1, label="hand")
+    ax.plot(track.object_confidence, lw=1, label="object")
+    bad = np.array([s != "ok" for s in track.status])
+    if bad.any():
+        ax.fill_between(np.arange(len(bad)), 0, 1, where=bad, color="red", alpha=0.15, label="not ok")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("confidence", fontsize=8)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(title, fontsize=9, loc="left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def bars(values: dict[str, dict[str, float]], path: Path, title: str, ylabel: str = "accuracy %") -> Path:
+    """Grouped bars: ``values[group][series]`` (e.g. model -> level -> accuracy)."""
+    groups = list(values)
+    series = sorted({s for v in values.values() for s in v})
+    x = np.arange(len(groups))
+    w = 0.8 / max(len(series), 1)
+    fig, ax = plt.subplots(figsize=(1.2 * len(groups) + 3, 2.8))
+    for i, s in enumerate(series):
+        ys = [values[g].get(s, np.nan) for g in groups]
+        ax.bar(x + i * w - 0.4 + w / 2, ys, w, label=s)
+        for xi, y in zip(x + i * w - 0.4 + w / 2, ys):
+            if np.isfinite(y):
+                ax.text(xi, y + 1, f"{y:.0f}", ha="center", fontsize=7)
+    ax.set_xticks(x, groups)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path

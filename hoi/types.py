@@ -1,0 +1,263 @@
+"""Data types of the composition root (frozen dataclasses): configs and pipeline results.
+
+Conventions follow the other packages: per-frame arrays have ``n_frames`` rows, transforms are
+``T_a_b`` (4, 4) mapping frame-``b`` points into frame ``a``, times are seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: Pipeline stages, in order.
+STAGES: tuple[str, ...] = ("calibrate", "track", "features", "infer", "retarget")
+
+#: Stage statuses (see :class:`StageRecord`).
+STAGE_STATUSES: tuple[str, ...] = ("computed", "cached", "skipped", "missing", "failed")
+
+#: Model kinds ``hoi train`` knows.
+MODEL_KINDS: tuple[str, ...] = ("hhmm", "hybrid", "ldbn", "svm2")
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """Configuration of ``hoi process`` (one session or a batch).
+
+    Parameters
+    ----------
+    model : str or None
+        A model written by ``hoi train`` (folder). None: the infer and retarget stages are skipped
+        (reported as ``skipped``).
+    out : str or None
+        Root folder for the derived artifacts: ``<out>/<session name>/derived``. None: inside the
+        session (``<session>/derived``).
+    pattern_size : (int, int)
+        Chessboard inner corners (columns, rows) for the calibrate stage.
+    square_size_m : float
+        Chessboard square size (m).
+    track_budget : (int, int) or None
+        PSO budget (particles, generations) for the tracker; None = the tracker's default.
+    track_chunk_frames : int or None
+        Frames per resumable tracking chunk; None = the tracker's default.
+    robot : str
+        Robot model name for the retarget stage (Robotics Toolbox name, e.g. ``"Panda"``).
+    force : tuple of str
+        Stages to recompute even when their cached artifact is valid.
+    until : str or None
+        Last stage to run (e.g. ``"features"``); None = all stages.
+    """
+
+    model: str | None = None
+    out: str | None = None
+    pattern_size: tuple[int, int] = (9, 6)
+    square_size_m: float = 0.025
+    track_budget: tuple[int, int] | None = None
+    track_chunk_frames: int | None = None
+    robot: str = "Panda"
+    force: tuple[str, ...] = ()
+    until: str | None = None
+
+    def __post_init__(self) -> None:
+        c, r = self.pattern_size
+        if int(c) < 2 or int(r) < 2:
+            raise ValueError(f"ProcessConfig.pattern_size: expected >= 2x2 inner corners, got {self.pattern_size}")
+        object.__setattr__(self, "pattern_size", (int(c), int(r)))
+        if not self.square_size_m > 0:
+            raise ValueError(f"ProcessConfig.square_size_m: expected > 0, got {self.square_size_m}")
+        if self.track_budget is not None:
+            p, g = self.track_budget
+            if int(p) < 1 or int(g) < 1:
+                raise ValueError(f"ProcessConfig.track_budget: expected positive (particles, generations), got {self.track_budget}")
+            object.__setattr__(self, "track_budget", (int(p), int(g)))
+        if self.track_chunk_frames is not None and int(self.track_chunk_frames) < 1:
+            raise ValueError(f"ProcessConfig.track_chunk_frames: expected >= 1, got {self.track_chunk_frames}")
+        bad = [s for s in self.force if s not in STAGES]
+        if bad:
+            raise ValueError(f"ProcessConfig.force: unknown stages {bad}; expected some of {STAGES}")
+        object.__setattr__(self, "force", tuple(self.force))
+        if self.until is not None and self.until not in STAGES:
+            raise ValueError(f"ProcessConfig.until: expected one of {STAGES}, got {self.until!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "model": self.model, "out": self.out, "pattern_size": list(self.pattern_size),
+            "square_size_m": self.square_size_m,
+            "track_budget": None if self.track_budget is None else list(self.track_budget),
+            "track_chunk_frames": self.track_chunk_frames, "robot": self.robot,
+            "force": list(self.force), "until": self.until,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ProcessConfig:
+        tb = d.get("track_budget")
+        return cls(
+            model=d.get("model"), out=d.get("out"),
+            pattern_size=tuple(d.get("pattern_size", (9, 6))),
+            square_size_m=float(d.get("square_size_m", 0.025)),
+            track_budget=None if tb is None else (int(tb[0]), int(tb[1])),
+            track_chunk_frames=d.get("track_chunk_frames"), robot=str(d.get("robot", "Panda")),
+            force=tuple(d.get("force", ())), until=d.get("until"),
+        )
+
+
+@dataclass(frozen=True)
+class StageRecord:
+    """What one stage did for one session.
+
+    Parameters
+    ----------
+    stage : str
+        One of :data:`STAGES`.
+    status : str
+        ``computed`` (ran now), ``cached`` (valid artifact reused), ``skipped`` (not requested,
+        e.g. no model given), ``missing`` (the stage's code is not available in this install),
+        ``failed`` (raised; see ``reason``).
+    outputs : tuple of str
+        Artifact paths (absolute).
+    seconds : float
+        Wall time spent in the stage (0 for cached).
+    reason : str
+        Why it was recomputed, skipped, missing or failed ("" when nothing to say).
+    """
+
+    stage: str
+    status: str
+    outputs: tuple[str, ...] = ()
+    seconds: float = 0.0
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if self.stage not in STAGES:
+            raise ValueError(f"StageRecord.stage: expected one of {STAGES}, got {self.stage!r}")
+        if self.status not in STAGE_STATUSES:
+            raise ValueError(f"StageRecord.status: expected one of {STAGE_STATUSES}, got {self.status!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"stage": self.stage, "status": self.status, "outputs": list(self.outputs),
+                "seconds": round(float(self.seconds), 4), "reason": self.reason}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> StageRecord:
+        return cls(stage=d["stage"], status=d["status"], outputs=tuple(d.get("outputs", ())),
+                   seconds=float(d.get("seconds", 0.0)), reason=str(d.get("reason", "")))
+
+
+@dataclass(frozen=True)
+class InferredLabels:
+    """Inferred activities (ADLs) and primitives (APs) of one session, both levels.
+
+    Parameters
+    ----------
+    adl_names, ap_names : tuple of str
+        Label dictionaries (grammar order), K and M entries.
+    adl, ap : ndarray of int, shape (n_frames,)
+        Offline (Viterbi) labels as indices into the dictionaries.
+    adl_online, ap_online : ndarray of int, shape (n_frames,)
+        Online (forward-filter argmax) labels.
+    p_adl, p_ap : ndarray, shape (n_frames, K) and (n_frames, M)
+        Offline per-frame posteriors (forward-backward smoothing).
+    p_adl_online, p_ap_online : ndarray, shape (n_frames, K) and (n_frames, M)
+        Online per-frame posteriors (forward filter).
+    segments_adl, segments_ap : tuple of (start, end, label)
+        Viterbi segments, ``end`` exclusive, frames.
+    model_kind : str
+        Which model produced them (``hhmm``, ``hybrid``, ...).
+    """
+
+    adl_names: tuple[str, ...]
+    ap_names: tuple[str, ...]
+    adl: np.ndarray
+    ap: np.ndarray
+    adl_online: np.ndarray
+    ap_online: np.ndarray
+    p_adl: np.ndarray
+    p_ap: np.ndarray
+    p_adl_online: np.ndarray
+    p_ap_online: np.ndarray
+    segments_adl: tuple[tuple[int, int, str], ...]
+    segments_ap: tuple[tuple[int, int, str], ...]
+    model_kind: str = "hhmm"
+
+    def __post_init__(self) -> None:
+        T = len(np.asarray(self.adl))
+        K, M = len(self.adl_names), len(self.ap_names)
+        for nm in ("adl", "ap", "adl_online", "ap_online"):
+            a = np.asarray(getattr(self, nm))
+            if a.shape != (T,):
+                raise ValueError(f"InferredLabels.{nm}: expected shape ({T},), got {a.shape}")
+            object.__setattr__(self, nm, a.astype(np.int64))
+        for nm, n in (("p_adl", K), ("p_ap", M), ("p_adl_online", K), ("p_ap_online", M)):
+            a = np.asarray(getattr(self, nm), dtype=np.float64)
+            if a.shape != (T, n):
+                raise ValueError(f"InferredLabels.{nm}: expected shape ({T}, {n}), got {a.shape}")
+            object.__setattr__(self, nm, a)
+        for nm in ("segments_adl", "segments_ap"):
+            segs = tuple((int(s), int(e), str(lab)) for s, e, lab in getattr(self, nm))
+            object.__setattr__(self, nm, segs)
+        object.__setattr__(self, "adl_names", tuple(self.adl_names))
+        object.__setattr__(self, "ap_names", tuple(self.ap_names))
+
+    def __len__(self) -> int:
+        return int(len(self.adl))
+
+    @property
+    def adl_labels(self) -> list[str]:
+        """Offline ADL label names per frame."""
+        return [self.adl_names[i] for i in self.adl]
+
+    @property
+    def ap_labels(self) -> list[str]:
+        """Offline AP label names per frame."""
+        return [self.ap_names[i] for i in self.ap]
+
+
+@dataclass(frozen=True)
+class ProcessResult:
+    """Everything ``hoi.process`` produced for one session.
+
+    Parameters
+    ----------
+    session : str
+        The session path.
+    derived_dir : str
+        Where the artifacts were written.
+    stages : tuple of StageRecord
+        One record per stage in :data:`STAGES` order.
+    calibration : perception.types.Calibration or None
+    track : tracking.types.Track or None
+    features : ndarray, shape (n_frames, 26) or None
+        Feature matrix (columns :data:`tracking.types.FEATURE_NAMES`).
+    labels : InferredLabels or None
+    plan : robot_transfer plan object or None
+        The robot engineer's ``RobotPlan`` (its own frozen type).
+    """
+
+    session: str
+    derived_dir: str
+    stages: tuple[StageRecord, ...]
+    calibration: Any = None
+    track: Any = None
+    features: np.ndarray | None = None
+    labels: InferredLabels | None = None
+    plan: Any = None
+    extras: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def stage(self, name: str) -> StageRecord:
+        """The record of stage ``name``."""
+        for r in self.stages:
+            if r.stage == name:
+                return r
+        raise KeyError(f"no stage {name!r}; expected one of {[r.stage for r in self.stages]}")
+
+    @property
+    def ok(self) -> bool:
+        """True when no stage failed."""
+        return all(r.status != "failed" for r in self.stages)
+
+    def summary(self) -> dict[str, Any]:
+        """A small JSON-serialisable summary (what batch workers send back)."""
+        return {"session": self.session, "derived_dir": self.derived_dir, "ok": self.ok,
+                "stages": [r.to_dict() for r in self.stages],
+                "n_frames": None if self.track is None else len(self.track)}

@@ -1,0 +1,53 @@
+"""``hoi demo --quick`` runs end to end and writes a report holding every section."""
+
+from __future__ import annotations
+
+import json
+import re
+
+from hoi.cli import main
+from hoi.pipeline import stage_availability
+from hoi.report import SECTION_IDS
+
+DEMO_SECTIONS = ("training", "session", *SECTION_IDS)
+
+
+def test_demo_quick_writes_a_complete_report(tmp_path, capsys):
+    out = tmp_path / "hoi-demo"
+    code = main(["--json", "demo", "--quick", "--out", str(out)])
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert printed["exit_code"] == code
+    html = (out / "report.html").read_text()
+    md = (out / "report.md").read_text()
+    data = json.loads((out / "report.json").read_text())
+    assert data["sections"] == list(DEMO_SECTIONS)
+    for sid in DEMO_SECTIONS:
+        assert f"id='{sid}'" in html, sid
+        assert f'<a id="{sid}"></a>' in md, sid
+    # every figure the report references exists
+    for src in re.findall(r"<img src='([^']+)'", html):
+        assert (out / src).is_file(), src
+    assert re.search(r"<img src='figures/heldout_accuracy.png'", html)
+    for f in printed["failures"]:  # failures are in the report too
+        assert f.split(":")[0] in html
+    assert code in (0, 3), printed["failures"]
+    # held-out scores are real numbers in [0, 1] for both models
+    for kind in ("hhmm", "hybrid"):
+        for lvl in ("adl", "ap"):
+            acc = printed["headline"][kind][lvl]["offline_accuracy"]
+            assert 0.0 <= acc <= 1.0
+    # the split is by sequence: train and test together are the corpus, no overlap
+    demo = data["extra"]["demo"]
+    assert demo["n_train"] > 0 and demo["n_test"] > 0
+    # what is missing is said, in the output and in the report
+    missing_code = {s: why for s, why in stage_availability().items() if why != "ok"}
+    if missing_code:
+        assert code == 3
+        for stage in missing_code:
+            assert any(f"stage {stage}" in m for m in printed["missing"]), stage
+            assert f"stage {stage}" in html
+    if code == 0:
+        assert printed["missing"] == []
+        assert set(printed["headline"]["stages"].values()) <= {"computed", "cached"}
+        assert data["overall"]["adl"]["n_frames"] > 0
+
