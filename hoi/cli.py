@@ -41,11 +41,26 @@ def build_parser() -> argparse.ArgumentParser:
         except ModuleNotFoundError as exc:
             if exc.name == f"hoi.commands.{name}":
                 continue  # not built yet
-            raise
+            _add_broken(sub, name, exc)
+            continue
+        except Exception as exc:  # noqa: BLE001 - one broken command must not break the others
+            _add_broken(sub, name, exc)
+            continue
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
+
+
+def _add_broken(sub: argparse._SubParsersAction, name: str, exc: BaseException) -> None:
+    """Register a command whose module failed to import: it reports the import error when run."""
+    p = sub.add_parser(name, help=f"(unavailable: {type(exc).__name__})", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+
+    def _run(_args: argparse.Namespace) -> int:
+        raise RuntimeError(f"command '{name}' is unavailable: {type(exc).__name__}: {exc}") from exc
+
+    p.set_defaults(_run=_run)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1059,6 +1059,13 @@ class _BagSource:
                     return r.deserialize(raw, conn.msgtype)
         return None
 
+    def __getstate__(self) -> dict[str, Any]:
+        # picklable (e.g. by cloudpickle for dask workers): the open reader and the lock stay here
+        return {"paths": self.paths, "typestore": self.typestore}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(state["paths"], state["typestore"])  # type: ignore[misc]
+
     def close(self) -> None:
         if self._reader is not None:
             try:

@@ -219,6 +219,8 @@ def write_rosbag(
     depth_scale: float = 0.001,
     t0_s: float = 1600000000.0,
     extra_topics: Sequence[str] = (),
+    depth_info_topic: str | None = None,
+    depth_intrinsics: CameraIntrinsics | None = None,
 ) -> Path:
     """Write frames as a RealSense-style ROS1 ``.bag`` (``version=1``) or ROS2 bag folder (2).
 
@@ -231,6 +233,8 @@ def write_rosbag(
         Metres per unit for 16UC1.
     extra_topics : sequence of str
         Additional ``std_msgs/String`` topics (distractors for topic discovery).
+    depth_info_topic, depth_intrinsics : optional
+        A CameraInfo topic for an unregistered depth camera.
     """
     from rosbags.typesys import Stores, get_typestore
 
@@ -268,7 +272,22 @@ def write_rosbag(
         d_conn = writer.add_connection(depth_topic, Image.__msgtype__, typestore=store)
         i_conn = (writer.add_connection(color_info_topic, CameraInfo.__msgtype__, typestore=store)
                   if color_info_topic else None)
+        di_conn = (writer.add_connection(depth_info_topic, CameraInfo.__msgtype__, typestore=store)
+                   if depth_info_topic else None)
         x_conns = [writer.add_connection(t, String.__msgtype__, typestore=store) for t in extra_topics]
+
+        def info_msg(t: float, intr: CameraIntrinsics) -> object:
+            K = intr.K.reshape(-1)
+            P = np.zeros(12)
+            P[[0, 2, 5, 6, 10]] = [K[0], K[2], K[4], K[5], 1.0]
+            kw = dict(header=header(t, "camera_optical_frame"), height=intr.height, width=intr.width,
+                      distortion_model="plumb_bob", binning_x=0, binning_y=0,
+                      roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+            dist = np.asarray(intr.dist_coeffs, float)
+            if version == 1:
+                return CameraInfo(D=dist, K=K, R=np.eye(3).reshape(-1), P=P, **kw)
+            return CameraInfo(d=dist, k=K, r=np.eye(3).reshape(-1), p=P, **kw)
+
         for i, (color, depth_m) in enumerate(frames):
             t = t0_s + i / fps
             ns = int(round(t * 1e9))
@@ -298,19 +317,10 @@ def write_rosbag(
             writer.write(c_conn, ns, serialize(cmsg, Image.__msgtype__))
             writer.write(d_conn, ns + 1_000_000, serialize(dmsg, Image.__msgtype__))
             if i_conn is not None:
-                K = intrinsics.K.reshape(-1)
-                P = np.zeros(12)
-                P[[0, 2, 5, 6, 10]] = [K[0], K[2], K[4], K[5], 1.0]
-                kw = dict(header=header(t, "camera_color_optical_frame"), height=intrinsics.height,
-                          width=intrinsics.width, distortion_model="plumb_bob", binning_x=0,
-                          binning_y=0, roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
-                if version == 1:
-                    info = CameraInfo(D=np.asarray(intrinsics.dist_coeffs, float), K=K, R=np.eye(3).reshape(-1),
-                                      P=P, **kw)
-                else:
-                    info = CameraInfo(d=np.asarray(intrinsics.dist_coeffs, float), k=K, r=np.eye(3).reshape(-1),
-                                      p=P, **kw)
-                writer.write(i_conn, ns, serialize(info, CameraInfo.__msgtype__))
+                writer.write(i_conn, ns, serialize(info_msg(t, intrinsics), CameraInfo.__msgtype__))
+            if di_conn is not None:
+                writer.write(di_conn, ns, serialize(info_msg(t, depth_intrinsics or intrinsics),
+                                                    CameraInfo.__msgtype__))
             for xc in x_conns:
                 writer.write(xc, ns, serialize(String(data="hello"), String.__msgtype__))
     return path

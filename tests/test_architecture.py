@@ -48,3 +48,22 @@ def test_checker_catches_a_wrong_import(tmp_path: Path) -> None:
 def test_each_package_has_types_module() -> None:
     for package in ("perception", "tracking", "activity"):
         assert (ROOT / package / "types.py").is_file(), package
+
+
+def test_broken_command_module_does_not_break_the_cli(monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib
+
+    from hoi import cli
+
+    real = importlib.import_module
+
+    def fake(name: str, *a: object, **k: object):  # type: ignore[no-untyped-def]
+        if name == "hoi.commands.info":
+            raise ImportError("simulated breakage")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(cli.importlib, "import_module", fake)
+    parser = cli.build_parser()
+    args = parser.parse_args(["info", "x"])
+    with pytest.raises(RuntimeError, match="unavailable.*simulated breakage"):
+        args._run(args)

@@ -78,10 +78,12 @@ def _board_centre_cam(T_camera_table: np.ndarray) -> np.ndarray:
 
 def test_outlier_view_is_rejected_and_calibration_redone(views) -> None:
     imgs, _ = views
-    # a view from an inconsistent camera: a good view magnified by 8 % about an off-centre point
-    # (a different focal length and principal point), the board still fully visible
-    M = cv2.getRotationMatrix2D((250.0, 200.0), 0.0, 1.08)
-    bad = cv2.warpAffine(imgs[0], M, (640, 480), flags=cv2.INTER_LINEAR, borderValue=(60, 60, 60))
+    # a view no pinhole + distortion camera can explain: a good view with a wavy displacement
+    # field (amplitude 2 px) - the board is still found, but its per-view error is an outlier
+    yy, xx = np.mgrid[0:480, 0:640].astype(np.float32)
+    map_x = xx + 2.0 * np.sin(2 * np.pi * yy / 90.0)
+    map_y = yy + 2.0 * np.sin(2 * np.pi * xx / 110.0)
+    bad = cv2.remap(imgs[0], map_x, map_y, cv2.INTER_LINEAR, borderValue=(60, 60, 60))
     assert detect_board(bad, BOARD.pattern_size) is not None
     res = calibrate_intrinsics([*imgs, bad], BOARD)
     assert len(imgs) in res.rejected

@@ -375,3 +375,28 @@ def test_load_rgbd_pair(tmp_path, frames) -> None:
     with pytest.raises(SessionFormatError, match="expected depth of size"):
         cv2.imwrite(str(tmp_path / "d2.png"), raw[:50])
         load_rgbd_pair(tmp_path / "c.png", tmp_path / "d2.png", 0.001)
+
+
+def test_sessions_survive_cloudpickle_for_workers(tmp_path, frames, hoi_session) -> None:
+    cloudpickle = pytest.importorskip("cloudpickle")
+    bag = write_rosbag(tmp_path / "w.bag", frames[:2], K)
+    for path in (hoi_session, bag):
+        s = open_session(path)
+        s[0]  # opens the bag reader: must not break pickling
+        s2 = cloudpickle.loads(cloudpickle.dumps(s))
+        np.testing.assert_array_equal(s2[1].color, s[1].color)
+
+
+def test_rosbag_unregistered_depth_camera(tmp_path) -> None:
+    """RealSense without alignment: depth on its own topic, size and CameraInfo."""
+    Kd = CameraIntrinsics(150.0, 150.0, 63.5, 47.5, 128, 96)
+    c, _, _ = render_scene(K, T_CT)
+    _, d, _ = render_scene(Kd, T_CT)
+    p = write_rosbag(tmp_path / "u.bag", [(c, d)], K, depth_topic="/camera/depth/image_rect_raw",
+                     depth_info_topic="/camera/depth/camera_info", depth_intrinsics=Kd)
+    s = open_session(p)
+    assert s.metadata["depth_topic"] == "/camera/depth/image_rect_raw"
+    assert s.metadata["depth_info_topic"] == "/camera/depth/camera_info"
+    assert s.metadata["depth_registered"] is False
+    assert s.calibration.color == K and s.calibration.depth == Kd
+    assert s[0].depth_m.shape == (96, 128) and s[0].color.shape == (120, 160, 3)

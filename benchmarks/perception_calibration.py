@@ -1,0 +1,103 @@
+"""Perception accuracy and speed on synthetic ground truth (no real data needed).
+
+1. Intrinsic calibration: views of a 9x6 board rendered with known K and distortion
+   (anti-aliased, Gaussian noise) for several seeds and noise levels; errors of fx, fy, cx, cy,
+   the RMS, and the table pose error of :func:`locate_table` on held-out views.
+2. Back-projection speed of :func:`perception.geometry.backproject` against Open3D's
+   ``PointCloud.create_from_depth_image`` on the same 640x480 depth (ratio, same process).
+
+The last line printed is JSON.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/perception_calibration.py [--seeds 3] [--views 12]
+"""
+
+from __future__ import annotations
+
+from hoi._threads import apply_thread_limits
+
+apply_thread_limits()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from perception.calibration import (  # noqa: E402
+    calibrate_intrinsics,
+    invert_transform,
+    locate_table,
+    pose_error,
+    render_board_view,
+)
+from perception.geometry import backproject  # noqa: E402
+from perception.synthetic import board_view_pose, random_board_poses  # noqa: E402
+from perception.types import BoardSpec, CameraIntrinsics  # noqa: E402
+
+TRUE_K = CameraIntrinsics(612.0, 608.0, 323.5, 237.0, 640, 480, (-0.12, 0.06, 0.0008, -0.0005, 0.0))
+BOARD = BoardSpec((9, 6), 0.025)
+
+
+def calibration_accuracy(seeds: int, views: int, noise: float) -> dict:
+    rows = []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        imgs = [render_board_view(TRUE_K, T, BOARD, noise_std=noise, rng=rng)
+                for T in random_board_poses(BOARD, views, rng)]
+        res = calibrate_intrinsics(imgs, BOARD)
+        K = res.intrinsics
+        pose_err = []
+        for _k in range(3):
+            T_ct = board_view_pose(BOARD, float(rng.uniform(0.5, 0.8)), tilt_x_rad=float(rng.uniform(-0.5, 0.5)),
+                                   yaw_rad=float(rng.uniform(-np.pi, np.pi)))
+            img = render_board_view(TRUE_K, T_ct, BOARD, noise_std=noise, rng=rng)
+            T_tc, _ = locate_table(img, K, BOARD)
+            pose_err.append(pose_error(T_tc, invert_transform(T_ct)))
+        rows.append({
+            "seed": seed, "fx_rel": abs(K.fx / TRUE_K.fx - 1), "fy_rel": abs(K.fy / TRUE_K.fy - 1),
+            "cx_px": abs(K.cx - TRUE_K.cx), "cy_px": abs(K.cy - TRUE_K.cy), "rms_px": res.rms_px,
+            "table_mm": 1000 * max(e[0] for e in pose_err), "table_deg": max(e[1] for e in pose_err),
+        })
+    worst = {k: max(r[k] for r in rows) for k in rows[0] if k != "seed"}
+    return {"noise_std": noise, "views": views, "seeds": seeds, "worst": worst, "runs": rows}
+
+
+def backprojection_speed(repeat: int = 20) -> dict:
+    import open3d as o3d
+
+    K = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.5, 3.0, (480, 640)).astype(np.float32)
+    backproject(depth, K)  # warm the ray cache
+    t = time.perf_counter()
+    for _ in range(repeat):
+        backproject(depth, K)
+    ours = (time.perf_counter() - t) / repeat
+    o3d_depth = o3d.geometry.Image(depth)
+    pin = o3d.camera.PinholeCameraIntrinsic(640, 480, 525.0, 525.0, 319.5, 239.5)
+    t = time.perf_counter()
+    for _ in range(repeat):
+        o3d.geometry.PointCloud.create_from_depth_image(o3d_depth, pin, depth_scale=1.0, depth_trunc=10.0)
+    theirs = (time.perf_counter() - t) / repeat
+    return {"backproject_ms": 1000 * ours, "open3d_ms": 1000 * theirs, "speedup_vs_open3d": theirs / ours}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--views", type=int, default=12)
+    args = ap.parse_args()
+    out = {"benchmark": "perception_calibration",
+           "calibration": [calibration_accuracy(args.seeds, args.views, n) for n in (1.0, 3.0)],
+           "backprojection": backprojection_speed()}
+    for c in out["calibration"]:
+        w = c["worst"]
+        print(f"noise {c['noise_std']}: worst fx {100 * w['fx_rel']:.3f} %  cx/cy {w['cx_px']:.2f}/{w['cy_px']:.2f} px  "
+              f"RMS {w['rms_px']:.3f} px  table {w['table_mm']:.2f} mm / {w['table_deg']:.3f} deg")
+    b = out["backprojection"]
+    print(f"backproject {b['backproject_ms']:.2f} ms vs Open3D {b['open3d_ms']:.2f} ms (x{b['speedup_vs_open3d']:.2f})")
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
