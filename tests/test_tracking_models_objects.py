@@ -157,3 +157,15 @@ def test_ycb_attribution_present() -> None:
     assert "Calli" in readme and "CC BY 4.0" in readme.replace("Attribution 4.0", "CC BY 4.0")
     total = sum(p.stat().st_size for p in (DATA / "ycb").glob("*.ply"))
     assert total < 3_000_000
+
+
+def test_every_grammar_activity_has_a_grasp_for_each_of_its_objects() -> None:
+    from activity.grammar import Grammar
+
+    g = Grammar.thesis()
+    for name in OBJECT_CLASSES:
+        o = load_object(name)
+        for adl in g.adls_for_object(name):
+            needed = set(g.ap_subset(adl)) & set(GRASP_APS)
+            if needed:
+                assert needed & set(o.grasps), (adl, name, sorted(needed), sorted(o.grasps))

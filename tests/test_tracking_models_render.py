@@ -203,3 +203,36 @@ def test_color_chessboard_is_detectable_and_colours_right() -> None:
     assert len(hand) > 100 and len(objp) > 100
     assert np.mean((hand[:, 0] > hand[:, 1]) & (hand[:, 1] > hand[:, 2])) > 0.95
     assert np.mean(objp[:, 2] > objp[:, 0] + 40) > 0.95
+
+
+def test_table_extent_limits_the_table_label() -> None:
+    d, lab = render_depth(K, T_CT, table_extent_m=(0.0, 0.2, 0.0, 0.2))
+    ok = lab == LABEL_TABLE
+    assert 0 < ok.sum() < lab.size
+    assert np.all(np.isnan(d[lab == LABEL_NONE])) and np.all(np.isfinite(d[ok]))
+    pts = pixel_rays(K)[ok] * d[ok, None].astype(np.float64)
+    T_tc = np.linalg.inv(T_CT)
+    xy = pts @ T_tc[:2, :3].T + T_tc[:2, 3]
+    assert np.all((xy > -1e-4) & (xy < 0.2 + 1e-4))
+    # a plain table (no board) has no dark squares
+    img = render_color(K, T_CT, d, lab, board=None)
+    assert img[ok].min() > 40
+
+
+@pytest.mark.parametrize("xy", [(0.1, 0.1), (-0.1, 0.1), (0.1, -0.44)])
+def test_object_ray_culling_matches_casting_every_ray(xy: tuple[float, float]) -> None:
+    # (-0.1, 0.1): cut by the left image border; (0.1, -0.44): under the camera, out of view
+    import open3d as o3d
+
+    from tracking.objects import raycasting_scene
+
+    obj = load_object("bottle")
+    Tto = obj.rest_T_table_object(xy[0], xy[1], 0.3)
+    d, lab = render_depth(K, T_CT, obj=obj, T_table_object=Tto, table=False)
+    T_oc = np.linalg.inv(T_CT @ Tto)
+    dirs = pixel_rays(K).reshape(-1, 3) @ T_oc[:3, :3].T
+    rays = np.concatenate([np.broadcast_to(T_oc[:3, 3], dirs.shape), dirs], 1).astype(np.float32)
+    t = raycasting_scene(obj).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(d.shape)
+    t = np.where(np.isfinite(t) & (t > 0), t, np.nan).astype(np.float32)
+    np.testing.assert_allclose(d, t, rtol=1e-6, equal_nan=True)
+    np.testing.assert_array_equal(lab == LABEL_OBJECT, np.isfinite(t))

@@ -39,12 +39,25 @@ from .types import (
 
 _RENDER_NAMES = ("render_depth", "render_color", "render_hand_hypotheses", "render_spheres")
 
+# the tracker (numba kernels, Open3D): imported on first use as well
+_TRACKER_NAMES = {
+    "track_session": "track", "TrackConfig": "track", "save_track": "track", "load_track": "track",
+    "status_counts": "track", "HandTracker": "hand_tracker", "HandTrackerConfig": "hand_tracker",
+    "ObjectTracker": "object_tracker", "ObjectTrackerConfig": "object_tracker",
+    "classify_object": "object_tracker", "register_object": "object_tracker",
+    "PSOConfig": "pso", "pso_minimise": "pso",
+}
 
-def __getattr__(name: str):  # lazy import of the renderer
+
+def __getattr__(name: str):  # lazy import of the renderer and the tracker
     if name in _RENDER_NAMES:
         from . import render
 
         return getattr(render, name)
+    if name in _TRACKER_NAMES:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_TRACKER_NAMES[name]}", __name__), name)
     raise AttributeError(f"module 'tracking' has no attribute {name!r}")
 
 
@@ -54,5 +67,5 @@ __all__ = [
     "ObjectModelError", "Track", "TrackingError", "clamp_to_limits", "extract", "feature_frame",
     "features_from_state", "forward_kinematics", "keypoints", "load_object", "load_object_from_yaml",
     "matrix_to_quat", "neutral_pose", "quat_to_matrix", "read_features_parquet", "select_columns",
-    "write_features_parquet", *_RENDER_NAMES,
+    "write_features_parquet", *_RENDER_NAMES, *_TRACKER_NAMES,
 ]

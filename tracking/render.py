@@ -196,17 +196,37 @@ def _table_depth(rays: np.ndarray, T_camera_table: np.ndarray,
 
 
 def _object_depth(rays: np.ndarray, T_camera_table: np.ndarray, obj: ObjectModel,
-                  T_table_object: np.ndarray) -> np.ndarray:
+                  T_table_object: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
     import open3d as o3d
 
-    T_object_camera = _inv(T_table_object) @ _inv(T_camera_table)
+    H, W = rays.shape[:2]
+    T_camera_object = T_camera_table @ T_table_object
+    # cast only the rays inside the projected bounding box (when it lies in front of the camera)
+    lo, hi = obj.vertices.min(0), obj.vertices.max(0)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    cam = corners @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    out = np.full((H, W), np.inf)
+    if np.all(cam[:, 2] > 1e-6):
+        u = intrinsics.fx * cam[:, 0] / cam[:, 2] + intrinsics.cx
+        v = intrinsics.fy * cam[:, 1] / cam[:, 2] + intrinsics.cy
+        j0, j1 = max(int(np.floor(u.min())) - 1, 0), min(int(np.ceil(u.max())) + 2, W)
+        i0, i1 = max(int(np.floor(v.min())) - 1, 0), min(int(np.ceil(v.max())) + 2, H)
+        if j0 >= j1 or i0 >= i1:
+            return out
+    elif np.all(cam[:, 2] <= 0):
+        return out
+    else:
+        i0, i1, j0, j1 = 0, H, 0, W
+    sub = rays[i0:i1, j0:j1]
+    T_object_camera = _inv(T_camera_object)
     R, o = T_object_camera[:3, :3], T_object_camera[:3, 3]
-    dirs = rays.reshape(-1, 3) @ R.T
+    dirs = sub.reshape(-1, 3) @ R.T
     rr = np.empty((len(dirs), 6), np.float32)
     rr[:, :3] = o
     rr[:, 3:] = dirs
     t = raycasting_scene(obj).cast_rays(o3d.core.Tensor(rr))["t_hit"].numpy().astype(np.float64)
-    return t.reshape(rays.shape[:2])
+    out[i0:i1, j0:j1] = t.reshape(sub.shape[:2])
+    return out
 
 
 def render_depth(intrinsics: CameraIntrinsics, T_camera_table: np.ndarray, *,
@@ -259,7 +279,7 @@ def render_depth(intrinsics: CameraIntrinsics, T_camera_table: np.ndarray, *,
         if Tto.shape != (4, 4):
             raise RenderError(f"T_table_object: expected shape (4, 4), got {Tto.shape}")
         if np.all(np.isfinite(Tto)):
-            t = _object_depth(rays, Tct, obj, _check_T("T_table_object", Tto))
+            t = _object_depth(rays, Tct, obj, _check_T("T_table_object", Tto), intrinsics)
             win = t < depth
             depth[win] = t[win]
             labels[win] = LABEL_OBJECT

@@ -8,7 +8,7 @@ up_axis: "+z"
 front_axis: "+y"
 axis_xy: auto
 grasps:
-  GRHDL: {kind: side, z_frac: 0.36, azimuth_deg: 180, standoff_m: 0.026, preshape: trigger}
+  GRHDL: {kind: side, z_frac: 0.45, azimuth_deg: 180, standoff_m: 0.03, preshape: trigger}
   GRMID: {kind: side, z_frac: -0.2, azimuth_deg: 180, standoff_m: 0.028, preshape: power}
   GRBOT: {kind: side, z_frac: -0.7, azimuth_deg: 180, standoff_m: 0.028, preshape: power}
   GRTOP: {kind: top, finger_azimuth_deg: 0, standoff_m: 0.03, preshape: top}

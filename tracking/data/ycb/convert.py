@@ -31,7 +31,10 @@ def _add_windex_neck(tm):  # -> trimesh.Trimesh
                                          o3d.core.Tensor(np.asarray(part.faces, np.int64)))
         out = pm.boolean_union(neck) if out is None else out.boolean_union(pm)
     res = trimesh.Trimesh(out.vertex.positions.numpy(), out.triangle.indices.numpy(), process=True)
+    trimesh.repair.fill_holes(res)
     trimesh.repair.fix_normals(res)
+    if not res.is_watertight:
+        raise RuntimeError("windex neck union is not watertight")
     return res
 
 
