@@ -86,7 +86,7 @@ def test_grasped_exactly_between_grasp_and_release(plans: dict) -> None:
 
 
 def test_object_static_when_not_grasped(plans: dict) -> None:
-    for (adl, obj), plan in plans.items():
+    for (_adl, _obj), plan in plans.items():
         for a, b in _runs(~plan.grasped):
             np.testing.assert_allclose(plan.T_table_object[a:b], np.repeat(plan.T_table_object[a][None], b - a, 0),
                                        rtol=0, atol=1e-12)
@@ -125,7 +125,7 @@ def test_invert_turns_the_object_upside_down(plans: dict) -> None:
 
 def test_put_back_ends_on_the_table(plans: dict) -> None:
     for (adl, obj), plan in plans.items():
-        for a, b in _segments(plan, "PUTBK"):
+        for _a, b in _segments(plan, "PUTBK"):
             low = _lowest_z(plan, np.array([b - 1]))[0]
             if "INVRT" not in plan.ap:
                 assert abs(low) < 1e-6, (adl, obj, low)
@@ -157,9 +157,10 @@ def test_hand_stays_in_limits_and_mostly_above_the_table(plans: dict) -> None:
         np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, rtol=0, atol=1e-9)
         assert np.all(q[:, 0] >= 0)  # the project's quaternion convention
         assert np.all(np.abs(np.einsum("ij,ij->i", q[1:], q[:-1])) > 0.99)  # rotation is continuous
-        kp = keypoints(plan.hand, plan.hand_shape)
-        assert kp[..., 2].min() > -0.03
-        assert np.mean(kp[..., 2].min(axis=1) < -0.005) < 0.1
+        zmin = keypoints(plan.hand, plan.hand_shape)[..., 2].min(axis=1)
+        assert zmin.min() > -0.02  # fingertips may press on the table, never dive into it
+        if "GRBOT" not in plan.ap:  # a grasp from the bottom holds the hand at the table
+            assert np.mean(zmin < -0.01) < 0.05
 
 
 def test_motion_is_smooth(plans: dict) -> None:
@@ -200,7 +201,7 @@ def test_session_of_several_activities() -> None:
     assert labels[1::3] == ["HNDOVR", "POUR", "DSHWSH"]
     assert labels[2::3] == ["RETRT"] * 3
     # after the hand-over the receiver puts the object back during the next approach
-    a, b = plan.adl_segments()[3].start, plan.adl_segments()[3].end
+    b = plan.adl_segments()[3].end
     assert abs(_lowest_z(plan, np.array([b - 1]))[0]) < 1e-6
     assert plan.activities == tuple(acts)
 
@@ -226,3 +227,31 @@ def test_min_jerk_and_smooth_noise() -> None:
     np.testing.assert_allclose(x.std(axis=0), 0.5, rtol=0.1)
     r1 = np.corrcoef(x[1:, 0], x[:-1, 0])[0, 1]
     assert r1 > 0.9  # correlated in time
+
+
+def test_shake_oscillates_and_tool_rises_and_falls(plans: dict) -> None:
+    plan = plans[("SPRINKLE", "salt_sprinkler")]
+    (a, b), = _segments(plan, "SHAKE")
+    z = plan.T_table_object[a:b, 2, 3] - plan.T_table_object[a - 1, 2, 3]
+    assert np.ptp(z) > 0.02
+    crossings = np.sum(np.diff(np.sign(z[2:-2])) != 0)
+    assert crossings >= 6, crossings  # several strokes, not one movement
+    plan = plans[("TLUSE", "hammer")]
+    ups, downs = _segments(plan, "RAITL"), _segments(plan, "LWRTL")
+    assert len(ups) >= 2 and len(ups) == len(downs)
+    for (a, b), (c, d) in zip(ups, downs):
+        assert plan.hand[b - 1, 2] - plan.hand[a - 1, 2] > 0.03  # the hand rises ...
+        assert plan.hand[d - 1, 2] < plan.hand[c - 1, 2] - 0.03  # ... and strikes down
+        assert _tilt_deg(plan, b - 1) > _tilt_deg(plan, a - 1) + 15  # the head swings up
+
+
+def test_ap_without_motion_model_is_a_typed_error() -> None:
+    g = Grammar.from_dict({
+        "schema_version": 1, "name": "waving", "objects": ["mug"],
+        "aps": ["APPRH", "RETRT", "GRMID", "WAVE", "RELSE"],
+        "adls": {"APPRH": {"role": "approach", "steps": ["APPRH"]},
+                 "RETRT": {"role": "retreat", "steps": ["RETRT"]},
+                 "GREET": {"objects": ["mug"], "steps": ["GRMID", "WAVE", "RELSE"]}},
+    })
+    with pytest.raises(SynthInputError, match="no motion model for AP 'WAVE'"):
+        plan_session(g, [("GREET", "mug")], np.random.default_rng(0))

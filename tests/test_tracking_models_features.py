@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tracking.features import (
+    R_TABLE_PALM_REST,
     FeatureError,
     extract,
     feature_frame,
@@ -47,7 +48,7 @@ def test_hand_at_grasp_frame_gives_expected_features(name: str) -> None:
         assert 0.01 <= X[i, 25] <= 0.06
         np.testing.assert_allclose(X[i, 11:14], Tto[:3, 3], atol=1e-12)
         np.testing.assert_allclose(X[i, 14:18], np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]) * np.sign(np.cos(yaw / 2)), atol=1e-9)
-        np.testing.assert_allclose(quat_to_matrix(X[i, 3:7]), (Tto @ g.T_object_palm)[:3, :3], atol=1e-9)
+        np.testing.assert_allclose(quat_to_matrix(X[i, 3:7]) @ R_TABLE_PALM_REST, (Tto @ g.T_object_palm)[:3, :3], atol=1e-9)
         # finger means over index, middle, ring
         f = g.preshape[4:16].reshape(3, 4)
         np.testing.assert_allclose(X[i, 7:11], f.mean(0), atol=1e-12)
@@ -175,3 +176,14 @@ def test_parquet_round_trip_and_validation(tmp_path: Path) -> None:
         read_features_parquet(tmp_path / "missing.parquet")
     with pytest.raises(FeatureError):
         write_features_parquet(tmp_path / "x.parquet", X[:, :24])
+
+
+def test_hand_orientation_feature_is_relative_to_palm_down_rest() -> None:
+    """Regression: raw palm quaternions (identity = palm up) sat at qw ~ 0 for palm-down hands,
+    so the qw >= 0 convention flipped their sign frame to frame."""
+    hand = np.zeros((2, 27))
+    hand[:, :3] = (0.1, 0.0, 0.2)
+    hand[0, 3:7] = matrix_to_quat(R_TABLE_PALM_REST)  # palm down, fingers along +x
+    hand[1, 3:7] = matrix_to_quat(R_TABLE_PALM_REST @ np.diag([1.0, 1.0, 1.0]))
+    X = features_from_state(hand, np.full((2, 4, 4), np.nan), None)
+    np.testing.assert_allclose(X[:, 3:7], [[1.0, 0, 0, 0]] * 2, atol=1e-12)

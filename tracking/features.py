@@ -6,7 +6,8 @@ Columns (:data:`~tracking.types.FEATURE_NAMES`, in this order; metres, radians):
 cols   name                         meaning
 ====== ============================ ==========================================================
 0-2    hand_x, hand_y, hand_z       palm centre position
-3-6    hand_qw .. hand_qz           palm orientation, unit quaternion with ``qw >= 0``
+3-6    hand_qw .. hand_qz           palm orientation relative to the palm-down rest orientation
+                                    (see below), unit quaternion with ``qw >= 0``
 7      finger_mcp_pitch             mean MCP flexion of index, middle, ring
 8      finger_mcp_yaw               mean MCP abduction of index, middle, ring
 9      finger_pip_pitch             mean PIP flexion of index, middle, ring
@@ -17,6 +18,14 @@ cols   name                         meaning
 24     grasp_axial_offset           ``(palm - object centre) · object up axis`` (object ``z``)
 25     hand_object_distance         palm centre to the object's surface (unsigned)
 ====== ============================ ==========================================================
+
+The hand orientation is expressed relative to :data:`R_TABLE_PALM_REST`, the palm facing the
+table with the fingers along table +x (180 degrees about x in the palm frame of
+:mod:`tracking.hand_model`, whose identity is palm *up*). With ``qw >= 0`` a quaternion flips
+sign wherever ``qw`` crosses 0, i.e. at 180-degree rotations from the reference; relative to the
+palm-down rest orientation that happens only for strongly twisted hands (measured on the
+synthetic corpus: 3.5 % of frames within ``|qw| < 0.15``, against 44 % with the raw palm
+quaternion), which keeps Gaussian emissions on these columns well behaved.
 
 Columns 0-23 are the thesis's 24-D set (:data:`~tracking.types.THESIS_FEATURES`). Missing parts
 give NaN: a frame without a hand has NaN in 0-10 and 24-25, a frame without an object pose NaN in
@@ -38,7 +47,7 @@ import numpy as np
 
 from perception.atomic import atomic_write
 
-from .hand_model import matrix_to_quat
+from .hand_model import matrix_to_quat, quat_to_matrix
 from .objects import load_object, surface_distance
 from .types import FEATURE_NAMES, N_FEATURES, OBJECT_CLASSES, ObjectModel, Track
 
@@ -51,6 +60,7 @@ _META_USER = b"hoi.features.metadata"
 
 __all__ = [
     "FEATURES_SCHEMA_VERSION",
+    "R_TABLE_PALM_REST",
     "FeatureError",
     "extract",
     "feature_frame",
@@ -62,6 +72,10 @@ __all__ = [
 
 # index, middle, ring angle blocks in the 27 hand parameters
 _FINGER_COLS = np.array([[11 + 4 * k + a for k in range(3)] for a in range(4)])  # (angle, finger)
+
+
+#: Reference orientation of the hand features: palm down, fingers along table +x (table frame).
+R_TABLE_PALM_REST = np.diag([1.0, -1.0, -1.0])
 
 
 class FeatureError(ValueError):
@@ -115,8 +129,8 @@ def features_from_state(hand: np.ndarray, T_table_object: np.ndarray, obj_class:
     if np.any(hand_ok):
         X[hand_ok, 0:3] = h[hand_ok, :3]
         qn = q[hand_ok] / n[hand_ok, None]
-        qn[qn[:, 0] < 0] *= -1
-        X[hand_ok, 3:7] = qn
+        # orientation relative to the rest orientation: R_palm @ R_rest^T (table frame)
+        X[hand_ok, 3:7] = matrix_to_quat(quat_to_matrix(qn) @ R_TABLE_PALM_REST.T)
         X[hand_ok, 7:11] = h[hand_ok][:, _FINGER_COLS].mean(axis=2)
     # object
     obj_ok = np.all(np.isfinite(P.reshape(T, -1)), axis=1)

@@ -75,6 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write feature sequences (no rendering) with a tracking-noise model")
     parser.add_argument("--exact-features", action="store_true",
                         help="with --features-only: no tracking noise (ground-truth features)")
+    parser.add_argument("--chain", action="store_true",
+                        help="one session per repetition performing all --activity in order with the "
+                             "one --object (rendered sessions only)")
+    parser.add_argument("--frame-stride", type=_positive_int, default=1, metavar="K",
+                        help="render every K-th planned frame only (quick previews; default 1)")
     parser.add_argument("--calibration", choices=("intrinsics", "full", "none"), default="intrinsics",
                         help="what the rendered session.json holds (default: the true intrinsics; "
                              "run 'hoi calibrate' to locate the table)")
@@ -129,10 +134,19 @@ def run(args: argparse.Namespace) -> int:
     specs = _iter_specs(grammar, args.objects_per_activity, args.repetitions, args.users, args.seed, acts)
     if objs:
         specs = [s for s in specs if s[2] in objs]
-    if not specs:
-        from hoi.synth.types import SynthInputError
+    from hoi.synth.types import SynthInputError
 
+    if not specs:
         raise SynthInputError(f"hoi synth: no (activity, object) combination matches {acts} / {objs}")
+    chains: dict[tuple[int, int], list[tuple[str, str]]] = {}
+    if args.chain:
+        if args.features_only or args.mode != "sessions" or not objs or len(objs) != 1:
+            raise SynthInputError("--chain: give one --object and several --activity, without --features-only")
+        for a in acts or []:
+            if objs[0] not in grammar.spec(a).objects:
+                raise SynthInputError(f"--chain: activity {a!r} does not use object {objs[0]!r}")
+        specs = [(u, "-".join(acts or []), objs[0], r) for u in range(args.users) for r in range(args.repetitions)]
+        chains = {(u, r): [(a, objs[0]) for a in acts or []] for u, _, _, r in specs}
     result: dict[str, Any] = {"ok": True, "out": str(out), "mode": args.mode}
     if args.features_only:
         noise = TrackingNoise.none() if args.exact_features else TrackingNoise()
@@ -164,8 +178,11 @@ def run(args: argparse.Namespace) -> int:
                     prog.advance(task)
                     continue
                 prof = user_profile(u, args.seed)
-                plan = plan_session(grammar, [(adl, o)], sequence_rng(args.seed, u, adl, o, r), fps=args.fps,
+                activities = chains.get((u, r), [(adl, o)])
+                plan = plan_session(grammar, activities, sequence_rng(args.seed, u, adl, o, r), fps=args.fps,
                                     hand_shape=prof.hand_shape, config=prof.config)
+                if args.frame_stride > 1:
+                    plan = plan.take(slice(0, None, args.frame_stride))
                 ftask = prog.add_task(f"  {name}", total=len(plan))
                 render_session(plan, folder, resolution=args.resolution, seed=hash_seed(args.seed, name),
                                calibration=args.calibration, overwrite=True,
@@ -179,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(result))
     elif not args.quiet:
         n = result.get("sequences", result.get("sessions"))
-        con.print(f"[bold]hoi synth[/bold]: {n} {result['kind']} in {out} ({result['skipped']} already done)")
+        what = "feature sequences" if result["kind"] == "features" else "sessions"
+        con.print(f"[bold]hoi synth[/bold]: {n} {what} in {out} ({result['skipped']} already done)")
     return 0
 
 

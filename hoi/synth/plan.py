@@ -20,7 +20,15 @@ that the object never jumps). Labels are assigned per frame by construction.
 
 When an object is handed over (released in the air), the receiver puts it back on the table
 during the first half of the next approach; this is the only time an object moves while the
-demonstrator is not holding it.
+demonstrator is not holding it. An object inverted while grasped from the top cannot be set down
+on the table with the hand beneath it: it goes onto a rack (a dishwasher's) just high enough for
+the hand, and is returned in the same way before the next activity.
+
+Grasp frames come from :mod:`tracking.objects` (``GraspSpec.T_object_palm``, finger angles at the
+grasp). Round grasps (top, middle, bottom) are turned about the body axis so that the forearm
+comes from the demonstrator (judged from :func:`tracking.hand_model.keypoints`), keeping only
+turns where the palm stays at the same distance from the surface; grasps whose closed hand would
+reach into the table are relaxed (less finger flexion) and then raised.
 """
 
 from __future__ import annotations
@@ -148,7 +156,9 @@ class _Planner:
         """How unnatural each candidate grasp is: the forearm should come from the person."""
         from tracking.hand_model import keypoints
 
-        T = T_obj[None] @ T_ops
+        T_obj = np.asarray(T_obj, np.float64)
+        T_obj = np.broadcast_to(T_obj if T_obj.ndim == 3 else T_obj[None], (len(T_ops), 4, 4))
+        T = T_obj @ T_ops
         params = np.zeros((len(T_ops), 27))
         params[:, :3] = T[:, :3, 3]
         q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
@@ -156,7 +166,7 @@ class _Planner:
         params[:, 7:] = fingers
         kp = np.asarray(keypoints(params, self.shape), np.float64)
         forearm = kp[:, 0, :2] - params[:, :2]  # palm centre -> wrist, horizontal
-        offset = T[:, :2, 3] - T_obj[None, :2, 3]  # object centre -> palm centre
+        offset = T[:, :2, 3] - T_obj[:, :2, 3]  # object centre -> palm centre
         t = self.towards[:2]
 
         def ang(v: np.ndarray) -> np.ndarray:
@@ -251,6 +261,29 @@ class _Planner:
         c = self.T_op[:3, 3]  # palm centre in the object frame
         return float(np.max(np.linalg.norm(self.verts - c, axis=1)))
 
+    def clear_path(self, P: np.ndarray, R: Rotation, F: np.ndarray) -> np.ndarray:
+        """Raise a free-hand path where the hand would dip into the table (both ends kept)."""
+        from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+        from tracking.hand_model import keypoints
+
+        n = len(P)
+        params = np.zeros((n, 27))
+        params[:, 3:7] = R.as_quat()[:, [3, 0, 1, 2]]
+        params[:, 7:] = F
+        P = P.copy()
+        i = np.arange(n)
+        w = np.clip(np.minimum(i + 1, n - 1 - i) / 6.0, 0, 1)
+        for _ in range(2):
+            params[:, :3] = P
+            zmin = np.asarray(keypoints(params, self.shape))[:, :, 2].min(axis=1)
+            deficit = np.maximum(0.0, 0.002 - zmin)
+            if not deficit.any():
+                break
+            lift = gaussian_filter1d(maximum_filter1d(deficit, 9), 2.0, mode="nearest") * w
+            P[:, 2] += 1.3 * lift
+        return P
+
     # ---- AP motions ---------------------------------------------------------------------
     def approach(self, ap: str, adl: str, T_op: np.ndarray, preshape: np.ndarray) -> None:
         n = self.n_frames(ap)
@@ -269,7 +302,8 @@ class _Planner:
         self.T_op = T_op
         p_g, R_g = self.palm_in_table(T_goal_obj, T_op)
         a_dir = p_g - T_goal_obj[:3, 3]
-        a_dir = a_dir / max(np.linalg.norm(a_dir), 1e-9)
+        a_dir[2] = max(a_dir[2], 0.0)  # never come up from below the table
+        a_dir = a_dir / np.linalg.norm(a_dir) if np.linalg.norm(a_dir) > 1e-6 else _Z.copy()
         p_pre = p_g + a_dir * self.cfg.contact_offset_m
         lateral = horizontal(np.cross(_Z, p_pre - self.p), self.towards) * self.rng.normal(0, 0.03)
         P1 = self.p + _Z * self.rng.uniform(0.03, 0.08) + 0.3 * (p_pre - self.p) + lateral
@@ -278,6 +312,7 @@ class _Planner:
         R = slerp(self.R, R_g, s)
         sf = np.clip(s * self.rng.uniform(1.1, 1.5), 0.0, 1.0)[:, None]
         F = (1 - sf) * self.f + sf * preshape
+        P = self.clear_path(P, R, F)
         self.emit(ap, adl, P, R, F, T_obj=T_obj_seq)
         self.preshape = preshape
 
@@ -459,7 +494,10 @@ class _Planner:
         relaxed = self.clamp_f(self.relaxed + self.rng.normal(0, 0.03, 20))
         sf = s[:, None]
         # the wrist turns once the hand is clear of the object and the table
-        self.emit(ap, adl, P, slerp(self.R, R_t, s**1.6), (1 - sf) * self.f + sf * relaxed)
+        R = slerp(self.R, R_t, s**1.6)
+        F = (1 - sf) * self.f + sf * relaxed
+        P = self.clear_path(P, R, F)
+        self.emit(ap, adl, P, R, F)
 
     # ---- one activity -------------------------------------------------------------------
     def activity(self, adl: str, aps: list[str], approach_adl: str, approach_aps: list[str],
@@ -478,6 +516,10 @@ class _Planner:
         preshape = closed.copy()
         preshape[_CLOSE_IDX] -= _CLOSE_GAIN * self.u(self.cfg.grasp_close_rad)
         preshape = self.clamp_f(preshape)
+        deficit = -0.008 - self.hand_lowest_z(T_obj_at_grasp, T_op, preshape)
+        if deficit > 0:  # the opened hand must clear the table too
+            T_op = T_op.copy()
+            T_op[:3, 3] += T_obj_at_grasp[:3, :3].T @ _Z * deficit
         self.grasp_close = closed
         if first:
             self.setup_rest()
@@ -530,9 +572,8 @@ class _Planner:
             spec = self.obj.grasps[key]
             yaws = np.linspace(-np.pi, np.pi, 72, endpoint=False)
             T0 = np.asarray(spec.T_object_palm, float)
-            costs = np.array([
-                self.wrist_cost(np.asarray(self.obj.rest_T_table_object(*self.home_xy, y), float),
-                                T0[None], np.asarray(spec.preshape, float))[0] for y in yaws])
+            T_objs = np.array([self.obj.rest_T_table_object(*self.home_xy, y) for y in yaws], float)
+            costs = self.wrist_cost(T_objs, np.repeat(T0[None], len(yaws), 0), np.asarray(spec.preshape, float))
             yaw = yaws[int(np.argmin(costs))] + np.radians(self.rng.uniform(-25, 25))
         self.T_obj = np.asarray(self.obj.rest_T_table_object(*self.home_xy, yaw), np.float64)
 

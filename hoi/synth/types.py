@@ -214,7 +214,8 @@ class SceneConfig:
     camera_position_m, camera_target_m : (float, float, float)
         Camera centre and the table point it looks at (table frame). ~0.9 m from the workspace.
     distortion : tuple of float
-        OpenCV distortion of the simulated camera.
+        OpenCV distortion of the simulated camera; must be zeros (``tracking.render`` draws an
+        ideal pinhole).
     depth_noise_k : float
         Depth noise standard deviation ``k * z**2`` (m), as for structured-light sensors.
     depth_quantum_k : float
@@ -233,8 +234,8 @@ class SceneConfig:
 
     resolution: tuple[int, int] = (320, 240)
     hfov_deg: float = 58.0
-    camera_position_m: tuple[float, float, float] = (0.16, 0.62, 0.55)
-    camera_target_m: tuple[float, float, float] = (0.24, 0.02, 0.04)
+    camera_position_m: tuple[float, float, float] = (0.18, 0.68, 0.62)
+    camera_target_m: tuple[float, float, float] = (0.26, -0.06, 0.06)
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     depth_noise_k: float = 0.0012
     depth_quantum_k: float = 0.0028
@@ -255,6 +256,9 @@ class SceneConfig:
             v = getattr(self, name)
             if not 0.0 <= v < 1.0:
                 raise SynthInputError(f"SceneConfig.{name}: expected a probability in [0, 1), got {v}")
+        if any(float(d) != 0.0 for d in self.distortion):
+            raise SynthInputError(
+                f"SceneConfig.distortion: expected zeros (the renderer draws an ideal pinhole), got {self.distortion}")
         if int(self.board_pose_views) < 0:
             raise SynthInputError(f"SceneConfig.board_pose_views: expected >= 0, got {self.board_pose_views}")
 
