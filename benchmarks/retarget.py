@@ -7,7 +7,11 @@ tilt angles and axes, shake amplitude/count, durations). Every demonstration is 
 toolbox's ``ik_LM`` (the default) and, in the same run, with its peers ``ik_NR`` and ``ik_GN``.
 
 Prints a table and, as the last line, JSON with per-method success rates, per-AP success rates
-and planning times, failure reasons, and time ratios against ik_LM.
+and planning times, failure reasons, and time ratios against ik_LM. ``plans_ok_rate``: whole
+demonstrations planned without a failed AP; ``ap_ok_rate``: APs planned; ``ik_success_rate``: APs
+planned among those attempted (an AP after a failed grasp is ``not_grasped`` and not attempted).
+Times are wall clock (``ms``) and process CPU (``cpu ms``); the CPU figure is the robust one on a
+shared machine.
 
     .venv/bin/python benchmarks/retarget.py [--demos 40] [--seed 0]
 """
@@ -55,6 +59,8 @@ def make_demos(n: int, seed: int) -> list[tuple[str, list, np.ndarray, np.ndarra
             raise_m=float(rng.uniform(0.04, 0.1)), raise_rad=math.radians(float(rng.uniform(15, 40))),
             move_m=float(rng.uniform(0.05, 0.2)), move_direction=tuple(float(v) for v in d),
             putback_offset_xy=(float(rng.normal(0, 0.05)), float(rng.normal(0, 0.05))),
+            # an inverted object goes into a rack above the table, not upside down onto it
+            putback_height_m=0.12 if "INVRT" in aps else 0.0,
         )
         segs, T, ts = synthetic_demonstration(aps, ds)
         demos.append((spec.name, segs, T, ts))
@@ -68,7 +74,7 @@ def run(method: str, demos: list, robot: str) -> dict:
     reasons: Counter[str] = Counter()
     plans_ok = 0
     ik_aps_ok, ik_aps = 0, 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _, segs, T, ts in demos:
         plan = retarget(segs, T, ts, robot=robot, config=cfg)
         plans_ok += plan.ok
@@ -80,7 +86,7 @@ def run(method: str, demos: list, robot: str) -> dict:
             if a.reason_code != "not_grasped":  # APs that actually ran IK
                 ik_aps += 1
                 ik_aps_ok += a.ok
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n_aps = sum(len(v) for v in per_ap_ok.values())
     return {
         "method": f"ik_{method}",
@@ -88,7 +94,9 @@ def run(method: str, demos: list, robot: str) -> dict:
         "ap_ok_rate": sum(sum(v) for v in per_ap_ok.values()) / n_aps,
         "ik_success_rate": ik_aps_ok / max(ik_aps, 1),
         "seconds_total": wall,
+        "cpu_seconds_total": cpu,
         "ms_per_ap": 1000 * wall / n_aps,
+        "cpu_ms_per_ap": 1000 * cpu / n_aps,
         "per_ap": {k: {"n": len(per_ap_ok[k]), "ok_rate": float(np.mean(per_ap_ok[k])),
                        "ms_mean": 1000 * float(np.mean(per_ap_t[k]))} for k in sorted(per_ap_ok)},
         "failures": dict(reasons),
@@ -106,10 +114,10 @@ def main() -> int:
     res = {m: run(m, demos, args.robot) for m in ("LM", "NR", "GN")}
     lm = res["LM"]
     print(f"{args.demos} demonstrations ({sum(len(d[1]) for d in demos)} AP segments), robot {args.robot}")
-    print(f"{'method':8} {'plans ok':>9} {'APs ok':>7} {'IK ok':>7} {'ms/AP':>7}  failures")
+    print(f"{'method':8} {'plans ok':>9} {'APs ok':>7} {'IK ok':>7} {'ms/AP':>7} {'cpu ms':>7}  failures")
     for r in res.values():
         print(f"{r['method']:8} {r['plans_ok_rate']:9.2f} {r['ap_ok_rate']:7.2f} {r['ik_success_rate']:7.2f} "
-              f"{r['ms_per_ap']:7.1f}  {r['failures']}")
+              f"{r['ms_per_ap']:7.1f} {r['cpu_ms_per_ap']:7.1f}  {r['failures']}")
     print(f"\nper AP (ik_LM): {'AP':8} {'n':>4} {'ok':>5} {'ms':>7}")
     for k, v in lm["per_ap"].items():
         print(f"               {k:8} {v['n']:4d} {v['ok_rate']:5.2f} {v['ms_mean']:7.1f}")
@@ -117,6 +125,7 @@ def main() -> int:
         "benchmark": "retarget", "robot": args.robot, "n_demos": args.demos, "seed": args.seed,
         "results": res,
         "time_ratio_vs_LM": {m: res[m]["seconds_total"] / lm["seconds_total"] for m in res},
+        "cpu_time_ratio_vs_LM": {m: res[m]["cpu_seconds_total"] / lm["cpu_seconds_total"] for m in res},
         "ik_success_ratio_vs_LM": {m: res[m]["ik_success_rate"] / max(lm["ik_success_rate"], 1e-9) for m in res},
     }
     print(json.dumps(out))

@@ -18,7 +18,10 @@ from activity.types import Segment
 
 @dataclass(frozen=True)
 class DemoSpec:
-    """What the synthetic demonstrator does (table frame, metres, radians, seconds)."""
+    """What the synthetic demonstrator does (table frame, metres, radians, seconds).
+
+    ``putback_height_m``: PUTBK ends this far above the resting height (e.g. a dishwasher rack).
+    """
 
     position_xy: tuple[float, float] = (0.0, 0.0)
     yaw_rad: float = 0.0
@@ -35,6 +38,7 @@ class DemoSpec:
     move_m: float = 0.12
     move_direction: tuple[float, float, float] = (0.0, -1.0, 0.0)
     putback_offset_xy: tuple[float, float] = (0.0, 0.0)
+    putback_height_m: float = 0.0
 
 
 def _smooth(s: np.ndarray) -> np.ndarray:
@@ -91,7 +95,7 @@ def synthetic_demonstration(aps: Sequence[str], spec: DemoSpec | None = None
             elif lab == "PUTBK":
                 Tk[0, 3] += uk * sp.putback_offset_xy[0]
                 Tk[1, 3] += uk * sp.putback_offset_xy[1]
-                Tk[2, 3] = T0[2, 3] + uk * (rest_z - T0[2, 3])
+                Tk[2, 3] = T0[2, 3] + uk * (rest_z + sp.putback_height_m - T0[2, 3])
             seq.append(Tk)
         start = len(poses)
         poses.extend(seq)

@@ -59,7 +59,11 @@ def plot_plan(plan: RobotPlan, path: str | Path, T_table_object_demo: np.ndarray
         ax3.plot(d[:, 0], d[:, 1], d[:, 2], "k--", lw=1, alpha=0.7, label="demonstrated object")
     b = plan.T_table_base[:3, 3]
     allp = np.concatenate([p, po, b[None]], axis=0)
-    ax3.set_box_aspect(tuple(np.maximum(np.ptp(allp, axis=0), 0.05)))
+    mid, half = (allp.max(0) + allp.min(0)) / 2, max(float(np.ptp(allp, axis=0).max()) / 2, 0.05)
+    ax3.set_xlim(mid[0] - half, mid[0] + half)
+    ax3.set_ylim(mid[1] - half, mid[1] + half)
+    ax3.set_zlim(max(0.0, mid[2] - half), max(0.0, mid[2] - half) + 2 * half)
+    ax3.set_box_aspect((1, 1, 1))  # equal scales: the path is seen undistorted
     ax3.scatter([b[0]], [b[1]], [b[2]], c="r", marker="^", s=40, label="robot base")
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")

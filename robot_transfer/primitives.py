@@ -176,7 +176,7 @@ def _rz(angle: float) -> np.ndarray:
 
 
 def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.ndarray,
-                     geom: ObjectGeometry, twist_rad: float = 0.0) -> list[np.ndarray]:
+                     geom: ObjectGeometry, twist_rad: float = math.pi) -> list[tuple[np.ndarray, bool]]:
     """Candidate grasp transforms ``T_object_ee`` (4, 4) for a grasp AP, best guess first.
 
     Parameters
@@ -189,14 +189,17 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
         The robot's shoulder in the table frame (side grasps approach from its direction).
     geom : ObjectGeometry
     twist_rad : float
-        Extra rotation of the TCP about its approach axis (APTWH).
+        Rotation of the TCP about its approach axis that makes the *twisted* variants (APTWH's
+        inverted hand; pi keeps a parallel gripper's fingers across the object).
 
     Returns
     -------
-    list of ndarray (4, 4)
+    list of (ndarray (4, 4), bool)
+        ``(T_object_ee, twisted)``: the plain variants, then each twisted about the approach axis.
         Side grasps try approach directions within +-60 degrees of the shoulder direction
-        (rotationally symmetric bodies); top grasps try four wrist yaws; handle and tool-end
-        grasps are fixed by the object, up to the symmetric gripper's half turn.
+        (rotationally symmetric bodies), each horizontal or pitched 30 / 60 degrees down from
+        above (handle grasps too); top grasps try two wrist yaws (four with the twisted ones);
+        handle and tool-end grasps are fixed by the object.
     """
     R = T_table_object[:3, :3]
     c = T_table_object[:3, 3]
@@ -207,16 +210,19 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
         d0 = R[:, 0] - (R[:, 0] @ a) * a
     d0 = d0 / np.linalg.norm(d0)
     h = geom.height_m
+    pitches = (0.0, 30.0, 60.0)
     out: list[np.ndarray] = []
     if label in ("GRMID", "GRBOT"):
         z_o = 0.0 if label == "GRMID" else -h / 2 + geom.bottom_grasp_height_m
         p = c + z_o * a
         for deg in (0, 30, -30, 60, -60):
             d = rot_matrix(a * math.radians(deg)) @ d0
-            out.append(_frame(d, np.cross(a, d), p))
+            for pitch in pitches:  # tilt the approach down towards the object axis
+                y = np.cross(a, d)
+                out.append(_frame(rot_matrix(y * math.radians(pitch)) @ d, y, p))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
-        for deg in (0, 90, -90, 180):
+        for deg in (0, 90):
             y = rot_matrix(a * math.radians(deg)) @ np.cross(a, d0)
             out.append(_frame(-a, y, p))
     elif label == "GRHDL":
@@ -225,7 +231,9 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
         u = -(R @ np.array([ph[0], ph[1], 0.0]))
         u = u - (u @ a) * a
         u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-9 else d0
-        out.append(_frame(u, np.cross(a, u), p))
+        for pitch in pitches:
+            y = np.cross(a, u)
+            out.append(_frame(rot_matrix(y * math.radians(pitch)) @ u, y, p))
     elif label == "GRTUE":
         pt = np.asarray(geom.tool_end_point)
         p = c + R @ pt
@@ -234,12 +242,9 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
         out.append(_frame(-a, np.cross(a, e), p))
     else:
         raise ValueError(f"grasp_candidates: expected one of {sorted(GRASPS)}, got {label!r}")
-    if label in ("GRHDL", "GRTUE", "GRMID", "GRBOT"):
-        out = out + [T @ _rz(math.pi) for T in out]
-    if twist_rad:
-        out = [T @ _rz(twist_rad) for T in out]
+    twisted = [T @ _rz(twist_rad) for T in out]
     Tinv = np.linalg.inv(T_table_object)
-    return [Tinv @ T for T in out]
+    return [(Tinv @ T, False) for T in out] + [(Tinv @ T, True) for T in twisted]
 
 
 def pre_pose(T_table_ee: np.ndarray, distance_m: float) -> np.ndarray:

@@ -137,13 +137,23 @@ class _Planner:
     def __init__(self, model: RobotModel, cfg: RetargetConfig) -> None:
         self.m = model
         self.cfg = cfg
+        # restarts are drawn here (seeded), not by the solver, so that plans are reproducible
+        self.rng = np.random.default_rng(cfg.seed)
+        self.ctx: tuple[list[Segment], list[APParameters], np.ndarray] | None = None
 
     # ---- IK with failure classification ---------------------------------------------------
-    def _ik(self, T: np.ndarray, q0: np.ndarray, slimit: int = 1) -> np.ndarray | None:
+    def _ik(self, T: np.ndarray, q0: np.ndarray, slimit: int = 1, joint_limits: bool = True
+            ) -> np.ndarray | None:
+        """Local search from ``q0``, then ``slimit - 1`` searches from seeded random configurations."""
         c = self.cfg
-        r = self.m.ik(T, q0, method=c.ik_method, ilimit=c.ik_ilimit, slimit=slimit, tol=c.ik_tol,
-                      position_tol_m=c.position_tol_m, rotation_tol_rad=c.rotation_tol_rad)
-        return r.q if r.success else None
+        for k in range(max(1, slimit)):
+            start = q0 if k == 0 else self.rng.uniform(self.m.qlim[0], self.m.qlim[1])
+            r = self.m.ik(T, start, method=c.ik_method, ilimit=c.ik_ilimit, slimit=1, tol=c.ik_tol,
+                          joint_limits=joint_limits, position_tol_m=c.position_tol_m,
+                          rotation_tol_rad=c.rotation_tol_rad)
+            if r.success:
+                return r.q
+        return None
 
     def _classify(self, T: np.ndarray, q0: np.ndarray, what: str) -> _Failure:
         c = self.cfg
@@ -152,12 +162,12 @@ class _Planner:
         if d > self.m.reach_m:
             return _Failure("unreachable", f"{what} at {pos} m (table frame) is {d:.3f} m from the "
                                            f"robot's shoulder; the arm reaches {self.m.reach_m:.3f} m")
-        r = self.m.ik(T, q0, method=c.ik_method, ilimit=c.ik_ilimit, slimit=c.ik_slimit, tol=c.ik_tol,
-                      joint_limits=False, position_tol_m=c.position_tol_m, rotation_tol_rad=c.rotation_tol_rad)
-        if r.success:
+        q_free = self._ik(T, q0, c.ik_slimit, joint_limits=False)
+        if q_free is not None:
+            qw = self.m.wrap(q_free)
             lo, hi = self.m.qlim
-            bad = [f"{self.m.joint_names[j]}={r.q[j]:.2f} not in [{lo[j]:.2f}, {hi[j]:.2f}]"
-                   for j in range(self.m.n) if not lo[j] <= r.q[j] <= hi[j]]
+            bad = [f"{self.m.joint_names[j]}={qw[j]:.2f} not in [{lo[j]:.2f}, {hi[j]:.2f}]"
+                   for j in range(self.m.n) if not lo[j] <= qw[j] <= hi[j]]
             return _Failure("joint_limit", f"{what} at {pos} m is only reachable outside the joint "
                                            f"limits ({'; '.join(bad) or 'limits'})")
         return _Failure("ik_failure", f"IK ({c.ik_method}, {c.ik_slimit} searches) did not converge for "
@@ -335,9 +345,11 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
     t_now = 0.0
     aps: list[APPlan] = []
 
+    all_params = [P.measure(T_obs, ts, sg.start, sg.end, T_raw=T_filled) for sg in segs]
+    pl.ctx = (segs, all_params, T_obs)
     for i, seg in enumerate(segs):
         tic = time.perf_counter()
-        params = P.measure(T_obs, ts, seg.start, seg.end, T_raw=T_filled)
+        params = all_params[i]
         n_before = out.count()
         try:
             if seg.label not in P.KNOWN_APS:
@@ -405,13 +417,50 @@ def _observed_grasp_pose(segs: list[Segment], i: int, label: str, T_obs: np.ndar
     return T_obs[segs[i].end - 1]
 
 
-def _choose_grasp(label: str, T_obj: np.ndarray, twist: float, st: _State, pl: _Planner,
-                  model: RobotModel, cfg: RetargetConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Pick the grasp candidate whose pre-grasp and grasp IK work with the best manipulability."""
-    cands = P.grasp_candidates(label, T_obj, model.shoulder_table, cfg.object, twist)
-    best: tuple[float, np.ndarray, np.ndarray] | None = None
+def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index: int, pl: _Planner,
+               cfg: RetargetConfig) -> int:
+    """How many keyframes of the manipulation that follows the grasp at ``segs[g_index]`` (up to
+    the release) have an IK solution reachable by warm starts when holding the object with
+    ``T_oe``: grasps are chosen so that the later tilts, inversions and moves stay feasible."""
+    if pl.ctx is None:
+        return 0
+    segs, params, T_obs = pl.ctx
+    To, q, n_ok = T_obj.copy(), q_grasp, 0
+    for j in range(g_index + 1, len(segs)):
+        sg = segs[j]
+        if sg.label in ("RELSE", "RETRT"):  # after the release the gripper backs off
+            T_rel = To @ T_oe
+            for dist in (0.5 * cfg.retreat_distance_m, cfg.retreat_distance_m):
+                qk = pl._ik(P.pre_pose(T_rel, dist), q, 1)
+                if qk is None:
+                    return n_ok
+                n_ok, q = n_ok + 1, qk
+            break
+        if sg.label in P.GRASPS or sg.label in P.APPROACHES:
+            break
+        fn = _object_motion(sg.label, params[j], To, sg, T_obs, cfg)
+        if fn is None:
+            continue
+        keys = fn(np.linspace(0.25, 1.0, 4))
+        for Tk in keys:
+            qk = pl._ik(Tk @ T_oe, q, 1) if q is not None else None
+            if qk is None:
+                return n_ok
+            n_ok += 1
+            q = qk
+        To = keys[-1]
+    return n_ok
+
+
+def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: _Planner,
+                  model: RobotModel, cfg: RetargetConfig, g_index: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Pick the grasp candidate whose pre-grasp and grasp IK work, then the one whose later
+    manipulation keyframes are reachable (:func:`_lookahead`), then the demonstrated hand
+    (twisted for APTWH, plain otherwise), then the best manipulability."""
+    cands = P.grasp_candidates(label, T_obj, model.shoulder_table, cfg.object, cfg.twist_rad)
+    best: tuple[tuple[int, int, float], np.ndarray, np.ndarray] | None = None
     first_fail: _Failure | None = None
-    for T_oe in cands:
+    for T_oe, is_tw in cands:
         T_grasp = T_obj @ T_oe
         T_pre = P.pre_pose(T_grasp, cfg.approach_distance_m)
         try:
@@ -422,8 +471,10 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twist: float, st: _State, pl: _
             first_fail = first_fail or f
             continue
         w = float(model.manipulability(np.stack([q_pre, q_g])).min())
-        if best is None or w > best[0]:
-            best = (w, T_oe, q_pre)
+        score = (_lookahead(T_oe, q_g, T_obj, g_index, pl, cfg) if g_index >= 0 else 0,
+                 int(is_tw == twisted), w)
+        if best is None or score > best[0]:
+            best = (score, T_oe, q_pre)
     if best is None:
         assert first_fail is not None
         raise first_fail
@@ -437,8 +488,7 @@ def _clear_via(T_via: np.ndarray, q_pre: np.ndarray, q_now: np.ndarray, pl: _Pla
     import roboticstoolbox as rtb
 
     seeds = [q_pre, q_now, model.q_rest]
-    rng = np.random.default_rng(cfg.seed)
-    seeds += [rng.uniform(model.qlim[0], model.qlim[1]) for _ in range(8)]
+    seeds += [pl.rng.uniform(model.qlim[0], model.qlim[1]) for _ in range(8)]
     sols = [q for sd in seeds if (q := pl._ik(T_via, sd, 1)) is not None]
     sols.sort(key=lambda q: float(np.abs(q - q_now).sum()))
     for q in sols:
@@ -487,8 +537,8 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
     if lab in P.APPROACHES:
         g = _next_grasp(segs, i)
         T_obj = _observed_grasp_pose(segs, i + 1, g, T_obs)
-        twist = cfg.twist_rad if lab == "APTWH" else 0.0
-        T_oe, q_pre = _choose_grasp(g, T_obj, twist, st, pl, model, cfg)
+        g_index = next((j for j in range(i + 1, min(i + 3, len(segs))) if segs[j].label == g), -1)
+        T_oe, q_pre = _choose_grasp(g, T_obj, lab == "APTWH", st, pl, model, cfg, g_index)
         ns.pending = (g, T_oe, q_pre)
         ns.T_obj = T_obj.copy()
         T_pre = P.pre_pose(T_obj @ T_oe, cfg.approach_distance_m)
@@ -500,7 +550,7 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
         if st.pending is not None and st.pending[0] == lab:
             T_oe, q_pre = st.pending[1], st.pending[2]
         else:
-            T_oe, q_pre = _choose_grasp(lab, T_obj, 0.0, st, pl, model, cfg)
+            T_oe, q_pre = _choose_grasp(lab, T_obj, False, st, pl, model, cfg, i)
             phases += _approach_phases(P.pre_pose(T_obj @ T_oe, cfg.approach_distance_m), q_pre, T_obj,
                                        st, pl, model, cfg, open_w, 0.5)
         T_grasp = T_obj @ T_oe
@@ -512,32 +562,11 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
         return phases, ns
 
     To0 = st.T_obj.copy()
-    if lab == "LIFT":
-        dz = prm.height_change_m
-        fn = lambda s: np.stack([P.transl([0, 0, si * dz]) @ To0 for si in s])  # noqa: E731
-    elif lab == "PUTBK":
-        d = np.array(prm.displacement_m)
-        z_end = float(T_obs[seg.end - 1][2, 3])
-        target = To0[:3, 3] + np.array([d[0], d[1], 0.0])
-        target[2] = z_end
-        delta = target - To0[:3, 3]
-        fn = lambda s: np.stack([P.transl(si * delta) @ To0 for si in s])  # noqa: E731
-    elif lab in P.ROTATIONS:
-        w = np.array(prm.rotation_object)
-        fn = lambda s: np.stack([To0 @ _rot4(si * w) for si in s])  # noqa: E731
-    elif lab in P.DISPLACEMENTS:
-        w, d = np.array(prm.rotation_object), np.array(prm.displacement_m)
-        fn = lambda s: np.stack([P.transl(si * d) @ To0 @ _rot4(si * w) for si in s])  # noqa: E731
-    elif lab == "SHAKE":
-        A, n, ax = prm.oscillation_amplitude_m, max(prm.oscillation_count, 1), np.array(prm.oscillation_axis)
-        fn = lambda s: np.stack([P.transl(A * math.sin(2 * math.pi * n * si) * ax) @ To0 for si in s])  # noqa: E731
-    elif lab == "MVTOU":
-        to_p = np.array(cfg.person_position) - To0[:3, 3]
-        dist_p = float(np.linalg.norm(to_p))
-        u = to_p / dist_p if dist_p > 1e-9 else np.zeros(3)
-        dist = max(0.0, min(float(np.linalg.norm(prm.displacement_m)), dist_p - cfg.min_person_distance_m))
-        fn = lambda s: np.stack([P.transl(si * dist * u) @ To0 for si in s])  # noqa: E731
-    elif lab == "PERLTGR":
+    fn = _object_motion(lab, prm, To0, seg, T_obs, cfg)
+    if fn is not None:
+        ns.T_obj = fn(np.array([1.0]))[0]
+        return [_Phase("cartesian", 1.0, path=held_path(fn))], ns
+    if lab == "PERLTGR":
         sq = max(0.0, st.gripper_m - cfg.squeeze_m)
         return [_Phase("hold", 1.0, gripper=[(0.25, sq, "squeeze"), (0.75, st.gripper_m, "close")])], ns
     elif lab == "RELSE":
@@ -556,10 +585,7 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
                                      path=lambda s: (up(s), np.repeat(To0[None], len(s), 0))))
         phases.append(_Phase("joint", 0.5, q_target=model.q_rest.copy()))
         return phases, ns
-    else:  # pragma: no cover - KNOWN_APS is checked before
-        raise _Failure("no_primitive", f"no robot primitive for AP {lab!r}")
-    ns.T_obj = fn(np.array([1.0]))[0]
-    return [_Phase("cartesian", 1.0, path=held_path(fn))], ns
+    raise _Failure("no_primitive", f"no robot primitive for AP {lab!r}")  # pragma: no cover
 
 
 def _rot4(rotvec: np.ndarray) -> np.ndarray:
@@ -643,3 +669,37 @@ def _run_phase(ph: _Phase, q: np.ndarray, D: float, what: str, st: _State, T_obj
         T_obj = np.repeat(T_obj_hold[None], len(t), 0)
         wmin = float(model.manipulability(q[None])[0])
     return t, qs, T_ee, target, wp, T_obj, np.float64(wmin)
+
+
+def _object_motion(lab: str, prm: APParameters, To0: np.ndarray, seg: Segment, T_obs: np.ndarray,
+                   cfg: RetargetConfig) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The held object's path ``s (k,) -> T_table_object (k, 4, 4)`` of a manipulation AP that
+    starts at ``To0`` (None for APs that do not move the object)."""
+    if lab == "LIFT":
+        dz = prm.height_change_m
+        fn = lambda s: np.stack([P.transl([0, 0, si * dz]) @ To0 for si in s])  # noqa: E731
+    elif lab == "PUTBK":
+        d = np.array(prm.displacement_m)
+        z_end = float(T_obs[seg.end - 1][2, 3])
+        target = To0[:3, 3] + np.array([d[0], d[1], 0.0])
+        target[2] = z_end
+        delta = target - To0[:3, 3]
+        fn = lambda s: np.stack([P.transl(si * delta) @ To0 for si in s])  # noqa: E731
+    elif lab in P.ROTATIONS:
+        w = np.array(prm.rotation_object)
+        fn = lambda s: np.stack([To0 @ _rot4(si * w) for si in s])  # noqa: E731
+    elif lab in P.DISPLACEMENTS:
+        w, d = np.array(prm.rotation_object), np.array(prm.displacement_m)
+        fn = lambda s: np.stack([P.transl(si * d) @ To0 @ _rot4(si * w) for si in s])  # noqa: E731
+    elif lab == "SHAKE":
+        A, n, ax = prm.oscillation_amplitude_m, max(prm.oscillation_count, 1), np.array(prm.oscillation_axis)
+        fn = lambda s: np.stack([P.transl(A * math.sin(2 * math.pi * n * si) * ax) @ To0 for si in s])  # noqa: E731
+    elif lab == "MVTOU":
+        to_p = np.array(cfg.person_position) - To0[:3, 3]
+        dist_p = float(np.linalg.norm(to_p))
+        u = to_p / dist_p if dist_p > 1e-9 else np.zeros(3)
+        dist = max(0.0, min(float(np.linalg.norm(prm.displacement_m)), dist_p - cfg.min_person_distance_m))
+        fn = lambda s: np.stack([P.transl(si * dist * u) @ To0 for si in s])  # noqa: E731
+    else:
+        return None
+    return fn

@@ -33,6 +33,13 @@ class IKResult:
     rotation_error_rad: float
 
 
+#: Toolbox models whose constructors fetch description files from the internet (git clone of
+#: example-robot-data and similar) instead of the installed ``rtb-data``: refused, since hoi never
+#: downloads at run time. Export their URDF and pass the file instead.
+DOWNLOADING_MODELS = frozenset({"UR3", "UR5", "UR10", "Jaco", "KinovaGen3", "Fetch", "Frankie", "PR2",
+                                "Valkyrie", "YuMi"})
+
+
 @functools.lru_cache(maxsize=8)
 def _load_toolbox_robot(name: str) -> Any:
     import warnings
@@ -50,11 +57,18 @@ def _load_toolbox_robot(name: str) -> Any:
         except Exception as exc:  # noqa: BLE001 - the toolbox raises many kinds on bad URDFs
             raise RetargetError(f"robot URDF {name!r}: the toolbox could not load it: {exc}") from exc
     cls = getattr(rtb.models, name, None)
-    if cls is None or not callable(cls):
-        known = sorted(m for m in dir(rtb.models) if m[:1].isupper() and m not in ("DH", "ETS", "URDF"))
+    known = sorted(m for m in dir(rtb.models) if not m.startswith("_") and m not in ("DH", "ETS", "URDF", "list")
+                   and m not in DOWNLOADING_MODELS and callable(getattr(rtb.models, m)))
+    if cls is None or not callable(cls) or name in ("DH", "ETS", "URDF", "list"):
         raise RetargetError(f"robot {name!r}: expected a Robotics Toolbox model name (one of {known}) "
                             f"or a .urdf path")
-    robot = cls()
+    if name in DOWNLOADING_MODELS:
+        raise RetargetError(f"robot {name!r}: the toolbox downloads this model's files at load time, "
+                            f"which hoi does not do; expected an offline model (one of {known}) or a .urdf path")
+    try:
+        robot = cls()
+    except Exception as exc:  # noqa: BLE001 - model constructors fail in many ways
+        raise RetargetError(f"robot {name!r}: the toolbox could not build the model offline: {exc}") from exc
     if not hasattr(robot, "ets"):
         raise RetargetError(f"robot {name!r}: the toolbox model has no ETS kinematics")
     return robot
@@ -77,6 +91,7 @@ class RobotModel:
     joint_names: tuple[str, ...]
     shoulder_table: np.ndarray
     reach_m: float
+    structure: str = ""
 
     @property
     def n(self) -> int:
@@ -120,6 +135,17 @@ class RobotModel:
             out[i] = math.sqrt(max(np.linalg.det(J @ J.T), 0.0))
         return out
 
+    def within_limits(self, q: np.ndarray) -> bool:
+        return bool(np.all(q >= self.qlim[0] - 1e-9) and np.all(q <= self.qlim[1] + 1e-9))
+
+    def wrap(self, q: np.ndarray) -> np.ndarray:
+        """Shift revolute joints by multiples of 2 pi towards the middle of their range."""
+        q = np.array(q, dtype=np.float64)
+        mid = self.qlim.mean(axis=0)
+        rev = np.array([c == "R" for c in self.structure])
+        q[rev] -= 2 * math.pi * np.round((q[rev] - mid[rev]) / (2 * math.pi))
+        return q
+
     def ik(self, T_table_ee: np.ndarray, q0: np.ndarray, *, method: str = "LM", ilimit: int = 50,
            slimit: int = 1, tol: float = 1e-10, joint_limits: bool = True,
            position_tol_m: float = 1e-4, rotation_tol_rad: float = 1e-3) -> IKResult:
@@ -137,8 +163,8 @@ class RobotModel:
         Returns
         -------
         IKResult
-            ``success`` requires the solver's flag, the joint limits (when asked) and an FK
-            error within ``position_tol_m`` / ``rotation_tol_rad``.
+            ``success`` requires an FK error within ``position_tol_m`` / ``rotation_tol_rad`` and
+            (when asked) the joint limits, after shifting revolute joints by whole turns.
         """
         Tb = np.linalg.solve(self.T_table_base, T_table_ee)
         solver = getattr(self.ets, f"ik_{method}")
@@ -147,9 +173,11 @@ class RobotModel:
         q = np.asarray(sol.q, dtype=np.float64)
         T = self.T_table_base @ np.asarray(self.ets.eval(q))
         pe, re = pose_error(T, T_table_ee)
-        ok = bool(sol.success) and pe <= position_tol_m and re <= rotation_tol_rad
-        if ok and joint_limits:
-            ok = bool(np.all(q >= self.qlim[0] - 1e-9) and np.all(q <= self.qlim[1] + 1e-9))
+        ok = pe <= position_tol_m and re <= rotation_tol_rad
+        if ok and joint_limits and not self.within_limits(q):
+            q = self.wrap(q)  # the same pose, revolute joints shifted by whole turns
+            ok = self.within_limits(q)
+        # a solution is any q within tolerance (and limits): the solver's own flag is not needed
         return IKResult(q=q, success=ok, position_error_m=pe, rotation_error_rad=re)
 
 
@@ -206,7 +234,8 @@ def load_robot(name: str = "Panda", T_table_base: np.ndarray | None = None,
     shoulder_b, reach = _reach(name, ets, qlim, n)
     return RobotModel(name=name, robot=robot, ets=ets, T_table_base=T_table_base, qlim=qlim, qd_max=qd,
                       q_rest=q_rest, joint_names=names,
-                      shoulder_table=(T_table_base @ np.append(shoulder_b, 1.0))[:3], reach_m=reach)
+                      shoulder_table=(T_table_base @ np.append(shoulder_b, 1.0))[:3], reach_m=reach,
+                      structure=str(getattr(ets, "structure", "R" * n)))
 
 
 def _joint_names(robot: Any, n: int) -> list[str]:

@@ -130,7 +130,7 @@ class RetargetConfig:
         Free moves to and from the object go through a pose this far above the pre-grasp (and
         above the back-off pose on retreat), with a straight vertical line in between; 0 = direct.
     twist_rad : float
-        Wrist twist about the approach axis for APTWH (pi: the inverted hand).
+        Wrist twist about the approach axis of the grasps APTWH prefers (pi: the inverted hand).
     min_person_distance_m : float
         MVTOU stops at least this far from ``person_position``.
     dt_s : float

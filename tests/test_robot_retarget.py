@@ -90,6 +90,9 @@ def test_lift_height_is_the_demonstrated_one(pour) -> None:
     assert a.params.height_change_m == pytest.approx(TILT_SPEC.lift_m, abs=1e-3)
     dz = plan.T_table_ee[a.sample_end - 1, 2, 3] - plan.T_table_ee[a.sample_start - 1, 2, 3]
     assert dz == pytest.approx(TILT_SPEC.lift_m, abs=1e-3)
+    # a demonstration slow enough for the robot keeps its timing
+    assert a.params.duration_demo_s == pytest.approx(TILT_SPEC.ap_duration_s, abs=1e-9)
+    assert a.duration_s == pytest.approx(a.params.duration_demo_s, abs=plan.config.dt_s)
 
 
 def test_tilt_of_70_degrees_rotates_the_gripper_by_70_degrees_about_the_object_axis(pour) -> None:
@@ -211,6 +214,21 @@ def test_unknown_robot_raises() -> None:
     segs, T, ts = synthetic_demonstration(["APPRH"], DemoSpec(ap_duration_s=0.3))
     with pytest.raises(RetargetError, match="Robotics Toolbox model name"):
         retarget(segs, T, ts, robot="NoSuchArm")
+    with pytest.raises(RetargetError, match="downloads"):  # never fetched at run time
+        retarget(segs, T, ts, robot="UR5")
+    with pytest.raises(RetargetError, match="file not found"):
+        retarget(segs, T, ts, robot="/nonexistent/arm.urdf")
+
+
+def test_another_arm_plans_too() -> None:
+    # the KUKA LBR iiwa (toolbox model without velocity limits: the config default applies)
+    segs, T, ts = synthetic_demonstration(["APPRH", "GRMID", "LIFT", "TILT", "UNTLT", "PUTBK"],
+                                          DemoSpec(position_xy=(0.05, 0.1), ap_duration_s=0.6))
+    plan = retarget(segs, T, ts, robot="LBR")
+    assert plan.ok, plan.summary()
+    assert plan.n_joints == 7 and np.allclose(plan.qd_max, plan.config.default_qd_max)
+    qd = np.abs(np.diff(plan.q, axis=0)) / np.diff(plan.t_s)[:, None]
+    assert np.all(qd <= plan.qd_max + 1e-9)
 
 
 def test_base_pose_is_honoured() -> None:
@@ -228,3 +246,16 @@ def test_base_pose_is_honoured() -> None:
     assert T_ee[2, 2] == pytest.approx(-1.0, abs=1e-4)
     top = T[g.end_frame - 1, :3, 3] + np.array([0, 0, 0.10 / 2 - cfg.object.top_grasp_depth_m])
     assert np.allclose(T_ee[:3, 3], top, atol=1e-3)
+
+
+def test_twisted_approach_grasps_with_the_inverted_hand() -> None:
+    # plain approach: the TCP x axis points down the object axis; APTWH turns the wrist by pi
+    signs = {}
+    for appr in ("APPRH", "APTWH"):
+        segs, T, ts = synthetic_demonstration([appr, "GRMID", "LIFT"], DemoSpec(ap_duration_s=0.5))
+        plan = retarget(segs, T, ts)
+        assert plan.ok, plan.summary()
+        k = plan.aps[1].sample_end - 1
+        T_oe = _rel(plan.T_table_object_plan[k], plan.T_table_ee[k])
+        signs[appr] = float(T_oe[:3, 0] @ np.array([0.0, 0.0, 1.0]))
+    assert signs["APPRH"] < -0.4 and signs["APTWH"] > 0.4, signs
