@@ -18,7 +18,9 @@ Models
     temporal structure) uses the SVM's output as observation, either (``observation="scaled"``)
     the calibrated probabilities as scaled likelihoods ``p(x | AP) ~ P(AP | x) / P(AP)`` through
     :class:`ScaledLikelihoodNode`, or (``"confusion"``) the predicted AP as a categorical node whose
-    confusion matrix is learned from cross-validated SVM predictions on the training sequences.
+    confusion matrix is learned from cross-validated SVM predictions on the training sequences,
+    or (``"posterior"``, model name ``hybrid_posterior``) ``P(AP | x)`` without the division by
+    the prior.
 ``LayeredDBN``
     Two hidden layers without termination nodes: ``P(ADL_t | ADL_t-1)``,
     ``P(AP_t | AP_t-1, ADL_t)``; exact inference on the product state space of valid
@@ -112,6 +114,8 @@ class BaselineConfig:
     min_covar : variance floor added to covariance diagonals.
     shrinkage : ``tau`` of :func:`shrink_covariance` (in frames) for every full-covariance
         Gaussian of the generative models (HHMM, DBN, flat HMM), the same for all of them.
+    gaussian_condition : ``"ap"`` (one Gaussian per AP, tied across ADLs) or ``"adl_ap"``
+        (one per (ADL, AP) pair, the thesis's equation 4.5) for the HHMM's Gaussian node.
     pseudo_count : Dirichlet pseudo-count on every transition the grammar allows.
     hhmm_n_iter : iterations of the HHMM's missing-data EM for its Gaussian node during
         supervised fitting (used only when training features contain NaN).
@@ -131,10 +135,14 @@ class BaselineConfig:
     hhmm_n_iter: int = 10
     hhmm_smoothing: float = 1e-3
     shrinkage: float = 20.0
+    gaussian_condition: str = "ap"
 
     def __post_init__(self) -> None:
         if self.covariance not in ("full", "diag"):
             raise ActivityInputError(f"BaselineConfig.covariance: expected 'full' or 'diag', got {self.covariance!r}")
+        if self.gaussian_condition not in ("ap", "adl_ap"):
+            raise ActivityInputError(
+                f"BaselineConfig.gaussian_condition: expected 'ap' or 'adl_ap', got {self.gaussian_condition!r}")
         if self.max_svm_frames < 10 or self.cv_folds < 2 or self.window < 0:
             raise ActivityInputError(
                 f"BaselineConfig: expected max_svm_frames >= 10, cv_folds >= 2, window >= 0, got "
@@ -762,8 +770,13 @@ def _group_folds(lengths: np.ndarray, n_folds: int, rng: np.random.Generator) ->
 
 
 def cross_val_svm(X: np.ndarray, y: np.ndarray, lengths: np.ndarray, config: BaselineConfig,
-                  n_classes: int, rng: np.random.Generator, probability: bool = False) -> np.ndarray:
+                  n_classes: int, rng: np.random.Generator, probability: bool = False,
+                  full: _SVMStage | None = None) -> np.ndarray:
     """Out-of-fold SVM predictions (or probabilities) for every frame, folds by sequence.
+
+    Frames whose class is absent from the training part of their fold (a class seen in one
+    sequence only) get the prediction of ``full`` (the SVM trained on everything) instead, so
+    the stage trained on these outputs still sees that class predicted.
 
     Returns
     -------
@@ -782,6 +795,10 @@ def cross_val_svm(X: np.ndarray, y: np.ndarray, lengths: np.ndarray, config: Bas
         tr, te = fold != f, fold == f
         sv = _SVMStage(config, probability, 0).fit(*_xy(X[tr], y[tr], seq_id[tr], config, rng))
         out[te] = sv.predict_proba(X[te], n_classes) if probability else sv.predict(X[te])
+        unseen = te & ~np.isin(y, y[tr])
+        if full is not None and unseen.any():
+            Xu = X[unseen]
+            out[unseen] = full.predict_proba(Xu, n_classes) if probability else full.predict(Xu)
     return out
 
 
@@ -828,7 +845,7 @@ class TwoStageSVM(ActivityModel):
         M = self.grammar.n_aps
         seq_id = np.repeat(np.arange(lengths.size), lengths)
         self.svm2_ = _SVMStage(self.config, False, 0).fit(*_xy(X, ap, seq_id, self.config, rng))
-        ap_cv = cross_val_svm(X, ap, lengths, self.config, M, rng)
+        ap_cv = cross_val_svm(X, ap, lengths, self.config, M, rng, full=self.svm2_)
         Z = self._stage1_features(X, ap_cv, lengths, causal=False)
         self.svm1_ = _SVMStage(self.config, False, 0).fit(*_xy(Z, adl, seq_id, self.config, rng))
         Zc = self._stage1_features(X, ap_cv, lengths, causal=True)
@@ -931,7 +948,8 @@ class HHMMClassifier(ActivityModel):
     def _emissions(self) -> list:
         h = _hhmm_module()
         d = len(self.gcols_)
-        nodes = [h.GaussianNode(tuple(range(d)), covariance=self.config.covariance, condition="ap")]
+        nodes = [h.GaussianNode(tuple(range(d)), covariance=self.config.covariance,
+                                condition=self.config.gaussian_condition)]
         if self.layout_.n_objects:
             nodes.append(h.CategoricalNode(d, self.layout_.n_objects, condition="adl"))
         return nodes
@@ -949,7 +967,12 @@ class HHMMClassifier(ActivityModel):
         self.model_.fit(Z, lengths, labels=(adl, ap))
         g = self.model_.emissions_[0]
         if self.config.covariance == "full" and self.config.shrinkage > 0:
-            n_c = np.bincount(ap[ap >= 0], minlength=self.grammar.n_aps).astype(float)
+            K, M = self.grammar.n_adls, self.grammar.n_aps
+            ok = (ap >= 0) & (adl >= 0)
+            if g.condition == "ap":
+                n_c = np.bincount(ap[ok], minlength=M).astype(float)
+            else:
+                n_c = np.bincount(adl[ok] * M + ap[ok], minlength=K * M).astype(float)
             g.set_params(g.means, np.stack([shrink_covariance(S, n, self.config.shrinkage)
                                             for S, n in zip(g.covars, n_c)]))
         smooth_hhmm(self.model_, self.config.hhmm_smoothing)
@@ -1035,8 +1058,10 @@ class HybridHHMMSVM(ActivityModel):
 
     Parameters
     ----------
-    observation : {"scaled", "confusion"}
-        How the SVM's output enters the HHMM (scaled likelihoods or predicted-AP categorical).
+    observation : {"scaled", "confusion", "posterior"}
+        How the SVM's output enters the HHMM: scaled likelihoods ``P(AP|x) / P(AP)``, the
+        predicted AP as a categorical node, or (``"posterior"``) ``P(AP|x)`` itself without the
+        division by the prior (a variant: frame-wise the division favours rare APs).
     """
 
     name = "hybrid"
@@ -1045,15 +1070,16 @@ class HybridHHMMSVM(ActivityModel):
                  layout: FeatureLayout | None = None, random_state: int | None = 0,
                  observation: str = "scaled") -> None:
         super().__init__(grammar, config, layout, random_state)
-        if observation not in ("scaled", "confusion"):
-            raise ActivityInputError(f"observation: expected 'scaled' or 'confusion', got {observation!r}")
+        if observation not in ("scaled", "confusion", "posterior"):
+            raise ActivityInputError(
+                f"observation: expected 'scaled', 'confusion' or 'posterior', got {observation!r}")
         self.observation = observation
-        if observation == "confusion":
-            self.name = "hybrid_confusion"
+        if observation != "scaled":
+            self.name = f"hybrid_{observation}"
 
     def _augment(self, X: np.ndarray, svm_out: np.ndarray) -> np.ndarray:
         obj = object_index(X, self.layout_)
-        if self.observation == "scaled":
+        if self.observation != "confusion":
             return np.hstack([svm_out, obj[:, None]])
         return np.hstack([svm_out[:, None].astype(np.float64), obj[:, None]])
 
@@ -1065,16 +1091,18 @@ class HybridHHMMSVM(ActivityModel):
         M = self.grammar.n_aps
         seq_id = np.repeat(np.arange(lengths.size), lengths)
         Xs, ys = _xy(X, ap, seq_id, self.config, rng)
-        scaled = self.observation == "scaled"
+        scaled = self.observation != "confusion"
         self.svm_ = _SVMStage(self.config, scaled, 0).fit(Xs, ys)
         if scaled:
             prior = np.bincount(ys, minlength=M).astype(float) + 1.0
             self.log_prior_ = np.log(prior / prior.sum())
+            if self.observation == "posterior":
+                self.log_prior_ = np.zeros(M)
             out = self.svm_.predict_proba(X, M)  # no parameters depend on it (node has none)
             first = ScaledLikelihoodNode(range(M), self.log_prior_)
             ocol = M
         else:
-            out = cross_val_svm(X, ap, lengths, self.config, M, rng)
+            out = cross_val_svm(X, ap, lengths, self.config, M, rng, full=self.svm_)
             first = h.CategoricalNode(0, M, condition="ap")
             ocol = 1
         nodes = [first]
@@ -1093,7 +1121,7 @@ class HybridHHMMSVM(ActivityModel):
         return True
 
     def _svm_output(self, X: np.ndarray) -> np.ndarray:
-        if self.observation == "scaled":
+        if self.observation != "confusion":
             return self.svm_.predict_proba(X, self.grammar.n_aps)
         return self.svm_.predict(X)
 
@@ -1119,7 +1147,7 @@ class HybridHHMMSVM(ActivityModel):
 # ----------------------------------------------------------------------------------------------
 # factory
 # ----------------------------------------------------------------------------------------------
-MODEL_NAMES = ("hhmm", "hybrid", "hybrid_confusion", "dbn", "svm", "flat_hmm")
+MODEL_NAMES = ("hhmm", "hybrid", "hybrid_confusion", "hybrid_posterior", "dbn", "svm", "flat_hmm")
 
 
 def make_model(name: str, grammar: Grammar | None = None, config: BaselineConfig | None = None,
@@ -1131,6 +1159,8 @@ def make_model(name: str, grammar: Grammar | None = None, config: BaselineConfig
         return HybridHHMMSVM(grammar, config, layout, random_state, observation="scaled")
     if name == "hybrid_confusion":
         return HybridHHMMSVM(grammar, config, layout, random_state, observation="confusion")
+    if name == "hybrid_posterior":
+        return HybridHHMMSVM(grammar, config, layout, random_state, observation="posterior")
     if name == "dbn":
         return LayeredDBN(grammar, config, layout, random_state)
     if name == "svm":

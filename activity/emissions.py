@@ -135,7 +135,8 @@ class EmissionNode:
     # ---- interface -------------------------------------------------------------------
     @property
     def is_initialised(self) -> bool:
-        raise NotImplementedError
+        """Whether the node has parameters (default True: override in trainable nodes)."""
+        return True
 
     def log_likelihood(self, X: np.ndarray) -> np.ndarray:
         """``log p(X_t[columns] | state)``, shape ``post_shape(n)``; NaN values marginalised."""

@@ -155,7 +155,7 @@ class ExperimentConfig:
 
     experiments: tuple[str, ...] = EXPERIMENTS
     models: tuple[str, ...] = MODEL_NAMES
-    compare_models: tuple[str, ...] = ("hhmm", "hybrid")
+    compare_models: tuple[str, ...] = ("hhmm", "hybrid", "hybrid_posterior")
     online_models: tuple[str, ...] = ("hhmm", "hybrid", "dbn", "svm")
     seeds: tuple[int, ...] = (0,)
     main_rate_hz: float | None = 15.0
@@ -353,11 +353,12 @@ def run_experiments(
                          + corpus_fingerprint(seqs).encode() + g.name.encode()).hexdigest()[:12]
     cache = _Cache(cache_dir, tag)
     t_start = time.perf_counter()
+    summary = corpus_summary(seqs, g)
     seqs, feats = prepare_features(seqs, cfg)
     base = seqs if cfg.main_rate_hz is None else downsample_corpus(seqs, cfg.main_rate_hz, mode="uniform")
     out: dict[str, Any] = {
         "schema_version": RESULT_SCHEMA_VERSION, "config": cfg.to_dict(),
-        "corpus": corpus_summary(seqs, g), "corpus_fingerprint": corpus_fingerprint(seqs),
+        "corpus": summary, "corpus_fingerprint": corpus_fingerprint(seqs),
         "features": {"n_columns": len(feats.names), "velocity": cfg.velocity,
                      "object_onehot": list(feats.layout.object_onehot or ()),
                      "dropout_groups": [list(g) for g in feats.dropout_groups]},
@@ -424,6 +425,7 @@ def _main_units(base: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig,
             if name == "hhmm" and "evolution" in want and i == 0:
                 unit["evolution"] = _evolution(model, test, g, cfg)
             advance()
+        unit = _jsonable(unit)  # the same values whether computed now or read from the cache
         cache.put(key, unit)
         units.append(unit)
     return units
@@ -538,6 +540,7 @@ def _missing(base: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, ca
                     r = evaluate_model(model, test7, g, "viterbi")
                     res["models"][m] = {"adl": r["adl"]["accuracy"], "ap": r["ap"]["accuracy"],
                                         "fit_s": fit_s, "rate_adapted": bool(adapted)}
+                res = _jsonable(res)
                 cache.put(key, res)
             for m in models:
                 for lvl in ("adl", "ap"):
@@ -582,6 +585,7 @@ def _unseen(seqs: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, cac
                     r = evaluate_model(model, test, g, "viterbi")
                     r.pop("_pred")
                     res["models"][m] = {**_short(r), "fit_s": fit_s}
+                res = _jsonable(res)
                 cache.put(key, res)
             folds.append(res)
             advance()

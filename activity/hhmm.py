@@ -13,6 +13,7 @@ Inference is exact and structured (:mod:`activity.kernels`).
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
@@ -30,6 +31,7 @@ from activity.kernels import (
     ExpectedCounts,
     forward_compact,
     forward_filter,
+    sample_path,
     smooth,
     smooth_compact,
     split_lengths,
@@ -108,6 +110,38 @@ def init_params(structure: HHMMStructure, self_prob: float = 0.9) -> HHMMParams:
                 row[allowed] = 1.0 / allowed.sum()
             ts[k, i] = row
     return HHMMParams(st, tt, ss, ts)
+
+
+def _nearest(Z: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    d = (Z * Z).sum(axis=1)[:, None] - 2.0 * Z @ centres.T + (centres * centres).sum(axis=1)[None]
+    return d.argmin(axis=1)
+
+
+def _kmeans(Z: np.ndarray, n_clusters: int, rng: np.random.Generator, n_iter: int = 50
+            ) -> np.ndarray:
+    """Plain k-means (k-means++ seeding, Lloyd iterations); at most ``n_clusters`` centres."""
+    uniq = np.unique(Z, axis=0) if Z.shape[0] <= 5000 else Z
+    k = int(min(n_clusters, uniq.shape[0]))
+    centres = [Z[int(rng.integers(Z.shape[0]))]]
+    d2 = ((Z - centres[0]) ** 2).sum(axis=1)
+    for _ in range(1, k):
+        if d2.sum() <= 0:
+            break
+        c = Z[int(rng.choice(Z.shape[0], p=d2 / d2.sum()))]
+        centres.append(c)
+        d2 = np.minimum(d2, ((Z - c) ** 2).sum(axis=1))
+    C = np.array(centres)
+    for _ in range(n_iter):
+        lab = _nearest(Z, C)
+        newC = C.copy()
+        for c in range(C.shape[0]):
+            sel = lab == c
+            if sel.any():
+                newC[c] = Z[sel].mean(axis=0)
+        if np.allclose(newC, C, rtol=0, atol=1e-10):
+            break
+        C = newC
+    return C
 
 
 def _atomic_save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -433,7 +467,8 @@ class HierarchicalHMM:
         self._set_structure(self._resolve_structure())
         X = self._check_X(X, None)
         starts = split_lengths(X.shape[0], lengths)
-        nodes = list(self.emissions) if self.emissions is not None else [
+        # deep copies: fitting never changes the node objects passed to __init__
+        nodes = copy.deepcopy(list(self.emissions)) if self.emissions is not None else [
             GaussianNode(tuple(range(X.shape[1])), "full", "ap")]
         need = 1 + max(max(n.columns) for n in nodes)
         if X.shape[1] < need:
@@ -473,19 +508,16 @@ class HierarchicalHMM:
 
     def _kmeans_resp(self, X: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One-hot (n, K, M) responsibilities: k-means cluster c -> AP c (all ADLs using it)."""
-        from sklearn.cluster import KMeans  # local: only needed for unsupervised starts
-
         M = self.n_aps
         mu = np.nanmean(X, axis=0)
         Xf = np.where(np.isnan(X), mu, X)
         sd = Xf.std(axis=0)
         Z = (Xf - mu) / np.where(sd > 0, sd, 1.0)
-        n_cl = min(M, len(np.unique(Z, axis=0)) if Z.shape[0] <= 5000 else M)
         sub = Z if Z.shape[0] <= 20000 else Z[rng.choice(Z.shape[0], 20000, replace=False)]
-        km = KMeans(n_clusters=n_cl, n_init=3, random_state=int(rng.integers(2**31 - 1)))
-        km.fit(sub)
-        lab = km.predict(Z)
-        order = np.argsort(km.cluster_centers_[:, 0])  # deterministic cluster -> AP map
+        centres = _kmeans(sub, M, rng)
+        n_cl = centres.shape[0]
+        lab = _nearest(Z, centres)
+        order = np.argsort(centres[:, 0])  # deterministic cluster -> AP map
         ap = np.empty(n_cl, np.int64)
         ap[order] = np.arange(n_cl)
         resp = np.zeros((X.shape[0], self.n_adls, M))
@@ -544,9 +576,15 @@ class HierarchicalHMM:
             node.initialise(X, pn)
             has_nan = np.isnan(X[:, list(node.columns)]).any()
             for _ in range(int(self.n_iter) if has_nan else 1):
+                before = node.to_arrays()[1]
                 node.reset_stats()
                 node.accumulate(X, pn)
                 node.m_step()
+                after = node.to_arrays()[1]
+                change = max(float(np.max(np.abs(after[k] - before[k]), initial=0.0))
+                             for k in after if after[k].dtype.kind == "f")
+                if change < self.tol:  # missing-data EM of the emissions has converged
+                    break
         cm = self._compact()
         ll = self._compact_loglik(X, cm)
         self._clamp(ll, cm, adl, ap)
@@ -741,29 +779,10 @@ class HierarchicalHMM:
             raise ActivityInputError(f"n_frames: expected >= 1, got {n_frames}")
         rng = _check_random_state(random_state)
         p = self.params_
-        M = self.n_aps
         n = int(n_frames)
         adl = np.empty(n, np.int64)
         ap = np.empty(n, np.int64)
-        cs = {}
-
-        def draw(prob: np.ndarray) -> int:
-            return int(min(np.searchsorted(np.cumsum(prob), rng.random() * prob.sum(), "right"),
-                           prob.size - 1))
-
-        k = draw(p.start_top)
-        j = draw(p.start_sub[k])
-        for t in range(n):
-            adl[t], ap[t] = k, j
-            row = p.trans_sub[k, j]
-            if rng.random() < row[M]:
-                k = draw(p.trans_top[k])
-                j = draw(p.start_sub[k])
-            else:
-                key = (k, j)
-                if key not in cs:
-                    cs[key] = row[:M]
-                j = draw(cs[key])
+        sample_path(p.start_top, p.trans_top, p.start_sub, p.trans_sub, rng.random((n, 3)), adl, ap)
         X = np.full((n, self.n_features_), np.nan)
         for node in self.emissions_:
             X[:, list(node.columns)] = node.sample(adl, ap, rng)

@@ -204,7 +204,7 @@ def _forward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, require_end, a
             mt = -np.inf
             for s in range(N):
                 v = ll[t, cmap[s]]
-                if v > mt:
+                if pred[s] > 0.0 and v > mt:  # scale by the reachable states only
                     mt = v
             ct = 0.0
             if mt > -np.inf:
@@ -275,7 +275,10 @@ def _backward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, require_end, 
             inv = 1.0 / c[t]
             mt = m[t]
             for s in range(N):
-                g[s] = np.exp(ll[t, cmap[s]] - mt) * beta[s] * inv
+                if gamma[t, s] == 0.0:  # unreachable at t: never weighted by a reachable alpha
+                    g[s] = 0.0
+                else:
+                    g[s] = np.exp(ll[t, cmap[s]] - mt) * beta[s] * inv
             for k in range(K):
                 acc = 0.0
                 for s in range(off[k], off[k + 1]):
@@ -413,6 +416,42 @@ def _viterbi(ll, cmap, starts, off, lblk, boff, lend, lpi2, lpi1, lA1, require_e
                 s = off[kp] + bp_endj[t, kp]
                 path[t - 1, 1] = 1
             path[t - 1, 0] = s
+
+
+@nb.njit(cache=True, nogil=True)
+def _draw(p, u):
+    tot = 0.0
+    for i in range(p.shape[0]):
+        tot += p[i]
+    x = u * tot
+    acc = 0.0
+    last = 0
+    for i in range(p.shape[0]):
+        if p[i] > 0.0:
+            last = i
+            acc += p[i]
+            if x < acc:
+                return i
+    return last
+
+
+@nb.njit(cache=True, nogil=True)
+def sample_path(pi1, A1, pi2, ts, u, adl, ap):
+    """Draw a state path of the HHMM with uniforms ``u (n, 3)``; fills ``adl``/``ap`` (n,)."""
+    n = u.shape[0]
+    M = pi2.shape[1]
+    k = _draw(pi1, u[0, 0])
+    j = _draw(pi2[k], u[0, 1])
+    for t in range(n):
+        adl[t] = k
+        ap[t] = j
+        if t + 1 == n:
+            break
+        if u[t, 2] < ts[k, j, M]:
+            k = _draw(A1[k], u[t + 1, 0])
+            j = _draw(pi2[k], u[t + 1, 1])
+        else:
+            j = _draw(ts[k, j, :M], u[t + 1, 1])
 
 
 # ---------------------------------------------------------------------------------------------

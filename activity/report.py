@@ -137,7 +137,9 @@ def write_report(result: Mapping[str, Any], out_dir: str | Path,
 
     doc.h(1, "hoi activity evaluation")
     doc.p(f"Corpus: {corpus['n_sequences']} sequences, {corpus['n_frames']} frames, "
-          f"{corpus['n_features']} features, fps {corpus['fps']}, repetitions {corpus['repetitions']}, "
+          f"{corpus['n_features']} recorded features"
+          f"{' + velocities' if result.get('features', {}).get('velocity') else ''}, "
+          f"fps {corpus['fps']}, repetitions {corpus['repetitions']}, "
           f"grammar '{corpus['grammar']}' ({len(adls)} ADLs, {len(aps)} APs); "
           f"corpus fingerprint {result.get('corpus_fingerprint', '?')}. "
           f"Seeds: {result['config']['seeds']}. Accuracies in percent, mean ± std over seeds "

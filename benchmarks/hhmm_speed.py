@@ -118,9 +118,9 @@ def main(argv: list[str] | None = None) -> int:
         X = Xall[:T]
         row: dict[str, object] = {"T": T}
         ours = {
-            "filter": _timeit(lambda: model.filter(X), args.repeat),
-            "viterbi": _timeit(lambda: model.viterbi(X), args.repeat),
-            "em_iter": _timeit(lambda: fit_ours(X), args.repeat),
+            "filter": _timeit(lambda X=X: model.filter(X), args.repeat),
+            "viterbi": _timeit(lambda X=X: model.viterbi(X), args.repeat),
+            "em_iter": _timeit(lambda X=X: fit_ours(X), args.repeat),
         }
         # correctness cross-check on the same data
         ll_ours = model.score(X)

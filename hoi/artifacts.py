@@ -47,6 +47,7 @@ TRACK_FILE = "track.npz"
 FEATURES_FILE = "features.parquet"
 LABELS_FILE = "labels.json"
 PLAN_FILE = "robot_plan.json"
+PLAN_ARRAYS_FILE = "robot_plan.npz"
 FINGERPRINT_FILE = "session.fingerprint.json"
 
 
@@ -109,6 +110,9 @@ def session_fingerprint(session_path: str | Path, derived: Path) -> str:
     derived = Path(derived).resolve()
     if p.is_file():
         files = [(p.name, p)]
+        side = p.with_name(p.name + ".hoi_calibration.json")  # perception's sidecar calibration
+        if side.is_file():
+            files.append((side.name, side))
     else:
         files = []
         for root, dirs, names in os.walk(p):
@@ -273,14 +277,28 @@ def labels_to_dict(labels: InferredLabels, *, header: dict[str, Any] | None = No
     """
     from activity.types import segments_from_labels
 
-    def seg_of(idx: np.ndarray, names: tuple[str, ...], level: str) -> list[dict[str, Any]]:
-        return [{"start": s.start, "end": s.end, "label": s.label}
-                for s in segments_from_labels([names[i] for i in idx], level)]
+    def seg_of(idx: np.ndarray, table: tuple[str, ...], level: str) -> list[dict[str, Any]]:
+        """Run-length segments; frames without a label (-1) are left out of every segment."""
+        segs = segments_from_labels([table[i] if i >= 0 else "" for i in idx], level)
+        return [{"start": s.start, "end": s.end, "label": s.label} for s in segs if s.label]
+
+    def names(idx: np.ndarray, table: tuple[str, ...]) -> list[str | None]:
+        return [table[i] if i >= 0 else None for i in idx]
+
+    def rows(P: np.ndarray) -> list[list[float | None]]:
+        R = np.round(P, 6)
+        out = R.tolist()
+        bad = ~np.isfinite(R)
+        if bad.any():
+            for i, j in zip(*np.nonzero(bad)):
+                out[i][j] = None
+        return out
 
     return {
         "schema_version": LABELS_SCHEMA_VERSION,
         "header": header or {},
         "model_kind": labels.model_kind,
+        "problems": list(labels.problems),
         "n_frames": len(labels),
         "adl_names": list(labels.adl_names),
         "ap_names": list(labels.ap_names),
@@ -288,15 +306,14 @@ def labels_to_dict(labels: InferredLabels, *, header: dict[str, Any] | None = No
         "frames": {"adl": [labels.adl_names[i] for i in labels.adl],
                    "ap": [labels.ap_names[i] for i in labels.ap]},
         "online": {
-            "frames": {"adl": [labels.adl_names[i] for i in labels.adl_online],
-                       "ap": [labels.ap_names[i] for i in labels.ap_online]},
+            "frames": {"adl": names(labels.adl_online, labels.adl_names),
+                       "ap": names(labels.ap_online, labels.ap_names)},
             "segments": {"ap": seg_of(labels.ap_online, labels.ap_names, "ap"),
                          "adl": seg_of(labels.adl_online, labels.adl_names, "adl")},
         },
         "proba": {
-            "offline": {"adl": np.round(labels.p_adl, 6).tolist(), "ap": np.round(labels.p_ap, 6).tolist()},
-            "online": {"adl": np.round(labels.p_adl_online, 6).tolist(),
-                       "ap": np.round(labels.p_ap_online, 6).tolist()},
+            "offline": {"adl": rows(labels.p_adl), "ap": rows(labels.p_ap)},
+            "online": {"adl": rows(labels.p_adl_online), "ap": rows(labels.p_ap_online)},
         },
     }
 
@@ -321,8 +338,8 @@ def load_labels(path: str | Path) -> InferredLabels:
         ai = {n: i for i, n in enumerate(adl_names)}
         pi = {n: i for i, n in enumerate(ap_names)}
 
-        def idx(names: list[str], table: dict[str, int]) -> np.ndarray:
-            return np.array([table[n] for n in names], dtype=np.int64)
+        def idx(names: list[str | None], table: dict[str, int]) -> np.ndarray:
+            return np.array([-1 if n is None else table[n] for n in names], dtype=np.int64)
 
         def segs(lst: list[dict[str, Any]]) -> tuple[tuple[int, int, str], ...]:
             return tuple((int(s["start"]), int(s["end"]), str(s["label"])) for s in lst)
@@ -331,7 +348,7 @@ def load_labels(path: str | Path) -> InferredLabels:
         K, M = len(adl_names), len(ap_names)
 
         def proba(x: Any, n: int) -> np.ndarray:
-            a = np.asarray(x, dtype=np.float64)
+            a = np.array([[np.nan if v is None else v for v in row] for row in x], dtype=np.float64)
             return a.reshape(T, n) if a.size == T * n else a
 
         return InferredLabels(
@@ -341,7 +358,7 @@ def load_labels(path: str | Path) -> InferredLabels:
             p_adl=proba(d["proba"]["offline"]["adl"], K), p_ap=proba(d["proba"]["offline"]["ap"], M),
             p_adl_online=proba(d["proba"]["online"]["adl"], K), p_ap_online=proba(d["proba"]["online"]["ap"], M),
             segments_adl=segs(d["segments"]["adl"]), segments_ap=segs(d["segments"]["ap"]),
-            model_kind=str(d.get("model_kind", "hhmm")),
+            model_kind=str(d.get("model_kind", "hhmm")), problems=tuple(d.get("problems", ())),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ArtifactError(f"{p}: malformed labels.json: {exc}") from exc

@@ -62,10 +62,11 @@ class BatchConfig:
         return self.scheduler is not None or self.workers > 1
 
 
-def process_task(session_path: str, config: dict[str, Any]) -> dict[str, Any]:
+def process_task(session_path: str, config: dict[str, Any], on_event: Any = None) -> dict[str, Any]:
     """One batch task (what a Dask worker runs): process a session, return its summary.
 
     Module-level so that workers import it by name; arguments and result are plain JSON data.
+    ``on_event`` (progress callback) is only used in-process.
     """
     from hoi._threads import apply_thread_limits
 
@@ -73,7 +74,8 @@ def process_task(session_path: str, config: dict[str, Any]) -> dict[str, Any]:
     from hoi.pipeline import process_session
 
     try:
-        res = process_session(session_path, ProcessConfig.from_dict(config), raise_on_error=False)
+        res = process_session(session_path, ProcessConfig.from_dict(config), raise_on_error=False,
+                              on_event=on_event)
     except Exception as exc:  # noqa: BLE001 - a broken session must not stop the batch
         log.error("session %s: %s", session_path, exc)
         return {"session": str(session_path), "ok": False, "error": f"{type(exc).__name__}: {exc}",
@@ -83,6 +85,7 @@ def process_task(session_path: str, config: dict[str, Any]) -> dict[str, Any]:
 
 def process_batch(sessions: Sequence[str | Path], config: ProcessConfig | None = None,
                   batch: BatchConfig | None = None, *, on_done: DoneCallback | None = None,
+                  on_event: Any = None,
                   cluster_kwargs: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Process many sessions; returns one summary per session in input order.
 
@@ -96,6 +99,8 @@ def process_batch(sessions: Sequence[str | Path], config: ProcessConfig | None =
         Local or distributed execution.
     on_done : callable, optional
         Called with each summary as soon as its session finishes.
+    on_event : callable, optional
+        Per-stage progress callback (:data:`hoi.pipeline.EventCallback`), in-process runs only.
     cluster_kwargs : dict, optional
         Extra keyword arguments for :class:`distributed.LocalCluster` (tests pass
         ``dashboard_address=None``).
@@ -112,7 +117,7 @@ def process_batch(sessions: Sequence[str | Path], config: ProcessConfig | None =
     if not batch.distributed:
         out = []
         for p in paths:
-            s = process_task(p, cfg)
+            s = process_task(p, cfg, on_event)
             out.append(s)
             if on_done:
                 on_done(s)

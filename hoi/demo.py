@@ -57,6 +57,10 @@ class DemoConfig:
         Tracker PSO budget (particles, generations).
     max_session_frames : int or None
         Truncate the rendered session's plan to this many frames (None = whole activity).
+    render_calibration : {"intrinsics", "full"}
+        What the rendered ``session.json`` holds: the true intrinsics only (the calibrate stage
+        then finds the table from the chessboard in the first frame; needs about 320x240 pixels
+        for the board to be detected), or intrinsics and table pose (quick mode's tiny images).
     """
 
     out: str = "hoi-demo"
@@ -67,9 +71,10 @@ class DemoConfig:
     objects_per_activity: int | str = 1
     n_repetitions: int = 4
     session_activity: tuple[str, str] = ("DRINK", "mug")
-    resolution: tuple[int, int] = (160, 120)
-    track_budget: tuple[int, int] = (32, 12)
+    resolution: tuple[int, int] = (320, 240)
+    track_budget: tuple[int, int] = (24, 10)
     max_session_frames: int | None = None
+    render_calibration: str = "intrinsics"
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -77,6 +82,8 @@ class DemoConfig:
             raise ValueError(f"DemoConfig.n_repetitions: expected >= 2 (train and test), got {self.n_repetitions}")
         if not self.activities:
             raise ValueError("DemoConfig.activities: expected at least one activity")
+        if self.render_calibration not in ("intrinsics", "full"):
+            raise ValueError(f"DemoConfig.render_calibration: expected 'intrinsics' or 'full', got {self.render_calibration!r}")
 
     @classmethod
     def make(cls, *, quick: bool = False, out: str = "hoi-demo", seed: int = 0) -> DemoConfig:
@@ -84,8 +91,8 @@ class DemoConfig:
         if quick:
             return cls(out=out, quick=True, seed=seed,
                        activities=("DRINK", "POUR"), n_repetitions=2,
-                       session_activity=("DRINK", "mug"), resolution=(80, 60), track_budget=(8, 3),
-                       max_session_frames=16)
+                       session_activity=("DRINK", "mug"), resolution=(160, 120), track_budget=(8, 3),
+                       max_session_frames=16, render_calibration="full")
         return cls(out=out, seed=seed)
 
 
@@ -100,6 +107,7 @@ class DemoResult:
     headline: dict[str, Any]
     missing: tuple[str, ...]
     failures: tuple[str, ...]
+    problems: tuple[str, ...]
     session: str | None
     seconds: float
 
@@ -137,14 +145,15 @@ def _split(seqs: list[Any], seed: int) -> tuple[list[Any], list[Any]]:
     return train, test
 
 
-def _evaluate(model: Any, test: list[Any], grammar: Any) -> dict[str, Any]:
+def _evaluate(model: Any, test: list[Any], grammar: Any, problems: list[str]) -> dict[str, Any]:
     """Held-out scores at both levels, offline (Viterbi) and online (filter)."""
-    from activity.metrics import level_report
+    from hoi.report import level_scores as level_report
 
     out: dict[str, Any] = {}
     t_adl, t_ap, off_adl, off_ap, on_adl, on_ap, lens = [], [], [], [], [], [], []
     for s in test:
         lab = model.infer(s.X)
+        problems.extend(f"held-out {s.name}: {p}" for p in lab.problems)
         t_adl.append(s.adl)
         t_ap.append(s.ap)
         off_adl.append(lab.adl)
@@ -155,8 +164,8 @@ def _evaluate(model: Any, test: list[Any], grammar: Any) -> dict[str, Any]:
     for lvl, t, off, on, n in (("adl", t_adl, off_adl, on_adl, grammar.n_adls),
                                ("ap", t_ap, off_ap, on_ap, grammar.n_aps)):
         T = np.concatenate(t)
-        r_off = level_report(T, np.concatenate(off), lens, n)
-        r_on = level_report(T, np.concatenate(on), lens, n)
+        r_off = level_report(T, np.concatenate(off), n, lens)
+        r_on = level_report(T, np.concatenate(on), n, lens)
         out[lvl] = {"offline": {k: v for k, v in r_off.items() if k not in ("confusion", "per_class")},
                     "online": {k: v for k, v in r_on.items() if k not in ("confusion", "per_class")},
                     "confusion": r_off["confusion"]}
@@ -169,10 +178,15 @@ def _session_plan(cfg: DemoConfig, grammar: Any) -> Any:
     adl, obj = cfg.session_activity
     plan = plan_session(grammar, [(adl, obj)], np.random.default_rng(cfg.seed + 1000))
     if cfg.max_session_frames is not None and len(plan.timestamps_s) > cfg.max_session_frames:
+        # a window around the end of the approach, so the short clip shows the hand meeting
+        # the object and several APs (not only the hand entering the scene)
         n = cfg.max_session_frames
-        plan = dataclasses.replace(plan, timestamps_s=plan.timestamps_s[:n], hand=plan.hand[:n],
-                                   T_table_object=plan.T_table_object[:n], ap=plan.ap[:n],
-                                   adl=plan.adl[:n], grasped=plan.grasped[:n])
+        first = next((i for i, a in enumerate(plan.ap) if a != plan.ap[0]), 0)
+        a = int(np.clip(first - n // 3, 0, len(plan.ap) - n))
+        sl = slice(a, a + n)
+        plan = dataclasses.replace(plan, timestamps_s=plan.timestamps_s[sl] - plan.timestamps_s[a],
+                                   hand=plan.hand[sl], T_table_object=plan.T_table_object[sl],
+                                   ap=plan.ap[sl], adl=plan.adl[sl], grasped=plan.grasped[sl])
     return plan
 
 
@@ -189,17 +203,16 @@ def _render(cfg: DemoConfig, grammar: Any, dest: Path, missing: list[str]) -> Pa
     from hoi.synth import session_complete
 
     key = json_sha256({"activity": list(cfg.session_activity), "resolution": list(cfg.resolution),
-                       "seed": cfg.seed, "max_frames": cfg.max_session_frames, "quick": cfg.quick})
+                       "seed": cfg.seed, "max_frames": cfg.max_session_frames, "quick": cfg.quick,
+                       "calibration": cfg.render_calibration})
     marker = dest.parent / f"{dest.name}.render.json"
     if session_complete(dest) and marker.is_file() and json.loads(marker.read_text()).get("key") == key:
         log.info("demo: reusing the rendered session %s", dest)
         return dest
     plan = _session_plan(cfg, grammar)
     scene = SceneConfig(resolution=cfg.resolution, board_pose_views=6 if cfg.quick else 10)
-    # session.json gets the true intrinsics only (like a sensor's factory calibration): the
-    # calibrate stage must find the table from the chessboard in the first frame.
     out = Path(render_session(plan, dest, resolution=cfg.resolution, seed=cfg.seed + 2000, scene=scene,
-                              calibration="intrinsics", overwrite=True))
+                              calibration=cfg.render_calibration, overwrite=True))
     atomic_write_json(marker, {"key": key})
     return out
 
@@ -243,6 +256,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
     grammar = Grammar.thesis()
     missing: list[str] = []
     failures: list[str] = []
+    problems: list[str] = []
     steps = prog.add("demo", total=5)
 
     # 1. corpus
@@ -265,7 +279,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
         model_dirs[kind] = model_store.save_model(m, out / "models" / kind, train)
         models[kind] = m
         try:
-            scores[kind] = _evaluate(m, test, grammar)
+            scores[kind] = _evaluate(m, test, grammar, problems)
         except model_store.InferenceError as exc:
             failures.append(f"model {kind}: held-out inference failed: {exc}")
     prog.advance(steps, 1, "demo: rendering a held-out session")
@@ -287,6 +301,8 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 missing.append(f"stage {r.stage} missing: {r.reason}")
             elif r.status == "failed":
                 failures.append(f"stage {r.stage} failed: {r.reason}")
+        if proc.labels is not None:
+            problems.extend(f"session {session.name}: {p}" for p in proc.labels.problems)
     prog.advance(steps, 1, "demo: writing the report")
 
     # 5. report
@@ -334,6 +350,12 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                                      f"{cfg.resolution[0]}x{cfg.resolution[1]} pixels, seed {cfg.seed + 1000} "
                                      f"(not in the corpus); tracked with a {cfg.track_budget[0]}x"
                                      f"{cfg.track_budget[1]} PSO budget and inferred with the HHMM."))
+        sess_blocks.append(Paragraph(
+            "Calibration: session.json holds the true intrinsics only; the calibrate stage located "
+            "the table from the chessboard in the first frame." if cfg.render_calibration == "intrinsics"
+            else "Calibration: quick mode renders images too small for chessboard detection, so "
+                 "session.json holds the true intrinsics and table pose and the calibrate stage "
+                 "uses them as they are."))
         thumb = _frame_figure(session, out / "figures" / "session_frame.png")
         if thumb is not None:
             sess_blocks.append(Figure("figures/session_frame.png", "A frame of the rendered session"))
@@ -347,7 +369,8 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
         for kind, sc in scores.items()
     }
     rep = build_report([session] if session is not None and proc is not None else [], out,
-                       title="hoi demo", front_sections=front, notes=failures + missing,
+                       title="hoi demo", front_sections=front,
+                       notes=failures + [p for p in problems if p.startswith("held-out")] + missing,
                        extra_data={"demo": {"config": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "extra"},
                                             "corpus_source": corpus_source, "heldout_scores": scores,
                                             "n_train": len(train), "n_test": len(test)}})
@@ -358,5 +381,5 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
     prog.advance(steps, 1, "demo: done")
     return DemoResult(out=out, report_html=rep.html, report_md=rep.markdown, report_json=rep.json,
                       headline=headline, missing=tuple(dict.fromkeys(missing)),
-                      failures=tuple(dict.fromkeys(failures)),
+                      failures=tuple(dict.fromkeys(failures)), problems=tuple(dict.fromkeys(problems)),
                       session=None if session is None else str(session), seconds=time.perf_counter() - t0)

@@ -179,23 +179,39 @@ class TrainedModel:
         adl, ap = self.predict_both(X26, lengths)
         est = self.estimator
         K, M = self.grammar.n_adls, self.grammar.n_aps
-        online_ok = True
-        try:
-            p_adl, p_ap = est.predict_proba(Z, lengths, algorithm="smooth")
-            p_adl_f, p_ap_f = est.predict_proba(Z, lengths, algorithm="filter")
-        except (TypeError, AttributeError, NotImplementedError, ValueError) as exc:
-            log.info("model %s gives no posteriors (%s): one-hot of its labels is reported", self.kind, exc)
-            online_ok = False
-            p_adl, p_ap = np.eye(K)[adl], np.eye(M)[ap]
-            p_adl_f, p_ap_f = p_adl, p_ap
-        for nm, P in (("smoothed ADL", p_adl), ("smoothed AP", p_ap), ("filtered ADL", p_adl_f),
-                      ("filtered AP", p_ap_f)):
-            bad = np.flatnonzero(~np.all(np.isfinite(P), axis=1))
-            if bad.size:
-                raise InferenceError(f"{self.kind} model returned non-finite {nm} posteriors at "
-                                     f"{bad.size} of {T} frames (first: {bad[:5].tolist()})")
-        adl_f = np.argmax(p_adl_f, axis=1) if online_ok else adl
-        ap_f = np.argmax(p_ap_f, axis=1) if online_ok else ap
+        for nm, lab, n in (("ADL", adl, K), ("AP", ap, M)):
+            if lab.shape != (T,) or lab.min() < 0 or lab.max() >= n:
+                raise InferenceError(f"{self.kind} model returned invalid offline {nm} labels "
+                                     f"(shape {lab.shape}, range [{lab.min()}, {lab.max()}], expected [0, {n}))")
+        problems: list[str] = []
+        post: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for algo, what in (("smooth", "smoothed (offline)"), ("filter", "filtered (online)")):
+            try:
+                pa, pj = est.predict_proba(Z, lengths, algorithm=algo)
+                pa, pj = np.array(pa, dtype=np.float64), np.array(pj, dtype=np.float64)
+                if pa.shape != (T, K) or pj.shape != (T, M):
+                    raise ValueError(f"shapes {pa.shape} and {pj.shape}, expected ({T}, {K}) and ({T}, {M})")
+            except (TypeError, AttributeError, NotImplementedError, ValueError) as exc:
+                problems.append(f"{self.kind} model gives no {what} posteriors ({exc})")
+                pa, pj = np.full((T, K), np.nan), np.full((T, M), np.nan)
+            else:
+                # A numerically failed row is reported and left NaN, never replaced by a guess.
+                bad = ~(np.all(np.isfinite(pa), axis=1) & np.all(np.isfinite(pj), axis=1))
+                if bad.any():
+                    idx = np.flatnonzero(bad)
+                    problems.append(f"{self.kind} model returned non-finite {what} posteriors at "
+                                    f"{idx.size} of {T} frames (first: {idx[:5].tolist()})")
+                    pa[bad] = np.nan
+                    pj[bad] = np.nan
+            post[algo] = (pa, pj)
+        p_adl, p_ap = post["smooth"]
+        p_adl_f, p_ap_f = post["filter"]
+        ok_f = np.all(np.isfinite(p_adl_f), axis=1)
+        # online labels: arg-max of the filter; -1 (unknown) where the filter has no valid row
+        adl_f = np.where(ok_f, np.argmax(np.nan_to_num(p_adl_f, nan=-1.0), axis=1), -1)
+        ap_f = np.where(ok_f, np.argmax(np.nan_to_num(p_ap_f, nan=-1.0), axis=1), -1)
+        for msg in problems:
+            log.warning("%s", msg)
         names_adl, names_ap = self.grammar.adls, self.grammar.aps
         if self.kind == "hhmm":  # the HHMM also splits repeated ADL instances (F = 1 on the path)
             segs_adl, segs_ap = est.segments(Z, lengths)[0]
@@ -207,7 +223,7 @@ class TrainedModel:
         return InferredLabels(
             adl_names=names_adl, ap_names=names_ap, adl=adl, ap=ap, adl_online=adl_f, ap_online=ap_f,
             p_adl=p_adl, p_ap=p_ap, p_adl_online=p_adl_f, p_ap_online=p_ap_f,
-            segments_adl=seg_adl, segments_ap=seg_ap, model_kind=self.kind,
+            segments_adl=seg_adl, segments_ap=seg_ap, model_kind=self.kind, problems=tuple(problems),
         )
 
 

@@ -203,6 +203,8 @@ def _track_config(ctx: _Ctx) -> Any:
         kw["hand"] = HandTrackerConfig(pso=PSOConfig(n_particles=p, n_generations=g))
     if ctx.config.track_chunk_frames is not None:
         kw["chunk_frames"] = ctx.config.track_chunk_frames
+    if ctx.config.max_frames is not None:
+        kw["max_frames"] = ctx.config.max_frames
     obj = ctx.open_session().object_class
     from tracking.types import OBJECT_CLASSES
 
@@ -222,7 +224,7 @@ def _config_dict(cfg: Any) -> dict[str, Any]:
 def _stage_track(ctx: _Ctx) -> StageRecord:
     out = ctx.derived / A.TRACK_FILE
     tcfg = _track_config(ctx)
-    cfg = {"track_config": _config_dict(tcfg),
+    cfg = {"track_config": _config_dict(tcfg), "max_frames": ctx.config.max_frames,
            "track_fingerprint": tcfg.fingerprint() if hasattr(tcfg, "fingerprint") else None}
     inputs = {"session": ctx.fingerprint or "",
               A.CALIBRATION_FILE: A.output_hash(ctx.derived, "calibrate", A.CALIBRATION_FILE)}
@@ -235,7 +237,12 @@ def _stage_track(ctx: _Ctx) -> StageRecord:
             ctx.emit("stage_progress", stage="track", done=int(done), total=int(total_ or total))
 
         ctx.emit("stage_progress", stage="track", done=0, total=total)
-        track = compute_track(session, tcfg, ctx.derived / "track_chunks", progress)
+        chunks = ctx.derived / "track_chunks"
+        if "track" in ctx.config.force and chunks.is_dir():
+            import shutil
+
+            shutil.rmtree(chunks)  # forced: do not resume from earlier chunks either
+        track = compute_track(session, tcfg, chunks, progress)
         ctx.track = track
         A.save_track(out, track)
 
@@ -351,11 +358,16 @@ def _stage_retarget(ctx: _Ctx) -> StageRecord:
         plan = retarget(segs, ctx.track.T_table_object, ctx.track.timestamps_s, robot=ctx.config.robot)
         ctx.plan = plan
         save_plan(out, plan)
+        try:  # a picture for the report; not part of the artifact
+            plot_plan = _need("robot_transfer", "plot_plan")
+            plot_plan(plan, ctx.derived / "robot_plan.png", ctx.track.T_table_object)
+        except Exception as exc:  # noqa: BLE001 - the plan is written; only the figure is lost
+            log.warning("session %s: robot plan figure not drawn: %s", ctx.name, exc)
 
     def load() -> None:
         ctx.plan = load_plan(out)
 
-    return _run_stage(ctx, "retarget", inputs, cfg, (A.PLAN_FILE,), compute, load)
+    return _run_stage(ctx, "retarget", inputs, cfg, (A.PLAN_FILE, A.PLAN_ARRAYS_FILE), compute, load)
 
 
 def save_plan(path: Path, plan: Any) -> None:
@@ -476,6 +488,9 @@ def process_session(session_path: str | Path, config: ProcessConfig | None = Non
             continue
         try:
             records[stage] = _STAGE_FUNCS[stage](ctx)
+            if stage == "infer" and ctx.labels is not None and ctx.labels.problems:
+                records[stage] = dataclasses.replace(
+                    records[stage], reason=f"{records[stage].reason}; problems: " + "; ".join(ctx.labels.problems))
         except StageMissing as exc:
             log.warning("session %s: stage %s is missing: %s", ctx.name, stage, exc)
             records[stage] = StageRecord(stage, "missing", reason=str(exc))

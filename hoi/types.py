@@ -41,6 +41,8 @@ class ProcessConfig:
         PSO budget (particles, generations) for the tracker; None = the tracker's default.
     track_chunk_frames : int or None
         Frames per resumable tracking chunk; None = the tracker's default.
+    max_frames : int or None
+        Process only the first frames of each session (previews, benchmarks); None = all.
     robot : str
         Robot model name for the retarget stage (Robotics Toolbox name, e.g. ``"Panda"``).
     force : tuple of str
@@ -55,6 +57,7 @@ class ProcessConfig:
     square_size_m: float = 0.025
     track_budget: tuple[int, int] | None = None
     track_chunk_frames: int | None = None
+    max_frames: int | None = None
     robot: str = "Panda"
     force: tuple[str, ...] = ()
     until: str | None = None
@@ -73,6 +76,8 @@ class ProcessConfig:
             object.__setattr__(self, "track_budget", (int(p), int(g)))
         if self.track_chunk_frames is not None and int(self.track_chunk_frames) < 1:
             raise ValueError(f"ProcessConfig.track_chunk_frames: expected >= 1, got {self.track_chunk_frames}")
+        if self.max_frames is not None and int(self.max_frames) < 1:
+            raise ValueError(f"ProcessConfig.max_frames: expected >= 1 or None, got {self.max_frames}")
         bad = [s for s in self.force if s not in STAGES]
         if bad:
             raise ValueError(f"ProcessConfig.force: unknown stages {bad}; expected some of {STAGES}")
@@ -85,7 +90,8 @@ class ProcessConfig:
             "model": self.model, "out": self.out, "pattern_size": list(self.pattern_size),
             "square_size_m": self.square_size_m,
             "track_budget": None if self.track_budget is None else list(self.track_budget),
-            "track_chunk_frames": self.track_chunk_frames, "robot": self.robot,
+            "track_chunk_frames": self.track_chunk_frames, "max_frames": self.max_frames,
+            "robot": self.robot,
             "force": list(self.force), "until": self.until,
         }
 
@@ -97,7 +103,8 @@ class ProcessConfig:
             pattern_size=tuple(d.get("pattern_size", (9, 6))),
             square_size_m=float(d.get("square_size_m", 0.025)),
             track_budget=None if tb is None else (int(tb[0]), int(tb[1])),
-            track_chunk_frames=d.get("track_chunk_frames"), robot=str(d.get("robot", "Panda")),
+            track_chunk_frames=d.get("track_chunk_frames"), max_frames=d.get("max_frames"),
+            robot=str(d.get("robot", "Panda")),
             force=tuple(d.get("force", ())), until=d.get("until"),
         )
 
@@ -155,15 +162,18 @@ class InferredLabels:
     adl, ap : ndarray of int, shape (n_frames,)
         Offline (Viterbi) labels as indices into the dictionaries.
     adl_online, ap_online : ndarray of int, shape (n_frames,)
-        Online (forward-filter argmax) labels.
+        Online (forward-filter argmax) labels; -1 where the filter gave no valid posterior.
     p_adl, p_ap : ndarray, shape (n_frames, K) and (n_frames, M)
-        Offline per-frame posteriors (forward-backward smoothing).
+        Offline per-frame posteriors (forward-backward smoothing); NaN rows where the model
+        failed numerically (listed in ``problems``).
     p_adl_online, p_ap_online : ndarray, shape (n_frames, K) and (n_frames, M)
-        Online per-frame posteriors (forward filter).
+        Online per-frame posteriors (forward filter); NaN rows as above.
     segments_adl, segments_ap : tuple of (start, end, label)
         Viterbi segments, ``end`` exclusive, frames.
     model_kind : str
         Which model produced them (``hhmm``, ``hybrid``, ...).
+    problems : tuple of str
+        What the model could not provide (e.g. non-finite posteriors at some frames).
     """
 
     adl_names: tuple[str, ...]
@@ -179,6 +189,7 @@ class InferredLabels:
     segments_adl: tuple[tuple[int, int, str], ...]
     segments_ap: tuple[tuple[int, int, str], ...]
     model_kind: str = "hhmm"
+    problems: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         T = len(np.asarray(self.adl))
@@ -196,8 +207,14 @@ class InferredLabels:
         for nm in ("segments_adl", "segments_ap"):
             segs = tuple((int(s), int(e), str(lab)) for s, e, lab in getattr(self, nm))
             object.__setattr__(self, nm, segs)
+        for nm, n in (("adl", K), ("ap", M), ("adl_online", K), ("ap_online", M)):
+            a = getattr(self, nm)
+            lo = 0 if nm in ("adl", "ap") else -1
+            if a.size and (a.min() < lo or a.max() >= n):
+                raise ValueError(f"InferredLabels.{nm}: expected indices in [{lo}, {n}), got [{a.min()}, {a.max()}]")
         object.__setattr__(self, "adl_names", tuple(self.adl_names))
         object.__setattr__(self, "ap_names", tuple(self.ap_names))
+        object.__setattr__(self, "problems", tuple(str(p) for p in self.problems))
 
     def __len__(self) -> int:
         return int(len(self.adl))
@@ -260,4 +277,5 @@ class ProcessResult:
         """A small JSON-serialisable summary (what batch workers send back)."""
         return {"session": self.session, "derived_dir": self.derived_dir, "ok": self.ok,
                 "stages": [r.to_dict() for r in self.stages],
-                "n_frames": None if self.track is None else len(self.track)}
+                "n_frames": None if self.track is None else len(self.track),
+                "problems": [] if self.labels is None else list(self.labels.problems)}

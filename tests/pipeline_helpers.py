@@ -27,14 +27,15 @@ def table_calibration(width: int = 64, height: int = 48):
 
 def write_tiny_session(root: Path, *, n_frames: int = 8, seed: int = 0, width: int = 64,
                        height: int = 48) -> Path:
-    """A hoi session folder with random colour, smooth depth and labels (APPRH then RETRT)."""
+    """A hoi session folder: a grey, slightly noisy table (no skin, no blue object), depth that
+    changes per frame, and labels (APPRH then RETRT)."""
     from perception.io import write_hoi_session
 
     rng = np.random.default_rng(seed)
 
     def frames():
         for i in range(n_frames):
-            color = rng.integers(0, 255, (height, width, 3), dtype=np.uint8)
+            color = np.clip(120 + rng.normal(0, 8, (height, width, 3)), 0, 255).astype(np.uint8)
             depth = np.full((height, width), 0.8, np.float32) - 0.01 * i - 0.02 * seed
             yield color, depth.astype(np.float32)
 

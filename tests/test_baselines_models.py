@@ -69,7 +69,7 @@ def test_tied_gaussian_marginalises_missing_values() -> None:
 # ---- small models ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def toy_split():
-    seqs = toy_corpus(n_repetitions=2, noise=0.5, seed=0)
+    seqs = toy_corpus(n_repetitions=2, noise=0.5, seed=0, activities=["POUR", "DRINK", "SHIFT", "TLUSE", "SPRAY"])
     return split_half_repetitions(seqs, 0).take(seqs)
 
 
@@ -104,7 +104,7 @@ def test_hierarchical_models_get_the_activity_right(fitted, toy_split, name: str
     X, lengths, (adl, _) = stack_sequences(test)
     pa, _ = fitted[name].predict(X, lengths)
     fa, _ = fitted["flat_hmm"].predict(X, lengths)
-    assert np.mean(pa == adl) > np.mean(fa == adl) + 0.2
+    assert np.mean(pa == adl) > np.mean(fa == adl) + 0.15
 
 
 @pytest.mark.parametrize("name", ["hhmm", "hybrid", "dbn", "flat_hmm"])

@@ -51,3 +51,6 @@ def test_demo_quick_writes_a_complete_report(tmp_path, capsys):
         assert set(printed["headline"]["stages"].values()) <= {"computed", "cached"}
         assert data["overall"]["adl"]["n_frames"] > 0
 
+    # Last, and separately reported: the models must give valid posteriors for every frame
+    # (a NaN row is reported as a problem, never papered over).
+    assert printed["problems"] == [], "numerical problems: " + "; ".join(printed["problems"][:3])

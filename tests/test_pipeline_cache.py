@@ -87,6 +87,36 @@ def test_interrupted_process_resumes_without_recomputing_finished_stages(tmp_pat
     assert (derived / "track.npz").stat().st_mtime_ns == track_mtime
 
 
+def test_interrupted_tracking_resumes_from_finished_chunks(tmp_path, model_dir, monkeypatch):
+    """The real tracker: an interruption mid-stage keeps finished chunks; the rerun reuses them."""
+    pytest.importorskip("tracking.track")
+    s = write_tiny_session(tmp_path / "s0", n_frames=4)
+    real = pipeline.compute_track
+    seen: list[int] = []
+
+    def interrupt_after_two(session, cfg, chunks, progress=None):
+        def prog(done, total):
+            seen.append(done)
+            if done == 2 and len(seen) == 2:
+                raise KeyboardInterrupt
+
+        return real(session, cfg, chunks, prog)
+
+    monkeypatch.setattr(pipeline, "compute_track", interrupt_after_two)
+    cfg = ProcessConfig(until="track", track_budget=(4, 1), track_chunk_frames=1)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.process_session(s, cfg)
+    chunks = A.derived_dir(s) / "track_chunks"
+    done = sorted(chunks.glob("chunk_*.npz"))
+    assert len(done) >= 1
+    before = {p.name: p.stat().st_mtime_ns for p in done}
+    monkeypatch.setattr(pipeline, "compute_track", real)
+    r = pipeline.process_session(s, cfg)
+    assert r.stage("track").status == "computed" and len(r.track) == 4
+    for p in done:  # the finished chunks were reused, not rewritten
+        assert p.stat().st_mtime_ns == before[p.name]
+
+
 def test_cli_interrupt_exit_code_and_resume(tmp_path, tracker, model_dir, monkeypatch, capsys):
     from hoi.cli import main
 

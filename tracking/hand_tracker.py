@@ -50,6 +50,10 @@ class HandTrackerConfig:
         Standard deviations of the initial swarm around the prediction.
     velocity_damping : float
         Fraction of the last frame's motion added to the prediction.
+    blob_seeds : int
+        Particles seeded at the previous solution moved by the observed skin blob's displacement
+        since the last frame (one exactly, the rest with noise): a data-driven prediction that
+        keeps up with fast hand translation. 0 disables them.
     init_pso : PSOConfig
         Budget of the automatic (re-)initialisation search.
     init_yaw_steps : int
@@ -64,13 +68,14 @@ class HandTrackerConfig:
 
     pso: PSOConfig = field(default_factory=PSOConfig)
     objective: HandObjectiveConfig = field(default_factory=HandObjectiveConfig)
-    spread_position_m: float = 0.01
-    spread_quaternion: float = 0.04
+    spread_position_m: float = 0.012
+    spread_quaternion: float = 0.05
     spread_angle_rad: float = 0.15
-    velocity_damping: float = 0.5
+    velocity_damping: float = 0.8
+    blob_seeds: int = 4
     init_pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=64, n_generations=40))
     init_yaw_steps: int = 8
-    lost_confidence: float = 0.35
+    lost_confidence: float = 0.45
     lost_frames: int = 3
     seed: int = 0
 
@@ -181,6 +186,7 @@ class HandTracker:
         self.x_prev: np.ndarray | None = None
         self.n_low = 0
         self.n_reinit = 0
+        self._blob: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state
     def reset(self, params: np.ndarray | None = None) -> None:
@@ -194,6 +200,7 @@ class HandTracker:
             self.x = clamp_to_limits(p)
         self.x_prev = None
         self.n_low = 0
+        self._blob = None
 
     def _confidence(self, f: HandObjective, x: np.ndarray) -> float:
         t = f.terms(x[None])
@@ -217,6 +224,7 @@ class HandTracker:
         self.x_prev = None
         self.x = res.x
         self.n_low = 0
+        self._blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
         conf = self._confidence(f, res.x)
         return HandStep(res.x.copy(), conf, "ok", "automatic initialisation", res.f,
                         len(grid) + res.n_evaluations)
@@ -233,10 +241,18 @@ class HandTracker:
             step = self.auto_initialise(obs)
             return step
         velocity = None if self.x_prev is None else cfg.velocity_damping * (self.x - self.x_prev)
+        blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
+        seeds = None
+        if cfg.blob_seeds > 0 and blob is not None and self._blob is not None:
+            shifted = self.x.copy()
+            shifted[:3] += blob - self._blob
+            seeds = np.repeat(shifted[None], cfg.blob_seeds, axis=0)
+            seeds[1:] += self.rng.standard_normal(seeds[1:].shape) * cfg.spread(0.5)
+        self._blob = blob
         f = HandObjective(obs, self.shape, cfg.objective, prior=self.x)
         res = pso_minimise(f, self.x, cfg.spread(), cfg.pso, self.rng,
                            lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], velocity=velocity,
-                           project=_project)
+                           project=_project, extra_seeds=seeds)
         conf = self._confidence(f, res.x)
         n_eval = res.n_evaluations
         if conf < cfg.lost_confidence:

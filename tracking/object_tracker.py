@@ -87,7 +87,10 @@ class ObjectTrackerConfig:
         Bin size of the point z-buffer that removes self-occluded model points (0: back-face
         culling only).
     upright_yaw_steps : int
-        Yaw angles tried in the "standing on the table" hypotheses (0 disables them).
+        Yaw angles tried in the upright and upside-down hypotheses (0 disables them).
+    max_gap_frames : int
+        After this many consecutive frames without the object, the next sighting is registered
+        globally (with the last pose as one candidate) instead of tracked from a stale pose.
     class_temperature : float
         Softmax temperature over pose scores for the class confidence.
     seed : int
@@ -113,6 +116,7 @@ class ObjectTrackerConfig:
     max_rmse_m: float = 0.005
     zbuffer_bin_m: float = 0.008
     upright_yaw_steps: int = 12
+    max_gap_frames: int = 5
     class_temperature: float = 0.05
     seed: int = 0
 
@@ -286,8 +290,15 @@ def facing_mask(points_table: np.ndarray, normals_table: np.ndarray,
     r = np.linalg.norm(view, axis=1)
     u = -view / np.maximum(r, 1e-12)[:, None]
     b = zbuffer_bin_m / float(np.median(r))
-    az = np.floor(np.arctan2(u[:, 1], u[:, 0]) / b).astype(np.int64)
-    el = np.floor(np.arcsin(np.clip(u[:, 2], -1, 1)) / b).astype(np.int64)
+    # gnomonic projection about the mean viewing direction (no pole singularity)
+    a = u.mean(axis=0)
+    a /= np.linalg.norm(a)
+    e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    ua = np.maximum(u @ a, 1e-6)
+    az = np.floor((u @ e1) / ua / b).astype(np.int64)
+    el = np.floor((u @ e2) / ua / b).astype(np.int64)
     key = (az - az.min()) * (el.max() - el.min() + 1) + (el - el.min())
     _, inv = np.unique(key, return_inverse=True)
     inv = inv.reshape(-1)
@@ -472,7 +483,12 @@ def _fpfh_candidate(obs_down: np.ndarray, model: MeshLike, config: ObjectTracker
 
 def _upright_candidates(obs: np.ndarray, model: MeshLike, n_yaw: int,
                         camera_centre: np.ndarray | None) -> list[np.ndarray]:
-    """Poses standing on the table (z up) under the observed blob, ``n_yaw`` yaw angles."""
+    """Upright (z up) and upside-down poses under the observed blob, ``n_yaw`` yaw angles each.
+
+    Table-top objects mostly stand upright; upside down is the other common rest state (after an
+    inversion). The centre height is the observed points' median height, so lifted objects are
+    covered too.
+    """
     if n_yaw <= 0:
         return []
     _, radius, zmin = _model_dims(model)
@@ -482,12 +498,14 @@ def _upright_candidates(obs: np.ndarray, model: MeshLike, n_yaw: int,
         nrm = np.linalg.norm(away)
         if nrm > 1e-6:
             xy = xy + 0.5 * radius * away / nrm  # visible points lie on the camera side
-    z = -zmin  # lowest vertex on the table plane
+    z = max(float(np.median(obs[:, 2])), -zmin)
+    flip = np.diag([1.0, -1.0, -1.0])
     out = []
-    for yaw in np.linspace(0, 2 * np.pi, n_yaw, endpoint=False):
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        R = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1.0]])
-        out.append(make_T(R, np.array([xy[0], xy[1], z])))
+    for R_up in (np.eye(3), flip):
+        for yaw in np.linspace(0, 2 * np.pi, n_yaw, endpoint=False):
+            cy, sy = np.cos(yaw), np.sin(yaw)
+            R = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1.0]]) @ R_up
+            out.append(make_T(R, np.array([xy[0], xy[1], z])))
     return out
 
 
@@ -646,6 +664,7 @@ class ObjectTracker:
         self.T_prev: np.ndarray | None = None
         self.T_prev2: np.ndarray | None = None
         self.n_reregistrations = 0
+        self.n_missing = 0
 
     def reset(self, T_table_object: np.ndarray | None = None) -> None:
         """Forget the motion history; optionally set a known pose (e.g. ground truth)."""
@@ -697,11 +716,23 @@ class ObjectTracker:
         obs = _check_cloud("ObjectTracker.update: observed", observed)
         nan_T = np.full((4, 4), np.nan)
         if len(obs) < c.min_points:
-            # keep the prediction as prior for later frames but report no measurement
+            # keep the last pose for later frames but report no measurement
+            self.n_missing += 1
             return ObjectStep(nan_T, 0.0, "no-object", f"{len(obs)} object points < {c.min_points}")
         down = voxel_downsample(obs, c.voxel_m)
         if len(down) < max(6, c.min_points // 4):
+            self.n_missing += 1
             return ObjectStep(nan_T, 0.0, "no-object", f"{len(down)} voxels after downsampling")
+        gap, self.n_missing = self.n_missing, 0
+        if gap >= c.max_gap_frames and self.T_prev is not None:
+            log.info("object unseen for %d frames: registering globally", gap)
+            self.n_reregistrations += 1
+            reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
+                                  T_hint=self.T_prev)
+            self._accept(reg.T_table_object)
+            self.T_prev2 = None
+            return ObjectStep(reg.T_table_object, self._confidence(reg.quality), "re-registered",
+                              f"unseen for {gap} frames; re-registered by {reg.method}", reg.quality)
         T_pred = self.predict()
         if T_pred is None:
             reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table)

@@ -41,7 +41,7 @@ import numpy as np
 
 from perception.types import CameraIntrinsics
 from tracking._se3 import apply_T, inv_T
-from tracking.hand_model import HandShape, forward_kinematics
+from tracking.hand_model import HandShape
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +219,135 @@ def set_workers(n: int) -> None:
 
 
 _WORKERS = 1
+
+
+# --------------------------------------------------------------------------------------------
+# sphere centres (numba port of tracking.hand_model.forward_kinematics; equality is tested)
+# --------------------------------------------------------------------------------------------
+
+
+def _sphere_spec() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from tracking import hand_model as hm
+
+    fing, bone, frac = [], [], []
+    for f in range(5):
+        ts = hm._THUMB_SPHERE_T if f == 0 else hm._FINGER_SPHERE_T
+        for b in range(3):
+            for t in ts[b]:
+                fing.append(f)
+                bone.append(b)
+                frac.append(t)
+    return np.asarray(fing, np.int64), np.asarray(bone, np.int64), np.asarray(frac, np.float64)
+
+
+@numba.njit(cache=True)
+def _fk_batch(p: np.ndarray, palm_c: np.ndarray, bases: np.ndarray, lengths: np.ndarray,
+              thumb_frame: np.ndarray, abd_sign: np.ndarray, s_f: np.ndarray, s_b: np.ndarray,
+              s_t: np.ndarray) -> np.ndarray:
+    n = p.shape[0]
+    n_palm = palm_c.shape[0]
+    out = np.empty((n, n_palm + s_f.shape[0], 3))
+    J = np.empty((5, 4, 3))
+    R = np.empty((3, 3))
+    A = np.empty((3, 3))
+    for k in range(n):
+        for f in range(5):
+            if f == 0:
+                a_flex, a_abd = p[k, 7], p[k, 8]
+                # R = thumb_frame @ rot_z(-abd) @ rot_y(-flex)
+                cz, sz = np.cos(-a_abd), np.sin(-a_abd)
+                cy, sy = np.cos(-a_flex), np.sin(-a_flex)
+                # rot_z @ rot_y
+                A[0, 0] = cz * cy
+                A[0, 1] = -sz
+                A[0, 2] = cz * sy
+                A[1, 0] = sz * cy
+                A[1, 1] = cz
+                A[1, 2] = sz * sy
+                A[2, 0] = -sy
+                A[2, 1] = 0.0
+                A[2, 2] = cy
+                for i in range(3):
+                    for j in range(3):
+                        R[i, j] = (thumb_frame[i, 0] * A[0, j] + thumb_frame[i, 1] * A[1, j]
+                                   + thumb_frame[i, 2] * A[2, j])
+                a1, a2 = p[k, 9], p[k, 10]
+            else:
+                base = 11 + 4 * (f - 1)
+                a_flex = p[k, base]
+                a_abd = abd_sign[f - 1] * p[k, base + 1]
+                cz, sz = np.cos(a_abd), np.sin(a_abd)
+                cy, sy = np.cos(-a_flex), np.sin(-a_flex)
+                R[0, 0] = cz * cy
+                R[0, 1] = -sz
+                R[0, 2] = cz * sy
+                R[1, 0] = sz * cy
+                R[1, 1] = cz
+                R[1, 2] = sz * sy
+                R[2, 0] = -sy
+                R[2, 1] = 0.0
+                R[2, 2] = cy
+                a1, a2 = p[k, base + 2], p[k, base + 3]
+            for i in range(3):
+                J[f, 0, i] = bases[f, i]
+            for b in range(3):
+                if b > 0:
+                    ang = a1 if b == 1 else a2
+                    c, s_ = np.cos(-ang), np.sin(-ang)
+                    # R = R @ rot_y(ang'): columns 0 and 2 mix
+                    for i in range(3):
+                        r0 = R[i, 0]
+                        r2 = R[i, 2]
+                        R[i, 0] = r0 * c - r2 * s_
+                        R[i, 2] = r0 * s_ + r2 * c
+                for i in range(3):
+                    J[f, b + 1, i] = J[f, b, i] + lengths[f, b] * R[i, 0]
+        # palm pose
+        qw, qx, qy, qz = p[k, 3], p[k, 4], p[k, 5], p[k, 6]
+        nq = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw / nq, qx / nq, qy / nq, qz / nq
+        P00 = 1 - 2 * (qy * qy + qz * qz)
+        P01 = 2 * (qx * qy - qz * qw)
+        P02 = 2 * (qx * qz + qy * qw)
+        P10 = 2 * (qx * qy + qz * qw)
+        P11 = 1 - 2 * (qx * qx + qz * qz)
+        P12 = 2 * (qy * qz - qx * qw)
+        P20 = 2 * (qx * qz - qy * qw)
+        P21 = 2 * (qy * qz + qx * qw)
+        P22 = 1 - 2 * (qx * qx + qy * qy)
+        for m in range(n_palm + s_f.shape[0]):
+            if m < n_palm:
+                x, y, z = palm_c[m, 0], palm_c[m, 1], palm_c[m, 2]
+            else:
+                q = m - n_palm
+                f, b, t = s_f[q], s_b[q], s_t[q]
+                x = J[f, b, 0] + t * (J[f, b + 1, 0] - J[f, b, 0])
+                y = J[f, b, 1] + t * (J[f, b + 1, 1] - J[f, b, 1])
+                z = J[f, b, 2] + t * (J[f, b + 1, 2] - J[f, b, 2])
+            out[k, m, 0] = P00 * x + P01 * y + P02 * z + p[k, 0]
+            out[k, m, 1] = P10 * x + P11 * y + P12 * z + p[k, 1]
+            out[k, m, 2] = P20 * x + P21 * y + P22 * z + p[k, 2]
+    return out
+
+
+_SPEC: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+
+def sphere_centres(params: np.ndarray, shape: HandShape) -> np.ndarray:
+    """Sphere centres of the hand model in the table frame, shape (N, 48, 3).
+
+    A compiled equivalent of :func:`tracking.hand_model.forward_kinematics` (same order, same
+    result to rounding; tested), several times faster for swarm-sized batches.
+    """
+    global _SPEC
+    from tracking.hand_model import _ABD_SIGN
+
+    if _SPEC is None:
+        _SPEC = _sphere_spec()
+    p = np.ascontiguousarray(np.atleast_2d(params), dtype=np.float64)
+    return _fk_batch(p, np.ascontiguousarray(shape.palm_centres), np.ascontiguousarray(shape.bases),
+                     np.ascontiguousarray(shape.bone_lengths), np.ascontiguousarray(shape.thumb_frame),
+                     np.ascontiguousarray(_ABD_SIGN, dtype=np.float64), *_SPEC)
 
 
 def render_spheres(centres_table: np.ndarray, radii: np.ndarray, intrinsics: CameraIntrinsics,
@@ -485,6 +614,7 @@ class HandObjective:
 
             pts, nrm, tree = model_cloud(observation.obj, 4000, 0)  # type: ignore[arg-type]
             self._obj_cloud = (pts, nrm, tree, inv_T(observation.T_table_object))
+        self._radii = np.ascontiguousarray(self.shape.sphere_radii(), dtype=np.float64)
         self.n_evaluations = 0
 
     def terms(self, params: np.ndarray) -> dict[str, np.ndarray]:
@@ -493,7 +623,8 @@ class HandObjective:
         p = np.atleast_2d(np.asarray(params, dtype=np.float64))
         c = self.config
         obs = self.obs
-        centres, radii = forward_kinematics(p, self.shape)
+        centres = sphere_centres(p, self.shape)
+        radii = self._radii
         T = obs.T_camera_table
         cam = centres @ T[:3, :3].T + T[:3, 3]
         K = obs.intrinsics

@@ -42,7 +42,7 @@ from tracking.types import OBJECT_CLASSES, TRACK_SCHEMA_VERSION, Track, Tracking
 log = logging.getLogger(__name__)
 
 CHUNK_DIR = "track_chunks"
-_CHUNK_VERSION = 1
+_CHUNK_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -122,6 +122,8 @@ class _State:
     obj_T_prev: np.ndarray | None = None
     obj_class: str | None = None
     class_confidence: float = float("nan")
+    hand_blob: np.ndarray | None = None
+    obj_missing: int = 0
 
 
 def _pack(a: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
@@ -137,6 +139,8 @@ def _chunk_path(root: Path, k: int) -> Path:
 
 
 def _load_chunk(path: Path, fp: str, n: int) -> dict[str, np.ndarray] | None:
+    if not path.is_file():
+        return None
     try:
         with np.load(path, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
@@ -185,7 +189,8 @@ def track_session(
     Raises
     ------
     TrackingError
-        No calibration or no table pose.
+        No calibration or no table pose. (No object in any frame is not an error: every frame
+        then has status ``"no-object"``, NaN poses and ``class_confidence`` 0.)
     ValueError
         ``init == "given"`` without ``initial_hand``, or a bad ``initial_hand``.
     """
@@ -238,7 +243,7 @@ def track_session(
             status[lo:hi] = [str(s) for s in d["status"]]
             state = _State(_unpack(d["hand_x"]), _unpack(d["hand_x_prev"]), _unpack(d["obj_T"]),
                            _unpack(d["obj_T_prev"]), str(d["obj_class"]) or None,
-                           float(d["class_confidence"]))
+                           float(d["class_confidence"]), _unpack(d["hand_blob"]), int(d["obj_missing"]))
             start_chunk = k + 1
         if start_chunk:
             log.info("resuming %s after %d finished chunk(s)", session.path, start_chunk)
@@ -254,9 +259,9 @@ def track_session(
         if cfg.init == "given":
             ht.reset(initial_hand)
     else:
-        ht.x, ht.x_prev = state.hand_x, state.hand_x_prev
+        ht.x, ht.x_prev, ht._blob = state.hand_x, state.hand_x_prev, state.hand_blob
         if ot is not None:
-            ot.T_prev, ot.T_prev2 = state.obj_T, state.obj_T_prev
+            ot.T_prev, ot.T_prev2, ot.n_missing = state.obj_T, state.obj_T_prev, state.obj_missing
 
     plane = None
     for k in range(start_chunk, n_chunks):
@@ -315,6 +320,7 @@ def track_session(
                 hand=hand[lo:hi], T_table_object=poses[lo:hi], hand_confidence=hconf[lo:hi],
                 object_confidence=oconf[lo:hi], status=np.array(status[lo:hi], dtype="U64"),
                 hand_x=_pack(ht.x, (27,)), hand_x_prev=_pack(ht.x_prev, (27,)),
+                hand_blob=_pack(ht._blob, (3,)), obj_missing=np.array(ot.n_missing if ot else 0),
                 obj_T=_pack(ot.T_prev if ot else None, (4, 4)),
                 obj_T_prev=_pack(ot.T_prev2 if ot else None, (4, 4)),
                 obj_class=np.array(state.obj_class or ""), class_confidence=np.array(state.class_confidence),
@@ -324,7 +330,10 @@ def track_session(
         log.info("tracking %s: %s", session.path, dict(counts))
     obj_class = state.obj_class
     if obj_class is None:
-        raise TrackingError(f"session {session.path}: no object was found in any of {n} frames")
+        # no object in any frame: NaN poses, status "no-object" everywhere; the class is unknown,
+        # which Track expresses as class_confidence 0 (obj_class is a placeholder)
+        log.warning("session %s: no object was found in any of %d frames", session.path, n)
+        obj_class, state.class_confidence = OBJECT_CLASSES[0], 0.0
     return Track(timestamps_s=np.asarray(session.timestamps_s[:n], float), hand=hand, T_table_object=poses,
                  obj_class=obj_class, class_confidence=float(np.nan_to_num(state.class_confidence)),
                  hand_confidence=hconf, object_confidence=oconf, status=tuple(status))

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"ok": not res.failures, "exit_code": code, "report": str(res.report_html),
                           "headline": res.headline, "missing": list(res.missing),
-                          "failures": list(res.failures),
+                          "failures": list(res.failures), "problems": list(res.problems),
                           "seconds": round(res.seconds, 1)}))
         return code
     if not args.quiet:
@@ -53,6 +53,12 @@ def run(args: argparse.Namespace) -> int:
             print("  FAILED:")
             for m in res.failures:
                 print(f"    - {m}")
+        if res.problems:
+            print("  PROBLEMS (results above are incomplete where these apply):")
+            for m in res.problems[:10]:
+                print(f"    - {m}")
+            if len(res.problems) > 10:
+                print(f"    - ... {len(res.problems) - 10} more in the report")
         if res.missing:
             print("  NOT DONE in this install:")
             for m in res.missing:

@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=1, metavar="N",
                         help="repeat with N seeds (0..N-1) and report mean +- std (default 1)")
     parser.add_argument("--models", default=None, metavar="LIST",
-                        help="models of the main comparison (default all: hhmm,hybrid,hybrid_confusion,dbn,svm,flat_hmm)")
+                        help="models of the main comparison (default all: hhmm,hybrid,hybrid_confusion,hybrid_posterior,dbn,svm,flat_hmm)")
     parser.add_argument("--train-sets", type=int, default=None, metavar="N",
                         help="random training sets per rate in the missing-data experiment (default 10; 2 with --quick)")
     parser.add_argument("--no-rate-adapt", action="store_true",

@@ -35,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://HOST:8786")
     parser.add_argument("--budget", help="tracker PSO budget PARTICLESxGENERATIONS (default: tracker's)")
     parser.add_argument("--chunk-frames", type=int, help="frames per resumable tracking chunk")
+    parser.add_argument("--max-frames", type=int, help="process only the first N frames (previews)")
     parser.add_argument("--robot", default="Panda", help="robot model for retargeting (default Panda)")
     parser.add_argument("--force", action="append", default=[], choices=STAGES,
                         help="recompute this stage even if its artifact is up to date (repeatable)")
@@ -46,7 +47,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     from hoi.types import ProcessConfig
 
     return ProcessConfig(model=args.model, out=args.out, track_budget=parse_budget(args.budget),
-                         track_chunk_frames=args.chunk_frames, robot=args.robot,
+                         track_chunk_frames=args.chunk_frames, max_frames=args.max_frames,
+                         robot=args.robot,
                          force=tuple(args.force), until=args.until)
 
 
@@ -84,6 +86,7 @@ def print_table(summaries: list[dict[str, Any]]) -> None:
                 notes.append(f"{s['session']}: {stage}: {st['reason']}")
         if s.get("error"):
             notes.append(f"{s['session']}: {s['error']}")
+        notes.extend(f"{s['session']}: problem: {p}" for p in s.get("problems", []))
         t.add_row(str(s.get("session", "?")).rsplit("/", 1)[-1], *cells)
     con = Console()
     con.print(t)
@@ -111,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
             def done(s: dict[str, Any]) -> None:
                 prog.advance(task, 1)
 
-            summaries = process_batch(args.sessions, config, batch, on_done=done)
+            summaries = process_batch(args.sessions, config, batch, on_done=done,
+                                      on_event=None if batch.distributed else prog.on_event)
     report_path = None
     if args.report:
         from hoi.report import build_report

@@ -80,8 +80,8 @@ def find_derived_dirs(paths: list[str | Path]) -> list[Path]:
         elif (p / "derived").is_dir():
             out.append(p / "derived")
         else:
-            found = sorted(q for q in p.glob("*/derived") if q.is_dir()) + \
-                sorted(q for q in p.glob("*.derived") if q.is_dir())
+            found = sorted(q for pat in ("*/derived", "*/*/derived", "*.derived", "*/*.derived")
+                           for q in p.glob(pat) if q.is_dir())
             if not found:
                 raise FileNotFoundError(f"report: {p} holds no processed session (no derived/ folder)")
             out.extend(found)
@@ -108,6 +108,8 @@ def _load_session(derived: Path) -> _SessionData:
             sd.labels = A.load_labels(lf)
         except A.ArtifactError as exc:
             sd.problems.append(str(exc))
+        else:
+            sd.problems.extend(f"{name}: {p}" for p in sd.labels.problems)
     else:
         sd.problems.append(f"{name}: no inferred labels ({lf.name} absent)")
     tf = derived / A.TRACK_FILE
@@ -165,10 +167,28 @@ def _load_truth(sd: _SessionData, session_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # metrics
 # ---------------------------------------------------------------------------------------------
-def _level_scores(t: np.ndarray, p: np.ndarray, n: int) -> dict[str, Any]:
-    from activity.metrics import level_report
+def level_scores(t: np.ndarray, p: np.ndarray, n: int, lengths: list[int] | None = None) -> dict[str, Any]:
+    """:func:`activity.metrics.level_report`, also when some predictions are unknown (-1).
 
-    return level_report(t, p, [len(t)], n)
+    Unknown predictions count as wrong in the frame accuracy; the confusion matrix and the
+    segment scores then cover only the frames with a prediction (``n_unknown`` says how many
+    were left out).
+    """
+    from activity.metrics import frame_accuracy, level_report
+
+    t = np.asarray(t, np.int64)
+    p = np.asarray(p, np.int64)
+    lengths = [len(t)] if lengths is None else list(lengths)
+    unknown = p < 0
+    if not unknown.any():
+        return {**level_report(t, p, lengths, n), "n_unknown": 0}
+    acc = frame_accuracy(t, p)
+    t2 = np.where(unknown, -1, t)  # leave the unknown frames out of the rest
+    rep = level_report(t2, np.where(unknown, 0, p), lengths, n)
+    return {**rep, "accuracy": acc, "n_unknown": int(unknown.sum())}
+
+
+_level_scores = level_scores
 
 
 def _tracking_quality(sd: _SessionData) -> dict[str, Any] | None:
@@ -377,9 +397,9 @@ def build_report(paths: list[str | Path], out_dir: str | Path, *, title: str = "
                           [[lvl.upper(), 100 * overall[lvl]["accuracy"], overall[lvl]["edit"],
                             overall[lvl]["f1@10"], overall[lvl]["f1@25"], overall[lvl]["f1@50"]]
                            for lvl in ("adl", "ap")]))
-    summ.append(table(["stage", *sorted({k for c in status_counts.values() for k in c})],
-                      [[s, *[status_counts[s].get(k, 0) for k in sorted({k for c in status_counts.values() for k in c})]]
-                       for s in STAGES]))
+    kinds = sorted({k for c in status_counts.values() for k in c})
+    if kinds:
+        summ.append(table(["stage", *kinds], [[s, *[status_counts[s].get(k, 0) for k in kinds]] for s in STAGES]))
     acc_blocks: list[Any] = []
     if acc_rows:
         acc_blocks.append(table(["session", "level", "offline acc %", "online acc %", "edit",

@@ -36,7 +36,7 @@ def _bar(ax: Any, idx: np.ndarray, colors: np.ndarray, y: float, label: str) -> 
 def timeline(labels: InferredLabels, true_adl: np.ndarray | None, true_ap: np.ndarray | None,
              path: Path, title: str) -> Path:
     """Stacked ADL and AP bars: truth (if known), offline Viterbi, online filter."""
-    fig, axes = plt.subplots(2, 1, figsize=(10, 3.6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(11, 3.8), sharex=True)
     for ax, lvl, names, truth, off, on in (
         (axes[0], "ADL", labels.adl_names, true_adl, labels.adl, labels.adl_online),
         (axes[1], "AP", labels.ap_names, true_ap, labels.ap, labels.ap_online),
@@ -49,8 +49,8 @@ def timeline(labels: InferredLabels, true_adl: np.ndarray | None, true_ap: np.nd
         ax.set_title(f"{lvl}", fontsize=9, loc="left")
         used = sorted(set(np.concatenate([np.asarray(r[1]) for r in rows]).tolist()) - {-1})
         handles = [plt.Rectangle((0, 0), 1, 1, color=col[i]) for i in used]
-        ax.legend(handles, [names[i] for i in used], fontsize=6, ncol=min(len(used), 10),
-                  loc="upper center", bbox_to_anchor=(0.5, -0.05), frameon=False)
+        ax.legend(handles, [names[i] for i in used], fontsize=6, ncol=1 + len(used) // 7,
+                  loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
     axes[1].set_xlabel("frame")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()

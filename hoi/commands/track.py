@@ -1,0 +1,183 @@
+"""``hoi track SESSION``: hand and object tracking into ``derived/track.npz`` and features.
+
+``hoi track SESSION [--budget 64x25] [--workers N] [--init gt|auto] [--overlay]`` tracks a
+calibrated session with :func:`tracking.track.track_session` and writes, atomically,
+``<session>/derived/track.npz`` (schema-versioned) and ``<session>/derived/features.parquet``
+(the 26 named feature columns). Finished chunks are kept under ``derived/track_chunks/`` so an
+interrupted run resumes. ``--init gt`` starts from the ground-truth hand pose (and hand model) of
+frame 0 in a synthetic session's ``gt.npz``, as the thesis started from a known pose; ``--init
+auto`` finds the hand by a grid search. ``--overlay`` writes ``derived/track_overlay.png``, a strip
+of frames with the tracked model drawn over the colour image.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HELP = "track hand and object through a calibrated session (track.npz + features.parquet)"
+
+log = logging.getLogger(__name__)
+
+
+def _budget(text: str) -> tuple[int, int]:
+    try:
+        p, g = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected PARTICLESxGENERATIONS such as 64x25, got {text!r}") from None
+    if p < 2 or g < 0:
+        raise argparse.ArgumentTypeError(f"expected >= 2 particles and >= 0 generations, got {text!r}")
+    return p, g
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", help="session folder (or bag / TUM folder)")
+    parser.add_argument("--budget", type=_budget, default=(64, 25), metavar="PxG",
+                        help="PSO particles x generations per frame (default 64x25)")
+    parser.add_argument("--workers", type=int, default=1, metavar="N",
+                        help="threads evaluating hypotheses (default 1)")
+    parser.add_argument("--init", choices=("gt", "auto"), default="auto",
+                        help="first-frame hand pose: ground truth of a synthetic session (gt.npz) or "
+                             "automatic grid search (default auto)")
+    parser.add_argument("--object", dest="obj_class", default=None, metavar="CLASS",
+                        help="known object class (default: best fit among the six models)")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="track only the first N frames")
+    parser.add_argument("--chunk-frames", type=int, default=60, metavar="N",
+                        help="frames per resumable chunk (default 60)")
+    parser.add_argument("--overlay", action="store_true", help="write derived/track_overlay.png")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default <session>/derived)")
+
+
+def _ground_truth_init(session_path: Path) -> tuple[np.ndarray, Any]:
+    from tracking.hand_model import HandShape
+
+    gt_path = session_path / "gt.npz"
+    if not gt_path.is_file():
+        raise FileNotFoundError(f"--init gt: expected {gt_path} (a synthetic session's ground truth), not found")
+    with np.load(gt_path, allow_pickle=False) as z:
+        if "hand" not in z.files:
+            raise ValueError(f"{gt_path}: expected a 'hand' array (T, 27), found {sorted(z.files)}")
+        hand0 = np.asarray(z["hand"][0], float)
+        fields = {k[len("hand_shape_"):]: np.asarray(z[k]) for k in z.files if k.startswith("hand_shape_")}
+    shape = HandShape(**fields) if fields else None
+    return hand0, shape
+
+
+def write_overlay(path: Path, session: Any, track: Any, hand_shape: Any = None, n: int = 6) -> Path:
+    """A PNG strip of ``n`` frames: tracked hand (green) and object (magenta) over the colour image."""
+    import cv2
+
+    from perception.atomic import atomic_write_bytes
+    from tracking._se3 import inv_T
+    from tracking.hand_model import forward_kinematics
+    from tracking.objective import render_object_depth, render_spheres
+    from tracking.objects import load_object
+
+    intr = session.calibration.color
+    T_ct = inv_T(np.asarray(session.calibration.T_table_camera, float))
+    obj = load_object(track.obj_class)
+    idx = np.unique(np.linspace(0, len(track) - 1, min(n, len(track))).astype(int))
+    tiles = []
+    for i in idx:
+        img = session[int(i)].color.astype(np.float64)
+        if np.all(np.isfinite(track.T_table_object[i])):
+            od = render_object_depth(obj, T_ct @ track.T_table_object[i], intr)
+            m = np.isfinite(od)
+            img[m] = 0.5 * img[m] + 0.5 * np.array([230, 40, 230])
+        if np.all(np.isfinite(track.hand[i])):
+            c, r = forward_kinematics(track.hand[i][None], hand_shape)
+            hd = render_spheres(c, r, intr, T_ct)[0]
+            m = np.isfinite(hd)
+            img[m] = 0.45 * img[m] + 0.55 * np.array([40, 230, 60])
+        tile = np.clip(img, 0, 255).astype(np.uint8)
+        cv2.putText(tile, f"{i}: {track.status[i]}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1)
+        tiles.append(tile)
+    strip = np.concatenate(tiles, axis=1)
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError("could not encode the overlay PNG")
+    return atomic_write_bytes(path, buf.tobytes())
+
+
+def run(args: argparse.Namespace) -> int:
+    from perception.io import open_session
+    from tracking.features import extract, write_features_parquet
+    from tracking.hand_tracker import HandTrackerConfig
+    from tracking.objective import set_workers
+    from tracking.pso import PSOConfig
+    from tracking.track import TrackConfig, save_track, status_counts, track_session
+
+    path = Path(args.session)
+    session = open_session(path)
+    out = Path(args.out) if args.out else (path if path.is_dir() else path.parent) / "derived"
+    if args.workers < 1:
+        raise ValueError(f"--workers: expected >= 1, got {args.workers}")
+    set_workers(args.workers)
+    initial_hand, shape = (None, None)
+    if args.init == "gt":
+        initial_hand, shape = _ground_truth_init(path)
+    p, g = args.budget
+    cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=p, n_generations=g)),
+                      obj_class=args.obj_class, init="given" if args.init == "gt" else "auto",
+                      chunk_frames=args.chunk_frames, max_frames=args.max_frames)
+    quiet = bool(getattr(args, "quiet", False) or getattr(args, "json", False))
+    t0 = time.perf_counter()
+    if quiet:
+        track = track_session(session, cfg, initial_hand=initial_hand, hand_shape=shape,
+                              work_dir=out / "track_chunks")
+    else:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        class _Fps(TextColumn):
+            def __init__(self) -> None:
+                super().__init__("")
+
+            def render(self, task: Any) -> Any:  # noqa: ANN401
+                from rich.text import Text
+
+                speed = task.finished_speed or task.speed
+                return Text(f"{speed:.2f} frames/s" if speed else "-- frames/s")
+
+        with Progress(TextColumn("[bold]track[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+                      _Fps(), TimeElapsedColumn(), TimeRemainingColumn()) as prog:
+            task = prog.add_task(path.name, total=None)
+
+            def progress(done: int, total: int) -> None:
+                prog.update(task, completed=done, total=total)
+
+            track = track_session(session, cfg, initial_hand=initial_hand, hand_shape=shape,
+                                  work_dir=out / "track_chunks", progress=progress)
+    wall = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    save_track(out / "track.npz", track)
+    X = extract(track)
+    write_features_parquet(out / "features.parquet", X, timestamps_s=track.timestamps_s,
+                           metadata={"session": str(path), "obj_class": track.obj_class,
+                                     "budget": f"{p}x{g}", "init": args.init})
+    files = [str(out / "track.npz"), str(out / "features.parquet")]
+    if args.overlay:
+        files.append(str(write_overlay(out / "track_overlay.png", session, track, shape)))
+    counts = status_counts(track)
+    result = {"ok": True, "session": str(path), "frames": len(track), "obj_class": track.obj_class,
+              "class_confidence": round(track.class_confidence, 3), "status": counts,
+              "mean_hand_confidence": float(np.mean(track.hand_confidence)),
+              "wall_s": round(wall, 2), "files": files}
+    if getattr(args, "json", False):
+        print(json.dumps(result))
+    elif not getattr(args, "quiet", False):
+        print(f"tracked {len(track)} frames of {path.name}: object {track.obj_class} "
+              f"(confidence {track.class_confidence:.2f}), status {counts}; wrote {', '.join(files)}")
+    return 0

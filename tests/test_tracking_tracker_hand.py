@@ -1,0 +1,175 @@
+"""Hand objective and PSO hand tracker on frames rendered by tracking.render (known truth)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.types import CameraIntrinsics
+from tracking._se3 import inv_T
+from tracking.hand_model import (
+    HandShape,
+    clamp_to_limits,
+    forward_kinematics,
+    keypoints,
+    neutral_pose,
+)
+from tracking.hand_tracker import HandTracker, HandTrackerConfig
+from tracking.objective import (
+    HandObjective,
+    make_observation,
+    render_spheres,
+    roi_intrinsics,
+)
+from tracking.pso import PSOConfig
+from tracking.render import LABEL_HAND, render_depth, render_hand_hypotheses
+
+K = CameraIntrinsics(290.0, 290.0, 159.5, 119.5, 320, 240)
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
+    T[:3, 3] = eye
+    return T
+
+
+T_TABLE_CAMERA = _look_at(np.array([0.2, -0.45, 0.45]), np.array([0.2, 0.0, 0.08]))
+T_CT = inv_T(T_TABLE_CAMERA)
+
+
+def _pose(t: float = 0.0) -> np.ndarray:
+    p = neutral_pose((0.2 + 0.01 * t, 0.0, 0.13), (0.0, 1.0, 0.0, 0.0))
+    a = 0.08 * t
+    p[7:11] = (0.25 + a, 0.2, 0.2 + a, 0.2)
+    p[11:27] = np.tile([0.3 + a, 0.05, 0.35 + a, 0.2 + a / 2], 4)
+    return clamp_to_limits(p)
+
+
+def _frame(p: np.ndarray, obj=None, T_obj=None):
+    depth, labels = render_depth(K, T_CT, hand_params=p, obj=obj, T_table_object=T_obj, table=True)
+    return depth, labels == LABEL_HAND
+
+
+def test_fused_renderer_matches_render_hand_hypotheses() -> None:
+    rng = np.random.default_rng(0)
+    P = clamp_to_limits(_pose()[None] + rng.normal(0, 1, (6, 27)) * np.r_[[0.01] * 3, [0.05] * 4, [0.2] * 20])
+    roi, step = (100, 60, 260, 180), 4
+    ref = render_hand_hypotheses(K, T_CT, P, None, roi, 1.0 / step)
+    c, r = forward_kinematics(P)
+    mine = render_spheres(c, r, roi_intrinsics(K, roi, step), T_CT)
+    assert ref.shape == mine.shape
+    np.testing.assert_array_equal(np.isfinite(ref), np.isfinite(mine))
+    both = np.isfinite(ref)
+    assert both.sum() > 100
+    np.testing.assert_allclose(mine[both], ref[both], atol=1e-5)
+
+
+def test_objective_is_minimal_at_the_true_pose() -> None:
+    from tracking.objects import load_object
+
+    obj = load_object("mug")
+    T_obj = obj.rest_T_table_object(0.40, 0.02, 0.3)  # beside the hand, partly in view
+    p = _pose(1.0)
+    depth, skin = _frame(p, obj, T_obj)
+    obs = make_observation(depth, skin, K, T_CT, obj=obj, T_table_object=T_obj)
+    assert obs is not None and obs.n_skin > 50
+    f = HandObjective(obs)
+    rng = np.random.default_rng(1)
+    for scale in (0.3, 1.0):
+        P = clamp_to_limits(p[None] + scale * rng.normal(0, 1, (64, 27)) * np.r_[[0.01] * 3, [0.05] * 4, [0.2] * 20])
+        assert f(p[None])[0] < f(P).min()
+    t = f.terms(p[None])
+    assert t["dice"][0] > 0.9 and t["penetration_cm"][0] == 0.0
+    # a hand pushed into the object is penalised
+    q = p.copy()
+    q[:3] = T_obj[:3, 3]
+    assert f.terms(q[None])["penetration_cm"][0] > 1.0
+
+
+def test_tracking_a_short_clip_from_the_known_first_pose() -> None:
+    cfg = HandTrackerConfig(pso=PSOConfig(n_particles=32, n_generations=15), seed=3)
+    tr = HandTracker(config=cfg)
+    poses = [_pose(t) for t in range(4)]
+    tr.reset(poses[0])
+    for t, p in enumerate(poses):
+        depth, skin = _frame(p)
+        step = tr.update(make_observation(depth, skin, K, T_CT))
+        err = np.linalg.norm(keypoints(step.params) - keypoints(p), axis=1)
+        assert err.mean() < 0.010, f"frame {t}: mean keypoint error {err.mean() * 1e3:.1f} mm"
+        assert np.linalg.norm(step.params[:3] - p[:3]) < 0.01
+        assert step.status == "ok" and step.confidence > 0.5
+
+
+def test_automatic_initialisation_finds_the_palm() -> None:
+    p = _pose(0.0)
+    depth, skin = _frame(p)
+    cfg = HandTrackerConfig(init_pso=PSOConfig(n_particles=48, n_generations=25), seed=0)
+    step = HandTracker(config=cfg).update(make_observation(depth, skin, K, T_CT))
+    assert np.linalg.norm(step.params[:3] - p[:3]) < 0.03
+    err = np.linalg.norm(keypoints(step.params) - keypoints(p), axis=1)
+    assert err.mean() < 0.03
+
+
+def test_no_hand_and_lost_track_reinitialise() -> None:
+    cfg = HandTrackerConfig(pso=PSOConfig(n_particles=8, n_generations=2), lost_frames=2,
+                            init_pso=PSOConfig(n_particles=16, n_generations=5))
+    tr = HandTracker(config=cfg)
+    s = tr.update(None)
+    assert s.status == "no-hand" and np.all(np.isnan(s.params)) and s.confidence == 0.0
+    # start far away from the observed hand: confidence stays low, then it re-initialises
+    wrong = _pose(0.0)
+    wrong[:3] += (0.25, 0.2, 0.1)
+    tr.reset(wrong)
+    depth, skin = _frame(_pose(0.0))
+    obs = make_observation(depth, skin, K, T_CT)
+    statuses = [tr.update(obs).status for _ in range(2)]
+    assert statuses[0] == "hand-lost"
+    assert statuses[1] in ("re-initialised", "hand-lost")
+    assert tr.n_reinit == 1
+
+
+def test_features_from_tracked_poses_match_ground_truth() -> None:
+    from tracking.features import features_from_state
+    from tracking.objects import load_object
+
+    obj = load_object("cup")
+    T_obj = obj.rest_T_table_object(0.24, 0.03, 0.0)
+    tr = HandTracker(config=HandTrackerConfig(pso=PSOConfig(n_particles=32, n_generations=15), seed=1))
+    poses = [_pose(t) for t in range(3)]
+    tr.reset(poses[0])
+    est = []
+    for p in poses:
+        depth, skin = _frame(p, obj, T_obj)
+        est.append(tr.update(make_observation(depth, skin, K, T_CT, obj=obj, T_table_object=T_obj)).params)
+    Tobj = np.repeat(T_obj[None], 3, 0)
+    Xe = features_from_state(np.asarray(est), Tobj, "cup", obj)
+    Xg = features_from_state(np.asarray(poses), Tobj, "cup", obj)
+    np.testing.assert_allclose(Xe[:, 0:3], Xg[:, 0:3], atol=0.01)        # palm position, m
+    np.testing.assert_allclose(np.abs(np.sum(Xe[:, 3:7] * Xg[:, 3:7], 1)), 1.0, atol=0.01)
+    np.testing.assert_allclose(Xe[:, 7:11], Xg[:, 7:11], atol=0.25)      # mean finger angles, rad
+    np.testing.assert_allclose(Xe[:, 11:], Xg[:, 11:], atol=0.01)
+
+
+def test_observation_rejects_bad_shapes_and_empty_masks() -> None:
+    depth = np.full((240, 320), 0.5, np.float32)
+    with pytest.raises(ValueError, match="expected depth and mask"):
+        make_observation(depth[:10], np.zeros((240, 320), bool), K, T_CT)
+    assert make_observation(depth, np.zeros((240, 320), bool), K, T_CT) is None
+    with pytest.raises(ValueError):
+        HandTracker().reset(np.zeros(5))
+    assert HandShape.default() is not None
+
+
+def test_compiled_sphere_centres_equal_forward_kinematics() -> None:
+    from tracking.objective import sphere_centres
+
+    rng = np.random.default_rng(11)
+    shape = HandShape.random(rng)
+    P = clamp_to_limits(neutral_pose()[None] + rng.normal(0, 0.5, (32, 27)))
+    ref, _ = forward_kinematics(P, shape)
+    np.testing.assert_allclose(sphere_centres(P, shape), ref, atol=1e-12)
