@@ -345,7 +345,11 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
     t_now = 0.0
     aps: list[APPlan] = []
 
-    all_params = [P.measure(T_obs, ts, sg.start, sg.end, T_raw=T_filled) for sg in segs]
+    if valid.any():
+        all_params = [P.measure(T_obs, ts, sg.start, sg.end, T_raw=T_filled) for sg in segs]
+    else:  # the object was never tracked: nothing can be measured, every AP fails below
+        st.T_obj = np.eye(4)
+        all_params = [APParameters(duration_demo_s=float(ts[sg.end - 1] - ts[sg.start])) for sg in segs]
     pl.ctx = (segs, all_params, T_obs)
     for i, seg in enumerate(segs):
         tic = time.perf_counter()
@@ -355,6 +359,9 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
             if seg.label not in P.KNOWN_APS:
                 raise _Failure("no_primitive", f"no robot primitive for AP {seg.label!r}; known: "
                                                f"{sorted(P.KNOWN_APS)}")
+            if not valid.any():
+                raise _Failure("no_object_pose", "the object was not tracked in any frame of the "
+                                                 "demonstration")
             if seg.label not in ("RELSE", "RETRT") and not valid[seg.start:seg.end].any():
                 raise _Failure("no_object_pose", f"the object was not tracked in frames "
                                                  f"[{seg.start}, {seg.end})")
@@ -411,6 +418,8 @@ def _next_grasp(segs: list[Segment], i: int) -> str:
 
 def _observed_grasp_pose(segs: list[Segment], i: int, label: str, T_obs: np.ndarray) -> np.ndarray:
     """The demonstrated object pose at the grasp: the last frame of the grasp segment."""
+    if i >= len(segs):  # the demonstration ends before a grasp: aim at the last observed pose
+        return T_obs[segs[-1].end - 1]
     for s in segs[i:i + 3]:
         if s.label == label:
             return T_obs[s.end - 1]

@@ -191,6 +191,23 @@ def test_lost_tracking_in_a_segment_fails_that_ap() -> None:
     assert plan.aps[3].ok
 
 
+def test_object_never_tracked_fails_every_ap_instead_of_crashing() -> None:
+    """Regression: an all-NaN object track raised LinAlgError from the rotation maths."""
+    segs, T, ts = synthetic_demonstration(["APPRH", "GRMID", "LIFT", "RELSE"], DemoSpec(ap_duration_s=0.5))
+    plan = retarget(segs, np.full_like(T, np.nan), ts)
+    assert [a.status for a in plan.aps] == ["failed"] * 4
+    assert {a.reason_code for a in plan.aps} == {"no_object_pose"}
+
+
+def test_demonstration_ending_during_the_approach_is_planned() -> None:
+    """Regression: a lone APPRH segment (no grasp after it) raised IndexError."""
+    segs, T, ts = synthetic_demonstration(["APPRH", "GRMID"], DemoSpec(ap_duration_s=0.5))
+    plan = retarget(segs[:1], T[: segs[0].end], ts[: segs[0].end])
+    assert len(plan.aps) == 1 and plan.aps[0].status in ("ok", "failed")
+    if plan.aps[0].status == "failed":
+        assert plan.aps[0].reason
+
+
 @pytest.mark.parametrize("bad", ["shape", "times", "overlap", "level", "rotation"])
 def test_bad_input_raises_typed_errors(bad: str) -> None:
     segs, T, ts = synthetic_demonstration(["APPRH", "GRMID"], DemoSpec(ap_duration_s=0.3))
