@@ -8,8 +8,11 @@ AP. Same data, same process. For each T it times, for both libraries:
 - ``viterbi``: ``decode``,
 - ``em_iter``: one EM iteration (E-step over all frames + M-step of every parameter).
 
-hmmlearn is run with both of its implementations (``log`` and ``scaling``); ratios are against
-the faster one for each operation. The last line printed is JSON.
+hmmlearn is run with both of its implementations (``log`` and ``scaling``; the log-space EM,
+slower at every size we measured, only up to ``--log-em-max-T``); ratios are against the faster
+one for each operation. Measurements are interleaved (ours, hmmlearn, ours, ...) and the best of
+``--repeat`` runs is kept, so load drift on a shared machine hits both alike. The last line
+printed is JSON.
 
 Usage::
 
@@ -69,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-T", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs per measurement")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--log-em-max-T", type=int, default=100_000,
+                    help="run hmmlearn's (slower) log-space EM only up to this T")
     ap.add_argument("--skip-hmmlearn-above", type=int, default=10**9,
                     help="do not run hmmlearn for T above this")
     args = ap.parse_args(argv)
@@ -117,27 +122,33 @@ def main(argv: list[str] | None = None) -> int:
     for T in sizes:
         X = Xall[:T]
         row: dict[str, object] = {"T": T}
-        ours = {
-            "filter": _timeit(lambda X=X: model.filter(X), args.repeat),
-            "viterbi": _timeit(lambda X=X: model.viterbi(X), args.repeat),
-            "em_iter": _timeit(lambda X=X: fit_ours(X), args.repeat),
+        run_ref = T <= args.skip_hmmlearn_above
+        refs = {impl: make_ref(impl) for impl in ("scaling", "log")}
+        ops = {
+            "filter": (lambda X=X: model.filter(X),
+                       {i: (lambda r=r, X=X: r.score(X)) for i, r in refs.items()}),
+            "viterbi": (lambda X=X: model.viterbi(X),
+                        {i: (lambda r=r, X=X: r.decode(X)) for i, r in refs.items()}),
+            "em_iter": (lambda X=X: fit_ours(X),
+                        {i: (lambda i=i, X=X: make_ref(i).fit(X)) for i in refs
+                         if i == "scaling" or T <= args.log_em_max_T}),
         }
-        # correctness cross-check on the same data
-        ll_ours = model.score(X)
+        ours: dict[str, float] = {}
+        theirs: dict[str, dict[str, float]] = {i: {} for i in refs}
+        for op, (fn, ref_fns) in ops.items():
+            # interleaved (ours, theirs, ours, theirs, ...) so load drift hits both alike
+            for _ in range(args.repeat if T <= 100_000 else 1):  # 1e6: one run (minutes)
+                ours[op] = min(ours.get(op, np.inf), _timeit(fn, 1))
+                if run_ref:
+                    for impl, rf in ref_fns.items():
+                        theirs[impl][op] = min(theirs[impl].get(op, np.inf), _timeit(rf, 1))
         row["ours_s"] = ours
-        if T <= args.skip_hmmlearn_above:
-            refs: dict[str, dict[str, float]] = {}
-            for impl in ("scaling", "log"):
-                ref = make_ref(impl)
-                r = {
-                    "filter": _timeit(lambda: ref.score(X), args.repeat),  # noqa: B023
-                    "viterbi": _timeit(lambda: ref.decode(X), args.repeat),  # noqa: B023
-                    "em_iter": _timeit(lambda: make_ref(impl).fit(X), args.repeat),  # noqa: B023
-                }
-                refs[impl] = r
+        ll_ours = model.score(X)
+        if run_ref:
+            for impl, ref in refs.items():
                 row["loglik_abs_diff_" + impl] = abs(float(ref.score(X)) - ll_ours)
-            best = {op: min(refs[i][op] for i in refs) for op in ours}
-            row["hmmlearn_s"] = refs
+            best = {op: min(theirs[i][op] for i in theirs if op in theirs[i]) for op in ours}
+            row["hmmlearn_s"] = theirs
             row["speedup_vs_best_hmmlearn"] = {op: best[op] / ours[op] for op in ours}
         else:
             row["hmmlearn_s"] = "skipped"
