@@ -198,3 +198,25 @@ def test_dropouts_blank_column_groups_never_whole_frames(corpus) -> None:
     assert not np.isnan(Xd[:, 18:24]).any()
     keep = ~np.isnan(Xd)
     np.testing.assert_array_equal(Xd[keep], long[keep])
+
+
+def test_velocity_features_are_causal_and_in_units_per_second(corpus) -> None:
+    from activity.splits import add_velocity
+
+    s = corpus[0]
+    t = np.arange(len(s)) / s.fps
+    X = s.X.copy()
+    X[:, 0] = 0.25 * t  # 0.25 units/s ramp
+    ramp = type(s)(X=X, adl=s.adl, ap=s.ap, activity=s.activity, object_class=s.object_class,
+                   fps=s.fps, name="ramp")
+    v = add_velocity(ramp, [0, 1], lag_s=0.1)
+    h = round(0.1 * s.fps)
+    assert v.X.shape == (len(s), X.shape[1] + 2)
+    np.testing.assert_array_equal(v.X[:, :X.shape[1]], X)
+    assert np.isnan(v.X[:h, -2]).all()
+    np.testing.assert_allclose(v.X[h:, -2], 0.25, rtol=1e-9)
+    X2 = X.copy()
+    X2[40:] += 5.0  # a change at frame 40 cannot affect earlier velocities
+    v2 = add_velocity(type(s)(X=X2, adl=s.adl, ap=s.ap, activity=s.activity,
+                              object_class=s.object_class, fps=s.fps, name="r2"), [0, 1], 0.1)
+    np.testing.assert_array_equal(v2.X[:40], v.X[:40])
