@@ -116,6 +116,20 @@ class BaselineConfig:
         Gaussian of the generative models (HHMM, DBN, flat HMM), the same for all of them.
     gaussian_condition : ``"ap"`` (one Gaussian per AP, tied across ADLs) or ``"adl_ap"``
         (one per (ADL, AP) pair, the thesis's equation 4.5) for the HHMM's Gaussian node.
+    object_node : how the object class enters the HHMM-based models and the DBN:
+        ``"context"`` (:class:`ObjectContextNode`: 0 for (ADL, object) combinations seen in
+        training, a floor otherwise) or ``"categorical"`` (``P(object | ADL)`` per frame, which
+        counts the object once per frame and penalises ADLs that allow many objects).
+    require_end : the HHMM-based models treat every sequence as a complete session that ends
+        with the end of an ADL (``HierarchicalHMM(require_end=True)``), so the end of training
+        sequences is data (the retreat's termination) and decoding may not stop inside an
+        ADL. Off by default: it makes the retreat's end (learned from the sequence ends) as
+        likely as any AP's end, so decoding inserts spurious extra activity cycles.
+    emission_weight : weight (temperature) on the frame-wise observation log-likelihood of
+        the HHMM-based models (:class:`WeightedNode`), or ``"cv"``: the value of
+        ``weight_grid`` with the best mean of ADL and AP frame accuracy in ``cv_folds``-fold
+        cross-validation over the *training* sequences (``weight_fallback`` with fewer than
+        ``2 * cv_folds`` training sequences). The chosen value is ``model.emission_weight_``.
     pseudo_count : Dirichlet pseudo-count on every transition the grammar allows.
     hhmm_n_iter : iterations of the HHMM's missing-data EM for its Gaussian node during
         supervised fitting (used only when training features contain NaN).
@@ -136,13 +150,31 @@ class BaselineConfig:
     hhmm_smoothing: float = 1e-3
     shrinkage: float = 20.0
     gaussian_condition: str = "ap"
+    object_node: str = "context"
+    require_end: bool = False
+    emission_weight: float | str = "cv"
+    weight_grid: tuple[float, ...] = (1.0, 0.3, 0.1, 0.05, 0.03, 0.02, 0.01)
+    weight_fallback: float = 0.05
 
     def __post_init__(self) -> None:
+        if self.object_node not in ("context", "categorical"):
+            raise ActivityInputError(
+                f"BaselineConfig.object_node: expected 'context' or 'categorical', got {self.object_node!r}")
         if self.covariance not in ("full", "diag"):
             raise ActivityInputError(f"BaselineConfig.covariance: expected 'full' or 'diag', got {self.covariance!r}")
         if self.gaussian_condition not in ("ap", "adl_ap"):
             raise ActivityInputError(
                 f"BaselineConfig.gaussian_condition: expected 'ap' or 'adl_ap', got {self.gaussian_condition!r}")
+        if isinstance(self.emission_weight, str):
+            if self.emission_weight != "cv":
+                raise ActivityInputError(
+                    f"BaselineConfig.emission_weight: expected a float > 0 or 'cv', got {self.emission_weight!r}")
+        elif not float(self.emission_weight) > 0:
+            raise ActivityInputError(f"BaselineConfig.emission_weight: expected > 0, got {self.emission_weight}")
+        if not self.weight_grid or any(not float(w) > 0 for w in self.weight_grid) or not self.weight_fallback > 0:
+            raise ActivityInputError(
+                f"BaselineConfig.weight_grid/weight_fallback: expected positive values, got "
+                f"{self.weight_grid}, {self.weight_fallback}")
         if self.max_svm_frames < 10 or self.cv_folds < 2 or self.window < 0:
             raise ActivityInputError(
                 f"BaselineConfig: expected max_svm_frames >= 10, cv_folds >= 2, window >= 0, got "
@@ -582,6 +614,8 @@ class LayeredDBN(_ProductHMM):
         okk = np.isfinite(obj) & (adl >= 0)
         np.add.at(co, (adl[okk], obj[okk].astype(np.int64)), 1.0)
         self.log_obj_ = np.log(_normalise(co))
+        if cfg.object_node == "context":  # see ObjectContextNode
+            self.log_obj_ = np.where(co > pc, 0.0, np.log(1e-4))
         for it in range(self.n_iter):
             self._em_step(X, lengths, it)
         return self
@@ -802,6 +836,34 @@ def cross_val_svm(X: np.ndarray, y: np.ndarray, lengths: np.ndarray, config: Bas
     return out
 
 
+def sequence_folds(n_sequences: int, n_folds: int, rng: np.random.Generator) -> np.ndarray:
+    """Fold id (n_sequences,) of every sequence: whole sequences per fold, sizes within one."""
+    order = rng.permutation(n_sequences)
+    fold = np.empty(n_sequences, np.int64)
+    fold[order] = np.arange(n_sequences) % n_folds
+    return fold
+
+
+def take_sequences(X: np.ndarray, lengths: np.ndarray, labels: tuple[np.ndarray, np.ndarray] | None,
+                   which: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """The stacked sub-corpus of the sequences ``which`` (bool (n_sequences,))."""
+    b = _bounds(lengths)
+    rows = np.concatenate([np.arange(s, e) for (s, e), w in zip(b, which) if w])
+    lab = None if labels is None else (labels[0][rows], labels[1][rows])
+    return X[rows], lengths[np.asarray(which, bool)], lab
+
+
+def _weight_score(pred: tuple[np.ndarray, np.ndarray], adl: np.ndarray, ap: np.ndarray) -> tuple[float, float]:
+    ok = (adl >= 0) & (ap >= 0)
+    return float(np.sum(pred[0][ok] == adl[ok])), float(np.sum(pred[1][ok] == ap[ok]))
+
+
+def choose_weight(scores: dict[float, tuple[float, float]], n: int) -> float:
+    """The weight with the best mean of ADL and AP accuracy (ties: the larger weight)."""
+    best = max(scores, key=lambda w: ((scores[w][0] + scores[w][1]) / (2 * max(n, 1)), w))
+    return float(best)
+
+
 def _xy(X: np.ndarray, y: np.ndarray, groups: np.ndarray, config: BaselineConfig,
         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     idx = _subsample(y, groups, config.max_svm_frames, rng)
@@ -951,7 +1013,8 @@ class HHMMClassifier(ActivityModel):
         nodes = [h.GaussianNode(tuple(range(d)), covariance=self.config.covariance,
                                 condition=self.config.gaussian_condition)]
         if self.layout_.n_objects:
-            nodes.append(h.CategoricalNode(d, self.layout_.n_objects, condition="adl"))
+            nodes.append(object_node(self._fitX_, self._fitadl_, self.layout_, self.config, d,
+                                     self.grammar.n_adls))
         return nodes
 
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
@@ -960,9 +1023,13 @@ class HHMMClassifier(ActivityModel):
         self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
         h = _hhmm_module()
         Z = self._augment(X)
+        self._fitX_, self._fitadl_ = X, adl
+        emissions = self._emissions()
+        del self._fitX_, self._fitadl_
         self.model_ = h.HierarchicalHMM(
-            self.grammar, emissions=self._emissions(), n_iter=max(1, self.config.hhmm_n_iter),
+            self.grammar, emissions=emissions, n_iter=max(1, self.config.hhmm_n_iter),
             min_covar=self.config.min_covar, random_state=self.random_state,
+            require_end=self.config.require_end,
         )
         self.model_.fit(Z, lengths, labels=(adl, ap))
         g = self.model_.emissions_[0]
@@ -976,7 +1043,39 @@ class HHMMClassifier(ActivityModel):
             g.set_params(g.means, np.stack([shrink_covariance(S, n, self.config.shrinkage)
                                             for S, n in zip(g.covars, n_c)]))
         smooth_hhmm(self.model_, self.config.hhmm_smoothing)
+        w = self.config.emission_weight
+        if w == "cv":
+            w = self._cv_weight(X, lengths, adl, ap)
+        self.emission_weight_ = float(w)
+        set_emission_weight(self.model_, self.emission_weight_)
         return self
+
+    def _cv_weight(self, X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray) -> float:
+        """Emission weight by cross-validation over the training sequences (see BaselineConfig)."""
+        from dataclasses import replace
+
+        cfg = self.config
+        if lengths.size < 2 * cfg.cv_folds:
+            return float(cfg.weight_fallback)
+        rng = np.random.default_rng(self.random_state)
+        fold = sequence_folds(lengths.size, cfg.cv_folds, rng)
+        sub_cfg = replace(cfg, emission_weight=1.0)
+        scores = {float(w): (0.0, 0.0) for w in cfg.weight_grid}
+        n = 0
+        for f in range(cfg.cv_folds):
+            Xtr, Ltr, labtr = take_sequences(X, lengths, (adl, ap), fold != f)
+            Xte, Lte, (ate, pte) = take_sequences(X, lengths, (adl, ap), fold == f)
+            sub = type(self)(self.grammar, sub_cfg, self.layout_, self.random_state).fit(Xtr, Ltr, labtr)
+            n += int(np.sum((ate >= 0) & (pte >= 0)))
+            for w in scores:
+                set_emission_weight(sub.model_, w)
+                a, b = _weight_score(sub.predict(Xte, Lte), ate, pte)
+                scores[w] = (scores[w][0] + a, scores[w][1] + b)
+        self.weight_cv_ = {w: ((a + b) / (2 * max(n, 1))) for w, (a, b) in scores.items()}
+        best = choose_weight(scores, n)
+        log.info("%s: emission weight %.3g by %d-fold CV (%s)", self.name, best, cfg.cv_folds,
+                 ", ".join(f"{w:g}: {v:.3f}" for w, v in self.weight_cv_.items()))
+        return best
 
     def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
         self.model_.params_ = rescale_durations(self.model_.params_, from_hz / to_hz)
@@ -1053,6 +1152,157 @@ class ScaledLikelihoodNode(EmissionNode):
         return cls(config["columns"], arrays["log_prior"], floor=config.get("floor", 1e-6))
 
 
+class ObjectContextNode(EmissionNode):
+    """The object class as *context* of the ADL: ``log 1[ADL allows object]`` per frame.
+
+    A categorical node ``P(object | ADL)`` is normalised over the objects, so an ADL that allows
+    one object (SPRAY: spray bottle) scores ``log 1 = 0`` per frame while one that allows five
+    (SHIFT) scores ``log 1/5`` per frame, and because the object class is observed in *every*
+    frame that factor is counted once per frame: over a 3 s activity at 15 Hz SHIFT loses about
+    70 nats against SPRAY before any motion evidence is seen. The object is a constant of the
+    sequence that restricts the ADL, not a per-frame observation the ADL generates. This node
+    therefore scores 0 for every (ADL, object) combination seen in training and
+    ``log(floor)`` for the others (a hard restriction with a floor, so a misdetected object is
+    not fatal); frames with a missing object class score 0. Nothing is learned by EM.
+
+    Parameters
+    ----------
+    column : the column holding the object index (float, NaN = missing).
+    allowed : bool ndarray, shape (K, V): which objects each ADL may use.
+    floor : likelihood of a combination never seen in training.
+    """
+
+    kind = "object_context"
+    trainable = False
+
+    def __init__(self, column: int, allowed: np.ndarray, floor: float = 1e-4) -> None:
+        super().__init__(int(column), condition="adl")
+        self.allowed = np.asarray(allowed, dtype=bool)
+        if self.allowed.ndim != 2:
+            raise ActivityInputError(
+                f"ObjectContextNode: expected allowed of shape (K, V), got {self.allowed.shape}")
+        self.floor = float(floor)
+        if not 0.0 < self.floor <= 1.0:
+            raise ActivityInputError(f"ObjectContextNode: expected 0 < floor <= 1, got {floor}")
+
+    @property
+    def is_initialised(self) -> bool:
+        return True
+
+    def log_likelihood(self, X: np.ndarray) -> np.ndarray:
+        v = np.asarray(X, dtype=np.float64)[:, self.columns[0]]
+        table = np.where(self.allowed, 0.0, np.log(self.floor))  # (K, V)
+        out = categorical_loglik(v, table)  # (n, K)
+        return out[:, :, None]
+
+    def initialise(self, X: np.ndarray, resp: np.ndarray) -> None:
+        return None
+
+    def accumulate(self, X: np.ndarray, post: np.ndarray) -> None:
+        return None
+
+    def m_step(self) -> None:
+        return None
+
+    def config(self) -> dict:
+        return {"columns": list(self.columns), "condition": "adl", "floor": self.floor}
+
+    def to_arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
+        return self.config(), {"allowed": self.allowed.copy()}
+
+    @classmethod
+    def from_arrays(cls, config: dict, arrays: dict[str, np.ndarray]) -> ObjectContextNode:
+        return cls(config["columns"][0], arrays["allowed"], floor=config.get("floor", 1e-4))
+
+
+def object_cooccurrence(X: np.ndarray, adl: np.ndarray, layout: FeatureLayout, n_adls: int) -> np.ndarray:
+    """Bool (K, V): which (ADL, object class) combinations occur in labelled training frames."""
+    obj = object_index(X, layout)
+    co = np.zeros((n_adls, max(1, layout.n_objects)), bool)
+    ok = np.isfinite(obj) & (adl >= 0)
+    co[adl[ok], obj[ok].astype(np.int64)] = True
+    return co
+
+
+def object_node(X: np.ndarray, adl: np.ndarray, layout: FeatureLayout, config: BaselineConfig,
+                column: int, n_adls: int) -> EmissionNode:
+    """The object-class node of the HHMM-based models (``config.object_node``)."""
+    if config.object_node == "context":
+        return ObjectContextNode(column, object_cooccurrence(X, adl, layout, n_adls))
+    h = _hhmm_module()
+    return h.CategoricalNode(column, layout.n_objects, condition="adl")
+
+
+class WeightedNode(EmissionNode):
+    """An emission node whose log-likelihood is multiplied by a weight ``w`` (a temperature).
+
+    Frame-wise emission models treat consecutive frames as independent given the state, but
+    tracked features are strongly correlated in time, so a product over frames is far more
+    confident than the data warrant and swamps the transition structure (one-frame segments
+    and spurious extra activity cycles become cheap). ``w < 1`` is the usual correction
+    (the "acoustic scale" of HMM speech recognisers); the models here choose it by
+    cross-validation on the training sequences. The wrapped node keeps its own parameters;
+    this node is not trained by EM.
+
+    Parameters
+    ----------
+    inner : the fitted node.
+    weight : w > 0.
+    """
+
+    kind = "weighted"
+    trainable = False
+
+    def __init__(self, inner: EmissionNode, weight: float) -> None:
+        super().__init__(inner.columns, condition=inner.condition)
+        if not float(weight) > 0:
+            raise ActivityInputError(f"WeightedNode: expected weight > 0, got {weight}")
+        self.inner = inner
+        self.weight = float(weight)
+        if inner.n_adls:
+            self.bind(inner.n_adls, inner.n_aps, inner.used)
+
+    @property
+    def is_initialised(self) -> bool:
+        return bool(getattr(self.inner, "is_initialised", True))
+
+    def log_likelihood(self, X: np.ndarray) -> np.ndarray:
+        return self.weight * np.asarray(self.inner.log_likelihood(X), dtype=np.float64)
+
+    def initialise(self, X: np.ndarray, resp: np.ndarray) -> None:
+        return None
+
+    def accumulate(self, X: np.ndarray, post: np.ndarray) -> None:
+        return None
+
+    def m_step(self) -> None:
+        return None
+
+    def config(self) -> dict:
+        return {"columns": list(self.columns), "condition": self.condition, "weight": self.weight}
+
+    def to_arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
+        icfg, iarr = self.inner.to_arrays()
+        cfg = self.config()
+        cfg.update(inner_kind=self.inner.kind, inner_config=icfg)
+        return cfg, {f"inner__{k}": v for k, v in iarr.items()}
+
+    @classmethod
+    def from_arrays(cls, config: dict, arrays: dict[str, np.ndarray]) -> WeightedNode:
+        from activity.emissions import node_from_arrays
+
+        inner = node_from_arrays(config["inner_kind"], config["inner_config"],
+                                 {k[len("inner__"):]: v for k, v in arrays.items() if k.startswith("inner__")})
+        return cls(inner, config["weight"])
+
+
+def set_emission_weight(model: Any, weight: float, index: int = 0) -> None:
+    """Give emission node ``index`` of a fitted ``HierarchicalHMM`` the weight ``weight``."""
+    node = model.emissions_[index]
+    inner = node.inner if isinstance(node, WeightedNode) else node
+    model.emissions_[index] = inner if weight == 1.0 else WeightedNode(inner, weight)
+
+
 class HybridHHMMSVM(ActivityModel):
     """HHMM/SVM hybrid (thesis Section 5.5.1); see the module docstring.
 
@@ -1107,14 +1357,48 @@ class HybridHHMMSVM(ActivityModel):
             ocol = 1
         nodes = [first]
         if self.layout_.n_objects:
-            nodes.append(h.CategoricalNode(ocol, self.layout_.n_objects, condition="adl"))
+            nodes.append(object_node(X, adl, self.layout_, self.config, ocol, self.grammar.n_adls))
         self.model_ = h.HierarchicalHMM(
             self.grammar, emissions=nodes, n_iter=1, min_covar=self.config.min_covar,
-            random_state=self.random_state,
+            random_state=self.random_state, require_end=self.config.require_end,
         )
         self.model_.fit(self._augment(X, out), lengths, labels=(adl, ap))
         smooth_hhmm(self.model_, self.config.hhmm_smoothing)
+        w = self.config.emission_weight
+        if w == "cv":
+            w = self._cv_weight(X, lengths, adl, ap, None if scaled else out, rng)
+        self.emission_weight_ = float(w)
+        set_emission_weight(self.model_, self.emission_weight_)
         return self
+
+    def _cv_weight(self, X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray,
+                   oof: np.ndarray | None, rng: np.random.Generator) -> float:
+        """Weight of the SVM observation by decoding out-of-fold SVM outputs of the training set.
+
+        The HHMM's transitions come from the labels only and the scaled-likelihood node has no
+        parameters, so decoding the training sequences from cross-validated SVM outputs is a
+        held-out estimate for every weight (for the confusion variant, the confusion matrix
+        itself is learned from those outputs: slightly optimistic, the same for every weight).
+        """
+        cfg = self.config
+        if lengths.size < 2 * cfg.cv_folds:
+            return float(cfg.weight_fallback)
+        M = self.grammar.n_aps
+        if oof is None:
+            oof = cross_val_svm(X, ap, lengths, cfg, M, rng, probability=True, full=self.svm_)
+        Z = self._augment(X, oof)
+        ok = (adl >= 0) & (ap >= 0)
+        n = int(ok.sum())
+        scores = {}
+        for w in cfg.weight_grid:
+            set_emission_weight(self.model_, float(w))
+            pa, pp = self.model_.predict(Z, lengths, algorithm="viterbi")
+            scores[float(w)] = _weight_score((np.asarray(pa), np.asarray(pp)), adl, ap)
+        self.weight_cv_ = {w: ((a + b) / (2 * max(n, 1))) for w, (a, b) in scores.items()}
+        best = choose_weight(scores, n)
+        log.info("%s: emission weight %.3g from out-of-fold SVM outputs (%s)", self.name, best,
+                 ", ".join(f"{w:g}: {v:.3f}" for w, v in self.weight_cv_.items()))
+        return best
 
     def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
         self.model_.params_ = rescale_durations(self.model_.params_, from_hz / to_hz)

@@ -212,6 +212,8 @@ class GaussianNode(EmissionNode):
     ----------
     means : ndarray, shape (n_groups, d)
     covars : ndarray, shape (n_groups, d, d) (full) or (n_groups, d) (diag)
+        Treat both as read-only (Cholesky factors are cached per array); change them with
+        :meth:`set_params`.
     """
 
     kind = "gaussian"
@@ -267,6 +269,20 @@ class GaussianNode(EmissionNode):
         self.means, self.covars = mu, cv
         return self
 
+    def _factors(self, groups: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Cached ``(log-normaliser (G,), [L_g^-1 (d, d) F-ordered])`` of the used groups."""
+        key = (id(self.covars), tuple(groups.tolist()))
+        if getattr(self, "_fact_key", None) != key:
+            Ls = np.linalg.cholesky(self.covars[groups])
+            eye = np.eye(self.d)
+            const = -0.5 * (self.d * _LOG2PI
+                            + 2.0 * np.log(np.diagonal(Ls, axis1=1, axis2=2)).sum(axis=1))
+            Linv = [np.asfortranarray(linalg.solve_triangular(L, eye, lower=True)) for L in Ls]
+            self._fact = (const, Linv)
+            self._fact_key = key
+            self._fact_ref = self.covars  # keeps id() unique while cached
+        return self._fact
+
     def _need(self) -> None:
         if self.means is None:
             raise ActivityInputError("GaussianNode: parameters are not set (fit or set_params first)")
@@ -300,11 +316,7 @@ class GaussianNode(EmissionNode):
         if full_rows.any():
             idx = np.flatnonzero(full_rows)
             all_rows = idx.size == n
-            Ls = np.linalg.cholesky(cov[groups])
-            eye = np.eye(self.d)
-            const = -0.5 * (self.d * _LOG2PI
-                            + 2.0 * np.log(np.diagonal(Ls, axis1=1, axis2=2)).sum(axis=1))
-            Linv = [np.asfortranarray(linalg.solve_triangular(L, eye, lower=True)) for L in Ls]
+            const, Linv = self._factors(groups)
             step = _CHUNK
             for a in range(0, idx.size, step):
                 xs = Xc[a:a + step] if all_rows else Xc[idx[a:a + step]]
