@@ -12,9 +12,13 @@ frames after it; the stride is in the session name) with the Kinect-like sensor 
 :func:`tracking.track.track_session`: the hand from the ground-truth pose (and hand model) of the
 window's first frame, as the thesis started from a known pose; the object class and pose are
 found automatically. Every budget in ``--budgets`` tracks the same sessions; the peer comparison
-is the default budget (64x25) against the smallest one, as ratios.
+is the default budget (64x25) against the smallest one, as ratios. A budget with an ``n`` suffix
+(``64x25n``) runs without the local refinement after PSO (:mod:`tracking.refine`), the peer that
+shows what the refinement buys.
 
-Metrics: hand keypoint (21) and fingertip errors (mean, 95th percentile, mm), palm position (mm)
+Metrics: hand keypoint (21) and fingertip errors (mean, 95th percentile, mm; ``joint_fresh``: the
+keypoint error without the frames the renderer duplicated, whose image repeats the previous
+frame while the ground truth moved on), palm position (mm)
 and orientation (deg); object position (mm), rotation (deg; for the rotationally symmetric cup,
 bottle and salt sprinkler the angle between the up axes), ADD (mm; ADD-S for the symmetric ones),
 class accuracy; frames per second of ``track_session`` after the first frame (``fps``; rendering
@@ -24,7 +28,8 @@ Writes ``tracking_budget.png`` (error vs budget) under ``--out``; the JSON resul
 The NYU frame (``../shared/realdata/hand_nyu``; skipped when absent): depth decoded, the hand
 segmented (points within 12 cm of the ground-truth palm centre inside the joints' bounding box), a hand model
 scaled to the ground-truth hand size fitted from a palm pose near the ground truth; reported:
-mean error over 12 of NYU's 14 joints (tips, middle joints, thumb root, palm; wrists skipped).
+mean error over 12 of NYU's 14 joints (tips, middle joints, thumb root, palm; wrists skipped),
+after PSO and after the local refinement (kept only when it lowers the objective).
 Two RealSense SR305 frames (no joint ground truth) are segmented (nearest depth band) and fitted
 automatically; only their confidence is reported.
 """
@@ -41,7 +46,9 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+# numba threads: 1 unless --workers N asks for more (read before numba is imported)
+_W = next((sys.argv[i + 1] for i, a in enumerate(sys.argv[:-1]) if a == "--workers"), "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", _W if _W.isdigit() and int(_W) > 0 else "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -124,7 +131,10 @@ def evaluate(track, gt: dict, shape) -> dict[str, np.ndarray]:  # noqa: ANN001
         a = pts @ Pe[i, :3, :3].T + Pe[i, :3, 3]
         b = pts @ Pg[i, :3, :3].T + Pg[i, :3, 3]
         add[i] = (cKDTree(b).query(a)[0].mean() if sym else np.linalg.norm(a - b, axis=1).mean()) * 1e3
-    return {"joint": e, "tip": e[:, TIPS], "palm_pos": np.where(ok, np.linalg.norm(track.hand[:, :3] - hg[:, :3], axis=1) * 1e3, np.nan),
+    dup = np.asarray(gt["duplicated"][:n], bool) if "duplicated" in gt else np.zeros(n, bool)
+    # a duplicated frame repeats the previous image while the ground truth moved on: reported
+    # separately (joint_fresh: the frames whose image shows their own ground truth)
+    return {"joint": e, "joint_fresh": np.where(dup[:, None], np.nan, e), "tip": e[:, TIPS], "palm_pos": np.where(ok, np.linalg.norm(track.hand[:, :3] - hg[:, :3], axis=1) * 1e3, np.nan),
             "palm_rot": np.where(ok, quat_angle_deg(np.nan_to_num(track.hand[:, 3:7]), hg[:, 3:7]), np.nan),
             "obj_pos": pos, "obj_rot": rot, "add": add}
 
@@ -138,23 +148,26 @@ def _summary(chunks: list[dict[str, np.ndarray]]) -> dict[str, float]:
     return out
 
 
-def run_synthetic(paths: list[Path], budgets: list[tuple[int, int]]) -> dict:
+def run_synthetic(paths: list[Path], budgets: list[tuple[int, int, bool]]) -> dict:
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
     from tracking.hand_model import HandShape
     from tracking.hand_tracker import HandTrackerConfig
     from tracking.pso import PSOConfig
+    from tracking.refine import RefineConfig
     from tracking.track import TrackConfig, track_session
 
     res: dict = {}
-    for p, g in budgets:
+    for p, g, refine in budgets:
         evals, n_frames, wall, correct = [], 0, 0.0, 0
         steady_frames, steady_wall = 0, 0.0
         for path in paths:
             s = open_session(path)
             gt = load_ground_truth(path)
             shape = HandShape(**{k[len("hand_shape_"):]: gt[k] for k in gt if k.startswith("hand_shape_")})
-            cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=p, n_generations=g)), init="given")
+            hcfg = HandTrackerConfig(pso=PSOConfig(n_particles=p, n_generations=g),
+                                     refine=RefineConfig() if refine else RefineConfig(iterations=0))
+            cfg = TrackConfig(hand=hcfg, init="given")
             stamps: list[float] = []
             with tempfile.TemporaryDirectory() as td:
                 t0 = time.perf_counter()
@@ -170,9 +183,10 @@ def run_synthetic(paths: list[Path], budgets: list[tuple[int, int]]) -> dict:
             log.info("%s %dx%d: class %s (gt %s), joint mean %.1f mm", path.name, p, g, tr.obj_class,
                      gt["obj_class"], np.nanmean(evals[-1]["joint"]))
         r = _summary(evals)
-        r.update(fps=steady_frames / max(steady_wall, 1e-9), fps_including_class_selection=n_frames / wall,
+        okp = np.concatenate([np.isfinite(e["obj_pos"]) for e in evals])
+        r.update(object_pose_frames_frac=float(okp.mean()), refine=bool(refine), fps=steady_frames / max(steady_wall, 1e-9), fps_including_class_selection=n_frames / wall,
                  class_accuracy=correct / len(paths), frames=n_frames)
-        res[f"{p}x{g}"] = r
+        res[f"{p}x{g}" + ("" if refine else "n")] = r
     return res
 
 
@@ -240,16 +254,25 @@ def run_nyu(budget: tuple[int, int], seed: int = 0) -> dict:
                        lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], project=clamp_to_limits,
                        extra_seeds=np.asarray(seeds))
     dt = time.perf_counter() - t0
-    kp = keypoints(res.x, shape)
+    from tracking.refine import refine_hand
+
+    t1 = time.perf_counter()
+    ref = refine_hand(res.x, obs, shape, objective=f)
+    dt_ref = time.perf_counter() - t1
+    kp_pso = keypoints(res.x, shape)
+    kp = keypoints(ref.x, shape)
     # NYU order: little tip, little mid, ring tip, ring mid, middle tip, middle mid, index tip,
     # index mid, thumb tip, thumb mid, thumb root, wrist 1, wrist 2, palm centre
     ours = [20, 18, 16, 14, 12, 10, 8, 6, 4, 3, 2]
-    E = np.r_[np.linalg.norm(kp[ours] - J[:11], axis=1), np.linalg.norm(res.x[:3] - J[13])] * 1e3
+    E = np.r_[np.linalg.norm(kp[ours] - J[:11], axis=1), np.linalg.norm(ref.x[:3] - J[13])] * 1e3
+    E_pso = np.r_[np.linalg.norm(kp_pso[ours] - J[:11], axis=1), np.linalg.norm(res.x[:3] - J[13])] * 1e3
     kp_init = keypoints(x0, shape)
     E0 = np.r_[np.linalg.norm(kp_init[ours] - J[:11], axis=1), np.linalg.norm(x0[:3] - J[13])] * 1e3
     return {"joint_error_mean_mm": float(E.mean()), "joint_error_max_mm": float(E.max()),
+            "pso_only_joint_error_mean_mm": float(E_pso.mean()), "refine_accepted": ref.accepted,
             "init_joint_error_mean_mm": float(E0.mean()), "skin_px": int(mask.sum()),
-            "objective": float(res.f), "fit_s": dt, "hand_scale": float(shape.bone_lengths[2, 0] / base.bone_lengths[2, 0])}
+            "objective": float(ref.objective_end if ref.accepted else res.f), "fit_s": dt,
+            "refine_s": dt_ref, "hand_scale": float(shape.bone_lengths[2, 0] / base.bone_lengths[2, 0])}
 
 
 def run_sr305(budget: tuple[int, int]) -> dict:
@@ -291,7 +314,7 @@ def plot(res: dict, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     names = list(res)
-    evals = [int(n.split("x")[0]) * (int(n.split("x")[1]) + 1) for n in names]
+    evals = [int(n.split("x")[0]) * (int(n.split("x")[1].rstrip("n")) + 1) for n in names]
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
     ax[0].plot(evals, [res[n]["joint_mean"] for n in names], "o-", label="joints mean")
     ax[0].plot(evals, [res[n]["tip_mean"] for n in names], "s-", label="fingertips mean")
@@ -322,9 +345,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=8101)
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
     ap.add_argument("--data", default=None, help="keep rendered sessions here (default: a temp dir)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="threads for the hypothesis scoring (tracking.objective.set_workers)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    budgets = [tuple(int(x) for x in b.split("x")) for b in args.budgets.split(",")]
+    if args.workers > 1:
+        from tracking.objective import set_workers
+
+        set_workers(args.workers)
+    budgets = []
+    for b in args.budgets.split(","):
+        b = b.strip().lower()
+        refine = not b.endswith("n")
+        p, g = (int(x) for x in b.rstrip("n").split("x"))
+        budgets.append((p, g, refine))
     with tempfile.TemporaryDirectory() as td:
         root = Path(args.data) if args.data else Path(td)
         t0 = time.perf_counter()
@@ -343,12 +377,16 @@ def main(argv: list[str] | None = None) -> int:
              "fps_ge_10": default["fps"] >= 10.0}
     result = {
         "benchmark": "tracking", "sessions": [p.name for p in paths], "frames_per_session": args.frames,
-        "render_s": round(render_s, 1), "budgets": syn, "default_budget": "64x25",
+        "render_s": round(render_s, 1), "workers": args.workers, "budgets": syn, "default_budget": "64x25",
         "peer": peer_name,
         "ratio_default_over_peer": {"joint_mean": default["joint_mean"] / peer["joint_mean"],
                                     "fps": default["fps"] / peer["fps"]},
         "goals_met": goals, "nyu": nyu, "sr305_auto_fit": sr305, "plot": str(png),
     }
+    if "64x25" in syn and "64x25n" in syn:
+        un = syn["64x25n"]
+        result["ratio_refined_over_unrefined_64x25"] = {
+            "joint_mean": default["joint_mean"] / un["joint_mean"], "fps": default["fps"] / un["fps"]}
     print(json.dumps(result))
     return 0
 

@@ -14,10 +14,18 @@ Initialisation (documented choice):
   finger directions, palm facing down or sideways, open and half-closed fingers) is scored in one
   batch; the best hypotheses seed a longer PSO run.
 
+After PSO, a few Levenberg-Marquardt steps on a point-to-sphere cost (:mod:`tracking.refine`)
+refine the winner; the result is kept only when the rendering objective agrees. Besides the
+previous solution and its velocity, the swarm is seeded with data-driven predictions: the skin
+blob's displacement, two frames' motion (after a dropped or repeated frame), the previous pose
+moved rigidly with the tracked object (a holding hand moves with it) and, near the object, the
+object's grasp library.
+
 Per-frame confidence is ``dice * (1 - depth)`` of the winning hypothesis (silhouette agreement
 times depth agreement, both in [0, 1]). The lost-track detector counts frames with a confidence
 below ``lost_confidence``; after ``lost_frames`` such frames the tracker re-initialises
-automatically (keeping the last solution as one of the seeds) instead of drifting.
+automatically (keeping the last solution as one of the seeds) instead of drifting; the
+re-initialised pose replaces the tracked one only when it has the lower objective.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from tracking._se3 import R_to_quat_wxyz
 from tracking.hand_model import JOINT_LIMITS, HandShape, clamp_to_limits, neutral_pose
 from tracking.objective import HandObjective, HandObjectiveConfig, HandObservation
 from tracking.pso import PSOConfig, pso_minimise
+from tracking.refine import RefineConfig, refine_hand
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +71,21 @@ class HandTrackerConfig:
         Frames below this confidence count towards a lost track.
     lost_frames : int
         Consecutive low-confidence frames before re-initialisation.
+    grasp_seeds : bool
+        When the palm is within ``grasp_radius_m`` of the tracked object's centre, add the
+        object's grasp poses (``ObjectModel.grasps``: palm pose relative to the object and finger
+        preshape), each as given and turned about the object's z axis towards the current palm,
+        plus half-way blends with the current pose, as PSO seeds. They must still win on the image
+        objective: a prior on where hands go on a known object, useful when the palm is hidden
+        behind it.
+    grasp_radius_m : float
+        See ``grasp_seeds``.
+    refine : RefineConfig
+        Levenberg-Marquardt refinement of the PSO solution (:mod:`tracking.refine`);
+        ``RefineConfig(iterations=0)`` disables it. When the refined solution's confidence is
+        below ``lost_confidence``, the single data-driven predictions (blob shift, two-frame
+        motion, motion with the object) are refined as well and the best under the objective is
+        kept.
     seed : int
         Seed of the tracker's random generator.
     """
@@ -77,6 +101,9 @@ class HandTrackerConfig:
     init_yaw_steps: int = 8
     lost_confidence: float = 0.45
     lost_frames: int = 3
+    grasp_seeds: bool = True
+    grasp_radius_m: float = 0.15
+    refine: RefineConfig = field(default_factory=RefineConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -187,6 +214,7 @@ class HandTracker:
         self.n_low = 0
         self.n_reinit = 0
         self._blob: np.ndarray | None = None
+        self._T_obj: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state
     def reset(self, params: np.ndarray | None = None) -> None:
@@ -201,6 +229,7 @@ class HandTracker:
         self.x_prev = None
         self.n_low = 0
         self._blob = None
+        self._T_obj = None
 
     def _confidence(self, f: HandObjective, x: np.ndarray) -> float:
         t = f.terms(x[None])
@@ -221,13 +250,74 @@ class HandTracker:
         res = pso_minimise(f, best, cfg.spread(2.0), cfg.init_pso, self.rng,
                            lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], project=_project,
                            extra_seeds=grid[order[1:cfg.init_pso.n_particles // 4]])
+        x, fx = self._refine(res.x, res.f, obs, f)
         self.x_prev = None
-        self.x = res.x
+        self.x = x
         self.n_low = 0
         self._blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
-        conf = self._confidence(f, res.x)
-        return HandStep(res.x.copy(), conf, "ok", "automatic initialisation", res.f,
-                        len(grid) + res.n_evaluations)
+        self._T_obj = obs.T_table_object
+        conf = self._confidence(f, x)
+        return HandStep(x.copy(), conf, "ok", "automatic initialisation", fx,
+                        len(grid) + res.n_evaluations + 2)
+
+    def _refine(self, x: np.ndarray, fx: float, obs: HandObservation,
+                f: HandObjective) -> tuple[np.ndarray, float]:
+        """Local refinement of a PSO solution; returns (params, objective)."""
+        if self.config.refine.iterations == 0:
+            return x, fx
+        r = refine_hand(x, obs, self.shape, self.config.refine, f)
+        if r.accepted:
+            return r.x, r.objective_end
+        return x, fx
+
+    def _grasp_library_seeds(self, obs: HandObservation) -> np.ndarray | None:
+        """Hypotheses from the tracked object's grasp library (see ``HandTrackerConfig.grasp_seeds``)."""
+        cfg = self.config
+        obj, T = obs.obj, obs.T_table_object
+        grasps = getattr(obj, "grasps", None)
+        if not cfg.grasp_seeds or self.x is None or T is None or not grasps:
+            return None
+        if np.linalg.norm(self.x[:3] - T[:3, 3]) > cfg.grasp_radius_m:
+            return None
+        # where the palm is now, around the object's axis (object frame)
+        p_obj = T[:3, :3].T @ (self.x[:3] - T[:3, 3])
+        out = []
+        for g in grasps.values():
+            T_op = np.asarray(g.T_object_palm, float)
+            pre = np.asarray(g.preshape, float)
+            turns = [0.0]
+            if np.hypot(*T_op[:2, 3]) > 1e-3 and np.hypot(*p_obj[:2]) > 1e-3:
+                turns.append(float(np.arctan2(p_obj[1], p_obj[0]) - np.arctan2(T_op[1, 3], T_op[0, 3])))
+            for a in turns:
+                Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+                T_tp = T @ np.block([[Rz, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]) @ T_op
+                full = np.concatenate([T_tp[:3, 3], R_to_quat_wxyz(T_tp[:3, :3]), pre])
+                out.append(full)
+                half = 0.5 * (self.x + full)
+                # half-way orientation: normalised quaternion mean on the same hemisphere
+                q1, q0 = full[3:7], self.x[3:7]
+                half[3:7] = q0 + (q1 if q1 @ q0 >= 0 else -q1)
+                out.append(half)
+        return clamp_to_limits(np.asarray(out))
+
+    def _grasp_seed(self, obs: HandObservation) -> np.ndarray | None:
+        """The previous hand pose moved rigidly with the object since the last frame (a hand that
+        holds the object moves with it), or None without two object poses or when the palm is far
+        from the object."""
+        T0, T1 = self._T_obj, obs.T_table_object
+        if self.x is None or T0 is None or T1 is None:
+            return None
+        if np.linalg.norm(self.x[:3] - T0[:3, 3]) > 0.2:
+            return None
+        from tracking._se3 import quat_wxyz_to_R
+
+        D = T1 @ np.linalg.inv(T0)
+        if np.linalg.norm(D[:3, 3]) < 1e-4 and np.allclose(D[:3, :3], np.eye(3), atol=1e-4):
+            return None
+        s = self.x.copy()
+        s[:3] = D[:3, :3] @ self.x[:3] + D[:3, 3]
+        s[3:7] = R_to_quat_wxyz(D[:3, :3] @ quat_wxyz_to_R(self.x[3:7]))
+        return clamp_to_limits(s)
 
     # ------------------------------------------------------------------ tracking
     def update(self, obs: HandObservation | None) -> HandStep:
@@ -242,19 +332,44 @@ class HandTracker:
             return step
         velocity = None if self.x_prev is None else cfg.velocity_damping * (self.x - self.x_prev)
         blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
-        seeds = None
+        seeds = []
+        recovery = []  # single data-driven predictions, refined too when the track is weak
         if cfg.blob_seeds > 0 and blob is not None and self._blob is not None:
             shifted = self.x.copy()
             shifted[:3] += blob - self._blob
-            seeds = np.repeat(shifted[None], cfg.blob_seeds, axis=0)
-            seeds[1:] += self.rng.standard_normal(seeds[1:].shape) * cfg.spread(0.5)
+            sb = np.repeat(shifted[None], cfg.blob_seeds, axis=0)
+            sb[1:] += self.rng.standard_normal(sb[1:].shape) * cfg.spread(0.5)
+            seeds.append(sb)
+            recovery.append(sb[0])
+        if self.x_prev is not None:
+            # two frames' motion: the prediction after a dropped or repeated frame
+            two = clamp_to_limits(self.x + 2.0 * (self.x - self.x_prev))
+            seeds.append(two[None])
+            recovery.append(two)
+        grasp = self._grasp_seed(obs)
+        if grasp is not None:
+            seeds.append(grasp[None])
+            recovery.append(grasp)
+        library = self._grasp_library_seeds(obs)
+        if library is not None:
+            seeds.append(library)
         self._blob = blob
+        self._T_obj = obs.T_table_object
         f = HandObjective(obs, self.shape, cfg.objective, prior=self.x)
         res = pso_minimise(f, self.x, cfg.spread(), cfg.pso, self.rng,
                            lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], velocity=velocity,
-                           project=_project, extra_seeds=seeds)
-        conf = self._confidence(f, res.x)
-        n_eval = res.n_evaluations
+                           project=_project, extra_seeds=np.vstack(seeds) if seeds else None)
+        x, fx = self._refine(res.x, res.f, obs, f)
+        conf = self._confidence(f, x)
+        n_eval = res.n_evaluations + 2
+        if conf < cfg.lost_confidence and cfg.refine.iterations > 0 and recovery:
+            # recovery: refine the data-driven predictions too and keep the best explanation
+            for s0 in recovery:
+                xs, fs = self._refine(s0, float(f(s0[None])[0]), obs, f)
+                n_eval += 3
+                if fs < fx:
+                    x, fx = xs, fs
+            conf = self._confidence(f, x)
         if conf < cfg.lost_confidence:
             self.n_low += 1
         else:
@@ -262,12 +377,28 @@ class HandTracker:
         if self.n_low >= cfg.lost_frames:
             log.info("hand lost (confidence %.2f for %d frames): re-initialising", conf, self.n_low)
             self.n_reinit += 1
-            step = self.auto_initialise(obs, extra_seeds=res.x[None])
-            status = "re-initialised" if step.confidence >= cfg.lost_confidence else "hand-lost"
-            return HandStep(step.params, step.confidence, status,
-                            f"confidence below {cfg.lost_confidence} for {cfg.lost_frames} frames",
-                            step.objective, n_eval + step.n_evaluations)
-        self.x_prev, self.x = self.x, res.x
+            x_cur = self.x
+            # candidates: the tracked pose, the data-driven predictions and, near the object,
+            # its grasp library (a hand lost while grasping is most likely holding it)
+            cands = [x[None]] + [np.atleast_2d(r) for r in recovery]
+            if library is not None:
+                cands.append(library)
+            step = self.auto_initialise(obs, extra_seeds=np.vstack(cands))
+            # verify: keep the re-initialised pose only when it explains the frame better than the
+            # tracked one under the same objective (no prior), else continue with the tracked pose
+            f0 = HandObjective(obs, self.shape, cfg.objective)
+            e_track, e_init = (float(v) for v in f0(np.stack([x, step.params])))
+            n_eval += step.n_evaluations + 2
+            why = f"confidence below {cfg.lost_confidence} for {cfg.lost_frames} frames"
+            if e_init < e_track:
+                status = "re-initialised" if step.confidence >= cfg.lost_confidence else "hand-lost"
+                return HandStep(step.params, step.confidence, status, why, step.objective, n_eval)
+            log.info("re-initialisation rejected (objective %.3f >= tracked %.3f)", e_init, e_track)
+            self.x_prev, self.x = x_cur, x
+            self.n_low = 0 if conf >= cfg.lost_confidence else cfg.lost_frames - 1
+            return HandStep(x.copy(), conf, "hand-lost", why + "; re-initialisation rejected", fx,
+                            n_eval)
+        self.x_prev, self.x = self.x, x
         status = "ok" if conf >= cfg.lost_confidence else "hand-lost"
-        return HandStep(res.x.copy(), conf, status, "" if status == "ok" else f"confidence {conf:.2f}",
-                        res.f, n_eval)
+        return HandStep(x.copy(), conf, status, "" if status == "ok" else f"confidence {conf:.2f}",
+                        fx, n_eval)

@@ -93,6 +93,12 @@ class ObjectTrackerConfig:
         globally (with the last pose as one candidate) instead of tracked from a stale pose.
     class_temperature : float
         Softmax temperature over pose scores for the class confidence.
+    upright_bias : float
+        In a first registration (object assumed to start standing on the table), a candidate's
+        score is lowered by ``upright_bias * (1 - cos(tilt)) / 2`` (tilt of the object's z axis
+        from the table normal), so that a nearly flip-symmetric object (a salt sprinkler) is not
+        registered upside down when both poses fit about equally well; in a re-registration the
+        tilt is measured from the last tracked pose's z axis. 0 disables it.
     seed : int
         Seed for surface sampling and Open3D's RANSAC.
     """
@@ -118,6 +124,7 @@ class ObjectTrackerConfig:
     upright_yaw_steps: int = 12
     max_gap_frames: int = 5
     class_temperature: float = 0.05
+    upright_bias: float = 0.1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -413,7 +420,7 @@ def icp_point_to_plane(
         xi = -np.linalg.solve(H, g)
         w_, v_ = xi[:3], xi[3:]
         T = make_T(rotvec_to_R(w_) @ R, c + v_)
-        if np.linalg.norm(w_) < 1e-6 and np.linalg.norm(v_) < 1e-7 and it >= 3:
+        if np.linalg.norm(w_) < 2e-5 and np.linalg.norm(v_) < 2e-6 and it >= 3:
             break
     return T
 
@@ -524,6 +531,7 @@ def register_object(
     camera_centre_table: np.ndarray | None = None,
     T_hint: np.ndarray | None = None,
     use_fpfh: bool = True,
+    prefer_upright: bool = False,
 ) -> Registration:
     """Globally register a model to an observed (possibly occluded) cloud.
 
@@ -540,11 +548,17 @@ def register_object(
         An extra candidate (e.g. the last tracked pose).
     use_fpfh : bool
         Include the FPFH + RANSAC candidate (the upright and hint candidates are always tried).
+    prefer_upright : bool
+        Rank candidates by score minus the ``config.upright_bias`` tilt penalty (first
+        registration of an object that starts on the table). Without it but with ``T_hint``,
+        the penalty is on the tilt from the hint's z axis instead (a re-registration keeps the
+        object the way up it was tracked).
 
     Returns
     -------
     Registration
-        Best candidate after ICP, by :func:`fit_quality` score.
+        Best candidate after ICP, by :func:`fit_quality` score (with the tilt penalty when
+        ``prefer_upright``).
 
     Raises
     ------
@@ -572,24 +586,33 @@ def register_object(
         raise ValueError("register_object: no pose candidate (enable FPFH or upright hypotheses)")
     # stage 1: a short ICP from every candidate; stage 2: full ICP from the best few
     short = max(3, cfg.icp_max_iteration // 4)
+    bias = cfg.upright_bias if (prefer_upright or T_hint is not None) else 0.0
+    # the axis a candidate should keep: table up for a first registration, else the hint's z
+    # axis (re-registration keeps a nearly flip-symmetric object the way up it was tracked)
+    up = np.array([0.0, 0.0, 1.0]) if prefer_upright or T_hint is None else np.asarray(T_hint, float)[:3, 2]
+
+    def rank(T: np.ndarray, q: FitQuality) -> float:
+        return q.score - bias * 0.5 * (1.0 - float(T[:3, 2] @ up))
+
     stage1 = []
     for T0, method in cands:
         T = icp_point_to_plane(down, model, T0, cfg, camera_centre_table=camera_centre_table,
                                max_iteration=short)
-        stage1.append((fit_quality(down, T, model, cfg, camera_centre_table).score, T, method))
+        stage1.append((rank(T, fit_quality(down, T, model, cfg, camera_centre_table)), T, method))
     stage1.sort(key=lambda s: -s[0])
     best: Registration | None = None
+    best_rank = -np.inf
     for _, T0, method in stage1[:3]:
         T = icp_point_to_plane(down, model, T0, cfg, camera_centre_table=camera_centre_table)
         q = fit_quality(down, T, model, cfg, camera_centre_table)
-        if best is None or q.score > best.quality.score:
-            best = Registration(T_table_object=T, quality=q, method=method)
+        if best is None or rank(T, q) > best_rank:
+            best, best_rank = Registration(T_table_object=T, quality=q, method=method), rank(T, q)
     assert best is not None
     # final polish on the full-resolution cloud with a tight distance
     T = icp_point_to_plane(obs if len(obs) < 4000 else down, model, best.T_table_object, cfg,
                            camera_centre_table=camera_centre_table, max_iteration=10)
     q = fit_quality(down, T, model, cfg, camera_centre_table)
-    if q.score >= best.quality.score:
+    if rank(T, q) >= best_rank:
         best = Registration(T_table_object=T, quality=q, method=best.method)
     return best
 
@@ -601,6 +624,7 @@ def classify_object(
     *,
     camera_centre_table: np.ndarray | None = None,
     use_fpfh: bool = True,
+    prefer_upright: bool = False,
 ) -> ClassificationResult:
     """Register every candidate model and pick the best-fitting one.
 
@@ -610,7 +634,7 @@ def classify_object(
         Object points, table frame.
     models : mapping of str to MeshLike
         Candidate models by class name (e.g. all six of ``OBJECT_CLASSES``).
-    config, camera_centre_table, use_fpfh
+    config, camera_centre_table, use_fpfh, prefer_upright
         As in :func:`register_object`.
 
     Returns
@@ -621,7 +645,8 @@ def classify_object(
         raise ValueError("classify_object: expected at least one candidate model, got none")
     cfg = config or ObjectTrackerConfig()
     regs = {name: register_object(observed, m, cfg, camera_centre_table=camera_centre_table,
-                                  use_fpfh=use_fpfh) for name, m in models.items()}
+                                  use_fpfh=use_fpfh, prefer_upright=prefer_upright)
+            for name, m in models.items()}
     names = list(regs)
     scores = np.array([regs[n].quality.score for n in names])
     z = (scores - scores.max()) / cfg.class_temperature
@@ -735,7 +760,8 @@ class ObjectTracker:
                               f"unseen for {gap} frames; re-registered by {reg.method}", reg.quality)
         T_pred = self.predict()
         if T_pred is None:
-            reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table)
+            reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
+                                  prefer_upright=True)
             self._accept(reg.T_table_object)
             self.T_prev2 = None
             return ObjectStep(reg.T_table_object, self._confidence(reg.quality), "ok",

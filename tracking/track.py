@@ -42,7 +42,7 @@ from tracking.types import OBJECT_CLASSES, TRACK_SCHEMA_VERSION, Track, Tracking
 log = logging.getLogger(__name__)
 
 CHUNK_DIR = "track_chunks"
-_CHUNK_VERSION = 2
+_CHUNK_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,13 @@ class TrackConfig:
         Morphological kernel of the segmentation masks; None = 1 pixel for images up to 400
         pixels wide (else 3): the perception default (5) erases thin parts such as a mug's
         handle at 320x240, and object registration then prefers poses that hide the handle.
+    hand_part_radius_m : float
+        The skin segmentation keeps its largest blob (the hand); when the grasped object splits
+        the hand's silhouette (fingers in front of, palm behind the object), smaller skin blobs
+        whose median point is within this distance of the main blob's are kept too
+        (0 = largest blob only, the perception default).
+    hand_part_min_px : int
+        Smallest such extra blob (pixels).
     seed : int
     """
 
@@ -78,6 +85,8 @@ class TrackConfig:
     chunk_frames: int = 60
     max_frames: int | None = None
     morph_kernel_px: int | None = None
+    hand_part_radius_m: float = 0.12
+    hand_part_min_px: int = 12
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -105,6 +114,61 @@ def _camera(calibration: Calibration | None, path: str) -> tuple[CameraIntrinsic
     return calibration.color, inv_T(np.asarray(calibration.T_table_camera, float))
 
 
+def hand_parts_mask(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                    main_min_px: int, radius_m: float, min_px: int) -> np.ndarray:
+    """The largest skin blob plus the smaller ones near it in 3-D.
+
+    Parameters
+    ----------
+    mask : ndarray, bool, shape (H, W)
+        Skin mask with possibly several blobs.
+    depth_m : ndarray, shape (H, W)
+        Depth registered to the mask's camera (m, NaN invalid).
+    intrinsics : CameraIntrinsics
+        That camera (distances are measured in its frame).
+    main_min_px : int
+        The largest blob must have this many pixels, else the result is empty.
+    radius_m, min_px : float, int
+        Extra blobs with at least ``min_px`` pixels and their median point within ``radius_m``
+        of the largest blob's median point are kept.
+
+    Returns
+    -------
+    ndarray, bool, shape (H, W)
+    """
+    import cv2
+
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    main = int(np.argmax(areas)) + 1
+    if areas[main - 1] < main_min_px:
+        return np.zeros(mask.shape, bool)
+    keep = lab == main
+    if radius_m <= 0 or n == 2:
+        return keep
+    def median_point(m: np.ndarray) -> np.ndarray:
+        vs, us = np.nonzero(m)
+        z = depth_m[vs, us].astype(np.float64)
+        ok = np.isfinite(z) & (z > 0)
+        if not ok.any():
+            return np.full(3, np.nan)
+        z, us, vs = z[ok], us[ok], vs[ok]
+        return np.median(np.stack([(us - intrinsics.cx) / intrinsics.fx * z,
+                                   (vs - intrinsics.cy) / intrinsics.fy * z, z], 1), axis=0)
+
+    c_main = median_point(keep)
+    for k in range(1, n):
+        if k == main or areas[k - 1] < min_px:
+            continue
+        m = lab == k
+        c = median_point(m)
+        if np.all(np.isfinite(c)) and np.linalg.norm(c - c_main) < radius_m:
+            keep |= m
+    return keep
+
+
 def _registered_depth(frame, calibration: Calibration) -> np.ndarray:  # noqa: ANN001
     d = frame.depth_m
     if d.shape == (calibration.color.height, calibration.color.width):
@@ -124,6 +188,7 @@ class _State:
     class_confidence: float = float("nan")
     hand_blob: np.ndarray | None = None
     obj_missing: int = 0
+    hand_T_obj: np.ndarray | None = None
 
 
 def _pack(a: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
@@ -210,7 +275,13 @@ def track_session(
     from tracking.objects import load_object
 
     kernel = cfg.morph_kernel_px if cfg.morph_kernel_px is not None else (1 if intr.width <= 400 else 3)
-    seg_cfg = SegmentationConfig(morph_kernel_px=int(kernel))
+    from perception.segmentation import SkinConfig
+
+    main_min_px = SkinConfig().min_area_px
+    split = cfg.hand_part_radius_m > 0
+    seg_cfg = SegmentationConfig(
+        morph_kernel_px=int(kernel),
+        skin=SkinConfig(min_area_px=int(cfg.hand_part_min_px), max_components=16) if split else SkinConfig())
     chunk_root: Path | None
     if work_dir is not None:
         chunk_root = Path(work_dir)
@@ -243,7 +314,8 @@ def track_session(
             status[lo:hi] = [str(s) for s in d["status"]]
             state = _State(_unpack(d["hand_x"]), _unpack(d["hand_x_prev"]), _unpack(d["obj_T"]),
                            _unpack(d["obj_T_prev"]), str(d["obj_class"]) or None,
-                           float(d["class_confidence"]), _unpack(d["hand_blob"]), int(d["obj_missing"]))
+                           float(d["class_confidence"]), _unpack(d["hand_blob"]), int(d["obj_missing"]),
+                           _unpack(d["hand_T_obj"]))
             start_chunk = k + 1
         if start_chunk:
             log.info("resuming %s after %d finished chunk(s)", session.path, start_chunk)
@@ -260,6 +332,7 @@ def track_session(
             ht.reset(initial_hand)
     else:
         ht.x, ht.x_prev, ht._blob = state.hand_x, state.hand_x_prev, state.hand_blob
+        ht._T_obj = state.hand_T_obj
         if ot is not None:
             ot.T_prev, ot.T_prev2, ot.n_missing = state.obj_T, state.obj_T_prev, state.obj_missing
 
@@ -282,12 +355,17 @@ def track_session(
                 except (ValueError, RuntimeError) as exc:
                     log.warning("table plane not refined (%s); using the calibrated one", exc)
             seg = segment_frame(frame, session.calibration, seg_cfg, plane=plane)  # type: ignore[arg-type]
+            hand_mask = seg.hand_mask
+            if split:
+                hand_mask = hand_parts_mask(hand_mask, depth, intr, main_min_px,
+                                            cfg.hand_part_radius_m, cfg.hand_part_min_px)
             # ---- object
             if ot is None and len(seg.object_points_table) >= cfg.object.min_points:
                 from tracking.objects import load_object as _lo
 
                 res = classify_object(seg.object_points_table, {c: _lo(c) for c in OBJECT_CLASSES},
-                                      cfg.object, camera_centre_table=cam_centre)
+                                      cfg.object, camera_centre_table=cam_centre,
+                                      prefer_upright=True)
                 state.obj_class, state.class_confidence = res.obj_class, res.confidence
                 ot = ObjectTracker(_lo(res.obj_class), cfg.object, cam_centre)
                 ot.reset(res.registrations[res.obj_class].T_table_object)
@@ -302,7 +380,7 @@ def track_session(
             else:
                 reasons.append("no-object")
             # ---- hand
-            obs = make_observation(depth, seg.hand_mask, intr, T_ct, cfg.hand.objective,
+            obs = make_observation(depth, hand_mask, intr, T_ct, cfg.hand.objective,
                                    obj=ot.model if ot is not None else None,
                                    T_table_object=poses[i] if np.all(np.isfinite(poses[i])) else None)
             hstep = ht.update(obs)
@@ -320,7 +398,8 @@ def track_session(
                 hand=hand[lo:hi], T_table_object=poses[lo:hi], hand_confidence=hconf[lo:hi],
                 object_confidence=oconf[lo:hi], status=np.array(status[lo:hi], dtype="U64"),
                 hand_x=_pack(ht.x, (27,)), hand_x_prev=_pack(ht.x_prev, (27,)),
-                hand_blob=_pack(ht._blob, (3,)), obj_missing=np.array(ot.n_missing if ot else 0),
+                hand_blob=_pack(ht._blob, (3,)), hand_T_obj=_pack(ht._T_obj, (4, 4)),
+                obj_missing=np.array(ot.n_missing if ot else 0),
                 obj_T=_pack(ot.T_prev if ot else None, (4, 4)),
                 obj_T_prev=_pack(ot.T_prev2 if ot else None, (4, 4)),
                 obj_class=np.array(state.obj_class or ""), class_confidence=np.array(state.class_confidence),

@@ -1,6 +1,7 @@
 """``hoi track SESSION``: hand and object tracking into ``derived/track.npz`` and features.
 
-``hoi track SESSION [--budget 64x25] [--workers N] [--init gt|auto] [--overlay]`` tracks a
+``hoi track SESSION [--budget 64x25] [--refine-iterations 6] [--workers N] [--init gt|auto]
+[--overlay]`` tracks a
 calibrated session with :func:`tracking.track.track_session` and writes, atomically,
 ``<session>/derived/track.npz`` (schema-versioned) and ``<session>/derived/features.parquet``
 (the 26 named feature columns). Finished chunks are kept under ``derived/track_chunks/`` so an
@@ -40,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("session", help="session folder (or bag / TUM folder)")
     parser.add_argument("--budget", type=_budget, default=(64, 25), metavar="PxG",
                         help="PSO particles x generations per frame (default 64x25)")
+    parser.add_argument("--refine-iterations", type=int, default=None, metavar="N",
+                        help="Levenberg-Marquardt iterations after PSO per frame (default 6; 0 = off)")
     parser.add_argument("--workers", type=int, default=1, metavar="N",
                         help="threads evaluating hypotheses (default 1)")
     parser.add_argument("--init", choices=("gt", "auto"), default="auto",
@@ -123,7 +126,12 @@ def run(args: argparse.Namespace) -> int:
     if args.init == "gt":
         initial_hand, shape = _ground_truth_init(path)
     p, g = args.budget
-    cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=p, n_generations=g)),
+    from tracking.refine import RefineConfig
+
+    if args.refine_iterations is not None and args.refine_iterations < 0:
+        raise ValueError(f"--refine-iterations: expected >= 0, got {args.refine_iterations}")
+    refine = RefineConfig() if args.refine_iterations is None else RefineConfig(iterations=args.refine_iterations)
+    cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=p, n_generations=g), refine=refine),
                       obj_class=args.obj_class, init="given" if args.init == "gt" else "auto",
                       chunk_frames=args.chunk_frames, max_frames=args.max_frames)
     quiet = bool(getattr(args, "quiet", False) or getattr(args, "json", False))
