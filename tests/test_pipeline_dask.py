@@ -31,6 +31,8 @@ def _load_all(derived: Path) -> dict[str, object]:
             d = json.loads(p.read_text())
             if isinstance(d, dict):
                 d.pop("header", None)
+                for ap in d.get("aps", []) if name == A.PLAN_FILE else []:
+                    ap.pop("planning_s", None)  # wall-clock time of the planner: run-specific
             out[name] = d
     p = derived / A.TRACK_FILE
     if p.is_file():
