@@ -11,8 +11,10 @@ Models
 ------
 ``HHMMClassifier``
     The hierarchical HMM of :mod:`activity.hhmm` (supervised maximum likelihood from labelled
-    frames): Gaussian node on the continuous features conditioned on the AP (tied across ADLs),
-    categorical node on the object class conditioned on the ADL.
+    frames): Gaussian node on the continuous features conditioned on the AP (tied across ADLs;
+    full covariances shrunk towards the pooled covariance), the object class as ADL context
+    (:class:`ObjectContextNode`), and a weight on the Gaussian's log-likelihood chosen by
+    cross-validation over the training sequences (:class:`WeightedNode`).
 ``HybridHHMMSVM``
     An RBF SVM on scaled features classifies the AP of each frame; the HHMM (same grammar and
     temporal structure) uses the SVM's output as observation, either (``observation="scaled"``)
@@ -114,6 +116,9 @@ class BaselineConfig:
     min_covar : variance floor added to covariance diagonals.
     shrinkage : ``tau`` of :func:`shrink_covariance` (in frames) for every full-covariance
         Gaussian of the generative models (HHMM, DBN, flat HMM), the same for all of them.
+    shrink_target : ``"diag"`` (each class's own diagonal) or ``"pooled"`` (the frame-weighted
+        mean of all class covariances, regularised discriminant analysis): what
+        :func:`shrink_covariances` shrinks towards.
     gaussian_condition : ``"ap"`` (one Gaussian per AP, tied across ADLs) or ``"adl_ap"``
         (one per (ADL, AP) pair, the thesis's equation 4.5) for the HHMM's Gaussian node.
     object_node : how the object class enters the HHMM-based models and the DBN:
@@ -130,6 +135,15 @@ class BaselineConfig:
         ``weight_grid`` with the best mean of ADL and AP frame accuracy in ``cv_folds``-fold
         cross-validation over the *training* sequences (``weight_fallback`` with fewer than
         ``2 * cv_folds`` training sequences). The chosen value is ``model.emission_weight_``.
+        The hybrids search ``hybrid_weight_grid`` instead (their observation is a log
+        probability of one classifier, on another scale than a 40-D Gaussian density) and
+        fall back to 1.
+    weight_rate_adapt : :meth:`ActivityModel.adapt_rate` also scales the emission weight by
+        ``from_hz / to_hz`` (constant evidence per second). Off: on the development corpus it
+        lowered the 1 Hz -> 7 Hz ADL accuracy from 83 % to 78 %.
+    hybrid_mix : the hybrid's ``P(AP|x)`` is mixed with ``mix`` of a uniform distribution
+        before the division by the prior (0: off; 0.05 and 0.2 were worse on the development
+        corpus).
     pseudo_count : Dirichlet pseudo-count on every transition the grammar allows.
     hhmm_n_iter : iterations of the HHMM's missing-data EM for its Gaussian node during
         supervised fitting (used only when training features contain NaN).
@@ -148,15 +162,22 @@ class BaselineConfig:
     pseudo_count: float = 0.1
     hhmm_n_iter: int = 10
     hhmm_smoothing: float = 1e-3
-    shrinkage: float = 20.0
+    shrinkage: float = 300.0
+    shrink_target: str = "pooled"
     gaussian_condition: str = "ap"
     object_node: str = "context"
     require_end: bool = False
     emission_weight: float | str = "cv"
     weight_grid: tuple[float, ...] = (1.0, 0.3, 0.1, 0.05, 0.03, 0.02, 0.01)
     weight_fallback: float = 0.05
+    hybrid_weight_grid: tuple[float, ...] = (0.1, 0.3, 0.5, 1.0, 2.0)
+    hybrid_mix: float = 0.0
+    weight_rate_adapt: bool = False
 
     def __post_init__(self) -> None:
+        if self.shrink_target not in ("diag", "pooled"):
+            raise ActivityInputError(
+                f"BaselineConfig.shrink_target: expected 'diag' or 'pooled', got {self.shrink_target!r}")
         if self.object_node not in ("context", "categorical"):
             raise ActivityInputError(
                 f"BaselineConfig.object_node: expected 'context' or 'categorical', got {self.object_node!r}")
@@ -265,6 +286,33 @@ def shrink_covariance(S: np.ndarray, n: float, tau: float) -> np.ndarray:
     return (1.0 - lam) * S + lam * np.diag(np.diag(S))
 
 
+def shrink_covariances(covs: np.ndarray, counts: np.ndarray, tau: float, target: str = "diag") -> np.ndarray:
+    """Shrink class covariances (C, d, d) with ``l_c = tau / (n_c + tau)``.
+
+    ``target="diag"``: towards each class's own diagonal (:func:`shrink_covariance`);
+    ``"pooled"``: towards the pooled covariance ``sum_c n_c S_c / sum_c n_c`` of the classes
+    with frames (Friedman's regularised discriminant analysis), so a class seen in few frames
+    borrows the shape of the others instead of trusting a nearly singular estimate. Classes
+    with ``n_c = 0`` are returned unchanged.
+    """
+    covs = np.asarray(covs, dtype=np.float64)
+    n = np.asarray(counts, dtype=np.float64)
+    if tau <= 0:
+        return covs.copy()
+    if target == "diag":
+        return np.stack([shrink_covariance(S, c, tau) if c > 0 else S for S, c in zip(covs, n)])
+    if target != "pooled":
+        raise ActivityInputError(f"shrink_covariances: expected target 'diag' or 'pooled', got {target!r}")
+    seen = n > 0
+    if not seen.any():
+        return covs.copy()
+    pooled = np.einsum("c,cij->ij", n[seen], covs[seen]) / n[seen].sum()
+    lam = tau / (n + tau)
+    out = (1.0 - lam)[:, None, None] * covs + lam[:, None, None] * pooled[None]
+    out[~seen] = covs[~seen]
+    return out
+
+
 class TiedGaussian:
     """One Gaussian per class over a set of columns, fitted from labelled frames.
 
@@ -274,11 +322,12 @@ class TiedGaussian:
     """
 
     def __init__(self, n_classes: int, covariance: str = "full", min_covar: float = 1e-3,
-                 shrinkage: float = 0.0) -> None:
+                 shrinkage: float = 0.0, shrink_target: str = "diag") -> None:
         self.n_classes = n_classes
         self.covariance = covariance
         self.min_covar = min_covar
         self.shrinkage = shrinkage
+        self.shrink_target = shrink_target
 
     def fit(self, X: np.ndarray, y: np.ndarray) -> TiedGaussian:
         n, d = X.shape
@@ -299,8 +348,9 @@ class TiedGaussian:
             comp = R[~np.isnan(R).any(axis=1)]
             if self.covariance == "full" and comp.shape[0] > 1:
                 mu = comp.mean(axis=0)
-                cov = shrink_covariance(np.cov(comp.T, bias=True).reshape(d, d), comp.shape[0],
-                                        self.shrinkage)
+                cov = np.cov(comp.T, bias=True).reshape(d, d)
+                if self.shrink_target == "diag":
+                    cov = shrink_covariance(cov, comp.shape[0], self.shrinkage)
             else:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
@@ -313,6 +363,9 @@ class TiedGaussian:
                 cov = np.diag(np.diag(cov))
             self.means_[c] = mu
             self.covars_[c] = cov + self.min_covar * np.eye(d)
+        if self.covariance == "full" and self.shrink_target == "pooled":
+            n_c = np.array([np.sum(~np.isnan(X[y == c]).any(axis=1)) for c in range(C)], float)
+            self.covars_ = shrink_covariances(self.covars_, n_c, self.shrinkage, "pooled")
         return self
 
     def log_likelihood(self, X: np.ndarray) -> np.ndarray:
@@ -607,7 +660,7 @@ class LayeredDBN(_ProductHMM):
         self.pi_ = pi / pi.sum()
         self._build_transitions()
         self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
-        self.gauss_ = TiedGaussian(M, cfg.covariance, cfg.min_covar, cfg.shrinkage).fit(X[:, self.gcols_], np.where(lab, ap, -1))
+        self.gauss_ = TiedGaussian(M, cfg.covariance, cfg.min_covar, cfg.shrinkage, cfg.shrink_target).fit(X[:, self.gcols_], np.where(lab, ap, -1))
         obj = object_index(X, self.layout_)
         nO = max(1, self.layout_.n_objects)
         co = np.full((K, nO), pc)
@@ -695,7 +748,7 @@ class FlatHMM(_ProductHMM):
         self.logA_ = _log(self.A_)
         self.log_pi_ = _log(pi / pi.sum())
         self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
-        self.gauss_ = TiedGaussian(M, cfg.covariance, cfg.min_covar, cfg.shrinkage).fit(X[:, self.gcols_], ap)
+        self.gauss_ = TiedGaussian(M, cfg.covariance, cfg.min_covar, cfg.shrinkage, cfg.shrink_target).fit(X[:, self.gcols_], ap)
         obj = object_index(X, self.layout_)
         nO = max(1, self.layout_.n_objects)
         co = np.full((M, nO), cfg.pseudo_count)
@@ -997,8 +1050,11 @@ class HHMMClassifier(ActivityModel):
     """The HHMM with the shared surface: supervised fit from labelled frames.
 
     Observation nodes: ``GaussianNode`` on the continuous columns (conditioned on the AP, tied
-    across ADLs) and ``CategoricalNode`` on the object class conditioned on the ADL (when the
-    features carry the one-hot object block).
+    across ADLs, or on (ADL, AP) with ``gaussian_condition="adl_ap"``; covariances shrunk by
+    :func:`shrink_covariances`), weighted by ``emission_weight_`` (:class:`WeightedNode`,
+    chosen by cross-validation when ``BaselineConfig.emission_weight == "cv"``), and the object
+    class as :class:`ObjectContextNode` (``object_node="categorical"``: ``CategoricalNode``
+    conditioned on the ADL) when the features carry the one-hot object block.
     """
 
     name = "hhmm"
@@ -1040,8 +1096,8 @@ class HHMMClassifier(ActivityModel):
                 n_c = np.bincount(ap[ok], minlength=M).astype(float)
             else:
                 n_c = np.bincount(adl[ok] * M + ap[ok], minlength=K * M).astype(float)
-            g.set_params(g.means, np.stack([shrink_covariance(S, n, self.config.shrinkage)
-                                            for S, n in zip(g.covars, n_c)]))
+            g.set_params(g.means, shrink_covariances(g.covars, n_c, self.config.shrinkage,
+                                                     self.config.shrink_target))
         smooth_hhmm(self.model_, self.config.hhmm_smoothing)
         w = self.config.emission_weight
         if w == "cv":
@@ -1078,7 +1134,16 @@ class HHMMClassifier(ActivityModel):
         return best
 
     def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
+        """Rescale durations (:func:`rescale_durations`) and the emission weight to ``to_hz``.
+
+        The weight compensates for the correlation of consecutive frames, so the evidence per
+        *second* is kept: ``w -> w * from_hz / to_hz`` (more, more strongly correlated frames
+        per second at a higher rate).
+        """
         self.model_.params_ = rescale_durations(self.model_.params_, from_hz / to_hz)
+        if self.config.weight_rate_adapt and hasattr(self, "emission_weight_"):
+            self.emission_weight_ = float(self.emission_weight_ * from_hz / to_hz)
+            set_emission_weight(self.model_, self.emission_weight_)
         return True
 
     def predict(self, X: np.ndarray, lengths: Sequence[int] | None = None,
@@ -1112,8 +1177,12 @@ class ScaledLikelihoodNode(EmissionNode):
     kind = "scaled_likelihood"
     trainable = False
 
-    def __init__(self, columns: Sequence[int], log_prior: np.ndarray, floor: float = 1e-6) -> None:
+    def __init__(self, columns: Sequence[int], log_prior: np.ndarray, floor: float = 1e-6,
+                 mix: float = 0.0) -> None:
         super().__init__(tuple(int(c) for c in columns), condition="ap")
+        if not 0.0 <= float(mix) < 1.0:
+            raise ActivityInputError(f"ScaledLikelihoodNode: expected 0 <= mix < 1, got {mix}")
+        self.mix = float(mix)
         self.log_prior = np.asarray(log_prior, dtype=np.float64)
         if self.log_prior.shape != (len(self.columns),):
             raise ActivityInputError(
@@ -1127,6 +1196,8 @@ class ScaledLikelihoodNode(EmissionNode):
 
     def log_likelihood(self, X: np.ndarray) -> np.ndarray:
         P = self._cols(np.asarray(X, dtype=np.float64))
+        if self.mix > 0:
+            P = (1.0 - self.mix) * P + self.mix / P.shape[1]
         with np.errstate(invalid="ignore"):
             out = np.log(np.clip(P, self.floor, None)) - self.log_prior[None, :]
         out = np.where(np.isnan(P), 0.0, out)
@@ -1142,14 +1213,15 @@ class ScaledLikelihoodNode(EmissionNode):
         return None
 
     def config(self) -> dict:
-        return {"columns": list(self.columns), "condition": "ap", "floor": self.floor}
+        return {"columns": list(self.columns), "condition": "ap", "floor": self.floor, "mix": self.mix}
 
     def to_arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
         return self.config(), {"log_prior": self.log_prior.copy()}
 
     @classmethod
     def from_arrays(cls, config: dict, arrays: dict[str, np.ndarray]) -> ScaledLikelihoodNode:
-        return cls(config["columns"], arrays["log_prior"], floor=config.get("floor", 1e-6))
+        return cls(config["columns"], arrays["log_prior"], floor=config.get("floor", 1e-6),
+                   mix=config.get("mix", 0.0))
 
 
 class ObjectContextNode(EmissionNode):
@@ -1349,7 +1421,7 @@ class HybridHHMMSVM(ActivityModel):
             if self.observation == "posterior":
                 self.log_prior_ = np.zeros(M)
             out = self.svm_.predict_proba(X, M)  # no parameters depend on it (node has none)
-            first = ScaledLikelihoodNode(range(M), self.log_prior_)
+            first = ScaledLikelihoodNode(range(M), self.log_prior_, mix=self.config.hybrid_mix)
             ocol = M
         else:
             out = cross_val_svm(X, ap, lengths, self.config, M, rng, full=self.svm_)
@@ -1382,7 +1454,7 @@ class HybridHHMMSVM(ActivityModel):
         """
         cfg = self.config
         if lengths.size < 2 * cfg.cv_folds:
-            return float(cfg.weight_fallback)
+            return 1.0  # the plain scaled likelihood
         M = self.grammar.n_aps
         if oof is None:
             oof = cross_val_svm(X, ap, lengths, cfg, M, rng, probability=True, full=self.svm_)
@@ -1390,7 +1462,7 @@ class HybridHHMMSVM(ActivityModel):
         ok = (adl >= 0) & (ap >= 0)
         n = int(ok.sum())
         scores = {}
-        for w in cfg.weight_grid:
+        for w in cfg.hybrid_weight_grid:
             set_emission_weight(self.model_, float(w))
             pa, pp = self.model_.predict(Z, lengths, algorithm="viterbi")
             scores[float(w)] = _weight_score((np.asarray(pa), np.asarray(pp)), adl, ap)
@@ -1401,7 +1473,16 @@ class HybridHHMMSVM(ActivityModel):
         return best
 
     def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
+        """Rescale durations (:func:`rescale_durations`) and the emission weight to ``to_hz``.
+
+        The weight compensates for the correlation of consecutive frames, so the evidence per
+        *second* is kept: ``w -> w * from_hz / to_hz`` (more, more strongly correlated frames
+        per second at a higher rate).
+        """
         self.model_.params_ = rescale_durations(self.model_.params_, from_hz / to_hz)
+        if self.config.weight_rate_adapt and hasattr(self, "emission_weight_"):
+            self.emission_weight_ = float(self.emission_weight_ * from_hz / to_hz)
+            set_emission_weight(self.model_, self.emission_weight_)
         return True
 
     def _svm_output(self, X: np.ndarray) -> np.ndarray:

@@ -61,6 +61,7 @@ from activity.splits import (
     downsample_corpus,
     dropout_sequence,
     leave_one_repetition_out,
+    object_axis_features,
     split_half_repetitions,
 )
 from activity.types import ActivityInputError, LabelledSequence
@@ -168,7 +169,8 @@ class ExperimentConfig:
     evolution_n_sequences: int = 4
     rate_adapt: bool = True
     velocity: bool = True
-    velocity_lag_s: float = 0.1
+    velocity_lag_s: float = 0.3
+    object_axis: bool = True
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
 
     def __post_init__(self) -> None:
@@ -251,6 +253,9 @@ def prepare_features(seqs: Sequence[LabelledSequence], cfg: ExperimentConfig) ->
     """Apply the configured feature augmentation; return the sequences and their layout."""
     D0 = int(seqs[0].X.shape[1])
     layout0 = FeatureLayout.for_features(D0)
+    if cfg.object_axis and D0 in (24, 26):
+        seqs = [object_axis_features(s) for s in seqs]
+        layout0 = FeatureLayout(object_onehot=layout0.object_onehot, exclude=(17,))
     groups0 = default_dropout_groups(D0)
     names = [f"f{c}" for c in range(D0)]
     if not cfg.velocity:

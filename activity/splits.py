@@ -298,3 +298,42 @@ def add_velocity(seq: LabelledSequence, columns: Sequence[int], lag_s: float = 0
     if X.shape[0] > h:
         V[h:] = (X[h:] - X[:-h]) * (seq.fps / h)
     return dataclasses.replace(seq, X=np.hstack([seq.X, V]))
+
+
+def object_axis_features(seq: LabelledSequence, quat_columns: Sequence[int] = (14, 15, 16, 17)) -> LabelledSequence:
+    """Replace the object quaternion by the object's symmetry (z) axis in the table frame.
+
+    The quaternion of a tracked object includes its rotation about its own vertical axis (yaw
+    on the table). For a rotationally symmetric object (bottle, cup, salt sprinkler) that angle
+    is not observable and in the synthetic corpus it is drawn at random per repetition, so the
+    four quaternion columns differ between repetitions of the same activity by an arbitrary
+    rotation (measured on a development corpus: the SHAKE frames of the held-out repetitions
+    lie 6 pooled standard deviations away on ``obj_qy``). The object's z axis in the table frame,
+    ``R[:, 2]``, keeps what the activities change (tilt, its direction towards or away from the
+    person, inversion) and is invariant to that rotation and continuous everywhere (the
+    quaternion's ``qw >= 0`` sign convention is not). Columns ``quat_columns[:3]`` receive the
+    axis, ``quat_columns[3]`` becomes 0 (exclude it from generative models:
+    :class:`activity.baselines.FeatureLayout` ``exclude``); NaN stays NaN.
+
+    Parameters
+    ----------
+    seq : LabelledSequence with the quaternion ``(qw, qx, qy, qz)`` in ``quat_columns``.
+    quat_columns : the four quaternion columns (hoi's 24/26-D features: 14-17).
+
+    Returns
+    -------
+    LabelledSequence with ``X`` of the same shape.
+    """
+    cols = [int(c) for c in quat_columns]
+    D = seq.X.shape[1]
+    if len(cols) != 4 or any(not 0 <= c < D for c in cols):
+        raise ActivityInputError(f"object_axis_features: expected 4 columns in [0, {D}), got {cols}")
+    X = np.array(seq.X, dtype=np.float64, copy=True)
+    q = X[:, cols]
+    n = np.linalg.norm(q, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w, x, y, z = (q / n).T
+    axis = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+    X[:, cols[:3]] = axis
+    X[:, cols[3]] = np.where(np.isnan(axis[:, 0]), np.nan, 0.0)
+    return dataclasses.replace(seq, X=X)

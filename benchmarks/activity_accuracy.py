@@ -7,7 +7,11 @@ with pass/fail and the thesis's numbers beside them (the thesis's data are not a
 are synthetic, so the anchors are a reference, not a replication), writes the full report, and
 prints a JSON object as its last line.
 
-    .venv/bin/python benchmarks/activity_accuracy.py [--out DIR] [--seeds N] [--quick]
+    .venv/bin/python benchmarks/activity_accuracy.py [--out DIR] [--seeds N] [--quick] [--seed-base B]
+
+``--seed-base B`` generates the corpus with seed ``B`` and uses split/model seeds ``B .. B+N-1``.
+The reported (held-out) numbers use the default ``B = 0``; every modelling choice documented in
+docs/evaluation.md was made on development corpora with ``B >= 1000`` (never on ``B = 0``).
 """
 
 from __future__ import annotations
@@ -76,15 +80,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="a smoke run (fewer sets and rates)")
     ap.add_argument("--repetitions", type=int, default=4)
     ap.add_argument("--no-velocity", action="store_true", help="recorded features only (no velocities)")
+    ap.add_argument("--thesis-features", action="store_true",
+                    help="the recorded features as they are: no velocities, object quaternion kept")
+    ap.add_argument("--seed-base", type=int, default=0,
+                    help="corpus seed and first split seed (0: the held-out benchmark; >= 1000: development)")
     args = ap.parse_args(argv)
 
     from hoi.synth import synth_feature_corpus
 
     g = Grammar.thesis()
     t0 = time.perf_counter()
-    seqs = synth_feature_corpus(g, repetitions=args.repetitions, seed=0)
+    seqs = synth_feature_corpus(g, repetitions=args.repetitions, seed=args.seed_base)
     t_gen = time.perf_counter() - t0
-    kw = {"seeds": tuple(range(args.seeds)), "velocity": not args.no_velocity}
+    kw = {"seeds": tuple(range(args.seed_base, args.seed_base + args.seeds)),
+          "velocity": not (args.no_velocity or args.thesis_features)}
+    if args.thesis_features:
+        kw["object_axis"] = False
     cfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(**kw)
     res = run_experiments(seqs, g, cfg, progress=sys.stderr.isatty(), cache_dir=Path(args.out) / ".cache")
     goals = goals_table(res)
@@ -104,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"   F1@50 {s['adl']['f1@50']['mean']:5.1f} / {s['ap']['f1@50']['mean']:5.1f}")
     summary = {
         "benchmark": "activity_accuracy", "report": str(Path(args.out) / "report.md"),
-        "n_sequences": len(seqs), "seeds": list(cfg.seeds), "velocity": cfg.velocity, "quick": args.quick,
+        "n_sequences": len(seqs), "seeds": list(cfg.seeds), "seed_base": args.seed_base,
+        "object_axis": cfg.object_axis, "velocity": cfg.velocity, "quick": args.quick,
         "goals": {r["goal"]: {"value": r["value"], "target": r["target"], "passed": r["passed"]} for r in goals},
         "main": {m: {"adl": s["adl"]["accuracy"]["mean"], "ap": s["ap"]["accuracy"]["mean"]}
                  for m, s in res["experiments"].get("main", {}).get("summary", {}).items()},
