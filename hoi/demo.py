@@ -152,7 +152,7 @@ def _evaluate(model: Any, test: list[Any], grammar: Any, problems: list[str]) ->
     out: dict[str, Any] = {}
     t_adl, t_ap, off_adl, off_ap, on_adl, on_ap, lens = [], [], [], [], [], [], []
     for s in test:
-        lab = model.infer(s.X)
+        lab = model.infer(s.X, fps=s.fps)
         problems.extend(f"held-out {s.name}: {p}" for p in lab.problems)
         t_adl.append(s.adl)
         t_ap.append(s.ap)

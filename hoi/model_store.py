@@ -3,20 +3,24 @@
 A model is a folder::
 
     MODEL/
-      hoi-model.json     kind, schema version, feature columns, grammar, storage, check values
-      model.npz/.json    "native" storage: the model's own save() (the HHMM: .npz + JSON)
-      training.npz       "retrain" storage: the training set (X, lengths, labels) and, in
-                         hoi-model.json, the hyper-parameters and seed
+      hoi-model.json     kind, schema version, feature preparation, grammar, storage, check values
+      training.npz       "retrain" storage: the training set (raw 26-column X, lengths, labels,
+                         per-sequence fps) and, in hoi-model.json, the seed
 
-Storage, honestly stated:
+Every kind is the *evaluated* model of :mod:`activity.experiments`: the features are prepared
+by :func:`activity.experiments.prepare_features` with the default
+:class:`~activity.experiments.ExperimentConfig` (object symmetry axis instead of the object
+quaternion, causal velocities at the sequence's frame rate) and the estimator is
+``activity.baselines.make_model(name, grammar, config.baseline, layout=..., random_state=seed)``
+fitted with ``fit_sequences`` (see :func:`prepare_sequences`).
 
-- ``hhmm`` uses the HHMM's own ``save``/``load`` (exact parameters, .npz + JSON).
-- Models built on scikit-learn SVMs (``hybrid``, ``svm2``) and any model without a
-  pickle-free ``save`` use *retrain* storage: the training data and the seeded configuration are
-  stored, and loading refits the model deterministically. At training time hoi records a hash of
-  the model's predictions on the stored training data; loading refits, recomputes that hash and
-  raises :class:`ModelFormatError` if it differs (e.g. a different scikit-learn version gives a
-  different SVM), so a silently different model is never used.
+Storage, honestly stated: none of these estimators has a pickle-free ``save`` (the HHMM
+wrapper ``HHMMClassifier`` holds layout, columns and a cross-validated emission weight next to
+its inner ``HierarchicalHMM``), so every kind uses *retrain* storage: the training data and the
+seed are stored, and loading refits the model deterministically. At training time hoi records a
+hash of the model's predictions on the stored training data; loading refits, recomputes that
+hash and raises :class:`ModelFormatError` if it differs (e.g. a different scikit-learn version
+gives a different SVM), so a silently different model is never used.
 """
 
 from __future__ import annotations
@@ -36,7 +40,11 @@ from hoi.types import MODEL_KINDS, InferredLabels
 
 log = logging.getLogger(__name__)
 
-MODEL_SCHEMA_VERSION = 1
+MODEL_SCHEMA_VERSION = 2
+#: the feature preparation every kind uses (recorded in the manifest)
+OBSERVATION = ("activity.experiments.prepare_features with the default ExperimentConfig "
+               "(object axis + causal velocities, lag 0.3 s at the sequence's fps)")
+DEFAULT_FPS = 30.0
 MANIFEST = "hoi-model.json"
 
 
@@ -51,24 +59,60 @@ class InferenceError(RuntimeError):
 # ---------------------------------------------------------------------------------------------
 # features seen by the models
 # ---------------------------------------------------------------------------------------------
-def model_inputs(X26: np.ndarray) -> np.ndarray:
-    """Turn the 26 feature columns into the HHMM's observation: 20 continuous + class index.
+def prepare_sequences(sequences: Sequence[Any]) -> tuple[list[Any], Any]:
+    """The evaluated feature preparation of :mod:`activity.experiments`, for hoi's models.
 
-    Columns 18-23 (object class one-hot) become one integer column (index into
-    :data:`tracking.types.OBJECT_CLASSES`, NaN when unknown), appended last, so a
-    ``CategoricalNode`` can model it. Output shape (n_frames, 21).
+    Calls :func:`activity.experiments.prepare_features` with the default
+    :class:`~activity.experiments.ExperimentConfig` (not re-implemented here).
+
+    Parameters
+    ----------
+    sequences : sequence of activity.types.LabelledSequence
+        Each with ``X`` of shape (T, 26) (:data:`tracking.types.FEATURE_NAMES`) and its ``fps``.
+
+    Returns
+    -------
+    prepared : list of LabelledSequence
+        Same labels, ``X`` of shape (T, 26 + n_velocity_columns).
+    layout : activity.baselines.FeatureLayout
+        The layout to build the estimators with.
     """
+    from activity.experiments import ExperimentConfig, prepare_features
+
+    seqs = [_check_seq(s) for s in sequences]
+    if not seqs:
+        raise ValueError("features: expected at least one sequence, got none")
+    prepared, feats = prepare_features(seqs, ExperimentConfig())
+    return prepared, feats.layout
+
+
+def _session_sequence(X26: np.ndarray, fps: float | None, name: str = "session") -> Any:
+    """One session's (T, 26) features as an unlabelled LabelledSequence at ``fps``."""
+    from activity.types import LabelledSequence
+
     X = np.asarray(X26, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 26:
         raise ValueError(f"features: expected shape (n_frames, 26), got {X.shape}")
-    onehot = X[:, 18:24]
-    cls = np.argmax(np.nan_to_num(onehot, nan=-1.0), axis=1).astype(np.float64)
-    cls[~np.all(np.isfinite(onehot), axis=1) | (np.nanmax(np.nan_to_num(onehot, nan=0.0), axis=1) <= 0)] = np.nan
-    cont = np.concatenate([X[:, :18], X[:, 24:26]], axis=1)
-    return np.concatenate([cont, cls[:, None]], axis=1)
+    fps = DEFAULT_FPS if fps is None else float(fps)
+    if not np.isfinite(fps) or fps <= 0:
+        raise ValueError(f"fps: expected a positive frame rate, got {fps}")
+    T = X.shape[0]
+    return LabelledSequence(X=X, adl=np.full(T, -1, np.int64), ap=np.full(T, -1, np.int64),
+                            activity="", object_class="", fps=fps, name=name)
 
 
-N_CONTINUOUS = 20
+def _split(X26: np.ndarray, lengths: np.ndarray, fps: Any) -> list[Any]:
+    """Stacked (n, 26) features -> one unlabelled sequence per length (``fps`` scalar or per sequence)."""
+    X = np.asarray(X26, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 26:
+        raise ValueError(f"features: expected shape (n_frames, 26), got {X.shape}")
+    lengths = np.asarray(lengths, np.int64).ravel()
+    if lengths.sum() != len(X) or np.any(lengths <= 0):
+        raise ValueError(f"lengths: expected positive lengths summing to {len(X)}, got sum {lengths.sum()}")
+    rates = np.broadcast_to(np.asarray(DEFAULT_FPS if fps is None else fps, np.float64), lengths.shape)
+    bounds = np.concatenate([[0], np.cumsum(lengths)])
+    return [_session_sequence(X[bounds[i]:bounds[i + 1]], float(rates[i]), f"seq{i}")
+            for i in range(lengths.size)]
 
 
 def _stack(seqs: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -95,30 +139,20 @@ def _grammar_from(doc: dict[str, Any] | None) -> Any:
     return Grammar.thesis() if doc is None else Grammar.from_dict(doc, source="model grammar")
 
 
-def _build_hhmm(grammar: Any, seed: int, n_iter: int) -> Any:
-    """The thesis's HHMM: a full-covariance Gaussian node per AP (tied across ADLs) on the
-    continuous columns and a categorical node for the object class conditioned on the ADL (the
-    same observation model as ``activity.baselines.HHMMClassifier``)."""
-    from activity.hhmm import CategoricalNode, GaussianNode, HierarchicalHMM
-    from tracking.types import OBJECT_CLASSES
-
-    emissions = [GaussianNode(tuple(range(N_CONTINUOUS)), covariance="full", condition="ap"),
-                 CategoricalNode(N_CONTINUOUS, len(OBJECT_CLASSES), condition="adl")]
-    return HierarchicalHMM(grammar, emissions=emissions, n_iter=n_iter, min_covar=1e-3, random_state=seed)
-
-
 #: ``hoi train --model`` kinds -> names in :func:`activity.baselines.make_model`.
-BASELINE_NAMES = {"hybrid": "hybrid", "ldbn": "dbn", "svm2": "svm"}
+BASELINE_NAMES = {"hhmm": "hhmm", "hybrid": "hybrid", "ldbn": "dbn", "svm2": "svm"}
 
 
-def _build_baseline(kind: str, grammar: Any, seed: int) -> Any:
-    """A baseline estimator from :mod:`activity.baselines` (its own defaults), fed raw 26-D features."""
+def _build(kind: str, grammar: Any, seed: int, layout: Any) -> Any:
+    """The evaluated estimator: ``make_model`` with the default ExperimentConfig's baseline config."""
     try:
         from activity.baselines import make_model
+        from activity.experiments import ExperimentConfig
     except ImportError as exc:
         raise ModelFormatError(f"model kind {kind!r} needs activity.baselines.make_model, "
                                f"which is not available ({exc})") from exc
-    return make_model(BASELINE_NAMES[kind], grammar=grammar, random_state=seed)
+    return make_model(BASELINE_NAMES[kind], grammar, ExperimentConfig().baseline, layout=layout,
+                      random_state=seed)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -133,7 +167,7 @@ class TrainedModel:
     kind : str
         One of :data:`hoi.types.MODEL_KINDS`.
     estimator : object
-        The fitted estimator (HHMM or an :mod:`activity.baselines` model).
+        The fitted :mod:`activity.baselines` model (``make_model``).
     grammar : activity.grammar.Grammar
     info : dict
         Training summary (corpus size, seed, ...).
@@ -144,16 +178,29 @@ class TrainedModel:
     grammar: Any
     info: dict[str, Any] = field(default_factory=dict, compare=False)
 
-    def observe(self, X26: np.ndarray) -> np.ndarray:
-        """What the estimator sees: :func:`model_inputs` for the HHMM, the 26 columns otherwise."""
+    def observe(self, X26: np.ndarray, lengths: np.ndarray | None = None,
+                fps: Any = None) -> np.ndarray:
+        """What the estimator sees: :func:`prepare_sequences` of each sequence, stacked.
+
+        Parameters
+        ----------
+        X26 : ndarray, shape (n_frames, 26)
+        lengths : ndarray of int, optional
+            Sequence lengths of stacked sequences (default: one sequence).
+        fps : float or ndarray of float, optional
+            Frame rate (Hz) of the sequences (scalar or one per sequence; default 30).
+        """
         X = np.asarray(X26, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != 26:
             raise ValueError(f"features: expected shape (n_frames, 26), got {X.shape}")
-        return model_inputs(X) if self.kind == "hhmm" else X
+        lengths = np.array([len(X)]) if lengths is None else lengths
+        prepared, _ = prepare_sequences(_split(X, lengths, fps))
+        return np.concatenate([s.X for s in prepared])
 
-    def predict_both(self, X26: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Offline (Viterbi) ADL and AP indices of stacked sequences."""
-        Z = self.observe(X26)
+    def predict_both(self, X26: np.ndarray, lengths: np.ndarray,
+                     fps: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Offline (Viterbi) ADL and AP indices of stacked sequences (``fps``: see :meth:`observe`)."""
+        Z = self.observe(X26, lengths, fps)
         est = self.estimator
         try:
             adl, ap = est.predict(Z, lengths, algorithm="viterbi")
@@ -161,23 +208,32 @@ class TrainedModel:
             adl, ap = est.predict(Z, lengths)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
-    def infer(self, X26: np.ndarray) -> InferredLabels:
+    def infer(self, X26: np.ndarray, fps: float | None = None) -> InferredLabels:
         """Offline (Viterbi + smoothed posteriors) and online (filter) labels of one session.
 
         Parameters
         ----------
         X26 : ndarray, shape (n_frames, 26)
             Features (:data:`tracking.types.FEATURE_NAMES` order), NaN where missing.
+        fps : float, optional
+            The session's frame rate in Hz (the velocity features use it); default 30.
         """
         from activity.types import segments_from_labels
 
-        Z = self.observe(X26)
-        T = Z.shape[0]
+        X = np.asarray(X26, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 26:
+            raise ValueError(f"features: expected shape (n_frames, 26), got {X.shape}")
+        T = X.shape[0]
         if T == 0:
             raise ValueError("infer: expected at least one frame, got 0")
         lengths = np.array([T])
-        adl, ap = self.predict_both(X26, lengths)
+        Z = self.observe(X, lengths, fps)
         est = self.estimator
+        try:
+            adl, ap = est.predict(Z, lengths, algorithm="viterbi")
+        except TypeError:
+            adl, ap = est.predict(Z, lengths)
+        adl, ap = np.asarray(adl, np.int64), np.asarray(ap, np.int64)
         K, M = self.grammar.n_adls, self.grammar.n_aps
         for nm, lab, n in (("ADL", adl, K), ("AP", ap, M)):
             if lab.shape != (T,) or lab.min() < 0 or lab.max() >= n:
@@ -213,8 +269,15 @@ class TrainedModel:
         for msg in problems:
             log.warning("%s", msg)
         names_adl, names_ap = self.grammar.adls, self.grammar.aps
-        if self.kind == "hhmm":  # the HHMM also splits repeated ADL instances (F = 1 on the path)
-            segs_adl, segs_ap = est.segments(Z, lengths)[0]
+        inner = getattr(est, "model_", None)
+        if self.kind == "hhmm" and hasattr(inner, "segments"):
+            # the HHMM also splits repeated ADL instances (F = 1 on the path): ask the inner
+            # HierarchicalHMM, on the observation HHMMClassifier gives it (Gaussian columns +
+            # object class index), the same Viterbi path as ``est.predict``
+            from activity.baselines import object_index
+
+            obs = np.hstack([Z[:, list(est.gcols_)], object_index(Z, est.layout_)[:, None]])
+            segs_adl, segs_ap = inner.segments(obs, lengths)[0]
         else:
             segs_adl = segments_from_labels([names_adl[i] for i in adl], "adl")
             segs_ap = segments_from_labels([names_ap[i] for i in ap], "ap")
@@ -227,21 +290,22 @@ class TrainedModel:
         )
 
 
-def train_model(kind: str, sequences: Sequence[Any], *, grammar: Any = None, seed: int = 0,
-                n_iter: int = 1) -> TrainedModel:
-    """Fit a model of ``kind`` on labelled feature sequences (supervised).
+def train_model(kind: str, sequences: Sequence[Any], *, grammar: Any = None, seed: int = 0) -> TrainedModel:
+    """Fit the evaluated model of ``kind`` on labelled feature sequences (supervised).
+
+    The same path as :mod:`activity.experiments`: :func:`prepare_sequences`, then
+    ``make_model(name, grammar, ExperimentConfig().baseline, layout=layout, random_state=seed)``
+    and ``fit_sequences``.
 
     Parameters
     ----------
     kind : {"hhmm", "hybrid", "ldbn", "svm2"}
     sequences : sequence of activity.types.LabelledSequence
-        Each with ``X`` of shape (T, 26) and per-frame ``adl``/``ap`` indices.
+        Each with ``X`` of shape (T, 26), per-frame ``adl``/``ap`` indices and its ``fps``.
     grammar : activity.grammar.Grammar, optional
         Defaults to the thesis grammar.
     seed : int
         Random seed of the estimator.
-    n_iter : int
-        EM iterations of the HHMM (supervised ML needs 1).
     """
     if kind not in MODEL_KINDS:
         raise ValueError(f"model kind: expected one of {MODEL_KINDS}, got {kind!r}")
@@ -250,17 +314,14 @@ def train_model(kind: str, sequences: Sequence[Any], *, grammar: Any = None, see
     from activity.grammar import Grammar
 
     grammar = grammar or Grammar.thesis()
-    seqs = [_check_seq(s) for s in sequences]
-    X, lengths, adl, ap = _stack(seqs)
+    prepared, layout = prepare_sequences(sequences)
+    _, lengths, adl, ap = _stack(prepared)
     if np.any(adl < 0) or np.any(ap < 0):
         log.info("train: %d unlabelled frames (semi-supervised)", int(np.sum((adl < 0) | (ap < 0))))
-    if kind == "hhmm":
-        est = _build_hhmm(grammar, seed, n_iter)
-        est.fit(model_inputs(X), lengths, labels=(adl, ap))
-    else:
-        est = _build_baseline(kind, grammar, seed)
-        est.fit(X, lengths, labels=(adl, ap))
-    info = {"n_sequences": len(seqs), "n_frames": int(lengths.sum()), "seed": seed, "n_iter": n_iter}
+    est = _build(kind, grammar, seed, layout)
+    est.fit_sequences(prepared)
+    info = {"n_sequences": len(prepared), "n_frames": int(lengths.sum()), "seed": seed,
+            "n_features": int(prepared[0].X.shape[1])}
     return TrainedModel(kind, est, grammar, info)
 
 
@@ -282,22 +343,20 @@ def save_model(model: TrainedModel, out_dir: str | Path, sequences: Sequence[Any
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     seqs = [_check_seq(s) for s in sequences]
+    if not seqs:
+        raise ValueError("save_model: expected the training sequences, got none")
     X, lengths, adl, ap = _stack(seqs)
-    p_adl, p_ap = model.predict_both(X, lengths)
-    storage = "native" if model.kind == "hhmm" else "retrain"
-    files: list[str] = []
-    if storage == "native":
-        files = [model.estimator.save(out / "model.npz").name]
-    else:
-        atomic_save_npz(out / "training.npz", X=X, lengths=lengths, adl=adl, ap=ap)
-        files = ["training.npz"]
+    fps = np.array([float(s.fps) for s in seqs], np.float64)
+    p_adl, p_ap = model.predict_both(X, lengths, fps)
+    storage = "retrain"
+    atomic_save_npz(out / "training.npz", X=X, lengths=lengths, adl=adl, ap=ap, fps=fps)
+    files = ["training.npz"]
     from activity.grammar import Grammar
 
     grammar_doc = None if model.grammar == Grammar.thesis() else _grammar_doc(model.grammar)
     atomic_write_json(out / MANIFEST, {
         "schema_version": MODEL_SCHEMA_VERSION, "kind": model.kind, "storage": storage,
-        "observation": ("hoi.model_store.model_inputs (20 continuous + object class index)"
-                        if model.kind == "hhmm" else "the 26 feature columns"),
+        "observation": OBSERVATION,
         "grammar": grammar_doc, "info": model.info, "files": {f: file_sha256(out / f) for f in files},
         "check": {"train_predictions_sha256": _pred_sha(p_adl, p_ap)},
     })
@@ -330,7 +389,9 @@ def load_model(model_dir: str | Path) -> TrainedModel:
     except (OSError, json.JSONDecodeError) as exc:
         raise ModelFormatError(f"{mf}: cannot read model manifest: {exc}") from exc
     if man.get("schema_version") != MODEL_SCHEMA_VERSION:
-        raise ModelFormatError(f"{mf}: expected schema_version {MODEL_SCHEMA_VERSION}, found {man.get('schema_version')!r}")
+        raise ModelFormatError(
+            f"{mf}: expected model schema_version {MODEL_SCHEMA_VERSION}, found {man.get('schema_version')!r} "
+            "(written by an older hoi with another feature preparation); retrain it with `hoi train`")
     kind = man.get("kind")
     if kind not in MODEL_KINDS:
         raise ModelFormatError(f"{mf}: expected kind in {MODEL_KINDS}, found {kind!r}")
@@ -339,25 +400,36 @@ def load_model(model_dir: str | Path) -> TrainedModel:
             raise ModelFormatError(f"{d / f}: missing or content hash mismatch")
     grammar = _grammar_from(man.get("grammar"))
     info = man.get("info", {})
-    if man.get("storage") == "native":
-        from activity.hhmm import HierarchicalHMM
-
-        est = HierarchicalHMM.load(d / "model.npz")
-        return TrainedModel(kind, est, grammar, info)
     if man.get("storage") != "retrain":
-        raise ModelFormatError(f"{mf}: unknown storage {man.get('storage')!r}")
-    with np.load(d / "training.npz", allow_pickle=False) as z:
-        X, lengths, adl, ap = z["X"], z["lengths"], z["adl"], z["ap"]
-    if X.ndim != 2 or lengths.sum() != len(X) or adl.shape != (len(X),) or ap.shape != (len(X),):
-        raise ModelFormatError(f"{d / 'training.npz'}: inconsistent shapes X {X.shape}, lengths sum {lengths.sum()}")
-    est = _build_baseline(kind, grammar, int(info.get("seed", 0)))
-    est.fit(X, lengths, labels=(adl, ap))
-    model = TrainedModel(kind, est, grammar, info)
-    got = _pred_sha(*model.predict_both(X, lengths))
+        raise ModelFormatError(f"{mf}: unknown storage {man.get('storage')!r}, expected 'retrain'")
+    try:
+        with np.load(d / "training.npz", allow_pickle=False) as z:
+            X, lengths, adl, ap, fps = z["X"], z["lengths"], z["adl"], z["ap"], z["fps"]
+    except (KeyError, OSError, ValueError) as exc:
+        raise ModelFormatError(f"{d / 'training.npz'}: unreadable training set: {exc}") from exc
+    if (X.ndim != 2 or X.shape[1] != 26 or lengths.ndim != 1 or lengths.sum() != len(X)
+            or adl.shape != (len(X),) or ap.shape != (len(X),) or fps.shape != lengths.shape
+            or not np.all(np.isfinite(fps) & (fps > 0))):
+        raise ModelFormatError(f"{d / 'training.npz'}: inconsistent shapes X {X.shape}, lengths sum "
+                               f"{lengths.sum()}, fps {fps.shape} (expected X (n, 26), one fps > 0 per sequence)")
+    seqs = _labelled(X, lengths, adl, ap, fps)
+    model = train_model(kind, seqs, grammar=grammar, seed=int(info.get("seed", 0)))
+    model = TrainedModel(kind, model.estimator, grammar, info)
+    got = _pred_sha(*model.predict_both(X, lengths, fps))
     if got != man.get("check", {}).get("train_predictions_sha256"):
         raise ModelFormatError(f"{d}: the refitted {kind} model does not reproduce the stored predictions "
                                "(different library version?); retrain it with `hoi train`")
     return model
+
+
+def _labelled(X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray,
+              fps: np.ndarray) -> list[Any]:
+    from activity.types import LabelledSequence
+
+    bounds = np.concatenate([[0], np.cumsum(lengths)])
+    return [LabelledSequence(X=X[a:b], adl=adl[a:b].astype(np.int64), ap=ap[a:b].astype(np.int64),
+                             activity="", object_class="", fps=float(f), name=f"train{i}")
+            for i, (a, b, f) in enumerate(zip(bounds[:-1], bounds[1:], fps))]
 
 
 # ---------------------------------------------------------------------------------------------

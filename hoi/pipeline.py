@@ -333,7 +333,8 @@ def _stage_infer(ctx: _Ctx) -> StageRecord:
     def compute() -> None:
         if ctx.model is None:
             ctx.model = model_store.load_model(model_dir)
-        labels = ctx.model.infer(ctx.features)
+        fps = getattr(ctx.open_session(), "fps", None)  # the velocity features need it
+        labels = ctx.model.infer(ctx.features, fps=float(fps) if fps else None)
         ctx.labels = labels
         A.save_labels(out, labels, header={"session": ctx.name, "model": str(model_dir),
                                            "model_sha256": inputs["model"]})

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from activity.baselines import make_model
 from activity.toy import toy_corpus
 from hoi import model_store as ms
 from hoi.cli import main
@@ -24,7 +25,9 @@ def test_hhmm_round_trip_is_exact(tmp_path, corpus):
     m = ms.train_model("hhmm", train)
     d = ms.save_model(m, tmp_path / "m", train)
     man = json.loads((d / ms.MANIFEST).read_text())
-    assert man["kind"] == "hhmm" and man["storage"] == "native" and "model.npz" in man["files"]
+    # HHMMClassifier has no pickle-free save: retrain storage, verified by the prediction hash
+    assert man["kind"] == "hhmm" and man["storage"] == "retrain" and list(man["files"]) == ["training.npz"]
+    assert man["schema_version"] == ms.MODEL_SCHEMA_VERSION and "prepare_features" in man["observation"]
     m2 = ms.load_model(d)
     a, b = m.infer(test[0].X), m2.infer(test[0].X)
     np.testing.assert_array_equal(a.adl, b.adl)
@@ -136,3 +139,42 @@ def test_nan_posteriors_are_reported_not_replaced(tmp_path):
     np.testing.assert_array_equal(back.adl_online, lab.adl_online)
     np.testing.assert_allclose(back.p_adl, lab.p_adl, rtol=0, atol=1e-6, equal_nan=True)
     assert back.problems == lab.problems
+
+
+@pytest.mark.parametrize("kind", ["hhmm", "ldbn"])
+def test_stored_model_is_the_evaluated_model(tmp_path, corpus, kind):
+    """Held-out predictions of a saved + loaded model equal those of the model built the
+    activity.experiments way (prepare_features, make_model, fit_sequences) on the same data."""
+    from activity.experiments import ExperimentConfig, prepare_features
+
+    train, test = corpus
+    d = ms.save_model(ms.train_model(kind, train, seed=2), tmp_path / kind, train)
+    m = ms.load_model(d)
+    cfg = ExperimentConfig()
+    tr, feats = prepare_features(train, cfg)
+    te, _ = prepare_features(test, cfg)
+    assert te[0].X.shape[1] > 26  # velocities were appended
+    ref = make_model(ms.BASELINE_NAMES[kind], None, cfg.baseline, layout=feats.layout, random_state=2)
+    ref.fit_sequences(tr)
+    for s_raw, s_prep in zip(test, te):
+        ra, rp = ref.predict(s_prep.X, [len(s_prep)], algorithm="viterbi")
+        lab = m.infer(s_raw.X, fps=s_raw.fps)
+        np.testing.assert_array_equal(lab.adl, ra)
+        np.testing.assert_array_equal(lab.ap, rp)
+        pa, pp = ref.predict_proba(s_prep.X, [len(s_prep)], algorithm="filter")
+        np.testing.assert_allclose(lab.p_adl_online, pa, rtol=1e-12, atol=1e-12)
+    # the frame rate reaches the velocity features (and so the posteriors)
+    x = test[0].X
+    np.testing.assert_array_equal(m.observe(x, fps=test[0].fps), te[0].X)
+    assert not np.allclose(m.observe(x, fps=3 * test[0].fps), te[0].X, rtol=0, atol=1e-9, equal_nan=True)
+    assert not np.array_equal(m.infer(x, fps=3 * test[0].fps).p_ap, m.infer(x, fps=test[0].fps).p_ap)
+
+
+def test_old_schema_model_is_refused(tmp_path, corpus):
+    train, _ = corpus
+    d = ms.save_model(ms.train_model("ldbn", train), tmp_path / "m", train)
+    man = json.loads((d / ms.MANIFEST).read_text())
+    man["schema_version"] = 1
+    (d / ms.MANIFEST).write_text(json.dumps(man))
+    with pytest.raises(ms.ModelFormatError, match="schema_version 2, found 1.*retrain"):
+        ms.load_model(d)
