@@ -15,6 +15,7 @@ from activity.types import (
     Segment,
     SmoothResult,
     ViterbiResult,
+    ZeroProbabilityError,
     segments_from_labels,
 )
 
@@ -35,6 +36,7 @@ __all__ = [
     "Segment",
     "SmoothResult",
     "ViterbiResult",
+    "ZeroProbabilityError",
     "forward_filter",
     "init_params",
     "segments_from_labels",

@@ -15,9 +15,9 @@ from __future__ import annotations
 import logging
 from typing import Any, ClassVar
 
+import numba as nb
 import numpy as np
 from scipy import linalg
-from scipy.linalg.blas import dtrmm as _dtrmm
 
 from activity.types import ActivityInputError
 
@@ -29,6 +29,46 @@ _CONDITIONS = ("ap", "adl", "adl_ap")
 _NODE_TYPES: dict[str, type[EmissionNode]] = {}
 _LOG2PI = float(np.log(2.0 * np.pi))
 _CHUNK = 1 << 14
+
+
+@nb.njit(cache=True, nogil=True)
+def _gauss_full_ll(Xt, Linv, mus, const, out):
+    """Full-covariance Gaussian log-densities of every column of ``Xt`` under every group.
+
+    ``Xt`` (d, n) observations as columns, ``Linv`` (G, d, d) lower-triangular inverse
+    Cholesky factors, ``mus`` (G, d), ``const`` (G,) log-normalisers; writes ``out`` (n, G)
+    ``= const[g] - 0.5 ||L_g^-1 (x - mu_g)||^2``. Rows are processed in blocks of 128 that stay
+    in L1 cache; the inner loops run over the rows of a block (SIMD), and only the lower
+    triangle of each factor is touched (``d (d + 1) / 2`` multiply-adds per row and group).
+    """
+    d, n = Xt.shape
+    G = Linv.shape[0]
+    nb_ = 128
+    Y = np.empty((d, nb_))
+    z = np.empty(nb_)
+    acc = np.empty(nb_)
+    for a in range(0, n, nb_):
+        m = min(nb_, n - a)
+        for g in range(G):
+            for k in range(d):
+                mk = mus[g, k]
+                for r in range(m):
+                    Y[k, r] = Xt[k, a + r] - mk
+            for r in range(m):
+                acc[r] = 0.0
+            for i in range(d):
+                l0 = Linv[g, i, 0]
+                for r in range(m):
+                    z[r] = l0 * Y[0, r]
+                for k in range(1, i + 1):
+                    lik = Linv[g, i, k]
+                    for r in range(m):
+                        z[r] += lik * Y[k, r]
+                for r in range(m):
+                    acc[r] += z[r] * z[r]
+            cg = const[g]
+            for r in range(m):
+                out[a + r, g] = cg - 0.5 * acc[r]
 
 
 class EmissionNode:
@@ -269,16 +309,17 @@ class GaussianNode(EmissionNode):
         self.means, self.covars = mu, cv
         return self
 
-    def _factors(self, groups: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Cached ``(log-normaliser (G,), [L_g^-1 (d, d) F-ordered])`` of the used groups."""
+    def _factors(self, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cached ``(log-normaliser (G,), L_g^-1 (G, d, d) lower triangular)`` of the used
+        groups."""
         key = (id(self.covars), tuple(groups.tolist()))
         if getattr(self, "_fact_key", None) != key:
             Ls = np.linalg.cholesky(self.covars[groups])
             eye = np.eye(self.d)
             const = -0.5 * (self.d * _LOG2PI
                             + 2.0 * np.log(np.diagonal(Ls, axis1=1, axis2=2)).sum(axis=1))
-            Linv = [np.asfortranarray(linalg.solve_triangular(L, eye, lower=True)) for L in Ls]
-            self._fact = (const, Linv)
+            Linv = np.stack([linalg.solve_triangular(L, eye, lower=True) for L in Ls])
+            self._fact = (np.ascontiguousarray(const), np.ascontiguousarray(Linv))
             self._fact_key = key
             self._fact_ref = self.covars  # keeps id() unique while cached
         return self._fact
@@ -317,19 +358,14 @@ class GaussianNode(EmissionNode):
             idx = np.flatnonzero(full_rows)
             all_rows = idx.size == n
             const, Linv = self._factors(groups)
-            step = _CHUNK
-            for a in range(0, idx.size, step):
-                xs = Xc[a:a + step] if all_rows else Xc[idx[a:a + step]]
-                res = np.empty((xs.shape[0], groups.size))
-                for gi, g in enumerate(groups):
-                    # z = L^-1 (x - mu): a triangular matrix product on (d, n), F-ordered
-                    yt = (xs - self.means[g]).T
-                    z = _dtrmm(1.0, Linv[gi], yt, lower=1, overwrite_b=1)
-                    res[:, gi] = const[gi] - 0.5 * np.einsum("ij,ij->j", z, z)
-                if all_rows and groups.size == C:
-                    out[a:a + step] = res
-                else:
-                    out[np.ix_(idx[a:a + step], groups)] = res
+            mus = np.ascontiguousarray(self.means[groups])
+            G = groups.size
+            for a in range(0, idx.size, _CHUNK):
+                xs = Xc[a:a + _CHUNK] if all_rows else Xc[idx[a:a + _CHUNK]]
+                res = out[a:a + _CHUNK] if (all_rows and G == C) else np.empty((xs.shape[0], G))
+                _gauss_full_ll(np.ascontiguousarray(xs.T), Linv, mus, const, res)
+                if not (all_rows and G == C):
+                    out[np.ix_(idx[a:a + _CHUNK], groups)] = res
         part = miss.any(axis=1) & ~miss.all(axis=1)
         if part.any():
             pats, inv = np.unique(miss[part], axis=0, return_inverse=True)

@@ -29,6 +29,7 @@ from activity.grammar import Grammar
 from activity.kernels import (
     CompactModel,
     ExpectedCounts,
+    _fwd_step,
     forward_compact,
     forward_filter,
     sample_path,
@@ -47,6 +48,7 @@ from activity.types import (
     Segment,
     SmoothResult,
     ViterbiResult,
+    ZeroProbabilityError,
 )
 
 logger = logging.getLogger(__name__)
@@ -588,7 +590,7 @@ class HierarchicalHMM:
         cm = self._compact()
         ll = self._compact_loglik(X, cm)
         self._clamp(ll, cm, adl, ap)
-        _, _, _, seq_ll = forward_compact(cm, ll, starts, self.require_end)
+        _, _, seq_ll, _ = forward_compact(cm, ll, starts, self.require_end, want_alpha=False)
         history.append(float(seq_ll.sum()))
         self.monitor_ = EMMonitor(tuple(history), 1, True, 0, "supervised")
 
@@ -681,7 +683,7 @@ class HierarchicalHMM:
         """Forward filtering ``P(ADL_t, AP_t | O_1..t)`` per frame."""
         X, starts = self._prep(X, lengths)
         cm = self._compact()
-        alpha, _, _, seq_ll = forward_compact(cm, self._state_loglik(X, cm), starts,
+        alpha, _, seq_ll, _ = forward_compact(cm, self._state_loglik(X, cm), starts,
                                               self.require_end)
         pa, pj = cm.marginals(alpha)
         return FilterResult(float(seq_ll.sum()), seq_ll, pa, pj, alpha, cm.states)
@@ -708,7 +710,8 @@ class HierarchicalHMM:
         """Total log-likelihood ``sum_seq log P(O_seq)``."""
         X, starts = self._prep(X, lengths)
         cm = self._compact()
-        *_, seq_ll = forward_compact(cm, self._state_loglik(X, cm), starts, self.require_end)
+        _, _, seq_ll, _ = forward_compact(cm, self._state_loglik(X, cm), starts,
+                                          self.require_end, want_alpha=False)
         return float(seq_ll.sum())
 
     def decode(self, X: np.ndarray, lengths: Any = None) -> tuple[float, np.ndarray, np.ndarray]:
@@ -904,27 +907,30 @@ class OnlineFilter:
                 f"x: expected shape ({self.model.n_features_},), got {x.shape}")
         X = self.model._check_X(x[None, :], self.model.n_features_)
         cm = self._cm
-        ll = self.model._compact_loglik(X, cm)[0]
-        if self._alpha is None:
-            pred = cm.pi1[cm.states[:, 0]] * cm.pi2
-        else:
-            a = self._alpha
-            E = np.add.reduceat(a * cm.end, cm.off[:-1])
-            top = E @ cm.A1
-            pred = top[cm.states[:, 0]] * cm.pi2
-            for k in range(cm.n_adls):
-                o0, o1 = int(cm.off[k]), int(cm.off[k + 1])
-                n = o1 - o0
-                B = cm.blk[cm.boff[k]:cm.boff[k + 1]].reshape(n, n)
-                pred[o0:o1] += a[o0:o1] @ B
-        m = ll.max()
-        v = pred * np.exp(ll - m) if np.isfinite(m) else np.zeros_like(pred)
-        c = v.sum()
-        if c <= 0:
-            raise ActivityInputError(
-                f"frame {self.n_frames}: the observation has zero probability under the model")
-        self._alpha = v / c
-        self.log_likelihood += float(np.log(c) + m)
+        ll = self.model._compact_loglik(X, cm)
+        first = self._alpha is None
+        if first:
+            N, K = cm.n_states, cm.n_adls
+            self._la = np.zeros(N)
+            self._ea = np.zeros(N)
+            self._buf = (np.empty(N), np.empty(N), np.empty(N), np.empty(K), np.empty(K),
+                         np.empty(K), np.empty(K))
+            self._logs = cm.logs()
+        lblk, lend, lpi2, _, lA1 = self._logs
+        la_new = np.empty(cm.n_states)
+        lc = _fwd_step(first, 0, ll, np.arange(cm.n_states, dtype=np.int64), self._la, self._ea,
+                       la_new, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.pi1, cm.A1, lblk, lend,
+                       lpi2, lA1, *self._buf)
+        if lc == -np.inf:
+            # the filter state is left as it was (the next update starts from the old filter)
+            if not first:
+                self._ea[:] = self._alpha
+            raise ZeroProbabilityError(
+                f"frame {self.n_frames}: the observation has zero probability under the model "
+                "(zero likelihood in every state it can be in)")
+        self._la = la_new
+        self._alpha = self._ea.copy()
+        self.log_likelihood += float(lc)
         self.n_frames += 1
         pa, pj = cm.marginals(self._alpha[None, :])
         return pa[0], pj[0]

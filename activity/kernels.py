@@ -11,10 +11,24 @@ recursion is
     top(k)     = sum_k' E(k') A1(k', k)                                  # K x K step
     pred(k, j) = sum_{i in S_k} alpha_t(k, i) A2_k(i, j) + top(k) pi2_k(j)  # |S_k|^2 blocks
 
-so the work per frame is ``O(sum_k |S_k|^2 + K^2)``. Forward and backward passes are scaled
-(each filtered vector sums to 1 and ``log c_t`` is accumulated), which is stable for any
-sequence length; Viterbi runs in log space. Kernels take per-frame log-likelihoods, never raw
-observations, so any observation model can be plugged in.
+so the work per frame is ``O(sum_k |S_k|^2 + K^2)``.
+
+Numerics. Forward and backward passes work in log space: the filter is kept as
+``log P(s_t | O_1..t)`` and beta as ``log beta_t`` minus a per-step constant, so a state whose
+probability is far below the double range (``exp(-745)``) is still represented exactly and
+can take over when later frames favour it by hundreds or thousands of nats. For speed, each
+step does its sums linearly on probabilities scaled by the step's maximum (one ``exp`` and
+one ``log`` per state); any sum below ``1e-250``, whose linear value may have lost terms to
+underflow, is recomputed exactly by a log-sum-exp over its terms. Posteriors are normalised
+per frame and expected counts per transition (``xi_t(i, j) = gamma_{t-1}(i) P(j | i, O)``),
+which is exact because the per-step constants cancel. Viterbi runs in log space.
+``-inf`` log-likelihoods are allowed (impossible states). A frame at which every state the
+model can be in has ``-inf`` log-likelihood makes its sequence impossible: the filter
+reports ``log_likelihood = -inf`` for it and keeps the one-step prediction as the filter at
+that frame (the frame is treated as uninformative); smoothing, Viterbi and EM raise
+:class:`activity.types.ZeroProbabilityError` naming the sequence and frame.
+Kernels take per-frame log-likelihoods, never raw observations, so any observation model
+can be plugged in.
 
 Public functions take the dense log-likelihood layout ``(n_frames, K, M)`` (or a broadcastable
 ``(n_frames, 1, M)`` / ``(n_frames, K, 1)``) and :class:`activity.types.HHMMParams`.
@@ -34,6 +48,7 @@ from activity.types import (
     HHMMParams,
     SmoothResult,
     ViterbiResult,
+    ZeroProbabilityError,
 )
 
 logger = logging.getLogger(__name__)
@@ -161,169 +176,465 @@ def split_lengths(n_frames: int, lengths: np.ndarray | list[int] | None) -> np.n
 # ---------------------------------------------------------------------------------------------
 
 
+# Linear sums below _TINY are recomputed in log space; linear values below _FLUSH are set to 0
+# (no denormals). A linear sum >= _TINY whose dropped terms are each < _FLUSH is exact to
+# rounding (relative error < 1e-40), so the fast linear path and the log-space fallback agree.
+_TINY = 1e-250
+_FLUSH = 1e-300
+_NEG = -690.0  # exp(x) < _FLUSH for x < _NEG
+_CUT = -40.0  # log-sum-exp terms this far below the maximum are below rounding
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _ex(x):
+    return np.exp(x) if x > _NEG else 0.0
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _ec(d):
+    """``exp(d)`` for a log-sum-exp term ``d = v - max <= 0``; terms below ``exp(-40)`` (4e-18
+    relative) are dropped and the maximum costs no exp, so a sum dominated by one term is free."""
+    if d >= 0.0:
+        return 1.0
+    return np.exp(d) if d > _CUT else 0.0
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _lg(acc):
+    return 0.0 if acc == 1.0 else np.log(acc)
+
+
 @nb.njit(cache=True, nogil=True)
-def _forward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, require_end, alpha, c, m, seq_ll):
+def _lse_top(off, lx, lwt, lA1, backward, lE, ltop):
+    """Exact top-level sums in log space.
+
+    Forward (``backward=False``): ``lE[k] = lse_{s in k}(lx[s] + lwt[s])`` (ADL k ends) and
+    ``ltop[k] = lse_k'(lE[k'] + lA1[k', k])``. Backward: ``lE[k]`` (= log h) the same with
+    ``lwt = log pi2``, and ``ltop[k] = lse_k'(lA1[k, k'] + lE[k'])`` (= log u).
+    """
+    K = lA1.shape[0]
+    for k in range(K):
+        mx = -np.inf
+        for s in range(off[k], off[k + 1]):
+            v = lx[s] + lwt[s]
+            if v > mx:
+                mx = v
+        if mx == -np.inf:
+            lE[k] = -np.inf
+        else:
+            acc = 0.0
+            for s in range(off[k], off[k + 1]):
+                acc += _ec(lx[s] + lwt[s] - mx)
+            lE[k] = mx + _lg(acc)
+    for k in range(K):
+        mx = -np.inf
+        for kp in range(K):
+            v = lE[kp] + (lA1[k, kp] if backward else lA1[kp, k])
+            if v > mx:
+                mx = v
+        if mx == -np.inf:
+            ltop[k] = -np.inf
+        else:
+            acc = 0.0
+            for kp in range(K):
+                acc += _ec(lE[kp] + (lA1[k, kp] if backward else lA1[kp, k]) - mx)
+            ltop[k] = mx + _lg(acc)
+
+
+@nb.njit(cache=True, nogil=True)
+def _fwd_step(first, t, ll, cmap, la_prev, ea, la_out, off, blk, boff, end, pi2, pi1, A1,
+              lblk, lend, lpi2, lA1, lp, lv, pred, E, top, lE, ltop):
+    """One forward step in log space. Returns ``log P(O_t | O_<t)`` (``-inf``: impossible frame).
+
+    ``la_prev`` (N,) is ``log P(s_{t-1} | O_<t)`` and ``ea`` (N,) the same as probabilities
+    (flushed below _FLUSH); on return ``la_out`` / ``ea`` hold the filter at ``t``. The
+    prediction is computed linearly from ``ea`` (O(sum_k n_k^2 + K^2)); every predicted value
+    below _TINY, whose linear sum may have lost terms to underflow, is recomputed exactly by a
+    log-sum-exp over its predecessors' log-probabilities. An impossible frame (every state's
+    log-likelihood -inf where the prediction is positive) leaves the filter at the prediction.
+    """
+    N = lp.shape[0]
+    K = pi1.shape[0]
+    if first:
+        for k in range(K):
+            lk = np.log(pi1[k]) if pi1[k] > 0.0 else -np.inf
+            for s in range(off[k], off[k + 1]):
+                lp[s] = lk + lpi2[s]
+    else:
+        for k in range(K):
+            acc = 0.0
+            for s in range(off[k], off[k + 1]):
+                acc += ea[s] * end[s]
+            E[k] = acc
+        for k in range(K):
+            acc = 0.0
+            for kp in range(K):
+                acc += E[kp] * A1[kp, k]
+            top[k] = acc
+        for k in range(K):
+            o = off[k]
+            n = off[k + 1] - o
+            b = boff[k]
+            tk = top[k]
+            for jj in range(n):
+                pred[o + jj] = tk * pi2[o + jj]
+            for ii in range(n):
+                a = ea[o + ii]
+                if a != 0.0:
+                    r = b + ii * n
+                    for jj in range(n):
+                        pred[o + jj] += a * blk[r + jj]
+        exact_top = False
+        for k in range(K):
+            o = off[k]
+            n = off[k + 1] - o
+            b = boff[k]
+            for jj in range(n):
+                p = pred[o + jj]
+                if p >= _TINY:
+                    lp[o + jj] = np.log(p)
+                    continue
+                if not exact_top:  # log E and log top on demand (exact)
+                    for k2 in range(K):
+                        lE[k2] = np.nan
+                        ltop[k2] = np.nan
+                    exact_top = True
+                if np.isnan(ltop[k]):
+                    if top[k] >= _TINY:
+                        ltop[k] = np.log(top[k])
+                    else:
+                        for kp in range(K):
+                            if np.isnan(lE[kp]):
+                                if E[kp] >= _TINY:
+                                    lE[kp] = np.log(E[kp])
+                                else:
+                                    m2 = -np.inf
+                                    for q in range(off[kp], off[kp + 1]):
+                                        v = la_prev[q] + lend[q]
+                                        if v > m2:
+                                            m2 = v
+                                    if m2 == -np.inf:
+                                        lE[kp] = -np.inf
+                                    else:
+                                        a2 = 0.0
+                                        for q in range(off[kp], off[kp + 1]):
+                                            a2 += _ec(la_prev[q] + lend[q] - m2)
+                                        lE[kp] = m2 + _lg(a2)
+                        m2 = -np.inf
+                        for kp in range(K):
+                            v = lE[kp] + lA1[kp, k]
+                            if v > m2:
+                                m2 = v
+                        if m2 == -np.inf:
+                            ltop[k] = -np.inf
+                        else:
+                            a2 = 0.0
+                            for kp in range(K):
+                                a2 += _ec(lE[kp] + lA1[kp, k] - m2)
+                            ltop[k] = m2 + _lg(a2)
+                v0 = ltop[k] + lpi2[o + jj]
+                mx = v0
+                for ii in range(n):
+                    v = la_prev[o + ii] + lblk[b + ii * n + jj]
+                    if v > mx:
+                        mx = v
+                if mx == -np.inf:
+                    lp[o + jj] = -np.inf
+                else:
+                    acc = _ec(v0 - mx)
+                    for ii in range(n):
+                        acc += _ec(la_prev[o + ii] + lblk[b + ii * n + jj] - mx)
+                    lp[o + jj] = mx + _lg(acc)
+    mt = -np.inf
+    for s in range(N):
+        v = lp[s] + ll[t, cmap[s]]
+        lv[s] = v
+        if v > mt:
+            mt = v
+    impossible = mt == -np.inf
+    if impossible:  # uninformative frame: the filter becomes the prediction
+        for s in range(N):
+            lv[s] = lp[s]
+            if lp[s] > mt:
+                mt = lp[s]
+    ct = 0.0
+    for s in range(N):
+        v = _ex(lv[s] - mt)
+        ea[s] = v
+        ct += v
+    lc = np.log(ct)
+    inv = 1.0 / ct
+    for s in range(N):
+        la_out[s] = lv[s] - mt - lc
+        x = ea[s] * inv
+        ea[s] = x if x >= _FLUSH else 0.0
+    if impossible:
+        return -np.inf
+    return mt + lc
+
+
+@nb.njit(cache=True, nogil=True)
+def _forward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, lblk, lend, lpi2, lA1,
+             require_end, la, alpha, write_alpha, seq_ll, bad_t):
+    """Log-space forward pass over stacked sequences; ``la`` (T, N) = log filter.
+
+    ``alpha`` (T, N) receives the filter as probabilities when ``write_alpha``. ``la`` may be
+    a (2, N) rolling buffer (rows ``t % 2``) when the log filter is not needed afterwards.
+    ``bad_t[q]`` is the first impossible frame of sequence ``q`` (-1: none).
+    """
     N = cmap.shape[0]
     K = pi1.shape[0]
+    roll = la.shape[0] != ll.shape[0]
+    ea = np.zeros(N)
+    lp = np.empty(N)
+    lv = np.empty(N)
     pred = np.empty(N)
     E = np.empty(K)
     top = np.empty(K)
+    lE = np.empty(K)
+    ltop = np.empty(K)
     for q in range(starts.shape[0] - 1):
         t0 = starts[q]
         t1 = starts[q + 1]
         tot = 0.0
+        bad_t[q] = -1
         for t in range(t0, t1):
-            if t == t0:
-                for k in range(K):
-                    for s in range(off[k], off[k + 1]):
-                        pred[s] = pi1[k] * pi2[s]
+            if roll:
+                cur = la[t & 1]
+                prev = la[(t - 1) & 1] if t > t0 else cur
             else:
-                for k in range(K):
-                    acc = 0.0
-                    for s in range(off[k], off[k + 1]):
-                        acc += alpha[t - 1, s] * end[s]
-                    E[k] = acc
-                for k in range(K):
-                    acc = 0.0
-                    for kp in range(K):
-                        acc += E[kp] * A1[kp, k]
-                    top[k] = acc
-                for k in range(K):
-                    o = off[k]
-                    n = off[k + 1] - o
-                    b = boff[k]
-                    tk = top[k]
-                    for jj in range(n):
-                        pred[o + jj] = tk * pi2[o + jj]
-                    for ii in range(n):
-                        a = alpha[t - 1, o + ii]
-                        if a != 0.0:
-                            r = b + ii * n
-                            for jj in range(n):
-                                pred[o + jj] += a * blk[r + jj]
-            mt = -np.inf
-            for s in range(N):
-                v = ll[t, cmap[s]]
-                if pred[s] > 0.0 and v > mt:  # scale by the reachable states only
-                    mt = v
-            ct = 0.0
-            if mt > -np.inf:
+                cur = la[t]
+                prev = la[t - 1] if t > t0 else cur
+            lc = _fwd_step(t == t0, t, ll, cmap, prev, ea, cur, off, blk, boff, end, pi2,
+                           pi1, A1, lblk, lend, lpi2, lA1, lp, lv, pred, E, top, lE, ltop)
+            if lc == -np.inf and bad_t[q] < 0:
+                bad_t[q] = t - t0
+            tot += lc
+            if write_alpha:
                 for s in range(N):
-                    v = pred[s] * np.exp(ll[t, cmap[s]] - mt)
-                    alpha[t, s] = v
-                    ct += v
-            if ct > 0.0:
-                inv = 1.0 / ct
-                for s in range(N):
-                    alpha[t, s] *= inv
-                tot += np.log(ct) + mt
-            else:
-                tot = -np.inf
-                for s in range(N):
-                    alpha[t, s] = pred[s]
-            c[t] = ct
-            m[t] = mt
+                    alpha[t, s] = ea[s]
+        tl = ((t1 - 1) & 1) if roll else t1 - 1
         if require_end:
-            z = 0.0
+            mx = -np.inf
             for s in range(N):
-                z += alpha[t1 - 1, s] * end[s]
-            tot += np.log(z) if z > 0.0 else -np.inf
+                v = la[tl, s] + lend[s]
+                if v > mx:
+                    mx = v
+            if mx == -np.inf:
+                tot = -np.inf
+            else:
+                acc = 0.0
+                for s in range(N):
+                    acc += np.exp(la[tl, s] + lend[s] - mx)
+                tot += mx + np.log(acc)
         seq_ll[q] = tot
 
 
 @nb.njit(cache=True, nogil=True)
-def _backward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, require_end, alpha, c, m,
-              gamma, p_end, n_pi1, n_A1, n_pi2, n_blk, n_end):
-    """Scaled backward pass; writes gamma (may alias alpha) and accumulates expected counts."""
+def _backward(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, lA1,
+              require_end, la, gamma, p_end, n_pi1, n_A1, n_pi2, n_blk, n_end):
+    """Log-space backward pass with per-step normalisation; writes ``gamma`` (may alias ``la``)
+    and accumulates the expected counts.
+
+    ``lb`` holds ``log beta_t`` up to a per-step constant (max 0). Posteriors are normalised
+    per frame (``gamma_t`` sums to 1) and per transition (``xi_t = gamma_{t-1}(i) P(next | i,
+    O)``), which is exact because the constants cancel. As in the forward pass, sums are linear
+    on values scaled by the frame's maximum, and any sum below _TINY is recomputed by a
+    log-sum-exp. States whose posterior is provably below exp(-700) of the frame's are dropped
+    (their beta set to 0): every path through them has posterior mass below that bound.
+    """
     N = cmap.shape[0]
-    K = pi1.shape[0]
-    beta = np.empty(N)
-    nbeta = np.empty(N)
-    g = np.empty(N)
+    K = A1.shape[0]
+    lb = np.empty(N)
+    lw = np.empty(N)
+    gw = np.empty(N)
+    nb_ = np.empty(N)
+    lnb = np.empty(N)
+    fast = np.empty(N, np.bool_)
+    gam = np.empty(N)
     h = np.empty(K)
     u = np.empty(K)
-    E = np.empty(K)
-    top = np.empty(K)
+    lh = np.empty(K)
+    lu = np.empty(K)
+    R = np.empty(K)
+    inflow = np.empty(K)
     for q in range(starts.shape[0] - 1):
         t0 = starts[q]
         t1 = starts[q + 1]
         tl = t1 - 1
-        if require_end:
-            z = 0.0
-            for s in range(N):
-                z += alpha[tl, s] * end[s]
-            for s in range(N):
-                beta[s] = end[s] / z
-        else:
-            for s in range(N):
-                beta[s] = 1.0
-        if require_end:
-            pe = 1.0
-            for s in range(N):
-                n_end[s] += alpha[tl, s] * beta[s]
-        else:
-            pe = 0.0
-            for s in range(N):
-                pe += alpha[tl, s] * end[s]
+        for s in range(N):
+            lb[s] = lend[s] if require_end else 0.0
+        mx = -np.inf
+        for s in range(N):
+            v = la[tl, s] + lb[s]
+            if v > mx:
+                mx = v
+        acc = 0.0
+        for s in range(N):
+            acc += np.exp(la[tl, s] + lb[s] - mx)
+        zl = mx + np.log(acc)
+        pe = 0.0
+        for s in range(N):
+            x = _ex(la[tl, s] + lb[s] - zl)
+            x = x if x >= _FLUSH else 0.0
+            gamma[tl, s] = x
+            if require_end:
+                n_end[s] += x
+                pe += x
+            else:
+                pe += x * end[s]
         p_end[tl] = pe
-        for t in range(tl, t0 - 1, -1):
-            # gamma_t before alpha_t is overwritten (gamma may alias alpha)
+        for t in range(tl, t0, -1):
+            # ---- unnormalised log beta_{t-1} from lb = log beta_t (gamma[t] already final)
+            mg = -np.inf
             for s in range(N):
-                gamma[t, s] = alpha[t, s] * beta[s]
-            if t == t0:
-                break
-            inv = 1.0 / c[t]
-            mt = m[t]
+                v = ll[t, cmap[s]] + lb[s] if gamma[t, s] > 0.0 else -np.inf
+                lw[s] = v
+                if v > mg:
+                    mg = v
             for s in range(N):
-                if gamma[t, s] == 0.0:  # unreachable at t: never weighted by a reachable alpha
-                    g[s] = 0.0
-                else:
-                    g[s] = np.exp(ll[t, cmap[s]] - mt) * beta[s] * inv
+                gw[s] = _ex(lw[s] - mg)
             for k in range(K):
                 acc = 0.0
                 for s in range(off[k], off[k + 1]):
-                    acc += pi2[s] * g[s]
+                    acc += pi2[s] * gw[s]
                 h[k] = acc
             for k in range(K):
                 acc = 0.0
                 for kk in range(K):
                     acc += A1[k, kk] * h[kk]
                 u[k] = acc
-            # alpha at t-1 is still intact
+            exact_top = False
+            zf = -np.inf
             for k in range(K):
-                acc = 0.0
-                for s in range(off[k], off[k + 1]):
-                    acc += alpha[t - 1, s] * end[s]
-                E[k] = acc
+                o = off[k]
+                n = off[k + 1] - o
+                b = boff[k]
+                for ii in range(n):
+                    i = o + ii
+                    r = b + ii * n
+                    acc = end[i] * u[k]
+                    for jj in range(n):
+                        acc += blk[r + jj] * gw[o + jj]
+                    nb_[i] = acc
+                    fast[i] = acc >= _TINY
+                    if la[t - 1, i] == -np.inf:
+                        lnb[i] = -np.inf
+                        fast[i] = True
+                    elif fast[i]:
+                        lnb[i] = np.log(acc) + mg
+                        v = la[t - 1, i] + lnb[i]
+                        if v > zf:
+                            zf = v
             for k in range(K):
-                acc = 0.0
-                for kp in range(K):
-                    w = E[kp] * A1[kp, k]
-                    acc += w
-                    n_A1[kp, k] += w * h[k]
-                top[k] = acc
+                o = off[k]
+                n = off[k + 1] - o
+                b = boff[k]
+                for ii in range(n):
+                    i = o + ii
+                    if fast[i]:
+                        continue
+                    # upper bound of log gamma_{t-1}(i) (before normalisation)
+                    if la[t - 1, i] + mg + np.log(_TINY) < zf - 700.0:
+                        lnb[i] = -np.inf
+                        continue
+                    if not exact_top:
+                        _lse_top(off, lw, lpi2, lA1, True, lh, lu)
+                        exact_top = True
+                    r = b + ii * n
+                    v0 = lend[i] + lu[k]
+                    m2 = v0
+                    for jj in range(n):
+                        v = lblk[r + jj] + lw[o + jj]
+                        if v > m2:
+                            m2 = v
+                    if m2 == -np.inf:
+                        lnb[i] = -np.inf
+                    else:
+                        a2 = _ec(v0 - m2)
+                        for jj in range(n):
+                            a2 += _ec(lblk[r + jj] + lw[o + jj] - m2)
+                        lnb[i] = m2 + _lg(a2)
+            # ---- gamma_{t-1}
+            mx = -np.inf
+            for s in range(N):
+                v = la[t - 1, s] + lnb[s]
+                if v > mx:
+                    mx = v
+            acc = 0.0
+            for s in range(N):
+                acc += _ex(la[t - 1, s] + lnb[s] - mx)
+            zl = mx + np.log(acc)
+            for s in range(N):
+                x = _ex(la[t - 1, s] + lnb[s] - zl)
+                gam[s] = x if x >= _FLUSH else 0.0
+            # ---- expected transition counts t-1 -> t: xi = gamma_{t-1}(i) P(next | i, O)
             pe = 0.0
             for k in range(K):
                 o = off[k]
                 n = off[k + 1] - o
                 b = boff[k]
-                for jj in range(n):
-                    n_pi2[o + jj] += top[k] * pi2[o + jj] * g[o + jj]
+                rk = 0.0
                 for ii in range(n):
-                    a = alpha[t - 1, o + ii]
+                    i = o + ii
+                    gi = gam[i]
+                    if gi == 0.0:
+                        continue
                     r = b + ii * n
-                    acc = 0.0
-                    for jj in range(n):
-                        v = blk[r + jj] * g[o + jj]
-                        acc += v
-                        n_blk[r + jj] += a * v
-                    eu = end[o + ii] * u[k]
-                    n_end[o + ii] += a * eu
-                    pe += a * eu
-                    nbeta[o + ii] = acc + eu
+                    if fast[i]:
+                        sc = gi / nb_[i]
+                        for jj in range(n):
+                            n_blk[r + jj] += blk[r + jj] * gw[o + jj] * sc
+                        e = end[i] * u[k] * sc
+                    else:
+                        for jj in range(n):
+                            n_blk[r + jj] += gi * _ex(lblk[r + jj] + lw[o + jj] - lnb[i])
+                        e = gi * _ex(lend[i] + lu[k] - lnb[i])
+                    n_end[i] += e
+                    rk += e
+                R[k] = rk
+                pe += rk
             p_end[t - 1] = pe
+            for k in range(K):
+                inflow[k] = 0.0
+            for k in range(K):
+                if R[k] == 0.0:
+                    continue
+                if u[k] >= _TINY:
+                    sc = R[k] / u[k]
+                    for kk in range(K):
+                        w = sc * A1[k, kk] * h[kk]
+                        n_A1[k, kk] += w
+                        inflow[kk] += w
+                else:
+                    if not exact_top:
+                        _lse_top(off, lw, lpi2, lA1, True, lh, lu)
+                        exact_top = True
+                    for kk in range(K):
+                        w = R[k] * _ex(lA1[k, kk] + lh[kk] - lu[k])
+                        n_A1[k, kk] += w
+                        inflow[kk] += w
+            for k in range(K):
+                if inflow[k] == 0.0:
+                    continue
+                if h[k] >= _TINY:
+                    sc = inflow[k] / h[k]
+                    for s in range(off[k], off[k + 1]):
+                        n_pi2[s] += sc * pi2[s] * gw[s]
+                else:
+                    if not exact_top:
+                        _lse_top(off, lw, lpi2, lA1, True, lh, lu)
+                        exact_top = True
+                    for s in range(off[k], off[k + 1]):
+                        n_pi2[s] += inflow[k] * _ex(lpi2[s] + lw[s] - lh[k])
+            # ---- shift: lb <- normalised log beta_{t-1}, gamma[t-1] (overwrites la[t-1])
+            mx = -np.inf
             for s in range(N):
-                beta[s] = nbeta[s]
+                if lnb[s] > mx:
+                    mx = lnb[s]
+            for s in range(N):
+                lb[s] = lnb[s] - mx
+                gamma[t - 1, s] = gam[s]
         for k in range(K):
             acc = 0.0
             for s in range(off[k], off[k + 1]):
@@ -491,42 +802,58 @@ def _split(cm: CompactModel, ll: np.ndarray | tuple[np.ndarray, np.ndarray]
     return arr, cmap
 
 
-def forward_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Scaled forward pass. Returns ``alpha (T, N)``, ``c (T,)``, ``m (T,)``, ``seq_ll``.
+def _impossible_error(seq: int, frame: int) -> ActivityInputError:
+    return ZeroProbabilityError(
+        f"sequence {seq}: the observations (and labels, if any) have zero probability under "
+        f"the model (expected at least one allowed state path; frame {frame} of the sequence "
+        "has zero likelihood in every state the model can be in there)")
+
+
+def forward_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool, *,
+                    want_alpha: bool = True, keep_log: bool = False
+                    ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """Log-space forward pass. Returns ``alpha (T, N)`` (filter probabilities, ``None`` unless
+    ``want_alpha``), ``log_alpha`` (log filter, (T, N) when ``keep_log``, else a (2, N)
+    rolling buffer), ``seq_ll (n_seq,)`` and ``bad (n_seq,)``
+    (first impossible frame of each sequence, -1 when none; its ``seq_ll`` is ``-inf`` and the
+    filter at that frame is the prediction).
 
     ``ll`` is compact ``(T, N)`` or a pair ``(ll (T, C), cmap (N,))``: state ``s`` reads
     column ``cmap[s]``.
     """
     ll, cmap = _split(cm, ll)
     T, N = ll.shape[0], cm.n_states
-    alpha = np.empty((T, N))
-    c = np.empty(T)
-    m = np.empty(T)
+    la = np.empty((T if (keep_log or T == 2) else 2, N))
+    alpha = np.empty((T, N)) if want_alpha else np.empty((1, N))
     seq_ll = np.empty(starts.size - 1)
+    bad = np.empty(starts.size - 1, np.int64)
+    lblk, lend, lpi2, _, lA1 = cm.logs()
     _forward(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.pi1, cm.A1,
-             bool(require_end), alpha, c, m, seq_ll)
-    return alpha, c, m, seq_ll
+             lblk, lend, lpi2, lA1, bool(require_end), la, alpha, bool(want_alpha), seq_ll, bad)
+    return (alpha if want_alpha else None), la, seq_ll, bad
 
 
 def smooth_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool,
                    counts: ExpectedCounts | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Forward-backward. Returns ``gamma (T, N)``, ``p_end (T,)``, ``seq_ll``; adds to ``counts``."""
+    """Forward-backward. Returns ``gamma (T, N)``, ``p_end (T,)``, ``seq_ll``; adds to ``counts``.
+
+    Raises :class:`ZeroProbabilityError` when a sequence has zero probability.
+    """
     ll, cmap = _split(cm, ll)
-    alpha, c, m, seq_ll = forward_compact(cm, (ll, cmap), starts, require_end)
+    _, la, seq_ll, bad = forward_compact(cm, (ll, cmap), starts, require_end, want_alpha=False,
+                                         keep_log=True)
     if not np.all(np.isfinite(seq_ll)):
-        bad = int(np.flatnonzero(~np.isfinite(seq_ll))[0])
-        raise ActivityInputError(
-            f"sequence {bad}: the observations (and labels, if any) have zero probability under "
-            "the model (expected at least one allowed state path)")
+        q = int(np.flatnonzero(~np.isfinite(seq_ll))[0])
+        raise _impossible_error(q, int(bad[q]) if bad[q] >= 0 else int(starts[q + 1] - starts[q]) - 1)
     if counts is None:
         counts = ExpectedCounts.zeros(cm)
     p_end = np.empty(ll.shape[0])
-    _backward(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.pi1, cm.A1,
-              bool(require_end), alpha, c, m, alpha, p_end,
+    lblk, lend, lpi2, _, lA1 = cm.logs()
+    _backward(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.A1, lblk, lend, lpi2,
+              lA1, bool(require_end), la, la, p_end,
               counts.pi1, counts.A1, counts.pi2, counts.blk, counts.end)
-    return alpha, p_end, seq_ll
+    return la, p_end, seq_ll
 
 
 def viterbi_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool
@@ -539,6 +866,12 @@ def viterbi_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool
     lblk, lend, lpi2, lpi1, lA1 = cm.logs()
     _viterbi(ll, cmap, starts, cm.off, lblk, cm.boff, lend, lpi2, lpi1, lA1, bool(require_end),
              path, seq_lp)
+    if not np.all(np.isfinite(seq_lp)):
+        q = int(np.flatnonzero(~np.isfinite(seq_lp))[0])
+        _, _, _, bad = forward_compact(cm, (ll[starts[q]:starts[q + 1]], cmap),
+                                       np.array([0, starts[q + 1] - starts[q]], np.int64),
+                                       require_end, want_alpha=False)
+        raise _impossible_error(q, int(bad[0]) if bad[0] >= 0 else int(starts[q + 1] - starts[q]) - 1)
     return path[:, 0], path[:, 1].astype(bool), seq_lp
 
 
@@ -582,9 +915,11 @@ def forward_filter(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
     Returns
     -------
     FilterResult
+        A sequence with an impossible frame (every reachable state ``-inf``) gets
+        ``seq_log_likelihood = -inf``; its filter at that frame is the one-step prediction.
     """
     cm, ll, starts = _prepare(params, loglik, lengths)
-    alpha, _, _, seq_ll = forward_compact(cm, ll, starts, require_end)
+    alpha, _, seq_ll, _ = forward_compact(cm, ll, starts, require_end)
     p_adl, p_ap = cm.marginals(alpha)
     return FilterResult(float(seq_ll.sum()), seq_ll, p_adl, p_ap, alpha, cm.states)
 
@@ -593,8 +928,8 @@ def smooth(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
            require_end: bool = False) -> SmoothResult:
     """Forward-backward smoothing ``P(ADL_t, AP_t | O_1..T)`` and ``P(F_t = 1 | O_1..T)``.
 
-    Same arguments as :func:`forward_filter`. Raises :class:`ActivityInputError` when a
-    sequence has zero probability.
+    Same arguments as :func:`forward_filter`. Raises :class:`ZeroProbabilityError` (an
+    :class:`ActivityInputError`) when a sequence has zero probability.
     """
     cm, ll, starts = _prepare(params, loglik, lengths)
     gamma, p_end, seq_ll = smooth_compact(cm, ll, starts, require_end)
@@ -606,7 +941,8 @@ def viterbi(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
             require_end: bool = False) -> ViterbiResult:
     """Most likely joint path over ``(ADL_t, AP_t, F_t)``, ``F_T`` summed out unless required.
 
-    Same arguments as :func:`forward_filter`.
+    Same arguments as :func:`forward_filter`. Raises :class:`ZeroProbabilityError` when a
+    sequence has zero probability (no path to decode).
     """
     cm, ll, starts = _prepare(params, loglik, lengths)
     path, endf, seq_lp = viterbi_compact(cm, ll, starts, require_end)

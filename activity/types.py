@@ -18,6 +18,14 @@ class ActivityInputError(ValueError):
     """Observations, lengths or labels given to an activity model are invalid."""
 
 
+class ZeroProbabilityError(ActivityInputError):
+    """A sequence has zero probability under the model (no allowed state path explains it).
+
+    Raised by smoothing, Viterbi and EM; filtering reports ``-inf`` instead (see
+    :func:`activity.kernels.forward_filter`).
+    """
+
+
 @dataclass(frozen=True)
 class Segment:
     """A maximal run of frames with one label.

@@ -3,50 +3,13 @@
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
 from scipy.special import logsumexp
 
 from activity.kernels import forward_filter, smooth, viterbi
+from tests.hhmm_helpers import enumerate_paths as _enumerate
 from tests.hhmm_helpers import random_params
-
-
-def _enumerate(params, loglik, require_end):
-    """Log joint of every path (states s_0..s_{T-1}, end flags F_0..F_{T-2}).
-
-    Transition probabilities are written straight from the generative description:
-    F_t = 1 with A2_k(i, end); if F_t = 1 the ADL is redrawn from A1 and the AP from pi2;
-    if F_t = 0 the AP is drawn from the non-end columns renormalised.
-    """
-    K, M = params.n_adls, params.n_aps
-    states = [(k, j) for k in range(K) for j in range(M) if params.ap_mask()[k, j]]
-    T = loglik.shape[0]
-    out = []
-    for path in itertools.product(range(len(states)), repeat=T):
-        for flags in itertools.product((0, 1), repeat=T - 1):
-            k, j = states[path[0]]
-            p = params.start_top[k] * params.start_sub[k, j]
-            lp = np.log(p) if p > 0 else -np.inf
-            lp += loglik[0, k, j]
-            for t in range(1, T):
-                k2, j2 = states[path[t]]
-                e = params.trans_sub[k, j, M]
-                if flags[t - 1] == 1:
-                    pr = e * params.trans_top[k, k2] * params.start_sub[k2, j2]
-                else:
-                    stay = params.trans_sub[k, j, :M].sum()
-                    pr = (1 - e) * (params.trans_sub[k, j, j2] / stay if (k2 == k and stay > 0)
-                                    else 0.0)
-                lp += np.log(pr) if pr > 0 else -np.inf
-                lp += loglik[t, k2, j2]
-                k, j = k2, j2
-            if require_end:
-                e = params.trans_sub[k, j, M]
-                lp += np.log(e) if e > 0 else -np.inf
-            out.append((path, flags, lp))
-    return states, out
 
 
 def _case(seed, T, self_top=True):
