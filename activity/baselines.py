@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import cho_factor, solve_triangular
+from scipy.special import logsumexp
 
 from activity.emissions import EmissionNode
 from activity.grammar import Grammar
@@ -412,46 +413,85 @@ def _log(a: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # dense HMM kernels (product state spaces of the DBN and the flat HMM)
 # ----------------------------------------------------------------------------------------------
-def hmm_forward(log_pi: np.ndarray, A: np.ndarray, logB: np.ndarray) -> tuple[np.ndarray, float]:
-    """Scaled forward pass. Returns filtered ``P(s_t | o_1..t)`` (T, S) and ``log p(o_1..T)``."""
+_TINY = 1e-250  # below this a linear-space sum may have lost terms: redo it in log space
+
+
+def _log_matvec(log_v: np.ndarray, A: np.ndarray, logA: np.ndarray, left: bool) -> np.ndarray:
+    """``log(exp(log_v) @ A)`` (``left``) or ``log(A @ exp(log_v))``, exact for any range of log_v.
+
+    The product is formed in linear space after a max shift; entries whose sum is tiny (where
+    terms may have underflowed) are recomputed with a log-sum-exp over their predecessors.
+    """
+    m = np.max(log_v)
+    if not np.isfinite(m):
+        return np.full(A.shape[1] if left else A.shape[0], -np.inf)
+    w = np.exp(log_v - m)
+    p = w @ A if left else A @ w
+    with np.errstate(divide="ignore"):
+        out = np.log(p) + m
+    bad = p < _TINY
+    if bad.any():
+        if left:
+            out[bad] = logsumexp(log_v[:, None] + logA[:, bad], axis=0)
+        else:
+            out[bad] = logsumexp(logA[bad, :] + log_v[None, :], axis=1)
+    return out
+
+
+def hmm_forward_log(log_pi: np.ndarray, A: np.ndarray, logB: np.ndarray
+                    ) -> tuple[np.ndarray, float]:
+    """Forward pass in log space: normalised ``log P(s_t | o_1..t)`` (T, S) and ``log p(o_1..T)``.
+
+    Exact for arbitrarily large evidence gaps (a state whose filtered probability is far below
+    the float range is kept, not rounded to zero). An impossible observation (every state
+    ``-inf``) restarts from the predicted distribution and contributes nothing to the likelihood.
+    """
     T, S = logB.shape
-    mx = logB.max(axis=1, keepdims=True)
-    mx = np.where(np.isfinite(mx), mx, 0.0)
-    B = np.exp(logB - mx)
-    alpha = np.empty((T, S))
-    a = np.exp(log_pi) * B[0]
-    c = a.sum()
-    if c <= 0:
+    logA = _log(A)
+    la = np.empty((T, S))
+    a = log_pi + logB[0]
+    c = logsumexp(a)
+    if not np.isfinite(c):
         raise ActivityInputError("hmm_forward: the first observation is impossible under the model")
-    alpha[0] = a / c
-    ll = np.log(c) + mx[0, 0]
+    la[0] = a - c
+    ll = float(c)
     for t in range(1, T):
-        a = (alpha[t - 1] @ A) * B[t]
-        c = a.sum()
-        if c <= 0:  # impossible observation: restart from the predicted distribution
-            a = alpha[t - 1] @ A
-            c = a.sum()
-        alpha[t] = a / c
-        ll += np.log(c) + mx[t, 0]
-    return alpha, float(ll)
+        pred = _log_matvec(la[t - 1], A, logA, left=True)
+        a = pred + logB[t]
+        c = logsumexp(a)
+        if not np.isfinite(c):  # impossible observation: restart from the prediction
+            a, c = pred, logsumexp(pred)
+        else:
+            ll += float(c)
+        la[t] = a - c
+    return la, ll
+
+
+def hmm_backward_log(A: np.ndarray, logB: np.ndarray) -> np.ndarray:
+    """Backward pass in log space, renormalised per step (posteriors are normalised per frame)."""
+    T, S = logB.shape
+    logA = _log(A)
+    lb = np.zeros((T, S))
+    for t in range(T - 2, -1, -1):
+        w = logB[t + 1] + lb[t + 1]
+        if not np.isfinite(np.max(w)):  # impossible observation at t + 1: carries no information
+            w = lb[t + 1]
+        b = _log_matvec(w, A, logA, left=False)
+        lb[t] = b - logsumexp(b)
+    return lb
+
+
+def hmm_forward(log_pi: np.ndarray, A: np.ndarray, logB: np.ndarray) -> tuple[np.ndarray, float]:
+    """Filtered ``P(s_t | o_1..t)`` (T, S) and ``log p(o_1..T)`` (log-space recursion)."""
+    la, ll = hmm_forward_log(log_pi, A, logB)
+    return np.exp(la), ll
 
 
 def hmm_smooth(log_pi: np.ndarray, A: np.ndarray, logB: np.ndarray) -> np.ndarray:
     """Forward-backward marginals ``P(s_t | o_1..T)``, shape (T, S)."""
-    alpha, _ = hmm_forward(log_pi, A, logB)
-    T, S = logB.shape
-    mx = logB.max(axis=1, keepdims=True)
-    B = np.exp(logB - np.where(np.isfinite(mx), mx, 0.0))
-    beta = np.ones(S)
-    gamma = np.empty((T, S))
-    gamma[-1] = alpha[-1]
-    for t in range(T - 2, -1, -1):
-        beta = A @ (B[t + 1] * beta)
-        s = beta.sum()
-        beta = beta / s if s > 0 else np.ones(S)
-        g = alpha[t] * beta
-        gamma[t] = g / g.sum() if g.sum() > 0 else alpha[t]
-    return gamma
+    la, _ = hmm_forward_log(log_pi, A, logB)
+    g = la + hmm_backward_log(A, logB)
+    return np.exp(g - logsumexp(g, axis=1, keepdims=True))
 
 
 def hmm_viterbi(log_pi: np.ndarray, logA: np.ndarray, logB: np.ndarray) -> np.ndarray:
@@ -689,17 +729,21 @@ class LayeredDBN(_ProductHMM):
         pi = np.zeros_like(self.pi_)
         for s, e in _bounds(lengths):
             lb = logB[s:e]
-            alpha, _ = hmm_forward(self.log_pi_, self.A_, lb)
-            B = np.exp(lb - lb.max(axis=1, keepdims=True))
-            beta = np.ones_like(alpha)
-            for t in range(e - s - 2, -1, -1):
-                b = self.A_ @ (B[t + 1] * beta[t + 1])
-                beta[t] = b / b.sum()
-            g0 = alpha[0] * beta[0]
-            pi += g0 / g0.sum()
+            la, _ = hmm_forward_log(self.log_pi_, self.A_, lb)
+            lbeta = hmm_backward_log(self.A_, lb)
+            g0 = la[0] + lbeta[0]
+            pi += np.exp(g0 - logsumexp(g0))
             for t in range(e - s - 1):
-                x = alpha[t][:, None] * self.A_ * (B[t + 1] * beta[t + 1])[None, :]
-                xi += x / x.sum()
+                w = lb[t + 1] + lbeta[t + 1]
+                if not np.isfinite(np.max(w)):
+                    continue  # an impossible frame carries no transition evidence
+                # xi_t(i, j) ~ alpha_t(i) A(i, j) B_t+1(j) beta_t+1(j), normalised (log-shifted)
+                x = np.exp(la[t] - la[t].max())[:, None] * self.A_ * np.exp(w - w.max())[None, :]
+                tot = x.sum()
+                if tot < _TINY:  # every dominant path is cut: exact log-space evaluation
+                    lx = la[t][:, None] + self.logA_ + w[None, :]
+                    x, tot = np.exp(lx - logsumexp(lx)), 1.0
+                xi += x / tot
         _, m1, m2 = self._masks()
         c1 = np.zeros((K, K))
         c2 = np.zeros((K, M, M))

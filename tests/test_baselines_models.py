@@ -216,3 +216,39 @@ def test_bad_input_raises_typed_errors(fitted, toy_split) -> None:
     Xi[0, 0] = np.inf
     with pytest.raises(ActivityInputError, match="inf"):
         fitted["dbn"].predict(Xi, lengths)
+
+
+def _brute_force_hmm(log_pi, A, logB):
+    """Every state path of a tiny HMM: (log-likelihood, smoothed marginals), in log space."""
+    import itertools
+
+    from scipy.special import logsumexp
+
+    T, S = logB.shape
+    with np.errstate(divide="ignore"):
+        logA = np.log(A)
+    paths = list(itertools.product(range(S), repeat=T))
+    lp = np.array([log_pi[p[0]] + logB[0, p[0]] + sum(logA[p[t - 1], p[t]] + logB[t, p[t]] for t in range(1, T))
+                   for p in paths])
+    ll = logsumexp(lp)
+    gamma = np.zeros((T, S))
+    for p, v in zip(paths, lp):
+        for t, s in enumerate(p):
+            gamma[t, s] += np.exp(v - ll)
+    return ll, gamma
+
+
+@pytest.mark.parametrize("gap", [50.0, 400.0, 3000.0])
+def test_hmm_kernels_survive_extreme_evidence_gaps(gap: float) -> None:
+    """Regression: the scaled recursions lost a state whose probability left the float range
+    (start weight e^-800) and never let later evidence bring it back (wrong likelihood)."""
+    log_pi = np.array([0.0, -800.0, -np.inf])
+    A = np.array([[0.8, 0.0, 0.2], [0.1, 0.8, 0.1], [0.6, 0.0, 0.4]])  # state 1 only from the start
+    logB = np.zeros((5, 3))
+    logB[1:, 1] = gap       # state 1 explains frames 1-4 far better
+    logB[2, 2] = -np.inf    # state 2 cannot emit frame 2
+    ll_ref, g_ref = _brute_force_hmm(log_pi, A, logB)
+    alpha, ll = hmm_forward(log_pi, A, logB)
+    np.testing.assert_allclose(ll, ll_ref, rtol=1e-10)
+    np.testing.assert_allclose(hmm_smooth(log_pi, A, logB), g_ref, rtol=1e-8, atol=1e-12)
+    assert np.all(np.isfinite(alpha))
