@@ -187,3 +187,20 @@ def test_hand_orientation_feature_is_relative_to_palm_down_rest() -> None:
     hand[1, 3:7] = matrix_to_quat(R_TABLE_PALM_REST @ np.diag([1.0, 1.0, 1.0]))
     X = features_from_state(hand, np.full((2, 4, 4), np.nan), None)
     np.testing.assert_allclose(X[:, 3:7], [[1.0, 0, 0, 0]] * 2, atol=1e-12)
+
+
+def test_unknown_object_class_gives_nan_one_hot_not_a_guess() -> None:
+    """Regression: a track with no object found carried a placeholder class with confidence 0,
+    whose one-hot was written into the features as if it were known."""
+    from tracking.types import Track
+
+    T = 3
+    hand = np.zeros((T, 27))
+    hand[:, 3] = 1.0
+    track = Track(timestamps_s=np.arange(T) / 30.0, hand=hand, T_table_object=np.full((T, 4, 4), np.nan),
+                  obj_class="mug", class_confidence=0.0)
+    X = extract(track)
+    assert np.all(np.isnan(X[:, 18:24])) and np.all(np.isnan(X[:, 11:18]))
+    known = Track(timestamps_s=track.timestamps_s, hand=hand, T_table_object=track.T_table_object,
+                  obj_class="mug", class_confidence=0.9)
+    np.testing.assert_array_equal(extract(known)[:, 18:24], np.tile([1.0, 0, 0, 0, 0, 0], (T, 1)))

@@ -151,10 +151,15 @@ def features_from_state(hand: np.ndarray, T_table_object: np.ndarray, obj_class:
 
 
 def extract(track: Track, obj: ObjectModel | None = None) -> np.ndarray:
-    """Features of a :class:`~tracking.types.Track`, shape (T, 26) (see :func:`features_from_state`)."""
+    """Features of a :class:`~tracking.types.Track`, shape (T, 26) (see :func:`features_from_state`).
+
+    A track with ``class_confidence == 0`` (no object found) gets NaN object-class columns.
+    """
     if not isinstance(track, Track):
         raise FeatureError(f"extract: expected a Track, got {type(track).__name__}")
-    return features_from_state(track.hand, track.T_table_object, track.obj_class, obj)
+    # class_confidence 0 means the class is unknown (no object was found): NaN one-hot, not a guess
+    obj_class = track.obj_class if track.class_confidence > 0 else None
+    return features_from_state(track.hand, track.T_table_object, obj_class, obj)
 
 
 def select_columns(X: np.ndarray, names: Sequence[str]) -> np.ndarray:
