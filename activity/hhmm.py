@@ -16,14 +16,13 @@ from __future__ import annotations
 import copy
 import json
 import logging
-import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from activity._atomic import atomic_save_npz
 from activity.emissions import CategoricalNode, EmissionNode, GaussianNode, node_from_arrays
 from activity.grammar import Grammar
 from activity.kernels import (
@@ -144,24 +143,6 @@ def _kmeans(Z: np.ndarray, n_clusters: int, rng: np.random.Generator, n_iter: in
             break
         C = newC
     return C
-
-
-def _atomic_save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 class HierarchicalHMM:
@@ -827,7 +808,7 @@ class HierarchicalHMM:
             "grammar": self.grammar.to_dict() if isinstance(self.grammar, Grammar) else None,
         }
         arrays["meta"] = np.array(json.dumps(meta))
-        _atomic_save_npz(path, arrays)
+        atomic_save_npz(path, arrays)
         return path
 
     @classmethod
