@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from activity.experiments import atomic_write_bytes  # noqa: E402
+from activity._atomic import atomic_write_bytes  # noqa: E402
 
 _COLORS = plt.get_cmap("tab10").colors
 

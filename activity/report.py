@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from activity import plots
-from activity.experiments import atomic_write_json, atomic_write_text
+from activity._atomic import atomic_write_text
+from activity.experiments import atomic_write_json
 
 REPORT_FILES = ("report.json", "report.md", "report.html")
 
