@@ -1090,7 +1090,24 @@ def smooth_hhmm(model: Any, weight: float) -> None:
             node.set_params((1 - weight) * node.probs + weight / node.n_categories)
 
 
-class HHMMClassifier(ActivityModel):
+class _WeightedHHMMRate:
+    """``adapt_rate`` of the models built on a weighted HHMM (``model_``, ``emission_weight_``)."""
+
+    def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
+        """Rescale durations (:func:`rescale_durations`) and the emission weight to ``to_hz``.
+
+        The weight compensates for the correlation of consecutive frames, so the evidence per
+        *second* is kept: ``w -> w * from_hz / to_hz`` (more, more strongly correlated frames
+        per second at a higher rate).
+        """
+        self.model_.params_ = rescale_durations(self.model_.params_, from_hz / to_hz)
+        if self.config.weight_rate_adapt and hasattr(self, "emission_weight_"):
+            self.emission_weight_ = float(self.emission_weight_ * from_hz / to_hz)
+            set_emission_weight(self.model_, self.emission_weight_)
+        return True
+
+
+class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
     """The HHMM with the shared surface: supervised fit from labelled frames.
 
     Observation nodes: ``GaussianNode`` on the continuous columns (conditioned on the AP, tied
@@ -1176,19 +1193,6 @@ class HHMMClassifier(ActivityModel):
         log.info("%s: emission weight %.3g by %d-fold CV (%s)", self.name, best, cfg.cv_folds,
                  ", ".join(f"{w:g}: {v:.3f}" for w, v in self.weight_cv_.items()))
         return best
-
-    def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
-        """Rescale durations (:func:`rescale_durations`) and the emission weight to ``to_hz``.
-
-        The weight compensates for the correlation of consecutive frames, so the evidence per
-        *second* is kept: ``w -> w * from_hz / to_hz`` (more, more strongly correlated frames
-        per second at a higher rate).
-        """
-        self.model_.params_ = rescale_durations(self.model_.params_, from_hz / to_hz)
-        if self.config.weight_rate_adapt and hasattr(self, "emission_weight_"):
-            self.emission_weight_ = float(self.emission_weight_ * from_hz / to_hz)
-            set_emission_weight(self.model_, self.emission_weight_)
-        return True
 
     def predict(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
@@ -1419,7 +1423,7 @@ def set_emission_weight(model: Any, weight: float, index: int = 0) -> None:
     model.emissions_[index] = inner if weight == 1.0 else WeightedNode(inner, weight)
 
 
-class HybridHHMMSVM(ActivityModel):
+class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
     """HHMM/SVM hybrid (thesis Section 5.5.1); see the module docstring.
 
     Parameters
@@ -1515,19 +1519,6 @@ class HybridHHMMSVM(ActivityModel):
         log.info("%s: emission weight %.3g from out-of-fold SVM outputs (%s)", self.name, best,
                  ", ".join(f"{w:g}: {v:.3f}" for w, v in self.weight_cv_.items()))
         return best
-
-    def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
-        """Rescale durations (:func:`rescale_durations`) and the emission weight to ``to_hz``.
-
-        The weight compensates for the correlation of consecutive frames, so the evidence per
-        *second* is kept: ``w -> w * from_hz / to_hz`` (more, more strongly correlated frames
-        per second at a higher rate).
-        """
-        self.model_.params_ = rescale_durations(self.model_.params_, from_hz / to_hz)
-        if self.config.weight_rate_adapt and hasattr(self, "emission_weight_"):
-            self.emission_weight_ = float(self.emission_weight_ * from_hz / to_hz)
-            set_emission_weight(self.model_, self.emission_weight_)
-        return True
 
     def _svm_output(self, X: np.ndarray) -> np.ndarray:
         if self.observation != "confusion":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from perception.synthetic import look_at_table
 from perception.types import CameraIntrinsics
 from tracking._se3 import inv_T
 from tracking.hand_model import (
@@ -27,18 +28,7 @@ from tracking.render import LABEL_HAND, render_depth, render_hand_hypotheses
 K = CameraIntrinsics(290.0, 290.0, 159.5, 119.5, 320, 240)
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
-    T[:3, 3] = eye
-    return T
-
-
-T_TABLE_CAMERA = _look_at(np.array([0.2, -0.45, 0.45]), np.array([0.2, 0.0, 0.08]))
+T_TABLE_CAMERA = inv_T(look_at_table(np.array([0.2, -0.45, 0.45]), np.array([0.2, 0.0, 0.08])))
 T_CT = inv_T(T_TABLE_CAMERA)
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from perception.synthetic import look_at_table
 from perception.types import Calibration, CameraIntrinsics, Frame, Session
 from tracking._se3 import inv_T, rotation_angle_deg
 from tracking.hand_model import clamp_to_limits, keypoints, neutral_pose
@@ -20,18 +21,7 @@ from tracking.types import Track, TrackingError
 K = CameraIntrinsics(290.0, 290.0, 159.5, 119.5, 320, 240)
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
-    T[:3, 3] = eye
-    return T
-
-
-T_TABLE_CAMERA = _look_at(np.array([0.2, -0.45, 0.45]), np.array([0.2, 0.05, 0.05]))
+T_TABLE_CAMERA = inv_T(look_at_table(np.array([0.2, -0.45, 0.45]), np.array([0.2, 0.05, 0.05])))
 N_FRAMES = 4
 
 
