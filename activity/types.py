@@ -18,6 +18,22 @@ class ActivityInputError(ValueError):
     """Observations, lengths or labels given to an activity model are invalid."""
 
 
+class LabelMismatchError(GrammarError, ActivityInputError):
+    """Labels (names or indices) that the grammar in use does not have.
+
+    Raised where labelled data meets a grammar (fitting, corpus loading, a model applied to
+    sessions labelled with another grammar). ``unknown_adls`` / ``unknown_aps`` hold the
+    offending names (or indices, as strings); ``grammar`` is the grammar's name.
+    """
+
+    def __init__(self, message: str, *, grammar: str = "", unknown_adls: tuple[str, ...] = (),
+                 unknown_aps: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.grammar = grammar
+        self.unknown_adls = tuple(unknown_adls)
+        self.unknown_aps = tuple(unknown_aps)
+
+
 class NotFittedError(ActivityInputError):
     """A model or emission node was used before it was fitted (or given parameters).
 

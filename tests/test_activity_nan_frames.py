@@ -20,6 +20,7 @@ from scipy.stats import multivariate_normal
 from activity import GaussianNode, HHMMStructure, HierarchicalHMM, OnlineFilter
 from activity.baselines import MODEL_NAMES, BaselineConfig, make_model, no_evidence, stack_sequences
 from activity.evidence import lost_spans, low_evidence, observed_fraction, span_seconds
+from activity.grammar import Grammar
 from activity.splits import split_half_repetitions
 from activity.toy import toy_corpus
 from activity.types import ActivityInputError
@@ -188,7 +189,7 @@ def corpus():
 @pytest.fixture(scope="module")
 def fitted(corpus):
     train, _ = corpus
-    return {n: make_model(n, config=BaselineConfig(max_svm_frames=600)).fit_sequences(train)
+    return {n: make_model(n, Grammar.thesis(), config=BaselineConfig(max_svm_frames=600)).fit_sequences(train)
             for n in MODEL_NAMES}
 
 

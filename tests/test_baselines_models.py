@@ -26,6 +26,8 @@ from activity.splits import split_half_repetitions
 from activity.toy import toy_corpus
 from activity.types import ActivityInputError, HHMMParams
 
+THESIS = Grammar.thesis()
+
 FAST = BaselineConfig(max_svm_frames=1200)
 
 
@@ -78,7 +80,7 @@ def toy_split():
 @pytest.fixture(scope="module")
 def fitted(toy_split):
     train, _ = toy_split
-    return {name: make_model(name, config=FAST).fit_sequences(train) for name in MODEL_NAMES}
+    return {name: make_model(name, THESIS, config=FAST).fit_sequences(train) for name in MODEL_NAMES}
 
 
 def _majority(a: np.ndarray) -> float:
@@ -164,8 +166,8 @@ def test_noise_free_deterministic_grammar_is_recovered_exactly(name: str) -> Non
 def test_dbn_em_does_not_decrease_likelihood(toy_split) -> None:
     train, _ = toy_split
     X, lengths, labels = stack_sequences(train[:8])
-    m0 = LayeredDBN(config=FAST).fit(X, lengths, labels)
-    m1 = LayeredDBN(config=FAST, n_iter=2).fit(X, lengths, labels)
+    m0 = LayeredDBN(THESIS, config=FAST).fit(X, lengths, labels)
+    m1 = LayeredDBN(THESIS, config=FAST, n_iter=2).fit(X, lengths, labels)
     assert m1.score(X, lengths) >= m0.score(X, lengths) - 1e-6
     np.testing.assert_allclose(m1.A_.sum(1), 1.0, rtol=0, atol=1e-10)
 
@@ -203,13 +205,13 @@ def test_bad_input_raises_typed_errors(fitted, toy_split) -> None:
     train, _ = toy_split
     X, lengths, (adl, ap) = stack_sequences(train[:2])
     with pytest.raises(NotFittedError):
-        make_model("dbn").predict(X, lengths)
+        make_model("dbn", THESIS).predict(X, lengths)
     with pytest.raises(ActivityInputError, match="feature columns"):
         fitted["dbn"].predict(X[:, :5], lengths)
     with pytest.raises(ActivityInputError, match="lengths"):
         fitted["svm"].predict(X, [1, 2])
-    with pytest.raises(ActivityInputError, match=r"labels\.ap"):
-        make_model("flat_hmm").fit(X, lengths, (adl, ap + 100))
+    with pytest.raises(ActivityInputError, match=r"outside grammar .*AP indices"):
+        make_model("flat_hmm", THESIS).fit(X, lengths, (adl, ap + 100))
     with pytest.raises(ActivityInputError, match="algorithm"):
         fitted["hhmm"].predict(X, lengths, algorithm="beam")
     with pytest.raises(ActivityInputError, match="model"):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from activity.baselines import make_model
+from activity.grammar import Grammar
 from activity.toy import toy_corpus
 from hoi import model_store as ms
 from hoi.cli import main
@@ -117,7 +118,6 @@ class _NaNRows:
 
 
 def test_nan_posteriors_are_reported_not_replaced(tmp_path):
-    from activity.grammar import Grammar
     from hoi import artifacts as A
 
     g = Grammar.thesis()
@@ -154,7 +154,7 @@ def test_stored_model_is_the_evaluated_model(tmp_path, corpus, kind):
     tr, feats = prepare_features(train, cfg)
     te, _ = prepare_features(test, cfg)
     assert te[0].X.shape[1] > 26  # velocities were appended
-    ref = make_model(kind, None, cfg.baseline, layout=feats.layout, random_state=2)
+    ref = make_model(kind, Grammar.thesis(), cfg.baseline, layout=feats.layout, random_state=2)
     ref.fit_sequences(tr)
     for s_raw, s_prep in zip(test, te):
         ra, rp = ref.predict(s_prep.X, [len(s_prep)], algorithm="viterbi")

@@ -107,7 +107,11 @@ class ActivityModel:
 
     def __init__(self, grammar: Grammar | None = None, config: BaselineConfig | None = None,
                  layout: FeatureLayout | None = None, random_state: int | None = 0) -> None:
-        self.grammar = grammar or Grammar.thesis()
+        if not isinstance(grammar, Grammar):  # no silent default grammar (issue 16)
+            raise ActivityInputError(
+                f"{type(self).__name__}: expected a grammar (activity.Grammar; Grammar.thesis() for the "
+                f"thesis's), got {'None' if grammar is None else type(grammar).__name__}")
+        self.grammar = grammar
         self.config = config or BaselineConfig()
         self.layout = layout
         self.random_state = random_state
@@ -116,6 +120,8 @@ class ActivityModel:
     def _prepare_fit(self, X: np.ndarray, lengths: Sequence[int] | None,
                      labels: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         X, lengths = check_inputs(X, lengths)
+        if labels is not None and len(labels) == 2:  # labels of another grammar: name them
+            self.grammar.check_label_indices(labels[0], labels[1], source=f"{type(self).__name__}.fit")
         adl, ap = check_labels(labels, X.shape[0], self.grammar.n_adls, self.grammar.n_aps)
         if not (ap >= 0).any():
             raise ActivityInputError("labels: expected some labelled frames for supervised fitting, got none")

@@ -66,5 +66,13 @@ def resolve_model_name(name: str) -> str:
 
 def make_model(name: str, grammar: Grammar | None = None, config: BaselineConfig | None = None,
                layout: FeatureLayout | None = None, random_state: int | None = 0) -> ActivityModel:
-    """Build a model by name (one of :data:`MODEL_NAMES`; see :func:`resolve_model_name`)."""
-    return MODEL_KINDS[resolve_model_name(name)].build(grammar, config, layout, random_state)
+    """Build a model by name (one of :data:`MODEL_NAMES`; see :func:`resolve_model_name`).
+
+    ``grammar`` is required (``Grammar.thesis()`` for the thesis's); None is an
+    :class:`~activity.types.ActivityInputError`.
+    """
+    kind = MODEL_KINDS[resolve_model_name(name)]
+    if not isinstance(grammar, Grammar):
+        raise ActivityInputError(f"make_model({name!r}): expected a grammar (activity.Grammar), got "
+                                 f"{'None' if grammar is None else type(grammar).__name__}")
+    return kind.build(grammar, config, layout, random_state)
