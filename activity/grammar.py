@@ -505,6 +505,26 @@ class Grammar:
                 "index another grammar",
                 grammar=self.name, unknown_adls=bad[0], unknown_aps=bad[1])
 
+    def check_same(self, other: Grammar, *, source: str = "grammar") -> None:
+        """Require ``other`` to be this grammar (same labels in the same order, same structure).
+
+        Labels of ``other`` this grammar lacks (and the reverse) raise
+        :class:`~activity.types.LabelMismatchError` naming them; the same labels with another
+        order or structure raise :class:`GrammarError`.
+        """
+        if other == self:
+            return
+        self.check_labels(other.adls, other.aps, source=source)
+        missing_adl = tuple(a for a in self.adls if a not in other.adls)
+        missing_ap = tuple(a for a in self.aps if a not in other.aps)
+        if missing_adl or missing_ap:
+            raise LabelMismatchError(
+                f"{source}: grammar {other.name!r} lacks labels of grammar {self.name!r}: ADLs "
+                f"{list(missing_adl)}, APs {list(missing_ap)}", grammar=self.name,
+                unknown_adls=missing_adl, unknown_aps=missing_ap)
+        raise GrammarError(f"{source}: grammar {other.name!r} has the labels of grammar {self.name!r} but "
+                           "another order or structure (steps, top level or objects)")
+
     def check_compatible(self, adl_names: Sequence[str], ap_names: Sequence[str], *,
                          source: str = "data") -> None:
         """Require label dictionaries ``adl_names``/``ap_names`` equal to this grammar's, in order.

@@ -134,10 +134,18 @@ def _pred_sha(adl: np.ndarray, ap: np.ndarray) -> str:
 # ---------------------------------------------------------------------------------------------
 # building the estimators
 # ---------------------------------------------------------------------------------------------
-def _grammar_from(doc: dict[str, Any] | None) -> Any:
+def _grammar_from(doc: dict[str, Any] | None, source: str = "model grammar") -> Any:
+    """The grammar a manifest stores (``Grammar.to_dict()``); None (folders written before
+    grammars were stored) is the thesis grammar."""
     from activity.grammar import Grammar
+    from activity.types import GrammarError
 
-    return Grammar.thesis() if doc is None else Grammar.from_dict(doc, source="model grammar")
+    if doc is None:
+        return Grammar.thesis()
+    try:
+        return Grammar.from_dict(doc, source=source)
+    except GrammarError as exc:
+        raise ModelFormatError(f"{source}: invalid stored grammar: {exc}") from exc
 
 
 def model_kind(name: str) -> str:
@@ -369,9 +377,7 @@ def save_model(model: TrainedModel, out_dir: str | Path, sequences: Sequence[Any
     storage = "retrain"
     atomic_save_npz(out / "training.npz", {"X": X, "lengths": lengths, "adl": adl, "ap": ap, "fps": fps})
     files = ["training.npz"]
-    from activity.grammar import Grammar
-
-    grammar_doc = None if model.grammar == Grammar.thesis() else _grammar_doc(model.grammar)
+    grammar_doc = _grammar_doc(model.grammar)  # the grammar itself (issue 16), rebuilt on load
     atomic_write_json(out / MANIFEST, {
         "schema_version": MODEL_SCHEMA_VERSION, "kind": model.kind, "storage": storage,
         "observation": OBSERVATION,
@@ -425,6 +431,13 @@ def _read_manifest(d: Path) -> tuple[Path, dict[str, Any]]:
     return mf, man
 
 
+def model_grammar(model_dir: str | Path) -> Any:
+    """The grammar a model folder was trained with (from its manifest; nothing is refitted)."""
+    d = Path(model_dir)
+    mf, man = _read_manifest(d)
+    return _grammar_from(man.get("grammar"), f"{mf}: grammar")
+
+
 def model_sha256(model_dir: str | Path) -> str:
     """Content hash of a model folder (manifest + its files): what ``infer`` keys its cache on."""
     d = Path(model_dir)
@@ -456,7 +469,7 @@ def load_model(model_dir: str | Path) -> TrainedModel:
         if file_sha256(_model_file(d, f, mf)) != h:
             raise ModelFormatError(f"{d / f}: missing or content hash mismatch")
     training = _model_file(d, "training.npz", mf)
-    grammar = _grammar_from(man.get("grammar"))
+    grammar = _grammar_from(man.get("grammar"), f"{mf}: grammar")
     info = man.get("info", {})
     if man.get("storage") != "retrain":
         raise ModelFormatError(f"{mf}: unknown storage {man.get('storage')!r}, expected 'retrain'")
@@ -499,8 +512,9 @@ CORPUS_SCHEMA_VERSION = 1
 def save_corpus(path: str | Path, sequences: Sequence[Any], grammar: Any = None) -> Path:
     """Write labelled feature sequences as one ``.npz`` (stacked X, lengths, labels + JSON meta).
 
-    Labels are stored as indices with the grammar's ADL/AP names in the metadata, so loading
-    against a different grammar is detected.
+    Labels are stored as indices with the grammar's ADL/AP names and the grammar itself
+    (``Grammar.to_dict()``) in the metadata, so loading against a different grammar is detected
+    and :func:`corpus_grammar` gives the grammar back.
     """
     from activity.grammar import Grammar
 
@@ -510,7 +524,7 @@ def save_corpus(path: str | Path, sequences: Sequence[Any], grammar: Any = None)
         raise ValueError("save_corpus: expected at least one sequence")
     X, lengths, adl, ap = _stack(seqs)
     meta = {"schema_version": CORPUS_SCHEMA_VERSION, "adl_names": list(grammar.adls),
-            "ap_names": list(grammar.aps),
+            "ap_names": list(grammar.aps), "grammar": grammar.to_dict(),
             "sequences": [{"name": s.name, "activity": s.activity, "object_class": s.object_class,
                            "repetition": int(s.repetition), "user": int(s.user), "fps": float(s.fps)}
                           for s in seqs]}
@@ -525,14 +539,19 @@ def load_corpus(path: str | Path, grammar: Any = None) -> list[Any]:
     :func:`hoi.synth.fastpath.load_feature_corpus`) or is searched for session folders
     (``session.json``) holding ``labels.csv`` and a processed ``derived/features.parquet``
     (``hoi process --until features``).
+
+    ``grammar`` is the grammar the labels must follow (default: the one stored with the corpus,
+    else the thesis grammar); labels it does not have raise
+    :class:`activity.types.LabelMismatchError` naming them.
     """
     from activity.grammar import Grammar
     from activity.types import LabelledSequence
 
-    grammar = grammar or Grammar.thesis()
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"corpus not found: {p}")
+    if grammar is None:  # the grammar stored with the corpus, else the thesis grammar
+        grammar = corpus_grammar(p) or Grammar.thesis()
     if p.is_file():
         try:
             with np.load(p, allow_pickle=False) as z:
@@ -542,8 +561,7 @@ def load_corpus(path: str | Path, grammar: Any = None) -> list[Any]:
             raise ModelFormatError(f"{p}: not a hoi feature corpus (.npz from save_corpus): {exc}") from exc
         if meta.get("schema_version") != CORPUS_SCHEMA_VERSION:
             raise ModelFormatError(f"{p}: expected corpus schema {CORPUS_SCHEMA_VERSION}, found {meta.get('schema_version')!r}")
-        if tuple(meta["adl_names"]) != grammar.adls or tuple(meta["ap_names"]) != grammar.aps:
-            raise ModelFormatError(f"{p}: corpus labels use a different grammar than {grammar.name!r}")
+        grammar.check_compatible(meta["adl_names"], meta["ap_names"], source=str(p))
         if lengths.sum() != len(X) or len(meta["sequences"]) != len(lengths):
             raise ModelFormatError(f"{p}: lengths sum {lengths.sum()} != {len(X)} frames or sequence count mismatch")
         out = []
@@ -557,8 +575,45 @@ def load_corpus(path: str | Path, grammar: Any = None) -> list[Any]:
     if (p / "corpus.json").is_file():
         from hoi.synth.fastpath import load_feature_corpus
 
+        man = _feature_manifest(p)
+        if "adls" in man and "aps" in man:
+            grammar.check_compatible(man["adls"], man["aps"], source=str(p / "corpus.json"))
         return load_feature_corpus(p)
     return _corpus_from_sessions(p, grammar)
+
+
+def _feature_manifest(root: Path) -> dict[str, Any]:
+    try:
+        man = json.loads((root / "corpus.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ModelFormatError(f"{root / 'corpus.json'}: cannot read the corpus manifest: {exc}") from exc
+    if not isinstance(man, dict):
+        raise ModelFormatError(f"{root / 'corpus.json'}: expected a JSON object")
+    return man
+
+
+def corpus_grammar(path: str | Path) -> Any:
+    """The grammar stored with a corpus (``.npz`` of :func:`save_corpus` or a ``hoi synth``
+    feature corpus folder), or None when it stores none (older corpora, session folders)."""
+    from activity.grammar import Grammar
+    from activity.types import GrammarError
+
+    p = Path(path)
+    doc: Any = None
+    if p.is_file():
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                doc = json.loads(bytes(z["meta_json"]).decode()).get("grammar")
+        except (KeyError, OSError, ValueError, AttributeError) as exc:
+            raise ModelFormatError(f"{p}: not a hoi feature corpus (.npz from save_corpus): {exc}") from exc
+    elif (p / "corpus.json").is_file():
+        doc = _feature_manifest(p).get("grammar_spec")
+    if doc is None:
+        return None
+    try:
+        return Grammar.from_dict(doc, source=f"{p}: stored grammar")
+    except GrammarError as exc:
+        raise ModelFormatError(f"{p}: invalid stored grammar: {exc}") from exc
 
 
 def _corpus_from_sessions(root: Path, grammar: Any) -> list[Any]:
@@ -577,6 +632,8 @@ def _corpus_from_sessions(root: Path, grammar: Any) -> list[Any]:
         sess = open_session(d)
         if sess.labels is None:
             raise ValueError(f"{d}: expected labels.csv for training, found none")
+        grammar.check_labels([fl.adl for fl in sess.labels], [fl.ap for fl in sess.labels],
+                             source=str(d / "labels.csv"))
         X = read_features(feats)
         T = len(X)
         adl = np.full(T, -1, np.int64)

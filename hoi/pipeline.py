@@ -283,6 +283,18 @@ def read_features(path: str | Path) -> np.ndarray:
     return df[list(FEATURE_NAMES)].to_numpy(dtype=np.float64)
 
 
+def _check_session_labels(session_path: Path, grammar: Any, model_dir: Any) -> None:
+    """Labels of the session (labels.csv) that the model's grammar lacks: a LabelMismatchError
+    naming them (scoring them by name would count them as neither right nor wrong)."""
+    try:
+        labels = open_session(str(session_path)).labels
+    except Exception:  # noqa: BLE001 - an unreadable session is reported by the stages themselves
+        return
+    if labels:
+        grammar.check_labels([fl.adl for fl in labels], [fl.ap for fl in labels],
+                             source=f"{session_path}/labels.csv against the model {model_dir}")
+
+
 def _stage_infer(ctx: _Ctx) -> StageRecord:
     out = ctx.derived / A.LABELS_FILE
     model_dir = Path(str(ctx.config.model))
@@ -390,6 +402,7 @@ def process_session(session_path: str | Path, config: ProcessConfig | None = Non
     model = None
     if config.model is not None and (config.until is None or STAGES.index(config.until) >= STAGES.index("infer")):
         model = model_store.load_model(config.model)  # a malformed model is bad input (exit 2), not a stage failure
+        _check_session_labels(p, model.grammar, config.model)
     if config.out is not None:  # x/take1 and y/take1 never share <out>/take1
         A.claim_out_folder(p, config.out)
     ctx = _Ctx(session_path=p, name=A.session_name(p), derived=A.derived_dir(p, config.out),

@@ -11,6 +11,9 @@ import argparse
 import json
 import logging
 from pathlib import Path
+from typing import Any
+
+from hoi.commands._grammar import add_grammar_argument, load_grammar
 
 HELP = "compare the HHMM with its baselines (accuracy, missing data, unseen repetitions, online)"
 
@@ -38,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--corpus-seed", type=int, default=0, help="with 'synthetic': corpus seed (default 0)")
     parser.add_argument("--activities", default=None, metavar="LIST",
                         help="with 'synthetic': comma list of activities (default all)")
+    add_grammar_argument(parser, "grammar file (YAML/JSON, docs/grammar.md): of the corpus's labels, or "
+                                 "what 'synthetic' generates; default: the grammar stored with the corpus, "
+                                 "else the thesis grammar")
     parser.add_argument("--no-cache", action="store_true",
                         help="do not keep finished work units under REPORT_DIR/.cache (no resume)")
 
@@ -61,18 +67,19 @@ def _parse_list(text: str | None, allowed: tuple[str, ...], what: str,
 
 
 def load_evaluation_corpus(spec: str, *, repetitions: int = 4, seed: int = 0,
-                           activities: tuple[str, ...] | None = None) -> list:
-    """The labelled sequences of CORPUS (see the module docstring)."""
+                           activities: tuple[str, ...] | None = None, grammar: Any = None) -> list:
+    """The labelled sequences of CORPUS (see the module docstring), labelled with ``grammar``
+    (default: the thesis grammar for 'synthetic'; the corpus's stored grammar, else the thesis's)."""
     from activity.grammar import Grammar
 
     if spec == "synthetic":
         from hoi.synth import synth_feature_corpus
 
-        return synth_feature_corpus(Grammar.thesis(), repetitions=repetitions, seed=seed,
+        return synth_feature_corpus(grammar or Grammar.thesis(), repetitions=repetitions, seed=seed,
                                     activities=list(activities) if activities else None)
     from hoi.model_store import load_corpus
 
-    return load_corpus(Path(spec), Grammar.thesis())
+    return load_corpus(Path(spec), grammar)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,7 +87,6 @@ def run(args: argparse.Namespace) -> int:
 
     from activity.baselines import MODEL_ALIASES, MODEL_NAMES
     from activity.experiments import EXPERIMENTS, ExperimentConfig, run_experiments
-    from activity.grammar import Grammar
     from activity.report import write_report
 
     experiments = _parse_list(args.experiments, EXPERIMENTS, "experiments") or EXPERIMENTS
@@ -93,8 +99,14 @@ def run(args: argparse.Namespace) -> int:
     quiet = args.quiet or args.json
     con = Console(stderr=True, quiet=quiet)
     with con.status(f"loading corpus {args.corpus}"):
+        stored = None
+        if args.corpus != "synthetic" and Path(args.corpus).exists():
+            from hoi.model_store import corpus_grammar
+
+            stored = corpus_grammar(args.corpus)
+        grammar = load_grammar(args.grammar, stored)
         seqs = load_evaluation_corpus(args.corpus, repetitions=args.repetitions, seed=args.corpus_seed,
-                                      activities=activities)
+                                      activities=activities, grammar=grammar)
     if not seqs:
         raise ValueError(f"{args.corpus}: expected labelled sequences, found none")
     kw: dict = {"experiments": experiments, "seeds": tuple(range(args.seeds)),
@@ -107,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     con.print(f"evaluating {len(seqs)} sequences ({sum(len(s) for s in seqs)} frames): "
               f"{', '.join(experiments)}")
-    result = run_experiments(seqs, Grammar.thesis(), cfg, progress=not quiet,
+    result = run_experiments(seqs, grammar, cfg, progress=not quiet,
                              cache_dir=None if args.no_cache else out / ".cache")
     result["corpus"]["source"] = str(args.corpus)
     written = write_report(result, out)

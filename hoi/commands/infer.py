@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from hoi.commands._grammar import add_grammar_argument
+
 HELP = "infer activities and primitives of a session (writes derived/labels.json)"
 
 
@@ -18,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("session", metavar="SESSION", help="session folder or bag file")
     parser.add_argument("--model", required=True, metavar="MODEL", help="model folder from `hoi train`")
     parser.add_argument("--out", help="artifact root used with `hoi process --out`")
+    add_grammar_argument(parser, "grammar file (YAML/JSON) the model must have been trained with; default: "
+                                 "the model's own grammar (stored in the model folder). Session labels "
+                                 "(labels.csv) outside it are an error naming them")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,6 +33,11 @@ def run(args: argparse.Namespace) -> int:
     # The same cached stages as `hoi process`, with the configuration the session was processed
     # with (derived/process.json): earlier stages are reused when up to date, never retracked
     # at the defaults.
+    if args.grammar:
+        from activity.grammar import Grammar
+        from hoi.model_store import model_grammar
+
+        model_grammar(args.model).check_same(Grammar.load(args.grammar), source=f"--grammar {args.grammar}")
     config = config_with_record(args.session, model=args.model, out=args.out, until="infer")
     res = process_session(args.session, config, raise_on_error=True)
     summary = res.summary()

@@ -77,7 +77,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", choices=("intrinsics", "full", "none"), default="intrinsics",
                         help="what the rendered session.json holds (default: the true intrinsics; "
                              "run 'hoi calibrate' to locate the table)")
-    parser.add_argument("--grammar", metavar="FILE", help="grammar file (default: the thesis grammar)")
+    parser.add_argument("--grammar", metavar="PATH",
+                        help="grammar file (YAML/JSON, docs/grammar.md; default: the thesis grammar). "
+                             "Rendering needs the thesis's APs and roles; any grammar works with "
+                             "--features-only (abstract features for APs without a motion model)")
 
 
 def _specs(args: argparse.Namespace, grammar: Any) -> tuple[list[str] | None, list[str] | None]:
@@ -107,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         TimeRemainingColumn,
     )
 
-    from activity.grammar import Grammar
+    from hoi.commands._grammar import load_grammar
     from hoi.synth.fastpath import (
         _iter_specs,
         sequence_name,
@@ -117,10 +120,17 @@ def run(args: argparse.Namespace) -> int:
     )
     from hoi.synth.plan import plan_session
     from hoi.synth.render import render_session, session_complete
-    from hoi.synth.types import TrackingNoise
+    from hoi.synth.types import SynthInputError, TrackingNoise
 
-    grammar = Grammar.load(args.grammar) if args.grammar else Grammar.thesis()
+    grammar = load_grammar(args.grammar)
     acts, objs = _specs(args, grammar)
+    if not args.features_only:
+        from hoi.synth.generic import plan_problem
+
+        problem = plan_problem(grammar)
+        if problem:
+            raise SynthInputError(f"hoi synth: cannot render sessions: {problem}; use --features-only for "
+                                  "labelled feature sequences of this grammar")
     out = Path(args.out)
     quiet = args.quiet or args.json
     con = Console(stderr=True, quiet=quiet)
@@ -128,7 +138,6 @@ def run(args: argparse.Namespace) -> int:
     specs = _iter_specs(grammar, args.objects_per_activity, args.repetitions, args.users, args.seed, acts)
     if objs:
         specs = [s for s in specs if s[2] in objs]
-    from hoi.synth.types import SynthInputError
 
     if not specs:
         raise SynthInputError(f"hoi synth: no (activity, object) combination matches {acts} / {objs}")

@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 
+from hoi.commands._grammar import add_grammar_argument, load_grammar
 from hoi.types import MODEL_KINDS
 
 log = logging.getLogger(__name__)
@@ -21,23 +22,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "spellings of dbn and svm)")
     parser.add_argument("--out", required=True, metavar="MODEL", help="model folder to write")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    add_grammar_argument(parser, "grammar file the corpus's labels follow (YAML/JSON, docs/grammar.md); "
+                                 "default: the grammar stored with the corpus, else the thesis grammar")
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from rich.console import Console
 
-    from hoi.model_store import load_corpus, model_kind, save_model, train_model
+    from hoi.model_store import corpus_grammar, load_corpus, model_kind, save_model, train_model
 
     kind = model_kind(args.model)
     if kind != args.model:
         log.warning("--model %s is deprecated; use --model %s", args.model, kind)
     con = Console(stderr=True, quiet=args.quiet or args.json)
     with con.status(f"loading {args.corpus}"):
-        seqs = load_corpus(args.corpus)
+        stored = corpus_grammar(args.corpus) if Path(args.corpus).exists() else None
+        grammar = load_grammar(args.grammar, stored)
+        seqs = load_corpus(args.corpus, grammar)
     with con.status(f"training {kind} on {len(seqs)} sequences ({sum(len(s) for s in seqs)} frames)"):
-        model = train_model(kind, seqs, seed=args.seed)
+        model = train_model(kind, seqs, grammar=grammar, seed=args.seed)
     out = save_model(model, args.out, seqs)
-    info = {"ok": True, "model": str(out), "kind": kind, **model.info}
+    info = {"ok": True, "model": str(out), "kind": kind, "grammar": grammar.name, **model.info}
     if args.json:
         print(json.dumps(info))
     elif not args.quiet:

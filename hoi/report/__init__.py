@@ -175,14 +175,20 @@ def _load_truth(sd: _SessionData, session_path: Path) -> None:
     elif sd.labels is not None:
         ai = {n: i for i, n in enumerate(sd.labels.adl_names)}
         pi = {n: i for i, n in enumerate(sd.labels.ap_names)}
-        T = len(sd.labels)
-        ta = np.full(T, -1, np.int64)
-        tp = np.full(T, -1, np.int64)
-        for fl in labs:
-            if 0 <= fl.frame < T:
-                ta[fl.frame] = ai.get(fl.adl, -1)
-                tp[fl.frame] = pi.get(fl.ap, -1)
-        sd.true_adl, sd.true_ap = ta, tp
+        bad_adl = sorted({fl.adl for fl in labs} - set(ai))
+        bad_ap = sorted({fl.ap for fl in labs} - set(pi))
+        if bad_adl or bad_ap:  # another grammar: matching by name would score a fraction of the frames
+            sd.problems.append(f"{sd.name}: ground-truth labels unknown to the model's grammar (ADLs {bad_adl}, "
+                               f"APs {bad_ap}): not scored; infer with a model of the labels' grammar")
+        else:
+            T = len(sd.labels)
+            ta = np.full(T, -1, np.int64)
+            tp = np.full(T, -1, np.int64)
+            for fl in labs:
+                if 0 <= fl.frame < T:
+                    ta[fl.frame] = ai.get(fl.adl, -1)
+                    tp[fl.frame] = pi.get(fl.ap, -1)
+            sd.true_adl, sd.true_ap = ta, tp
     gtf = session_path / "gt.npz" if session_path.is_dir() else None
     if gtf is not None and gtf.is_file():
         try:

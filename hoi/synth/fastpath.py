@@ -108,7 +108,7 @@ def corpus_activities(grammar: Grammar, objects_per_activity: str | int = "all",
     for adl in names:
         if adl not in grammar.activity_adls:
             raise SynthInputError(f"unknown activity {adl!r}; expected one of {grammar.activity_adls}")
-        objs = list(grammar.spec(adl).objects)
+        objs = list(grammar.spec(adl).objects) or [""]  # an ADL without objects: one object ""
         if objects_per_activity != "all":
             if not isinstance(objects_per_activity, (int, np.integer)) or int(objects_per_activity) < 1:
                 raise SynthInputError(
@@ -137,10 +137,22 @@ def features_of_plan(plan: SessionPlan, rng: np.random.Generator | None,
 
 def synth_sequence(grammar: Grammar, adl: str, obj: str, *, repetition: int = 0, user: int = 0,
                    seed: int = 0, noise: TrackingNoise | None = None, fps: float = 30.0,
-                   config: MotionConfig | None = None) -> tuple[LabelledSequence, SessionPlan]:
-    """One labelled feature sequence (approach, ``adl`` with ``obj``, retreat) and its plan."""
+                   config: MotionConfig | None = None) -> tuple[LabelledSequence, SessionPlan | None]:
+    """One labelled feature sequence (approach, ``adl`` with ``obj``, retreat) and its plan.
+
+    For a grammar the motion planner cannot move (:func:`hoi.synth.generic.plan_problem`: no
+    roles, APs or objects without a motion model), an abstract sequence of
+    :func:`hoi.synth.generic.generic_sequence` and None for the plan.
+    """
+    from hoi.synth.generic import generic_sequence, plan_problem
+
     prof = user_profile(user, seed, config)
     rng = sequence_rng(seed, user, adl, obj, repetition)
+    if plan_problem(grammar) is not None:
+        sd = 0.0 if noise == TrackingNoise.none() else 0.5
+        seq = generic_sequence(grammar, adl, obj, rng, user=user, seed=seed, fps=fps, noise=sd,
+                               tempo=prof.config.duration_scale, name=sequence_name(user, adl, obj, repetition))
+        return replace(seq, repetition=int(repetition)), None
     plan = plan_session(grammar, [(adl, obj)], rng, fps=fps, hand_shape=prof.hand_shape, config=prof.config)
     X = features_of_plan(plan, rng, noise)
     adl_ix, ap_ix = plan.label_indices(grammar)
@@ -163,7 +175,7 @@ def _iter_specs(grammar: Grammar, objects_per_activity: str | int, repetitions: 
     else:
         combos = [(str(a), str(o)) for a, o in pairs]
         for a, o in combos:
-            if a not in grammar.activity_adls or o not in grammar.spec(a).objects:
+            if a not in grammar.activity_adls or o not in (grammar.spec(a).objects or ("",)):
                 raise SynthInputError(f"pair ({a!r}, {o!r}) is not an activity of the grammar with an object it allows")
     return [(u, adl, o, r) for u in range(int(users)) for adl, o in combos for r in range(int(repetitions))]
 
@@ -279,6 +291,10 @@ def write_feature_corpus(out_dir: str | Path, grammar: Grammar, *, objects_per_a
     # a finished sequence is reused only when made with these parameters (issue 14)
     params = json.loads(json.dumps({"seed": int(seed), "fps": float(fps), "grammar": grammar.name,
                                     "noise": dict(noise.__dict__), "config": repr(config)}, default=str))
+    if grammar != Grammar.thesis():  # a grammar edited under the same name is a new corpus
+        import hashlib
+
+        params["grammar_sha256"] = hashlib.sha256(json.dumps(grammar.to_dict(), sort_keys=True).encode()).hexdigest()
     for i, (u, adl, o, r) in enumerate(specs):
         name = sequence_name(u, adl, o, r)
         path = feat / f"{name}.npz"
@@ -296,7 +312,8 @@ def write_feature_corpus(out_dir: str | Path, grammar: Grammar, *, objects_per_a
         if seq is None:
             seq, plan = synth_sequence(grammar, adl, o, repetition=r, user=u, seed=seed, noise=noise,
                                        fps=fps, config=config)
-            _save_sequence(path, seq, plan.timestamps_s, params)
+            _save_sequence(path, seq, plan.timestamps_s if plan is not None else np.arange(len(seq)) / float(fps),
+                           params)
             n_new += 1
         entries.append({"name": name, "file": f"features/{name}.npz", "activity": adl, "object_class": o,
                         "user": u, "repetition": r, "n_frames": len(seq)})
@@ -304,7 +321,8 @@ def write_feature_corpus(out_dir: str | Path, grammar: Grammar, *, objects_per_a
             progress(i + 1, len(specs), skipped)
     manifest = {
         "schema_version": SYNTH_SCHEMA_VERSION, "kind": "hoi-synth-feature-corpus", "grammar": grammar.name,
-        "adls": list(grammar.adls), "aps": list(grammar.aps), "feature_names": list(FEATURE_NAMES),
+        "adls": list(grammar.adls), "aps": list(grammar.aps), "grammar_spec": grammar.to_dict(),
+        "feature_names": list(FEATURE_NAMES),
         "seed": int(seed), "users": int(users), "repetitions": int(repetitions), "fps": float(fps),
         "noise": {k: (list(v) if isinstance(v, tuple) else v) for k, v in noise.__dict__.items()},
         "n_sequences": len(entries), "n_frames": int(sum(e["n_frames"] for e in entries)),

@@ -703,6 +703,10 @@ def plan_session(grammar: Grammar, activities: Sequence[tuple[str, str]], rng: n
             raise SynthInputError(f"activity {adl!r} does not use object {o!r}; allowed: {grammar.spec(adl).objects}")
         if o not in OBJECT_CLASSES:
             raise SynthInputError(f"unknown object {o!r}; expected one of {OBJECT_CLASSES}")
+    if not grammar.has_roles or not grammar.retreat_adls:
+        raise SynthInputError(f"plan_session: grammar {grammar.name!r} has no approach/retreat roles (top: "
+                              f"{grammar.top.mode}); motion is planned for role grammars only "
+                              "(hoi.synth.generic makes abstract features for any grammar)")
     obj = load_object(acts[0][1])
     shape = hand_shape if hand_shape is not None else HandShape.default()
     planner = _Planner(grammar, obj, rng, float(fps), cfg, shape)
