@@ -6,7 +6,8 @@ thesis's roles (an approach and a retreat around each activity). For any other g
 features instead: not hand motion, but a labelled sequence with the grammar's structure.
 
 - A sequence is a top-level path (:meth:`activity.grammar.Grammar.sample_adls`: a start state,
-  allowed transitions, an end state) that contains the requested ADL; each ADL instance is an AP
+  allowed transitions, an end state) that contains the requested ADL and never the same ADL twice
+  in a row (frame labels could not tell the two instances apart); each ADL instance is an AP
   sequence drawn with :meth:`~activity.grammar.Grammar.sample_aps`.
 - Every AP segment lasts a log-normal number of frames (median ``segment_s`` seconds, scaled by
   the user's tempo).
@@ -105,11 +106,12 @@ def generic_sequence(grammar: Grammar, adl: str, obj: str, rng: np.random.Genera
         raise SynthInputError(f"fps: expected > 0, got {fps!r}")
     for _ in range(1000):
         path = grammar.sample_adls(rng, n_max=n_max)
-        if adl in path:
+        # two instances of one ADL in a row would read as one in frame labels
+        if adl in path and all(a != b for a, b in zip(path[:-1], path[1:])):
             break
     else:
         raise SynthInputError(f"grammar {grammar.name!r}: no top-level path of at most {n_max} ADLs "
-                              f"contains {adl!r}")
+                              f"contains {adl!r} without repeating an ADL twice in a row")
     adl_l: list[int] = []
     ap_l: list[int] = []
     for a in path:
