@@ -256,8 +256,11 @@ def _first_last(steps: tuple[Step, ...]) -> tuple[set[str], set[str], set[tuple[
 class Grammar:
     """An AP dictionary, object classes and ADLs with their AP grammars.
 
-    Use :meth:`load` (a file) or :meth:`thesis` (the shipped grammar of Tables 5.2 and 5.3).
-    APs and ADLs are indexed in file order: ``aps[j]`` is AP ``j``, ``adls[k]`` is ADL ``k``.
+    Use :meth:`load` (a file), :meth:`from_dict` (a mapping) or :meth:`thesis` (the shipped
+    grammar of Tables 5.2 and 5.3). APs and ADLs are indexed in file order: ``aps[j]`` is AP
+    ``j``, ``adls[k]`` is ADL ``k``. ``top`` is the top level (:class:`TopLevel`: the roles
+    preset, fully connected or constrained). Without roles every ADL has role ``"activity"``
+    (:attr:`activity_adls` is every ADL).
     """
 
     name: str
