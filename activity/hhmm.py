@@ -36,7 +36,6 @@ from activity.grammar import Grammar
 from activity.kernels import (
     CompactModel,
     ExpectedCounts,
-    _fwd_step,
     forward_compact,
     forward_filter,
     sample_path,
@@ -751,6 +750,38 @@ class HierarchicalHMM:
                 f"algorithm: expected 'viterbi', 'smooth' or 'filter', got {algorithm!r}")
         return r.adl, r.ap
 
+    def predict_sequence(self, X: np.ndarray, lengths: Any = None, segments: Any = None, *,
+                         complete: bool = True, prior: Any = None) -> np.ndarray:
+        """``P(ADL = k | X_segment)`` for each sequence (or each given segment), shape (n, K).
+
+        Each sequence / segment is taken to be *one* instance of one ADL: ``log p(X | ADL=k)``
+        is the forward pass of ADL ``k``'s AP chain (start ``pi2_k``, within-ADL transitions
+        ``A2_k``, and with ``complete=True`` the end ``A2_k(j_T, end)`` at the last frame),
+        plus ``log prior_k``, normalised over the ADLs. Exact, in log space
+        (:mod:`activity.sequence` gives the formula).
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_frames, n_features)
+        lengths : array of int, shape (n_seq,), optional
+        segments : int array, shape (n_segments, 2), optional
+            ``[start, end)`` frames of the stacked ``X``, each inside one sequence; default one
+            segment per sequence.
+        complete : bool
+            The segment ends with its ADL instance (False: the instance may go on).
+        prior : None, "start" or array (K,)
+            ADL prior: uniform (default), the model's ``start_top``, or given weights.
+
+        Returns
+        -------
+        ndarray, shape (n_seq or n_segments, K)
+            Rows sum to 1. Raises :class:`ZeroProbabilityError` for a segment no ADL can
+            generate.
+        """
+        from activity.sequence import sequence_posterior
+
+        return sequence_posterior(self, X, lengths, segments, complete=complete, prior=prior)
+
     def segments(self, X: np.ndarray, lengths: Any = None
                  ) -> list[tuple[list[Segment], list[Segment]]]:
         """Viterbi segments per sequence: ``(adl_segments, ap_segments)`` (frames relative to
@@ -880,12 +911,34 @@ class HierarchicalHMM:
 
 
 class OnlineFilter:
-    """Streaming forward filter for a control loop.
+    """Streaming forward filter for a control loop: ``P(ADL_t, AP_t | O_1..t)`` frame by frame.
+
+    The same recursion as :meth:`HierarchicalHMM.filter` (the kernel
+    :func:`activity.kernels._fwd_step`), so after ``t`` updates the marginals and
+    :attr:`log_likelihood` equal the batch filter's at frame ``t`` (to rounding, about 1e-15).
+    The model is packed into flat buffers once (:mod:`activity.online`) and one update is two
+    numba calls; at the thesis's size (56 compact states, a 26-D full Gaussian per AP) that is a
+    few microseconds (``benchmarks/online_filter.py``).
 
     Parameters
     ----------
     model : HierarchicalHMM
-        A fitted model.
+        A fitted model. Its parameters (transitions and emission nodes) are read when the
+        filter is made and again at :meth:`reset`; change the model, then call ``reset``.
+
+    Attributes
+    ----------
+    log_likelihood : float
+        ``log P(O_1..t)`` of the frames so far.
+    n_frames : int
+        Frames filtered since the last :meth:`reset`.
+
+    Notes
+    -----
+    A frame at which every state the model can be in has zero likelihood raises
+    :class:`ZeroProbabilityError` and leaves the filter as it was (the batch filter instead
+    reports ``-inf`` and carries the prediction on). NaN = missing, as everywhere; a frame of
+    NaN only is filtered on the transition model alone.
 
     Examples
     --------
@@ -896,48 +949,44 @@ class OnlineFilter:
     def __init__(self, model: HierarchicalHMM) -> None:
         model._check_fitted()
         self.model = model
-        self._cm = model._compact()
         self.reset()
 
     def reset(self) -> None:
-        """Start a new sequence."""
-        self._alpha: np.ndarray | None = None
+        """Start a new sequence (and re-read the model's parameters)."""
+        from activity.online import build_online_state
+
+        self._cm = self.model._compact()
+        self._state = build_online_state(self._cm, list(self.model.emissions_))
+        self._shape = (int(self.model.n_features_),)
+        self._first = True
         self.log_likelihood = 0.0
         self.n_frames = 0
 
     def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add one observation ``x`` (n_features,) (NaN = missing); return
-        ``(P(ADL_t | O_1..t) (K,), P(AP_t | O_1..t) (M,))``."""
+        ``(P(ADL_t | O_1..t) (K,), P(AP_t | O_1..t) (M,))`` (new arrays)."""
+        from activity.kernels import online_emissions, online_forward
+
         x = np.asarray(x, dtype=np.float64)
-        if x.shape != (self.model.n_features_,):
+        if x.shape != self._shape:
+            raise ActivityInputError(f"x: expected shape {self._shape}, got {x.shape}")
+        st = self._state
+        code = online_emissions(x, st.F, st.I, st.H, st.need)
+        if code >= 0:
             raise ActivityInputError(
-                f"x: expected shape ({self.model.n_features_},), got {x.shape}")
-        X = self.model._check_X(x[None, :], self.model.n_features_)
-        cm = self._cm
-        ll = self.model._compact_loglik(X, cm)
-        first = self._alpha is None
-        if first:
-            N, K = cm.n_states, cm.n_adls
-            self._la = np.zeros(N)
-            self._ea = np.zeros(N)
-            self._buf = (np.empty(N), np.empty(N), np.empty(N), np.empty(K), np.empty(K),
-                         np.empty(K), np.empty(K))
-            self._logs = cm.logs()
-        lblk, lend, lpi2, _, lA1 = self._logs
-        la_new = np.empty(cm.n_states)
-        lc = _fwd_step(first, 0, ll, np.arange(cm.n_states, dtype=np.int64), self._la, self._ea,
-                       la_new, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.pi1, cm.A1, lblk, lend,
-                       lpi2, lA1, *self._buf)
+                f"X: expected finite values or NaN (missing), found {x[code]} at frame "
+                f"{self.n_frames}, column {code}")
+        if code == -2:
+            for q in np.flatnonzero(st.need[:len(st.fast)]):
+                st.add_fast_node(int(q), x, self._cm)
+        for node, w, cmap in st.slow:
+            st.add_node(node, w, cmap, x)
+        lc = online_forward(self._first, st.F, st.I, st.H)
         if lc == -np.inf:
-            # the filter state is left as it was (the next update starts from the old filter)
-            if not first:
-                self._ea[:] = self._alpha
             raise ZeroProbabilityError(
                 f"frame {self.n_frames}: the observation has zero probability under the model "
                 "(zero likelihood in every state it can be in)")
-        self._la = la_new
-        self._alpha = self._ea.copy()
+        self._first = False
         self.log_likelihood += float(lc)
         self.n_frames += 1
-        pa, pj = cm.marginals(self._alpha[None, :])
-        return pa[0], pj[0]
+        return st.p_adl.copy(), st.p_ap.copy()

@@ -952,3 +952,191 @@ def viterbi(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
     path, endf, seq_lp = viterbi_compact(cm, ll, starts, require_end)
     st = cm.states[path]
     return ViterbiResult(float(seq_lp.sum()), seq_lp, st[:, 0].copy(), st[:, 1].copy(), endf)
+
+
+# ---------------------------------------------------------------------------------------------
+# online filter: one frame at a time on packed buffers (activity.online)
+# ---------------------------------------------------------------------------------------------
+#
+# A numba call costs about 0.15 us per array argument, so the streaming filter keeps every
+# parameter and scratch buffer of the model in three flat arrays: floats ``F``, ints ``I`` and a
+# header ``H`` of offsets into them (slots ``H_*`` below; node records of ``_NODE_REC`` ints
+# from ``H[H_NODES]``). :mod:`activity.online` builds them; the two kernels below read them.
+
+H_N, H_K, H_NNODES, H_CUR = 0, 1, 2, 3
+(H_BLK, H_END, H_PI2, H_PI1, H_A1, H_LBLK, H_LEND, H_LPI2, H_LA1, H_LA0, H_LA1BUF, H_EA,
+ H_EAKEEP, H_LP, H_LV, H_PRED, H_E, H_TOP, H_LE, H_LTOP, H_LLC, H_PA, H_PJ) = range(4, 27)
+H_NBLK, H_M, H_OFF, H_BOFF, H_ADLOF, H_APOF, H_IDENT, H_NODES = range(27, 35)
+H_SIZE = 35
+#: node record: kind, d (columns), G (groups computed), f_off, i_off, V (table values)
+_NODE_REC = 6
+NODE_GAUSS_FULL, NODE_GAUSS_DIAG, NODE_TABLE = 0, 1, 2
+
+
+@nb.njit(cache=True, nogil=True)
+def online_emissions(x, F, I, H, need):
+    """Compact log-likelihoods of one frame ``x`` (D,) into ``F[H[H_LLC]:][:N]``.
+
+    Node records (kind ``NODE_GAUSS_FULL`` / ``NODE_GAUSS_DIAG`` / ``NODE_TABLE``) are summed in
+    order, each times its weight ``F[f_off]``; a node whose columns are all NaN adds 0. Sets
+    ``need[q] = 1`` for a node the kernel cannot evaluate (a full Gaussian with some of its
+    columns NaN, or a table value that is not an integer in range): the caller adds those.
+
+    Returns the first column holding ``+-inf`` (then nothing is computed), ``-2`` when some node
+    needs the caller, else ``-1``.
+
+    Layouts at ``f_off`` after the weight: full Gaussian ``const (G+1,)`` (slot G is 0),
+    ``mus (d, G)``, ``Linv (d, d, G)`` (the factors of
+    :func:`activity.emissions.gaussian._gauss_full_ll`, groups last; G a multiple of 4, padded
+    with zeros), scratch ``y (d, G)`` and ``out (G+1,)``; diagonal ``lvar (G, d)`` (``log 2 pi + log var``),
+    ``mus (G, d)``, ``ivar (G, d)``, ``out (G+1,)``; table ``tab (V, G+1)``. At ``i_off``:
+    ``cols (d,)`` then ``cmap (N,)`` (compact state -> group slot, G = a group without
+    parameters, which adds 0).
+    """
+    D = x.shape[0]
+    for c in range(D):
+        if np.isinf(x[c]):
+            return c
+    N = H[H_N]
+    lo = H[H_LLC]
+    for s in range(N):
+        F[lo + s] = 0.0
+    status = -1
+    base = H[H_NODES]
+    for q in range(H[H_NNODES]):
+        r = base + _NODE_REC * q
+        kind = H[r]
+        d = H[r + 1]
+        G = H[r + 2]
+        fo = H[r + 3]
+        io = H[r + 4]
+        need[q] = 0
+        nobs = 0
+        for k in range(d):
+            if not np.isnan(x[I[io + k]]):
+                nobs += 1
+        if nobs == 0:
+            continue
+        w = F[fo]
+        cm = io + d
+        if kind == NODE_GAUSS_FULL:
+            if nobs < d:
+                need[q] = 1
+                status = -2
+                continue
+            # four groups at a time in registers (G is padded to a multiple of 4); per group
+            # the arithmetic of the batch kernel in the same order (z = L[i,0] y0 + L[i,1] y1 ...)
+            c0 = fo + 1
+            m0 = c0 + G + 1
+            l0 = m0 + G * d
+            y0 = l0 + G * d * d
+            o0 = y0 + G * d
+            for k in range(d):
+                xk = x[I[io + k]]
+                for g in range(G):
+                    F[y0 + k * G + g] = xk - F[m0 + k * G + g]
+            for g in range(0, G, 4):
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
+                a3 = 0.0
+                for i in range(d):
+                    li = l0 + i * d * G + g
+                    yg = y0 + g
+                    z0 = F[li] * F[yg]
+                    z1 = F[li + 1] * F[yg + 1]
+                    z2 = F[li + 2] * F[yg + 2]
+                    z3 = F[li + 3] * F[yg + 3]
+                    for k in range(1, i + 1):
+                        lk = li + k * G
+                        yk = yg + k * G
+                        z0 += F[lk] * F[yk]
+                        z1 += F[lk + 1] * F[yk + 1]
+                        z2 += F[lk + 2] * F[yk + 2]
+                        z3 += F[lk + 3] * F[yk + 3]
+                    a0 += z0 * z0
+                    a1 += z1 * z1
+                    a2 += z2 * z2
+                    a3 += z3 * z3
+                F[o0 + g] = F[c0 + g] - 0.5 * a0
+                F[o0 + g + 1] = F[c0 + g + 1] - 0.5 * a1
+                F[o0 + g + 2] = F[c0 + g + 2] - 0.5 * a2
+                F[o0 + g + 3] = F[c0 + g + 3] - 0.5 * a3
+            F[o0 + G] = 0.0
+        elif kind == NODE_GAUSS_DIAG:
+            v0 = fo + 1
+            m0 = v0 + G * d
+            i0 = m0 + G * d
+            o0 = i0 + G * d
+            for g in range(G):
+                acc = 0.0
+                for k in range(d):
+                    xv = x[I[io + k]]
+                    if not np.isnan(xv):
+                        e = xv - F[m0 + g * d + k]
+                        acc += F[v0 + g * d + k] + e * e * F[i0 + g * d + k]
+                F[o0 + g] = -0.5 * acc
+            F[o0 + G] = 0.0
+        else:
+            V = H[r + 5]
+            v = x[I[io]]
+            if v != np.floor(v) or v < 0 or v >= V:
+                need[q] = 1
+                status = -2
+                continue
+            o0 = fo + 1 + int(v) * (G + 1)
+        for s in range(N):
+            F[lo + s] += w * F[o0 + I[cm + s]]
+    return status
+
+
+@nb.njit(cache=True, nogil=True)
+def online_forward(first, F, I, H):
+    """One step of the forward filter on packed buffers (see :func:`online_emissions`).
+
+    Runs :func:`_fwd_step` on the compact log-likelihoods ``F[H[H_LLC]:][:N]`` and writes the
+    level marginals ``P(ADL_t | O_1..t)`` / ``P(AP_t | O_1..t)`` to ``F[H[H_PA]:]`` /
+    ``F[H[H_PJ]:]``. Returns ``log P(O_t | O_<t)``; ``-inf`` (an impossible frame) leaves the
+    filter as it was before the call (the marginals are not written).
+    """
+    N = H[H_N]
+    K = H[H_K]
+    M = H[H_M]
+    nb_ = H[H_NBLK]
+    cur = H[H_CUR]
+    la = F[H[H_LA0]:H[H_LA0] + N] if cur == 0 else F[H[H_LA1BUF]:H[H_LA1BUF] + N]
+    la_out = F[H[H_LA1BUF]:H[H_LA1BUF] + N] if cur == 0 else F[H[H_LA0]:H[H_LA0] + N]
+    ea = F[H[H_EA]:H[H_EA] + N]
+    keep = F[H[H_EAKEEP]:H[H_EAKEEP] + N]
+    if not first:
+        for s in range(N):
+            keep[s] = ea[s]
+    ll = F[H[H_LLC]:H[H_LLC] + N].reshape((1, N))
+    lc = _fwd_step(first, 0, ll, I[H[H_IDENT]:H[H_IDENT] + N], la, ea, la_out,
+                   I[H[H_OFF]:H[H_OFF] + K + 1], F[H[H_BLK]:H[H_BLK] + nb_],
+                   I[H[H_BOFF]:H[H_BOFF] + K + 1], F[H[H_END]:H[H_END] + N],
+                   F[H[H_PI2]:H[H_PI2] + N], F[H[H_PI1]:H[H_PI1] + K],
+                   F[H[H_A1]:H[H_A1] + K * K].reshape((K, K)),
+                   F[H[H_LBLK]:H[H_LBLK] + nb_], F[H[H_LEND]:H[H_LEND] + N],
+                   F[H[H_LPI2]:H[H_LPI2] + N], F[H[H_LA1]:H[H_LA1] + K * K].reshape((K, K)),
+                   F[H[H_LP]:H[H_LP] + N], F[H[H_LV]:H[H_LV] + N], F[H[H_PRED]:H[H_PRED] + N],
+                   F[H[H_E]:H[H_E] + K], F[H[H_TOP]:H[H_TOP] + K], F[H[H_LE]:H[H_LE] + K],
+                   F[H[H_LTOP]:H[H_LTOP] + K])
+    if lc == -np.inf:
+        if not first:
+            for s in range(N):
+                ea[s] = keep[s]
+        return lc
+    H[H_CUR] = 1 - cur
+    pa = H[H_PA]
+    pj = H[H_PJ]
+    for k in range(K):
+        F[pa + k] = 0.0
+    for j in range(M):
+        F[pj + j] = 0.0
+    ao = H[H_ADLOF]
+    jo = H[H_APOF]
+    for s in range(N):
+        F[pa + I[ao + s]] += ea[s]
+        F[pj + I[jo + s]] += ea[s]
+    return lc

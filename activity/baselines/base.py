@@ -145,6 +145,42 @@ class ActivityModel:
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def predict_sequence(self, X: np.ndarray, lengths: Sequence[int] | None = None,
+                         segments: np.ndarray | None = None) -> np.ndarray:
+        """``P(ADL = k)`` for each sequence (or each ``[start, end)`` segment), shape (n, K).
+
+        Models built on a :class:`~activity.hhmm.HierarchicalHMM` (``model_``) return the exact
+        posterior of :meth:`~activity.hhmm.HierarchicalHMM.predict_sequence` (one ADL instance
+        generates the segment; uniform ADL prior). Every other model uses the generic fallback:
+        the **mean of the per-frame smoothed ADL posteriors** ``predict_proba(...)[0]`` over the
+        segment's frames, which is a vote of frames, not a probability of one model of the
+        whole segment.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_frames, n_features)
+        lengths : sequence of int, optional
+        segments : int array, shape (n_segments, 2), optional
+            ``[start, end)`` frames of the stacked ``X``, each inside one sequence.
+        """
+        from activity.hhmm import HierarchicalHMM
+        from activity.sequence import check_segments
+
+        X, lens = self._prepare_predict(X, lengths)
+        inner = getattr(self, "model_", None)
+        if isinstance(inner, HierarchicalHMM):
+            if hasattr(self, "_svm_output"):  # the hybrids: HHMM on the SVM's output
+                Z = self._augment(X, self._svm_output(X))  # type: ignore[attr-defined]
+            else:
+                Z = self._augment(X)  # type: ignore[attr-defined]
+            return inner.predict_sequence(Z, lens, segments)
+        starts = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
+        seg = (np.stack([starts[:-1], starts[1:]], axis=1) if segments is None
+               else check_segments(segments, starts))
+        P = self.predict_proba(X, lens, "smooth")[0]
+        out = np.stack([P[s:e].mean(axis=0) for s, e in seg])
+        return out / out.sum(axis=1, keepdims=True)
+
     def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
         """Convert learned per-frame durations from ``from_hz`` to ``to_hz`` (in place).
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import logging
 from collections.abc import Sequence
 
@@ -19,9 +20,10 @@ from activity.baselines.dense_hmm import (
     hmm_smooth,
     hmm_viterbi,
 )
-from activity.emissions import CategoricalNode, GaussianNode, ObjectContextNode
+from activity.emissions import CategoricalNode, EmissionNode, GaussianNode, ObjectContextNode
 from activity.grammar import Grammar
 from activity.kernels import _TINY
+from activity.types import ActivityInputError
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +34,73 @@ def _labelled_gaussian(X: np.ndarray, groups: np.ndarray, n_groups: int, columns
     node = GaussianNode(columns, cfg.covariance, "ap", min_covar=cfg.min_covar)
     node.bind(1, n_groups)
     return node.fit_labelled(X, groups, shrinkage=cfg.shrinkage, shrink_target=cfg.shrink_target)
+
+
+def fit_nodes_supervised(nodes: Sequence[EmissionNode], X: np.ndarray, adl: np.ndarray,
+                         ap: np.ndarray, used: np.ndarray, cfg: BaselineConfig) -> list[EmissionNode]:
+    """Copies of ``nodes`` bound to ``used`` (K, M) and fitted from labelled frames.
+
+    Any :class:`~activity.emissions.EmissionNode` (Gaussian, categorical, product, custom):
+    the posterior of a frame labelled ``(k, j)`` is one-hot (frames missing either label carry
+    no weight), and a frame where all of a node's columns are NaN is left out of its
+    statistics, as in :meth:`activity.hhmm.HierarchicalHMM.fit`. A :class:`GaussianNode` uses
+    :meth:`~activity.emissions.GaussianNode.fit_labelled` with the config's shrinkage (as the
+    default baselines do); a :class:`CategoricalNode` gets ``cfg.pseudo_count`` on every
+    category (so a value unseen with a state keeps a small probability); any other trainable
+    node is initialised from the posteriors, then runs ``cfg.hhmm_n_iter`` missing-data EM
+    updates when its columns hold NaN. Non-trainable nodes are used as given.
+    """
+    K, M = used.shape
+    n = X.shape[0]
+    ok = (adl >= 0) & (ap >= 0)
+    post = np.zeros((n, K, M))
+    post[np.flatnonzero(ok), adl[ok], ap[ok]] = 1.0
+    out = []
+    for node in copy.deepcopy(list(nodes)):
+        if not isinstance(node, EmissionNode):
+            raise ActivityInputError(f"emissions: expected EmissionNode instances, got {type(node).__name__}")
+        node.n_adls = node.n_aps = 0  # a fresh copy may carry another model's binding
+        if hasattr(node, "parts"):
+            for part in node.parts:
+                part.n_adls = part.n_aps = 0
+        node.bind(K, M, used)
+        if isinstance(node, GaussianNode) and node.min_covar is None:
+            node.min_covar = float(cfg.min_covar)
+        out.append(node)
+        if not node.trainable:
+            continue
+        p = post.sum(axis=1, keepdims=True) if node.condition == "ap" else (
+            post.sum(axis=2, keepdims=True) if node.condition == "adl" else post)
+        empty = np.isnan(X[:, list(node.columns)]).all(axis=1)
+        p = np.where(empty[:, None, None], 0.0, p)
+        if type(node) is GaussianNode:
+            g = np.where(ok, node.group_of(np.maximum(adl, 0), np.maximum(ap, 0)), -1)
+            g = np.where(empty, -1, g)
+            node.fit_labelled(X, g, shrinkage=cfg.shrinkage, shrink_target=cfg.shrink_target)
+            continue
+        node.initialise(X, p)
+        has_nan = bool(np.isnan(X[:, list(node.columns)]).any())
+        for _ in range(int(cfg.hhmm_n_iter) if has_nan else 1):
+            node.reset_stats()
+            node.accumulate(X, p)
+            if isinstance(node, CategoricalNode) and node._counts is not None:
+                node._counts += cfg.pseudo_count
+            node.m_step()
+    return out
+
+
+def nodes_loglik(nodes: Sequence[EmissionNode], X: np.ndarray, state_adl: np.ndarray,
+                 state_ap: np.ndarray) -> np.ndarray:
+    """Summed log-likelihoods of ``nodes`` for the product states ``(state_adl, state_ap)``, (n, S)."""
+    out = np.zeros((X.shape[0], state_adl.size))
+    for node in nodes:
+        ll = np.asarray(node.log_likelihood(X), dtype=np.float64)
+        kk = state_adl if ll.shape[1] > 1 else np.zeros_like(state_adl)
+        jj = state_ap if ll.shape[2] > 1 else np.zeros_like(state_ap)
+        out += ll[:, kk, jj]
+    if np.isnan(out).any() or np.isposinf(out).any():
+        raise ActivityInputError("emission log-likelihoods: expected values in [-inf, inf), found NaN/+inf")
+    return out
 
 
 def _per_frame(loglik: np.ndarray) -> np.ndarray:
@@ -106,15 +175,24 @@ class LayeredDBN(_ProductHMM):
     :class:`~activity.emissions.ObjectContextNode`, or with ``ablation.object_node="categorical"``
     a categorical node). ``n_iter > 0`` then runs Baum-Welch on the transition CPTs with the
     emissions kept fixed.
+
+    ``emissions``: the same observation nodes as :class:`~activity.hhmm.HierarchicalHMM` (any
+    :class:`~activity.emissions.EmissionNode`: Gaussian, categorical, a
+    :class:`~activity.emissions.ProductNode` of several streams, NaN marginalised) instead of
+    the default Gaussian + object node; fitted by :func:`fit_nodes_supervised` on the (ADL, AP)
+    states (``emissions_``). Transition tables carry the Dirichlet pseudo-count
+    ``config.pseudo_count`` on every allowed entry, so a transition the grammar allows but the
+    training labels never show keeps a non-zero probability.
     """
 
     name = "dbn"
 
     def __init__(self, grammar: Grammar | None = None, config: BaselineConfig | None = None,
                  layout: FeatureLayout | None = None, random_state: int | None = 0,
-                 n_iter: int = 0) -> None:
+                 n_iter: int = 0, *, emissions: Sequence[EmissionNode] | None = None) -> None:
         super().__init__(grammar, config, layout, random_state)
         self.n_iter = n_iter
+        self.emissions = emissions
 
     def _masks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         g = self.grammar
@@ -160,6 +238,11 @@ class LayeredDBN(_ProductHMM):
         self.A2_ = _normalise(c2)
         self.pi_ = pi / pi.sum()
         self._build_transitions()
+        if self.emissions is not None:
+            self.emissions_ = fit_nodes_supervised(self.emissions, X, adl, ap, sub, cfg)
+            for it in range(self.n_iter):
+                self._em_step(X, lengths, it)
+            return self
         self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
         self.gauss_ = _labelled_gaussian(X, np.where(lab, ap, -1), M, self.gcols_, cfg)
         obj = object_index(X, self.layout_)
@@ -221,6 +304,8 @@ class LayeredDBN(_ProductHMM):
         log.debug("LayeredDBN EM iteration %d done", it)
 
     def _emission_loglik(self, X: np.ndarray) -> np.ndarray:
+        if getattr(self, "emissions_", None) is not None:
+            return nodes_loglik(self.emissions_, X, self.state_adl_, self.state_ap_)
         lg = _per_frame(self.gauss_.log_likelihood(X))  # (n, M)
         lo = _per_frame(self.obj_node_.log_likelihood(object_index(X, self.layout_)[:, None]))  # (n, K)
         return lg[:, self.state_ap_] + lo[:, self.state_adl_]
@@ -236,6 +321,12 @@ class FlatHMM(_ProductHMM):
     """
 
     name = "flat_hmm"
+
+    def __init__(self, grammar: Grammar | None = None, config: BaselineConfig | None = None,
+                 layout: FeatureLayout | None = None, random_state: int | None = 0, *,
+                 emissions: Sequence[EmissionNode] | None = None) -> None:
+        super().__init__(grammar, config, layout, random_state)
+        self.emissions = emissions
 
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
             labels: tuple[np.ndarray, np.ndarray]) -> FlatHMM:
@@ -255,16 +346,20 @@ class FlatHMM(_ProductHMM):
         self.A_ = _normalise(A)
         self.logA_ = _log(self.A_)
         self.log_pi_ = _log(pi / pi.sum())
-        self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
-        self.gauss_ = _labelled_gaussian(X, ap, M, self.gcols_, cfg)
         obj = object_index(X, self.layout_)
         nO = max(1, self.layout_.n_objects)
-        co = np.full((M, nO), cfg.pseudo_count)
         ok = np.isfinite(obj) & (ap >= 0)
-        np.add.at(co, (ap[ok], obj[ok].astype(np.int64)), 1.0)
-        self.obj_node_ = CategoricalNode(0, nO, condition="ap")
-        self.obj_node_.bind(1, M)
-        self.obj_node_.set_params(_normalise(co))
+        if self.emissions is not None:
+            self.emissions_ = fit_nodes_supervised(self.emissions, X, np.where(ap >= 0, 0, -1), ap,
+                                                   np.ones((1, M), bool), cfg)
+        else:
+            self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
+            self.gauss_ = _labelled_gaussian(X, ap, M, self.gcols_, cfg)
+            co = np.full((M, nO), cfg.pseudo_count)
+            np.add.at(co, (ap[ok], obj[ok].astype(np.int64)), 1.0)
+            self.obj_node_ = CategoricalNode(0, nO, condition="ap")
+            self.obj_node_.bind(1, M)
+            self.obj_node_.set_params(_normalise(co))
         # ADL read-out table counts[obj, ap, adl]
         tab = np.full((nO, M, K), 1e-3)
         ok2 = ok & (adl >= 0)
@@ -277,6 +372,9 @@ class FlatHMM(_ProductHMM):
         return self
 
     def _emission_loglik(self, X: np.ndarray) -> np.ndarray:
+        if getattr(self, "emissions_", None) is not None:
+            return nodes_loglik(self.emissions_, X, np.zeros(self.state_ap_.size, np.int64),
+                                self.state_ap_)
         return (_per_frame(self.gauss_.log_likelihood(X))
                 + _per_frame(self.obj_node_.log_likelihood(object_index(X, self.layout_)[:, None])))
 

@@ -23,11 +23,15 @@ Modules
     :class:`ScaledLikelihoodNode` (a classifier's ``P(AP | x) / P(AP)``, the hybrids).
 ``weighted``
     :class:`WeightedNode` (another node's log-likelihood times a weight).
+``product``
+    :class:`ProductNode` (independent nodes on disjoint columns: several observation streams,
+    e.g. both hands).
 """
 
 from activity.emissions.base import EmissionNode, FixedNode, node_from_arrays
 from activity.emissions.categorical import CategoricalNode, ObjectContextNode
 from activity.emissions.gaussian import GaussianNode, shrink_covariance, shrink_covariances
+from activity.emissions.product import ProductNode
 from activity.emissions.scaled import ScaledLikelihoodNode
 from activity.emissions.weighted import WeightedNode
 
@@ -37,6 +41,7 @@ __all__ = [
     "FixedNode",
     "GaussianNode",
     "ObjectContextNode",
+    "ProductNode",
     "ScaledLikelihoodNode",
     "WeightedNode",
     "node_from_arrays",
