@@ -750,6 +750,12 @@ class HierarchicalHMM:
                 f"algorithm: expected 'viterbi', 'smooth' or 'filter', got {algorithm!r}")
         return r.adl, r.ap
 
+    @property
+    def n_features_in_(self) -> int:
+        """scikit-learn's name for ``n_features_`` (the baselines have it too)."""
+        self._check_fitted()
+        return int(self.n_features_)
+
     def predict_sequence(self, X: np.ndarray, lengths: Any = None, segments: Any = None, *,
                          complete: bool = True, prior: Any = None) -> np.ndarray:
         """``P(ADL = k | X_segment)`` for each sequence (or each given segment), shape (n, K).

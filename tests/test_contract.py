@@ -186,3 +186,11 @@ def test_predict_sequence_of_the_hhmm_classifier_is_the_exact_one() -> None:
     assert got.shape == (segs.shape[0], g.n_adls)
     np.testing.assert_allclose(got.sum(axis=1), 1.0, rtol=1e-12)
     assert np.mean(got.argmax(axis=1) == adl[segs[:, 0]]) >= 0.9
+
+
+def test_n_features_in_is_the_same_name_on_every_model() -> None:
+    g, nodes, X, lengths, labels = _streams(5, True)
+    models = [HierarchicalHMM(g, emissions=nodes).fit(X, lengths, labels=labels),
+              LayeredDBN(g, emissions=nodes).fit(X, lengths, labels),
+              FlatHMM(g, emissions=nodes).fit(X, lengths, labels)]
+    assert [m.n_features_in_ for m in models] == [3, 3, 3]

@@ -112,6 +112,13 @@ class ActivityModel:
         self.layout = layout
         self.random_state = random_state
 
+    @property
+    def n_features_in_(self) -> int:
+        """scikit-learn's name for :attr:`n_features_` (feature columns seen by ``fit``)."""
+        if not hasattr(self, "n_features_"):
+            raise NotFittedError(f"{type(self).__name__}: call fit first")
+        return int(self.n_features_)
+
     # -- helpers
     def _prepare_fit(self, X: np.ndarray, lengths: Sequence[int] | None,
                      labels: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
