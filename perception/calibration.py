@@ -37,13 +37,14 @@ from perception.types import (
     CalibrationError,
     CameraIntrinsics,
     IntrinsicsResult,
+    PatternMismatchError,
     SessionFormatError,
 )
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "calibrate_intrinsics", "locate_table", "detect_board",
+    "calibrate_intrinsics", "locate_table", "detect_board", "check_board_pattern",
 ]
 
 
@@ -126,6 +127,64 @@ def detect_board(image: np.ndarray | str | Path, pattern_size: tuple[int, int], 
     return refined.reshape(-1, 2)
 
 
+def _board_found(gray: np.ndarray, ps: tuple[int, int], *, both: bool = True) -> bool:
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    ok, _ = cv2.findChessboardCorners(gray, ps, flags=flags)
+    if not ok and both:
+        try:
+            ok, _ = cv2.findChessboardCornersSB(gray, ps, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        except cv2.error:
+            ok = False
+    return bool(ok)
+
+
+def check_board_pattern(image: np.ndarray | str | Path, pattern_size: tuple[int, int], *, found: bool,
+                        name: str = "image") -> None:
+    """Refuse a chessboard pattern that does not match the board in the image.
+
+    OpenCV does not find a sub-grid of a board (an 8x6 pattern on a 9x6 board is simply "not
+    found"), so a wrong ``--pattern`` looks like a missing board. When the given pattern was
+    **not** found, the neighbouring patterns (one column or row more or fewer, and cols/rows
+    swapped) are tried; when it **was** found, the patterns one column or one row larger are
+    tried (OpenCV's classic detector only), and finding one makes the pattern ambiguous. (OpenCV
+    finds some small sub-grids, e.g. 5x4 on a 9x6 board, in some views: the neighbour named is
+    then that of the view tried, not necessarily the whole board.)
+
+    Parameters
+    ----------
+    image : uint8 image (RGB or grey) or path
+        A view that should show the board.
+    pattern_size : (cols, rows)
+        Inner corners given.
+    found : bool
+        Whether ``pattern_size`` was found in this image (:func:`detect_board`).
+    name : str
+        The image's name in messages.
+
+    Raises
+    ------
+    perception.types.PatternMismatchError
+        The board shows another pattern (``"board shows 9x6 inner corners, --pattern says
+        8x6"``), or, with ``found``, a larger pattern is found as well.
+    """
+    gray = _to_gray(image, name)
+    c, r = int(pattern_size[0]), int(pattern_size[1])
+    if found:
+        for cand in ((c + 1, r), (c, r + 1)):
+            if _board_found(gray, cand, both=False):
+                raise PatternMismatchError(
+                    f"{name}: the {c}x{r} pattern is ambiguous: the board shows at least {cand[0]}x{cand[1]} "
+                    f"inner corners, --pattern says {c}x{r}; give the board's full inner-corner count")
+        return
+    cands = [(c - 1, r), (c + 1, r), (c, r - 1), (c, r + 1), (r, c)]
+    for cand in cands:
+        if min(cand) >= 2 and cand != (c, r) and _board_found(gray, cand):
+            raise PatternMismatchError(
+                f"{name}: board shows {cand[0]}x{cand[1]} inner corners, --pattern says {c}x{r}; "
+                f"use --pattern {cand[0]}x{cand[1]}")
+
+
+
 # --------------------------------------------------------------------------------------------
 # intrinsics
 
@@ -139,6 +198,7 @@ def calibrate_intrinsics(
     outlier_mad: float = 4.0,
     fix_k3: bool = True,
     names: Sequence[str] | None = None,
+    check_pattern: bool = True,
 ) -> IntrinsicsResult:
     """Calibrate a camera from chessboard views.
 
@@ -163,6 +223,9 @@ def calibrate_intrinsics(
         Keep the 6th-order radial term at zero (recommended with few views).
     names : sequence of str, optional
         Names for messages (defaults to file names or ``image <i>``).
+    check_pattern : bool
+        Also refuse a pattern that is found when a larger one is found as well (one more
+        column or row, in the first view found; :func:`check_board_pattern`).
 
     Returns
     -------
@@ -170,6 +233,9 @@ def calibrate_intrinsics(
 
     Raises
     ------
+    PatternMismatchError
+        Too few boards found and the first failed view shows a neighbouring pattern (e.g. 9x6
+        for 8x6), or, with ``check_pattern``, the pattern is ambiguous.
     CalibrationError
         Fewer than ``min_views`` boards found; the message lists the images that failed.
     """
@@ -196,6 +262,10 @@ def calibrate_intrinsics(
         else:
             found.append(i)
             corners.append(c)
+    if failed and len(found) < min_views:
+        check_board_pattern(imgs[failed[0]], board.pattern_size, found=False, name=names[failed[0]])
+    elif found and check_pattern:
+        check_board_pattern(imgs[found[0]], board.pattern_size, found=True, name=names[found[0]])
     if len(found) < min_views:
         raise CalibrationError(
             f"chessboard {board.pattern_size[0]}x{board.pattern_size[1]} found in {len(found)} of "

@@ -42,6 +42,12 @@ class CalibrationError(RuntimeError):
     """Calibration could not be computed (e.g. too few chessboards found, no table plane in the depth)."""
 
 
+class PatternMismatchError(CalibrationError, ValueError):
+    """The chessboard in the images has another number of inner corners than the pattern given
+    (or the pattern is ambiguous: a larger board is found as well); names both. Bad input (a
+    ``ValueError`` too: the CLI exits 2)."""
+
+
 class CalibrationFileError(SessionFormatError):
     """A stored calibration file (``derived/calibration.json``) is damaged: names the file,
     what was expected and what was found."""

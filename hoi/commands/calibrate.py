@@ -94,15 +94,21 @@ TABLE_MODES = ("auto", "chessboard", "depth")
 
 
 def _locate_board(session: Any, intr: Any, board: Any, frames: list[int]) -> tuple[Any, float, int | None]:
-    from perception.calibration import locate_table
+    """First frame in ``frames`` showing the board; a board with another pattern than ``board``'s
+    (or a larger one as well) is a :class:`perception.types.PatternMismatchError`, not "no board"."""
+    from perception.calibration import check_board_pattern, locate_table
     from perception.types import CalibrationError
 
     for i in frames:
+        color = session[i].color
         try:
-            T, err = locate_table(session[i].color, intr, board)
-            return T, err, i
+            T, err = locate_table(color, intr, board)
         except CalibrationError:
             continue
+        check_board_pattern(color, board.pattern_size, found=True, name=f"frame {i}")
+        return T, err, i
+    if frames:  # none found: is it there with another pattern? (a board-less frame costs ~0.1 s)
+        check_board_pattern(session[frames[0]].color, board.pattern_size, found=False, name=f"frame {frames[0]}")
     return None, float("nan"), None
 
 
