@@ -102,8 +102,8 @@ def process_batch(sessions: Sequence[str | Path], config: ProcessConfig | None =
     on_event : callable, optional
         Per-stage progress callback (:data:`hoi.pipeline.EventCallback`), in-process runs only.
     cluster_kwargs : dict, optional
-        Extra keyword arguments for :class:`distributed.LocalCluster` (tests pass
-        ``dashboard_address=None``).
+        Extra keyword arguments for the local cluster (:class:`distributed.LocalCluster`'s; the
+        dashboard and HTTP server stay off whatever they say).
     """
     config = config or ProcessConfig()
     batch = batch or BatchConfig()
@@ -136,12 +136,14 @@ def process_batch(sessions: Sequence[str | Path], config: ProcessConfig | None =
 
 def _run_dask(paths: list[str], cfg: dict[str, Any], batch: BatchConfig, on_done: DoneCallback | None,
               cluster_kwargs: dict[str, Any]) -> list[dict[str, Any]]:
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
+
+    from hoi._dask_nohttp import NoHTTPLocalCluster
 
     cluster = None
     restore = _quiet_dask_logging()
     if batch.scheduler is None:
-        cluster = LocalCluster(**local_cluster_kwargs(batch, cluster_kwargs))
+        cluster = NoHTTPLocalCluster(**local_cluster_kwargs(batch, cluster_kwargs))
         client = Client(cluster)
     else:
         client = Client(batch.scheduler)
@@ -169,14 +171,14 @@ def _run_dask(paths: list[str], cfg: dict[str, Any], batch: BatchConfig, on_done
 
 
 def local_cluster_kwargs(batch: BatchConfig, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Keyword arguments of the :class:`distributed.LocalCluster` for a local batch.
+    """Keyword arguments of the local batch's cluster (:class:`hoi._dask_nohttp.NoHTTPLocalCluster`).
 
-    No dashboard: ``dashboard_address=None`` (so ``dashboard=False``), and the scheduler's
-    remaining HTTP endpoints listen on a free loopback port, not on 8787 for everyone.
+    Worker processes on the loopback interface, no dashboard and no HTTP server at all: the
+    cluster class opens no HTTP port (distributed itself always would, see
+    :mod:`hoi._dask_nohttp`).
     """
     kw: dict[str, Any] = {"n_workers": batch.workers, "threads_per_worker": batch.threads_per_worker,
-                          "processes": True, "dashboard_address": None,
-                          "scheduler_kwargs": {"dashboard": False, "dashboard_address": "127.0.0.1:0"}}
+                          "processes": True, "dashboard_address": None, "host": "127.0.0.1"}
     kw.update(extra or {})
     return kw
 

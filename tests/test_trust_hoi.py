@@ -372,9 +372,8 @@ def test_dask_dashboard_starts_and_info_logs_without_verbose(monkeypatch):
     from hoi import batch as B
 
     kw = B.local_cluster_kwargs(B.BatchConfig(workers=2))
-    assert kw["dashboard_address"] is None
-    assert kw["scheduler_kwargs"]["dashboard"] is False
-    assert kw["scheduler_kwargs"]["dashboard_address"].endswith(":0")  # no fixed 8787
+    assert kw["dashboard_address"] is None and kw["host"] == "127.0.0.1"
+    # no HTTP port at all: tests/test_pipeline_dask.py::test_local_batch_cluster_opens_no_http_port
     monkeypatch.delenv("DASK_LOGGING__DISTRIBUTED", raising=False)
     monkeypatch.setattr(logging.getLogger(), "level", logging.WARNING)
     restore = B._quiet_dask_logging()

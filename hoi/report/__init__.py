@@ -344,8 +344,8 @@ def build_report(paths: list[str | Path], out_dir: str | Path, *, title: str = "
     sections = list(front_sections or []) + [
         Section("summary", "Summary", _summary_blocks(len(sessions), data["sessions"], data["overall"],
                                                       status_counts, data["provenance"])),
-        Section("stages", "Pipeline stages", (table(["session", *STAGES], stage_rows),) if stage_rows
-                else (Paragraph("No processed session."),)),
+        Section("stages", "Pipeline stages", (table(["session", *STAGES], stage_rows), *_run_time_blocks(
+            sessions, data)) if stage_rows else (Paragraph("No processed session."),)),
         Section("timelines", "Activity timelines", tuple(timeline_blocks) or
                 (Paragraph("No inferred labels to draw."),)),
         Section("confusion", "Confusion matrices", tuple(conf_blocks)),
@@ -382,6 +382,60 @@ def _stage_table(sessions: list[_SessionData], missing_lines: list[str]
                 missing_lines.append(f"{sd.name}: stage {s} {st['status']}: {st['reason']}")
         rows.append(row)
     return rows, status_counts
+
+
+def stage_run_times(derived: Path, process: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per stage: the seconds of the last run and of the computation its artifacts come from.
+
+    ``process.json`` records each stage's seconds in the last run (0 when cached); the stage
+    header (``derived/<stage>.stage.json``) records the seconds of the run that computed the
+    artifacts. Returns ``{stage: {"status", "last_run_s", "computed_s"}}`` for the stages that
+    ran or were cached (None where a value is unknown: no header, a damaged one).
+    """
+    by = {st.get("stage"): st for st in process.get("stages", []) if isinstance(st, dict)}
+    out: dict[str, dict[str, Any]] = {}
+    for stage in STAGES:
+        st = by.get(stage)
+        status = st.get("status") if st else None
+        if status not in ("computed", "cached"):
+            continue
+        last = st.get("seconds")
+        last = float(last) if isinstance(last, (int, float)) else None
+        hdr = A.read_header(derived, stage) or {}
+        comp = hdr.get("seconds")
+        comp = float(comp) if isinstance(comp, (int, float)) and not isinstance(comp, bool) else None
+        if comp is None and status == "computed":
+            comp = last
+        out[stage] = {"status": status, "last_run_s": last, "computed_s": comp}
+    return out
+
+
+def _fmt_s(x: float | None) -> str:
+    return "-" if x is None else (f"{x:.2f} s" if x < 100 else f"{x:.0f} s")
+
+
+def _run_time_blocks(sessions: list[_SessionData], data: dict[str, Any]) -> tuple[Any, ...]:
+    """The run-time table: per session and stage the seconds that stage's artifacts took to
+    compute ("cached" when the last run reused them), and the last run's and the total compute
+    time; also ``data["run_times"]``."""
+    rows: list[list[object]] = []
+    data["run_times"] = []
+    for sd in sessions:
+        times = stage_run_times(sd.derived, sd.process)
+        row: list[object] = [sd.name]
+        for s in STAGES:
+            t = times.get(s)
+            row.append("-" if t is None else _fmt_s(t["computed_s"]) + (" (cached)" if t["status"] == "cached" else ""))
+        last = sum(t["last_run_s"] or 0.0 for t in times.values())
+        comp = sum(t["computed_s"] or 0.0 for t in times.values())
+        row += [_fmt_s(last), _fmt_s(comp)]
+        rows.append(row)
+        data["run_times"].append({"session": sd.name, "stages": times, "last_run_s": round(last, 4),
+                                  "computed_s": round(comp, 4)})
+    return (Paragraph("Run times: the seconds each stage took when its artifacts were computed "
+                      "(\"cached\": the last run reused them), the last run's wall time over the stages, "
+                      "and the total compute time of the artifacts."),
+            table(["session", *STAGES, "last run", "total compute"], rows))
 
 
 @dataclass
