@@ -393,3 +393,36 @@ def test_dollar_in_session_name_breaks_report_titles(tmp_path, tracker, model_di
     pipeline.process_session(s, ProcessConfig(model=str(model_dir), until="infer"))
     rep = build_report([s], tmp_path / "rep")
     assert rep.figures and all(Path(f).is_file() for f in rep.figures)
+
+
+def test_report_states_no_run_times(tmp_path, tracker, model_dir):
+    """Issue 14: the report gave no run times. Per session and stage it shows the seconds the
+    stage header recorded when the artifacts were computed, marked "(cached)" when the last run
+    reused them, and the last run's and the total compute time."""
+    from hoi.report import build_report, stage_run_times
+
+    s = write_tiny_session(tmp_path / "s0")
+    first = pipeline.process_session(s, ProcessConfig(model=str(model_dir), until="infer"))
+    derived = Path(first.derived_dir)
+    computed = {r.stage: r.seconds for r in first.stages if r.status == "computed"}
+    assert set(computed) == {"calibrate", "track", "features", "infer"}
+    second = pipeline.process_session(s, ProcessConfig(model=str(model_dir), until="infer"))
+    assert {r.status for r in second.stages if r.stage in computed} == {"cached"}
+    proc = json.loads((derived / "process.json").read_text())
+    times = stage_run_times(derived, proc)
+    for stage, sec in computed.items():
+        hdr = A.read_header(derived, stage)
+        assert times[stage] == {"status": "cached", "last_run_s": 0.0, "computed_s": hdr["seconds"]}
+        assert hdr["seconds"] == round(sec, 4)
+    assert "retarget" not in times  # skipped: no time
+    rep = build_report([s], tmp_path / "rep")
+    row = next(r for r in rep.data["run_times"] if r["session"] == "s0")
+    assert row["computed_s"] == pytest.approx(sum(A.read_header(derived, st)["seconds"] for st in computed))
+    md = rep.markdown.read_text()
+    assert "| last run | total compute |" in md
+    line = next(ln for ln in md.splitlines() if ln.startswith("| s0 |") and "(cached)" in ln)
+    assert f"{A.read_header(derived, 'track')['seconds']:.2f} s (cached)" in line
+    # a damaged header: the time is unknown ("-"), the report is still written
+    A.header_path(derived, "track").write_text("{")
+    assert stage_run_times(derived, proc)["track"]["computed_s"] is None
+    assert build_report([s], tmp_path / "rep2").markdown.is_file()
