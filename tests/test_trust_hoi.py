@@ -426,3 +426,39 @@ def test_report_states_no_run_times(tmp_path, tracker, model_dir):
     A.header_path(derived, "track").write_text("{")
     assert stage_run_times(derived, proc)["track"]["computed_s"] is None
     assert build_report([s], tmp_path / "rep2").markdown.is_file()
+
+
+def test_track_out_dir_shared_by_two_sessions_collides(tmp_path, monkeypatch, capsys):
+    """Issue 14: `hoi track x/take1 --out DIR` and `hoi track y/take1 --out DIR` both wrote
+    DIR/track.npz (the second overwrote the first). Now each gets the folder `hoi process --out
+    DIR` gives it: DIR/take1/derived and DIR/take1-<hash>/derived."""
+    import numpy as np
+
+    import tracking.track as TT
+    from hoi.artifacts import derived_dir
+    from perception.io import open_session
+
+    fake = CountingTracker()
+
+    def track_session(session, config, *, initial_hand=None, hand_shape=None, work_dir=None, progress=None):
+        return fake(session, config, work_dir)
+
+    monkeypatch.setattr(TT, "track_session", track_session)
+    a = write_tiny_session(tmp_path / "x" / "take1", seed=0)
+    b = write_tiny_session(tmp_path / "y" / "take1", seed=1)
+    out = tmp_path / "out"
+    files = []
+    for s in (a, b):
+        assert main(["--json", "track", str(s), "--out", str(out), "--budget", "8x2"]) == 0
+        files.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["files"][0])
+    assert files[0] == str(out / "take1" / "derived" / "track.npz")
+    assert Path(files[1]).parent.parent.name.startswith("take1-") and files[0] != files[1]
+    for s, f in zip((a, b), files):  # each folder holds its own session's track
+        assert Path(f).parent == derived_dir(s, out)
+        with np.load(f) as z:
+            ts = z["timestamps_s"]
+        np.testing.assert_array_equal(ts, open_session(s).timestamps_s)
+    with np.load(files[0]) as za, np.load(files[1]) as zb:  # seeds differ: different depth, different track
+        assert not np.array_equal(za[[k for k in za.files if "hand" in k][0]], zb[[k for k in zb.files if "hand" in k][0]])
+    # `hoi process --out DIR` finds the same folder for each
+    assert Path(pipeline.process_session(b, ProcessConfig(out=str(out), until="calibrate")).derived_dir) == Path(files[1]).parent

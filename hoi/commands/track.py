@@ -9,7 +9,10 @@ calibrate`` or ``hoi process``, else the session's own; no table pose is an erro
 ``hoi calibrate``). The tracking options are those of :mod:`hoi.commands._tracking_options`. It
 writes, atomically, ``<session>/derived/track.npz`` (schema-versioned) and ``<session>/derived/features.parquet``
 (the 26 named feature columns). Finished chunks are kept under ``derived/track_chunks/`` so an
-interrupted run resumes. ``--init gt`` starts from the ground-truth hand pose (and hand model) of
+interrupted run resumes. ``--out DIR`` writes to ``DIR/<session>/derived`` exactly as ``hoi process
+--out DIR`` does (claimed with ``source.json``, :func:`hoi.artifacts.claim_out_folder`), so two
+sessions of one name never share a folder and ``hoi process``/``hoi track`` find each other's
+artifacts. ``--init gt`` starts from the ground-truth hand pose (and hand model) of
 frame 0 in a synthetic session's ``gt.npz``, as the thesis started from a known pose; ``--init
 auto`` finds the hand by a grid search. ``--overlay`` writes ``derived/track_overlay.png``, a strip
 of frames with the tracked model drawn over the colour image.
@@ -58,7 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--chunk-frames", type=int, default=60, metavar="N",
                         help="frames per resumable chunk (default 60)")
     parser.add_argument("--overlay", action="store_true", help="write derived/track_overlay.png")
-    parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default <session>/derived)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="write to DIR/<session>/derived as `hoi process --out` does (DIR/<session>-<hash> "
+                             "when another input of that name owns DIR/<session>); default <session>/derived")
     add_tracking_arguments(parser)
 
 
@@ -78,7 +83,7 @@ def _ground_truth_init(session_path: Path) -> tuple[np.ndarray, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hoi.artifacts import derived_dir
+    from hoi.artifacts import claim_out_folder, derived_dir
     from hoi.calibration import session_with_calibration
     from hoi.report.figures import track_overlay
     from tracking.features import extract, write_features_parquet
@@ -88,7 +93,9 @@ def run(args: argparse.Namespace) -> int:
     from tracking.track import TrackConfig, save_track, status_counts, track_session
 
     path = Path(args.session)
-    out = Path(args.out) if args.out else derived_dir(path)
+    if args.out:  # DIR/<name>/derived as `hoi process --out`: x/take1 and y/take1 never share one
+        claim_out_folder(path, args.out)
+    out = derived_dir(path, args.out)
     session, calibration_source = session_with_calibration(path, derived=out, need_table=True)
     log.info("%s: table frame from %s", path, calibration_source)
     if args.workers < 1:
