@@ -9,7 +9,7 @@ trajectory generators come from the Robotics Toolbox for Python (imported lazily
 from robot_transfer.plan_io import load_plan, save_plan, validate_plan
 from robot_transfer.plot import plot_plan
 from robot_transfer.retarget import retarget
-from robot_transfer.robot import RobotModel, load_robot
+from robot_transfer.robot import RobotModel, load_robot, offline_models
 from robot_transfer.types import (
     PLAN_SCHEMA_VERSION,
     REASON_CODES,
@@ -27,6 +27,6 @@ from robot_transfer.types import (
 __all__ = [
     "PLAN_SCHEMA_VERSION", "REASON_CODES", "APParameters", "APPlan", "GripperCommand",
     "ObjectGeometry", "PlanFormatError", "RetargetConfig", "RetargetError", "RobotModel",
-    "RobotPlan", "base_pose", "load_plan", "load_robot", "plot_plan", "retarget", "save_plan",
+    "RobotPlan", "base_pose", "load_plan", "load_robot", "offline_models", "plot_plan", "retarget", "save_plan",
     "validate_plan",
 ]

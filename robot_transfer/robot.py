@@ -41,6 +41,31 @@ DOWNLOADING_MODELS = frozenset({"UR3", "UR5", "UR10", "Jaco", "KinovaGen3", "Fet
                                 "Valkyrie", "YuMi"})
 
 
+def _is_robot_class(obj: Any) -> bool:
+    """A toolbox robot class (not ``catalog()``/``list()``, functions that go online or print)."""
+    import roboticstoolbox as rtb
+
+    return isinstance(obj, type) and issubclass(obj, getattr(rtb, "BaseRobot", object))
+
+
+@functools.lru_cache(maxsize=1)
+def _offline_models() -> tuple[str, ...]:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import roboticstoolbox as rtb
+
+    return tuple(sorted(m for m in dir(rtb.models) if not m.startswith("_") and m not in ("DH", "ETS", "URDF", "list")
+                        and m not in DOWNLOADING_MODELS and _is_robot_class(getattr(rtb.models, m))))
+
+
+def offline_models() -> list[str]:
+    """Names of the Robotics Toolbox models :func:`load_robot` accepts (built offline; no model
+    that downloads its files, no toolbox function). Nothing is built, printed or downloaded."""
+    return list(_offline_models())
+
+
 @functools.lru_cache(maxsize=8)
 def _load_toolbox_robot(name: str) -> Any:
     import warnings
@@ -59,11 +84,8 @@ def _load_toolbox_robot(name: str) -> Any:
             raise RetargetError(f"robot URDF {name!r}: the toolbox could not load it: {exc}") from exc
     cls = getattr(rtb.models, name, None)
 
-    def is_model(obj: Any) -> bool:  # robot classes only: not catalog()/list(), which go online or print
-        return isinstance(obj, type) and issubclass(obj, getattr(rtb, "BaseRobot", object))
-
-    known = sorted(m for m in dir(rtb.models) if not m.startswith("_") and m not in ("DH", "ETS", "URDF", "list")
-                   and m not in DOWNLOADING_MODELS and is_model(getattr(rtb.models, m)))
+    is_model = _is_robot_class  # robot classes only: not catalog()/list(), which go online or print
+    known = offline_models()
     if cls is None or not is_model(cls) or name in ("DH", "ETS", "URDF", "list"):
         raise RetargetError(f"robot {name!r}: expected a Robotics Toolbox model name (one of {known}) "
                             f"or a .urdf path")
@@ -204,7 +226,9 @@ def load_robot(name: str = "Panda", T_table_base: np.ndarray | None = None,
     T_table_base : ndarray, shape (4, 4), optional
         Base pose in the table frame (identity when omitted).
     q_rest : ndarray, shape (n,), optional
-        Rest configuration; default the model's ``qr`` (else ``qz``).
+        Rest configuration; default the model's ``qr`` (else zeros) for the joints of the arm
+        chain (a model's ``qr`` covers every joint, fingers included), clipped to the joint
+        limits. A ``q_rest`` given outside the limits is refused.
     default_qd_max : float
         Velocity limit for joints the model gives none.
 
@@ -215,22 +239,21 @@ def load_robot(name: str = "Panda", T_table_base: np.ndarray | None = None,
     if not isinstance(name, str) or not name:
         raise RetargetError(f"robot: expected a model name or URDF path, got {name!r}")
     robot = _load_toolbox_robot(name)
-    import contextlib
-    import io
 
-    with contextlib.redirect_stdout(io.StringIO()):  # "multiple end-effectors present, ..." (px100)
-        ets = robot.ets()
+    ets, jidx = _arm_ets(robot)
     n = int(ets.n)
     qlim = np.asarray(ets.qlim, dtype=np.float64).reshape(2, n)
     qlim = np.where(np.isfinite(qlim), qlim, np.array([[-2 * math.pi], [2 * math.pi]]))
     qd = getattr(robot, "qdlim", None)
-    qd = np.full(n, float(default_qd_max)) if qd is None else np.asarray(qd, dtype=np.float64).ravel()[:n]
+    qd = np.full(n, float(default_qd_max)) if qd is None else _chain_values(qd, jidx, n)
     if qd.shape != (n,):
         qd = np.full(n, float(default_qd_max))
     qd = np.where(np.isfinite(qd) & (qd > 0), qd, float(default_qd_max))
     if q_rest is None:
-        qr = getattr(robot, "qr", None)
-        q_rest = np.asarray(qr if qr is not None else np.zeros(n), dtype=np.float64)
+        qr = getattr(robot, "qr", None)  # one value per joint of the whole robot (px100: 7, fingers too)
+        q_rest = np.zeros(n) if qr is None else _chain_values(qr, jidx, n)
+        if q_rest.shape == (n,):  # a model's own qr may lie outside its limits (px100's wrist): clipped
+            q_rest = np.clip(q_rest, qlim[0], qlim[1])
     q_rest = np.asarray(q_rest, dtype=np.float64).ravel()
     if q_rest.shape != (n,):
         raise RetargetError(f"q_rest: expected {n} joint values for {name}, got {q_rest.shape[0]}")
@@ -254,9 +277,48 @@ def _joint_names(robot: Any, n: int) -> list[str]:
     return names
 
 
+#: Preferred end-effector link names, in order, when a model has several (substring match).
+_EE_PREFERENCE = ("ee_gripper", "tcp", "tool", "ee_link", "hand")
+
+
+def _arm_ets(robot: Any) -> tuple[Any, list[int]]:
+    """The ETS from the base to the tool, and the robot joint index of each of its joints.
+
+    A model with several end-effector links (Interbotix px100: the gripper prop, both fingers
+    and ``ee_gripper_link``) makes ``robot.ets()`` take the first, the spinning gripper prop
+    (4 arm joints + the prop); here the link named like a tool centre point (``ee_gripper``,
+    ``tcp``, ``tool``, ...) is taken, else the first, without the toolbox's printed notice.
+    """
+    import contextlib
+    import io
+
+    ee_links = list(getattr(robot, "ee_links", None) or [])
+    end = None
+    if len(ee_links) > 1:
+        for key in _EE_PREFERENCE:
+            end = next((lk for lk in ee_links if key in str(getattr(lk, "name", "")).lower()), None)
+            if end is not None:
+                break
+        end = end or ee_links[0]
+    with contextlib.redirect_stdout(io.StringIO()):  # "multiple end-effectors present, ..." (px100)
+        ets = robot.ets() if end is None else robot.ets(end=end)
+    jidx = [int(j.jindex) if getattr(j, "jindex", None) is not None else k for k, j in enumerate(ets.joints())]
+    return ets, jidx
+
+
+def _chain_values(values: Any, jidx: list[int], n: int) -> np.ndarray:
+    """Per-joint values of the whole robot (``qr``, ``qdlim``) restricted to the arm chain's joints."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    if v.shape == (n,):
+        return v
+    if len(jidx) == n and v.size > max(jidx, default=-1):
+        return v[jidx]
+    return v[:n]
+
+
 @functools.lru_cache(maxsize=8)
 def _reach_cached(name: str) -> tuple[tuple[float, ...], float]:
-    ets = _load_toolbox_robot(name).ets()
+    ets, _ = _arm_ets(_load_toolbox_robot(name))
     n = int(ets.n)
     qlim = np.asarray(ets.qlim, dtype=np.float64).reshape(2, n)
     qlim = np.where(np.isfinite(qlim), qlim, np.array([[-math.pi], [math.pi]]))

@@ -345,12 +345,8 @@ def test_robot_catalog_offered_then_goes_to_network(monkeypatch, capsys):
 
 def test_robot_px100_prints_toolbox_text_before_json(capsys):
     from robot_transfer.robot import load_robot
-    from robot_transfer.types import RetargetError
 
-    try:
-        load_robot("px100")
-    except RetargetError:  # its rest pose (7 values for 5 joints) is another matter
-        pass
+    load_robot("px100")  # loads (test_robot_px100_fails_to_load_q_rest) and prints nothing
     assert capsys.readouterr().out == ""
     assert main(["--json", "retarget", "nonexistent", "--robot", "px100"]) == 2
     json.loads(capsys.readouterr().out)  # stdout is the JSON alone
@@ -462,3 +458,51 @@ def test_track_out_dir_shared_by_two_sessions_collides(tmp_path, monkeypatch, ca
         assert not np.array_equal(za[[k for k in za.files if "hand" in k][0]], zb[[k for k in zb.files if "hand" in k][0]])
     # `hoi process --out DIR` finds the same folder for each
     assert Path(pipeline.process_session(b, ProcessConfig(out=str(out), until="calibrate")).derived_dir) == Path(files[1]).parent
+
+
+def test_robot_px100_fails_to_load_q_rest():
+    """Issue 14: `--robot px100` failed: "q_rest: expected 5 joint values, got 7". The toolbox's
+    px100 has 7 joints (arm, gripper prop, two fingers) and its `ets()` ran to the gripper prop;
+    the arm chain runs to `ee_gripper_link` (4 joints) and the rest pose is the model's `qr` for
+    those joints, clipped to their limits."""
+    import numpy as np
+
+    from robot_transfer import retarget
+    from robot_transfer.demo import DemoSpec, synthetic_demonstration
+    from robot_transfer.robot import load_robot
+
+    r = load_robot("px100")
+    assert r.ets.n == 4 and r.q_rest.shape == (4,) and r.structure == "RRRR"
+    assert np.all(r.q_rest >= r.qlim[0]) and np.all(r.q_rest <= r.qlim[1])
+    # FK of the chain = the toolbox's own FK of the whole robot to ee_gripper_link
+    ee = next(lk for lk in r.robot.ee_links if lk.name.endswith("ee_gripper_link"))
+    rng = np.random.default_rng(14)
+    for _ in range(3):
+        q = rng.uniform(r.qlim[0], r.qlim[1])
+        q_full = np.zeros(r.robot.n)
+        q_full[:4] = q
+        np.testing.assert_allclose(r.ets.fkine(q).A, r.robot.fkine(q_full, end=ee).A, atol=1e-12)
+    assert 0.2 < r.reach_m < 0.5  # a 0.3 m desktop arm
+    segs, T, ts = synthetic_demonstration(["APPRH", "GRMID", "LIFT", "PUTBK", "RELSE", "RETRT"],
+                                          DemoSpec(position_xy=(0.15, 0.0), ap_duration_s=0.6))
+    plan = retarget(segs, T, ts, robot="px100")
+    assert plan.n_joints == 4 and len(plan.aps) == len(segs)
+    assert all(ap.ok or ap.reason_code for ap in plan.aps)  # planned, or failed with a reason
+
+
+def test_robot_catalog_lists_to_stderr_or_json(capsys, monkeypatch):
+    """`hoi retarget --robot catalog` lists the offline models (no session needed): stderr as
+    text, stdout as one JSON object with --json; no network, nothing downloading offered."""
+    import socket
+
+    from robot_transfer.robot import DOWNLOADING_MODELS, offline_models
+
+    monkeypatch.setattr(socket.socket, "connect", lambda *a, **k: (_ for _ in ()).throw(AssertionError("network")))
+    assert main(["retarget", "--robot", "catalog"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "" and "  Panda" in cap.err and "  px100" in cap.err
+    assert main(["--json", "retarget", "--robot", "catalog"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] and doc["robots"] == offline_models() and "catalog" not in doc["robots"]
+    assert {"Panda", "LBR", "px100"} <= set(doc["robots"]) and not set(doc["robots"]) & DOWNLOADING_MODELS
+    assert main(["--json", "retarget"]) == 2  # no session, not catalog: bad input

@@ -18,6 +18,7 @@ import csv
 import json
 import logging
 import math
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -45,10 +46,12 @@ LABELS_SCHEMA_VERSIONS = (1, 2)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("session", help="session folder")
+    parser.add_argument("session", nargs="?", default=None,
+                        help="session folder (not needed with --robot catalog)")
     parser.add_argument("--robot", default="Panda",
                         help="Robotics Toolbox model name that builds offline (Panda, LBR, px100, ...) or a "
-                             ".urdf path; models that download their files (UR5, ...) are refused")
+                             ".urdf path; models that download their files (UR5, ...) are refused; "
+                             "'catalog' lists the models (stderr, or JSON with --json) and exits")
     parser.add_argument("--labels", default=None,
                         help="AP segments (default: derived/labels.json, else the session's labels.csv)")
     parser.add_argument("--track", default=None,
@@ -209,7 +212,27 @@ def table_frame_source(session: str | Path, out: str | Path | None = None) -> st
     return resolved.source
 
 
+def list_robots(args: argparse.Namespace) -> int:
+    """``--robot catalog``: the offline models, one per line on stderr, or JSON on stdout with
+    ``--json``; nothing built, nothing downloaded, no toolbox text on stdout."""
+    from robot_transfer.robot import DOWNLOADING_MODELS, offline_models
+
+    names = offline_models()
+    if getattr(args, "json", False):
+        print(json.dumps({"ok": True, "robots": names, "refused": sorted(DOWNLOADING_MODELS),
+                          "urdf": "a .urdf path is accepted too"}))
+    elif not getattr(args, "quiet", False):
+        print("robot models that build offline (--robot NAME), or a .urdf path:", file=sys.stderr)
+        for n in names:
+            print(f"  {n}", file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.robot == "catalog":
+        return list_robots(args)
+    if args.session is None:
+        raise ValueError("retarget: expected a SESSION folder (or --robot catalog)")
     kw: dict[str, Any] = {"time_scale": float(args.time_scale)}
     if args.base is not None:
         x, y, z, yaw = args.base
