@@ -14,8 +14,8 @@ command that needs the camera or the table (``hoi info``, ``track``, ``process``
 
 A malformed ``calibration.json`` is an error (:class:`perception.types.CalibrationFileError`,
 bad input: exit code 2), never silently skipped. A command that needs the table pose and finds
-none raises :class:`perception.types.CalibrationError` (a runtime failure: exit code 1) saying
-to run ``hoi calibrate``.
+none raises :class:`perception.types.MissingCalibrationError` (a ``CalibrationError`` and bad
+input: exit code 2) saying to run ``hoi calibrate``.
 
 Conventions: ``T_table_camera`` (4, 4) maps camera-frame points (metres) into the table frame
 (z up along the table normal; see :mod:`perception.table` for the depth-fitted frame and
@@ -32,7 +32,7 @@ from hoi import artifacts as A
 from hoi.types import SessionCalibration
 from perception.calibration_file import load_calibration_file
 from perception.io import open_session
-from perception.types import CalibrationError, Session
+from perception.types import MissingCalibrationError, Session
 
 log = logging.getLogger(__name__)
 
@@ -127,11 +127,11 @@ def session_with_calibration(path: str | Path, *, out: str | Path | None = None,
 
 
 def require_table(path: str | Path, resolved: SessionCalibration) -> None:
-    """Raise :class:`perception.types.CalibrationError` unless ``resolved`` has a table pose."""
+    """Raise :class:`perception.types.MissingCalibrationError` unless ``resolved`` has a table pose."""
     if resolved.has_table:
         return
     where = resolved.file or "the session"
     found = "no calibration" if resolved.calibration is None else "intrinsics but no table pose"
-    raise CalibrationError(
+    raise MissingCalibrationError(
         f"{path}: expected a table pose, found {found} in {where}; run `hoi calibrate {path}` "
         f"(--table auto|chessboard|depth) first")

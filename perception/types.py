@@ -42,6 +42,11 @@ class CalibrationError(RuntimeError):
     """Calibration could not be computed (e.g. too few chessboards found, no table plane in the depth)."""
 
 
+class MissingCalibrationError(CalibrationError, ValueError):
+    """A command needs a calibration (the table pose) that the session does not have: bad input
+    (a ``ValueError`` too: the CLI exits 2); the message says to run ``hoi calibrate``."""
+
+
 class PatternMismatchError(CalibrationError, ValueError):
     """The chessboard in the images has another number of inner corners than the pattern given
     (or the pattern is ambiguous: a larger board is found as well); names both. Bad input (a

@@ -138,7 +138,7 @@ def test_no_table_is_a_clear_error_in_calibrate_process_and_track(wall, capsys) 
     st = {x["stage"]: x for x in s["stages"]}
     assert st["calibrate"]["status"] == "failed" and "does not look like a table" in st["calibrate"]["reason"]
     assert st["track"]["status"] == "skipped" and s["calibration_source"] is None
-    assert main(["track", str(wall), "--budget", "2x1"]) == 1
+    assert main(["track", str(wall), "--budget", "2x1"]) == 2  # no table pose: bad input
     err = capsys.readouterr().err
     assert "expected a table pose" in err and "hoi calibrate" in err
     from hoi.commands.retarget import table_frame_source

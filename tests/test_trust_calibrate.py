@@ -112,3 +112,17 @@ def test_cli_pattern_8x6_on_table_board_falls_back_to_depth(tmp_path, frames, ca
     assert not open_session(root).calibration.has_table  # nothing written
     assert main(["--json", "calibrate", str(root), "--table", table]) == 0
     assert _json_out(capsys)["table_source"] == "chessboard"
+
+
+@pytest.mark.parametrize("content", [b"", b"\x89PNG\r\n\x1a\n" + b"garbage" * 10, b"not an image at all"])
+def test_unreadable_calib_views_raise_a_raw_opencv_assertion(tmp_path, frames, capsys, content) -> None:
+    """Issue 14: unreadable `calib/` views raised a raw OpenCV assertion; now a CalibrationError
+    naming the view."""
+    root = write_hoi_session(tmp_path / "s", fps=30, frames=frames)
+    (root / "calib").mkdir(exist_ok=True)
+    for i in range(3):
+        (root / "calib" / f"view{i}.png").write_bytes(content)
+    assert main(["--json", "calibrate", str(root)]) in (1, 2)
+    out = _json_out(capsys)
+    assert out["ok"] is False and out["error"] == "CalibrationError", out
+    assert "view0.png" in out["message"] and "cv2" not in out["message"] and "Assertion" not in out["message"]

@@ -506,3 +506,21 @@ def test_robot_catalog_lists_to_stderr_or_json(capsys, monkeypatch):
     assert doc["ok"] and doc["robots"] == offline_models() and "catalog" not in doc["robots"]
     assert {"Panda", "LBR", "px100"} <= set(doc["robots"]) and not set(doc["robots"]) & DOWNLOADING_MODELS
     assert main(["--json", "retarget"]) == 2  # no session, not catalog: bad input
+
+
+def test_session_without_calibration_exits_1(tmp_path, capsys):
+    """Issue 14: "bad input exits 2", but `hoi track` on a session without calibration exited 1.
+    The missing table pose is a MissingCalibrationError (a CalibrationError and a ValueError):
+    exit 2, the message says to run `hoi calibrate`; nothing is tracked or written."""
+    import numpy as np
+
+    from perception.io import write_hoi_session
+    from perception.types import CalibrationError, MissingCalibrationError
+
+    frame = (np.full((48, 64, 3), 120, np.uint8), np.full((48, 64), 0.8, np.float32))
+    s = write_hoi_session(tmp_path / "nocal", fps=30, frames=[frame] * 3)
+    assert main(["--json", "track", str(s), "--budget", "8x2"]) == 2
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["error"] == "MissingCalibrationError" and "run `hoi calibrate" in out["message"]
+    assert issubclass(MissingCalibrationError, CalibrationError)
+    assert not (s / "derived" / "track.npz").exists()
