@@ -59,6 +59,7 @@ def plot_plan(plan: RobotPlan, path: str | Path, T_table_object_demo: np.ndarray
         ax3.plot(d[:, 0], d[:, 1], d[:, 2], "k--", lw=1, alpha=0.7, label="demonstrated object")
     b = plan.T_table_base[:3, 3]
     allp = np.concatenate([p, po, b[None]], axis=0)
+    allp = allp[np.all(np.isfinite(allp), axis=1)]  # failed APs leave NaN poses; the base is finite
     mid, half = (allp.max(0) + allp.min(0)) / 2, max(float(np.ptp(allp, axis=0).max()) / 2, 0.05)
     ax3.set_xlim(mid[0] - half, mid[0] + half)
     ax3.set_ylim(mid[1] - half, mid[1] + half)

@@ -524,3 +524,20 @@ def test_session_without_calibration_exits_1(tmp_path, capsys):
     assert out["error"] == "MissingCalibrationError" and "run `hoi calibrate" in out["message"]
     assert issubclass(MissingCalibrationError, CalibrationError)
     assert not (s / "derived" / "track.npz").exists()
+
+
+def test_robot_plan_figure_not_drawn_when_aps_failed(tmp_path):
+    """The retarget stage logged "robot plan figure not drawn: Axis limits cannot be NaN or Inf"
+    when APs failed (NaN planned poses); the figure's limits now come from the finite poses."""
+    import numpy as np
+
+    from activity.types import Segment
+    from robot_transfer import plot_plan, retarget
+
+    # what a tiny session gave: one APPRH over three frames, the object never tracked
+    segs = [Segment(0, 3, "APPRH", "ap")]
+    T_bad = np.full((3, 4, 4), np.nan)
+    plan = retarget(segs, T_bad, np.arange(3) / 30.0)
+    assert not plan.ok and not np.all(np.isfinite(plan.T_table_object_plan))
+    out = plot_plan(plan, tmp_path / "plan.png", T_bad)
+    assert Path(out).is_file() and Path(out).stat().st_size > 1000
