@@ -345,12 +345,8 @@ def test_robot_catalog_offered_then_goes_to_network(monkeypatch, capsys):
 
 def test_robot_px100_prints_toolbox_text_before_json(capsys):
     from robot_transfer.robot import load_robot
-    from robot_transfer.types import RetargetError
 
-    try:
-        load_robot("px100")
-    except RetargetError:  # its rest pose (7 values for 5 joints) is another matter
-        pass
+    load_robot("px100")  # loads (test_robot_px100_fails_to_load_q_rest) and prints nothing
     assert capsys.readouterr().out == ""
     assert main(["--json", "retarget", "nonexistent", "--robot", "px100"]) == 2
     json.loads(capsys.readouterr().out)  # stdout is the JSON alone
@@ -372,9 +368,8 @@ def test_dask_dashboard_starts_and_info_logs_without_verbose(monkeypatch):
     from hoi import batch as B
 
     kw = B.local_cluster_kwargs(B.BatchConfig(workers=2))
-    assert kw["dashboard_address"] is None
-    assert kw["scheduler_kwargs"]["dashboard"] is False
-    assert kw["scheduler_kwargs"]["dashboard_address"].endswith(":0")  # no fixed 8787
+    assert kw["dashboard_address"] is None and kw["host"] == "127.0.0.1"
+    # no HTTP port at all: tests/test_pipeline_dask.py::test_local_batch_cluster_opens_no_http_port
     monkeypatch.delenv("DASK_LOGGING__DISTRIBUTED", raising=False)
     monkeypatch.setattr(logging.getLogger(), "level", logging.WARNING)
     restore = B._quiet_dask_logging()
@@ -394,3 +389,155 @@ def test_dollar_in_session_name_breaks_report_titles(tmp_path, tracker, model_di
     pipeline.process_session(s, ProcessConfig(model=str(model_dir), until="infer"))
     rep = build_report([s], tmp_path / "rep")
     assert rep.figures and all(Path(f).is_file() for f in rep.figures)
+
+
+def test_report_states_no_run_times(tmp_path, tracker, model_dir):
+    """Issue 14: the report gave no run times. Per session and stage it shows the seconds the
+    stage header recorded when the artifacts were computed, marked "(cached)" when the last run
+    reused them, and the last run's and the total compute time."""
+    from hoi.report import build_report, stage_run_times
+
+    s = write_tiny_session(tmp_path / "s0")
+    first = pipeline.process_session(s, ProcessConfig(model=str(model_dir), until="infer"))
+    derived = Path(first.derived_dir)
+    computed = {r.stage: r.seconds for r in first.stages if r.status == "computed"}
+    assert set(computed) == {"calibrate", "track", "features", "infer"}
+    second = pipeline.process_session(s, ProcessConfig(model=str(model_dir), until="infer"))
+    assert {r.status for r in second.stages if r.stage in computed} == {"cached"}
+    proc = json.loads((derived / "process.json").read_text())
+    times = stage_run_times(derived, proc)
+    for stage, sec in computed.items():
+        hdr = A.read_header(derived, stage)
+        assert times[stage] == {"status": "cached", "last_run_s": 0.0, "computed_s": hdr["seconds"]}
+        assert hdr["seconds"] == round(sec, 4)
+    assert "retarget" not in times  # skipped: no time
+    rep = build_report([s], tmp_path / "rep")
+    row = next(r for r in rep.data["run_times"] if r["session"] == "s0")
+    assert row["computed_s"] == pytest.approx(sum(A.read_header(derived, st)["seconds"] for st in computed))
+    md = rep.markdown.read_text()
+    assert "| last run | total compute |" in md
+    line = next(ln for ln in md.splitlines() if ln.startswith("| s0 |") and "(cached)" in ln)
+    assert f"{A.read_header(derived, 'track')['seconds']:.2f} s (cached)" in line
+    # a damaged header: the time is unknown ("-"), the report is still written
+    A.header_path(derived, "track").write_text("{")
+    assert stage_run_times(derived, proc)["track"]["computed_s"] is None
+    assert build_report([s], tmp_path / "rep2").markdown.is_file()
+
+
+def test_track_out_dir_shared_by_two_sessions_collides(tmp_path, monkeypatch, capsys):
+    """Issue 14: `hoi track x/take1 --out DIR` and `hoi track y/take1 --out DIR` both wrote
+    DIR/track.npz (the second overwrote the first). Now each gets the folder `hoi process --out
+    DIR` gives it: DIR/take1/derived and DIR/take1-<hash>/derived."""
+    import numpy as np
+
+    import tracking.track as TT
+    from hoi.artifacts import derived_dir
+    from perception.io import open_session
+
+    fake = CountingTracker()
+
+    def track_session(session, config, *, initial_hand=None, hand_shape=None, work_dir=None, progress=None):
+        return fake(session, config, work_dir)
+
+    monkeypatch.setattr(TT, "track_session", track_session)
+    a = write_tiny_session(tmp_path / "x" / "take1", seed=0)
+    b = write_tiny_session(tmp_path / "y" / "take1", seed=1)
+    out = tmp_path / "out"
+    files = []
+    for s in (a, b):
+        assert main(["--json", "track", str(s), "--out", str(out), "--budget", "8x2"]) == 0
+        files.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["files"][0])
+    assert files[0] == str(out / "take1" / "derived" / "track.npz")
+    assert Path(files[1]).parent.parent.name.startswith("take1-") and files[0] != files[1]
+    for s, f in zip((a, b), files):  # each folder holds its own session's track
+        assert Path(f).parent == derived_dir(s, out)
+        with np.load(f) as z:
+            ts = z["timestamps_s"]
+        np.testing.assert_array_equal(ts, open_session(s).timestamps_s)
+    with np.load(files[0]) as za, np.load(files[1]) as zb:  # seeds differ: different depth, different track
+        assert not np.array_equal(za[[k for k in za.files if "hand" in k][0]], zb[[k for k in zb.files if "hand" in k][0]])
+    # `hoi process --out DIR` finds the same folder for each
+    assert Path(pipeline.process_session(b, ProcessConfig(out=str(out), until="calibrate")).derived_dir) == Path(files[1]).parent
+
+
+def test_robot_px100_fails_to_load_q_rest():
+    """Issue 14: `--robot px100` failed: "q_rest: expected 5 joint values, got 7". The toolbox's
+    px100 has 7 joints (arm, gripper prop, two fingers) and its `ets()` ran to the gripper prop;
+    the arm chain runs to `ee_gripper_link` (4 joints) and the rest pose is the model's `qr` for
+    those joints, clipped to their limits."""
+    import numpy as np
+
+    from robot_transfer import retarget
+    from robot_transfer.demo import DemoSpec, synthetic_demonstration
+    from robot_transfer.robot import load_robot
+
+    r = load_robot("px100")
+    assert r.ets.n == 4 and r.q_rest.shape == (4,) and r.structure == "RRRR"
+    assert np.all(r.q_rest >= r.qlim[0]) and np.all(r.q_rest <= r.qlim[1])
+    # FK of the chain = the toolbox's own FK of the whole robot to ee_gripper_link
+    ee = next(lk for lk in r.robot.ee_links if lk.name.endswith("ee_gripper_link"))
+    rng = np.random.default_rng(14)
+    for _ in range(3):
+        q = rng.uniform(r.qlim[0], r.qlim[1])
+        q_full = np.zeros(r.robot.n)
+        q_full[:4] = q
+        np.testing.assert_allclose(r.ets.fkine(q).A, r.robot.fkine(q_full, end=ee).A, atol=1e-12)
+    assert 0.2 < r.reach_m < 0.5  # a 0.3 m desktop arm
+    segs, T, ts = synthetic_demonstration(["APPRH", "GRMID", "LIFT", "PUTBK", "RELSE", "RETRT"],
+                                          DemoSpec(position_xy=(0.15, 0.0), ap_duration_s=0.6))
+    plan = retarget(segs, T, ts, robot="px100")
+    assert plan.n_joints == 4 and len(plan.aps) == len(segs)
+    assert all(ap.ok or ap.reason_code for ap in plan.aps)  # planned, or failed with a reason
+
+
+def test_robot_catalog_lists_to_stderr_or_json(capsys, monkeypatch):
+    """`hoi retarget --robot catalog` lists the offline models (no session needed): stderr as
+    text, stdout as one JSON object with --json; no network, nothing downloading offered."""
+    import socket
+
+    from robot_transfer.robot import DOWNLOADING_MODELS, offline_models
+
+    monkeypatch.setattr(socket.socket, "connect", lambda *a, **k: (_ for _ in ()).throw(AssertionError("network")))
+    assert main(["retarget", "--robot", "catalog"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "" and "  Panda" in cap.err and "  px100" in cap.err
+    assert main(["--json", "retarget", "--robot", "catalog"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] and doc["robots"] == offline_models() and "catalog" not in doc["robots"]
+    assert {"Panda", "LBR", "px100"} <= set(doc["robots"]) and not set(doc["robots"]) & DOWNLOADING_MODELS
+    assert main(["--json", "retarget"]) == 2  # no session, not catalog: bad input
+
+
+def test_session_without_calibration_exits_1(tmp_path, capsys):
+    """Issue 14: "bad input exits 2", but `hoi track` on a session without calibration exited 1.
+    The missing table pose is a MissingCalibrationError (a CalibrationError and a ValueError):
+    exit 2, the message says to run `hoi calibrate`; nothing is tracked or written."""
+    import numpy as np
+
+    from perception.io import write_hoi_session
+    from perception.types import CalibrationError, MissingCalibrationError
+
+    frame = (np.full((48, 64, 3), 120, np.uint8), np.full((48, 64), 0.8, np.float32))
+    s = write_hoi_session(tmp_path / "nocal", fps=30, frames=[frame] * 3)
+    assert main(["--json", "track", str(s), "--budget", "8x2"]) == 2
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["error"] == "MissingCalibrationError" and "run `hoi calibrate" in out["message"]
+    assert issubclass(MissingCalibrationError, CalibrationError)
+    assert not (s / "derived" / "track.npz").exists()
+
+
+def test_robot_plan_figure_not_drawn_when_aps_failed(tmp_path):
+    """The retarget stage logged "robot plan figure not drawn: Axis limits cannot be NaN or Inf"
+    when APs failed (NaN planned poses); the figure's limits now come from the finite poses."""
+    import numpy as np
+
+    from activity.types import Segment
+    from robot_transfer import plot_plan, retarget
+
+    # what a tiny session gave: one APPRH over three frames, the object never tracked
+    segs = [Segment(0, 3, "APPRH", "ap")]
+    T_bad = np.full((3, 4, 4), np.nan)
+    plan = retarget(segs, T_bad, np.arange(3) / 30.0)
+    assert not plan.ok and not np.all(np.isfinite(plan.T_table_object_plan))
+    out = plot_plan(plan, tmp_path / "plan.png", T_bad)
+    assert Path(out).is_file() and Path(out).stat().st_size > 1000
