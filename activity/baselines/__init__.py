@@ -23,6 +23,10 @@ Models
     confusion matrix is learned from cross-validated SVM predictions on the training sequences,
     or (``"posterior"``, model name ``hybrid_posterior``) ``P(AP | x)`` without the division by
     the prior.
+``HybridHHMM`` (model name ``hybrid_gb``)
+    The same HHMM on the scaled likelihoods of any calibrated probabilistic per-frame
+    classifier (gradient boosting by default, the SVM, a temporal network): see
+    :mod:`activity.baselines.hybrid`.
 ``LayeredDBN``
     Two hidden layers without termination nodes: ``P(ADL_t | ADL_t-1)``,
     ``P(AP_t | AP_t-1, ADL_t)``; exact inference on the product state space of valid
@@ -36,9 +40,11 @@ Models
 
 Features
 --------
-:class:`FeatureLayout` says which columns are the object-class one-hot block (default: columns
-18-23 for hoi's 24/26-D feature vector). Generative models put a Gaussian on the other columns
-and a categorical node on the object class (argmax of the block, missing when NaN). SVMs see all
+:class:`FeatureLayout` says which columns carry the object class, a one-hot block (default:
+columns 18-23 for hoi's 24/26-D feature vector) or one integer-code column, for any feature
+width; its one encoding is :meth:`FeatureLayout.object_codes` (int, -1 = missing), with
+:meth:`FeatureLayout.one_hot` and :func:`object_index` (float, NaN = missing) the two views.
+Generative models put a Gaussian on the other columns and a categorical node on the object class. SVMs see all
 columns; NaN (sensor drop-out) is replaced by the training mean before scaling, the usual choice
 for a discriminative classifier that cannot marginalise.
 
@@ -56,6 +62,11 @@ Modules
     The SVM stage, cross-validated SVM outputs, :class:`TwoStageSVM`.
 ``hhmm_models``
     :class:`HHMMClassifier`, :class:`HybridHHMMSVM` and their helpers.
+``calibration``
+    Grouped folds (users or sessions; :func:`sequence_groups_of`) for every tuned lever, and
+    :class:`CalibratedClassifier` (grouped out-of-fold calibration of any classifier).
+``hybrid``
+    :class:`HybridHHMM`.
 ``registry``
     The model kinds by name (:data:`MODEL_NAMES`, :func:`make_model`).
 
@@ -71,6 +82,12 @@ from activity.baselines.base import (
     no_evidence,
     object_index,
     stack_sequences,
+)
+from activity.baselines.calibration import (
+    CalibratedClassifier,
+    group_folds,
+    sequence_groups,
+    sequence_groups_of,
 )
 from activity.baselines.config import AblationConfig, BaselineConfig, FeatureLayout
 from activity.baselines.dense_hmm import (
@@ -89,6 +106,7 @@ from activity.baselines.hhmm_models import (
     set_emission_weight,
     smooth_hhmm,
 )
+from activity.baselines.hybrid import HybridHHMM
 from activity.baselines.product_hmm import FlatHMM, LayeredDBN
 from activity.baselines.registry import (
     MODEL_ALIASES,
@@ -104,6 +122,7 @@ from activity.baselines.svm import (
     choose_weight,
     cross_val_svm,
     sequence_folds,
+    svm_pipeline,
     take_sequences,
 )
 from activity.emissions import (
@@ -123,9 +142,11 @@ __all__ = [
     "AblationConfig",
     "ActivityModel",
     "BaselineConfig",
+    "CalibratedClassifier",
     "FeatureLayout",
     "FlatHMM",
     "HHMMClassifier",
+    "HybridHHMM",
     "HybridHHMMSVM",
     "LayeredDBN",
     "ModelKind",
@@ -140,6 +161,7 @@ __all__ = [
     "choose_weight",
     "class_prior",
     "cross_val_svm",
+    "group_folds",
     "hmm_backward_log",
     "hmm_forward",
     "hmm_forward_log",
@@ -153,10 +175,13 @@ __all__ = [
     "rescale_durations",
     "resolve_model_name",
     "sequence_folds",
+    "sequence_groups",
+    "sequence_groups_of",
     "set_emission_weight",
     "shrink_covariance",
     "shrink_covariances",
     "smooth_hhmm",
     "stack_sequences",
+    "svm_pipeline",
     "take_sequences",
 ]

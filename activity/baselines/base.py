@@ -88,14 +88,12 @@ def class_prior(y: np.ndarray, n_classes: int) -> np.ndarray:
 
 
 def object_index(X: np.ndarray, layout: FeatureLayout) -> np.ndarray:
-    """Object class index per frame (float, NaN where the one-hot block is missing or empty)."""
-    if not layout.object_onehot:
-        return np.full(X.shape[0], np.nan)
-    B = X[:, list(layout.object_onehot)]
-    bad = np.isnan(B).any(axis=1) | (np.nan_to_num(B).max(axis=1) <= 0)
-    idx = np.argmax(np.nan_to_num(B, nan=-1.0), axis=1).astype(np.float64)
-    idx[bad] = np.nan
-    return idx
+    """Object class per frame as a float column (NaN where missing): ``layout.object_codes(X)``
+    with ``-1`` as NaN, the observation :class:`~activity.emissions.CategoricalNode` and
+    :class:`~activity.emissions.ObjectContextNode` read (see :meth:`FeatureLayout.object_codes`)."""
+    codes = layout.object_codes(X).astype(np.float64)
+    codes[codes < 0] = np.nan
+    return codes
 
 
 class ActivityModel:
@@ -153,7 +151,21 @@ class ActivityModel:
         """
         return False
 
-    def fit_sequences(self, seqs: Sequence[LabelledSequence]) -> ActivityModel:
-        """Fit on labelled sequences (stacked with :func:`stack_sequences`)."""
+    def fit_sequences(self, seqs: Sequence[LabelledSequence],
+                      groups: Sequence[object] | np.ndarray | None = None) -> ActivityModel:
+        """Fit on labelled sequences (stacked with :func:`stack_sequences`).
+
+        ``groups`` (one per sequence) are the units every tuned lever is cross-validated over
+        (whole groups per fold); default: the sequences' users when they carry more than one,
+        else one group per sequence (:func:`~activity.baselines.calibration.sequence_groups_of`).
+        Models that tune nothing on folds ignore them.
+        """
+        import inspect
+
+        from activity.baselines.calibration import sequence_groups_of
+
         X, lengths, labels = stack_sequences(seqs)
-        return self.fit(X, lengths, labels)
+        if "groups" not in inspect.signature(self.fit).parameters:
+            return self.fit(X, lengths, labels)
+        g = sequence_groups_of(seqs) if groups is None else np.asarray(groups)
+        return self.fit(X, lengths, labels, groups=g)

@@ -2,40 +2,160 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from activity.types import ActivityInputError
 
 
 @dataclass(frozen=True)
 class FeatureLayout:
-    """Which feature columns are the object-class one-hot block.
+    """Where the object class lives in the feature vector, and which columns the Gaussians skip.
+
+    The object class has one public encoding, :meth:`object_codes`: an int per frame, the index
+    into the grammar's object list, ``-1`` where it is missing (NaN or an all-zero one-hot row).
+    :meth:`one_hot` turns codes into the one-hot block the discriminative stages use, and
+    :func:`activity.baselines.object_index` into the float column (NaN = missing) that
+    :class:`~activity.emissions.CategoricalNode` and :class:`~activity.emissions.ObjectContextNode`
+    read. The features may carry the class either way:
+
+    - ``object_onehot``: a one-hot block of columns (hoi's 24/26-D vector: columns 18-23);
+    - ``object_column`` with ``n_object_classes``: one column holding the integer code (NaN or a
+      negative value = missing).
+
+    A layout with neither has no object class; every model works without one.
 
     Parameters
     ----------
     object_onehot : tuple of int or None
-        Columns of the one-hot object class. ``None`` means "no object class in the features".
+        Columns of the one-hot object class. ``None`` means "no one-hot object block".
     exclude : tuple of int
         Further columns the generative models ignore.
+    object_column : int or None
+        The column holding the object class as an integer code (alternative to ``object_onehot``).
+    n_object_classes : int
+        Number of object classes when ``object_column`` is given (codes ``0 .. n - 1``).
     """
 
     object_onehot: tuple[int, ...] | None = None
     exclude: tuple[int, ...] = ()
+    object_column: int | None = None
+    n_object_classes: int = 0
+
+    def __post_init__(self) -> None:
+        if self.object_onehot is not None and len(tuple(self.object_onehot)) == 0:
+            object.__setattr__(self, "object_onehot", None)
+        if self.object_onehot is not None:
+            cols = tuple(int(c) for c in self.object_onehot)
+            if min(cols) < 0 or len(set(cols)) != len(cols):
+                raise ActivityInputError(
+                    f"FeatureLayout.object_onehot: expected distinct non-negative columns or None, "
+                    f"got {self.object_onehot!r}")
+            object.__setattr__(self, "object_onehot", cols)
+        object.__setattr__(self, "exclude", tuple(int(c) for c in self.exclude))
+        if self.object_column is not None:
+            if self.object_onehot is not None:
+                raise ActivityInputError(
+                    "FeatureLayout: expected either object_onehot or object_column, got both "
+                    f"({self.object_onehot}, {self.object_column})")
+            if int(self.object_column) < 0 or int(self.n_object_classes) < 1:
+                raise ActivityInputError(
+                    f"FeatureLayout.object_column/n_object_classes: expected a column >= 0 and >= 1 "
+                    f"classes, got {self.object_column}, {self.n_object_classes}")
+            object.__setattr__(self, "object_column", int(self.object_column))
+        elif self.n_object_classes and self.object_onehot is None:
+            raise ActivityInputError(
+                f"FeatureLayout.n_object_classes: given ({self.n_object_classes}) without object_column")
 
     @classmethod
-    def for_features(cls, n_features: int) -> FeatureLayout:
-        """hoi's layout (one-hot in columns 18-23) for 24/26-D features, else no object block."""
-        if n_features in (24, 26):
-            return cls(object_onehot=tuple(range(18, 24)))
-        return cls(object_onehot=None)
+    def for_features(cls, n_features: int, object_onehot: Sequence[int] | None = None, *,
+                     object_column: int | None = None, n_object_classes: int = 0,
+                     exclude: Sequence[int] = ()) -> FeatureLayout:
+        """The layout of ``n_features``-D features.
+
+        With no object block stated, hoi's layout (one-hot in columns 18-23) for 24/26-D
+        features, else no object class. Stating ``object_onehot`` (columns) or
+        ``object_column`` (+ ``n_object_classes``) describes any other width; the columns are
+        checked against ``n_features``.
+        """
+        n_features = int(n_features)
+        if object_onehot is None and object_column is None:
+            if n_features in (24, 26):
+                return cls(object_onehot=tuple(range(18, 24)), exclude=tuple(exclude))
+            return cls(object_onehot=None, exclude=tuple(exclude))
+        lay = cls(object_onehot=None if object_onehot is None else tuple(object_onehot),
+                  exclude=tuple(exclude), object_column=object_column,
+                  n_object_classes=n_object_classes)
+        lay.check(n_features)
+        return lay
+
+    def check(self, n_features: int) -> None:
+        """Raise :class:`ActivityInputError` if a column of the layout is not below ``n_features``."""
+        used = list(self.object_onehot or ()) + list(self.exclude)
+        if self.object_column is not None:
+            used.append(self.object_column)
+        if used and max(used) >= n_features:
+            raise ActivityInputError(
+                f"FeatureLayout: expected columns < {n_features} features, found column {max(used)}")
+
+    @property
+    def object_columns(self) -> tuple[int, ...]:
+        """The columns that carry the object class (the one-hot block or the code column)."""
+        if self.object_onehot:
+            return self.object_onehot
+        return () if self.object_column is None else (self.object_column,)
 
     def gaussian_columns(self, n_features: int) -> tuple[int, ...]:
-        skip = set(self.object_onehot or ()) | set(self.exclude)
+        skip = set(self.object_columns) | set(self.exclude)
         return tuple(c for c in range(n_features) if c not in skip)
 
     @property
     def n_objects(self) -> int:
-        return len(self.object_onehot or ())
+        """Number of object classes (0: the features carry no object class)."""
+        if self.object_onehot:
+            return len(self.object_onehot)
+        return int(self.n_object_classes) if self.object_column is not None else 0
+
+    def object_codes(self, X: np.ndarray) -> np.ndarray:
+        """The object class of every frame, int64 (n,), ``-1`` where missing.
+
+        One-hot block: the arg-max column, missing when a value of the block is NaN or the row
+        has no positive entry. Code column: the rounded value, missing when NaN, negative or
+        ``>= n_object_classes``. No object class in the layout: all ``-1``.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2:
+            raise ActivityInputError(f"object_codes: expected X of shape (n, D), got {X.shape}")
+        n = X.shape[0]
+        if not self.n_objects:
+            return np.full(n, -1, np.int64)
+        self.check(X.shape[1])
+        if self.object_onehot:
+            B = X[:, list(self.object_onehot)]
+            bad = np.isnan(B).any(axis=1) | (np.nan_to_num(B).max(axis=1) <= 0)
+            codes = np.argmax(np.nan_to_num(B, nan=-1.0), axis=1).astype(np.int64)
+        else:
+            v = X[:, self.object_column]
+            bad = ~np.isfinite(v) | (v < -0.5) | (v >= self.n_object_classes - 0.5)
+            codes = np.rint(np.where(bad, 0.0, v)).astype(np.int64)
+        codes[bad] = -1
+        return codes
+
+    def one_hot(self, codes: np.ndarray) -> np.ndarray:
+        """One-hot rows of object codes, float (n, max(1, n_objects)); a row of zeros for ``-1``."""
+        codes = np.asarray(codes)
+        if codes.ndim != 1 or not np.issubdtype(codes.dtype, np.integer):
+            raise ActivityInputError(f"one_hot: expected int codes of shape (n,), got {codes.dtype} {codes.shape}")
+        V = max(1, self.n_objects)
+        if codes.size and (codes.min() < -1 or codes.max() >= V):
+            raise ActivityInputError(
+                f"one_hot: expected codes in [-1, {self.n_objects}), got [{codes.min()}, {codes.max()}]")
+        out = np.zeros((codes.size, V))
+        ok = codes >= 0
+        out[np.flatnonzero(ok), codes[ok]] = 1.0
+        return out
 
 
 @dataclass(frozen=True)

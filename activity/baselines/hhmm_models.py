@@ -10,11 +10,12 @@ from typing import Any
 import numpy as np
 
 from activity.baselines.base import ActivityModel, no_evidence, object_index
+from activity.baselines.calibration import sequence_groups
 from activity.baselines.config import BaselineConfig, FeatureLayout
 from activity.baselines.svm import (
     _SVMStage,
     _weight_score,
-    _xy,
+    _xyg,
     choose_weight,
     cross_val_svm,
     sequence_folds,
@@ -121,8 +122,9 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
         return nodes
 
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
-            labels: tuple[np.ndarray, np.ndarray]) -> HHMMClassifier:
+            labels: tuple[np.ndarray, np.ndarray], groups: np.ndarray | None = None) -> HHMMClassifier:
         X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
+        seq_g = sequence_groups(lengths, groups)  # the folds of the emission weight's CV
         self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
         Z = self._augment(X)
         self._fitX_, self._fitadl_ = X, adl
@@ -147,22 +149,26 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
         smooth_hhmm(self.model_, self.config.hhmm_smoothing)
         w = self.config.emission_weight
         if w == "cv":
-            w = self._cv_weight(X, lengths, adl, ap)
+            w = self._cv_weight(X, lengths, adl, ap, seq_g)
         self.emission_weight_ = float(w)
         set_emission_weight(self.model_, self.emission_weight_)
         return self
 
-    def _cv_weight(self, X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray) -> float:
-        """Emission weight by cross-validation over the training sequences (see BaselineConfig)."""
+    def _cv_weight(self, X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray,
+                   seq_g: np.ndarray | None = None) -> float:
+        """Emission weight by cross-validation over the training sequences, whole groups
+        (``seq_g``, per sequence: users or sessions) per fold (see BaselineConfig)."""
         cfg = self.config
-        if lengths.size < 2 * cfg.cv_folds:
+        seq_g = np.arange(lengths.size) if seq_g is None else seq_g
+        k = min(cfg.cv_folds, int(np.unique(seq_g).size))
+        if lengths.size < 2 * cfg.cv_folds or k < 2:
             return float(cfg.weight_fallback)
         rng = np.random.default_rng(self.random_state)
-        fold = sequence_folds(lengths.size, cfg.cv_folds, rng)
+        fold = sequence_folds(lengths.size, k, rng, seq_g)
         sub_cfg = replace(cfg, emission_weight=1.0)
         scores = {float(w): (0.0, 0.0) for w in cfg.weight_grid}
         n = 0
-        for f in range(cfg.cv_folds):
+        for f in range(k):
             Xtr, Ltr, labtr = take_sequences(X, lengths, (adl, ap), fold != f)
             Xte, Lte, (ate, pte) = take_sequences(X, lengths, (adl, ap), fold == f)
             sub = type(self)(self.grammar, sub_cfg, self.layout_, self.random_state).fit(Xtr, Ltr, labtr)
@@ -173,7 +179,7 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
                 scores[w] = (scores[w][0] + a, scores[w][1] + b)
         self.weight_cv_ = {w: ((a + b) / (2 * max(n, 1))) for w, (a, b) in scores.items()}
         best = choose_weight(scores, n)
-        log.info("%s: emission weight %.3g by %d-fold CV (%s)", self.name, best, cfg.cv_folds,
+        log.info("%s: emission weight %.3g by %d-fold grouped CV (%s)", self.name, best, k,
                  ", ".join(f"{w:g}: {v:.3f}" for w, v in self.weight_cv_.items()))
         return best
 
@@ -261,16 +267,17 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
         return np.hstack([svm_out[:, None].astype(np.float64), obj[:, None]])
 
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
-            labels: tuple[np.ndarray, np.ndarray]) -> HybridHHMMSVM:
+            labels: tuple[np.ndarray, np.ndarray], groups: np.ndarray | None = None) -> HybridHHMMSVM:
         X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
         rng = np.random.default_rng(self.random_state)
         M = self.grammar.n_aps
-        seq_id = np.repeat(np.arange(lengths.size), lengths)
+        seq_g = sequence_groups(lengths, groups)  # users or sessions: the folds of every CV here
+        self.seq_groups_ = seq_g
         empty = no_evidence(X)
         ap_svm = np.where(empty, -1, ap)  # the SVM does not learn from frames without evidence
-        Xs, ys = _xy(X, ap_svm, seq_id, self.config, rng)
+        Xs, ys, gs = _xyg(X, ap_svm, np.repeat(seq_g, lengths), self.config, rng)
         scaled = self.observation != "confusion"
-        self.svm_ = _SVMStage(self.config, scaled, 0).fit(Xs, ys)
+        self.svm_ = _SVMStage(self.config, scaled, 0).fit(Xs, ys, gs)
         if scaled:
             prior = np.bincount(ys, minlength=M).astype(float) + 1.0
             self.log_prior_ = np.log(prior / prior.sum())
@@ -280,7 +287,8 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
             first = ScaledLikelihoodNode(range(M), self.log_prior_, mix=self.config.ablation.hybrid_mix)
             ocol = M
         else:
-            out = _blank(cross_val_svm(X, ap_svm, lengths, self.config, M, rng, full=self.svm_), empty)
+            out = _blank(cross_val_svm(X, ap_svm, lengths, self.config, M, rng, full=self.svm_,
+                                       groups=seq_g), empty)
             first = CategoricalNode(0, M, condition="ap")
             ocol = 1
         nodes = [first]
@@ -309,13 +317,14 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
         itself is learned from those outputs: slightly optimistic, the same for every weight).
         """
         cfg = self.config
-        if lengths.size < 2 * cfg.cv_folds:
+        seq_g = getattr(self, "seq_groups_", None)
+        if lengths.size < 2 * cfg.cv_folds or (seq_g is not None and np.unique(seq_g).size < 2):
             return 1.0  # the plain scaled likelihood
         M = self.grammar.n_aps
         if oof is None:
             empty = no_evidence(X)
             oof = _blank(cross_val_svm(X, np.where(empty, -1, ap), lengths, cfg, M, rng,
-                                       probability=True, full=self.svm_), empty)
+                                       probability=True, full=self.svm_, groups=seq_g), empty)
         Z = self._augment(X, oof)
         ok = (adl >= 0) & (ap >= 0)
         n = int(ok.sum())

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from activity.baselines.base import ActivityModel
 from activity.baselines.config import BaselineConfig, FeatureLayout
 from activity.baselines.hhmm_models import HHMMClassifier, HybridHHMMSVM
+from activity.baselines.hybrid import HybridHHMM
 from activity.baselines.product_hmm import FlatHMM, LayeredDBN
 from activity.baselines.svm import TwoStageSVM
 from activity.grammar import Grammar
@@ -44,6 +45,8 @@ MODEL_KINDS: dict[str, ModelKind] = {k.name: k for k in (
               _hybrid("confusion")),
     ModelKind("hybrid_posterior", "HHMM on the SVM's P(AP|x) (no division by the prior)",
               _hybrid("posterior")),
+    ModelKind("hybrid_gb", "HHMM on calibrated gradient-boosting scaled likelihoods P(AP|x)/P(AP)",
+              lambda g, c, lay, rs: HybridHHMM(g, c, lay, rs)),
     ModelKind("dbn", "layered DBN without termination nodes (product state space)", LayeredDBN),
     ModelKind("svm", "two-stage SVM (features -> AP; AP histogram + object -> ADL)", TwoStageSVM),
     ModelKind("flat_hmm", "HMM over the APs only; ADL read out from (AP, object)", FlatHMM),

@@ -7,8 +7,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from activity.baselines.base import ActivityModel, _bounds, class_prior, no_evidence, object_index
+from activity.baselines.base import ActivityModel, _bounds, class_prior, no_evidence
+from activity.baselines.calibration import (
+    CalibratedClassifier,
+    group_folds,
+    n_group_folds,
+    sequence_groups,
+)
 from activity.baselines.config import BaselineConfig
+from activity.types import ActivityInputError
 
 log = logging.getLogger(__name__)
 
@@ -27,37 +34,52 @@ def _subsample(y: np.ndarray, groups: np.ndarray, n_max: int, rng: np.random.Gen
     return np.sort(np.concatenate(keep))
 
 
+def svm_pipeline(config: BaselineConfig) -> object:
+    """The thesis's SVM as a scikit-learn pipeline: training-mean imputer, scaler, RBF SVC."""
+    from sklearn.impute import SimpleImputer
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    return make_pipeline(SimpleImputer(strategy="mean", keep_empty_features=True), StandardScaler(),
+                         SVC(kernel="rbf", C=config.svm_C, gamma=config.svm_gamma))
+
+
 class _SVMStage:
-    """Imputer (training mean) + scaler + RBF SVC on a set of columns."""
+    """Imputer (training mean) + scaler + RBF SVC on a set of columns.
+
+    With ``probability``, calibrated probabilities (:class:`CalibratedClassifier`: a softmax of
+    the one-against-rest decision values with one temperature fitted on out-of-fold decisions,
+    folds of whole groups): ``fit`` then needs ``groups`` (per frame); ``predict`` stays the
+    SVM's own decision. (Per-class Platt sigmoids on these vote-based decision values gave
+    under-confident rows whose arg-max disagreed with the SVM: log-loss 0.98 against 0.05 on the
+    toy corpus of the tests, so one temperature it is; ``"sigmoid"`` stays available in
+    :class:`CalibratedClassifier`.)
+    """
 
     def __init__(self, config: BaselineConfig, probability: bool, random_state: int | None) -> None:
         self.config = config
         self.probability = probability
         self.random_state = random_state
 
-    def fit(self, X: np.ndarray, y: np.ndarray) -> _SVMStage:
-        from sklearn.impute import SimpleImputer
-        from sklearn.pipeline import make_pipeline
-        from sklearn.preprocessing import StandardScaler
-        from sklearn.svm import SVC
-
+    def fit(self, X: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None) -> _SVMStage:
         self.classes_ = np.unique(y)
+        self.cal_ = None
         if self.classes_.size == 1:
             self.pipe_ = None
             return self
-        clf = SVC(kernel="rbf", C=self.config.svm_C, gamma=self.config.svm_gamma)
-        if self.probability:  # Platt scaling on internal cross-validation folds
-            from sklearn.calibration import CalibratedClassifierCV
-
-            cnt = np.bincount(np.searchsorted(self.classes_, y))
-            rare = np.flatnonzero(np.isin(y, self.classes_[cnt < 2]))
-            if rare.size:  # a class seen once (sparse training sets): duplicate it for the folds
-                X, y = np.vstack([X, X[rare]]), np.concatenate([y, y[rare]])
-            n_min = int(np.bincount(np.searchsorted(self.classes_, y)).min())
-            clf = CalibratedClassifierCV(clf, method="sigmoid", cv=max(2, min(3, n_min)), ensemble=False)
-        self.pipe_ = make_pipeline(
-            SimpleImputer(strategy="mean", keep_empty_features=True), StandardScaler(), clf,
-        )
+        if self.probability:
+            if groups is None:
+                raise ActivityInputError(
+                    "_SVMStage: calibrated probabilities need groups (per frame: sequence or user); "
+                    "calibrating on folds of single frames is refused")
+            self.cal_ = CalibratedClassifier(svm_pipeline(self.config), int(self.classes_.max()) + 1,
+                                             "temperature", self.config.cv_folds, None,
+                                             random_state=self.random_state)
+            self.cal_.fit(X, y, groups=np.asarray(groups))
+            self.pipe_ = self.cal_.estimator_
+            return self
+        self.pipe_ = svm_pipeline(self.config)
         self.pipe_.fit(X, y)
         return self
 
@@ -71,43 +93,51 @@ class _SVMStage:
         if self.pipe_ is None:
             out[:, self.classes_[0]] = 1.0
             return out
-        out[:, self.pipe_.classes_] = self.pipe_.predict_proba(X)
+        if self.cal_ is None:
+            raise ActivityInputError("_SVMStage: built without probability=True; no probabilities")
+        P = self.cal_.predict_proba(X)
+        out[:, :P.shape[1]] = P
         return out
 
 
-def _group_folds(lengths: np.ndarray, n_folds: int, rng: np.random.Generator) -> np.ndarray:
-    """Fold id per frame, whole sequences per fold."""
-    order = rng.permutation(lengths.size)
-    fold_of_seq = np.empty(lengths.size, np.int64)
-    fold_of_seq[order] = np.arange(lengths.size) % n_folds
-    return np.repeat(fold_of_seq, lengths)
+def _group_folds(lengths: np.ndarray, n_folds: int, rng: np.random.Generator,
+                 groups: np.ndarray | None = None) -> np.ndarray:
+    """Fold id per frame, whole groups (default: sequences) per fold."""
+    return np.repeat(sequence_folds(lengths.size, n_folds, rng, groups), lengths)
 
 
 def cross_val_svm(X: np.ndarray, y: np.ndarray, lengths: np.ndarray, config: BaselineConfig,
                   n_classes: int, rng: np.random.Generator, probability: bool = False,
-                  full: _SVMStage | None = None) -> np.ndarray:
-    """Out-of-fold SVM predictions (or probabilities) for every frame, folds by sequence.
+                  full: _SVMStage | None = None, groups: np.ndarray | None = None) -> np.ndarray:
+    """Out-of-fold SVM predictions (or probabilities) for every frame, folds by group.
+
+    ``groups`` (per sequence (S,) or per frame, see
+    :func:`~activity.baselines.calibration.sequence_groups`; default one per sequence): whole
+    groups per fold (``min(cv_folds, number of groups)`` folds), so no frame is predicted by an
+    SVM that saw its group.
 
     Frames whose class is absent from the training part of their fold (a class seen in one
-    sequence only) get the prediction of ``full`` (the SVM trained on everything) instead, so
+    group only) get the prediction of ``full`` (the SVM trained on everything) instead, so
     the stage trained on these outputs still sees that class predicted.
 
     Returns
     -------
     int ndarray (n,) of predicted classes, or float (n, n_classes) when ``probability``.
-    With a single sequence, in-sample predictions are returned (logged as a warning).
+    With a single group, in-sample predictions are returned (logged as a warning).
     """
-    n_folds = min(config.cv_folds, lengths.size)
+    seq_g = sequence_groups(lengths, groups)
+    n_folds = n_group_folds(seq_g, config.cv_folds)
     seq_id = np.repeat(np.arange(lengths.size), lengths)
+    frame_g = seq_g[seq_id]
     out = np.zeros((X.shape[0], n_classes)) if probability else np.zeros(X.shape[0], np.int64)
     if n_folds < 2:
-        log.warning("cross_val_svm: one training sequence; using in-sample SVM outputs")
-        sv = _SVMStage(config, probability, 0).fit(*_xy(X, y, seq_id, config, rng))
+        log.warning("cross_val_svm: one training group; using in-sample SVM outputs")
+        sv = _SVMStage(config, probability, 0).fit(*_xyg(X, y, frame_g, config, rng))
         return sv.predict_proba(X, n_classes) if probability else sv.predict(X)
-    fold = _group_folds(lengths, n_folds, rng)
+    fold = _group_folds(lengths, n_folds, rng, seq_g)
     for f in range(n_folds):
         tr, te = fold != f, fold == f
-        sv = _SVMStage(config, probability, 0).fit(*_xy(X[tr], y[tr], seq_id[tr], config, rng))
+        sv = _SVMStage(config, probability, 0).fit(*_xyg(X[tr], y[tr], frame_g[tr], config, rng))
         out[te] = sv.predict_proba(X[te], n_classes) if probability else sv.predict(X[te])
         unseen = te & ~np.isin(y, y[tr])
         if full is not None and unseen.any():
@@ -116,12 +146,17 @@ def cross_val_svm(X: np.ndarray, y: np.ndarray, lengths: np.ndarray, config: Bas
     return out
 
 
-def sequence_folds(n_sequences: int, n_folds: int, rng: np.random.Generator) -> np.ndarray:
-    """Fold id (n_sequences,) of every sequence: whole sequences per fold, sizes within one."""
-    order = rng.permutation(n_sequences)
-    fold = np.empty(n_sequences, np.int64)
-    fold[order] = np.arange(n_sequences) % n_folds
-    return fold
+def sequence_folds(n_sequences: int, n_folds: int, rng: np.random.Generator,
+                   groups: np.ndarray | None = None) -> np.ndarray:
+    """Fold id (n_sequences,) of every sequence: whole groups per fold, group counts within one.
+
+    ``groups`` (n_sequences,): the group (user, session) of every sequence; default one group
+    per sequence. See :func:`~activity.baselines.calibration.group_folds`.
+    """
+    g = np.arange(n_sequences) if groups is None else np.asarray(groups)
+    if g.shape != (n_sequences,):
+        raise ActivityInputError(f"sequence_folds: expected groups of shape ({n_sequences},), got {g.shape}")
+    return group_folds(g, n_folds, rng)
 
 
 def take_sequences(X: np.ndarray, lengths: np.ndarray, labels: tuple[np.ndarray, np.ndarray] | None,
@@ -148,6 +183,13 @@ def _xy(X: np.ndarray, y: np.ndarray, groups: np.ndarray, config: BaselineConfig
         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     idx = _subsample(y, groups, config.max_svm_frames, rng)
     return X[idx], y[idx]
+
+
+def _xyg(X: np.ndarray, y: np.ndarray, groups: np.ndarray, config: BaselineConfig,
+         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_xy` with the groups of the kept frames (the same draws from ``rng``)."""
+    idx = _subsample(y, groups, config.max_svm_frames, rng)
+    return X[idx], y[idx], np.asarray(groups)[idx]
 
 
 def ap_window_histogram(ap: np.ndarray, lengths: np.ndarray, n_classes: int, window: int,
@@ -180,8 +222,11 @@ class TwoStageSVM(ActivityModel):
     """SVM-2 (features -> AP) then SVM-1 (AP window histogram + object class -> ADL).
 
     SVM-1 is trained on cross-validated SVM-2 outputs of the training sequences (so it learns
-    from realistic, not in-sample, AP predictions). ``predict(..., algorithm="filter")`` uses a
-    causal window (online); the other algorithms a centred one.
+    from realistic, not in-sample, AP predictions), folds of whole groups (``fit(groups=...)``:
+    users or sessions; default one per sequence). ``predict(..., algorithm="filter")`` uses a
+    causal window (online); the other algorithms a centred one. ``predict_proba`` gives
+    calibrated probabilities of both SVMs (see :class:`_SVMStage`; calibrated on the same kind
+    of grouped folds); the labels of ``predict`` are the SVMs' own decisions.
 
     A frame without evidence (every column NaN, :func:`~activity.baselines.no_evidence`) cannot
     be marginalised by an SVM: it is left out of training and of the AP window histograms, and
@@ -193,37 +238,33 @@ class TwoStageSVM(ActivityModel):
     name = "svm"
 
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
-            labels: tuple[np.ndarray, np.ndarray]) -> TwoStageSVM:
+            labels: tuple[np.ndarray, np.ndarray], groups: np.ndarray | None = None) -> TwoStageSVM:
         X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
         rng = np.random.default_rng(self.random_state)
         M = self.grammar.n_aps
-        seq_id = np.repeat(np.arange(lengths.size), lengths)
+        seq_g = sequence_groups(lengths, groups)
+        frame_g = np.repeat(seq_g, lengths)
         empty = no_evidence(X)
         self.adl_prior_ = class_prior(adl, self.grammar.n_adls)
         self.ap_prior_ = class_prior(ap, M)
         ap, adl = np.where(empty, -1, ap), np.where(empty, -1, adl)
-        self.svm2_ = _SVMStage(self.config, False, 0).fit(*_xy(X, ap, seq_id, self.config, rng))
-        ap_cv = cross_val_svm(X, ap, lengths, self.config, M, rng, full=self.svm2_)
+        self.svm2_ = _SVMStage(self.config, True, 0).fit(*_xyg(X, ap, frame_g, self.config, rng))
+        ap_cv = cross_val_svm(X, ap, lengths, self.config, M, rng, full=self.svm2_, groups=seq_g)
         Z = self._stage1_features(X, ap_cv, lengths, causal=False)
-        self.svm1_ = _SVMStage(self.config, False, 0).fit(*_xy(Z, adl, seq_id, self.config, rng))
+        self.svm1_ = _SVMStage(self.config, True, 0).fit(*_xyg(Z, adl, frame_g, self.config, rng))
         Zc = self._stage1_features(X, ap_cv, lengths, causal=True)
-        self.svm1_causal_ = _SVMStage(self.config, False, 0).fit(*_xy(Zc, adl, seq_id, self.config, rng))
+        self.svm1_causal_ = _SVMStage(self.config, True, 0).fit(*_xyg(Zc, adl, frame_g, self.config, rng))
         return self
 
     def _stage1_features(self, X: np.ndarray, ap: np.ndarray, lengths: np.ndarray, causal: bool) -> np.ndarray:
         empty = no_evidence(X)
         H = ap_window_histogram(ap, lengths, self.grammar.n_aps, self.config.window, causal,
                                 observed=~empty if empty.any() else None)
-        obj = object_index(X, self.layout_)
-        O = np.zeros((X.shape[0], max(1, self.layout_.n_objects)))
-        ok = np.isfinite(obj)
-        O[np.flatnonzero(ok), obj[ok].astype(np.int64)] = 1.0
+        O = self.layout_.one_hot(self.layout_.object_codes(X))
         return np.hstack([H, O])
 
-    def predict(self, X: np.ndarray, lengths: Sequence[int] | None = None,
-                algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
-        self._check_algorithm(algorithm)
-        X, lengths = self._prepare_predict(X, lengths)
+    def _decide(self, X: np.ndarray, lengths: np.ndarray, algorithm: str
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, _SVMStage, np.ndarray]:
         ap = self.svm2_.predict(X).astype(np.int64)
         empty = no_evidence(X)
         ap[empty] = int(np.argmax(self.ap_prior_))
@@ -232,18 +273,27 @@ class TwoStageSVM(ActivityModel):
         svm1 = self.svm1_causal_ if causal else self.svm1_
         adl = svm1.predict(Z).astype(np.int64)
         adl[empty] = int(np.argmax(self.adl_prior_))
+        return adl, ap, Z, svm1, empty
+
+    def predict(self, X: np.ndarray, lengths: Sequence[int] | None = None,
+                algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
+        self._check_algorithm(algorithm)
+        X, lengths = self._prepare_predict(X, lengths)
+        adl, ap, _, _, _ = self._decide(X, lengths, algorithm)
         return adl, ap
 
     def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
-        """One-hot posteriors of the hard SVM decisions (the SVMs are not calibrated here);
-        the training priors on frames without evidence."""
-        adl, ap = self.predict(X, lengths, "filter" if algorithm == "filter" else "viterbi")
-        Pk = np.zeros((adl.size, self.grammar.n_adls))
-        Pk[np.arange(adl.size), adl] = 1.0
-        Pj = np.zeros((ap.size, self.grammar.n_aps))
-        Pj[np.arange(ap.size), ap] = 1.0
-        empty = no_evidence(np.asarray(X, dtype=np.float64))
+        """Calibrated ``P(ADL | histogram, object)`` (n, K) and ``P(AP | x)`` (n, M).
+
+        ``algorithm="filter"``: SVM-1 on the causal AP window (online). Frames without
+        evidence get the training priors.
+        """
+        self._check_algorithm(algorithm)
+        X, lengths = self._prepare_predict(X, lengths)
+        _, _, Z, svm1, empty = self._decide(X, lengths, algorithm)
+        Pj = self.svm2_.predict_proba(X, self.grammar.n_aps)
+        Pk = svm1.predict_proba(Z, self.grammar.n_adls)
         Pk[empty] = self.adl_prior_
         Pj[empty] = self.ap_prior_
         return Pk, Pj
