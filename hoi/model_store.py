@@ -4,8 +4,12 @@ A model is a folder::
 
     MODEL/
       hoi-model.json     kind, schema version, feature preparation, grammar, storage, check values
-      training.npz       "retrain" storage: the training set (raw 26-column X, lengths, labels,
-                         per-sequence fps) and, in hoi-model.json, the seed
+      estimator.zip      the fitted estimator, exactly (:mod:`activity.persist`: object tree in JSON,
+                         arrays in npz, scikit-learn objects in skops' secure format, torch
+                         networks in safetensors)
+      probe.npz          a probe set (a few hundred training frames, raw 26 columns, with lengths
+                         and fps) and the model's outputs on it (Viterbi labels, smoothed and
+                         filtered posteriors)
 
 Every kind is the *evaluated* model of :mod:`activity.experiments`: the features are prepared
 by :func:`activity.experiments.prepare_features` with the default
@@ -14,13 +18,16 @@ quaternion, causal velocities at the sequence's frame rate) and the estimator is
 ``activity.baselines.make_model(name, grammar, config.baseline, layout=..., random_state=seed)``
 fitted with ``fit_sequences`` (see :func:`prepare_sequences`).
 
-Storage, honestly stated: none of these estimators has a pickle-free ``save`` (the HHMM
-wrapper ``HHMMClassifier`` holds layout, columns and a cross-validated emission weight next to
-its inner ``HierarchicalHMM``), so every kind uses *retrain* storage: the training data and the
-seed are stored, and loading refits the model deterministically. At training time hoi records a
-hash of the model's predictions on the stored training data; loading refits, recomputes that
-hash and raises :class:`ModelFormatError` if it differs (e.g. a different scikit-learn version
-gives a different SVM), so a silently different model is never used.
+Storage (``storage: "exact"``, schema version 3): the fitted estimator is stored as it is, and
+loading never refits (no SVM training, no cross-validation), so it takes well under a second
+whatever the training-set size. Loading checks every file's hash, then recomputes the outputs on
+the probe set through the same path as :meth:`TrainedModel.infer` (feature preparation included)
+and raises :class:`ModelFormatError` if a label differs or a posterior differs by more than
+:data:`PROBE_ATOL` (e.g. another scikit-learn version predicts differently), so a silently
+different model is never used.
+
+Folders of schema version 2 ("retrain" storage: the training set, refitted at every load) are
+refused with a message asking to retrain them with ``hoi train``; they are not refitted.
 """
 
 from __future__ import annotations
@@ -41,7 +48,15 @@ from hoi.types import MODEL_KINDS, InferredLabels
 
 log = logging.getLogger(__name__)
 
-MODEL_SCHEMA_VERSION = 2
+MODEL_SCHEMA_VERSION = 3
+#: the estimator file and the probe set of a model folder
+ESTIMATOR_FILE = "estimator.zip"
+PROBE_FILE = "probe.npz"
+#: frames of the probe set (taken from up to PROBE_SEQUENCES training sequences)
+PROBE_FRAMES = 300
+PROBE_SEQUENCES = 6
+#: largest difference of a recomputed probe posterior from the stored one
+PROBE_ATOL = 1e-9
 #: the feature preparation every kind uses (recorded in the manifest)
 OBSERVATION = ("activity.experiments.prepare_features with the default ExperimentConfig "
                "(object axis + causal velocities, lag 0.3 s at the sequence's fps)")
@@ -122,13 +137,6 @@ def _stack(seqs: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     adl = np.concatenate([s.adl for s in seqs]).astype(np.int64)
     ap = np.concatenate([s.ap for s in seqs]).astype(np.int64)
     return X, lengths, adl, ap
-
-
-def _pred_sha(adl: np.ndarray, ap: np.ndarray) -> str:
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(adl, dtype=np.int64).tobytes())
-    h.update(np.ascontiguousarray(ap, dtype=np.int64).tobytes())
-    return h.hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -353,30 +361,69 @@ def _check_seq(s: Any) -> Any:
 # ---------------------------------------------------------------------------------------------
 # save / load
 # ---------------------------------------------------------------------------------------------
+def _probe_set(seqs: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(X26, lengths, fps)``: the first frames of up to :data:`PROBE_SEQUENCES` training
+    sequences spread over the corpus, about :data:`PROBE_FRAMES` frames in all."""
+    pick = np.unique(np.linspace(0, len(seqs) - 1, min(len(seqs), PROBE_SEQUENCES)).round().astype(int))
+    per = -(-PROBE_FRAMES // pick.size)
+    parts = [np.asarray(seqs[i].X, np.float64)[:per] for i in pick]
+    return (np.concatenate(parts), np.array([len(x) for x in parts], np.int64),
+            np.array([float(seqs[i].fps) for i in pick], np.float64))
+
+
+def _probe_outputs(model: TrainedModel, X: np.ndarray, lengths: np.ndarray, fps: np.ndarray,
+                   algorithms: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """The estimator's outputs on the probe set, as :meth:`TrainedModel.infer` asks for them:
+    ``viterbi_adl``/``viterbi_ap`` labels and ``<algo>_p_adl``/``<algo>_p_ap`` posteriors for the
+    algorithms ``smooth`` and ``filter`` the estimator supports (all of ``algorithms`` if given)."""
+    Z = model.observe(X, lengths, fps)
+    est = model.estimator
+    adl, ap = model.predict_both(X, lengths, fps)
+    out = {"viterbi_adl": adl, "viterbi_ap": ap}
+    for algo in ("smooth", "filter") if algorithms is None else algorithms:
+        try:
+            pa, pj = est.predict_proba(Z, lengths, algorithm=algo)
+        except (TypeError, AttributeError, NotImplementedError, ValueError):
+            if algorithms is not None:
+                raise
+            continue
+        out[f"{algo}_p_adl"] = np.asarray(pa, np.float64)
+        out[f"{algo}_p_ap"] = np.asarray(pj, np.float64)
+    return out
+
+
 def save_model(model: TrainedModel, out_dir: str | Path, sequences: Sequence[Any]) -> Path:
     """Write ``model`` into the folder ``out_dir`` (created; files written atomically).
 
-    ``sequences`` is the training set, stored for the retrain storage and for the check hash.
+    The estimator is stored exactly (:data:`ESTIMATOR_FILE`, :func:`activity.persist.save_model`);
+    ``sequences`` is the training set, of which a probe set (:data:`PROBE_FRAMES` frames) is kept
+    with the model's outputs on it (:data:`PROBE_FILE`) for the check at load.
+
+    Raises
+    ------
+    activity.persist.UnsupportedValueError
+        The estimator holds something the exact storage cannot store (names the attribute).
     """
+    from activity import persist
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     seqs = [_check_seq(s) for s in sequences]
     if not seqs:
         raise ValueError("save_model: expected the training sequences, got none")
-    X, lengths, adl, ap = _stack(seqs)
-    fps = np.array([float(s.fps) for s in seqs], np.float64)
-    p_adl, p_ap = model.predict_both(X, lengths, fps)
-    storage = "retrain"
-    atomic_save_npz(out / "training.npz", {"X": X, "lengths": lengths, "adl": adl, "ap": ap, "fps": fps})
-    files = ["training.npz"]
+    X, lengths, fps = _probe_set(seqs)
+    outputs = _probe_outputs(model, X, lengths, fps)
+    persist.save_model(model.estimator, out / ESTIMATOR_FILE)
+    atomic_save_npz(out / PROBE_FILE, {"X": X, "lengths": lengths, "fps": fps, **outputs})
+    files = [ESTIMATOR_FILE, PROBE_FILE]
     from activity.grammar import Grammar
 
     grammar_doc = None if model.grammar == Grammar.thesis() else _grammar_doc(model.grammar)
     atomic_write_json(out / MANIFEST, {
-        "schema_version": MODEL_SCHEMA_VERSION, "kind": model.kind, "storage": storage,
+        "schema_version": MODEL_SCHEMA_VERSION, "kind": model.kind, "storage": "exact",
         "observation": OBSERVATION,
         "grammar": grammar_doc, "info": model.info, "files": {f: file_sha256(out / f) for f in files},
-        "check": {"train_predictions_sha256": _pred_sha(p_adl, p_ap)},
+        "check": {"probe_outputs": sorted(outputs), "probe_frames": int(lengths.sum()), "atol": PROBE_ATOL},
     })
     return out
 
@@ -437,17 +484,27 @@ def model_sha256(model_dir: str | Path) -> str:
 
 
 def load_model(model_dir: str | Path) -> TrainedModel:
-    """Load a model folder written by :func:`save_model`, validating hashes and check values.
+    """Load a model folder written by :func:`save_model`: no refit, validated by hashes and the probe.
 
-    Every file the manifest names, and ``training.npz``, must be a regular file inside the
-    folder (checked before it is opened).
+    Every file the manifest names must be a regular file inside the folder (checked before it is
+    opened) with the recorded hash; the estimator is read by :func:`activity.persist.load_model`
+    (allow-listed classes only) and must reproduce the stored probe outputs (labels exactly,
+    posteriors within :data:`PROBE_ATOL`). Every problem is a :class:`ModelFormatError`.
     """
+    from activity import persist
+
     d = Path(model_dir)
     mf, man = _read_manifest(d)
-    if man.get("schema_version") != MODEL_SCHEMA_VERSION:
+    version = man.get("schema_version")
+    if version == 2 and man.get("storage") == "retrain":
         raise ModelFormatError(
-            f"{mf}: expected model schema_version {MODEL_SCHEMA_VERSION}, found {man.get('schema_version')!r} "
-            "(written by an older hoi with another feature preparation); retrain it with `hoi train`")
+            f"{mf}: expected model schema_version {MODEL_SCHEMA_VERSION}, found 2: this folder uses the old "
+            "retrain storage (the training set, refitted at every load), which hoi no longer loads; "
+            "retrain it with `hoi train` (the new folder stores the fitted model exactly)")
+    if version != MODEL_SCHEMA_VERSION:
+        raise ModelFormatError(
+            f"{mf}: expected model schema_version {MODEL_SCHEMA_VERSION}, found {version!r} "
+            "(written by another hoi version); retrain it with `hoi train`")
     try:
         kind = model_kind(man.get("kind"))  # folders written before the rename say ldbn / svm2
     except ValueError:
@@ -455,39 +512,69 @@ def load_model(model_dir: str | Path) -> TrainedModel:
     for f, h in man.get("files", {}).items():
         if file_sha256(_model_file(d, f, mf)) != h:
             raise ModelFormatError(f"{d / f}: missing or content hash mismatch")
-    training = _model_file(d, "training.npz", mf)
+    if man.get("storage") != "exact":
+        raise ModelFormatError(f"{mf}: unknown storage {man.get('storage')!r}, expected 'exact'")
+    if set(man.get("files", {})) != {ESTIMATOR_FILE, PROBE_FILE}:
+        raise ModelFormatError(f"{mf}: expected files {[ESTIMATOR_FILE, PROBE_FILE]}, "
+                               f"found {sorted(man.get('files', {}))}")
+    est_file = _model_file(d, ESTIMATOR_FILE, mf)
+    probe_file = _model_file(d, PROBE_FILE, mf)
     grammar = _grammar_from(man.get("grammar"))
     info = man.get("info", {})
-    if man.get("storage") != "retrain":
-        raise ModelFormatError(f"{mf}: unknown storage {man.get('storage')!r}, expected 'retrain'")
     try:
-        with np.load(training, allow_pickle=False) as z:
-            X, lengths, adl, ap, fps = z["X"], z["lengths"], z["adl"], z["ap"], z["fps"]
-    except (KeyError, OSError, ValueError) as exc:
-        raise ModelFormatError(f"{d / 'training.npz'}: unreadable training set: {exc}") from exc
-    if (X.ndim != 2 or X.shape[1] != 26 or lengths.ndim != 1 or lengths.sum() != len(X)
-            or adl.shape != (len(X),) or ap.shape != (len(X),) or fps.shape != lengths.shape
-            or not np.all(np.isfinite(fps) & (fps > 0))):
-        raise ModelFormatError(f"{d / 'training.npz'}: inconsistent shapes X {X.shape}, lengths sum "
-                               f"{lengths.sum()}, fps {fps.shape} (expected X (n, 26), one fps > 0 per sequence)")
-    seqs = _labelled(X, lengths, adl, ap, fps)
-    model = train_model(kind, seqs, grammar=grammar, seed=int(info.get("seed", 0)))
-    model = TrainedModel(kind, model.estimator, grammar, info)
-    got = _pred_sha(*model.predict_both(X, lengths, fps))
-    if got != man.get("check", {}).get("train_predictions_sha256"):
-        raise ModelFormatError(f"{d}: the refitted {kind} model does not reproduce the stored predictions "
-                               "(different library version?); retrain it with `hoi train`")
+        est = persist.load_model(est_file)
+    except persist.PersistError as exc:
+        raise ModelFormatError(f"{est_file}: {exc}") from exc
+    expected = type(_build(kind, grammar, 0, None))
+    if type(est) is not expected:
+        raise ModelFormatError(f"{est_file}: expected a {expected.__name__} for kind {kind!r}, "
+                               f"found {type(est).__name__}")
+    if getattr(est, "grammar", grammar) != grammar:
+        raise ModelFormatError(f"{est_file}: the estimator's grammar differs from the manifest's")
+    model = TrainedModel(kind, est, grammar, info)
+    _check_probe(model, probe_file, man.get("check", {}).get("probe_outputs"))
     return model
 
 
-def _labelled(X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray,
-              fps: np.ndarray) -> list[Any]:
-    from activity.types import LabelledSequence
-
-    bounds = np.concatenate([[0], np.cumsum(lengths)])
-    return [LabelledSequence(X=X[a:b], adl=adl[a:b].astype(np.int64), ap=ap[a:b].astype(np.int64),
-                             activity="", object_class="", fps=float(f), name=f"train{i}")
-            for i, (a, b, f) in enumerate(zip(bounds[:-1], bounds[1:], fps))]
+def _check_probe(model: TrainedModel, probe_file: Path, names: Any) -> None:
+    """Recompute the stored probe outputs; a label or a posterior (beyond PROBE_ATOL) that differs
+    is a ModelFormatError naming the output and the difference."""
+    try:
+        with np.load(probe_file, allow_pickle=False) as z:
+            stored = {k: z[k] for k in z.files}
+        X, lengths, fps = stored.pop("X"), stored.pop("lengths"), stored.pop("fps")
+    except (KeyError, OSError, ValueError, EOFError) as exc:
+        raise ModelFormatError(f"{probe_file}: unreadable probe set: {exc}") from exc
+    if (not isinstance(names, list) or sorted(stored) != sorted(names)
+            or not {"viterbi_adl", "viterbi_ap"} <= set(stored)):
+        raise ModelFormatError(f"{probe_file}: expected the probe outputs {names!r}, found {sorted(stored)}")
+    if (X.ndim != 2 or X.shape[1] != 26 or lengths.ndim != 1 or lengths.sum() != len(X)
+            or fps.shape != lengths.shape or not np.all(np.isfinite(fps) & (fps > 0))):
+        raise ModelFormatError(f"{probe_file}: inconsistent probe set: X {X.shape}, lengths sum {lengths.sum()}, "
+                               f"fps {fps.shape} (expected X (n, 26), one fps > 0 per sequence)")
+    algos = sorted({k.split("_")[0] for k in stored} - {"viterbi"})
+    try:
+        got = _probe_outputs(model, X, lengths, fps, algos)
+    except Exception as exc:  # any failure of the loaded estimator means the model is unusable
+        raise ModelFormatError(f"{probe_file}: the loaded {model.kind} model fails on its probe set: "
+                               f"{type(exc).__name__}: {exc}") from exc
+    for k, want in stored.items():
+        have = got[k]
+        if have.shape != want.shape:
+            raise ModelFormatError(f"{probe_file}: probe output {k}: expected shape {want.shape}, got {have.shape}")
+        if k.startswith("viterbi"):
+            bad = int(np.sum(have != want))
+            if bad:
+                raise ModelFormatError(f"{probe_file}: the loaded {model.kind} model does not reproduce the stored "
+                                       f"probe labels {k} ({bad} of {want.size} frames differ; another library "
+                                       "version?)")
+            continue
+        same_nan = np.array_equal(np.isnan(have), np.isnan(want))
+        diff = float(np.nanmax(np.abs(have - want))) if np.isfinite(want).any() else 0.0
+        if not same_nan or diff > PROBE_ATOL:
+            raise ModelFormatError(f"{probe_file}: the loaded {model.kind} model does not reproduce the stored "
+                                   f"probe posteriors {k} (max difference {diff:.3g}, tolerance {PROBE_ATOL:g}; "
+                                   f"NaN in the same frames: {same_nan}; another library version?)")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""``hoi train`` / model folders: exact round trips, honest retrain storage, tamper detection."""
+"""``hoi train`` / model folders: exact round trips, exact storage checked on a probe set, tamper detection."""
 
 from __future__ import annotations
 
@@ -25,8 +25,9 @@ def test_hhmm_round_trip_is_exact(tmp_path, corpus):
     m = ms.train_model("hhmm", train)
     d = ms.save_model(m, tmp_path / "m", train)
     man = json.loads((d / ms.MANIFEST).read_text())
-    # HHMMClassifier has no pickle-free save: retrain storage, verified by the prediction hash
-    assert man["kind"] == "hhmm" and man["storage"] == "retrain" and list(man["files"]) == ["training.npz"]
+    # the fitted estimator itself (activity.persist), checked at load on a stored probe set
+    assert man["kind"] == "hhmm" and man["storage"] == "exact"
+    assert list(man["files"]) == [ms.ESTIMATOR_FILE, ms.PROBE_FILE]
     assert man["schema_version"] == ms.MODEL_SCHEMA_VERSION and "prepare_features" in man["observation"]
     m2 = ms.load_model(d)
     a, b = m.infer(test[0].X), m2.infer(test[0].X)
@@ -37,12 +38,12 @@ def test_hhmm_round_trip_is_exact(tmp_path, corpus):
     assert a.segments_adl == b.segments_adl
 
 
-def test_svm_models_use_retrain_storage_and_reproduce_predictions(tmp_path, corpus):
+def test_svm_models_use_exact_storage_and_reproduce_predictions(tmp_path, corpus):
     train, test = corpus
     m = ms.train_model("hybrid", train, seed=3)
     d = ms.save_model(m, tmp_path / "hyb", train)
     man = json.loads((d / ms.MANIFEST).read_text())
-    assert man["storage"] == "retrain" and list(man["files"]) == ["training.npz"]
+    assert man["storage"] == "exact" and list(man["files"]) == [ms.ESTIMATOR_FILE, ms.PROBE_FILE]
     assert not list(d.glob("*.pkl")) and not list(d.glob("*.pickle"))
     m2 = ms.load_model(d)
     X = np.concatenate([s.X for s in test])
@@ -54,22 +55,28 @@ def test_svm_models_use_retrain_storage_and_reproduce_predictions(tmp_path, corp
 def test_tampered_model_is_rejected(tmp_path, corpus):
     train, _ = corpus
     d = ms.save_model(ms.train_model("dbn", train), tmp_path / "m", train)
-    with np.load(d / "training.npz") as z:
+    with np.load(d / ms.PROBE_FILE) as z:
         arrays = {k: z[k] for k in z.files}
-    arrays["ap"] = arrays["ap"][::-1].copy()
-    np.savez_compressed(d / "training.npz", **arrays)
+    arrays["viterbi_ap"] = arrays["viterbi_ap"][::-1].copy()
+    np.savez_compressed(d / ms.PROBE_FILE, **arrays)
     with pytest.raises(ms.ModelFormatError, match="hash mismatch"):
         ms.load_model(d)
     with pytest.raises(ms.ModelFormatError, match="not a hoi model folder"):
         ms.model_sha256(tmp_path)
 
 
-def test_refit_that_does_not_reproduce_is_refused(tmp_path, corpus):
-    """The retrain check compares predictions, not only file hashes."""
+def test_model_that_does_not_reproduce_its_probe_is_refused(tmp_path, corpus):
+    """The load check compares predictions on the stored probe set, not only file hashes."""
+    from hoi.io import file_sha256
+
     train, _ = corpus
     d = ms.save_model(ms.train_model("svm", train), tmp_path / "m", train)
+    with np.load(d / ms.PROBE_FILE) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["viterbi_adl"][0] = (arrays["viterbi_adl"][0] + 1) % 2
+    np.savez_compressed(d / ms.PROBE_FILE, **arrays)
     man = json.loads((d / ms.MANIFEST).read_text())
-    man["check"]["train_predictions_sha256"] = "0" * 64
+    man["files"][ms.PROBE_FILE] = file_sha256(d / ms.PROBE_FILE)  # a consistent folder, a wrong probe
     (d / ms.MANIFEST).write_text(json.dumps(man))
     with pytest.raises(ms.ModelFormatError, match="does not reproduce"):
         ms.load_model(d)
@@ -176,7 +183,7 @@ def test_old_schema_model_is_refused(tmp_path, corpus):
     man = json.loads((d / ms.MANIFEST).read_text())
     man["schema_version"] = 1
     (d / ms.MANIFEST).write_text(json.dumps(man))
-    with pytest.raises(ms.ModelFormatError, match="schema_version 2, found 1.*retrain"):
+    with pytest.raises(ms.ModelFormatError, match=f"schema_version {ms.MODEL_SCHEMA_VERSION}, found 1.*retrain"):
         ms.load_model(d)
 
 
