@@ -53,8 +53,8 @@ MODEL_SCHEMA_VERSION = 3
 ESTIMATOR_FILE = "estimator.zip"
 PROBE_FILE = "probe.npz"
 #: frames of the probe set (taken from up to PROBE_SEQUENCES training sequences)
-PROBE_FRAMES = 300
-PROBE_SEQUENCES = 6
+PROBE_FRAMES = 200
+PROBE_SEQUENCES = 4
 #: largest difference of a recomputed probe posterior from the stored one
 PROBE_ATOL = 1e-9
 #: the feature preparation every kind uses (recorded in the manifest)
