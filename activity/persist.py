@@ -29,6 +29,9 @@ The object tree is JSON. Conventions of the tree:
   ``namedtuple``, ``sklearn``, ``torch_module``, ``tensor``, ``torch_dtype``, ``torch_device``,
   and ``ref`` (a second reference to an object, list, dict or array already stored, so shared
   objects stay shared and cycles are allowed).
+- An object's state is its ``__dict__`` and ``__slots__``, or what its class's own
+  ``__getstate__`` returns (a dict: the standard way for a class to leave caches out); on load
+  the class's ``__setstate__`` receives it if the class defines one.
 - Allow-list: classes defined in a module under ``activity`` (or under ``allowed_modules``),
   numpy dtypes, numpy random generators. On load a class name is resolved by importing that
   module only and checking that the name really is a class defined there; any other name is an
@@ -329,14 +332,19 @@ class _Writer:
         cls = type(v)
         name = self._check_class(cls, path, v)
         n = self._new_id(v)
+        if getattr(cls, "__getstate__", object.__getstate__) is not object.__getstate__:
+            raw = v.__getstate__()  # the class says what its state is (e.g. without caches)
+            if not isinstance(raw, dict):
+                raise UnsupportedValueError(f"{path}: {name}.__getstate__ returned a {type(raw).__name__}, "
+                                            "expected a dict of attributes")
+        else:
+            raw = dict(getattr(v, "__dict__", {}))
+            raw.update({k: getattr(v, k) for k in _slots(cls) if hasattr(v, k)})
         state: dict[str, Any] = {}
-        for k, x in getattr(v, "__dict__", {}).items():
-            if not isinstance(k, str):
-                raise UnsupportedValueError(f"{path}: attribute name {k!r} is not a string")
+        for k, x in raw.items():
+            if not isinstance(k, str) or (k.startswith("__") and k.endswith("__")):
+                raise UnsupportedValueError(f"{path}: attribute name {k!r}: expected a string, not a dunder name")
             state[k] = self.enc(x, f"{path}.{k}", depth + 1)
-        for k in _slots(cls):
-            if hasattr(v, k):
-                state[k] = self.enc(getattr(v, k), f"{path}.{k}", depth + 1)
         return {"$": "obj", "cls": name, "id": n, "state": state}
 
     def _sklearn(self, v: Any, path: str) -> dict[str, Any]:
@@ -665,7 +673,7 @@ class _Reader:
         return a
 
     def _d_array(self, node: dict[str, Any], depth: int) -> np.ndarray:
-        a = np.array(self._stored(node), copy=True)
+        a = self._stored(node)  # a fresh array of its own (each key is named once; refs share it)
         if not node.get("writeable", True):
             a.flags.writeable = False
         return self._define(node, a)
@@ -713,6 +721,8 @@ class _Reader:
         state = node["state"]
         if not isinstance(state, dict):
             raise self.err(f"{node['cls']}: expected a state object")
+        if any(not isinstance(k, str) or k.startswith("__") and k.endswith("__") for k in state):
+            raise self.err(f"{node['cls']}: attribute names must be strings and not dunder names")
         obj = cls.__new__(cls)
         self._define(node, obj)
         values = {k: self.dec(x, depth + 1) for k, x in state.items()}
@@ -728,8 +738,11 @@ class _Reader:
                     raise self.err(f"{node['cls']}: field {f.name!r} missing from the stored state")
                 log.warning("%s: field %r not in the stored state (file older than the class); using its "
                             "default", node["cls"], f.name)
-        for k, x in values.items():
-            object.__setattr__(obj, k, x)
+        if getattr(cls, "__setstate__", None) is not None:
+            obj.__setstate__(values)
+        else:
+            for k, x in values.items():
+                object.__setattr__(obj, k, x)
         return obj
 
     def _d_sklearn(self, node: dict[str, Any], depth: int) -> Any:

@@ -358,3 +358,32 @@ def test_skops_member_with_an_untrusted_type_is_refused(tmp_path, fitted):
     _rehash(tmp_path / "svm")
     with pytest.raises(persist.UntrustedTypeError, match="_Marker"):
         persist.load_model(tmp_path / "svm")
+
+
+class _Cached:
+    """Leaves its cache out of the stored state the standard way (``__getstate__``)."""
+
+    def __init__(self) -> None:
+        self.weights = np.arange(3.0)
+        self._cache_key = id(self.weights)  # process-specific: must not be stored
+        self.restored = False
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_cache")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, restored=True)
+
+
+def test_getstate_and_setstate_are_honoured(tmp_path):
+    persist.save_model(_Cached(), tmp_path / "c.zip", allowed_modules=HERE)
+    with zipfile.ZipFile(tmp_path / "c.zip") as z:
+        assert "_cache_key" not in z.read(persist.MANIFEST).decode()
+    c = persist.load_model(tmp_path / "c.zip", allowed_modules=HERE)
+    assert c.restored and not hasattr(c, "_cache_key") and np.array_equal(c.weights, np.arange(3.0))
+
+
+def test_dunder_attribute_names_in_a_file_are_refused(dbn_folder):
+    _edit_manifest(dbn_folder, '"object_onehot":', '"__class__":')
+    with pytest.raises(persist.ModelFileError, match="dunder"):
+        persist.load_model(dbn_folder)
