@@ -307,6 +307,8 @@ class _Writer:
             ref = self._ref(v)
             if ref is not None:
                 return ref
+        if not scalar and type(v) is not np.ndarray:
+            raise UnsupportedValueError(f"{path}: cannot store the ndarray subclass {type(v).__qualname__}")
         a = np.asarray(v)
         if a.dtype.hasobject:
             raise UnsupportedValueError(f"{path}: cannot store an array of dtype object (shape {a.shape})")
