@@ -968,6 +968,25 @@ class OnlineFilter:
         self.log_likelihood = 0.0
         self.n_frames = 0
 
+    def __getstate__(self) -> dict[str, Any]:
+        # The packed buffers hold views (llc, p_adl, p_ap) into one array and caches: store the
+        # model, the float buffer (it carries the forward message) and the counters; rebuild the
+        # rest on load (activity.persist respects __getstate__/__setstate__).
+        return {"model": self.model, "F": self._state.F.copy(), "first": self._first,
+                "log_likelihood": self.log_likelihood, "n_frames": self.n_frames}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.model = state["model"]
+        self.reset()
+        F = np.asarray(state["F"], dtype=np.float64)
+        if F.shape != self._state.F.shape:
+            raise ActivityInputError(f"OnlineFilter state: expected a buffer of shape "
+                                     f"{self._state.F.shape}, found {F.shape}")
+        self._state.F[:] = F
+        self._first = bool(state["first"])
+        self.log_likelihood = float(state["log_likelihood"])
+        self.n_frames = int(state["n_frames"])
+
     def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add one observation ``x`` (n_features,) (NaN = missing); return
         ``(P(ADL_t | O_1..t) (K,), P(AP_t | O_1..t) (M,))`` (new arrays)."""

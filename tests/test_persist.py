@@ -16,6 +16,7 @@ from activity import persist
 from activity.baselines import MODEL_NAMES, make_model
 from activity.baselines.svm import _SVMStage
 from activity.emissions import GaussianNode
+from activity.grammar import Grammar
 from activity.hhmm import HierarchicalHMM, OnlineFilter
 from activity.toy import toy_corpus
 
@@ -36,7 +37,7 @@ def corpus():
 @pytest.fixture(scope="module")
 def fitted(corpus):
     train, _, _ = corpus
-    return {k: make_model(k, random_state=SEED).fit_sequences(train) for k in MODEL_NAMES}
+    return {k: make_model(k, Grammar.thesis(), random_state=SEED).fit_sequences(train) for k in MODEL_NAMES}
 
 
 def _no_fit(monkeypatch, model) -> None:
@@ -104,7 +105,9 @@ def test_zip_is_uncompressed_and_holds_no_pickle(tmp_path, fitted):
         assert all(i.compress_type == zipfile.ZIP_STORED for i in z.infolist())
         with np.load(io.BytesIO(z.read(persist.ARRAYS)), allow_pickle=False) as npz:
             assert all(npz[k].dtype != object for k in npz.files)
-    assert set(names) == {persist.MANIFEST, persist.ARRAYS, "sklearn-0.skops"}
+    skops_files = set(names) - {persist.MANIFEST, persist.ARRAYS}
+    assert {persist.MANIFEST, persist.ARRAYS} <= set(names)
+    assert skops_files == {f"sklearn-{i}.skops" for i in range(len(skops_files))} and skops_files
     assert not any(n.endswith((".pkl", ".pickle", ".joblib")) for n in names)
 
 
@@ -112,7 +115,7 @@ def test_bare_hhmm_and_an_online_filter_mid_stream(tmp_path, corpus, monkeypatch
     train, X, lengths = corpus
     Xtr = np.concatenate([s.X[:, :6] for s in train])
     Ltr = [len(s) for s in train]
-    hmm = HierarchicalHMM(make_model("hhmm").grammar, emissions=[GaussianNode(tuple(range(6)))],
+    hmm = HierarchicalHMM(Grammar.thesis(), emissions=[GaussianNode(tuple(range(6)))],
                           n_iter=3, random_state=np.random.default_rng(SEED))
     hmm.fit(Xtr, Ltr)  # unsupervised EM; random_state is a Generator, stored with its state
     f = OnlineFilter(hmm)
@@ -257,7 +260,7 @@ def test_torch_module_round_trips_through_safetensors(tmp_path, monkeypatch):
 ])
 def test_unstorable_values_name_the_attribute(tmp_path, corpus, value, what):
     train, _, _ = corpus
-    m = make_model("dbn").fit_sequences(train)
+    m = make_model("dbn", Grammar.thesis()).fit_sequences(train)
     m.gauss_.hook = value
     with pytest.raises(persist.UnsupportedValueError, match=rf"LayeredDBN\.gauss_\.hook: .*{what}"):
         persist.save_model(m, tmp_path / "x.zip")
