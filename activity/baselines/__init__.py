@@ -56,6 +56,10 @@ Modules
     The SVM stage, cross-validated SVM outputs, :class:`TwoStageSVM`.
 ``hhmm_models``
     :class:`HHMMClassifier`, :class:`HybridHHMMSVM` and their helpers.
+``tcn``
+    :class:`TCNModel` (a multi-stage temporal convolutional network, MS-TCN, causal for
+    ``"filter"``), :class:`TCNFrameClassifier` (per-frame, one level) and
+    :class:`HybridHHMMTCN`; torch is imported only when a network is built or used.
 ``registry``
     The model kinds by name (:data:`MODEL_NAMES`, :func:`make_model`).
 
@@ -106,6 +110,7 @@ from activity.baselines.svm import (
     sequence_folds,
     take_sequences,
 )
+from activity.baselines.tcn import HybridHHMMTCN, TCNConfig, TCNFrameClassifier, TCNModel
 from activity.emissions import (
     ObjectContextNode,
     ScaledLikelihoodNode,
@@ -127,11 +132,15 @@ __all__ = [
     "FlatHMM",
     "HHMMClassifier",
     "HybridHHMMSVM",
+    "HybridHHMMTCN",
     "LayeredDBN",
     "ModelKind",
     "NotFittedError",
     "ObjectContextNode",
     "ScaledLikelihoodNode",
+    "TCNConfig",
+    "TCNFrameClassifier",
+    "TCNModel",
     "TwoStageSVM",
     "WeightedNode",
     "ap_window_histogram",

@@ -17,6 +17,7 @@ from activity.baselines.config import BaselineConfig, FeatureLayout
 from activity.baselines.hhmm_models import HHMMClassifier, HybridHHMMSVM
 from activity.baselines.product_hmm import FlatHMM, LayeredDBN
 from activity.baselines.svm import TwoStageSVM
+from activity.baselines.tcn import HybridHHMMTCN, TCNModel
 from activity.grammar import Grammar
 from activity.types import ActivityInputError
 
@@ -47,6 +48,8 @@ MODEL_KINDS: dict[str, ModelKind] = {k.name: k for k in (
     ModelKind("dbn", "layered DBN without termination nodes (product state space)", LayeredDBN),
     ModelKind("svm", "two-stage SVM (features -> AP; AP histogram + object -> ADL)", TwoStageSVM),
     ModelKind("flat_hmm", "HMM over the APs only; ADL read out from (AP, object)", FlatHMM),
+    ModelKind("tcn", "multi-stage temporal convolutional network (MS-TCN; causal one for filter)", TCNModel),
+    ModelKind("hybrid_tcn", "HHMM on an MS-TCN's scaled likelihoods P(AP|x)/P(AP)", HybridHHMMTCN),
 )}
 MODEL_NAMES: tuple[str, ...] = tuple(MODEL_KINDS)
 #: deprecated spellings -> names of :data:`MODEL_NAMES`
