@@ -33,6 +33,11 @@ Models
 ``FlatHMM``
     An HMM over the APs only (no hierarchy); the ADL is read out per frame from the decoded AP and
     the object class by the training co-occurrence table ``argmax_k P(ADL=k | AP, object)``.
+``TCNModel``
+    A multi-stage temporal convolutional network (MS-TCN, Farha and Gall 2019) with an ADL and
+    an AP head: acausal for ``"smooth"``/``"viterbi"`` (per-frame argmax), causal for
+    ``"filter"``. ``HybridHHMMTCN`` (model name ``hybrid_tcn``) is the HHMM on its AP
+    posteriors divided by the AP prior, as ``HybridHHMMSVM`` with the SVM.
 
 Features
 --------

@@ -387,7 +387,8 @@ def train_network(X: np.ndarray, lengths: np.ndarray, targets: Sequence[np.ndarr
     with torch_session(seed, config.n_threads) as torch:
         net = build_network(X.shape[1], head_sizes, config, causal)
         net.set_standardisation(mean, scale)
-        opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+        opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay,
+                               foreach=True)
         net.train()
         S = len(xs)
         for epoch in range(config.epochs):
