@@ -160,6 +160,9 @@ def test_classifier_classes_are_the_labels_seen_and_minus_one_is_unlabelled() ->
     y[:4] = -1
     clf = TCNFrameClassifier(config=TINY).fit(X, y, L)
     assert clf.classes_.tolist() == [0, 2, 5]
+    from sklearn.base import clone
+
+    assert clone(clf).get_params() == {"causal": False, "config": TINY, "random_state": 0}
     assert set(clf.predict(X, L)) <= {0, 2, 5}
     with pytest.raises(NotFittedError):
         TCNFrameClassifier().predict_proba(X, L)

@@ -67,6 +67,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
 
 from activity.baselines.base import ActivityModel, check_inputs, object_index
 from activity.baselines.config import BaselineConfig, FeatureLayout
@@ -515,13 +516,15 @@ def _seed(random_state: int | None) -> int:
     return int(random_state)
 
 
-class TCNFrameClassifier:
+class TCNFrameClassifier(ClassifierMixin, BaseEstimator):
     """Per-frame classifier of one label level over sequences, scikit-learn style, with an MS-TCN.
 
     ``fit(X, y, lengths=...)`` and ``predict_proba(X, lengths=...)`` take stacked sequences
     (``lengths=None``: one sequence); ``uses_lengths = True`` tells callers to pass ``lengths``.
     Labels below 0 mean "unlabelled" (no loss on that frame; the frame is still input context);
     ``classes_`` are the sorted labels >= 0 seen in ``fit``, the columns of ``predict_proba``.
+    A scikit-learn estimator (``get_params``, ``clone``); ``score(X, y)`` treats ``X`` as one
+    sequence.
 
     Parameters
     ----------
