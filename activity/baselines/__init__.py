@@ -37,6 +37,11 @@ Models
 ``FlatHMM``
     An HMM over the APs only (no hierarchy); the ADL is read out per frame from the decoded AP and
     the object class by the training co-occurrence table ``argmax_k P(ADL=k | AP, object)``.
+``TCNModel``
+    A multi-stage temporal convolutional network (MS-TCN, Farha and Gall 2019) with an ADL and
+    an AP head: acausal for ``"smooth"``/``"viterbi"`` (per-frame argmax), causal for
+    ``"filter"``. ``HybridHHMMTCN`` (model name ``hybrid_tcn``) is the HHMM on its AP
+    posteriors divided by the AP prior, as ``HybridHHMMSVM`` with the SVM.
 
 Features
 --------
@@ -67,6 +72,10 @@ Modules
     :class:`CalibratedClassifier` (grouped out-of-fold calibration of any classifier).
 ``hybrid``
     :class:`HybridHHMM`.
+``tcn``
+    :class:`TCNModel` (a multi-stage temporal convolutional network, MS-TCN, causal for
+    ``"filter"``), :class:`TCNFrameClassifier` (per-frame, one level) and
+    :class:`HybridHHMMTCN`; torch is imported only when a network is built or used.
 ``registry``
     The model kinds by name (:data:`MODEL_NAMES`, :func:`make_model`).
 
@@ -125,6 +134,7 @@ from activity.baselines.svm import (
     svm_pipeline,
     take_sequences,
 )
+from activity.baselines.tcn import HybridHHMMTCN, TCNConfig, TCNFrameClassifier, TCNModel
 from activity.emissions import (
     ObjectContextNode,
     ScaledLikelihoodNode,
@@ -148,11 +158,15 @@ __all__ = [
     "HHMMClassifier",
     "HybridHHMM",
     "HybridHHMMSVM",
+    "HybridHHMMTCN",
     "LayeredDBN",
     "ModelKind",
     "NotFittedError",
     "ObjectContextNode",
     "ScaledLikelihoodNode",
+    "TCNConfig",
+    "TCNFrameClassifier",
+    "TCNModel",
     "TwoStageSVM",
     "WeightedNode",
     "ap_window_histogram",
