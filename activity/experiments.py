@@ -12,12 +12,25 @@ Experiments (names used by ``hoi evaluate --experiments``):
     reference; plus random NaN blocks (sensor drop-outs) in the test features.
 ``unseen``
     Leave one repetition out, rotating the held-out repetition (both sides down-sampled to
-    ``unseen_rate_hz``, 7 Hz in the thesis).
+    ``unseen_rate_hz``, 7 Hz in the thesis). On the single-user fast-path corpus the
+    repetitions are independent draws, so this is the main split with more training data; use
+    ``louo`` on a multi-user corpus for an experiment on unseen people.
+``louo``
+    Leave one user out (:func:`activity.splits.leave_one_user_out`, every user held out once):
+    every model of ``models`` plus per-frame gradient-boosting references
+    (``louo_references``: ``gb`` alone and ``gb_median`` with a ``reference_median_s`` median
+    filter), offline (Viterbi) and online (filtering) frame accuracy, edit score and
+    F1@{10,25,50} at both levels. Needs >= 2 users; on a one-user corpus it is skipped with a
+    warning and ``{"skipped": ...}`` in the result.
 ``online``
     Forward filtering (causal) against Viterbi (offline) on the main split.
 ``evolution``
     ``P(ADL_t | o_1..t)`` and ``P(ADL_t | o_1..T)`` of every ADL over a few concatenated test
     sequences (the thesis's Figures 3.23 and 4.17).
+
+Velocities (``velocity=True``) are always computed on the frames a model sees, after the
+down-sampling of each experiment (main rate, missing-data training and test rates, unseen and
+louo rates), never at the recorded rate before it.
 
 Every number goes into one JSON-able dict together with the configuration, the seeds and the
 names of the training and test sequences. Finished work units are cached as JSON files when a
@@ -60,6 +73,7 @@ from activity.splits import (
     downsample_corpus,
     dropout_sequence,
     leave_one_repetition_out,
+    leave_one_user_out,
     object_axis_features,
     split_half_repetitions,
 )
@@ -67,7 +81,9 @@ from activity.types import ActivityInputError, LabelledSequence
 
 log = logging.getLogger(__name__)
 
-EXPERIMENTS = ("main", "missing", "unseen", "online", "evolution")
+EXPERIMENTS = ("main", "missing", "unseen", "online", "evolution", "louo")
+#: per-frame references of the ``louo`` experiment (scikit-learn HistGradientBoostingClassifier)
+REFERENCE_NAMES = ("gb", "gb_median")
 RESULT_SCHEMA_VERSION = 1
 
 
@@ -97,12 +113,17 @@ class ExperimentConfig:
         trained at a lower rate to the test rate (:meth:`ActivityModel.adapt_rate`; the
         HHMM-based models support it). Off: the per-frame durations learned at the training
         rate are used at the test rate unchanged.
-    velocity : append causal velocities of the continuous features (computed at the recorded
-        rate, before any down-sampling; :func:`activity.splits.add_velocity`). The thesis's
+    velocity : append causal velocities of the continuous features (computed after each
+        experiment's down-sampling, at the rate the model sees; :func:`activity.splits.add_velocity`). The thesis's
         24-D set has no velocities, so LIFT/PUTBK, TILT/UNTLT and APPRH/RETRT look alike frame
         by frame; set False to evaluate on the recorded features only.
     velocity_lag_s : finite-difference lag (s).
     baseline : hyper-parameters of the models.
+    louo_rate_hz : rate of both sides in the leave-one-user-out experiment (None = native).
+    louo_models : models of the leave-one-user-out experiment (None = ``models``).
+    louo_references : per-frame references there (subset of :data:`REFERENCE_NAMES`).
+    reference_median_s : median-filter window of the ``gb_median`` reference (s).
+    reference_max_iter : boosting iterations of the gradient-boosting references.
     """
 
     experiments: tuple[str, ...] = EXPERIMENTS
@@ -123,17 +144,27 @@ class ExperimentConfig:
     velocity_lag_s: float = 0.3
     object_axis: bool = True
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    louo_rate_hz: float | None = 15.0
+    louo_models: tuple[str, ...] | None = None
+    louo_references: tuple[str, ...] = REFERENCE_NAMES
+    reference_median_s: float = 1.0
+    reference_max_iter: int = 100
 
     def __post_init__(self) -> None:
         bad = [e for e in self.experiments if e not in EXPERIMENTS]
         if bad or not self.experiments:
             raise ActivityInputError(f"experiments: expected a non-empty subset of {EXPERIMENTS}, got {self.experiments}")
-        for nm in ("models", "compare_models", "online_models"):
-            bad = [m for m in getattr(self, nm) if m not in MODEL_NAMES]
+        for nm in ("models", "compare_models", "online_models", "louo_models"):
+            bad = [m for m in (getattr(self, nm) or ()) if m not in MODEL_NAMES]
             if bad:
                 raise ActivityInputError(f"{nm}: unknown models {bad}; expected names from {MODEL_NAMES}")
         if not self.seeds:
             raise ActivityInputError("seeds: expected at least one seed")
+        bad = [r for r in self.louo_references if r not in REFERENCE_NAMES]
+        if bad:
+            raise ActivityInputError(f"louo_references: unknown {bad}; expected names from {REFERENCE_NAMES}")
+        if not self.reference_median_s > 0 or int(self.reference_max_iter) < 1:
+            raise ActivityInputError("reference_median_s and reference_max_iter: expected > 0 and >= 1")
         if self.n_train_sets < 1 or any(r <= 0 for r in self.rates_hz) or self.test_rate_hz <= 0:
             raise ActivityInputError("missing-data settings: expected n_train_sets >= 1 and positive rates")
 
@@ -198,10 +229,41 @@ class _Features:
     layout: FeatureLayout
     dropout_groups: tuple[tuple[int, ...], ...]
     names: tuple[str, ...]
+    velocity_columns: tuple[int, ...] = ()
 
 
 def prepare_features(seqs: Sequence[LabelledSequence], cfg: ExperimentConfig) -> tuple[list[LabelledSequence], _Features]:
-    """Apply the configured feature augmentation; return the sequences and their layout."""
+    """Apply the configured feature augmentation; return the sequences and their layout.
+
+    Velocities are computed at the sequences' own rate (:func:`feature_layout` then
+    :func:`add_velocities`); the experiments call the two steps around their down-sampling.
+    """
+    base, feats = feature_layout(seqs, cfg)
+    return add_velocities(base, cfg, feats), feats
+
+
+def add_velocities(seqs: Sequence[LabelledSequence], cfg: ExperimentConfig,
+                   feats: _Features) -> list[LabelledSequence]:
+    """Append the velocity columns of ``feats`` (if ``cfg.velocity``) at each sequence's rate.
+
+    Call it after any down-sampling: the velocity of a kept frame is then the finite difference
+    over the frames a model at that rate sees (``lag = max(1, round(velocity_lag_s * fps))``
+    of them), not a value measured at the recorded rate.
+    """
+    if not cfg.velocity:
+        return list(seqs)
+    D0 = len(feats.names) - len(feats.velocity_columns)
+    for s in seqs:
+        if s.X.shape[1] != D0:
+            raise ActivityInputError(f"add_velocities: {s.name} has {s.X.shape[1]} columns, expected {D0}")
+    return [add_velocity(s, feats.velocity_columns, cfg.velocity_lag_s) for s in seqs]
+
+
+def feature_layout(seqs: Sequence[LabelledSequence], cfg: ExperimentConfig) -> tuple[list[LabelledSequence], _Features]:
+    """The recorded features after the object-axis step, and the layout with velocities.
+
+    Returns the sequences *without* velocity columns; :func:`add_velocities` appends them.
+    """
     D0 = int(seqs[0].X.shape[1])
     layout0 = FeatureLayout.for_features(D0)
     if cfg.object_axis and D0 in (24, 26):
@@ -211,12 +273,11 @@ def prepare_features(seqs: Sequence[LabelledSequence], cfg: ExperimentConfig) ->
     names = [f"f{c}" for c in range(D0)]
     if not cfg.velocity:
         return list(seqs), _Features(layout0, groups0, tuple(names))
-    cont = layout0.gaussian_columns(D0)
-    out = [add_velocity(s, cont, cfg.velocity_lag_s) for s in seqs]
+    cont = tuple(int(c) for c in layout0.gaussian_columns(D0))
     vcol = {c: D0 + i for i, c in enumerate(cont)}
     groups = tuple(tuple(g) + tuple(vcol[c] for c in g if c in vcol) for g in groups0)
     names += [f"d_f{c}" for c in cont]
-    return out, _Features(layout0, groups, tuple(names))
+    return list(seqs), _Features(layout0, groups, tuple(names), cont)
 
 
 def _fit(name: str, train: Sequence[LabelledSequence], grammar: Grammar, config: ExperimentConfig,
@@ -310,8 +371,9 @@ def run_experiments(
     cache = _Cache(cache_dir, tag)
     t_start = time.perf_counter()
     summary = corpus_summary(seqs, g)
-    seqs, feats = prepare_features(seqs, cfg)
-    base = seqs if cfg.main_rate_hz is None else downsample_corpus(seqs, cfg.main_rate_hz, mode="uniform")
+    seqs, feats = feature_layout(seqs, cfg)  # no velocities yet: they follow each down-sampling
+    base0 = seqs if cfg.main_rate_hz is None else downsample_corpus(seqs, cfg.main_rate_hz, mode="uniform")
+    base = add_velocities(base0, cfg, feats)
     out: dict[str, Any] = {
         "schema_version": RESULT_SCHEMA_VERSION, "config": cfg.to_dict(),
         "corpus": summary, "corpus_fingerprint": corpus_fingerprint(seqs),
@@ -331,9 +393,11 @@ def run_experiments(
             if "evolution" in want:
                 out["experiments"]["evolution"] = units[0]["evolution"]
             if "missing" in want:
-                out["experiments"]["missing"] = _missing(base, g, cfg, cache, track, units, feats)
+                out["experiments"]["missing"] = _missing(base0, g, cfg, cache, track, units, feats)
         if "unseen" in want:
             out["experiments"]["unseen"] = _unseen(seqs, g, cfg, cache, track, feats)
+        if "louo" in want:
+            out["experiments"]["louo"] = _louo(seqs, g, cfg, cache, track, feats)
     out["timing_s"] = time.perf_counter() - t_start
     return out
 
@@ -465,6 +529,7 @@ def _summarise_online(units: list[dict[str, Any]], cfg: ExperimentConfig) -> dic
 
 def _missing(base: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, cache: _Cache,
              track: Callable[..., Any], units: list[dict[str, Any]], feats: _Features) -> dict[str, Any]:
+    """Down-sampled training sets; ``base`` has no velocity columns (added after down-sampling)."""
     models = cfg.compare_models
     n_units = len(cfg.seeds) * (len(cfg.rates_hz) * cfg.n_train_sets + 1)
     advance = track("missing data: train sets", n_units)
@@ -474,7 +539,7 @@ def _missing(base: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, ca
     for seed in cfg.seeds:
         split = split_half_repetitions(base, seed)
         train, test = split.take(base)
-        test7 = downsample_corpus(test, cfg.test_rate_hz, mode="uniform")
+        test7 = add_velocities(downsample_corpus(test, cfg.test_rate_hz, mode="uniform"), cfg, feats)
         assert_disjoint(train, test7)
         jobs: list[tuple[str, float | None, int]] = [("full", None, 0)]
         jobs += [(f"r{r:g}", r, k) for r in cfg.rates_hz for k in range(cfg.n_train_sets)]
@@ -483,10 +548,10 @@ def _missing(base: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, ca
             res = cache.get(key)
             if res is None:
                 if rate is None:
-                    tr = train
+                    tr = add_velocities(train, cfg, feats)
                 else:
                     rng = np.random.default_rng([seed, k, int(round(rate * 1000))])
-                    tr = downsample_corpus(train, rate, rng, mode="random")
+                    tr = add_velocities(downsample_corpus(train, rate, rng, mode="random"), cfg, feats)
                 res = {"n_train_frames": int(sum(len(s) for s in tr)), "models": {}}
                 train_hz = float(np.median([s.fps for s in tr]))
                 for m in models:
@@ -524,6 +589,7 @@ def _missing(base: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, ca
 def _unseen(seqs: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, cache: _Cache,
             track: Callable[..., Any], feats: _Features) -> dict[str, Any]:
     data = seqs if cfg.unseen_rate_hz is None else downsample_corpus(seqs, cfg.unseen_rate_hz, mode="uniform")
+    data = add_velocities(data, cfg, feats)
     splits: list[Split] = leave_one_repetition_out(data)
     advance = track("unseen repetition: folds", len(cfg.seeds) * len(splits))
     folds = []
@@ -550,3 +616,137 @@ def _unseen(seqs: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, cac
                for m in cfg.compare_models}
     return {"models": list(cfg.compare_models), "rate_hz": cfg.unseen_rate_hz, "folds": folds,
             "summary": summary}
+
+
+# ----------------------------------------------------------------------------------------------
+# leave one user out
+# ----------------------------------------------------------------------------------------------
+def _window_median(P: np.ndarray, w: int, causal: bool) -> np.ndarray:
+    """Per-column median of ``P`` (T, C) over a ``w``-frame window (edge-padded)."""
+    if w <= 1:
+        return P
+    if causal:
+        pad = np.concatenate([np.repeat(P[:1], w - 1, axis=0), P])
+    else:
+        lo, hi = (w - 1) // 2, w // 2
+        pad = np.concatenate([np.repeat(P[:1], lo, axis=0), P, np.repeat(P[-1:], hi, axis=0)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, w, axis=0)  # (T, C, w)
+    return np.median(win, axis=2)
+
+
+class FrameGradientBoosting:
+    """Per-frame reference: one scikit-learn ``HistGradientBoostingClassifier`` per level.
+
+    No temporal model; NaN features are handled by the trees natively. With ``median_s``
+    the per-class probabilities are median-filtered over ``round(median_s * fps)`` frames
+    before the argmax: centred offline (``"viterbi"``/``"smooth"``), trailing online
+    (``"filter"``, causal). Without it online and offline are the same.
+
+    Parameters
+    ----------
+    n_adls, n_aps : number of classes per level.
+    fps : frame rate of the sequences it will see (Hz).
+    median_s : median-filter window (s), or None.
+    max_iter, random_state : of the classifiers.
+    """
+
+    def __init__(self, n_adls: int, n_aps: int, fps: float, median_s: float | None = None,
+                 max_iter: int = 100, random_state: int = 0) -> None:
+        self.n_adls, self.n_aps, self.fps = int(n_adls), int(n_aps), float(fps)
+        self.median_s, self.max_iter, self.random_state = median_s, int(max_iter), int(random_state)
+        self.name = "gb" if median_s is None else "gb_median"
+
+    def fit_sequences(self, seqs: Sequence[LabelledSequence]) -> FrameGradientBoosting:
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        X, _, (adl, ap) = stack_sequences(seqs)
+        self.models_ = []
+        for y in (adl, ap):
+            m = y >= 0
+            classes = np.unique(y[m])
+            if classes.size < 2:  # one class seen: predict it everywhere
+                self.models_.append(int(classes[0]) if classes.size else 0)
+                continue
+            clf = HistGradientBoostingClassifier(max_iter=self.max_iter, early_stopping=False,
+                                                 random_state=self.random_state)
+            clf.fit(X[m], y[m])
+            self.models_.append(clf)
+        return self
+
+    def predict(self, X: np.ndarray, lengths: Sequence[int], algorithm: str = "viterbi"
+                ) -> tuple[np.ndarray, np.ndarray]:
+        if not hasattr(self, "models_"):
+            raise ActivityInputError("FrameGradientBoosting: call fit_sequences first")
+        w = 1 if self.median_s is None else max(1, int(round(self.median_s * self.fps)))
+        out = []
+        for clf, n in zip(self.models_, (self.n_adls, self.n_aps)):
+            P = np.zeros((len(X), n))
+            if isinstance(clf, int):
+                P[:, clf] = 1.0
+            else:
+                P[:, clf.classes_.astype(np.int64)] = clf.predict_proba(X)
+            parts = np.split(P, np.cumsum(lengths)[:-1])
+            P = np.concatenate([_window_median(q, w, causal=(algorithm == "filter")) for q in parts])
+            out.append(P.argmax(axis=1).astype(np.int64))
+        return out[0], out[1]
+
+
+def _louo_scores(model: Any, test: list[LabelledSequence], g: Grammar) -> dict[str, Any]:
+    X, lengths, (adl, ap) = stack_sequences(test)
+    res: dict[str, Any] = {}
+    for mode, algo in (("offline", "viterbi"), ("online", "filter")):
+        t0 = time.perf_counter()
+        pa, pp = model.predict(X, lengths, algorithm=algo)
+        res[mode] = _short({"adl": level_report(adl, pa, lengths, g.n_adls),
+                            "ap": level_report(ap, pp, lengths, g.n_aps)})
+        res[mode]["predict_s"] = time.perf_counter() - t0
+    return res
+
+
+def _louo(seqs: list[LabelledSequence], g: Grammar, cfg: ExperimentConfig, cache: _Cache,
+          track: Callable[..., Any], feats: _Features) -> dict[str, Any]:
+    """Leave one user out: every model and the per-frame references, offline and online."""
+    users = sorted({int(s.user) for s in seqs})
+    if len(users) < 2:
+        log.warning("louo: the corpus has one user (%s); the leave-one-user-out experiment is skipped", users)
+        return {"skipped": f"needs >= 2 users, the corpus has {users}"}
+    data = seqs if cfg.louo_rate_hz is None else downsample_corpus(seqs, cfg.louo_rate_hz, mode="uniform")
+    data = add_velocities(data, cfg, feats)
+    splits = leave_one_user_out(data)
+    models = tuple(cfg.louo_models if cfg.louo_models is not None else cfg.models)
+    names = models + tuple(cfg.louo_references)
+    fps = float(np.median([s.fps for s in data]))
+    advance = track("leave one user out: folds", len(cfg.seeds) * len(splits) * len(names))
+    folds = []
+    for seed in cfg.seeds:
+        for sp in splits:
+            train, test = sp.take(data)
+            held = int(test[0].user)
+            res: dict[str, Any] = {"seed": seed, "held_out_user": held, "n_train": len(train),
+                                   "n_test": len(test), "models": {}}
+            for m in names:
+                key = f"louo_seed{seed}_user{held}_{m}"
+                r = cache.get(key)
+                if r is None:
+                    if m in REFERENCE_NAMES:
+                        t0 = time.perf_counter()
+                        model: Any = FrameGradientBoosting(
+                            g.n_adls, g.n_aps, fps, cfg.reference_median_s if m == "gb_median" else None,
+                            cfg.reference_max_iter, seed).fit_sequences(train)
+                        fit_s = time.perf_counter() - t0
+                    else:
+                        model, fit_s = _fit(m, train, g, cfg, seed, feats)
+                    r = to_jsonable({**_louo_scores(model, test, g), "fit_s": fit_s})
+                    cache.put(key, r)
+                res["models"][m] = r
+                advance()
+            folds.append(res)
+    keys = ("accuracy", "edit", "f1@10", "f1@25", "f1@50")
+    summary = {m: {mode: {lvl: {k: mean_std([f["models"][m][mode][lvl][k] for f in folds]) for k in keys}
+                          for lvl in ("adl", "ap")} for mode in ("offline", "online")}
+               for m in names}
+    for m in names:
+        summary[m]["fit_s"] = mean_std([f["models"][m]["fit_s"] for f in folds])
+    return {"models": list(models), "references": list(cfg.louo_references), "users": users,
+            "rate_hz": cfg.louo_rate_hz, "reference_median_s": cfg.reference_median_s,
+            "folds": folds, "summary": summary}

@@ -122,6 +122,43 @@ def leave_one_repetition_out(seqs: Sequence[LabelledSequence]) -> list[Split]:
     return out
 
 
+def leave_one_user_out(seqs: Sequence[LabelledSequence]) -> list[Split]:
+    """One split per user: test on every sequence of that user, train on all the others.
+
+    Grouped by :attr:`LabelledSequence.user` like scikit-learn's ``LeaveOneGroupOut`` (a
+    ``GroupKFold`` with one fold per group): every user is held out exactly once, and no user
+    is on both sides of a split (checked, as is sequence disjointness).
+
+    Parameters
+    ----------
+    seqs : labelled sequences with unique names and >= 2 distinct ``user`` values.
+
+    Returns
+    -------
+    list of Split, one per user in increasing user id; ``description`` names the held-out user.
+
+    Raises
+    ------
+    SplitError
+        Fewer than two users, duplicate names, or (a bug) a user on both sides.
+    """
+    check_unique_names(seqs)
+    users = sorted({int(s.user) for s in seqs})
+    if len(users) < 2:
+        raise SplitError(f"leave_one_user_out: expected >= 2 users, got {users}")
+    out = []
+    for u in users:
+        te = tuple(i for i, s in enumerate(seqs) if int(s.user) == u)
+        tr = tuple(i for i, s in enumerate(seqs) if int(s.user) != u)
+        sp = Split(tr, te, f"user {u} held out")
+        train, test = sp.take(seqs)
+        both = {int(s.user) for s in train} & {int(s.user) for s in test}
+        if both:
+            raise SplitError(f"leave_one_user_out: expected disjoint users, found {sorted(both)} on both sides")
+        out.append(sp)
+    return out
+
+
 def _replace(seq: LabelledSequence, keep: np.ndarray, fps: float, tag: str) -> LabelledSequence:
     return dataclasses.replace(
         seq, X=seq.X[keep], adl=seq.adl[keep], ap=seq.ap[keep], fps=float(fps),
@@ -279,8 +316,9 @@ def add_velocity(seq: LabelledSequence, columns: Sequence[int], lag_s: float = 0
     """Append causal finite-difference velocities of ``columns`` (units per second).
 
     ``v_t = (x_t - x_{t-h}) * fps / h`` with ``h = max(1, round(lag_s * fps))`` frames, computed
-    at the sequence's own rate (call it on the recorded sequence, before any down-sampling, so a
-    kept frame carries the velocity the sensor measured there). The first ``h`` frames and every
+    at the sequence's own rate: call it on the sequence a model sees, after any down-sampling
+    (:mod:`activity.experiments` does), so the velocity is what a system running at that rate
+    could compute from its own frames. The first ``h`` frames and every
     difference touching a NaN are NaN. Causal, so online filtering stays online.
 
     Returns

@@ -509,7 +509,7 @@ class _Planner:
             T_obj_at_grasp = self.T_obj
         T_op = self.choose_grasp(grasp_ap, twisted, T_obj_at_grasp)
         # the grasp spec's finger angles are those *at* the grasp: approach with the hand more open
-        closed = self.clamp_f(np.asarray(self.obj.grasps[grasp_ap].preshape, np.float64)
+        closed = self.clamp_f(np.asarray(self.obj.grasps[grasp_ap].preshape, np.float64) * self.cfg.grasp_flex_scale
                               + self.rng.normal(0, 0.03, 20))
         T_op, closed = self.clear_table(T_op, T_obj_at_grasp, closed)
         preshape = closed.copy()

@@ -17,6 +17,13 @@ from tracking.types import N_HAND_PARAMS, OBJECT_CLASSES
 
 SYNTH_SCHEMA_VERSION = 1
 
+#: Per-frame hand position noise of :meth:`TrackingNoise.tracker_like` (m); see its docstring.
+TRACKER_HAND_POS_SIGMA_M = 0.015
+#: Palm-to-middle-fingertip length range of the synthetic users (m, issue 15).
+HAND_LENGTH_RANGE_M: tuple[float, float] = (0.160, 0.210)
+#: Range of the users' duration factors (a factor multiplies every AP duration).
+DURATION_FACTOR_RANGE: tuple[float, float] = (0.7, 1.5)
+
 
 class SynthInputError(ValueError):
     """Bad input to the synthetic generator (unknown activity, object not allowed, ...)."""
@@ -79,6 +86,10 @@ class MotionConfig:
         The approach stops this far from the grasp pose; the grasp AP closes the gap.
     release_retreat_m : (float, float)
         Palm back-off during RELSE.
+    grasp_flex_scale : float
+        Factor on the grasp's finger flexion (``GraspSpec.preshape``): a larger hand wraps the
+        same object with less flexion (:meth:`SyntheticUser.motion_config` sets it from the
+        hand length); 1.0 is the grasp as specified.
     tremor_pos_m, tremor_rot_deg, tremor_finger_rad : float
         Standard deviation of the smooth human-like noise added to the palm and fingers.
     tremor_time_s : float
@@ -110,13 +121,14 @@ class MotionConfig:
     grasp_close_rad: tuple[float, float] = (0.25, 0.45)
     contact_offset_m: float = 0.015
     release_retreat_m: tuple[float, float] = (0.02, 0.05)
+    grasp_flex_scale: float = 1.0
     tremor_pos_m: float = 0.002
     tremor_rot_deg: float = 1.0
     tremor_finger_rad: float = 0.03
     tremor_time_s: float = 0.12
 
     def __post_init__(self) -> None:
-        for name in ("duration_scale", "default_duration_s", "tremor_time_s"):
+        for name in ("duration_scale", "default_duration_s", "tremor_time_s", "grasp_flex_scale"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise SynthInputError(f"MotionConfig.{name}: expected > 0, got {v!r}")
@@ -199,6 +211,24 @@ class TrackingNoise:
     def none(cls) -> TrackingNoise:
         """No noise at all (features equal the ground truth)."""
         return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, (1, 1))
+
+    @classmethod
+    def tracker_like(cls, hand_pos_sigma_m: float = TRACKER_HAND_POS_SIGMA_M) -> TrackingNoise:
+        """Noise at the level hoi's tracker shows, the default of the synthetic-user corpus.
+
+        The default instance (4 mm hand jitter) is far below what the tracker does on video:
+        issue 13 measured a 60 +- 28 mm mean joint error from the true first pose on rendered
+        sessions and the README a palm 25-28 mm from the truth on real video. This profile
+        uses ``hand_pos_sigma_m`` (default 15 mm) per-frame palm jitter plus a 10 mm slow
+        drift, 8 degrees of palm orientation noise, 0.15 rad of finger-angle noise, 6 mm / 5
+        degrees on the object (the registration goal of issue 13 is <= 5 mm, <= 5 degrees) and
+        tracking losses three times as often as the default. Not yet fitted to the tracker's
+        errors (issue 15, deliverable 3).
+        """
+        return cls(hand_pos_sigma_m=float(hand_pos_sigma_m), hand_rot_sigma_deg=8.0, finger_sigma_rad=0.15,
+                   obj_pos_sigma_m=0.006, obj_rot_sigma_deg=5.0, jitter_time_s=0.08,
+                   drift_sigma_m=0.010, drift_rot_deg=4.0, drift_time_s=1.5,
+                   hand_dropout_per_s=0.25, obj_dropout_per_s=0.15, dropout_frames=(2, 12))
 
 
 @dataclass(frozen=True)
@@ -366,3 +396,183 @@ class SessionPlan:
                     np.array([ap_ix[a] for a in self.ap], np.int64))
         except KeyError as exc:
             raise SynthInputError(f"SessionPlan label {exc.args[0]!r} is not in grammar {grammar.name!r}") from None
+
+
+#: The default hand's palm-to-middle-fingertip length (m): wrist to middle MCP plus the
+#: middle finger's three bones of :meth:`tracking.hand_model.HandShape.default`.
+DEFAULT_HAND_LENGTH_M = 0.191
+
+
+def hand_length_m(shape: Any) -> float:
+    """Palm-to-middle-fingertip length of a :class:`tracking.hand_model.HandShape` (m).
+
+    The wrist keypoint to the middle finger's MCP joint plus the middle finger's proximal,
+    middle and distal bone lengths (the anthropometric "hand length", bone centres, no skin).
+    """
+    return float(np.linalg.norm(np.asarray(shape.bases)[2] - np.asarray(shape.wrist))
+                 + np.sum(np.asarray(shape.bone_lengths)[2]))
+
+
+@dataclass(frozen=True)
+class SyntheticUser:
+    """One synthetic demonstrator: hand, tempo, style and where they put the object.
+
+    Every sequence of a user uses the same instance; repetitions differ only in the random
+    execution (durations around the user's tempo, tremor, tracking noise), never in these
+    parameters. Build one with :meth:`from_id`.
+
+    Parameters
+    ----------
+    user : int
+        User id (``LabelledSequence.user`` and ``meta["user"]`` on disk).
+    population_seed : int
+        Seed of the population the user was drawn from (the corpus seed).
+    hand_length_m : float
+        Palm-to-middle-fingertip length (m), in :data:`HAND_LENGTH_RANGE_M`.
+    finger_ratios : (float, float, float, float, float)
+        Length of the thumb, index, middle, ring and little finger relative to the default
+        hand's proportions at this hand length (middle = 1 by definition).
+    duration_factor : float
+        Multiplies every AP's median duration, in :data:`DURATION_FACTOR_RANGE` (1.5 = slow).
+    approach_angle_deg : float
+        Where the user sits: the direction object -> person is turned by this angle about the
+        vertical from the default ``(0, -1, 0)``, so approaches and retreats come from there.
+    amplitude : float
+        Factor on the motion amplitudes (lift height, move towards, shift, shake, tool raise).
+    tremor_scale : float
+        Factor on the motion tremor.
+    pause_prob : float
+        Probability of a still pause after each AP segment inside an activity.
+    pause_s : (float, float)
+        Duration range of such a pause (s).
+    idle_s : (float, float)
+        Duration range of the idle rest between chained activities (s; the hand rests where
+        the retreat ended).
+    object_xy_m : (float, float)
+        Where this user puts the object on the table (table frame, m).
+    object_jitter_m : float
+        How much that place varies between sessions (m, per axis).
+    """
+
+    user: int
+    population_seed: int
+    hand_length_m: float
+    finger_ratios: tuple[float, float, float, float, float]
+    duration_factor: float
+    approach_angle_deg: float
+    amplitude: float
+    tremor_scale: float
+    pause_prob: float
+    pause_s: tuple[float, float]
+    idle_s: tuple[float, float]
+    object_xy_m: tuple[float, float]
+    object_jitter_m: float = 0.015
+
+    def __post_init__(self) -> None:
+        lo, hi = HAND_LENGTH_RANGE_M
+        if not lo <= self.hand_length_m <= hi:
+            raise SynthInputError(f"SyntheticUser.hand_length_m: expected in [{lo}, {hi}] m, got {self.hand_length_m}")
+        lo, hi = DURATION_FACTOR_RANGE
+        if not lo <= self.duration_factor <= hi:
+            raise SynthInputError(f"SyntheticUser.duration_factor: expected in [{lo}, {hi}], got {self.duration_factor}")
+        if len(self.finger_ratios) != 5 or not all(0.7 <= r <= 1.3 for r in self.finger_ratios) \
+                or self.finger_ratios[2] != 1.0:
+            raise SynthInputError(
+                f"SyntheticUser.finger_ratios: expected 5 ratios in [0.7, 1.3] with middle = 1, got {self.finger_ratios}")
+        if not 0.0 <= self.pause_prob < 1.0:
+            raise SynthInputError(f"SyntheticUser.pause_prob: expected in [0, 1), got {self.pause_prob}")
+        for name in ("pause_s", "idle_s"):
+            a, b = getattr(self, name)
+            if not 0.0 <= a <= b:
+                raise SynthInputError(f"SyntheticUser.{name}: expected 0 <= low <= high, got {(a, b)}")
+        for name in ("amplitude", "tremor_scale"):
+            if not 0.3 <= getattr(self, name) <= 3.0:
+                raise SynthInputError(f"SyntheticUser.{name}: expected in [0.3, 3], got {getattr(self, name)}")
+        if not -90.0 <= self.approach_angle_deg <= 90.0:
+            raise SynthInputError(f"SyntheticUser.approach_angle_deg: expected in [-90, 90], got {self.approach_angle_deg}")
+
+    @classmethod
+    def from_id(cls, user: int, population_seed: int = 0) -> SyntheticUser:
+        """The deterministic user ``user`` of population ``population_seed``.
+
+        Hand length uniform in 160-210 mm, finger ratios 1 +- 6 %, duration factor
+        log-uniform in 0.7-1.5, approach angle uniform in +-35 degrees, amplitude 0.75-1.3,
+        tremor 0.7-1.6, pause probability 0-0.35 with pauses of 0.2-1.2 s, idle rests of
+        0.5-3.5 s (ranges per user), object place within +-8 cm (x) / +-6 cm (y) of the
+        default.
+        """
+        if int(user) < 0:
+            raise SynthInputError(f"SyntheticUser.from_id: user must be >= 0, got {user}")
+        rng = np.random.default_rng([int(population_seed), 104729, int(user)])
+        ratios = rng.uniform(0.94, 1.06, 5)
+        ratios[2] = 1.0
+        lo, hi = DURATION_FACTOR_RANGE
+        p_lo = rng.uniform(0.2, 0.5)
+        i_lo = rng.uniform(0.5, 1.5)
+        return cls(
+            user=int(user), population_seed=int(population_seed),
+            hand_length_m=float(rng.uniform(*HAND_LENGTH_RANGE_M)),
+            finger_ratios=tuple(float(r) for r in ratios),  # type: ignore[arg-type]
+            duration_factor=float(np.exp(rng.uniform(np.log(lo), np.log(hi)))),
+            approach_angle_deg=float(rng.uniform(-35.0, 35.0)),
+            amplitude=float(rng.uniform(0.75, 1.3)),
+            tremor_scale=float(rng.uniform(0.7, 1.6)),
+            pause_prob=float(rng.uniform(0.0, 0.35)),
+            pause_s=(float(p_lo), float(p_lo + rng.uniform(0.3, 0.7))),
+            idle_s=(float(i_lo), float(i_lo + rng.uniform(0.5, 2.0))),
+            object_xy_m=(float(0.34 + rng.uniform(-0.08, 0.08)), float(0.10 + rng.uniform(-0.06, 0.06))),
+        )
+
+    def hand_shape(self) -> Any:
+        """The user's :class:`tracking.hand_model.HandShape`.
+
+        The default hand scaled uniformly to :attr:`hand_length_m`, then each finger's bones
+        scaled by its :attr:`finger_ratios` entry (the middle finger, and so the hand length,
+        unchanged).
+        """
+        from dataclasses import replace
+
+        from tracking.hand_model import HandShape
+
+        base = HandShape.default()
+        s = self.hand_length_m / hand_length_m(base)
+        bones = np.asarray(base.bone_lengths) * s * np.asarray(self.finger_ratios, float)[:, None]
+        return replace(base, wrist=np.asarray(base.wrist) * s, bases=np.asarray(base.bases) * s,
+                       bone_lengths=bones, bone_radii=np.asarray(base.bone_radii) * s,
+                       palm_centres=np.asarray(base.palm_centres) * s, palm_radii=np.asarray(base.palm_radii) * s)
+
+    def motion_config(self, base: MotionConfig | None = None) -> MotionConfig:
+        """``base`` (default ``MotionConfig()``) with this user's tempo, style and placement.
+
+        Durations: ``duration_scale * duration_factor``; amplitudes (lift, move towards, shift,
+        shake, tool raise, rest distance) times :attr:`amplitude`; tremor times
+        :attr:`tremor_scale`; ``towards_person`` turned by :attr:`approach_angle_deg`; the
+        object at :attr:`object_xy_m`; grasp flexion times ``(default length / hand length)``
+        (a larger hand closes less around the same object).
+        """
+        from dataclasses import replace
+
+        b = base if base is not None else MotionConfig()
+        a = self.amplitude
+
+        def sc(r: tuple[float, float]) -> tuple[float, float]:
+            return (float(r[0] * a), float(r[1] * a))
+
+        t = np.radians(self.approach_angle_deg)
+        d = np.asarray(b.towards_person, float)
+        towards = (float(np.cos(t) * d[0] - np.sin(t) * d[1]), float(np.sin(t) * d[0] + np.cos(t) * d[1]), 0.0)
+        return replace(
+            b, duration_scale=b.duration_scale * self.duration_factor,
+            lift_m=sc(b.lift_m), towards_m=sc(b.towards_m), shift_m=sc(b.shift_m),
+            shake_amplitude_m=sc(b.shake_amplitude_m), raise_tool_m=sc(b.raise_tool_m),
+            rest_distance_m=sc(b.rest_distance_m),
+            tremor_pos_m=b.tremor_pos_m * self.tremor_scale, tremor_rot_deg=b.tremor_rot_deg * self.tremor_scale,
+            tremor_finger_rad=b.tremor_finger_rad * self.tremor_scale,
+            towards_person=towards, object_xy_m=self.object_xy_m, object_jitter_m=self.object_jitter_m,
+            grasp_flex_scale=b.grasp_flex_scale * DEFAULT_HAND_LENGTH_M / self.hand_length_m)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able parameters (stored in corpus metadata)."""
+        from dataclasses import asdict
+
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
