@@ -24,8 +24,8 @@ benchmark's development: 1001).
 
     .venv/bin/python benchmarks/activity_louo.py [--quick] [--seeds 101,102] [--users 6]
 
-``--quick``: seed 101 only, 6 users, one repetition, at most 3 activities per session, 7.5 Hz,
-the quick SVM budget and 40 boosting iterations (a smoke run; written to
+``--quick``: seed 101 only, 6 users, one repetition, at most 2 activities per session, 5 Hz,
+the quick SVM budget and 30 boosting iterations (a smoke run; written to
 ``results/activity_louo_quick.json``). The full run writes ``results/activity_louo.json``. The
 last line printed is a JSON object.
 """
@@ -119,11 +119,11 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"comma list of corpus seeds (default {','.join(map(str, REPORTED_SEEDS))})")
     ap.add_argument("--users", type=int, default=6, help="synthetic users (>= 2; default 6)")
     ap.add_argument("--repetitions", type=int, default=None, help="sessions per (user, object) (default 2; quick 1)")
-    ap.add_argument("--max-chain", type=int, default=None, help="activities per session (default all; quick 3)")
-    ap.add_argument("--rate-hz", type=float, default=None, help="frame rate of both sides (default 15; quick 7.5)")
+    ap.add_argument("--max-chain", type=int, default=None, help="activities per session (default all; quick 2)")
+    ap.add_argument("--rate-hz", type=float, default=None, help="frame rate of both sides (default 15; quick 5)")
     ap.add_argument("--noise-mm", type=float, default=15.0, help="hand position noise (mm, default 15)")
     ap.add_argument("--misclassification", type=float, default=0.10, help="object misclassification rate")
-    ap.add_argument("--gb-iter", type=int, default=None, help="boosting iterations (default 100; quick 40)")
+    ap.add_argument("--gb-iter", type=int, default=None, help="boosting iterations (default 100; quick 30)")
     ap.add_argument("--models", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
                     help="comma list of model kinds (default: every kind in the registry)")
     ap.add_argument("--quick", action="store_true", help="one seed, short sessions (a smoke run)")
@@ -135,9 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     q = args.quick
     args.seeds = args.seeds or ((REPORTED_SEEDS[0],) if q else REPORTED_SEEDS)
     args.repetitions = args.repetitions or (1 if q else 2)
-    args.max_chain = args.max_chain if args.max_chain is not None else (3 if q else None)
-    args.rate_hz = args.rate_hz or (7.5 if q else 15.0)
-    args.gb_iter = args.gb_iter or (40 if q else 100)
+    args.max_chain = args.max_chain if args.max_chain is not None else (2 if q else None)
+    args.rate_hz = args.rate_hz or (5.0 if q else 15.0)
+    args.gb_iter = args.gb_iter or (30 if q else 100)
     dev = sorted(set(args.seeds) & set(DEVELOPMENT_SEEDS))
     if dev:
         log.warning("seeds %s are development seeds: do not report these figures", dev)

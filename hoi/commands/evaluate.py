@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("corpus", metavar="CORPUS",
                         help="folder of labelled sessions, a feature corpus (folder or .npz), or 'synthetic'")
     parser.add_argument("--experiments", default="all", metavar="LIST",
-                        help="'all' or a comma list of main,missing,unseen,online,evolution (default all)")
+                        help="'all' or a comma list of main,missing,unseen,online,evolution,louo (default all; louo needs >= 2 users)")
     parser.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder to write")
     parser.add_argument("--quick", action="store_true",
                         help="fewer random training sets, rates and drop-out levels (a smoke run)")
