@@ -55,6 +55,7 @@ import numpy as np
 
 from activity._atomic import atomic_write_json, to_jsonable
 from activity.baselines import (
+    DEFAULT_MODELS,
     MODEL_NAMES,
     ActivityModel,
     BaselineConfig,
@@ -97,7 +98,8 @@ class ExperimentConfig:
     Parameters
     ----------
     experiments : subset of :data:`EXPERIMENTS`.
-    models : models of the main comparison (names of :data:`activity.baselines.MODEL_NAMES`).
+    models : models of the main comparison (names of :data:`activity.baselines.MODEL_NAMES`;
+        default :data:`activity.baselines.DEFAULT_MODELS`).
     compare_models : models of the missing-data and unseen-repetition experiments.
     online_models : models compared online against offline.
     seeds : one split / model seed per entry; results report mean +- std over them.
@@ -127,7 +129,7 @@ class ExperimentConfig:
     """
 
     experiments: tuple[str, ...] = EXPERIMENTS
-    models: tuple[str, ...] = MODEL_NAMES
+    models: tuple[str, ...] = DEFAULT_MODELS
     compare_models: tuple[str, ...] = ("hhmm", "hybrid", "hybrid_posterior")
     online_models: tuple[str, ...] = ("hhmm", "hybrid", "dbn", "svm")
     seeds: tuple[int, ...] = (0,)

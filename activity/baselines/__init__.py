@@ -118,6 +118,7 @@ from activity.baselines.hhmm_models import (
 from activity.baselines.hybrid import HybridHHMM
 from activity.baselines.product_hmm import FlatHMM, LayeredDBN
 from activity.baselines.registry import (
+    DEFAULT_MODELS,
     MODEL_ALIASES,
     MODEL_KINDS,
     MODEL_NAMES,
@@ -148,6 +149,7 @@ __all__ = [
     "ALGORITHMS",
     "MODEL_ALIASES",
     "MODEL_KINDS",
+    "DEFAULT_MODELS",
     "MODEL_NAMES",
     "AblationConfig",
     "ActivityModel",

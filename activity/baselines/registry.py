@@ -55,6 +55,11 @@ MODEL_KINDS: dict[str, ModelKind] = {k.name: k for k in (
     ModelKind("hybrid_tcn", "HHMM on an MS-TCN's scaled likelihoods P(AP|x)/P(AP)", HybridHHMMTCN),
 )}
 MODEL_NAMES: tuple[str, ...] = tuple(MODEL_KINDS)
+#: the models an experiment runs unless told otherwise: the thesis's comparison (seconds to a few
+#: minutes per fold on 2 cores). The torch and gradient-boosting kinds (``tcn``, ``hybrid_tcn``,
+#: ``hybrid_gb``) cost minutes of CPU per fit and are run by name or with ``--models all``.
+DEFAULT_MODELS: tuple[str, ...] = ("hhmm", "hybrid", "hybrid_confusion", "hybrid_posterior", "dbn",
+                                   "svm", "flat_hmm")
 #: deprecated spellings -> names of :data:`MODEL_NAMES`
 MODEL_ALIASES: dict[str, str] = {"ldbn": "dbn", "svm2": "svm"}
 
