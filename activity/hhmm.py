@@ -171,7 +171,8 @@ class HierarchicalHMM:
     require_end : bool
         Force every sequence to end with a completed ADL (``F_T = 1``).
     min_covar : float
-        Lower bound on Gaussian covariance eigenvalues (an exact constrained M-step).
+        Variance floor of the Gaussian nodes (an exact constrained M-step), a fraction of each
+        feature's variance over the training frames unless ``min_covar_mode="absolute"``.
     random_state : int or Generator, optional
         Seeds the data-driven emission start (k-means) and nothing else.
     verbose : bool
@@ -182,6 +183,35 @@ class HierarchicalHMM:
         AP self-transition probability of the structured start.
     init_emissions : bool
         When False, ``fit`` starts from the emission nodes' current parameters.
+    startprob_prior, transmat_prior, endprob_prior : float
+        Dirichlet pseudo-counts (``>= 0``) added, in supervised fits and in every EM M-step,
+        to each entry the structure allows of the start distributions (``start_top``,
+        ``start_sub``), of the transitions (``trans_top`` and the AP-to-AP columns of
+        ``trans_sub``) and of the termination column ``trans_sub[..., M]``. The estimate is the
+        MAP ``(counts + a) / sum(counts + a)`` over the allowed entries; structural zeros get
+        no pseudo-count and stay exactly zero. (hmmlearn's ``*_prior`` is the Dirichlet
+        concentration ``1 + a``: its default 1.0 is 0 here.) Defaults 0.01, so a transition
+        the grammar allows but the training set never shows keeps a small probability.
+    emissionprob_prior : float
+        Default ``pseudo_count`` of :class:`~activity.emissions.CategoricalNode` nodes that do
+        not set their own (0.01).
+    covars_prior : float
+        Default ``covars_prior`` (pseudo-frames of a conjugate prior towards the diagonal of
+        the feature variances) of :class:`~activity.emissions.GaussianNode` nodes that do not
+        set their own (0.01).
+    min_covar_mode : {"relative", "absolute"}
+        Default ``min_covar_mode`` of the Gaussian nodes: ``"relative"`` makes the floor
+        ``min_covar`` times each feature's training variance (results do not depend on
+        feature units), ``"absolute"`` is the floor ``min_covar`` itself (the old behaviour).
+    emission_weight : float or sequence of float
+        Weight (temperature) ``w > 0`` on the emission log-likelihood, one for all nodes or
+        one per node: the model scores ``w * log p(x | state)``. ``w < 1`` tempers
+        overconfident frame-wise emissions (consecutive frames are not independent); EM then
+        maximises the tempered likelihood. Default 1.0 (the plain HHMM).
+
+    With priors, EM is MAP-EM: ``monitor_.history`` holds log-likelihood + log prior (the
+    objective EM increases; checked at run time, a drop warns), ``loglik_history_`` the
+    log-likelihood alone.
 
     Attributes
     ----------
@@ -196,7 +226,11 @@ class HierarchicalHMM:
                  n_iter: int = 50, tol: float = 1e-4, require_end: bool = False,
                  min_covar: float = 1e-3, random_state: int | np.random.Generator | None = None,
                  verbose: bool = False, structure: HHMMStructure | None = None,
-                 init_self_prob: float = 0.9, init_emissions: bool = True) -> None:
+                 init_self_prob: float = 0.9, init_emissions: bool = True,
+                 startprob_prior: float = 1e-2, transmat_prior: float = 1e-2,
+                 endprob_prior: float = 1e-2, emissionprob_prior: float = 1e-2,
+                 covars_prior: float = 1e-2, min_covar_mode: str = "relative",
+                 emission_weight: float | list[float] | tuple[float, ...] = 1.0) -> None:
         self.grammar = grammar
         self.emissions = emissions
         self.n_iter = n_iter
@@ -208,6 +242,13 @@ class HierarchicalHMM:
         self.structure = structure
         self.init_self_prob = init_self_prob
         self.init_emissions = init_emissions
+        self.startprob_prior = startprob_prior
+        self.transmat_prior = transmat_prior
+        self.endprob_prior = endprob_prior
+        self.emissionprob_prior = emissionprob_prior
+        self.covars_prior = covars_prior
+        self.min_covar_mode = min_covar_mode
+        self.emission_weight = emission_weight
 
     # ------------------------------------------------------------------------------------
     # construction helpers
@@ -284,9 +325,65 @@ class HierarchicalHMM:
                 raise ActivityInputError(
                     f"emissions: expected EmissionNode instances, got {type(node).__name__}")
             node.bind(self.structure_.n_adls, self.structure_.n_aps, self._used)
-            if isinstance(node, GaussianNode) and node.min_covar is None:
-                node.min_covar = float(self.min_covar)
+            if isinstance(node, GaussianNode):
+                if node.min_covar is None:
+                    node.min_covar = float(self.min_covar)
+                if node.min_covar_mode is None:
+                    node.min_covar_mode = self.min_covar_mode
+                if node.covars_prior is None:
+                    node.covars_prior = float(self.covars_prior)
+            if isinstance(node, CategoricalNode) and node.pseudo_count is None:
+                node.pseudo_count = float(self.emissionprob_prior)
+        self._node_weights(len(nodes))
         return nodes
+
+    def _check_hyper(self) -> None:
+        for nm in ("startprob_prior", "transmat_prior", "endprob_prior", "emissionprob_prior",
+                   "covars_prior"):
+            v = getattr(self, nm)
+            if not (np.isscalar(v) and np.isfinite(float(v)) and float(v) >= 0):
+                raise ActivityInputError(f"{nm}: expected a finite float >= 0, got {v!r}")
+        if self.min_covar_mode not in ("relative", "absolute"):
+            raise ActivityInputError(
+                f"min_covar_mode: expected 'relative' or 'absolute', got {self.min_covar_mode!r}")
+        if not float(self.min_covar) > 0:
+            raise ActivityInputError(f"min_covar: expected > 0, got {self.min_covar}")
+
+    def _node_weights(self, n_nodes: int) -> np.ndarray:
+        """Emission weights (n_nodes,) from ``emission_weight`` (validated)."""
+        w = np.atleast_1d(np.asarray(self.emission_weight, dtype=np.float64))
+        if w.ndim != 1 or w.size not in (1, n_nodes) or not np.all(np.isfinite(w) & (w > 0)):
+            raise ActivityInputError(
+                f"emission_weight: expected a float > 0 or {n_nodes} of them (one per node), "
+                f"got {self.emission_weight!r}")
+        return np.broadcast_to(w, (n_nodes,)) if w.size == 1 else w
+
+    def _prior_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Pseudo-counts (start_top, trans_top, start_sub, trans_sub) on allowed entries only."""
+        st = self.structure_
+        M = st.n_aps
+        a_s, a_t, a_e = (float(self.startprob_prior), float(self.transmat_prior),
+                         float(self.endprob_prior))
+        ts = np.zeros(st.trans_sub.shape)
+        ts[:, :, :M] = a_t * (st.trans_sub[:, :, :M] & self._used[:, :, None])
+        ts[:, :, M] = a_e * (st.trans_sub[:, :, M] & self._used)
+        return (a_s * st.start_top, a_t * st.trans_top, a_s * (st.start_sub & self._used), ts)
+
+    def log_prior(self) -> float:
+        """Log prior of the fitted parameters, up to a constant: ``sum a log p`` over the
+        Dirichlet pseudo-counts plus every emission node's :meth:`~EmissionNode.log_prior`."""
+        self._check_fitted()
+        total = 0.0
+        p = self.params_
+        for a, v in zip(self._prior_counts(), (p.start_top, p.trans_top, p.start_sub, p.trans_sub)):
+            on = a > 0
+            if on.any():
+                with np.errstate(divide="ignore"):
+                    total += float((a[on] * np.log(np.asarray(v)[on])).sum())
+        for node in self.emissions_:
+            if node.trainable:
+                total += float(node.log_prior())
+        return total
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "params_"):
@@ -378,6 +475,9 @@ class HierarchicalHMM:
         if len(self.emissions_) != 1:
             return self._compact_loglik(X, cm)
         ll = np.asarray(self.emissions_[0].log_likelihood(X), dtype=np.float64)
+        w0 = float(self._node_weights(1)[0])
+        if w0 != 1.0:
+            ll = w0 * ll
         K, M = self.n_adls, self.n_aps
         if ll.ndim != 3 or ll.shape[0] != X.shape[0] or ll.shape[1] not in (1, K) or \
                 ll.shape[2] not in (1, M):
@@ -394,15 +494,16 @@ class HierarchicalHMM:
     def _compact_loglik(self, X: np.ndarray, cm: CompactModel) -> np.ndarray:
         T = X.shape[0]
         out = np.zeros((T, cm.n_states))
+        weights = self._node_weights(len(self.emissions_))
         for a in range(0, T, _CHUNK):
             xs = X[a:a + _CHUNK]
             acc = out[a:a + _CHUNK]
-            for node in self.emissions_:
+            for node, w in zip(self.emissions_, weights):
                 ll = np.asarray(node.log_likelihood(xs), dtype=np.float64)
                 if ll.ndim != 3 or ll.shape[0] != xs.shape[0]:
                     raise ActivityInputError(
                         f"{type(node).__name__}.log_likelihood: expected shape (n, K|1, M|1), got {ll.shape}")
-                acc += cm.gather(ll)
+                acc += cm.gather(ll) if w == 1.0 else w * cm.gather(ll)
         if np.isnan(out).any() or np.isposinf(out).any():
             raise ActivityInputError("emission log-likelihoods: expected values in [-inf, inf), found NaN/+inf")
         return out
@@ -454,6 +555,7 @@ class HierarchicalHMM:
         if int(self.n_iter) < 1 or not self.tol >= 0:
             raise ActivityInputError(
                 f"n_iter/tol: expected n_iter >= 1 and tol >= 0, got {self.n_iter}, {self.tol}")
+        self._check_hyper()
         self._set_structure(self._resolve_structure())
         X = self._check_X(X, None)
         starts = split_lengths(X.shape[0], lengths)
@@ -482,6 +584,8 @@ class HierarchicalHMM:
                 if not node.is_initialised:
                     raise ActivityInputError(
                         "init_emissions=False: expected every emission node to have parameters")
+                if isinstance(node, GaussianNode) and node.ref_var is None:
+                    node.set_reference(X)
             return
         rng = _check_random_state(self.random_state)
         K, M = self.n_adls, self.n_aps
@@ -573,7 +677,9 @@ class HierarchicalHMM:
                     f"labels: they contain a transition the structure forbids ({nm}{list(idx)}); "
                     "expected label sequences allowed by the grammar")
         base = init_params(st, self.init_self_prob)
-        self.params_ = self._normalise_counts(base, c_st, c_tt, c_ss, c_ts)
+        pri = self._prior_counts()
+        self.params_ = self._normalise_counts(base, c_st + pri[0], c_tt + pri[1], c_ss + pri[2],
+                                              c_ts + pri[3])
         K_, M_ = K, M
         post = np.zeros((X.shape[0], K_, M_))
         post[np.arange(X.shape[0]), adl, ap] = 1.0
@@ -594,11 +700,14 @@ class HierarchicalHMM:
                              for k in after if after[k].dtype.kind == "f")
                 if change < self.tol:  # missing-data EM of the emissions has converged
                     break
+            if isinstance(node, GaussianNode):
+                node.apply_shrinkage(X, node.group_of(adl, ap))
         cm = self._compact()
         ll = self._compact_loglik(X, cm)
         self._clamp(ll, cm, adl, ap)
         _, _, seq_ll, _ = forward_compact(cm, ll, starts, self.require_end, want_alpha=False)
-        history.append(float(seq_ll.sum()))
+        self.loglik_history_ = (float(seq_ll.sum()),)
+        history.append(float(seq_ll.sum()) + self.log_prior())
         self.monitor_ = EMMonitor(tuple(history), 1, True, 0, "supervised")
 
     @staticmethod
@@ -615,6 +724,7 @@ class HierarchicalHMM:
     def _em(self, X: np.ndarray, starts: np.ndarray, lab: tuple[np.ndarray, np.ndarray] | None,
             method: str) -> None:
         history: list[float] = []
+        ll_history: list[float] = []
         converged = False
         drops = 0
         for it in range(int(self.n_iter)):
@@ -627,13 +737,15 @@ class HierarchicalHMM:
             counts = ExpectedCounts.zeros(cm)
             gamma, _, seq_ll = smooth_compact(cm, ll, starts, self.require_end, counts)
             del ll
-            total = float(seq_ll.sum())
+            # MAP-EM: the objective is log-likelihood + log prior of the current parameters
+            ll_history.append(float(seq_ll.sum()))
+            total = ll_history[-1] + self.log_prior()
             if history:
                 gain = total - history[-1]
                 if gain < -1e-7 * max(1.0, abs(history[-1])):
                     drops += 1
-                    msg = (f"EM log-likelihood decreased at iteration {it}: "
-                           f"{history[-1]:.10g} -> {total:.10g}")
+                    msg = (f"EM objective (log-likelihood + log prior) decreased at iteration "
+                           f"{it}: {history[-1]:.10g} -> {total:.10g}")
                     logger.warning(msg)
                     warnings.warn(msg, ConvergenceWarning, stacklevel=3)
             history.append(total)
@@ -644,6 +756,7 @@ class HierarchicalHMM:
                 converged = True
                 break
         self.monitor_ = EMMonitor(tuple(history), len(history), converged, drops, method)
+        self.loglik_history_ = tuple(ll_history)
         if not converged:
             logger.info("EM did not converge in %d iterations (tol=%g)", self.n_iter, self.tol)
 
@@ -659,7 +772,9 @@ class HierarchicalHMM:
             blk = counts.blk[cm.boff[k]:cm.boff[k + 1]].reshape(n, n)
             c_ts[k][np.ix_(idx, idx)] = blk
             c_ts[k, idx, M] = counts.end[cm.off[k]:cm.off[k + 1]]
-        self.params_ = self._normalise_counts(self.params_, counts.pi1, counts.A1, c_ss, c_ts)
+        pri = self._prior_counts()
+        self.params_ = self._normalise_counts(self.params_, counts.pi1 + pri[0], counts.A1 + pri[1],
+                                              c_ss + pri[2], c_ts + pri[3])
         trainable = [nd for nd in self.emissions_ if nd.trainable]
         if not trainable:
             return
@@ -829,7 +944,15 @@ class HierarchicalHMM:
             "n_features": int(self.n_features_),
             "hyper": {"n_iter": int(self.n_iter), "tol": float(self.tol),
                       "require_end": bool(self.require_end), "min_covar": float(self.min_covar),
-                      "init_self_prob": float(self.init_self_prob)},
+                      "init_self_prob": float(self.init_self_prob),
+                      "startprob_prior": float(self.startprob_prior),
+                      "transmat_prior": float(self.transmat_prior),
+                      "endprob_prior": float(self.endprob_prior),
+                      "emissionprob_prior": float(self.emissionprob_prior),
+                      "covars_prior": float(self.covars_prior),
+                      "min_covar_mode": str(self.min_covar_mode),
+                      "emission_weight": (float(self.emission_weight) if np.isscalar(self.emission_weight)
+                                          else [float(w) for w in self.emission_weight])},
             "nodes": nodes_meta,
             "grammar": self.grammar.to_dict() if isinstance(self.grammar, Grammar) else None,
         }

@@ -109,8 +109,9 @@ def test_all_labelled_em_equals_supervised() -> None:
     X2, a2, p2 = true.sample(600, random_state=6)
     X = np.vstack([X1, X2])
     labels = (np.concatenate([a1, a2]), np.concatenate([p1, p2]))
-    sup = HierarchicalHMM(g, emissions=[GaussianNode(range(D))]).fit(X, [800, 600], labels)
-    em = HierarchicalHMM(g, emissions=[GaussianNode(range(D))], n_iter=5).fit(
+    ml = {"startprob_prior": 0.0, "transmat_prior": 0.0, "endprob_prior": 0.0}  # count ratios
+    sup = HierarchicalHMM(g, emissions=[GaussianNode(range(D))], **ml).fit(X, [800, 600], labels)
+    em = HierarchicalHMM(g, emissions=[GaussianNode(range(D))], n_iter=5, **ml).fit(
         X, [800, 600], labels, method="em")
     assert sup.monitor_.method == "supervised" and em.monitor_.method == "semi-supervised"
     for nm in ("start_top", "trans_top", "start_sub", "trans_sub"):

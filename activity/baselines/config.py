@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from activity.scaling import SCALE_METHODS, FeatureScaler
 from activity.types import ActivityInputError
 
 
@@ -88,13 +91,28 @@ class BaselineConfig:
     cv_folds : folds (grouped by sequence) for cross-validated SVM outputs on training data.
     window : half-width in frames of the AP histogram fed to SVM-1 (0 = the frame only).
     covariance : ``"full"`` or ``"diag"`` Gaussian covariances (generative models).
-    min_covar : variance floor added to covariance diagonals.
-    pseudo_count : Dirichlet pseudo-count on every transition the grammar allows.
+    min_covar : variance floor of the Gaussians (added to covariance diagonals by the
+        labelled fits, an eigenvalue floor in the HHMM), a fraction of each feature's training
+        variance unless ``min_covar_mode="absolute"``.
+    min_covar_mode : ``"relative"`` (the floor is ``min_covar`` times each feature's variance,
+        so results do not depend on feature units) or ``"absolute"`` (``min_covar`` itself).
+    scale : feature scaling fitted on the training frames and applied inside the model to the
+        continuous (Gaussian) columns, so ``predict`` takes raw features:
+        ``"standard"``, ``"robust"`` or ``"none"`` (:class:`~activity.scaling.FeatureScaler`,
+        built by :meth:`scaler`; the fitted one is the model's ``scaler_``).
+    pseudo_count : Dirichlet pseudo-count on every transition the grammar allows (layered DBN,
+        flat HMM).
+    hhmm_pseudo_count : the HHMM-based models' Dirichlet pseudo-count on every allowed start,
+        transition and termination entry and on every category of a categorical node
+        (``HierarchicalHMM(startprob_prior=, transmat_prior=, endprob_prior=,
+        emissionprob_prior=)``).
+    covars_prior : the HHMM-based models' covariance prior weight in pseudo-frames
+        (``HierarchicalHMM(covars_prior=)``).
     hhmm_n_iter : iterations of the HHMM's missing-data EM for its Gaussian node during
         supervised fitting (used only when training features contain NaN).
-    hhmm_smoothing : weight of the structured start mixed into the supervised HHMM parameters
-        and of a uniform distribution mixed into categorical nodes, so transitions the grammar
-        allows but the training set never shows keep a small probability.
+    hhmm_smoothing : deprecated and ignored (was the weight of the structured start mixed
+        into the fitted HHMM by ``smooth_hhmm``); the engine's priors (``hhmm_pseudo_count``)
+        replace it. A value other than 0 warns.
     shrinkage : ``tau`` of :func:`~activity.emissions.shrink_covariance` (in frames) for every
         full-covariance Gaussian of the generative models (HHMM, DBN, flat HMM).
     shrink_target : ``"diag"`` (each class's own diagonal) or ``"pooled"`` (the frame-weighted
@@ -118,9 +136,13 @@ class BaselineConfig:
     window: int = 15
     covariance: str = "full"
     min_covar: float = 1e-3
+    min_covar_mode: str = "relative"
+    scale: str = "standard"
     pseudo_count: float = 0.1
+    hhmm_pseudo_count: float = 1e-2
+    covars_prior: float = 1e-2
     hhmm_n_iter: int = 10
-    hhmm_smoothing: float = 1e-3
+    hhmm_smoothing: float = 0.0
     shrinkage: float = 300.0
     shrink_target: str = "pooled"
     emission_weight: float | str = "cv"
@@ -130,6 +152,18 @@ class BaselineConfig:
     ablation: AblationConfig = field(default_factory=AblationConfig)
 
     def __post_init__(self) -> None:
+        if self.scale not in SCALE_METHODS:
+            raise ActivityInputError(f"BaselineConfig.scale: expected one of {SCALE_METHODS}, got {self.scale!r}")
+        if self.min_covar_mode not in ("relative", "absolute"):
+            raise ActivityInputError(
+                f"BaselineConfig.min_covar_mode: expected 'relative' or 'absolute', got {self.min_covar_mode!r}")
+        if not self.min_covar > 0 or not self.hhmm_pseudo_count >= 0 or not self.covars_prior >= 0:
+            raise ActivityInputError(
+                f"BaselineConfig: expected min_covar > 0, hhmm_pseudo_count >= 0, covars_prior >= 0, got "
+                f"{self.min_covar}, {self.hhmm_pseudo_count}, {self.covars_prior}")
+        if self.hhmm_smoothing != 0.0:
+            warnings.warn("BaselineConfig.hhmm_smoothing is deprecated and ignored; the HHMM's priors "
+                          "(hhmm_pseudo_count) replace it", DeprecationWarning, stacklevel=3)
         if self.shrink_target not in ("diag", "pooled"):
             raise ActivityInputError(
                 f"BaselineConfig.shrink_target: expected 'diag' or 'pooled', got {self.shrink_target!r}")
@@ -150,3 +184,15 @@ class BaselineConfig:
                 f"BaselineConfig: expected max_svm_frames >= 10, cv_folds >= 2, window >= 0, got "
                 f"{self.max_svm_frames}, {self.cv_folds}, {self.window}"
             )
+
+    def scaler(self, columns: Sequence[int] | None = None) -> FeatureScaler:
+        """An unfitted :class:`~activity.scaling.FeatureScaler` with method ``scale`` on
+        ``columns`` (default all): the scaling step every baseline fits on its training frames."""
+        return FeatureScaler(self.scale, columns)
+
+    def hhmm_priors(self) -> dict[str, float | str]:
+        """Keyword arguments of :class:`~activity.hhmm.HierarchicalHMM` for the floors and priors."""
+        a = float(self.hhmm_pseudo_count)
+        return {"min_covar": float(self.min_covar), "min_covar_mode": self.min_covar_mode,
+                "startprob_prior": a, "transmat_prior": a, "endprob_prior": a,
+                "emissionprob_prior": a, "covars_prior": float(self.covars_prior)}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import warnings
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
@@ -27,7 +28,6 @@ from activity.emissions import (
     ObjectContextNode,
     ScaledLikelihoodNode,
     WeightedNode,
-    shrink_covariances,
 )
 from activity.grammar import Grammar
 from activity.hhmm import HierarchicalHMM, init_params
@@ -58,13 +58,19 @@ def rescale_durations(params: Any, factor: float) -> Any:
 
 
 def smooth_hhmm(model: Any, weight: float) -> None:
-    """Mix a little of the structured start into a fitted HHMM (in place).
+    """Deprecated: the HHMM's own priors replace it (``HierarchicalHMM(transmat_prior=, ...)``,
+    ``CategoricalNode(pseudo_count=)``); no model here calls it any more.
+
+    Mix a little of the structured start into a fitted HHMM (in place).
 
     ``p <- (1 - w) p + w p_init`` for every parameter of ``model.params_`` (``p_init`` from
     :func:`activity.hhmm.init_params`, so the structural zeros stay zero and rows stay
     normalised), and ``p <- (1 - w) p + w / V`` for every categorical node. Keeps transitions
     and categories the grammar allows but the training data never showed possible.
     """
+    warnings.warn("smooth_hhmm is deprecated: HierarchicalHMM's Dirichlet priors (startprob_prior, "
+                  "transmat_prior, endprob_prior, emissionprob_prior) replace it",
+                  DeprecationWarning, stacklevel=2)
     if weight <= 0:
         return
     p = model.params_
@@ -113,8 +119,11 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
 
     def _emissions(self) -> list:
         d = len(self.gcols_)
-        nodes = [GaussianNode(tuple(range(d)), covariance=self.config.covariance,
-                              condition=self.config.ablation.gaussian_condition)]
+        cfg = self.config
+        nodes = [GaussianNode(tuple(range(d)), covariance=cfg.covariance,
+                              condition=cfg.ablation.gaussian_condition,
+                              shrinkage=cfg.shrinkage if cfg.covariance == "full" else 0.0,
+                              shrink_target=cfg.shrink_target)]
         if self.layout_.n_objects:
             nodes.append(object_node(self._fitX_, self._fitadl_, self.layout_, self.config, d,
                                      self.grammar.n_adls))
@@ -124,27 +133,18 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
             labels: tuple[np.ndarray, np.ndarray]) -> HHMMClassifier:
         X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
         self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
-        Z = self._augment(X)
+        self.scaler_ = self.config.scaler(self.gcols_).fit(X)
+        Z = self._augment(self.scaler_.transform(X))
         self._fitX_, self._fitadl_ = X, adl
         emissions = self._emissions()
         del self._fitX_, self._fitadl_
+        # priors, relative floor and covariance shrinkage (the node's option) live in the engine
         self.model_ = HierarchicalHMM(
             self.grammar, emissions=emissions, n_iter=max(1, self.config.hhmm_n_iter),
-            min_covar=self.config.min_covar, random_state=self.random_state,
-            require_end=self.config.ablation.require_end,
+            random_state=self.random_state, require_end=self.config.ablation.require_end,
+            **self.config.hhmm_priors(),
         )
         self.model_.fit(Z, lengths, labels=(adl, ap))
-        g = self.model_.emissions_[0]
-        if self.config.covariance == "full" and self.config.shrinkage > 0:
-            K, M = self.grammar.n_adls, self.grammar.n_aps
-            ok = (ap >= 0) & (adl >= 0)
-            if g.condition == "ap":
-                n_c = np.bincount(ap[ok], minlength=M).astype(float)
-            else:
-                n_c = np.bincount(adl[ok] * M + ap[ok], minlength=K * M).astype(float)
-            g.set_params(g.means, shrink_covariances(g.covars, n_c, self.config.shrinkage,
-                                                     self.config.shrink_target))
-        smooth_hhmm(self.model_, self.config.hhmm_smoothing)
         w = self.config.emission_weight
         if w == "cv":
             w = self._cv_weight(X, lengths, adl, ap)
@@ -181,14 +181,16 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm)
         X, lengths = self._prepare_predict(X, lengths)
-        adl, ap = self.model_.predict(self._augment(X), lengths, algorithm=algorithm)
+        adl, ap = self.model_.predict(self._augment(self.scaler_.transform(X)), lengths,
+                                      algorithm=algorithm)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
     def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm, ("smooth", "filter"))
         X, lengths = self._prepare_predict(X, lengths)
-        return self.model_.predict_proba(self._augment(X), lengths, algorithm=algorithm)
+        return self.model_.predict_proba(self._augment(self.scaler_.transform(X)), lengths,
+                                         algorithm=algorithm)
 
 
 def object_cooccurrence(X: np.ndarray, adl: np.ndarray, layout: FeatureLayout, n_adls: int) -> np.ndarray:
@@ -263,6 +265,8 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
             labels: tuple[np.ndarray, np.ndarray]) -> HybridHHMMSVM:
         X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
+        self.scaler_ = self.config.scaler(self.layout_.gaussian_columns(X.shape[1])).fit(X)
+        X = self.scaler_.transform(X)  # the object block passes through unchanged
         rng = np.random.default_rng(self.random_state)
         M = self.grammar.n_aps
         seq_id = np.repeat(np.arange(lengths.size), lengths)
@@ -287,11 +291,10 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
         if self.layout_.n_objects:
             nodes.append(object_node(X, adl, self.layout_, self.config, ocol, self.grammar.n_adls))
         self.model_ = HierarchicalHMM(
-            self.grammar, emissions=nodes, n_iter=1, min_covar=self.config.min_covar,
-            random_state=self.random_state, require_end=self.config.ablation.require_end,
+            self.grammar, emissions=nodes, n_iter=1, random_state=self.random_state,
+            require_end=self.config.ablation.require_end, **self.config.hhmm_priors(),
         )
         self.model_.fit(self._augment(X, out), lengths, labels=(adl, ap))
-        smooth_hhmm(self.model_, self.config.hhmm_smoothing)
         w = self.config.emission_weight
         if w == "cv":
             w = self._cv_weight(X, lengths, adl, ap, None if scaled else out, rng)
@@ -340,6 +343,7 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm)
         X, lengths = self._prepare_predict(X, lengths)
+        X = self.scaler_.transform(X)
         adl, ap = self.model_.predict(self._augment(X, self._svm_output(X)), lengths, algorithm=algorithm)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
@@ -347,9 +351,10 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm, ("smooth", "filter"))
         X, lengths = self._prepare_predict(X, lengths)
+        X = self.scaler_.transform(X)
         return self.model_.predict_proba(self._augment(X, self._svm_output(X)), lengths, algorithm=algorithm)
 
     def svm_predict(self, X: np.ndarray) -> np.ndarray:
         """The SVM's own per-frame AP decision (before the HHMM), shape (n,)."""
         X, _ = self._prepare_predict(X, None)
-        return self.svm_.predict(X).astype(np.int64)
+        return self.svm_.predict(self.scaler_.transform(X)).astype(np.int64)

@@ -15,10 +15,13 @@ Modules
     :class:`EmissionNode`, :class:`FixedNode` (not trained by EM) and the registry of node
     kinds (:func:`node_from_arrays`).
 ``gaussian``
-    :class:`GaussianNode` (EM or a supervised fit from labelled frames) and covariance
-    shrinkage (:func:`shrink_covariance`, :func:`shrink_covariances`).
+    :class:`GaussianNode` (EM or a supervised fit from labelled frames; variance floor
+    relative to each feature's variance, conjugate covariance prior, shrinkage as an option)
+    and covariance shrinkage (:func:`shrink_covariance`, :func:`shrink_covariances`,
+    :func:`ledoit_wolf_weight`).
 ``categorical``
-    :class:`CategoricalNode` and :class:`ObjectContextNode` (the object class as ADL context).
+    :class:`CategoricalNode` (with a Dirichlet ``pseudo_count``) and
+    :class:`ObjectContextNode` (the object class as ADL context).
 ``scaled``
     :class:`ScaledLikelihoodNode` (a classifier's ``P(AP | x) / P(AP)``, the hybrids).
 ``weighted``
@@ -27,7 +30,12 @@ Modules
 
 from activity.emissions.base import EmissionNode, FixedNode, node_from_arrays
 from activity.emissions.categorical import CategoricalNode, ObjectContextNode
-from activity.emissions.gaussian import GaussianNode, shrink_covariance, shrink_covariances
+from activity.emissions.gaussian import (
+    GaussianNode,
+    ledoit_wolf_weight,
+    shrink_covariance,
+    shrink_covariances,
+)
 from activity.emissions.scaled import ScaledLikelihoodNode
 from activity.emissions.weighted import WeightedNode
 
@@ -39,6 +47,7 @@ __all__ = [
     "ObjectContextNode",
     "ScaledLikelihoodNode",
     "WeightedNode",
+    "ledoit_wolf_weight",
     "node_from_arrays",
     "shrink_covariance",
     "shrink_covariances",

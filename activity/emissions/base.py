@@ -130,6 +130,16 @@ class EmissionNode:
         """Set parameters from soft assignments ``resp`` (shape ``post_shape(n)``)."""
         raise NotImplementedError(f"{type(self).__name__} cannot be initialised from data")
 
+    def log_prior(self) -> float:
+        """Log prior density of the current parameters (up to a constant; 0: no prior).
+
+        MAP-EM (:class:`~activity.hhmm.HierarchicalHMM`) monitors log-likelihood + the log
+        priors of the transitions and of every trainable node, so a node with a prior must
+        return here the term its :meth:`m_step` maximises together with the expected
+        log-likelihood.
+        """
+        return 0.0
+
     def reset_stats(self) -> None:
         """Clear accumulated statistics."""
 

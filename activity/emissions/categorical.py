@@ -46,6 +46,11 @@ class CategoricalNode(EmissionNode):
         Feature column holding the category (as a float; NaN = missing, contributes 1).
     n_categories : int
     condition : {"adl", "ap", "adl_ap"}
+    pseudo_count : float, optional
+        Dirichlet pseudo-count ``a >= 0`` added to every category of every used group in the
+        M-step (MAP: ``(count + a) / (total + V a)``), so a value never seen with a state in
+        training keeps a small probability instead of giving zero likelihood. Default: the
+        model's ``emissionprob_prior`` (``HierarchicalHMM``), else 0.
 
     Attributes
     ----------
@@ -54,12 +59,17 @@ class CategoricalNode(EmissionNode):
 
     kind = "categorical"
 
-    def __init__(self, column: int, n_categories: int, condition: str = "adl") -> None:
+    def __init__(self, column: int, n_categories: int, condition: str = "adl", *,
+                 pseudo_count: float | None = None) -> None:
         super().__init__((int(column),), condition)
         if int(n_categories) < 1:
             raise ActivityInputError(
                 f"CategoricalNode.n_categories: expected >= 1, got {n_categories}")
+        if pseudo_count is not None and not float(pseudo_count) >= 0:
+            raise ActivityInputError(
+                f"CategoricalNode.pseudo_count: expected >= 0, got {pseudo_count}")
         self.n_categories = int(n_categories)
+        self.pseudo_count = None if pseudo_count is None else float(pseudo_count)
         self.probs: np.ndarray | None = None
         self._counts: np.ndarray | None = None
 
@@ -69,7 +79,7 @@ class CategoricalNode(EmissionNode):
 
     def config(self) -> dict[str, Any]:
         return {"column": self.columns[0], "n_categories": self.n_categories,
-                "condition": self.condition}
+                "condition": self.condition, "pseudo_count": self.pseudo_count}
 
     def set_params(self, probs: np.ndarray) -> CategoricalNode:
         p = np.array(probs, dtype=np.float64)
@@ -107,12 +117,22 @@ class CategoricalNode(EmissionNode):
 
     def m_step(self) -> None:
         assert self._counts is not None and self.probs is not None
-        tot = self._counts.sum(axis=1)
+        a = float(self.pseudo_count or 0.0)
+        c = self._counts + np.where(self.used_groups, a, 0.0)[:, None]
+        tot = c.sum(axis=1)
         p = self.probs.copy()
         keep = tot > 1e-10
-        p[keep] = self._counts[keep] / tot[keep, None]
+        p[keep] = c[keep] / tot[keep, None]
         self.probs = p
         self._counts = None
+
+    def log_prior(self) -> float:
+        """``a * sum log p`` over the used groups (the Dirichlet's log density up to a constant)."""
+        a = float(self.pseudo_count or 0.0)
+        if a <= 0 or self.probs is None:
+            return 0.0
+        with np.errstate(divide="ignore"):
+            return float(a * np.log(self.probs[self.used_groups]).sum())
 
     def initialise(self, X: np.ndarray, resp: np.ndarray) -> None:
         self.probs = np.full((self.n_groups, self.n_categories), 1.0 / self.n_categories)
@@ -138,7 +158,8 @@ class CategoricalNode(EmissionNode):
 
     @classmethod
     def from_arrays(cls, config: dict[str, Any], arrays: dict[str, np.ndarray]) -> CategoricalNode:
-        node = cls(config["column"], config["n_categories"], config["condition"])
+        node = cls(config["column"], config["n_categories"], config["condition"],
+                   pseudo_count=config.get("pseudo_count"))
         node.bind(int(config["n_adls"]), int(config["n_aps"]), arrays["used"])
         node.set_params(arrays["probs"])
         return node
