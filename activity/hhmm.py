@@ -220,6 +220,9 @@ class HierarchicalHMM:
     structure_ : HHMMStructure
     n_features_ : int
     monitor_ : EMMonitor
+        ``history``: the monitored objective, log-likelihood + :meth:`log_prior`.
+    loglik_history_ : tuple of float
+        The log-likelihood alone at each E-step (clamped to the labels when semi-supervised).
     """
 
     def __init__(self, grammar: Grammar | None = None, *, emissions: list[EmissionNode] | None = None,
