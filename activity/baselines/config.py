@@ -93,7 +93,9 @@ class BaselineConfig:
     covariance : ``"full"`` or ``"diag"`` Gaussian covariances (generative models).
     min_covar : variance floor of the Gaussians (added to covariance diagonals by the
         labelled fits, an eigenvalue floor in the HHMM), a fraction of each feature's training
-        variance unless ``min_covar_mode="absolute"``.
+        variance unless ``min_covar_mode="absolute"``. 0.1 (relative) was chosen on the
+        development corpora (seeds 1000, 1001); the old absolute 1e-3 on raw features was a far
+        larger relative floor on the low-variance (velocity) columns.
     min_covar_mode : ``"relative"`` (the floor is ``min_covar`` times each feature's variance,
         so results do not depend on feature units) or ``"absolute"`` (``min_covar`` itself).
     scale : feature scaling fitted on the training frames and applied inside the model to the
@@ -135,7 +137,7 @@ class BaselineConfig:
     cv_folds: int = 3
     window: int = 15
     covariance: str = "full"
-    min_covar: float = 1e-3
+    min_covar: float = 0.1
     min_covar_mode: str = "relative"
     scale: str = "standard"
     pseudo_count: float = 0.1
