@@ -113,7 +113,7 @@ def test_scaled_likelihood_emission_matches_hand_computation(corpus) -> None:
 def test_temporal_classifier_is_called_with_lengths(corpus) -> None:
     train, test = corpus
     LengthsClassifier.calls.clear()
-    m = HybridHHMM(config=BaselineConfig(emission_weight=1.0), classifier=LengthsClassifier()).fit_sequences(train)
+    m = HybridHHMM(Grammar.thesis(), BaselineConfig(emission_weight=1.0), classifier=LengthsClassifier()).fit_sequences(train)
     fits = [c for c in LengthsClassifier.calls if c[0] == "fit"]
     assert len(fits) == 4  # 3 folds + the final fit
     assert fits[-1][1] == len(train)
@@ -226,7 +226,7 @@ def test_hybrid_weight_cv_uses_user_folds(corpus) -> None:
         X[:, 0] = i % 3  # the user id, readable by the spy
         seqs.append(replace(s, X=X, user=i % 3))
     SpyClassifier.log.clear()
-    m = HybridHHMM(classifier=SpyClassifier(19), calibrate="temperature").fit_sequences(seqs)
+    m = HybridHHMM(Grammar.thesis(), classifier=SpyClassifier(19), calibrate="temperature").fit_sequences(seqs)
     log = SpyClassifier.log
     for (_, fit_g), (_, pred_g) in zip(log[0:6:2], log[1:6:2]):
         assert not (fit_g & pred_g) and len(fit_g) == 2 and len(pred_g) == 1

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from activity.baselines import BaselineConfig, TwoStageSVM, stack_sequences
+from activity.grammar import Grammar
 from activity.toy import toy_corpus
 
 
@@ -13,7 +14,7 @@ from activity.toy import toy_corpus
 def fitted():
     seqs = toy_corpus(n_repetitions=2, noise=1.0, seed=4, activities=["POUR", "DRINK", "SPRAY"])
     train, test = seqs[::2], seqs[1::2]
-    return TwoStageSVM(config=BaselineConfig(max_svm_frames=600, window=3)).fit_sequences(train), test
+    return TwoStageSVM(Grammar.thesis(), BaselineConfig(max_svm_frames=600, window=3)).fit_sequences(train), test
 
 
 @pytest.mark.parametrize("algorithm", ["smooth", "filter"])

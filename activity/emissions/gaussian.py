@@ -366,6 +366,16 @@ class GaussianNode(EmissionNode):
         self.means, self.covars = mu, cv
         return self
 
+    _CACHE_ATTRS = ("_fact", "_fact_key", "_fact_ref")
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the Cholesky cache is keyed on id(self.covars): never store or copy it (a restored
+        # array could reuse the id and serve stale factors)
+        return {k: v for k, v in self.__dict__.items() if k not in self._CACHE_ATTRS}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update({k: v for k, v in state.items() if k not in self._CACHE_ATTRS})
+
     def _factors(self, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cached ``(log-normaliser (G,), L_g^-1 (G, d, d) lower triangular)`` of the used
         groups."""
