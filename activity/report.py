@@ -149,6 +149,8 @@ def write_report(result: Mapping[str, Any], out_dir: str | Path,
         _online_section(doc, ex["online"], fig)
     if "evolution" in ex and ex["evolution"]:
         _evolution_section(doc, ex["evolution"], fig)
+    if "louo" in ex and "summary" in ex["louo"]:
+        _louo_section(doc, ex["louo"])
     doc.h(2, "Configuration")
     doc.code(json.dumps(result["config"], indent=1))
     doc.p(f"Total run time {result.get('timing_s', 0):.1f} s.")
@@ -254,6 +256,25 @@ def _online_section(doc: _Doc, on: Mapping[str, Any], fig: _Fig) -> None:
                "ADL edit online", "ADL edit offline"], rows)
     plots.plot_online(on["summary"], fig("online_offline.png"))
     doc.img("figures/online_offline.png", "online vs offline")
+
+
+def _louo_section(doc: _Doc, lo: Mapping[str, Any]) -> None:
+    """Leave one user out: every model and the per-frame references, offline and online."""
+    doc.h(2, "Leave one user out")
+    doc.p(f"Each of the users {lo['users']} held out in turn (trained on the others), at "
+          f"{lo.get('rate_hz')} Hz; mean ± sd over folds and seeds. References: gradient boosting "
+          f"per frame (gb) and the same with a {lo.get('reference_median_s')} s median filter "
+          "(gb_median; causal online). Accuracy and edit score in %; F1@k: segment F1 at IoU k %.")
+    summ = lo["summary"]
+    for mode in ("offline", "online"):
+        rows = []
+        for n in list(lo["models"]) + list(lo["references"]):
+            r = summ[n][mode]
+            rows.append([n] + [_pct(r[lvl]["accuracy"]) for lvl in ("adl", "ap")]
+                        + [_num(r[lvl][k]) for lvl in ("adl", "ap") for k in ("edit", "f1@10", "f1@25", "f1@50")])
+        doc.h(3, mode)
+        doc.table(["model", "ADL acc", "AP acc", "ADL edit", "ADL F1@10", "ADL F1@25", "ADL F1@50",
+                   "AP edit", "AP F1@10", "AP F1@25", "AP F1@50"], rows)
 
 
 def _evolution_section(doc: _Doc, ev: Mapping[str, Any], fig: _Fig) -> None:

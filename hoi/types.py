@@ -22,7 +22,9 @@ TABLE_MODES: tuple[str, ...] = ("auto", "chessboard", "depth")
 
 #: Model kinds ``hoi train`` knows: names of :data:`activity.baselines.MODEL_NAMES` (the old
 #: spellings ``ldbn`` and ``svm2`` are deprecated aliases, :data:`activity.baselines.MODEL_ALIASES`).
-MODEL_KINDS: tuple[str, ...] = ("hhmm", "hybrid", "dbn", "svm")
+#: ``hybrid_gb`` (gradient boosting), ``tcn`` and ``hybrid_tcn`` (torch MS-TCN) are stored exactly
+#: too (scikit-learn parts in skops' format, networks as safetensors; :mod:`activity.persist`).
+MODEL_KINDS: tuple[str, ...] = ("hhmm", "hybrid", "dbn", "svm", "hybrid_gb", "tcn", "hybrid_tcn")
 
 
 @dataclass(frozen=True)

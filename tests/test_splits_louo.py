@@ -118,6 +118,21 @@ def test_louo_experiment_runs_every_fold(monkeypatch: pytest.MonkeyPatch) -> Non
     assert "skipped" in one
 
 
+def test_report_has_the_louo_tables(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    from activity.report import write_report
+
+    monkeypatch.setattr(ex, "_fit", _fake_fit)
+    cfg = ExperimentConfig(experiments=("louo",), models=("hhmm", "dbn"), louo_references=(),
+                           louo_rate_hz=10.0, object_axis=False)
+    res = run_experiments(_corpus(n_users=3), GRAMMAR, cfg)
+    write_report(res, tmp_path)
+    md = (tmp_path / "report.md").read_text()
+    assert "## Leave one user out" in md and "### online" in md
+    acc = res["experiments"]["louo"]["summary"]["dbn"]["offline"]["ap"]["accuracy"]["mean"]
+    row = next(line for line in md.splitlines() if line.startswith("| dbn"))
+    assert f"{100 * acc:.1f}" in row
+
+
 def test_window_median_matches_a_loop() -> None:
     P = np.random.default_rng(0).random((23, 3))
     for w in (1, 4, 7):

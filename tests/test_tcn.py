@@ -237,8 +237,8 @@ def test_networks_rebuild_from_init_kwargs_and_state_dict() -> None:
 def test_registry_builds_the_tcn_kinds_and_the_hybrid_decodes() -> None:
     from activity.baselines import stack_sequences
 
-    assert isinstance(make_model("tcn"), TCNModel)
-    assert isinstance(make_model("hybrid_tcn"), HybridHHMMTCN)
+    assert isinstance(make_model("tcn", Grammar.thesis()), TCNModel)
+    assert isinstance(make_model("hybrid_tcn", Grammar.thesis()), HybridHHMMTCN)
     g, train, test = _toy_model_data()
     h = HybridHHMMTCN(g, tcn=SMALL).fit_sequences(train)
     X, L, (adl, ap) = stack_sequences(test)
