@@ -15,6 +15,20 @@ import numpy as np
 from activity.grammar import Grammar
 from activity.types import ActivityInputError, LabelledSequence
 
+#: A small deterministic grammar (8 APs, 4 ADLs: approach, retreat and two activities with one
+#: order each) for tests and examples: with noise-free features every model can recover it.
+SMALL_GRAMMAR: dict = {
+    "schema_version": 1, "name": "small",
+    "objects": ["mug", "cup", "bottle", "hammer", "spray_bottle", "salt_sprinkler"],
+    "aps": ["A", "R", "G1", "G2", "L", "T", "P", "X"],
+    "adls": {
+        "APPR": {"role": "approach", "steps": ["A"]},
+        "RETR": {"role": "retreat", "steps": ["R"]},
+        "ONE": {"objects": ["mug"], "steps": ["G1", "L", "P", "X"]},
+        "TWO": {"objects": ["cup"], "steps": ["G2", "L", "T", "P", "X"]},
+    },
+}
+
 
 def toy_corpus(
     grammar: Grammar | None = None, *, n_repetitions: int = 4, noise: float = 0.3,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from hmmlearn import hmm as hl
@@ -23,7 +25,7 @@ from activity.baselines import (
 from activity.emissions import GaussianNode
 from activity.grammar import Grammar
 from activity.splits import split_half_repetitions
-from activity.toy import toy_corpus
+from activity.toy import SMALL_GRAMMAR, toy_corpus
 from activity.types import ActivityInputError, HHMMParams
 
 THESIS = Grammar.thesis()
@@ -137,17 +139,7 @@ def test_filter_is_causal(fitted, toy_split) -> None:
 
 
 # ---- exact recovery on a deterministic grammar -----------------------------------------------
-DET = {
-    "schema_version": 1, "name": "deterministic",
-    "objects": ["mug", "cup", "bottle", "hammer", "spray_bottle", "salt_sprinkler"],
-    "aps": ["A", "R", "G1", "G2", "L", "T", "P", "X"],
-    "adls": {
-        "APPR": {"role": "approach", "steps": ["A"]},
-        "RETR": {"role": "retreat", "steps": ["R"]},
-        "ONE": {"objects": ["mug"], "steps": ["G1", "L", "P", "X"]},
-        "TWO": {"objects": ["cup"], "steps": ["G2", "L", "T", "P", "X"]},
-    },
-}
+DET = copy.deepcopy(SMALL_GRAMMAR)
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -17,7 +19,7 @@ from activity.baselines import (
     stack_sequences,
 )
 from activity.grammar import Grammar
-from activity.toy import toy_corpus
+from activity.toy import SMALL_GRAMMAR, toy_corpus
 from activity.types import ActivityInputError
 
 ACTS = ["POUR", "DRINK", "SPRAY"]
@@ -123,17 +125,7 @@ def test_temporal_classifier_is_called_with_lengths(corpus) -> None:
     assert LengthsClassifier.calls == [("predict", len(test))]
 
 
-DET = {
-    "schema_version": 1, "name": "small",
-    "objects": ["mug", "cup", "bottle", "hammer", "spray_bottle", "salt_sprinkler"],
-    "aps": ["A", "R", "G1", "G2", "L", "T", "P", "X"],
-    "adls": {
-        "APPR": {"role": "approach", "steps": ["A"]},
-        "RETR": {"role": "retreat", "steps": ["R"]},
-        "ONE": {"objects": ["mug"], "steps": ["G1", "L", "P", "X"]},
-        "TWO": {"objects": ["cup"], "steps": ["G2", "L", "T", "P", "X"]},
-    },
-}
+DET = copy.deepcopy(SMALL_GRAMMAR)
 
 
 def test_gradient_boosting_hybrid_beats_chance_and_is_deterministic() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -14,20 +16,10 @@ from activity.baselines import (
     stack_sequences,
 )
 from activity.grammar import Grammar
-from activity.toy import toy_corpus
+from activity.toy import SMALL_GRAMMAR, toy_corpus
 from activity.types import ActivityInputError, LabelledSequence
 
-SMALL = {
-    "schema_version": 1, "name": "small",
-    "objects": ["mug", "cup", "bottle", "hammer", "spray_bottle", "salt_sprinkler"],
-    "aps": ["A", "R", "G1", "G2", "L", "T", "P", "X"],
-    "adls": {
-        "APPR": {"role": "approach", "steps": ["A"]},
-        "RETR": {"role": "retreat", "steps": ["R"]},
-        "ONE": {"objects": ["mug"], "steps": ["G1", "L", "P", "X"]},
-        "TWO": {"objects": ["cup"], "steps": ["G2", "L", "T", "P", "X"]},
-    },
-}
+SMALL = copy.deepcopy(SMALL_GRAMMAR)
 
 
 def test_object_codes_and_one_hot_round_trip() -> None:
