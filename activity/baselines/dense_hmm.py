@@ -23,6 +23,15 @@ def _log(a: np.ndarray) -> np.ndarray:
         return np.log(a)
 
 
+def _lse(a: np.ndarray) -> float:
+    """``log(sum(exp(a)))`` of a 1-D array (-inf for an all -inf array); the per-frame scalar case
+    of scipy's ``logsumexp`` without its per-call overhead (it dominated the recursions)."""
+    m = float(np.max(a))
+    if not np.isfinite(m):
+        return m
+    return m + float(np.log(np.sum(np.exp(a - m))))
+
+
 def _log_matvec(log_v: np.ndarray, A: np.ndarray, logA: np.ndarray, left: bool) -> np.ndarray:
     """``log(exp(log_v) @ A)`` (``left``) or ``log(A @ exp(log_v))``, exact for any range of log_v.
 
@@ -57,7 +66,7 @@ def hmm_forward_log(log_pi: np.ndarray, A: np.ndarray, logB: np.ndarray
     logA = _log(A)
     la = np.empty((T, S))
     a = log_pi + logB[0]
-    c = logsumexp(a)
+    c = _lse(a)
     if not np.isfinite(c):
         raise ActivityInputError("hmm_forward: the first observation is impossible under the model")
     la[0] = a - c
@@ -65,9 +74,9 @@ def hmm_forward_log(log_pi: np.ndarray, A: np.ndarray, logB: np.ndarray
     for t in range(1, T):
         pred = _log_matvec(la[t - 1], A, logA, left=True)
         a = pred + logB[t]
-        c = logsumexp(a)
+        c = _lse(a)
         if not np.isfinite(c):  # impossible observation: restart from the prediction
-            a, c = pred, logsumexp(pred)
+            a, c = pred, _lse(pred)
         else:
             ll += float(c)
         la[t] = a - c
@@ -84,7 +93,7 @@ def hmm_backward_log(A: np.ndarray, logB: np.ndarray) -> np.ndarray:
         if not np.isfinite(np.max(w)):  # impossible observation at t + 1: carries no information
             w = lb[t + 1]
         b = _log_matvec(w, A, logA, left=False)
-        lb[t] = b - logsumexp(b)
+        lb[t] = b - _lse(b)
     return lb
 
 
