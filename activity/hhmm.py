@@ -38,6 +38,8 @@ from activity.kernels import (
     ExpectedCounts,
     forward_compact,
     forward_filter,
+    online_emissions,
+    online_forward,
     sample_path,
     smooth,
     smooth_compact,
@@ -45,6 +47,7 @@ from activity.kernels import (
     viterbi,
     viterbi_compact,
 )
+from activity.online import build_online_state
 from activity.types import (
     ActivityInputError,
     EMMonitor,
@@ -1085,8 +1088,6 @@ class OnlineFilter:
 
     def reset(self) -> None:
         """Start a new sequence (and re-read the model's parameters)."""
-        from activity.online import build_online_state
-
         self._cm = self.model._compact()
         self._state = build_online_state(self._cm, list(self.model.emissions_))
         self._shape = (int(self.model.n_features_),)
@@ -1116,8 +1117,6 @@ class OnlineFilter:
     def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add one observation ``x`` (n_features,) (NaN = missing); return
         ``(P(ADL_t | O_1..t) (K,), P(AP_t | O_1..t) (M,))`` (new arrays)."""
-        from activity.kernels import online_emissions, online_forward
-
         x = np.asarray(x, dtype=np.float64)
         if x.shape != self._shape:
             raise ActivityInputError(f"x: expected shape {self._shape}, got {x.shape}")
