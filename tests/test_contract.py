@@ -181,7 +181,7 @@ def test_predict_sequence_of_the_hhmm_classifier_is_the_exact_one() -> None:
     cut = np.union1d(np.flatnonzero(np.diff(adl) != 0) + 1, starts)
     segs = np.stack([cut[:-1], cut[1:]], axis=1)
     got = m.predict_sequence(X, lengths, segs)
-    ref = m.model_.predict_sequence(m._augment(X), lengths, segs)
+    ref = m.model_.predict_sequence(m._hhmm_input(X, np.asarray(lengths)), lengths, segs)
     np.testing.assert_array_equal(got, ref)
     assert got.shape == (segs.shape[0], g.n_adls)
     np.testing.assert_allclose(got.sum(axis=1), 1.0, rtol=1e-12)
@@ -194,3 +194,18 @@ def test_n_features_in_is_the_same_name_on_every_model() -> None:
               LayeredDBN(g, emissions=nodes).fit(X, lengths, labels),
               FlatHMM(g, emissions=nodes).fit(X, lengths, labels)]
     assert [m.n_features_in_ for m in models] == [3, 3, 3]
+
+
+@pytest.mark.parametrize("name", ["hybrid", "hybrid_gb"])
+def test_predict_sequence_of_the_hybrids_uses_their_hhmm_observation(name: str) -> None:
+    from activity.baselines import BaselineConfig
+
+    g = Grammar.thesis()
+    seqs = toy_corpus(g, n_repetitions=1, activities=list(g.activity_adls)[:3], seed=1)
+    X, lengths, labels = stack_sequences(seqs)
+    m = make_model(name, g, BaselineConfig(max_svm_frames=400, window=2, cv_folds=2)).fit(X, lengths, labels)
+    got = m.predict_sequence(X, lengths)
+    ref = m.model_.predict_sequence(m._hhmm_input(X, np.asarray(lengths)), lengths)
+    np.testing.assert_array_equal(got, ref)
+    assert got.shape == (len(lengths), g.n_adls)
+    np.testing.assert_allclose(got.sum(axis=1), 1.0, rtol=1e-12)

@@ -160,7 +160,8 @@ class ActivityModel:
                          segments: np.ndarray | None = None) -> np.ndarray:
         """``P(ADL = k)`` for each sequence (or each ``[start, end)`` segment), shape (n, K).
 
-        Models built on a :class:`~activity.hhmm.HierarchicalHMM` (``model_``) return the exact
+        Models built on a :class:`~activity.hhmm.HierarchicalHMM` (``model_``, with
+        ``_hhmm_input(X, lengths)`` giving its observation) return the exact
         posterior of :meth:`~activity.hhmm.HierarchicalHMM.predict_sequence` (one ADL instance
         generates the segment; uniform ADL prior). Every other model uses the generic fallback:
         the **mean of the per-frame smoothed ADL posteriors** ``predict_proba(...)[0]`` over the
@@ -179,12 +180,9 @@ class ActivityModel:
 
         X, lens = self._prepare_predict(X, lengths)
         inner = getattr(self, "model_", None)
-        if isinstance(inner, HierarchicalHMM):
-            if hasattr(self, "_svm_output"):  # the hybrids: HHMM on the SVM's output
-                Z = self._augment(X, self._svm_output(X))  # type: ignore[attr-defined]
-            else:
-                Z = self._augment(X)  # type: ignore[attr-defined]
-            return inner.predict_sequence(Z, lens, segments)
+        hhmm_input = getattr(self, "_hhmm_input", None)  # X -> the inner HHMM's observation
+        if isinstance(inner, HierarchicalHMM) and hhmm_input is not None:
+            return inner.predict_sequence(hhmm_input(X, lens), lens, segments)
         starts = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
         seg = (np.stack([starts[:-1], starts[1:]], axis=1) if segments is None
                else check_segments(segments, starts))

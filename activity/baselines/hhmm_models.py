@@ -187,16 +187,18 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm)
         X, lengths = self._prepare_predict(X, lengths)
-        adl, ap = self.model_.predict(self._augment(self.scaler_.transform(X)), lengths,
-                                      algorithm=algorithm)
+        adl, ap = self.model_.predict(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
     def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm, ("smooth", "filter"))
         X, lengths = self._prepare_predict(X, lengths)
-        return self.model_.predict_proba(self._augment(self.scaler_.transform(X)), lengths,
-                                         algorithm=algorithm)
+        return self.model_.predict_proba(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
+
+    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
+        """The inner HHMM's observation ``(n, D')`` of prepared raw features ``X``."""
+        return self._augment(self.scaler_.transform(X))
 
 
 def object_cooccurrence(X: np.ndarray, adl: np.ndarray, layout: FeatureLayout, n_adls: int) -> np.ndarray:
@@ -352,16 +354,19 @@ class HybridHHMMSVM(_WeightedHHMMRate, ActivityModel):
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm)
         X, lengths = self._prepare_predict(X, lengths)
-        X = self.scaler_.transform(X)
-        adl, ap = self.model_.predict(self._augment(X, self._svm_output(X)), lengths, algorithm=algorithm)
+        adl, ap = self.model_.predict(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
     def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm, ("smooth", "filter"))
         X, lengths = self._prepare_predict(X, lengths)
+        return self.model_.predict_proba(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
+
+    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
+        """The inner HHMM's observation ``(n, D')`` of prepared raw features ``X``."""
         X = self.scaler_.transform(X)
-        return self.model_.predict_proba(self._augment(X, self._svm_output(X)), lengths, algorithm=algorithm)
+        return self._augment(X, self._svm_output(X))
 
     def svm_predict(self, X: np.ndarray) -> np.ndarray:
         """The SVM's own per-frame AP decision (before the HHMM), shape (n,)."""

@@ -223,14 +223,16 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
     def predict(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm)
-        P = self.classifier_proba(X, lengths)
         X, lengths = self._prepare_predict(X, lengths)
-        adl, ap = self.model_.predict(self._augment(X, P), lengths, algorithm=algorithm)
+        adl, ap = self.model_.predict(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
     def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm, ("smooth", "filter"))
-        P = self.classifier_proba(X, lengths)
         X, lengths = self._prepare_predict(X, lengths)
-        return self.model_.predict_proba(self._augment(X, P), lengths, algorithm=algorithm)
+        return self.model_.predict_proba(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
+
+    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
+        """The inner HHMM's observation ``(n, D')`` of prepared raw features ``X``."""
+        return self._augment(X, self.classifier_proba(X, lengths))

@@ -641,7 +641,7 @@ class HybridHHMMTCN(_WeightedHHMMRate, ActivityModel):
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm)
         X, lengths = self._prepare_predict(X, lengths)
-        Z = self._augment(X, self._ap_proba(X, lengths, algorithm == "filter"))
+        Z = self._hhmm_input(X, lengths, causal=algorithm == "filter")
         adl, ap = self.model_.predict(Z, lengths, algorithm=algorithm)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
@@ -649,5 +649,10 @@ class HybridHHMMTCN(_WeightedHHMMRate, ActivityModel):
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm, ("smooth", "filter"))
         X, lengths = self._prepare_predict(X, lengths)
-        Z = self._augment(X, self._ap_proba(X, lengths, algorithm == "filter"))
+        Z = self._hhmm_input(X, lengths, causal=algorithm == "filter")
         return self.model_.predict_proba(Z, lengths, algorithm=algorithm)
+
+    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
+        """The inner HHMM's observation ``(n, D')`` of prepared raw features ``X`` (the causal
+        network's posteriors when ``causal``)."""
+        return self._augment(X, self._ap_proba(X, lengths, causal))
