@@ -40,7 +40,6 @@ from activity.baselines.hhmm_models import (
     _WeightedHHMMRate,
     object_node,
     set_emission_weight,
-    smooth_hhmm,
 )
 from activity.baselines.svm import _weight_score, choose_weight, svm_pipeline, take_sequences
 from activity.emissions import ScaledLikelihoodNode
@@ -144,11 +143,10 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
         if self.layout_.n_objects:
             nodes.append(object_node(X, adl, self.layout_, self.config, M, self.grammar.n_adls))
         model = HierarchicalHMM(
-            self.grammar, emissions=nodes, n_iter=1, min_covar=self.config.min_covar,
-            random_state=self.random_state, require_end=self.config.ablation.require_end,
+            self.grammar, emissions=nodes, n_iter=1, random_state=self.random_state,
+            require_end=self.config.ablation.require_end, **self.config.hhmm_priors(),
         )
         model.fit(self._augment(X, P), lengths, labels=(adl, ap))
-        smooth_hhmm(model, self.config.hhmm_smoothing)
         return model
 
     # ---- surface ----------------------------------------------------------------------

@@ -75,7 +75,6 @@ from activity.baselines.hhmm_models import (
     _WeightedHHMMRate,
     object_node,
     set_emission_weight,
-    smooth_hhmm,
 )
 from activity.emissions import ScaledLikelihoodNode
 from activity.grammar import Grammar
@@ -628,11 +627,10 @@ class HybridHHMMTCN(_WeightedHHMMRate, ActivityModel):
         if self.layout_.n_objects:
             nodes.append(object_node(X, adl, self.layout_, self.config, M, self.grammar.n_adls))
         self.model_ = HierarchicalHMM(
-            self.grammar, emissions=nodes, n_iter=1, min_covar=self.config.min_covar,
-            random_state=self.random_state, require_end=self.config.ablation.require_end,
+            self.grammar, emissions=nodes, n_iter=1, random_state=self.random_state,
+            require_end=self.config.ablation.require_end, **self.config.hhmm_priors(),
         )
         self.model_.fit(self._augment(X, self._ap_proba(X, lengths, False)), lengths, labels=(adl, ap))
-        smooth_hhmm(self.model_, self.config.hhmm_smoothing)
         self.emission_weight_ = self.tcn_emission_weight
         set_emission_weight(self.model_, self.emission_weight_)
         return self
