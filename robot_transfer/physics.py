@@ -1,0 +1,475 @@
+"""Physics execution check: run a :class:`~robot_transfer.types.RobotPlan` in MuJoCo and judge
+each AP by what the object does.
+
+The scene (:mod:`robot_transfer.mjcf`) holds the Panda arm and hand, the table and the object
+(its convex decomposition by CoACD, :mod:`robot_transfer.physics_coacd`). The plan's joint
+trajectory drives MuJoCo position actuators (PD gains of the manufacturer's order, gravity
+compensated like Franka's own controller, with the plan's joint velocity fed forward); the
+fingers follow the plan's gripper commands: ``open`` moves them to the commanded width,
+``close`` / ``squeeze`` close them until the object stops them, with the force limited to
+``grip_force_n`` per finger.
+
+Judgement (each AP at the end of its samples; :data:`~robot_transfer.physics_types.OUTCOME_REASONS`):
+
+=================  ==========================================================================
+AP                 succeeds when
+=================  ==========================================================================
+APPRH / APTWH      the object moved less than ``disturb_tolerance_m``
+GRxxx              both finger pads touch the object
+LIFT               the object rose by ``lift_fraction`` of the planned height and is held
+TILT / INVRT       held, and turned by at least the planned angle - ``tilt_tolerance_rad``
+PUTBK              the object centre ends within ``place_tolerance_m`` of the planned target
+RELSE              no finger touches it, and by the end of the next AP (or of the run) its up
+                   axis is within ``upright_tolerance_rad`` of the planned one
+RETRT              the released object moved less than ``disturb_tolerance_m``
+others             held, and within ``pose_tolerance_m`` / ``orientation_tolerance_rad`` of the plan
+=================  ==========================================================================
+
+Deterministic: fixed time step, fixed solver iterations, no randomness except the seeded initial
+perturbation (``object_pose_noise_m``, off by default). ``MUJOCO_GL`` is set to ``egl`` before
+MuJoCo is imported when unset; without a GL context the run goes on and the result says so.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from perception.atomic import atomic_write, atomic_write_json
+from robot_transfer import primitives as P
+from robot_transfer.mjcf import (
+    ARM_KP,
+    ARM_KV,
+    FINGER_MAX_M,
+    build_model,
+    object_lowest_point,
+    rack_supports,
+    scene_xml,
+)
+from robot_transfer.physics_coacd import convex_parts
+from robot_transfer.physics_types import (
+    PHYSICS_SCHEMA_VERSION,
+    APOutcome,
+    ObjectMesh,
+    PhysicsConfig,
+    PhysicsError,
+    PhysicsResult,
+)
+from robot_transfer.types import RobotPlan
+
+log = logging.getLogger(__name__)
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (the GL backend is fixed then)
+
+
+def import_mujoco():  # noqa: ANN201 - the mujoco module
+    """Import MuJoCo with ``MUJOCO_GL=egl`` unless the caller chose a GL backend."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    return mujoco
+
+
+@dataclass
+class _Snap:
+    t: float
+    p: np.ndarray  # (3,)
+    R: np.ndarray  # (3, 3)
+    left: bool
+    right: bool
+    on_table: bool
+    finite: bool = True
+
+    @property
+    def held(self) -> bool:
+        return self.left and self.right
+
+
+def _angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
+    return float(math.acos(min(1.0, max(-1.0, c))))
+
+
+def _tilt(R: np.ndarray) -> float:
+    return float(math.acos(min(1.0, max(-1.0, R[2, 2]))))
+
+
+class _Sim:
+    """The compiled scene, its data, and the geometry ids the judge needs."""
+
+    def __init__(self, xml: str, cfg: PhysicsConfig) -> None:
+        self.mj = import_mujoco()
+        self.model = build_model(xml)
+        self.data = self.mj.MjData(self.model)
+        self.mj.mj_resetDataKeyframe(self.model, self.data, 0)
+        self.mj.mj_forward(self.model, self.data)
+        m = self.model
+        gid = lambda nm: self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_GEOM, nm)  # noqa: E731
+        self.pad_l, self.pad_r = gid("pad_left"), gid("pad_right")
+        obj_body = self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_BODY, "object")
+        self.obj_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == obj_body}
+        self.env_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 2}
+        self.obj_qadr = int(m.jnt_qposadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, "object")])
+        self.kv_kp = np.asarray(ARM_KV) / np.asarray(ARM_KP)
+        self.arm_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 1} - {self.pad_l, self.pad_r}
+
+    def arm_contacts(self) -> set[str]:
+        """``<arm body>-<table|object|support>`` pairs in contact now."""
+        m, out = self.model, set()
+        for c in self.data.contact[:self.data.ncon]:
+            a, b = int(c.geom1), int(c.geom2)
+            for g, other in ((a, b), (b, a)):
+                if g in self.arm_geoms and (other in self.env_geoms or other in self.obj_geoms):
+                    what = "object" if other in self.obj_geoms else (
+                        "table" if self.mj.mj_id2name(m, self.mj.mjtObj.mjOBJ_GEOM, other) == "table" else "support")
+                    body = self.mj.mj_id2name(m, self.mj.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g]))
+                    out.add(f"{body}-{what}")
+        return out
+
+    def snap(self) -> _Snap:
+        d = self.data
+        p = d.qpos[self.obj_qadr:self.obj_qadr + 3].copy()
+        q = d.qpos[self.obj_qadr + 3:self.obj_qadr + 7].copy()
+        finite = bool(np.all(np.isfinite(d.qpos)))
+        R = np.eye(3)
+        if finite:
+            Rf = np.empty(9)
+            self.mj.mju_quat2Mat(Rf, q / max(np.linalg.norm(q), 1e-12))
+            R = Rf.reshape(3, 3)
+        left = right = table = False
+        for c in d.contact[:d.ncon]:
+            a, b = int(c.geom1), int(c.geom2)
+            if a in self.obj_geoms or b in self.obj_geoms:
+                other = b if a in self.obj_geoms else a
+                left |= other == self.pad_l
+                right |= other == self.pad_r
+                table |= other in self.env_geoms
+        return _Snap(float(d.time), p, R, left, right, table, finite)
+
+    def set_ctrl(self, q_des: np.ndarray, qd_des: np.ndarray, finger_m: float) -> None:
+        c = self.data.ctrl
+        c[:7] = q_des + self.kv_kp * qd_des
+        c[7] = c[8] = finger_m
+
+    def step(self) -> None:
+        self.mj.mj_step(self.model, self.data)
+
+
+def _gripper_timeline(plan: RobotPlan) -> list[tuple[float, float, str]]:
+    cmds = sorted(((g.time_s, g.width_m, g.action) for a in plan.aps for g in a.gripper), key=lambda x: x[0])
+    w0 = float(plan.gripper_width_m[0]) if len(plan.gripper_width_m) else 0.08
+    return [(-math.inf, w0, "open"), *cmds]
+
+
+def _finger_target(timeline: list[tuple[float, float, str]], t: float) -> float:
+    w, action = timeline[0][1], timeline[0][2]
+    for tc, wc, ac in timeline:
+        if tc <= t + 1e-9:
+            w, action = wc, ac
+        else:
+            break
+    if action in ("close", "squeeze"):
+        return 0.0  # close until the object stops the fingers (force-limited)
+    return float(min(max(w / 2.0, 0.0), FINGER_MAX_M))
+
+
+def plan_supports(plan: RobotPlan, obj: ObjectMesh, dz: float) -> list[tuple[np.ndarray, float]]:
+    """Rack posts under every planned PUTBK that ends above the table (:func:`mjcf.rack_supports`)."""
+    out: list[tuple[np.ndarray, float]] = []
+    for a in plan.aps:
+        if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start:
+            T = plan.T_table_object_plan[a.sample_end - 1].copy()
+            T[2, 3] += dz
+            out += rack_supports(obj, T)
+    return out
+
+
+def _strip_indices(aps: Sequence[Any], n: int) -> set[int]:
+    done = [a.index for a in aps if a.ok and a.sample_end > a.sample_start]
+    if n <= 0 or not done:
+        return set()
+    if len(done) <= n:
+        return set(done)
+    pick = np.linspace(0, len(done) - 1, n).round().astype(int)
+    return {done[i] for i in pick}
+
+
+def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = None, *,
+             parts: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
+             cache_dir: str | Path | None = None, render: bool = True) -> PhysicsResult:
+    """Execute ``plan`` in MuJoCo with ``obj`` on the table and judge every AP.
+
+    Parameters
+    ----------
+    plan : RobotPlan
+        A Panda plan (:func:`robot_transfer.retarget`); failed APs have no samples and are
+        reported as ``not_planned``, the rest of the trajectory is executed as planned.
+    obj : ObjectMesh
+        The object, in the canonical object frame the plan's object poses refer to.
+    config : PhysicsConfig, optional
+    parts : sequence of (vertices, faces), optional
+        Convex collision parts; default: CoACD of ``obj`` (cached, see ``cache_dir``).
+    cache_dir : path, optional
+        CoACD cache folder (:func:`robot_transfer.physics_coacd.convex_parts`).
+    render : bool
+        Render the strip of frames (``config.strip_frames``) when a GL context is available.
+
+    Returns
+    -------
+    PhysicsResult
+    """
+    cfg = config or PhysicsConfig()
+    if plan.n_joints != 7 or "panda" not in plan.robot.lower():
+        raise PhysicsError(f"simulate: the physics scene models the Panda (7 joints); the plan is for "
+                           f"{plan.robot!r} with {plan.n_joints} joints")
+    if len(plan.t_s) < 1:
+        raise PhysicsError("simulate: the plan has no samples")
+    c0 = time.process_time()
+    if parts is None:
+        parts = convex_parts(obj, threshold=cfg.coacd_threshold, max_hulls=cfg.coacd_max_hulls,
+                             cache_dir=cache_dir)
+    T0 = plan.T_table_object_plan[0].copy()
+    dz = 0.0005 - object_lowest_point(obj, T0)  # rest the object on the table
+    T0[2, 3] += dz
+    if cfg.object_pose_noise_m > 0:
+        rng = np.random.default_rng(cfg.seed)
+        T0[:2, 3] += rng.normal(0.0, cfg.object_pose_noise_m, size=2)
+    xml = scene_xml(plan.T_table_base, obj, parts, T0, cfg, supports=plan_supports(plan, obj, dz),
+                    q_init=plan.q[0])
+    sim = _Sim(xml, cfg)
+    mj = sim.mj
+
+    renderer, render_problem = None, ""
+    strip_aps = _strip_indices(plan.aps, cfg.strip_frames) if render else set()
+    if strip_aps:
+        try:
+            renderer = mj.Renderer(sim.model, height=int(cfg.render_height), width=int(cfg.render_width))
+        except Exception as exc:  # noqa: BLE001 - no GL context: EGL/OSMesa/GLFW each fail differently
+            render_problem = f"no OpenGL context for MuJoCo's offscreen renderer (MUJOCO_GL=" \
+                             f"{os.environ.get('MUJOCO_GL')}): {type(exc).__name__}: {exc}"
+            log.warning("physics check: %s; no strip of frames", render_problem)
+    frames: list[np.ndarray] = []
+    frame_t: list[float] = []
+
+    timeline = _gripper_timeline(plan)
+    dt = cfg.timestep_s
+    n_steps = 0
+    # settle: the object comes to rest, the arm holds the first configuration
+    sim.set_ctrl(plan.q[0], np.zeros(7), _finger_target(timeline, -1.0))
+    for _ in range(int(round(cfg.settle_s / dt))):
+        sim.step()
+        n_steps += 1
+    t_offset = float(sim.data.time) - float(plan.t_s[0])
+
+    N = len(plan.t_s)
+    end_rows: dict[int, list[int]] = {}
+    start_rows: dict[int, list[int]] = {}
+    for a in plan.aps:
+        if a.sample_end > a.sample_start:
+            end_rows.setdefault(a.sample_end - 1, []).append(a.index)
+            start_rows.setdefault(max(a.sample_start - 1, 0), []).append(a.index)
+    snaps_end: dict[int, _Snap] = {}
+    snaps_start: dict[int, _Snap] = {}
+    joint_err = np.zeros(len(plan.aps))
+    arm_touch: list[set[str]] = [set() for _ in plan.aps]
+    traj = np.full((N, 7), np.nan)
+    stable = True
+
+    def record(row: int) -> None:
+        s = sim.snap()
+        traj[row, :3] = s.p
+        traj[row, 3:] = sim.data.qpos[sim.obj_qadr + 3:sim.obj_qadr + 7]
+        for i in start_rows.get(row, []):
+            snaps_start[i] = s
+        for i in end_rows.get(row, []):
+            snaps_end[i] = s
+            if renderer is not None and i in strip_aps:
+                renderer.update_scene(sim.data, camera="strip")
+                frames.append(np.asarray(renderer.render()).copy())
+                frame_t.append(s.t)
+
+    record(0)
+    for k in range(N - 1):
+        span = float(plan.t_s[k + 1] - plan.t_s[k])
+        n_sub = int(round(span / dt))
+        if n_sub > 0:
+            qa, qb = plan.q[k], plan.q[k + 1]
+            qd = (qb - qa) / span
+            ap_i = int(plan.ap_index[k + 1])
+            for j in range(n_sub):
+                q_des = qa + (j + 1) / n_sub * (qb - qa)
+                sim.set_ctrl(q_des, qd, _finger_target(timeline, float(plan.t_s[k]) + (j + 1) * dt))
+                sim.step()
+                n_steps += 1
+                if ap_i >= 0:
+                    joint_err[ap_i] = max(joint_err[ap_i], float(np.abs(sim.data.qpos[:7] - q_des).max()))
+            if ap_i >= 0:
+                arm_touch[ap_i] |= sim.arm_contacts()
+            if not np.all(np.isfinite(sim.data.qpos)):
+                stable = False
+                log.warning("physics check: the simulation diverged at plan time %.2f s", plan.t_s[k + 1])
+                break
+        record(k + 1)
+    if stable:
+        sim.set_ctrl(plan.q[-1], np.zeros(7), _finger_target(timeline, math.inf))
+        for _ in range(int(round(cfg.settle_s / dt))):
+            sim.step()
+            n_steps += 1
+    final = sim.snap()
+    if renderer is not None:
+        renderer.close()
+
+    outcomes = _judge(plan, cfg, snaps_start, snaps_end, final, joint_err, arm_touch, dz, t_offset)
+    return PhysicsResult(aps=tuple(outcomes), planned_ok=plan.ok, n_steps=n_steps, sim_time_s=float(sim.data.time),
+                         cpu_s=time.process_time() - c0, n_object_parts=len(parts), object_trajectory=traj,
+                         frames=tuple(frames), frame_times_s=tuple(frame_t),
+                         render_available=renderer is not None, render_problem=render_problem,
+                         object_name=obj.name, config=cfg)
+
+
+def _judge(plan: RobotPlan, cfg: PhysicsConfig, s0: dict[int, _Snap], s1: dict[int, _Snap], final: _Snap,
+           joint_err: np.ndarray, arm_touch: list[set[str]], dz: float, t_offset: float) -> list[APOutcome]:
+    out: list[APOutcome] = []
+    Tp = plan.T_table_object_plan
+    aps = plan.aps
+    for a in aps:
+        base = {"index": a.index, "label": a.label}
+        if not a.ok or a.sample_end <= a.sample_start:
+            out.append(APOutcome(**base, ok=False, reason_code="not_planned",
+                                 reason=f"not executed: the plan failed this AP ({a.reason_code}: {a.reason})"))
+            continue
+        if a.index not in s1 or not s1[a.index].finite:
+            out.append(APOutcome(**base, ok=False, reason_code="unstable",
+                                 reason="the simulation diverged before this AP ended"))
+            continue
+        e, st = s1[a.index], s0.get(a.index, s1[a.index])
+        P_end = Tp[a.sample_end - 1].copy()
+        P_end[2, 3] += dz
+        P_start = Tp[max(a.sample_start - 1, 0)].copy()
+        P_start[2, 3] += dz
+        err = float(np.linalg.norm(e.p - P_end[:3, 3]))
+        code, why = "", ""
+        lab = a.label
+        if lab in P.APPROACHES:
+            moved = float(np.linalg.norm(e.p - st.p))
+            if moved > cfg.disturb_tolerance_m:
+                code, why = "disturbed", f"the approach moved the object by {100 * moved:.1f} cm"
+        elif lab in P.GRASPS:
+            if not e.held:
+                code, why = "not_grasped", (f"after the grasp the left pad {'touches' if e.left else 'misses'} "
+                                            f"and the right pad {'touches' if e.right else 'misses'} the object")
+        elif lab == "LIFT":
+            rise, want = float(e.p[2] - st.p[2]), float(P_end[2, 3] - P_start[2, 3])
+            if rise < cfg.lift_fraction * want:
+                code, why = "not_lifted", (f"the object rose {100 * rise:.1f} cm of the planned "
+                                           f"{100 * want:.1f} cm")
+            elif not e.held:
+                code, why = "dropped", "the object left the gripper during the lift"
+        elif lab in ("TILT", "INVRT"):
+            turned, want = _angle(st.R, e.R), _angle(P_start[:3, :3], P_end[:3, :3])
+            if not e.held:
+                code, why = "dropped", f"the object left the gripper during {lab}"
+            elif turned < want - cfg.tilt_tolerance_rad:
+                code, why = "not_tilted", (f"the object turned {math.degrees(turned):.0f} deg of the planned "
+                                           f"{math.degrees(want):.0f} deg")
+        elif lab == "PUTBK":
+            if err > cfg.place_tolerance_m:
+                code, why = "misplaced", (f"misplaced by {100 * err:.1f} cm (tolerance "
+                                          f"{100 * cfg.place_tolerance_m:.0f} cm)"
+                                          + ("" if e.held else "; not held"))
+        elif lab == "RELSE":
+            nxt = next((b for b in aps if b.index > a.index), None)
+            later = s1.get(nxt.index) if nxt is not None and nxt.index in s1 else final
+            up = _angle_axis(later.R[:, 2], P_end[:3, 2])
+            if e.left or e.right:
+                code, why = "not_released", "a finger still touches the object after the release"
+            elif up > cfg.upright_tolerance_rad:
+                code, why = "fell_over", (f"after the release the object's up axis is {math.degrees(up):.0f} deg "
+                                          f"from the planned one")
+        elif lab == "RETRT":
+            moved = float(np.linalg.norm(e.p - st.p))
+            if moved > cfg.disturb_tolerance_m:
+                code, why = "disturbed", f"the retreat moved the object by {100 * moved:.1f} cm"
+        else:
+            rot = _angle(e.R, P_end[:3, :3])
+            if not e.held:
+                code, why = "dropped", f"the object left the gripper during {lab}"
+            elif err > cfg.pose_tolerance_m or rot > cfg.orientation_tolerance_rad:
+                code, why = "off_path", (f"the object ends {100 * err:.1f} cm and {math.degrees(rot):.0f} deg "
+                                         f"from its planned pose")
+        touch = tuple(sorted(arm_touch[a.index]))
+        if code and touch:
+            why += f" (arm contact: {', '.join(touch)}; joint tracking error {joint_err[a.index]:.2f} rad)"
+        out.append(APOutcome(**base, ok=code == "", reason_code=code, reason=why, t_end_s=e.t - t_offset,
+                             object_position_m=tuple(float(v) for v in e.p), object_tilt_rad=_tilt(e.R),
+                             planned_position_m=tuple(float(v) for v in P_end[:3, 3]), position_error_m=err,
+                             held=e.held, on_table=e.on_table, max_joint_error_rad=float(joint_err[a.index]),
+                             arm_contacts=touch))
+    return out
+
+
+def _angle_axis(u: np.ndarray, v: np.ndarray) -> float:
+    c = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-12))
+    return float(math.acos(min(1.0, max(-1.0, c))))
+
+
+# ---------------------------------------------------------------------------------------------
+# artifacts
+# ---------------------------------------------------------------------------------------------
+def physics_to_dict(result: PhysicsResult, strip_file: str | None = None) -> dict[str, Any]:
+    """The JSON document of a physics check."""
+    per_reason: dict[str, int] = {}
+    for a in result.failed:
+        per_reason[a.reason_code] = per_reason.get(a.reason_code, 0) + 1
+    return {
+        "schema_version": PHYSICS_SCHEMA_VERSION,
+        "kind": "hoi.robot_physics",
+        "ok": result.ok,
+        "planned_ok": result.planned_ok,
+        "object": result.object_name,
+        "summary": {**result.summary(), "failure_reasons": per_reason},
+        "simulation": {"engine": "mujoco", "timestep_s": result.config.timestep_s, "n_steps": result.n_steps,
+                       "sim_time_s": result.sim_time_s, "cpu_s": result.cpu_s,
+                       "n_object_parts": result.n_object_parts},
+        "render": {"available": result.render_available, "strip": strip_file,
+                   "problem": result.render_problem, "frame_times_s": list(result.frame_times_s)},
+        "config": result.config.to_dict(),
+        "aps": [a.to_dict() for a in result.aps],
+    }
+
+
+def save_strip(frames: Sequence[np.ndarray], path: str | Path) -> Path:
+    """Write the frames side by side as one PNG, atomically."""
+    import matplotlib.image as mpimg
+
+    if not frames:
+        raise PhysicsError("save_strip: no frames to write")
+    h = min(f.shape[0] for f in frames)
+    strip = np.concatenate([np.asarray(f)[:h] for f in frames], axis=1)
+    return atomic_write(path, lambda p: mpimg.imsave(p, strip, format="png"))
+
+
+def save_physics(result: PhysicsResult, json_path: str | Path) -> dict[str, Path]:
+    """Write ``robot_physics.json`` (and ``<name>_strip.png`` when there are frames) atomically.
+
+    Returns
+    -------
+    dict of name -> Path
+        ``"json"`` and, when written, ``"strip"``.
+    """
+    json_path = Path(json_path)
+    files: dict[str, Path] = {}
+    strip_name = None
+    if result.frames:
+        strip = save_strip(result.frames, json_path.with_name(json_path.stem + "_strip.png"))
+        files["strip"], strip_name = strip, strip.name
+    files["json"] = atomic_write_json(json_path, physics_to_dict(result, strip_name))
+    return files

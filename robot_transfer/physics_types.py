@@ -1,0 +1,317 @@
+"""Data types of the physics execution check (:mod:`robot_transfer.physics`), frozen dataclasses.
+
+Frames and units
+----------------
+As in :mod:`robot_transfer.types`: the MuJoCo world frame *is* the table frame (z up, table
+surface at z = 0); the object mesh is given in the canonical object frame (origin at the
+bounding-box centre, z up when resting); metres, radians, seconds, kilograms, newtons.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robot_transfer.types import RetargetError
+
+#: Version of the ``robot_physics.json`` artifact.
+PHYSICS_SCHEMA_VERSION = 1
+
+#: Machine-readable outcome codes of one AP in the physics check (``""`` = success).
+OUTCOME_REASONS: tuple[str, ...] = (
+    "",              # the object did what the AP asks
+    "not_planned",   # the kinematic plan failed this AP: nothing was executed
+    "disturbed",     # the arm moved the object while it should not (approach, retreat)
+    "not_grasped",   # the fingers do not both touch the object after the grasp
+    "not_lifted",    # LIFT: the object did not rise by half the planned height
+    "dropped",       # the object left the gripper during a manipulation AP
+    "not_tilted",    # TILT / INVRT: the object turned less than the planned angle (- tolerance)
+    "off_path",      # other held motions: the object is off its planned pose
+    "misplaced",     # PUTBK: the object ends farther than the tolerance from its target
+    "not_released",  # RELSE: a finger still touches the object
+    "fell_over",     # RELSE: the released object is not upright (not in its planned orientation)
+    "unstable",      # the simulation diverged (non-finite state)
+)
+
+
+class PhysicsError(RetargetError):
+    """Bad input to the physics check (mesh, plan, cache file, configuration)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectMesh:
+    """The manipulated object for the simulation.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (V, 3)
+        Mesh vertices in the canonical object frame (m).
+    faces : ndarray of int, shape (F, 3)
+        Triangles (indices into ``vertices``).
+    name : str
+        Label for logs and the artifact.
+    mass_kg : float
+        Total mass; the inertia is that of the mesh's convex hull at uniform density.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    name: str = "object"
+    mass_kg: float = 0.2
+
+    def __post_init__(self) -> None:
+        v = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        f = np.ascontiguousarray(self.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.all(np.isfinite(v)):
+            raise PhysicsError(f"ObjectMesh.vertices: expected a finite (V >= 4, 3) array, got shape {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) < 4:
+            raise PhysicsError(f"ObjectMesh.faces: expected an (F >= 4, 3) integer array, got shape {f.shape}")
+        if f.min() < 0 or f.max() >= len(v):
+            raise PhysicsError(f"ObjectMesh.faces: indices must lie in [0, {len(v)}), found "
+                               f"[{f.min()}, {f.max()}]")
+        if not (self.mass_kg > 0 and math.isfinite(self.mass_kg)):
+            raise PhysicsError(f"ObjectMesh.mass_kg: expected > 0, got {self.mass_kg}")
+        v.setflags(write=False)
+        f.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+
+    @property
+    def height_m(self) -> float:
+        return float(np.ptp(self.vertices[:, 2]))
+
+
+def cylinder_mesh(radius_m: float, height_m: float, sections: int = 24) -> ObjectMesh:
+    """A closed cylinder (object frame: axis z, centred on the origin) as an :class:`ObjectMesh`."""
+    a = np.linspace(0.0, 2 * math.pi, sections, endpoint=False)
+    ring = np.stack([radius_m * np.cos(a), radius_m * np.sin(a)], axis=1)
+    v = np.vstack([np.c_[ring, np.full(sections, -height_m / 2)], np.c_[ring, np.full(sections, height_m / 2)],
+                   [[0, 0, -height_m / 2], [0, 0, height_m / 2]]])
+    n = sections
+    f = []
+    for i in range(n):
+        j = (i + 1) % n
+        f += [[i, j, n + j], [i, n + j, n + i], [2 * n, j, i], [2 * n + 1, n + i, n + j]]
+    return ObjectMesh(v, np.asarray(f), name=f"cylinder r={radius_m:.3f} h={height_m:.3f}")
+
+
+def box_mesh(size_m: tuple[float, float, float]) -> ObjectMesh:
+    """A box (object frame centred on the origin) of full extents ``size_m`` as an :class:`ObjectMesh`."""
+    h = np.asarray(size_m, dtype=np.float64) / 2
+    v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64) * h
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return ObjectMesh(v, f, name=f"box {tuple(round(float(s), 3) for s in size_m)}")
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Configuration of the physics check.
+
+    Parameters
+    ----------
+    timestep_s : float
+        Simulation step (fixed).
+    solver_iterations, ls_iterations : int
+        Newton solver iterations and line-search iterations per step (few: the scene is small).
+    settle_s : float
+        Simulated time before the plan starts (the object comes to rest) and after it ends.
+    grip_force_n : float
+        Force limit of each finger's position actuator (the Panda hand holds 70 N continuously).
+    friction : float
+        Sliding friction of the finger pads and the object.
+    lift_fraction : float
+        LIFT succeeds when the object rose by at least this fraction of the planned height.
+    tilt_tolerance_rad : float
+        TILT / INVRT succeed when the object turned by at least the planned angle minus this.
+    pose_tolerance_m, orientation_tolerance_rad : float
+        Held motions other than LIFT / TILT must end this close to the planned object pose.
+    place_tolerance_m : float
+        PUTBK succeeds when the object centre ends within this distance of its planned target.
+    upright_tolerance_rad : float
+        RELSE succeeds when the released object's up axis stays within this angle of its
+        planned up axis (and no finger touches it).
+    disturb_tolerance_m : float
+        Approach and retreat succeed when the object moves less than this.
+    object_pose_noise_m : float
+        Standard deviation of a seeded perturbation of the object's initial position (0 = none).
+    seed : int
+        Seed of that perturbation.
+    coacd_threshold : float
+        CoACD concavity threshold of the object's convex decomposition.
+    coacd_max_hulls : int
+        Most convex parts CoACD may produce.
+    strip_frames : int
+        Number of rendered frames in the strip (0 = no rendering).
+    render_width, render_height : int
+        Size of each rendered frame (pixels).
+    """
+
+    timestep_s: float = 0.002
+    solver_iterations: int = 10
+    ls_iterations: int = 6
+    settle_s: float = 0.3
+    grip_force_n: float = 40.0
+    friction: float = 1.0
+    lift_fraction: float = 0.5
+    tilt_tolerance_rad: float = math.radians(10.0)
+    pose_tolerance_m: float = 0.03
+    orientation_tolerance_rad: float = math.radians(15.0)
+    place_tolerance_m: float = 0.02
+    upright_tolerance_rad: float = math.radians(20.0)
+    disturb_tolerance_m: float = 0.02
+    object_pose_noise_m: float = 0.0
+    seed: int = 0
+    coacd_threshold: float = 0.08
+    coacd_max_hulls: int = 12
+    strip_frames: int = 6
+    render_width: int = 240
+    render_height: int = 180
+
+    def __post_init__(self) -> None:
+        for nm in ("timestep_s", "grip_force_n", "friction", "lift_fraction", "place_tolerance_m",
+                   "pose_tolerance_m", "orientation_tolerance_rad", "upright_tolerance_rad",
+                   "disturb_tolerance_m", "coacd_threshold"):
+            v = getattr(self, nm)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise PhysicsError(f"PhysicsConfig.{nm}: expected a finite value > 0, got {v!r}")
+        for nm in ("settle_s", "tilt_tolerance_rad", "object_pose_noise_m"):
+            if not getattr(self, nm) >= 0:
+                raise PhysicsError(f"PhysicsConfig.{nm}: expected >= 0, got {getattr(self, nm)!r}")
+        for nm in ("solver_iterations", "ls_iterations", "coacd_max_hulls", "render_width", "render_height"):
+            if int(getattr(self, nm)) < 1:
+                raise PhysicsError(f"PhysicsConfig.{nm}: expected >= 1, got {getattr(self, nm)!r}")
+        if int(self.strip_frames) < 0:
+            raise PhysicsError(f"PhysicsConfig.strip_frames: expected >= 0, got {self.strip_frames!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class APOutcome:
+    """What the object did during one AP of the executed plan.
+
+    Parameters
+    ----------
+    index, label : int, str
+        The AP (index into the plan's ``aps``).
+    ok : bool
+        The AP's physical goal was met.
+    reason_code : str
+        One of :data:`OUTCOME_REASONS` (``""`` when ok).
+    reason : str
+        Human-readable explanation (measured against expected value).
+    t_end_s : float
+        Simulation time at which the AP was judged.
+    object_position_m : (3,) tuple
+        Object centre (table frame) when judged.
+    object_tilt_rad : float
+        Angle between the object's up axis and the table's z axis when judged.
+    planned_position_m : (3,) tuple
+        Where the plan puts the object centre at that time.
+    position_error_m : float
+        Distance between the two.
+    held : bool
+        Both finger pads touch the object.
+    on_table : bool
+        The object touches the table (or a support).
+    max_joint_error_rad : float
+        Largest arm tracking error |q - q_plan| during the AP (a blocked arm shows here).
+    arm_contacts : tuple of str
+        ``"<arm body>-<table|object|support>"`` pairs in contact at any plan sample of the AP
+        (the fingers' pads touching the object excluded).
+    """
+
+    index: int
+    label: str
+    ok: bool
+    reason_code: str
+    reason: str
+    t_end_s: float = float("nan")
+    object_position_m: tuple[float, float, float] = (float("nan"),) * 3
+    object_tilt_rad: float = float("nan")
+    planned_position_m: tuple[float, float, float] = (float("nan"),) * 3
+    position_error_m: float = float("nan")
+    held: bool = False
+    on_table: bool = False
+    max_joint_error_rad: float = float("nan")
+    arm_contacts: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.reason_code not in OUTCOME_REASONS:
+            raise PhysicsError(f"APOutcome.reason_code: expected one of {OUTCOME_REASONS}, got {self.reason_code!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {"index": self.index, "label": self.label, "ok": self.ok, "reason_code": self.reason_code,
+                "reason": self.reason, "t_end_s": num(self.t_end_s),
+                "object_position_m": [num(v) for v in self.object_position_m],
+                "object_tilt_deg": num(math.degrees(self.object_tilt_rad)),
+                "planned_position_m": [num(v) for v in self.planned_position_m],
+                "position_error_m": num(self.position_error_m), "held": self.held,
+                "on_table": self.on_table, "max_joint_error_rad": num(self.max_joint_error_rad),
+                "arm_contacts": list(self.arm_contacts)}
+
+
+@dataclass(frozen=True, eq=False)
+class PhysicsResult:
+    """Outcome of executing one plan in the physics check.
+
+    Parameters
+    ----------
+    aps : tuple of APOutcome
+        One per AP of the plan, in order.
+    planned_ok : bool
+        The kinematic plan had no failed AP.
+    n_steps : int
+        Simulation steps taken.
+    sim_time_s : float
+        Simulated time.
+    cpu_s : float
+        Process CPU time spent simulating (informative only).
+    n_object_parts : int
+        Convex parts of the object's collision model.
+    object_trajectory : ndarray, shape (K, 7)
+        Object position and quaternion (w, x, y, z) sampled once per plan sample (determinism).
+    frames : tuple of ndarray, each (H, W, 3) uint8
+        Rendered frames of the strip (empty when rendering is off or unavailable).
+    frame_times_s : tuple of float
+    render_available : bool
+    render_problem : str
+        Why there is no strip (``""`` when there is one or none was asked for).
+    """
+
+    aps: tuple[APOutcome, ...]
+    planned_ok: bool
+    n_steps: int
+    sim_time_s: float
+    cpu_s: float
+    n_object_parts: int
+    object_trajectory: np.ndarray
+    frames: tuple[np.ndarray, ...] = ()
+    frame_times_s: tuple[float, ...] = ()
+    render_available: bool = False
+    render_problem: str = ""
+    object_name: str = "object"
+    config: PhysicsConfig = field(default_factory=PhysicsConfig)
+
+    @property
+    def ok(self) -> bool:
+        """Every AP was planned and met its physical goal."""
+        return all(a.ok for a in self.aps)
+
+    @property
+    def failed(self) -> tuple[APOutcome, ...]:
+        return tuple(a for a in self.aps if not a.ok)
+
+    def summary(self) -> dict[str, Any]:
+        return {"ok": self.ok, "planned_ok": self.planned_ok, "n_aps": len(self.aps),
+                "n_ok": sum(a.ok for a in self.aps),
+                "failures": [{"index": a.index, "label": a.label, "reason_code": a.reason_code,
+                              "reason": a.reason} for a in self.failed]}
