@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,16 @@ from pathlib import Path
 import numpy as np
 
 from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, PhysicsError
+
+
+def import_mujoco():  # noqa: ANN201 - the mujoco module
+    """Import MuJoCo with ``MUJOCO_GL=egl`` unless the caller chose a GL backend (the backend is
+    fixed when mujoco is first imported)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    return mujoco
+
 
 #: Panda link masses (kg) from the manufacturer's description (franka_description).
 _LINK_MASS = (4.970684, 0.646926, 3.228604, 3.587895, 1.225946, 1.666555, 0.735522)
@@ -56,7 +67,7 @@ def panda_mesh_dir() -> Path:
 
 def _quat(R: np.ndarray) -> np.ndarray:
     """Rotation matrix -> unit quaternion (w, x, y, z), w >= 0."""
-    import mujoco
+    mujoco = import_mujoco()
 
     q = np.empty(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
@@ -93,8 +104,8 @@ def panda_kinematics() -> PandaKinematics:
     acc = np.eye(4)
     for et in ets:
         if et.isjoint:
-            if not (et.axis == "Rz"):
-                raise PhysicsError(f"Panda ETS: expected revolute z joints, found {et.axis}")
+            if getattr(et, "isrotation", True) is False or "Rz" not in str(et):
+                raise PhysicsError(f"Panda ETS: expected revolute z joints, found {et}")
             Ts.append(acc)
             acc = np.eye(4)
         else:
@@ -172,8 +183,8 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
                f'<mesh name="finger" file="{mdir / "finger.stl"}" inertia="convex"/>',
                f'<mesh name="object_visual" vertex="{_f(obj.vertices)}" face="{_f(obj.faces)}" '
                f'inertia="shell"/>']
-    obj_geoms = [f'<geom type="mesh" mesh="object_visual" class="visual" density="0" rgba="0.85 0.35 0.2 1"/>']
-    for k, (v, _f_) in enumerate(parts):
+    obj_geoms = ['<geom type="mesh" mesh="object_visual" class="visual" density="0" rgba="0.85 0.35 0.2 1"/>']
+    for k, (v, _faces) in enumerate(parts):
         assets.append(f'<mesh name="object_part{k}" vertex="{_f(v)}" inertia="convex"/>')
         obj_geoms.append(f'<geom name="object_part{k}" type="mesh" mesh="object_part{k}" class="object" '
                          f'density="{density:.6g}"/>')
@@ -257,8 +268,6 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
 
 def build_model(xml: str):  # noqa: ANN201 - mujoco.MjModel (imported lazily)
     """Compile an MJCF document (:func:`scene_xml`) into a ``mujoco.MjModel``."""
-    from robot_transfer.physics import import_mujoco
-
     mujoco = import_mujoco()
     try:
         return mujoco.MjModel.from_xml_string(xml)

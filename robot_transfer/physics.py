@@ -50,6 +50,7 @@ from robot_transfer.mjcf import (
     ARM_KV,
     FINGER_MAX_M,
     build_model,
+    import_mujoco,
     object_lowest_point,
     rack_supports,
     scene_xml,
@@ -68,14 +69,6 @@ from robot_transfer.types import RobotPlan
 log = logging.getLogger(__name__)
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco (the GL backend is fixed then)
-
-
-def import_mujoco():  # noqa: ANN201 - the mujoco module
-    """Import MuJoCo with ``MUJOCO_GL=egl`` unless the caller chose a GL backend."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    import mujoco
-
-    return mujoco
 
 
 @dataclass

@@ -6,8 +6,8 @@ cache entry is one ``coacd-<key>.npz`` (no pickle), written atomically, holding 
 computed for and the parts' vertices and faces; an entry that cannot be read, whose key does not
 match or whose arrays are malformed is recomputed and overwritten (with a warning).
 
-The CoACD library is imported lazily; import ``open3d`` (e.g. :mod:`tracking`) before it in the
-same process, since the reverse order makes open3d's import fail (``std::bad_cast``).
+The CoACD library is imported lazily, after ``open3d`` when that is installed: the reverse order
+makes a later open3d import in the same process fail (``std::bad_cast``).
 """
 
 from __future__ import annotations
@@ -48,6 +48,10 @@ def mesh_key(mesh: ObjectMesh, threshold: float, max_hulls: int, seed: int = 0) 
 
 
 def _run_coacd(mesh: ObjectMesh, threshold: float, max_hulls: int, seed: int) -> list[Part]:
+    try:  # open3d must be loaded before coacd, or a later open3d import fails (std::bad_cast)
+        import open3d  # noqa: F401
+    except Exception:  # noqa: BLE001 - open3d is optional here
+        pass
     import coacd
 
     coacd.set_log_level("error")

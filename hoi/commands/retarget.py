@@ -65,6 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="factor on the demonstrated durations (>1 = slower)")
     parser.add_argument("--no-plot", action="store_true", help="do not write robot_plan.png")
+    parser.add_argument("--simulate", action="store_true",
+                        help="execute the plan in MuJoCo (Panda, table, object mesh) and judge each AP by the "
+                             "object's state: derived/robot_physics.json and robot_physics_strip.png; exit 1 "
+                             "when an AP fails physically")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -245,8 +249,16 @@ def run(args: argparse.Namespace) -> int:
                                    plot=not args.no_plot)
     summ = plan.summary()
     source = table_frame_source(args.session, args.out)
+    physics = None
+    if getattr(args, "simulate", False):
+        from hoi.commands.retarget_physics import session_object_class, simulate_session
+
+        physics, pfiles = simulate_session(plan, Path(files["json"]).parent,
+                                           session_object_class(args.session, args.track, args.out))
+        files.update({f"physics_{k}": v for k, v in pfiles.items()})
     if getattr(args, "json", False):
-        print(json.dumps({"ok": plan.ok, **summ, "calibration_source": source,
+        print(json.dumps({"ok": plan.ok and (physics is None or physics.ok), **summ, "calibration_source": source,
+                          **({"physics": physics.summary()} if physics is not None else {}),
                           "files": {k: str(v) for k, v in files.items()}}))
     elif not getattr(args, "quiet", False):
         print(f"{summ['n_ok']}/{summ['n_aps']} APs planned for {plan.robot} "
@@ -254,4 +266,9 @@ def run(args: argparse.Namespace) -> int:
               f"-> {files['json']}")
         for f in summ["failures"]:
             print(f"  AP {f['index']} {f['label']}: {f['reason_code']}: {f['reason']}")
-    return 0 if plan.ok else 1
+        if physics is not None:
+            ps = physics.summary()
+            print(f"physics: {ps['n_ok']}/{ps['n_aps']} APs succeed in MuJoCo -> {files['physics_json']}")
+            for f in ps["failures"]:
+                print(f"  AP {f['index']} {f['label']}: {f['reason_code']}: {f['reason']}")
+    return 0 if plan.ok and (physics is None or physics.ok) else 1

@@ -624,6 +624,9 @@ def _robot_blocks(sessions: list[_SessionData], session_data: list[dict[str, Any
             dst = figs.folder / f"robot_{sd.name}.png"
             dst.write_bytes(png.read_bytes())
             blocks.append(figs.add(dst, f"{sd.name}: planned joint angles and paths"))
+    from hoi.report.robot_physics import physics_blocks
+
+    blocks += physics_blocks(sessions, figs.add, figs.folder)
     return blocks
 
 

@@ -1,0 +1,189 @@
+"""Physics execution check (robot_transfer.physics, mjcf, physics_coacd) and ``hoi retarget --simulate``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot_transfer import (
+    physics,  # noqa: F401 - sets MUJOCO_GL before the tests import mujoco
+    retarget,
+)
+from robot_transfer.demo import DemoSpec, synthetic_demonstration
+from robot_transfer.physics_types import (
+    PHYSICS_SCHEMA_VERSION,
+    PhysicsConfig,
+    PhysicsError,
+    box_mesh,
+)
+
+BOX = box_mesh((0.05, 0.05, 0.10))
+PARTS = [(np.asarray(BOX.vertices), np.asarray(BOX.faces))]  # a box is its own convex decomposition
+APS = ["APPRH", "GRMID", "LIFT"]
+FAST = PhysicsConfig(strip_frames=0, settle_s=0.2)
+
+
+@pytest.fixture(scope="module")
+def lift_plan():
+    segs, T, ts = synthetic_demonstration(APS, DemoSpec(position_xy=(0.1, 0.05), ap_duration_s=0.8, lift_m=0.1))
+    plan = retarget(segs, T, ts)
+    assert plan.ok, plan.summary()
+    return plan
+
+
+def test_scene_compiles_and_tcp_matches_toolbox_fk() -> None:
+    import mujoco
+
+    from robot_transfer.mjcf import build_model, scene_xml
+    from robot_transfer.robot import load_robot
+    from robot_transfer.types import base_pose
+
+    T_base = base_pose(-0.45, 0.1, 0.0, 0.3)
+    m = load_robot("Panda", T_base)
+    T_obj = np.eye(4)
+    T_obj[:3, 3] = (0.2, 0.0, 0.05)
+    model = build_model(scene_xml(T_base, BOX, PARTS, T_obj))
+    assert model.nu == 9 and model.nq == 9 + 7  # 7 arm joints, 2 fingers, the object's free joint
+    d = mujoco.MjData(model)
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+    rng = np.random.default_rng(7)
+    print("seed 7")
+    for _ in range(5):  # independent reference: the toolbox's ETS forward kinematics
+        q = rng.uniform(m.qlim[0], m.qlim[1])
+        d.qpos[:7] = q
+        mujoco.mj_kinematics(model, d)
+        T = m.fk(q)
+        np.testing.assert_allclose(d.site_xpos[site], T[:3, 3], atol=1e-9)
+        np.testing.assert_allclose(d.site_xmat[site].reshape(3, 3), T[:3, :3], atol=1e-8)
+    lo = model.jnt_range[:7]
+    np.testing.assert_allclose(lo.T, m.qlim, atol=1e-6)
+
+
+def test_scripted_grasp_lifts_the_box(lift_plan) -> None:
+    from robot_transfer.physics import simulate
+
+    res = simulate(lift_plan, BOX, FAST, parts=PARTS)
+    lift = res.aps[2]
+    assert [a.reason_code for a in res.aps] == ["", "", ""], [a.reason for a in res.aps]
+    assert lift.held and not lift.on_table
+    z0 = res.object_trajectory[0, 2]
+    assert lift.object_position_m[2] - z0 > 0.08  # planned 0.10 m
+    assert res.ok and res.planned_ok
+
+
+def test_open_gripper_lift_leaves_the_box_on_the_table(lift_plan) -> None:
+    from robot_transfer.physics import simulate
+    from robot_transfer.types import GripperCommand
+
+    opened = tuple(replace(a, gripper=tuple(GripperCommand(g.time_s, 0.08, "open") for g in a.gripper))
+                   for a in lift_plan.aps)
+    plan = replace(lift_plan, aps=opened, gripper_width_m=np.full_like(lift_plan.gripper_width_m, 0.08))
+    res = simulate(plan, BOX, FAST, parts=PARTS)
+    assert res.aps[1].reason_code == "not_grasped"
+    assert res.aps[2].reason_code == "not_lifted"
+    assert abs(res.aps[2].object_position_m[2] - res.object_trajectory[0, 2]) < 0.01
+    assert not res.ok
+
+
+def test_simulation_is_deterministic(lift_plan) -> None:
+    from robot_transfer.physics import simulate
+
+    cfg = replace(FAST, object_pose_noise_m=0.003, seed=3)
+    a = simulate(lift_plan, BOX, cfg, parts=PARTS)
+    b = simulate(lift_plan, BOX, cfg, parts=PARTS)
+    np.testing.assert_array_equal(a.object_trajectory, b.object_trajectory)
+    assert [x.to_dict() for x in a.aps] == [x.to_dict() for x in b.aps]
+    c = simulate(lift_plan, BOX, replace(cfg, seed=4), parts=PARTS)  # the seed matters
+    assert not np.array_equal(a.object_trajectory, c.object_trajectory)
+
+
+def test_no_gl_is_reported_not_raised(lift_plan, monkeypatch) -> None:
+    import mujoco
+
+    from robot_transfer.physics import simulate
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no EGL display")
+
+    monkeypatch.setattr(mujoco, "Renderer", broken)
+    res = simulate(lift_plan, BOX, replace(FAST, strip_frames=2), parts=PARTS)
+    assert not res.render_available and "no EGL display" in res.render_problem and res.frames == ()
+
+
+def test_coacd_cache_round_trip_and_damage(tmp_path: Path, monkeypatch) -> None:
+    from robot_transfer import physics_coacd as C
+
+    calls = []
+    real = C._run_coacd
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(C, "_run_coacd", counting)
+    parts = C.convex_parts(BOX, cache_dir=tmp_path)
+    files = list(tmp_path.glob("coacd-*.npz"))
+    assert len(calls) == 1 and len(files) == 1 and parts
+    again = C.convex_parts(BOX, cache_dir=tmp_path)
+    assert len(calls) == 1  # read from the cache
+    for (v1, f1), (v2, f2) in zip(parts, again, strict=True):
+        np.testing.assert_array_equal(v1, v2)
+        np.testing.assert_array_equal(f1, f2)
+    # the box's decomposition covers the box: its hull vertices lie on the box's surface
+    v = np.vstack([p[0] for p in parts])
+    assert np.all(np.abs(v) <= np.array([0.025, 0.025, 0.05]) + 2e-3)
+    files[0].write_bytes(b"not an npz")  # damaged: recomputed and rewritten
+    fixed = C.convex_parts(BOX, cache_dir=tmp_path)
+    assert len(calls) == 2 and len(fixed) == len(parts)
+    C.convex_parts(BOX, cache_dir=tmp_path)
+    assert len(calls) == 2
+    # another mesh, or other settings, never reuse the entry
+    assert C.mesh_key(box_mesh((0.05, 0.05, 0.11)), 0.08, 12) != C.mesh_key(BOX, 0.08, 12)
+    assert C.mesh_key(BOX, 0.05, 12) != C.mesh_key(BOX, 0.08, 12)
+
+
+def test_physics_refuses_other_robots(lift_plan) -> None:
+    from robot_transfer.physics import simulate
+
+    with pytest.raises(PhysicsError, match="Panda"):
+        simulate(replace(lift_plan, robot="LBR"), BOX, FAST, parts=PARTS)
+
+
+def test_cli_simulate_writes_artifact(tmp_path: Path, capsys) -> None:
+    from hoi.cli import main
+    from hoi.report.robot_physics import physics_blocks
+
+    segs, T, ts = synthetic_demonstration(APS, DemoSpec(position_xy=(0.1, 0.05), ap_duration_s=0.6, lift_m=0.08))
+    s = tmp_path / "sess"
+    (s / "derived").mkdir(parents=True)
+    np.savez(s / "gt.npz", timestamps_s=ts, T_table_object=T)
+    rows = ["frame,ap"] + [f"{t},{g.label}" for g in segs for t in range(g.start, g.end)]
+    (s / "labels.csv").write_text("\n".join(rows) + "\n")
+    monkey_cache = tmp_path / "cache"
+    import os
+
+    os.environ["HOI_CACHE_DIR"] = str(monkey_cache)
+    try:
+        rc = main(["--json", "retarget", str(s), "--no-plot", "--simulate"])
+    finally:
+        del os.environ["HOI_CACHE_DIR"]
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    doc = json.loads((s / "derived" / "robot_physics.json").read_text())
+    assert doc["schema_version"] == PHYSICS_SCHEMA_VERSION and doc["kind"] == "hoi.robot_physics"
+    assert [a["label"] for a in doc["aps"]] == APS
+    assert out["physics"]["n_aps"] == 3 and rc == (0 if out["ok"] else 1)
+    assert doc["render"]["available"] == bool(doc["render"]["strip"]) or doc["render"]["problem"]
+    if doc["render"]["strip"]:
+        assert (s / "derived" / doc["render"]["strip"]).read_bytes()[:4] == b"\x89PNG"
+
+    class SD:
+        name, derived = "sess", s / "derived"
+
+    figs = tmp_path / "figs"
+    figs.mkdir()
+    blocks = physics_blocks([SD()], lambda p, c: (p, c), figs)
+    assert blocks and "Physics check" in blocks[0].text
