@@ -71,13 +71,12 @@ from .object_tracker import (
     register_object,
     voxel_downsample,
 )
-from .objects import _AXES, _build_grasp, _scene_for, canonical_mesh, load_object
+from .objects import _build_grasp, _scene_for, canonical_mesh, load_object, parse_symmetry
 from .types import (
     OBJECT_CLASSES,
     UNKNOWN_CLASS,
     ObjectModel,
     ObjectModelError,
-    ObjectSymmetry,
     PointSetTrackerState,
 )
 
@@ -208,30 +207,6 @@ def parse_object_arg(spec: str) -> tuple[str, Path]:
     return name, p
 
 
-def _parse_symmetry(spec: Any, where: str) -> ObjectSymmetry:
-    if spec is None or spec == "none":
-        return ObjectSymmetry()
-    if isinstance(spec, str):
-        spec = {"kind": spec}
-    if not isinstance(spec, dict):
-        raise ObjectModelError(f"{where}: symmetry: expected none, axial or a mapping with kind/axis/order, got {spec!r}")
-    bad = set(spec) - {"kind", "axis", "order"}
-    if bad:
-        raise ObjectModelError(f"{where}: symmetry: unexpected keys {sorted(bad)}; expected kind, axis, order")
-    axis = spec.get("axis", "+z")
-    if isinstance(axis, str):
-        if axis not in _AXES:
-            raise ObjectModelError(f"{where}: symmetry.axis: expected one of {sorted(_AXES)} or [x, y, z], got {axis!r}")
-        i, s = _AXES[axis]
-        v = [0.0, 0.0, 0.0]
-        v[i] = s
-        axis = v
-    try:
-        return ObjectSymmetry(kind=str(spec.get("kind", "none")), axis=tuple(axis), order=int(spec.get("order", 0)))
-    except (ObjectModelError, TypeError, ValueError) as exc:
-        raise ObjectModelError(f"{where}: symmetry: {exc}") from exc
-
-
 def load_user_object(name: str, mesh_path: str | Path, yaml_path: str | Path | None = None) -> ObjectModel:
     """A user's own object model from a mesh and an optional YAML description (schema: module doc).
 
@@ -330,7 +305,7 @@ def load_user_object(name: str, mesh_path: str | Path, yaml_path: str | Path | N
     grasps = {k: _build_grasp(k, s, v, axis_xy, scene, where) for k, s in grasps_spec.items()}
     model = ObjectModel(name=str(name), obj_class=obj_class, vertices=v, faces=faces, grasps=grasps,
                         axis_xy=axis_xy, T_object_mesh=T_object_mesh, source=str(mesh_path),
-                        symmetry=_parse_symmetry(d.get("symmetry"), where))
+                        symmetry=parse_symmetry(d.get("symmetry"), where))
     log.info("user object %s from %s: %.3f x %.3f x %.3f m, class %s, symmetry %s, grasps %s",
              name, mesh_path, *np.ptp(v, axis=0), obj_class, model.symmetry.kind, sorted(grasps))
     return model

@@ -106,6 +106,28 @@ class ObjectTrackerConfig:
         tilt is measured from the last tracked pose's z axis. 0 disables it.
     seed : int
         Seed for surface sampling and Open3D's RANSAC.
+    flip_check_every : int
+        Every this many tracked frames (and on the first frame after a registration or a
+        reset) the pose is compared with its half-turn flips (:mod:`tracking.object_flip`); 0
+        disables the check (the old behaviour).
+    flip_prior_log_odds : float
+        Accumulated log-odds a flip must exceed before it is applied (continuity: a half-turn
+        jump of a tracked object is improbable); on the first check after a registration the
+        threshold is 0 (the registration itself did not know).
+    flip_decay : float
+        Factor in [0, 1) applied to the accumulated log-odds at each check (old evidence fades).
+    flip_n_eff : float
+        Effective number of independent residuals per check (scales the log-odds).
+    flip_truncate_m : float
+        Truncation distance of the flip cost.
+    flip_model_points : int
+        Surface samples of the flip cost (denser than ``n_model_points``).
+    flip_icp_iterations : int
+        ICP iterations refining each flipped hypothesis.
+    predict_max_frames : int
+        An object without enough points keeps a predicted pose (status ``"predicted"``: moved
+        with the hand that holds it, else where it was) for at most this many frames in a row;
+        then its pose is NaN (``"no-object"``). 0: never predict (the old behaviour).
     """
 
     voxel_m: float = 0.005
@@ -131,6 +153,14 @@ class ObjectTrackerConfig:
     class_temperature: float = 0.05
     upright_bias: float = 0.1
     seed: int = 0
+    flip_check_every: int = 10
+    flip_prior_log_odds: float = 4.0
+    flip_decay: float = 0.8
+    flip_n_eff: float = 50.0
+    flip_truncate_m: float = 0.006
+    flip_model_points: int = 12000
+    flip_icp_iterations: int = 10
+    predict_max_frames: int = 90
 
     def __post_init__(self) -> None:
         for name in ("voxel_m", "normal_radius_m", "fpfh_radius_m", "ransac_distance_m",
@@ -146,6 +176,14 @@ class ObjectTrackerConfig:
             raise ValueError(f"ObjectTrackerConfig.min_fitness: expected in [0, 1], got {self.min_fitness}")
         if self.n_model_points < 100 or self.min_points < 3 or self.icp_max_iteration < 1:
             raise ValueError("ObjectTrackerConfig: n_model_points >= 100, min_points >= 3, icp_max_iteration >= 1")
+        if self.flip_check_every < 0 or self.predict_max_frames < 0 or self.flip_icp_iterations < 1:
+            raise ValueError("ObjectTrackerConfig: flip_check_every >= 0, predict_max_frames >= 0 and "
+                             f"flip_icp_iterations >= 1 expected, got {self.flip_check_every}, "
+                             f"{self.predict_max_frames}, {self.flip_icp_iterations}")
+        if not 0 <= self.flip_decay < 1 or not self.flip_n_eff > 0 or not self.flip_truncate_m > 0:
+            raise ValueError("ObjectTrackerConfig: flip_decay in [0, 1), flip_n_eff > 0 and flip_truncate_m > 0 expected")
+        if self.flip_model_points < 100 or not self.flip_prior_log_odds >= 0:
+            raise ValueError("ObjectTrackerConfig: flip_model_points >= 100 and flip_prior_log_odds >= 0 expected")
 
 
 @dataclass(frozen=True)
@@ -205,8 +243,9 @@ class ClassificationResult:
 @dataclass(frozen=True)
 class ObjectStep:
     """Result of tracking one frame: pose (NaN when not tracked), confidence in [0, 1], status
-    (``"ok"``, ``"re-registered"``, ``"no-object"``, ``"object-lost"``) and a human-readable
-    reason when not ``"ok"``."""
+    (``"ok"``, ``"re-registered"``, ``"predicted"``: too few points, the pose is predicted (moved
+    with the holding hand, else kept), ``"no-object"``, ``"object-lost"``) and a human-readable
+    reason when not ``"ok"`` (a resolved flip is noted in an ``"ok"`` step's reason too)."""
 
     T_table_object: np.ndarray
     confidence: float
@@ -718,24 +757,73 @@ class ObjectTracker:
         self.T_prev2: np.ndarray | None = None
         self.n_reregistrations = 0
         self.n_missing = 0
+        self.n_flips = 0
+        self.T_hand_object: np.ndarray | None = None
+        self._flip_evidence = 0.0
+        self._since_check: int | None = None   # None: check on the next tracked frame, threshold 0
 
     def reset(self, T_table_object: np.ndarray | None = None) -> None:
         """Forget the motion history; optionally set a known pose (e.g. ground truth)."""
         self.T_prev = None if T_table_object is None else np.asarray(T_table_object, float).copy()
         self.T_prev2 = None
+        self.T_hand_object = None
+        self._flip_evidence, self._since_check = 0.0, None
 
     def state(self) -> ObjectTrackerState:
         """What the next frame depends on (a copy), for :meth:`restore` (e.g. after a resume)."""
-        return ObjectTrackerState(self.T_prev, self.T_prev2, self.n_missing)
+        return ObjectTrackerState(self.T_prev, self.T_prev2, self.n_missing, self.T_hand_object,
+                                  self._flip_evidence, -1 if self._since_check is None else self._since_check)
 
     def restore(self, state: ObjectTrackerState) -> None:
         """Continue from a :meth:`state` (same model and configuration)."""
         self.T_prev, self.T_prev2, self.n_missing = state.T_prev, state.T_prev2, state.n_missing
+        self.T_hand_object = state.T_hand_object
+        self._flip_evidence = state.flip_evidence
+        self._since_check = None if state.since_flip_check < 0 else state.since_flip_check
 
-    def predict(self) -> np.ndarray | None:
-        """Constant-velocity prediction of the next pose (damped), or None before the first."""
+    # ---- hand-object rigidity (the thesis's combined tracker)
+    @property
+    def grasped(self) -> bool:
+        """Whether a hand holds the object (set by :meth:`grasp`, ended by :meth:`release`)."""
+        return self.T_hand_object is not None
+
+    def grasp(self, T_table_hand: np.ndarray) -> None:
+        """A hand now holds the object: store ``T_hand_object`` (the object then follows the hand).
+
+        Parameters
+        ----------
+        T_table_hand : ndarray, shape (4, 4)
+            Any frame rigid with the hand (e.g. the palm), table frame.
+        """
+        T_h = np.asarray(T_table_hand, float)
+        if self.T_prev is None or not np.all(np.isfinite(T_h)):
+            return
+        self.T_hand_object = invert(T_h) @ self.T_prev
+
+    def release(self) -> None:
+        """The hand let go: the object is predicted from its own motion again."""
+        self.T_hand_object = None
+
+    def follow_hand(self, T_table_hand: np.ndarray) -> np.ndarray | None:
+        """The held object's pose from the hand's (``T_table_hand @ T_hand_object``), also stored
+        as the last pose; None when not grasped or the hand pose is not finite."""
+        T_h = np.asarray(T_table_hand, float)
+        if self.T_hand_object is None or not np.all(np.isfinite(T_h)):
+            return None
+        T = T_h @ self.T_hand_object
+        self.T_prev, self.T_prev2 = T.copy(), None
+        return T
+
+    def predict(self, T_table_hand: np.ndarray | None = None) -> np.ndarray | None:
+        """Prediction of the next pose, or None before the first.
+
+        Held (:meth:`grasp`) and given this frame's hand pose: ``T_table_hand @ T_hand_object``;
+        otherwise the damped constant-velocity prediction.
+        """
         if self.T_prev is None:
             return None
+        if T_table_hand is not None and self.T_hand_object is not None and np.all(np.isfinite(T_table_hand)):
+            return np.asarray(T_table_hand, float) @ self.T_hand_object
         if self.T_prev2 is None:
             return self.T_prev.copy()
         a = self.config.motion_damping
@@ -761,13 +849,67 @@ class ObjectTracker:
             return f"rmse {q.rmse_m * 1e3:.1f} mm > {c.max_rmse_m * 1e3:.1f} mm"
         return ""
 
-    def update(self, observed: np.ndarray) -> ObjectStep:
+    def _missing(self, why: str, T_table_hand: np.ndarray | None) -> ObjectStep:
+        """Too few points: a predicted pose (held: with the hand; else where it was) or NaN."""
+        c = self.config
+        self.n_missing += 1
+        if self.T_prev is None or self.n_missing > c.predict_max_frames:
+            return ObjectStep(np.full((4, 4), np.nan), 0.0, "no-object", why)
+        T = self.predict(T_table_hand) if self.grasped else self.T_prev.copy()
+        assert T is not None
+        held = self.grasped and T_table_hand is not None
+        if held:
+            self.T_prev, self.T_prev2 = T.copy(), None
+        conf = 0.5 * 0.9 ** self.n_missing
+        return ObjectStep(T, conf, "predicted",
+                          f"{why}; pose predicted {'from the holding hand' if held else 'where it was'}")
+
+    def _flip_step(self, down: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, str]:
+        """Half-turn check (:mod:`tracking.object_flip`) when due; the (possibly flipped) pose."""
+        from tracking.object_flip import check_flips
+
+        c = self.config
+        if c.flip_check_every <= 0:
+            return T, ""
+        first = self._since_check is None
+        if not first:
+            self._since_check += 1  # type: ignore[operator]
+            if self._since_check < c.flip_check_every:
+                return T, ""
+        self._since_check = 0
+        chk = check_flips(down, T, self.model, c, self.camera_centre_table)
+        if chk.T_best is None:
+            return T, ""
+        self._flip_evidence = c.flip_decay * self._flip_evidence + chk.log_odds
+        threshold = 0.0 if first else c.flip_prior_log_odds
+        log.debug("flip check: %s log-odds %.2f (accumulated %.2f, threshold %.1f)", chk.best_name,
+                  chk.log_odds, self._flip_evidence, threshold)
+        if self._flip_evidence <= threshold or chk.log_odds <= 0:
+            self._flip_evidence = min(self._flip_evidence, 0.0) if first else self._flip_evidence
+            return T, ""
+        self.n_flips += 1
+        self._flip_evidence = 0.0
+        self.T_prev2 = None
+        if self.T_hand_object is not None:
+            self.T_hand_object = self.T_hand_object @ invert(T) @ chk.T_best  # re-anchor the grasp
+        return chk.T_best, (f"half turn about {chk.best_name} resolved (cost {chk.cost * 1e6:.2f} -> "
+                            f"{chk.costs[chk.best_name] * 1e6:.2f} mm^2)")
+
+    def _anchor(self, T: np.ndarray, T_table_hand: np.ndarray | None) -> None:
+        """Re-anchor the grasp to the refined pose (rigidity holds between ICP updates)."""
+        if self.T_hand_object is not None and T_table_hand is not None and np.all(np.isfinite(T_table_hand)):
+            self.T_hand_object = invert(np.asarray(T_table_hand, float)) @ T
+
+    def update(self, observed: np.ndarray, *, T_table_hand: np.ndarray | None = None) -> ObjectStep:
         """Track one frame.
 
         Parameters
         ----------
         observed : ndarray, shape (N, 3)
             Object points of this frame in the table frame (hand pixels excluded).
+        T_table_hand : ndarray, shape (4, 4), optional
+            This frame's (predicted) pose of the hand frame given to :meth:`grasp`: while held,
+            the prediction (ICP start and prior) is ``T_table_hand @ T_hand_object``.
 
         Returns
         -------
@@ -775,49 +917,57 @@ class ObjectTracker:
         """
         c = self.config
         obs = _check_cloud("ObjectTracker.update: observed", observed)
-        nan_T = np.full((4, 4), np.nan)
         if len(obs) < c.min_points:
-            # keep the last pose for later frames but report no measurement
-            self.n_missing += 1
-            return ObjectStep(nan_T, 0.0, "no-object", f"{len(obs)} object points < {c.min_points}")
+            # keep the last pose for later frames; report a prediction (or nothing)
+            return self._missing(f"{len(obs)} object points < {c.min_points}", T_table_hand)
         down = voxel_downsample(obs, c.voxel_m)
         if len(down) < max(6, c.min_points // 4):
-            self.n_missing += 1
-            return ObjectStep(nan_T, 0.0, "no-object", f"{len(down)} voxels after downsampling")
+            return self._missing(f"{len(down)} voxels after downsampling", T_table_hand)
         gap, self.n_missing = self.n_missing, 0
         if gap >= c.max_gap_frames and self.T_prev is not None:
             log.info("object unseen for %d frames: registering globally", gap)
             self.n_reregistrations += 1
             reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
                                   T_hint=self.T_prev)
-            self._accept(reg.T_table_object)
+            self._since_check = None
+            T, note = self._flip_step(down, reg.T_table_object)
+            self._accept(T)
+            self._anchor(T, T_table_hand)
             self.T_prev2 = None
-            return ObjectStep(reg.T_table_object, self._confidence(reg.quality), "re-registered",
-                              f"unseen for {gap} frames; re-registered by {reg.method}", reg.quality)
-        T_pred = self.predict()
+            return ObjectStep(T, self._confidence(reg.quality), "re-registered",
+                              "; ".join(filter(None, [f"unseen for {gap} frames; re-registered by {reg.method}", note])),
+                              reg.quality)
+        T_pred = self.predict(T_table_hand)
         if T_pred is None:
             reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
                                   prefer_upright=True)
-            self._accept(reg.T_table_object)
+            self._since_check = None
+            T, note = self._flip_step(down, reg.T_table_object)
+            self._accept(T)
             self.T_prev2 = None
-            return ObjectStep(reg.T_table_object, self._confidence(reg.quality), "ok",
-                              f"initial registration ({reg.method})", reg.quality)
+            return ObjectStep(T, self._confidence(reg.quality), "ok",
+                              "; ".join(filter(None, [f"initial registration ({reg.method})", note])), reg.quality)
         T = icp_point_to_plane(down, self.model, T_pred, c, T_prior=T_pred,
                                camera_centre_table=self.camera_centre_table)
         q = fit_quality(down, T, self.model, c, self.camera_centre_table)
         why = self._degraded(q)
         if not why:
+            T, note = self._flip_step(down, T)
             self._accept(T)
-            return ObjectStep(T, self._confidence(q), "ok", "", q)
+            self._anchor(T, T_table_hand)
+            return ObjectStep(T, self._confidence(q), "ok", note, q)
         log.info("object fit degraded (%s): re-registering", why)
         self.n_reregistrations += 1
         reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
                               T_hint=T)
         if reg.quality.score >= q.score and not self._degraded(reg.quality):
-            self._accept(reg.T_table_object)
+            self._since_check = None
+            T, note = self._flip_step(down, reg.T_table_object)
+            self._accept(T)
+            self._anchor(T, T_table_hand)
             self.T_prev2 = None
-            return ObjectStep(reg.T_table_object, self._confidence(reg.quality), "re-registered",
-                              f"{why}; re-registered by {reg.method}", reg.quality)
+            return ObjectStep(T, self._confidence(reg.quality), "re-registered",
+                              "; ".join(filter(None, [f"{why}; re-registered by {reg.method}", note])), reg.quality)
         # neither fits well: keep the better pose, flag low confidence
         best_T, best_q = (reg.T_table_object, reg.quality) if reg.quality.score > q.score else (T, q)
         self._accept(best_T)

@@ -11,6 +11,7 @@ Each model is a YAML file (see ``tracking/data/objects/*.yaml``)::
     up_axis: "+z"                 # mesh axis that points up when the object rests on the table
     front_axis: "+x"              # mesh axis that becomes canonical +x, or "principal"
     axis_xy: auto                 # body axis in the canonical xy plane, or [x, y] (m)
+    symmetry: none                # none | axial | {kind: discrete, axis: "+z", order: 2}
     grasps:
       GRMID: {kind: side, z_frac: 0.0, azimuth_deg: 180, standoff_m: 0.028, preshape: power}
       GRTOP: {kind: top, xy_m: [0, 0], finger_azimuth_deg: 90, standoff_m: 0.03, preshape: top}
@@ -19,6 +20,11 @@ Canonical frame: the source mesh is scaled, rotated so that ``up_axis`` becomes 
 ``front_axis`` becomes ``+x`` (``principal``: the longest horizontal principal axis, its end with
 the larger cross-section towards ``+x``), then translated so that the axis-aligned bounding box is
 centred on the origin. ``axis_xy: auto`` is the bounding-box centre of the lowest 10 % of the mesh.
+
+``symmetry`` is the one source of truth on an object's rotational symmetry (tracking's flip
+check, benchmarks' rotation error and ADD-S read ``ObjectModel.symmetry``); absent means none.
+A symmetry axis passes through the canonical origin (for ``axis_xy`` off the origin, the
+flip check turns about the body axis).
 
 Grasp frames (``T_object_palm``, palm frame of :mod:`tracking.hand_model`: ``x`` fingers, ``y``
 towards the little finger, ``z`` out of the palm):
@@ -46,7 +52,14 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .types import GRASP_APS, OBJECT_CLASSES, GraspSpec, ObjectModel, ObjectModelError
+from .types import (
+    GRASP_APS,
+    OBJECT_CLASSES,
+    GraspSpec,
+    ObjectModel,
+    ObjectModelError,
+    ObjectSymmetry,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -61,6 +74,7 @@ __all__ = [
     "contains",
     "load_object",
     "load_object_from_yaml",
+    "parse_symmetry",
     "raycasting_scene",
     "surface_distance",
 ]
@@ -102,6 +116,40 @@ def _axis_vec(spec: str, where: str) -> np.ndarray:
     v = np.zeros(3)
     v[i] = s
     return v
+
+
+def parse_symmetry(spec: Any, where: str) -> ObjectSymmetry:
+    """An object description's ``symmetry`` value as an :class:`~tracking.types.ObjectSymmetry`.
+
+    ``none`` (or absent), ``axial``, or a mapping ``{kind: axial | discrete, axis: "+z" | [x, y, z],
+    order: n}``; axes in the canonical object frame.
+
+    Raises
+    ------
+    ObjectModelError
+        Naming ``where`` and the field.
+    """
+    if spec is None or spec == "none":
+        return ObjectSymmetry()
+    if isinstance(spec, str):
+        spec = {"kind": spec}
+    if not isinstance(spec, dict):
+        raise ObjectModelError(f"{where}: symmetry: expected none, axial or a mapping with kind/axis/order, got {spec!r}")
+    bad = set(spec) - {"kind", "axis", "order"}
+    if bad:
+        raise ObjectModelError(f"{where}: symmetry: unexpected keys {sorted(bad)}; expected kind, axis, order")
+    axis = spec.get("axis", "+z")
+    if isinstance(axis, str):
+        if axis not in _AXES:
+            raise ObjectModelError(f"{where}: symmetry.axis: expected one of {sorted(_AXES)} or [x, y, z], got {axis!r}")
+        i, s = _AXES[axis]
+        v = [0.0, 0.0, 0.0]
+        v[i] = s
+        axis = v
+    try:
+        return ObjectSymmetry(kind=str(spec.get("kind", "none")), axis=tuple(axis), order=int(spec.get("order", 0)))
+    except (ObjectModelError, TypeError, ValueError) as exc:
+        raise ObjectModelError(f"{where}: symmetry: {exc}") from exc
 
 
 def available_objects() -> tuple[str, ...]:
@@ -339,7 +387,8 @@ def load_object_from_yaml(path: str | Path) -> ObjectModel:
     scene = _scene_for(v, faces)
     grasps = {k: _build_grasp(k, s, v, axis_xy, scene, where) for k, s in (d.get("grasps") or {}).items()}
     obj = ObjectModel(name=str(d["name"]), obj_class=str(d["class"]), vertices=v, faces=faces,
-                      grasps=grasps, axis_xy=axis_xy, T_object_mesh=T_object_mesh, source=source)
+                      grasps=grasps, axis_xy=axis_xy, T_object_mesh=T_object_mesh, source=source,
+                      symmetry=parse_symmetry(d.get("symmetry"), where))
     logger.debug("loaded object %s (%d vertices, grasps %s)", obj.name, len(v), sorted(grasps))
     return obj
 

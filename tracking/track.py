@@ -119,6 +119,11 @@ _ASSOCIATION_RADIUS_M = 0.12
 #: A palm this close to the object's centroid holds it (the object moves with the palm; hidden
 #: under the hand it is "object-occluded", not lost).
 _GRASP_RADIUS_M = 0.15
+#: Hand-object rigidity (the thesis's combined tracker): the object tracker holds the object in
+#: the palm's frame once the tracked palm centre is this close to the object's surface, and lets
+#: go when it is further than ``_RELEASE_DISTANCE_M``.
+_GRASP_DISTANCE_M = 0.05
+_RELEASE_DISTANCE_M = 0.08
 #: A detected palm this far from the tracked palm re-initialises the hand tracker at once.
 _PALM_JUMP_M = 0.15
 
@@ -450,7 +455,56 @@ class _SessionTracker:
         reasons = self._track_object(i, seg.object_points_table, frames, notes)
         reasons += self._track_hand(i, depth, hand_mask, frames, notes)
         self._withhold_lost_hand(i, frames, reasons, notes)
+        self._hand_object_rigidity(i, frames, reasons, notes)
         return reasons, notes
+
+    # ---- hand-object rigidity (object part)
+    @staticmethod
+    def _palm_T(x: np.ndarray | None) -> np.ndarray | None:
+        if x is None or not np.all(np.isfinite(x[:7])):
+            return None
+        from perception.se3 import make_T, quat_to_matrix
+
+        q = np.asarray(x[3:7], float)
+        return make_T(quat_to_matrix(q / np.linalg.norm(q)), np.asarray(x[:3], float))
+
+    def _palm_pose_predicted(self) -> np.ndarray | None:
+        """This frame's palm pose predicted from the hand tracker's last two (constant velocity)."""
+        st = self.ht.state()
+        T1, T0 = self._palm_T(st.x), self._palm_T(st.x_prev)
+        if T1 is None or T0 is None:
+            return T1
+        from perception.se3 import matrix_to_rotvec, rotvec_to_matrix
+
+        R = rotvec_to_matrix(matrix_to_rotvec(T1[:3, :3] @ T0[:3, :3].T)) @ T1[:3, :3]
+        out = T1.copy()
+        out[:3, :3] = R
+        out[:3, 3] = 2 * T1[:3, 3] - T0[:3, 3]
+        return out
+
+    def _hand_object_rigidity(self, i: int, frames: FrameRecords, reasons: list[str], notes: list[str]) -> None:
+        """After the hand of frame ``i``: grasp / release, and a predicted object pose from the hand."""
+        if not isinstance(self.ot, ObjectTracker):
+            return
+        T_palm = self._palm_T(frames.hand[i]) if np.all(np.isfinite(frames.hand[i])) else None
+        T_obj = frames.T_table_object[i]
+        if T_palm is None or not np.all(np.isfinite(T_obj)):
+            return
+        from tracking.objects import surface_distance
+
+        Ti = invert(T_obj)
+        d = float(surface_distance(self.ot.model, (Ti[:3, :3] @ T_palm[:3, 3] + Ti[:3, 3])[None])[0]) \
+            if hasattr(self.ot.model, "sample_surface") else float(np.linalg.norm(T_palm[:3, 3] - T_obj[:3, 3]))
+        if "object-occluded" in reasons and self.ot.grasped:
+            T = self.ot.follow_hand(T_palm)
+            if T is not None:
+                frames.T_table_object[i] = T
+                notes.append("object: moved with the holding hand")
+            return
+        if d <= _GRASP_DISTANCE_M or (self.ot.grasped and d <= _RELEASE_DISTANCE_M):
+            self.ot.grasp(T_palm)   # (re-)anchor the grasp to this frame's fitted poses
+        elif self.ot.grasped:
+            self.ot.release()
 
     def _segment(self, frame: Frame, depth: np.ndarray) -> Any:
         self._refine_plane(depth)
@@ -477,11 +531,12 @@ class _SessionTracker:
         if self.ot is None:
             notes.append(f"object: {len(points_table)} object points < {cfg.object.min_points}")
             return ["no-object"]
-        return self._object_step(i, self.ot.update(points_table), frames, notes)
+        return self._object_step(i, self.ot.update(points_table, T_table_hand=self._palm_pose_predicted()),
+                                 frames, notes)
 
     def _object_step(self, i: int, ostep: Any, frames: FrameRecords, notes: list[str]) -> list[str]:
         """Record an object step; a lost fit is reported as NaN (failure is data)."""
-        if ostep.status in ("ok", "re-registered"):
+        if ostep.status in ("ok", "re-registered", "predicted"):
             frames.T_table_object[i] = ostep.T_table_object
             frames.object_confidence[i] = ostep.confidence
         else:
@@ -489,6 +544,8 @@ class _SessionTracker:
         if ostep.reason and ostep.status != "ok":
             log.debug("frame %d object: %s", i, ostep.reason)
             notes.append(f"object: {ostep.reason}")
+        if ostep.status == "predicted":
+            return ["object-occluded"]
         return [] if ostep.status == "ok" else [ostep.status]
 
     def _track_hand(self, i: int, depth: np.ndarray, hand_mask: np.ndarray, frames: FrameRecords,
@@ -556,6 +613,7 @@ class _SessionTracker:
             notes.append(f"hand: {det.reason}")
         reasons += [r for r in hand_reasons if r not in reasons]
         self._withhold_lost_hand(i, frames, reasons, notes)
+        self._hand_object_rigidity(i, frames, reasons, notes)
         confident = bool(np.all(np.isfinite(frames.hand[i])))
         self.lost = not confident
         detector.update_skin(color, det, confident)
@@ -607,7 +665,8 @@ class _SessionTracker:
             log.info("frame %d: object %s (class %s, confidence %.2f; best fit %s)", i, res.name, res.obj_class,
                      res.confidence, res.best_name or "-")
             notes.append(f"object: {res.name} ({res.obj_class}, confidence {res.confidence:.2f})")
-        ostep = self.ot.update(pts)
+        ostep = (self.ot.update(pts, T_table_hand=self._palm_pose_predicted()) if isinstance(self.ot, ObjectTracker)
+                 else self.ot.update(pts))
         if ostep.status == "no-object" and held and self.obj_T_last is not None:
             # hidden under the hand that holds it: it moves with the palm
             T = self.obj_T_last.copy()
@@ -737,7 +796,12 @@ def save_track(path: str | Path, track: Track) -> Path:
         "obj_class": np.array(track.obj_class), "class_confidence": np.array(track.class_confidence),
         "hand_confidence": track.hand_confidence, "object_confidence": track.object_confidence,
         "status": np.array(track.status, dtype="U64"), "reasons": np.array(track.reasons, dtype="U512"),
+        "object_status": np.array(track.object_status, dtype="U16"),
     })
+
+
+#: ``track.npz`` versions :func:`load_track` reads (1: before ``object_status``).
+_READABLE_TRACK_VERSIONS = (1, TRACK_SCHEMA_VERSION)
 
 
 def load_track(path: str | Path) -> Track:
@@ -754,8 +818,8 @@ def load_track(path: str | Path) -> Track:
             d = {k: z[k] for k in z.files}
     except (OSError, ValueError) as exc:
         raise ValueError(f"{p}: cannot read track: {exc}") from exc
-    if int(d.get("schema_version", -1)) != TRACK_SCHEMA_VERSION:
-        raise ValueError(f"{p}: expected schema_version {TRACK_SCHEMA_VERSION}, got {d.get('schema_version')}")
+    if int(d.get("schema_version", -1)) not in _READABLE_TRACK_VERSIONS:
+        raise ValueError(f"{p}: expected schema_version among {_READABLE_TRACK_VERSIONS}, got {d.get('schema_version')}")
     need = ("timestamps_s", "hand", "T_table_object", "obj_class", "class_confidence", "hand_confidence",
             "object_confidence", "status")
     missing = [k for k in need if k not in d]
@@ -766,6 +830,7 @@ def load_track(path: str | Path) -> Track:
                      obj_class=str(d["obj_class"]), class_confidence=float(d["class_confidence"]),
                      hand_confidence=d["hand_confidence"], object_confidence=d["object_confidence"],
                      status=tuple(str(s) for s in d["status"]),
-                     reasons=tuple(str(s) for s in d["reasons"]) if "reasons" in d else ())
+                     reasons=tuple(str(s) for s in d["reasons"]) if "reasons" in d else (),
+                     object_status=tuple(str(s) for s in d["object_status"]) if "object_status" in d else ())
     except ValueError as exc:
         raise ValueError(f"{p}: {exc}") from exc

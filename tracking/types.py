@@ -17,7 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-TRACK_SCHEMA_VERSION = 1
+#: 2: ``track.npz`` gained ``object_status`` (version 1 files still load; their statuses are
+#: derived from the poses and ``status``).
+TRACK_SCHEMA_VERSION = 2
+#: Per-frame object statuses of :attr:`Track.object_status`.
+OBJECT_STATUSES: tuple[str, ...] = ("tracked", "predicted", "lost")
 
 #: Object classes, one-hot order fixed (feature columns 18-23).
 OBJECT_CLASSES: tuple[str, ...] = ("mug", "cup", "bottle", "hammer", "spray_bottle", "salt_sprinkler")
@@ -79,6 +83,11 @@ class Track:
     reasons : tuple of str, length T
         Human-readable detail per frame ("" when there is nothing to say), e.g. why the hand was
         not found or which confidence fell below which threshold; empty = all "".
+    object_status : tuple of str, length T
+        Per frame one of :data:`OBJECT_STATUSES`: ``"tracked"`` (a pose fitted to this frame's
+        points), ``"predicted"`` (too few points, e.g. hidden under the hand: the pose is
+        predicted, moved with the holding hand; status ``"object-occluded"``), ``"lost"`` (NaN
+        pose). Empty (tracks written before it existed): derived from the poses and ``status``.
     """
 
     timestamps_s: np.ndarray
@@ -90,6 +99,7 @@ class Track:
     object_confidence: np.ndarray = field(default_factory=lambda: np.zeros(0))
     status: tuple[str, ...] = ()
     reasons: tuple[str, ...] = ()
+    object_status: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         T = len(np.asarray(self.timestamps_s))
@@ -113,6 +123,20 @@ class Track:
         if len(reasons) != T:
             raise ValueError(f"Track.reasons: expected {T} entries, got {len(reasons)}")
         object.__setattr__(self, "reasons", reasons)
+        has_pose = np.all(np.isfinite(pose.reshape(T, 16)), axis=1)
+        if len(self.object_status):
+            ostat = tuple(str(s) for s in self.object_status)
+            if len(ostat) != T:
+                raise ValueError(f"Track.object_status: expected {T} entries, got {len(ostat)}")
+            bad = sorted(set(ostat) - set(OBJECT_STATUSES))
+            if bad:
+                raise ValueError(f"Track.object_status: expected values among {OBJECT_STATUSES}, got {bad}")
+            if any((s == "lost") == bool(h) for s, h in zip(ostat, has_pose)):
+                raise ValueError("Track.object_status: 'lost' exactly where T_table_object is NaN expected")
+        else:
+            ostat = tuple(("predicted" if "object-occluded" in st.split("+") else "tracked") if h else "lost"
+                          for st, h in zip(status, has_pose))
+        object.__setattr__(self, "object_status", ostat)
         object.__setattr__(self, "timestamps_s", np.asarray(self.timestamps_s, dtype=np.float64))
         object.__setattr__(self, "hand", hand)
         object.__setattr__(self, "T_table_object", pose)
@@ -190,26 +214,43 @@ class ObjectTrackerState:
         The one before (the constant-velocity prediction; None after a re-registration).
     n_missing : int
         Frames in a row without enough object points.
+    T_hand_object : ndarray, shape (4, 4), or None
+        The object in the holding hand's frame while grasped (None: not held).
+    flip_evidence : float
+        Accumulated log-odds of a half-turn flip (:mod:`tracking.object_flip`).
+    since_flip_check : int
+        Tracked frames since the last flip check (-1: check on the next frame, threshold 0).
     """
 
     T_prev: np.ndarray | None = None
     T_prev2: np.ndarray | None = None
     n_missing: int = 0
+    T_hand_object: np.ndarray | None = None
+    flip_evidence: float = 0.0
+    since_flip_check: int = -1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "T_prev", _copy(self.T_prev))
         object.__setattr__(self, "T_prev2", _copy(self.T_prev2))
         object.__setattr__(self, "n_missing", int(self.n_missing))
+        object.__setattr__(self, "T_hand_object", _copy(self.T_hand_object))
+        object.__setattr__(self, "flip_evidence", float(self.flip_evidence))
+        object.__setattr__(self, "since_flip_check", int(self.since_flip_check))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """The chunk-file arrays (``obj_missing``, ``obj_T``, ``obj_T_prev``; NaN for None)."""
+        """The chunk-file arrays (``obj_missing``, ``obj_T``, ``obj_T_prev``, ``obj_T_hand``,
+        ``obj_flip``: evidence and frames since the check; NaN for None)."""
         return {"obj_missing": np.array(self.n_missing), "obj_T": _pack(self.T_prev, (4, 4)),
-                "obj_T_prev": _pack(self.T_prev2, (4, 4))}
+                "obj_T_prev": _pack(self.T_prev2, (4, 4)), "obj_T_hand": _pack(self.T_hand_object, (4, 4)),
+                "obj_flip": np.array([self.flip_evidence, self.since_flip_check], dtype=np.float64)}
 
     @classmethod
     def from_arrays(cls, d: dict[str, np.ndarray]) -> ObjectTrackerState:
-        """Inverse of :meth:`to_arrays`."""
-        return cls(_unpack(d["obj_T"]), _unpack(d["obj_T_prev"]), int(d["obj_missing"]))
+        """Inverse of :meth:`to_arrays` (chunks written before the grasp and flip fields read as
+        not held, no evidence)."""
+        flip = np.asarray(d["obj_flip"], float) if "obj_flip" in d else np.array([0.0, -1.0])
+        return cls(_unpack(d["obj_T"]), _unpack(d["obj_T_prev"]), int(d["obj_missing"]),
+                   _unpack(d["obj_T_hand"]) if "obj_T_hand" in d else None, float(flip[0]), int(flip[1]))
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ scale: 1.0
 up_axis: "+z"
 front_axis: "+x"                # rotationally symmetric: any horizontal axis
 axis_xy: auto
+symmetry: axial                 # a round cup: any turn about z maps it onto itself
 grasps:
   GRMID: {kind: side, z_frac: 0.0, azimuth_deg: 180, standoff_m: 0.026, preshape: power_small}
   GRBOT: {kind: side, z_frac: -0.6, azimuth_deg: 180, standoff_m: 0.026, preshape: power_small}

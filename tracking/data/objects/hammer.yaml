@@ -9,6 +9,7 @@ scale: 1.0
 up_axis: "+z"
 front_axis: principal
 axis_xy: [0.0, 0.0]
+symmetry: none
 grasps:
   GRTUE: {kind: top, xy_m: [-0.11, 0.0], finger_azimuth_deg: 90, standoff_m: 0.026, preshape: tool}
   GRHDL: {kind: top, xy_m: [-0.05, 0.0], finger_azimuth_deg: 90, standoff_m: 0.026, preshape: tool}

@@ -7,6 +7,7 @@ scale: 1.0                      # mesh units -> metres
 up_axis: "+z"                   # mesh axis pointing up when the object stands on the table
 front_axis: "+x"                # mesh axis that becomes canonical +x (the handle side)
 axis_xy: auto                   # body axis: centre of the lowest 10 % of the mesh
+symmetry: none                  # the handle
 grasps:
   GRMID: {kind: side, z_frac: 0.0, azimuth_deg: 180, standoff_m: 0.028, preshape: power}
   GRBOT: {kind: side, z_frac: -0.6, azimuth_deg: 180, standoff_m: 0.028, preshape: power}

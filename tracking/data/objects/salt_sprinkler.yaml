@@ -11,6 +11,7 @@ scale: 1.0
 up_axis: "+z"
 front_axis: "+x"
 axis_xy: [0.0, 0.0]
+symmetry: axial       # revolved profile
 grasps:
   GRMID: {kind: side, z_frac: 0.0, azimuth_deg: 180, standoff_m: 0.026, preshape: power_small}
   GRBOT: {kind: side, z_frac: -0.6, azimuth_deg: 180, standoff_m: 0.026, preshape: power_small}

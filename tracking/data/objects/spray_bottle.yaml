@@ -7,6 +7,7 @@ scale: 1.0
 up_axis: "+z"
 front_axis: "+y"
 axis_xy: auto
+symmetry: none            # nozzle and trigger
 grasps:
   GRHDL: {kind: side, z_frac: 0.45, azimuth_deg: 180, standoff_m: 0.03, preshape: trigger}
   GRMID: {kind: side, z_frac: -0.2, azimuth_deg: 180, standoff_m: 0.028, preshape: power}
