@@ -179,18 +179,22 @@ def status_missing(status: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     return hand, obj
 
 
-def extract(track: Track, obj: ObjectModel | None = None) -> np.ndarray:
+def extract(track: Track, obj: ObjectModel | None = None, *, predicted_objects: bool = True) -> np.ndarray:
     """Features of a :class:`~tracking.types.Track`, shape (T, 26) (see :func:`features_from_state`).
 
     A track with ``class_confidence == 0`` (no object found) gets NaN object-class columns.
     Frames whose status says the hand (object) was not found get NaN hand (object-pose)
     columns and NaN relation columns (:func:`status_missing`), never the tracker's last guess.
+    Frames whose ``track.object_status`` is ``"predicted"`` (hidden under the hand, moved with
+    it) keep that pose unless ``predicted_objects=False`` (then NaN, as a gap); ``"lost"`` is NaN.
     """
     if not isinstance(track, Track):
         raise FeatureError(f"extract: expected a Track, got {type(track).__name__}")
     # class_confidence 0 means the class is unknown (no object was found): NaN one-hot, not a guess
     obj_class = track.obj_class if track.class_confidence > 0 and track.obj_class != UNKNOWN_CLASS else None
     hand_missing, obj_missing = status_missing(track.status)
+    ostat = np.asarray(getattr(track, "object_status", ()) or ("tracked",) * len(track))
+    obj_missing = obj_missing | (ostat == "lost") | ((ostat == "predicted") & (not predicted_objects))
     hand, pose = track.hand, track.T_table_object
     if hand_missing.any():
         hand = hand.copy()

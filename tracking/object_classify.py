@@ -20,7 +20,11 @@
 
   Among accepted models the one with the best ``fitness * coverage`` wins; its confidence is the
   softmax probability over all models' scores (temperature ``class_temperature`` of the
-  registration config). For "unknown" the confidence is ``1 - best score``.
+  registration config). A winner whose confidence is below ``min_confidence`` (several models
+  fit about equally: a block that fits a cup about as well as a salt sprinkler is neither) is
+  not accepted either. For "unknown" the confidence is ``1 - best score``, and the object is
+  still tracked, as a generic rigid cloud (:class:`PointSetTracker`: its segmented points are
+  the model).
 - :class:`PointSetTracker`: an "unknown" object is tracked as a point set: the first frame's cluster,
   expressed in its upright oriented box frame, is the reference; each later frame is registered to it
   by point-to-point ICP (Open3D) from a damped constant-velocity prediction, with a restart from the
@@ -334,6 +338,8 @@ class ClassifyConfig:
         Include the FPFH + RANSAC pose candidate (the upright hypotheses are always tried).
     prefer_upright : bool
         As in :func:`~tracking.object_tracker.register_object` (objects start on the table).
+    min_confidence : float
+        In [0, 1]: a best accepted model with a lower softmax confidence gives "unknown" (0: off).
     """
 
     min_fitness: float = 0.9
@@ -343,9 +349,10 @@ class ClassifyConfig:
     registration: ObjectTrackerConfig = field(default_factory=ObjectTrackerConfig)
     use_fpfh: bool = True
     prefer_upright: bool = True
+    min_confidence: float = 0.5
 
     def __post_init__(self) -> None:
-        for n in ("min_fitness", "min_coverage"):
+        for n in ("min_fitness", "min_coverage", "min_confidence"):
             v = getattr(self, n)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"ClassifyConfig.{n}: expected in [0, 1], got {v!r}")
@@ -503,6 +510,9 @@ def classify_candidate(
     win = max(accepted, key=lambda n: fits[n].registration.quality.score)
     z = (scores - scores.max()) / rc.class_temperature
     p = np.exp(z) / np.exp(z).sum()
+    if p[names.index(win)] < cfg.min_confidence:
+        log.info("best fit %s has confidence %.2f < %.2f: unknown object", win, p[names.index(win)], cfg.min_confidence)
+        return CandidateClass(UNKNOWN_CLASS, UNKNOWN_CLASS, float(1.0 - p[names.index(win)]), T_box, fits, best)
     return CandidateClass(win, library[win].obj_class, float(p[names.index(win)]),
                           fits[win].registration.T_table_object, fits, best)
 

@@ -112,8 +112,9 @@ class ObjectTrackerConfig:
         disables the check (the old behaviour).
     flip_prior_log_odds : float
         Accumulated log-odds a flip must exceed before it is applied (continuity: a half-turn
-        jump of a tracked object is improbable); on the first check after a registration the
-        threshold is 0 (the registration itself did not know).
+        jump of a tracked object is improbable); on the first check after a registration a half
+        turn about the body axis ``z`` needs only log-odds > 0 (nothing is known about the yaw),
+        one upside down always the full prior (registration already prefers upright).
     flip_decay : float
         Factor in [0, 1) applied to the accumulated log-odds at each check (old evidence fades).
     flip_n_eff : float
@@ -124,6 +125,9 @@ class ObjectTrackerConfig:
         Surface samples of the flip cost (denser than ``n_model_points``).
     flip_icp_iterations : int
         ICP iterations refining each flipped hypothesis.
+    flip_voxel_m : float
+        Voxel size of the cloud the flip cost is computed on (finer than ``voxel_m``: the
+        asymmetric detail is small).
     predict_max_frames : int
         An object without enough points keeps a predicted pose (status ``"predicted"``: moved
         with the hand that holds it, else where it was) for at most this many frames in a row;
@@ -160,6 +164,7 @@ class ObjectTrackerConfig:
     flip_truncate_m: float = 0.006
     flip_model_points: int = 12000
     flip_icp_iterations: int = 10
+    flip_voxel_m: float = 0.0035
     predict_max_frames: int = 90
 
     def __post_init__(self) -> None:
@@ -864,7 +869,7 @@ class ObjectTracker:
         return ObjectStep(T, conf, "predicted",
                           f"{why}; pose predicted {'from the holding hand' if held else 'where it was'}")
 
-    def _flip_step(self, down: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, str]:
+    def _flip_step(self, obs: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, str]:
         """Half-turn check (:mod:`tracking.object_flip`) when due; the (possibly flipped) pose."""
         from tracking.object_flip import check_flips
 
@@ -877,11 +882,11 @@ class ObjectTracker:
             if self._since_check < c.flip_check_every:
                 return T, ""
         self._since_check = 0
-        chk = check_flips(down, T, self.model, c, self.camera_centre_table)
+        chk = check_flips(voxel_downsample(obs, c.flip_voxel_m), T, self.model, c, self.camera_centre_table)
         if chk.T_best is None:
             return T, ""
         self._flip_evidence = c.flip_decay * self._flip_evidence + chk.log_odds
-        threshold = 0.0 if first else c.flip_prior_log_odds
+        threshold = 0.0 if first and chk.best_name == "z" else c.flip_prior_log_odds
         log.debug("flip check: %s log-odds %.2f (accumulated %.2f, threshold %.1f)", chk.best_name,
                   chk.log_odds, self._flip_evidence, threshold)
         if self._flip_evidence <= threshold or chk.log_odds <= 0:
@@ -930,7 +935,7 @@ class ObjectTracker:
             reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
                                   T_hint=self.T_prev)
             self._since_check = None
-            T, note = self._flip_step(down, reg.T_table_object)
+            T, note = self._flip_step(obs, reg.T_table_object)
             self._accept(T)
             self._anchor(T, T_table_hand)
             self.T_prev2 = None
@@ -942,7 +947,7 @@ class ObjectTracker:
             reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
                                   prefer_upright=True)
             self._since_check = None
-            T, note = self._flip_step(down, reg.T_table_object)
+            T, note = self._flip_step(obs, reg.T_table_object)
             self._accept(T)
             self.T_prev2 = None
             return ObjectStep(T, self._confidence(reg.quality), "ok",
@@ -952,7 +957,7 @@ class ObjectTracker:
         q = fit_quality(down, T, self.model, c, self.camera_centre_table)
         why = self._degraded(q)
         if not why:
-            T, note = self._flip_step(down, T)
+            T, note = self._flip_step(obs, T)
             self._accept(T)
             self._anchor(T, T_table_hand)
             return ObjectStep(T, self._confidence(q), "ok", note, q)
@@ -962,7 +967,7 @@ class ObjectTracker:
                               T_hint=T)
         if reg.quality.score >= q.score and not self._degraded(reg.quality):
             self._since_check = None
-            T, note = self._flip_step(down, reg.T_table_object)
+            T, note = self._flip_step(obs, reg.T_table_object)
             self._accept(T)
             self._anchor(T, T_table_hand)
             self.T_prev2 = None

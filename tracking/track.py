@@ -681,7 +681,10 @@ class _SessionTracker:
         out = self._object_step(i, ostep, frames, notes)
         if np.all(np.isfinite(frames.T_table_object[i])):
             self.obj_T_last, self.obj_conf_last = frames.T_table_object[i].copy(), float(frames.object_confidence[i])
-            self.obj_centre = pts.mean(axis=0)
+            if len(pts):
+                self.obj_centre = pts.mean(axis=0)
+            elif self.obj_centre is not None:   # predicted (hidden): it moved with the palm
+                self.obj_centre = self.obj_centre + shift
         elif ostep.status == "no-object" and self.obj_centre is not None:
             self.obj_centre = self.obj_centre + shift
         return out
