@@ -20,7 +20,11 @@
 
   Among accepted models the one with the best ``fitness * coverage`` wins; its confidence is the
   softmax probability over all models' scores (temperature ``class_temperature`` of the
-  registration config). For "unknown" the confidence is ``1 - best score``.
+  registration config). A winner whose confidence is below ``min_confidence`` (several models
+  fit about equally: a block that fits a cup about as well as a salt sprinkler is neither) is
+  not accepted either. For "unknown" the confidence is ``1 - best score``, and the object is
+  still tracked, as a generic rigid cloud (:class:`PointSetTracker`: its segmented points are
+  the model).
 - :class:`PointSetTracker`: an "unknown" object is tracked as a point set: the first frame's cluster,
   expressed in its upright oriented box frame, is the reference; each later frame is registered to it
   by point-to-point ICP (Open3D) from a damped constant-velocity prediction, with a restart from the
@@ -71,13 +75,12 @@ from .object_tracker import (
     register_object,
     voxel_downsample,
 )
-from .objects import _AXES, _build_grasp, _scene_for, canonical_mesh, load_object
+from .objects import _build_grasp, _scene_for, canonical_mesh, load_object, parse_symmetry
 from .types import (
     OBJECT_CLASSES,
     UNKNOWN_CLASS,
     ObjectModel,
     ObjectModelError,
-    ObjectSymmetry,
     PointSetTrackerState,
 )
 
@@ -208,30 +211,6 @@ def parse_object_arg(spec: str) -> tuple[str, Path]:
     return name, p
 
 
-def _parse_symmetry(spec: Any, where: str) -> ObjectSymmetry:
-    if spec is None or spec == "none":
-        return ObjectSymmetry()
-    if isinstance(spec, str):
-        spec = {"kind": spec}
-    if not isinstance(spec, dict):
-        raise ObjectModelError(f"{where}: symmetry: expected none, axial or a mapping with kind/axis/order, got {spec!r}")
-    bad = set(spec) - {"kind", "axis", "order"}
-    if bad:
-        raise ObjectModelError(f"{where}: symmetry: unexpected keys {sorted(bad)}; expected kind, axis, order")
-    axis = spec.get("axis", "+z")
-    if isinstance(axis, str):
-        if axis not in _AXES:
-            raise ObjectModelError(f"{where}: symmetry.axis: expected one of {sorted(_AXES)} or [x, y, z], got {axis!r}")
-        i, s = _AXES[axis]
-        v = [0.0, 0.0, 0.0]
-        v[i] = s
-        axis = v
-    try:
-        return ObjectSymmetry(kind=str(spec.get("kind", "none")), axis=tuple(axis), order=int(spec.get("order", 0)))
-    except (ObjectModelError, TypeError, ValueError) as exc:
-        raise ObjectModelError(f"{where}: symmetry: {exc}") from exc
-
-
 def load_user_object(name: str, mesh_path: str | Path, yaml_path: str | Path | None = None) -> ObjectModel:
     """A user's own object model from a mesh and an optional YAML description (schema: module doc).
 
@@ -330,7 +309,7 @@ def load_user_object(name: str, mesh_path: str | Path, yaml_path: str | Path | N
     grasps = {k: _build_grasp(k, s, v, axis_xy, scene, where) for k, s in grasps_spec.items()}
     model = ObjectModel(name=str(name), obj_class=obj_class, vertices=v, faces=faces, grasps=grasps,
                         axis_xy=axis_xy, T_object_mesh=T_object_mesh, source=str(mesh_path),
-                        symmetry=_parse_symmetry(d.get("symmetry"), where))
+                        symmetry=parse_symmetry(d.get("symmetry"), where))
     log.info("user object %s from %s: %.3f x %.3f x %.3f m, class %s, symmetry %s, grasps %s",
              name, mesh_path, *np.ptp(v, axis=0), obj_class, model.symmetry.kind, sorted(grasps))
     return model
@@ -359,6 +338,8 @@ class ClassifyConfig:
         Include the FPFH + RANSAC pose candidate (the upright hypotheses are always tried).
     prefer_upright : bool
         As in :func:`~tracking.object_tracker.register_object` (objects start on the table).
+    min_confidence : float
+        In [0, 1]: a best accepted model with a lower softmax confidence gives "unknown" (0: off).
     """
 
     min_fitness: float = 0.9
@@ -368,9 +349,10 @@ class ClassifyConfig:
     registration: ObjectTrackerConfig = field(default_factory=ObjectTrackerConfig)
     use_fpfh: bool = True
     prefer_upright: bool = True
+    min_confidence: float = 0.5
 
     def __post_init__(self) -> None:
-        for n in ("min_fitness", "min_coverage"):
+        for n in ("min_fitness", "min_coverage", "min_confidence"):
             v = getattr(self, n)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"ClassifyConfig.{n}: expected in [0, 1], got {v!r}")
@@ -528,6 +510,9 @@ def classify_candidate(
     win = max(accepted, key=lambda n: fits[n].registration.quality.score)
     z = (scores - scores.max()) / rc.class_temperature
     p = np.exp(z) / np.exp(z).sum()
+    if p[names.index(win)] < cfg.min_confidence:
+        log.info("best fit %s has confidence %.2f < %.2f: unknown object", win, p[names.index(win)], cfg.min_confidence)
+        return CandidateClass(UNKNOWN_CLASS, UNKNOWN_CLASS, float(1.0 - p[names.index(win)]), T_box, fits, best)
     return CandidateClass(win, library[win].obj_class, float(p[names.index(win)]),
                           fits[win].registration.T_table_object, fits, best)
 
