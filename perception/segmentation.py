@@ -74,12 +74,17 @@ class TablePlaneConfig:
 
 @dataclass(frozen=True)
 class SkinConfig:
-    """Skin colour box in YCrCb (OpenCV 8-bit ranges) and the hand's height band."""
+    """Skin colour box in YCrCb (OpenCV 8-bit ranges) and the hand's height band.
+
+    ``min_height_m`` is 5 mm: a finger lying flat on the table is 10-15 mm thick and its top
+    surface only that high, so the former 15 mm cut such fingers off (issue 13); the skin colour
+    keeps the table itself out.
+    """
 
     cr_range: tuple[int, int] = (135, 180)
     cb_range: tuple[int, int] = (80, 135)
     y_min: int = 40
-    min_height_m: float = 0.015
+    min_height_m: float = 0.005
     max_height_m: float = 0.8
     min_area_px: int = 150
     max_components: int = 1

@@ -89,6 +89,22 @@ class HandTrackerConfig:
         kept.
     seed : int
         Seed of the tracker's random generator.
+    lost_relative : float
+        The lost threshold adapts to the session: a frame is "low" when its confidence is below
+        ``min(lost_confidence, lost_relative * reference)``, the reference being a running mean
+        (rate ``reference_rate``) of the confidences of the frames tracked so far. A real hand
+        that the average model fits at 0.4 throughout is then not "lost" every frame; a pose that
+        slides off the hand (confidence falling to a fraction of the session's) is. 0: the fixed
+        ``lost_confidence`` alone.
+    reference_rate : float
+        Update rate of that running reference (per frame, in (0, 1]).
+    replace_margin : float
+        A re-initialised pose replaces the tracked one only when its objective (no temporal
+        prior) is lower by more than this (the image terms are in [0, 1]): re-detection is for a
+        clearly wrong track, not a coin toss between two similar fits every few frames.
+    prior_velocity : bool
+        The temporal prior pulls towards the constant-velocity prediction ``x + damping * (x -
+        x_prev)`` rather than the last pose (which lags a moving hand).
     """
 
     pso: PSOConfig = field(default_factory=PSOConfig)
@@ -106,6 +122,10 @@ class HandTrackerConfig:
     grasp_radius_m: float = 0.15
     refine: RefineConfig = field(default_factory=RefineConfig)
     seed: int = 0
+    lost_relative: float = 0.6
+    reference_rate: float = 0.1
+    replace_margin: float = 0.05
+    prior_velocity: bool = True
 
     def __post_init__(self) -> None:
         for name in ("spread_position_m", "spread_quaternion", "spread_angle_rad"):
@@ -115,6 +135,10 @@ class HandTrackerConfig:
             raise ValueError(f"HandTrackerConfig.velocity_damping: expected in [0, 1], got {self.velocity_damping}")
         if self.lost_frames < 1:
             raise ValueError(f"HandTrackerConfig.lost_frames: expected >= 1, got {self.lost_frames}")
+        if not 0 <= self.lost_relative <= 1 or not 0 < self.reference_rate <= 1 or self.replace_margin < 0:
+            raise ValueError(f"HandTrackerConfig: expected lost_relative in [0, 1], reference_rate in (0, 1] and "
+                             f"replace_margin >= 0, got {self.lost_relative}, {self.reference_rate}, "
+                             f"{self.replace_margin}")
 
     def spread(self, scale: float = 1.0) -> np.ndarray:
         """Per-parameter swarm spread, shape (27,)."""
@@ -136,6 +160,29 @@ class HandStep:
     reason: str = ""
     objective: float = float("nan")
     n_evaluations: int = 0
+
+
+def hand_length_m(shape: HandShape) -> float:
+    """Wrist to middle fingertip of the open, flat hand (metres)."""
+    from tracking.hand_model import keypoints
+
+    kp = keypoints(neutral_pose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)), shape)
+    return float(np.linalg.norm(kp[12] - kp[0]))
+
+
+def shape_for_hand_length(length_m: float, base: HandShape | None = None) -> HandShape:
+    """``base`` (default average hand) uniformly scaled to a wrist-to-middle-tip length (metres).
+
+    Raises
+    ------
+    ValueError
+        A length outside 0.10-0.30 m (millimetres passed as metres, or a typo).
+    """
+    L = float(length_m)
+    if not 0.10 <= L <= 0.30:
+        raise ValueError(f"shape_for_hand_length: expected 0.10-0.30 m (wrist to middle fingertip), got {L!r}")
+    b = base or HandShape.default()
+    return b.scaled(L / hand_length_m(b))
 
 
 def _project(X: np.ndarray) -> np.ndarray:
@@ -216,6 +263,20 @@ class HandTracker:
         self.n_reinit = 0
         self._blob: np.ndarray | None = None
         self._T_obj: np.ndarray | None = None
+        self.conf_ref: float | None = None
+
+    @property
+    def lost_threshold(self) -> float:
+        """Confidence below which the current frame counts towards a lost track (see
+        ``HandTrackerConfig.lost_relative``)."""
+        c = self.config
+        if c.lost_relative <= 0 or self.conf_ref is None:
+            return c.lost_confidence
+        return float(min(c.lost_confidence, c.lost_relative * self.conf_ref))
+
+    def _update_reference(self, conf: float) -> None:
+        r = self.config.reference_rate
+        self.conf_ref = conf if self.conf_ref is None else (1 - r) * self.conf_ref + r * conf
 
     # ------------------------------------------------------------------ state
     def reset(self, params: np.ndarray | None = None) -> None:
@@ -231,6 +292,7 @@ class HandTracker:
         self.n_low = 0
         self._blob = None
         self._T_obj = None
+        self.conf_ref = None
 
     def state(self) -> HandTrackerState:
         """What the next frame depends on (a copy), for :meth:`restore` (e.g. after a resume)."""
@@ -289,6 +351,8 @@ class HandTracker:
         self._blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
         self._T_obj = obs.T_table_object
         conf = self._confidence(f, x)
+        if self.conf_ref is None:
+            self._update_reference(conf)
         return HandStep(x.copy(), conf, "ok", "automatic initialisation", fx,
                         len(grid) + res.n_evaluations + 2)
 
@@ -389,14 +453,16 @@ class HandTracker:
             seeds.append(library)
         self._blob = blob
         self._T_obj = obs.T_table_object
-        f = HandObjective(obs, self.shape, cfg.objective, prior=self.x)
+        prior = self.x if velocity is None or not cfg.prior_velocity else clamp_to_limits(self.x + velocity)
+        f = HandObjective(obs, self.shape, cfg.objective, prior=prior)
         res = pso_minimise(f, self.x, cfg.spread(), cfg.pso, self.rng,
                            lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], velocity=velocity,
                            project=_project, extra_seeds=np.vstack(seeds) if seeds else None)
         x, fx = self._refine(res.x, res.f, obs, f)
         conf = self._confidence(f, x)
         n_eval = res.n_evaluations + 2
-        if conf < cfg.lost_confidence and cfg.refine.iterations > 0 and recovery:
+        lost_c = self.lost_threshold
+        if conf < lost_c and cfg.refine.iterations > 0 and recovery:
             # recovery: refine the data-driven predictions too and keep the best explanation
             for s0 in recovery:
                 xs, fs = self._refine(s0, float(f(s0[None])[0]), obs, f)
@@ -404,10 +470,11 @@ class HandTracker:
                 if fs < fx:
                     x, fx = xs, fs
             conf = self._confidence(f, x)
-        if conf < cfg.lost_confidence:
+        if conf < lost_c:
             self.n_low += 1
         else:
             self.n_low = 0
+            self._update_reference(conf)
         if self.n_low >= cfg.lost_frames:
             log.info("hand lost (confidence %.2f for %d frames): re-initialising", conf, self.n_low)
             self.n_reinit += 1
@@ -423,16 +490,17 @@ class HandTracker:
             f0 = HandObjective(obs, self.shape, cfg.objective)
             e_track, e_init = (float(v) for v in f0(np.stack([x, step.params])))
             n_eval += step.n_evaluations + 2
-            why = f"confidence below {cfg.lost_confidence} for {cfg.lost_frames} frames"
-            if e_init < e_track:
-                status = "re-initialised" if step.confidence >= cfg.lost_confidence else "hand-lost"
+            why = f"confidence below {lost_c:.2f} for {cfg.lost_frames} frames"
+            if e_init < e_track - cfg.replace_margin:
+                status = "re-initialised" if step.confidence >= lost_c else "hand-lost"
                 return HandStep(step.params, step.confidence, status, why, step.objective, n_eval)
-            log.info("re-initialisation rejected (objective %.3f >= tracked %.3f)", e_init, e_track)
+            log.info("re-initialisation rejected (objective %.3f, tracked %.3f, margin %.3f)", e_init, e_track,
+                     cfg.replace_margin)
             self.x_prev, self.x = x_cur, x
-            self.n_low = 0 if conf >= cfg.lost_confidence else cfg.lost_frames - 1
+            self.n_low = 0 if conf >= lost_c else cfg.lost_frames - 1
             return HandStep(x.copy(), conf, "hand-lost", why + "; re-initialisation rejected", fx,
                             n_eval)
         self.x_prev, self.x = self.x, x
-        status = "ok" if conf >= cfg.lost_confidence else "hand-lost"
+        status = "ok" if conf >= lost_c else "hand-lost"
         return HandStep(x.copy(), conf, status, "" if status == "ok" else f"confidence {conf:.2f}",
                         fx, n_eval)

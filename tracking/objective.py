@@ -77,6 +77,16 @@ class HandObjectiveConfig:
         ROI padding around the skin blob, as a fraction of its size (plus 8 pixels).
     min_skin_px : int
         Fewer skin pixels (full resolution) than this: no hand observation.
+    silhouette_soft_px : float
+        Tolerance of the silhouette term to an imperfect skin mask: a rendered pixel outside the
+        observed skin at distance ``t`` (low-resolution pixels, distance transform of the mask)
+        counts ``max(0, 1 - t / silhouette_soft_px)`` of an intersection pixel, so a mask that
+        misses the hand's rim by a pixel or two (overexposed skin, a blocky working-resolution
+        mask) costs little while a finger rendered far from any skin costs in full. 0: the plain
+        Dice term.
+    fast : bool
+        Compute the table and object penetration terms in one compiled kernel; False: the NumPy
+        reference (the same values to rounding), kept for tests.
     """
 
     clamp_m: float = 0.04
@@ -92,12 +102,14 @@ class HandObjectiveConfig:
     roi_target_px: int = 48
     roi_margin: float = 0.25
     min_skin_px: int = 60
+    silhouette_soft_px: float = 0.0
+    fast: bool = True
 
     def __post_init__(self) -> None:
         if not self.clamp_m > 0:
             raise ValueError(f"HandObjectiveConfig.clamp_m: expected > 0, got {self.clamp_m}")
         for name in ("silhouette_weight", "penetration_weight", "penetration_tolerance_m",
-                     "collision_weight", "temporal_weight", "roi_margin"):
+                     "collision_weight", "temporal_weight", "roi_margin", "silhouette_soft_px"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"HandObjectiveConfig.{name}: expected >= 0, got {getattr(self, name)}")
         if int(self.roi_step) < 0 or int(self.roi_target_px) < 4:
@@ -145,9 +157,25 @@ def _splat(zbuf: np.ndarray, cx_: float, cy_: float, cz: float, r: float, fx: fl
     i0 = max(int(np.floor(v_c - dv)), 0)
     i1 = min(int(np.ceil(v_c + dv)), h - 1)
     cc = cx_ * cx_ + cy_ * cy_ + cz * cz - r * r
+    qa = r * r - cy_ * cy_ - cz * cz  # disc(dx) = qa dx^2 + qb dx + qc on each row; qa < 0 here
     for i in range(i0, i1 + 1):
         dy = (i - py) / fy
-        for j in range(j0, j1 + 1):
+        # the row's pixels with disc >= 0 lie between the roots of that quadratic: visit only
+        # those (one pixel of slack each side; the test below still decides), not the whole box
+        g = dy * cy_ + cz
+        qb = 2.0 * cx_ * g
+        qc = g * g - (dy * dy + 1.0) * cc
+        ja, jb = j0, j1
+        if qa < 0.0:
+            q = qb * qb - 4.0 * qa * qc
+            if q < 0.0:
+                continue
+            sq = np.sqrt(q)
+            xa = (-qb + sq) / (2.0 * qa)
+            xb = (-qb - sq) / (2.0 * qa)
+            ja = max(j0, int(np.floor(xa * fx + px)) - 1)
+            jb = min(j1, int(np.ceil(xb * fx + px)) + 1)
+        for j in range(ja, jb + 1):
             dx = (j - px) / fx
             dd = dx * dx + dy * dy + 1.0
             dc = dx * cx_ + dy * cy_ + cz
@@ -171,8 +199,11 @@ def _render_batch(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float, 
 
 def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float, px: float, py: float,
                  obs_depth: np.ndarray, obs_skin: np.ndarray, occluder: np.ndarray,
-                 clamp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per hypothesis: (sum of clamped depth differences over U, |o_s & r_m|, |o_s | r_m|)."""
+                 clamp: float, soft_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per hypothesis: (sum of clamped depth differences over U, |o_s & r_m|, |o_s | r_m|).
+
+    A rendered pixel outside the observed skin adds ``soft_w`` (h, w) to the intersection (zeros:
+    the plain Dice; see ``HandObjectiveConfig.silhouette_soft_px``)."""
     n, s = centres.shape[0], centres.shape[1]
     h, w = obs_depth.shape
     dsum = np.zeros(n)
@@ -193,8 +224,8 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
                 os_ = obs_skin[i, j]
                 if rm or os_:
                     nu += 1.0
-                    if rm and os_:
-                        ni += 1.0
+                    if rm:
+                        ni += 1.0 if os_ else soft_w[i, j]
                     rd = hz if rm else oc
                     od = obs_depth[i, j]
                     if np.isfinite(rd) and np.isfinite(od):
@@ -206,6 +237,43 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
         inter[k] = ni
         union[k] = nu
     return dsum, inter, union
+
+
+@numba.njit(cache=True)
+def _penetration_batch(centres: np.ndarray, radii: np.ndarray, tol: float, grid: np.ndarray,
+                       lo: np.ndarray, voxel: float, R_ot: np.ndarray, t_ot: np.ndarray,
+                       with_object: bool) -> np.ndarray:
+    """Sum over spheres of their penetration (m) into the table ``z = 0`` and, with an object, into
+    the object (trilinear signed distance on ``grid``; points off the grid: no contact); (N,)."""
+    n, s = centres.shape[0], centres.shape[1]
+    gx, gy, gz = grid.shape[0], grid.shape[1], grid.shape[2]
+    out = np.zeros(n)
+    for k in range(n):
+        pen = 0.0
+        for m in range(s):
+            x, y, z = centres[k, m, 0], centres[k, m, 1], centres[k, m, 2]
+            r = radii[m] - tol
+            if r - z > 0.0:
+                pen += r - z
+            if not with_object:
+                continue
+            fx_ = (R_ot[0, 0] * x + R_ot[0, 1] * y + R_ot[0, 2] * z + t_ot[0] - lo[0]) / voxel
+            fy_ = (R_ot[1, 0] * x + R_ot[1, 1] * y + R_ot[1, 2] * z + t_ot[1] - lo[1]) / voxel
+            fz_ = (R_ot[2, 0] * x + R_ot[2, 1] * y + R_ot[2, 2] * z + t_ot[2] - lo[2]) / voxel
+            if not (fx_ >= 0 and fy_ >= 0 and fz_ >= 0 and fx_ <= gx - 1.000001 and fy_ <= gy - 1.000001
+                    and fz_ <= gz - 1.000001):
+                continue
+            i, j, q = int(fx_), int(fy_), int(fz_)
+            tx, ty, tz = fx_ - i, fy_ - j, fz_ - q
+            c00 = grid[i, j, q] * (1 - tx) + grid[i + 1, j, q] * tx
+            c10 = grid[i, j + 1, q] * (1 - tx) + grid[i + 1, j + 1, q] * tx
+            c01 = grid[i, j, q + 1] * (1 - tx) + grid[i + 1, j, q + 1] * tx
+            c11 = grid[i, j + 1, q + 1] * (1 - tx) + grid[i + 1, j + 1, q + 1] * tx
+            sd = (c00 * (1 - ty) + c10 * ty) * (1 - tz) + (c01 * (1 - ty) + c11 * ty) * tz
+            if r - sd > 0.0:
+                pen += r - sd
+        out[k] = pen
+    return out
 
 
 # fast-math without the no-NaN / no-inf assumptions (the kernel relies on inf and isfinite):
@@ -468,10 +536,16 @@ class HandObservation:
         return int(self.skin.sum())
 
 
-def _block_reduce(depth: np.ndarray, skin: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
+def _block_reduce(depth: np.ndarray, skin: np.ndarray, step: int,
+                  max_side: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Block median of depth and block majority of skin; blocks wider than ``max_side`` pixels
+    are sampled on a ``max_side`` x ``max_side`` grid, so the work per block stays bounded at
+    any input resolution."""
     h, w = depth.shape[0] // step, depth.shape[1] // step
-    d = depth[: h * step, : w * step].reshape(h, step, w, step).transpose(0, 2, 1, 3).reshape(h, w, -1)
-    s = skin[: h * step, : w * step].reshape(h, step, w, step).mean(axis=(1, 3))
+    st = max(1, -(-step // max_side))
+    d = depth[: h * step, : w * step].reshape(h, step, w, step)[:, ::st, :, ::st]
+    d = d.transpose(0, 2, 1, 3).reshape(h, w, -1)
+    s = skin[: h * step, : w * step].reshape(h, step, w, step)[:, ::st, :, ::st].mean(axis=(1, 3))
     with np.errstate(all="ignore"):
         import warnings
 
@@ -657,6 +731,25 @@ def object_sdf(obj: object) -> ObjectSDF:
     return sdf
 
 
+_NO_GRID = np.zeros((2, 2, 2))
+
+
+def soft_silhouette_weights(skin: np.ndarray, soft_px: float) -> np.ndarray:
+    """Per-pixel intersection weight of a rendered pixel outside the skin mask, float64 (h, w).
+
+    ``max(0, 1 - t / soft_px)`` with ``t`` the Euclidean distance (pixels) to the nearest mask
+    pixel; 0 inside the mask (a skin pixel counts 1 in the kernel anyway) and everywhere when
+    ``soft_px`` is 0.
+    """
+    m = np.asarray(skin, bool)
+    if soft_px <= 0 or not m.any():
+        return np.zeros(m.shape)
+    import cv2
+
+    t = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 3).astype(np.float64)
+    return np.where(m, 0.0, np.clip(1.0 - t / float(soft_px), 0.0, 1.0))
+
+
 # adjacent finger pairs (index-middle, middle-ring, ring-little): abduction in a common
 # "towards the thumb" direction must not increase from index to little
 _ABD_IDX = np.array([12, 16, 20, 24])
@@ -691,6 +784,7 @@ class HandObjective:
             self._obj_sdf = (object_sdf(observation.obj), invert(observation.T_table_object))
         self._radii = np.ascontiguousarray(self.shape.sphere_radii(), dtype=np.float64)
         self.n_evaluations = 0
+        self._soft_w = soft_silhouette_weights(observation.skin, c.silhouette_soft_px)
 
     def terms(self, params: np.ndarray) -> dict[str, np.ndarray]:
         """All terms per hypothesis (unweighted): ``depth`` in [0, 1], ``silhouette`` (1 - dice),
@@ -703,20 +797,29 @@ class HandObjective:
         T = obs.T_camera_table
         cam = centres @ T[:3, :3].T + T[:3, 3]
         K = obs.intrinsics
+        tol = c.penetration_tolerance_m
         kernel = _score_batch_parallel if _WORKERS > 1 else _score_batch
         dsum, inter, union = kernel(
-            np.ascontiguousarray(cam), np.ascontiguousarray(radii, dtype=np.float64), K.fx, K.fy, K.cx,
-            K.cy, obs.depth_m, obs.skin, obs.occluder_m, float(c.clamp_m))
+            np.ascontiguousarray(cam), radii, K.fx, K.fy, K.cx, K.cy, obs.depth_m, obs.skin, obs.occluder_m,
+            float(c.clamp_m), self._soft_w)
         depth = dsum / (c.clamp_m * (union + 1e-6))
         dice = 2.0 * inter / (inter + union + 1e-6)
         # penetration (cm): object and table
-        tol = c.penetration_tolerance_m
-        pen = np.clip(radii[None, :] - tol - centres[..., 2], 0, None).sum(axis=1)
-        if self._obj_sdf is not None:
-            sdf, T_ot = self._obj_sdf
-            co = centres.reshape(-1, 3) @ T_ot[:3, :3].T + T_ot[:3, 3]
-            sd = sdf(co)
-            pen = pen + np.clip(np.tile(radii - tol, len(p)) - sd, 0, None).reshape(len(p), -1).sum(axis=1)
+        if c.fast:
+            if self._obj_sdf is not None:
+                sdf, T_ot = self._obj_sdf
+                pen = _penetration_batch(np.ascontiguousarray(centres), radii, tol, sdf.grid, sdf.lo, sdf.voxel,
+                                         np.ascontiguousarray(T_ot[:3, :3]), np.ascontiguousarray(T_ot[:3, 3]), True)
+            else:
+                pen = _penetration_batch(np.ascontiguousarray(centres), radii, tol, _NO_GRID, np.zeros(3), 1.0,
+                                         np.eye(3), np.zeros(3), False)
+        else:
+            pen = np.clip(radii[None, :] - tol - centres[..., 2], 0, None).sum(axis=1)
+            if self._obj_sdf is not None:
+                sdf, T_ot = self._obj_sdf
+                co = centres.reshape(-1, 3) @ T_ot[:3, :3].T + T_ot[:3, 3]
+                sd = sdf(co)
+                pen = pen + np.clip(np.tile(radii - tol, len(p)) - sd, 0, None).reshape(len(p), -1).sum(axis=1)
         pen_cm = pen * 100.0
         a = p[:, _ABD_IDX] * _ABD_TOWARD_THUMB
         coll = np.clip(a[:, 1:] - a[:, :-1], 0, None).sum(axis=1)

@@ -168,6 +168,13 @@ class TrackConfig:
     user_objects : tuple of (name, mesh path)
         The user's own object meshes (``--object NAME=mesh.ply``; a YAML beside the mesh gives
         symmetry and grasp frames), registered besides the built-in models.
+    hand_length_m : float or None
+        The user's hand length, wrist to middle fingertip (metres; ``--hand-length MM``): the
+        default hand shape is scaled to it (:func:`tracking.hand_tracker.shape_for_hand_length`)
+        unless ``track_session`` gets a ``hand_shape``.
+    object_max_points : int or None
+        At most this many object points (evenly strided) reach the object tracker per frame, so
+        its downsampling and ICP cost stays bounded at any input resolution (None: all).
     detect_width_px : int or None
         ``"detect"``: working width of the hand detector (frames are resized to it and the hand
         mask refined at the frame's resolution, see :mod:`tracking.detection`; None = full
@@ -192,6 +199,8 @@ class TrackConfig:
     user_objects: tuple[tuple[str, str], ...] = ()
     detect_width_px: int | None = 160
     seed: int = 0
+    hand_length_m: float | None = None
+    object_max_points: int | None = 6000
 
     def __post_init__(self) -> None:
         users = tuple((str(n), str(p)) for n, p in self.user_objects)
@@ -202,6 +211,10 @@ class TrackConfig:
                              f"and user_objects) or None, got {self.obj_class!r}")
         if self.detect_width_px is not None and int(self.detect_width_px) < 32:
             raise ValueError(f"TrackConfig.detect_width_px: expected >= 32 or None, got {self.detect_width_px}")
+        if self.hand_length_m is not None and not 0.10 <= float(self.hand_length_m) <= 0.30:
+            raise ValueError(f"TrackConfig.hand_length_m: expected 0.10-0.30 m or None, got {self.hand_length_m!r}")
+        if self.object_max_points is not None and int(self.object_max_points) < 100:
+            raise ValueError(f"TrackConfig.object_max_points: expected >= 100 or None, got {self.object_max_points}")
         if self.segmentation not in ("detect", "colour"):
             raise ValueError(f"TrackConfig.segmentation: expected 'detect' or 'colour', got {self.segmentation!r}")
         if self.hand_start_table is not None and (len(self.hand_start_table) != 3
@@ -282,6 +295,13 @@ def hand_parts_mask(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
         if np.all(np.isfinite(c)) and np.linalg.norm(c - c_main) < radius_m:
             keep |= m
     return keep
+
+
+def _at_most(points: np.ndarray, n: int | None) -> np.ndarray:
+    """At most ``n`` of the points, evenly strided (all when ``n`` is None or not exceeded)."""
+    if n is None or len(points) <= n:
+        return points
+    return points[np.linspace(0, len(points) - 1, int(n)).astype(np.int64)]
 
 
 def _registered_depth(frame: Frame, calibration: Calibration) -> np.ndarray:
@@ -369,7 +389,8 @@ class _SessionTracker:
         return {"carry_plane": plane,
                 "carry_lost": np.array(self.lost), "carry_no_hand": np.array(self.n_no_hand),
                 "carry_palm": pack(self.palm_prev, (3,)), "carry_obj_centre": pack(self.obj_centre, (3,)),
-                "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last)}
+                "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
+                "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref)}
 
     def _restore_carry(self, d: dict[str, np.ndarray]) -> None:
         def unpack(a: np.ndarray) -> np.ndarray | None:
@@ -382,6 +403,8 @@ class _SessionTracker:
         self.lost, self.n_no_hand = bool(d["carry_lost"]), int(d["carry_no_hand"])
         self.palm_prev, self.obj_centre = unpack(d["carry_palm"]), unpack(d["carry_obj_centre"])
         self.obj_T_last, self.obj_conf_last = unpack(d["carry_obj_T"]), float(d["carry_obj_conf"])
+        ref = float(d.get("carry_hand_conf_ref", np.nan))
+        self.ht.conf_ref = ref if np.isfinite(ref) else None
 
     def state(self) -> ChunkState:
         points = self.ot.state() if isinstance(self.ot, PointSetTracker) else None
@@ -429,7 +452,7 @@ class _SessionTracker:
 
     def _withhold_lost_hand(self, i: int, frames: FrameRecords, reasons: list[str], notes: list[str]) -> None:
         """Failure is data: a hand tracked below the lost confidence is reported as NaN."""
-        lost_c = self.cfg.hand.lost_confidence
+        lost_c = self.ht.lost_threshold   # the session-adapted threshold (HandTrackerConfig.lost_relative)
         if np.all(np.isfinite(frames.hand[i])) and (frames.hand_confidence[i] < lost_c or "hand-lost" in reasons):
             frames.hand[i] = np.nan
             notes[:] = [n for n in notes if not n.startswith("hand: confidence")]
@@ -477,7 +500,7 @@ class _SessionTracker:
         if self.ot is None:
             notes.append(f"object: {len(points_table)} object points < {cfg.object.min_points}")
             return ["no-object"]
-        return self._object_step(i, self.ot.update(points_table), frames, notes)
+        return self._object_step(i, self.ot.update(_at_most(points_table, self.cfg.object_max_points)), frames, notes)
 
     def _object_step(self, i: int, ostep: Any, frames: FrameRecords, notes: list[str]) -> list[str]:
         """Record an object step; a lost fit is reported as NaN (failure is data)."""
@@ -607,7 +630,7 @@ class _SessionTracker:
             log.info("frame %d: object %s (class %s, confidence %.2f; best fit %s)", i, res.name, res.obj_class,
                      res.confidence, res.best_name or "-")
             notes.append(f"object: {res.name} ({res.obj_class}, confidence {res.confidence:.2f})")
-        ostep = self.ot.update(pts)
+        ostep = self.ot.update(_at_most(pts, cfg.object_max_points))
         if ostep.status == "no-object" and held and self.obj_T_last is not None:
             # hidden under the hand that holds it: it moves with the palm
             T = self.obj_T_last.copy()
@@ -672,6 +695,10 @@ def track_session(
     n = len(session) if cfg.max_frames is None else min(len(session), int(cfg.max_frames))
     if n == 0:
         raise ValueError(f"track_session: session {session.path} has no frames")
+    if hand_shape is None and cfg.hand_length_m is not None:
+        from tracking.hand_tracker import shape_for_hand_length
+
+        hand_shape = shape_for_hand_length(cfg.hand_length_m)
     tracker = _SessionTracker(session, cfg, hand_shape or HandShape.default())
     root = chunk_root(session, work_dir)
     fp = chunk_fingerprint(cfg, initial_hand, hand_shape, session)

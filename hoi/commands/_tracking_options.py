@@ -6,6 +6,7 @@
 ``--object NAME=mesh``  the user's own object (PLY/OBJ/STL, optional YAML beside it; repeatable)
 ``--object-colour``     use the object colour box as an optional cue
 ``--segmentation detect|colour``  real-recording detection (default) or the thesis's lab set-up
+``--hand-length MM``    the user's hand length, wrist to middle fingertip, millimetres
 
 Bad values are argparse usage errors (exit code 2) naming the flag, what was expected and what
 was found; a user mesh is loaded and checked while the arguments are parsed
@@ -70,6 +71,15 @@ def hand_roi(text: str) -> tuple[int, int, int, int]:
     return x, y, w, h
 
 
+def hand_length(text: str) -> float:
+    """``"MM"`` (wrist to middle fingertip, millimetres) -> metres."""
+    (v,) = _numbers(text, 1, "a hand length in millimetres (wrist to middle fingertip), like 185")
+    if not 100.0 <= v <= 300.0:
+        raise argparse.ArgumentTypeError(f"expected 100-300 mm (wrist to middle fingertip), got {text!r}"
+                                         + (" (metres? give millimetres)" if v < 1 else ""))
+    return v / 1000.0
+
+
 def object_spec(text: str) -> tuple[str, str | None]:
     """``"CLASS"`` -> ``(CLASS, None)``; ``"NAME=mesh.ply"`` -> ``(NAME, absolute mesh path)``.
 
@@ -124,6 +134,9 @@ def add_tracking_arguments(parser: argparse.ArgumentParser) -> None:
                         help="known first-frame palm position in the table frame, metres")
     parser.add_argument("--hand-roi", type=hand_roi, default=None, metavar="x,y,w,h",
                         help="first-frame region (pixels) that holds the hand")
+    parser.add_argument("--hand-length", type=hand_length, default=None, metavar="MM",
+                        help="the user's hand length, wrist to middle fingertip, millimetres (the hand "
+                             "model is scaled to it; default: an average adult hand, about 185)")
     parser.add_argument("--object-colour", "--object-color", dest="object_colour", action="store_true",
                         help="use the object colour box (blue) as an optional cue")
     parser.add_argument("--segmentation", choices=SEGMENTATION_MODES, default=None,
@@ -148,6 +161,8 @@ def tracking_options(args: argparse.Namespace) -> dict[str, Any]:
         kw["hand_start_table"] = tuple(args.hand_start)
     if getattr(args, "hand_roi", None) is not None:
         kw["hand_roi"] = tuple(args.hand_roi)
+    if getattr(args, "hand_length", None) is not None:
+        kw["hand_length_m"] = float(args.hand_length)
     if getattr(args, "object_colour", False):
         kw["object_colour"] = True
     if getattr(args, "segmentation", None) is not None:

@@ -1,0 +1,251 @@
+"""Issue 13 (hand tracking speed and real-hand robustness): the compiled penalty kernel, the row-span
+sphere splat, the soft silhouette, the adaptive lost detector, the hand-length option, the bounded
+observation work and the object point cap. Seeded; no wall-clock thresholds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.se3 import invert
+from perception.types import CameraIntrinsics
+from tracking import objective as O
+from tracking.hand_model import HandShape, keypoints, neutral_pose
+from tracking.hand_tracker import HandTracker, HandTrackerConfig, hand_length_m, shape_for_hand_length
+from tracking.objective import HandObjective, HandObjectiveConfig, make_observation, roi_intrinsics
+from tracking.pso import PSOConfig
+from tracking.render import render_depth
+
+K = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+
+
+def _T_table_camera() -> np.ndarray:
+    # camera 0.55 m above the table, looking down at 60 deg
+    a = np.deg2rad(150.0)
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = (0.0, 0.3, 0.5)
+    return T
+
+
+def _hand() -> np.ndarray:
+    return neutral_pose((0.0, 0.02, 0.06), (1.0, 0.0, 0.0, 0.0))
+
+
+def _obs(params: np.ndarray, cfg: HandObjectiveConfig | None = None, erode_px: int = 0):
+    T_ct = invert(_T_table_camera())
+    d, lab = render_depth(K, T_ct, hand_params=params, table=True)
+    from tracking.render import LABEL_HAND
+
+    m = lab == LABEL_HAND
+    if erode_px:
+        import cv2
+
+        m = cv2.erode(m.astype(np.uint8), np.ones((2 * erode_px + 1,) * 2, np.uint8)).astype(bool)
+    obs = make_observation(d.astype(np.float32), m, K, T_ct, cfg)
+    assert obs is not None, int(m.sum())
+    return obs, d, m
+
+
+def test_render_splat_row_spans_equal_brute_force_ray_casting() -> None:
+    rng = np.random.default_rng(3)
+    cam = np.stack([rng.uniform(-0.05, 0.05, 40), rng.uniform(-0.05, 0.05, 40), rng.uniform(0.2, 0.6, 40)], 1)
+    radii = rng.uniform(0.004, 0.02, 40)
+    fx, fy, px, py, h, w = 200.0, 210.0, 31.5, 29.0, 60, 64
+    z = O._render_batch(cam[None], radii, fx, fy, px, py, h, w)[0]
+    # brute force: every pixel against every sphere
+    jj, ii = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    d = np.stack([(jj - px) / fx, (ii - py) / fy, np.ones_like(jj)], -1)
+    ref = np.full((h, w), np.inf)
+    for c, r in zip(cam, radii, strict=True):
+        dd = (d * d).sum(-1)
+        dc = d @ c
+        disc = dc * dc - dd * (c @ c - r * r)
+        t = np.where(disc >= 0, (dc - np.sqrt(np.maximum(disc, 0))) / dd, np.inf)
+        ref = np.minimum(ref, t)
+    assert np.array_equal(np.isfinite(z), np.isfinite(ref))
+    np.testing.assert_allclose(z[np.isfinite(z)], ref[np.isfinite(ref)], rtol=0, atol=1e-6)
+
+
+def test_compiled_penalties_equal_numpy_reference_with_object() -> None:
+    from tracking.objects import load_object
+
+    obj = load_object("mug")
+    params = _hand()
+    T_obj = np.eye(4)
+    T_obj[:3, 3] = (0.0, 0.05, 0.0)   # the mug under the fingers: spheres penetrate it
+    T_ct = invert(_T_table_camera())
+    d, lab = render_depth(K, T_ct, hand_params=params, obj=obj, T_table_object=T_obj, table=True)
+    obs = make_observation(d.astype(np.float32), lab == 1, K, T_ct, obj=obj, T_table_object=T_obj)
+    assert obs is not None
+    X = params + np.random.default_rng(0).normal(0, 0.02, (32, 27))
+    X[:, 2] -= 0.03                      # some into the table
+    fast = HandObjective(obs, config=HandObjectiveConfig(fast=True)).terms(X)
+    ref = HandObjective(obs, config=HandObjectiveConfig(fast=False)).terms(X)
+    assert np.count_nonzero(ref["penetration_cm"]) > 10
+    np.testing.assert_allclose(fast["penetration_cm"], ref["penetration_cm"], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast["total"], ref["total"], rtol=1e-9, atol=1e-9)
+
+
+def test_roi_intrinsics_round_trip_crop_projection_equals_full_projection_mapped() -> None:
+    rng = np.random.default_rng(1)
+    P = np.stack([rng.uniform(-0.1, 0.1, 50), rng.uniform(-0.1, 0.1, 50), rng.uniform(0.3, 1.0, 50)], 1)
+    for roi, step in (((100, 60, 340, 300), 3), ((0, 0, 640, 480), 1), ((211, 17, 411, 217), 4)):
+        Kr = roi_intrinsics(K, roi, step)
+        u_full = K.fx * P[:, 0] / P[:, 2] + K.cx
+        v_full = K.fy * P[:, 1] / P[:, 2] + K.cy
+        u_roi = Kr.fx * P[:, 0] / P[:, 2] + Kr.cx
+        v_roi = Kr.fy * P[:, 1] / P[:, 2] + Kr.cy
+        # low-res pixel j has its centre at full-res u0 + (j + 0.5) step - 0.5
+        np.testing.assert_allclose(roi[0] + (u_roi + 0.5) * step - 0.5, u_full, atol=1e-9)
+        np.testing.assert_allclose(roi[1] + (v_roi + 0.5) * step - 0.5, v_full, atol=1e-9)
+
+
+def test_soft_silhouette_forgives_an_eroded_mask_but_not_a_wrong_pose() -> None:
+    params = _hand()
+    hard = HandObjectiveConfig(roi_step=2)
+    soft = HandObjectiveConfig(roi_step=2, silhouette_soft_px=2.0)
+    obs_e, _, _ = _obs(params, hard, erode_px=3)      # the mask misses the hand's rim
+    far = params.copy()
+    far[0] += 0.05
+    assert obs_e is not None
+    f_hard, f_soft = HandObjective(obs_e, config=hard), HandObjective(obs_e, config=soft)
+    s_hard = f_hard.terms(np.stack([params, far]))["silhouette"]
+    s_soft = f_soft.terms(np.stack([params, far]))["silhouette"]
+    # measured: true pose 0.19 -> 0.12 (the rim is forgiven), 5 cm off 0.55 -> 0.50
+    assert s_soft[0] < 0.7 * s_hard[0], (s_soft, s_hard)
+    assert s_soft[1] > 0.4 and s_soft[1] > 3 * s_soft[0], (s_soft, s_hard)
+    w = O.soft_silhouette_weights(obs_e.skin, 2.0)
+    assert w[obs_e.skin].max() == 0 and w.max() <= 1 and np.all(w >= 0)
+
+
+def test_block_reduce_work_is_bounded_and_equals_the_median_for_small_blocks() -> None:
+    rng = np.random.default_rng(2)
+    d = rng.uniform(0.5, 0.6, (48, 48)).astype(np.float32)
+    s = rng.random((48, 48)) > 0.3
+    dm, sm = O._block_reduce(d, s, 4)        # 4x4 blocks: every pixel
+    ref = np.median(d.reshape(12, 4, 12, 4).transpose(0, 2, 1, 3).reshape(12, 12, -1), axis=2)
+    np.testing.assert_allclose(dm, ref, rtol=1e-6)
+    dm8, _ = O._block_reduce(d, s, 8)        # 8x8 blocks: sampled on a 4x4 grid (every 2nd pixel)
+    ref8 = np.median(d.reshape(6, 8, 6, 8)[:, ::2, :, ::2].transpose(0, 2, 1, 3).reshape(6, 6, -1), axis=2)
+    np.testing.assert_allclose(dm8, ref8, rtol=1e-6)
+
+
+def _tracker(**kw) -> HandTracker:
+    cfg = HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=4),
+                            init_pso=PSOConfig(n_particles=16, n_generations=4), **kw)
+    return HandTracker(config=cfg)
+
+
+def test_lost_threshold_adapts_to_a_session_that_fits_at_low_confidence() -> None:
+    t = _tracker()
+    assert t.lost_threshold == pytest.approx(0.45)
+    t.conf_ref = 0.4        # a real hand the average model fits at 0.4 throughout
+    assert t.lost_threshold == pytest.approx(0.24)
+    t.conf_ref = 0.9        # a rendered hand: the fixed threshold
+    assert t.lost_threshold == pytest.approx(0.45)
+    assert _tracker(lost_relative=0.0).lost_threshold == pytest.approx(0.45)
+
+
+def test_lost_detector_flips_on_a_wrong_pose_and_not_on_the_good_one() -> None:
+    params = _hand()
+    obs, _, _ = _obs(params)
+    good = _tracker(lost_frames=2)
+    good.reset(params)
+    for _ in range(3):
+        st = good.update(obs)
+        assert st.status == "ok", st
+    assert good.n_reinit == 0
+    wrong = params.copy()
+    wrong[0] += 0.12               # 12 cm off the hand: nothing of it overlaps the observation
+    bad = _tracker(lost_frames=2, spread_position_m=0.002)
+    bad.reset(wrong)
+    bad.conf_ref = 0.8
+    statuses = [bad.update(obs).status for _ in range(2)]
+    assert bad.n_reinit == 1, statuses
+    assert statuses[-1] in ("re-initialised", "hand-lost")
+    # the re-detection moved the palm back onto the hand
+    assert np.linalg.norm(bad.x[:3] - params[:3]) < np.linalg.norm(wrong[:3] - params[:3]) - 0.05
+
+
+def test_re_detection_does_not_replace_a_good_pose_without_a_clear_margin(monkeypatch) -> None:
+    params = _hand()
+    obs, _, _ = _obs(params)
+    t = _tracker(lost_frames=1, lost_confidence=0.99, lost_relative=0.0, replace_margin=0.05)
+    t.reset(params)
+    # every frame "lost" (threshold 0.99) -> re-initialisation each frame; a re-detected pose only
+    # slightly better under the objective than the tracked one must not replace it
+    near = params.copy()
+    near[0] += 0.002
+
+    def fake_init(obs_, extra_seeds=None, *, palm_table=None):  # noqa: ANN001, ANN202
+        from tracking.hand_tracker import HandStep
+
+        return HandStep(near.copy(), 0.9, "ok", "automatic initialisation", 0.0, 1)
+
+    monkeypatch.setattr(t, "auto_initialise", fake_init)
+    st = t.update(obs)
+    assert "rejected" in st.reason, st
+    assert not np.allclose(t.x, near)
+
+
+def test_constant_velocity_prior_centres_on_the_prediction() -> None:
+    params = _hand()
+    obs, _, _ = _obs(params)
+    t = _tracker(prior_velocity=True, velocity_damping=1.0)
+    prev = params.copy()
+    prev[0] -= 0.01
+    t.reset(params)
+    t.x_prev = prev
+    seen = {}
+    orig = O.HandObjective.__init__
+
+    def spy(self, observation, shape=None, config=None, prior=None):  # noqa: ANN001, ANN202
+        seen.setdefault("prior", prior)
+        orig(self, observation, shape, config, prior)
+
+    import tracking.hand_tracker as ht
+
+    class Spy(O.HandObjective):
+        __init__ = spy
+
+    ht_obj = ht.HandObjective
+    ht.HandObjective = Spy
+    try:
+        t.update(obs)
+    finally:
+        ht.HandObjective = ht_obj
+    np.testing.assert_allclose(seen["prior"][:3], params[:3] + (params[:3] - prev[:3]), atol=1e-12)
+
+
+def test_hand_length_scales_the_model_and_the_cli_takes_millimetres() -> None:
+    base = HandShape.default()
+    L0 = hand_length_m(base)
+    assert 0.16 < L0 < 0.21
+    s = shape_for_hand_length(0.21)
+    assert hand_length_m(s) == pytest.approx(0.21, rel=1e-9)
+    kp = keypoints(neutral_pose((0, 0, 0), (1, 0, 0, 0)), s)
+    assert np.linalg.norm(kp[12] - kp[0]) == pytest.approx(0.21, rel=1e-9)
+    with pytest.raises(ValueError, match="0.10-0.30 m"):
+        shape_for_hand_length(185.0)
+    import argparse
+
+    from hoi.commands._tracking_options import add_tracking_arguments, tracking_options
+
+    p = argparse.ArgumentParser()
+    add_tracking_arguments(p)
+    assert tracking_options(p.parse_args(["--hand-length", "195"]))["hand_length_m"] == pytest.approx(0.195)
+    with pytest.raises(SystemExit):
+        p.parse_args(["--hand-length", "0.19"])
+
+
+def test_object_point_cap_is_even_and_bounded() -> None:
+    from tracking.track import TrackConfig, _at_most
+
+    pts = np.arange(30000, dtype=float).reshape(10000, 3)
+    out = _at_most(pts, 1000)
+    assert len(out) == 1000 and out[0, 0] == 0 and out[-1, 0] == pts[-1, 0]
+    assert _at_most(pts, None) is pts and _at_most(pts[:10], 1000).shape == (10, 3)
+    with pytest.raises(ValueError, match="object_max_points"):
+        TrackConfig(object_max_points=5)
