@@ -11,7 +11,12 @@ from perception.se3 import invert
 from perception.types import CameraIntrinsics
 from tracking import objective as O
 from tracking.hand_model import HandShape, keypoints, neutral_pose
-from tracking.hand_tracker import HandTracker, HandTrackerConfig, hand_length_m, shape_for_hand_length
+from tracking.hand_tracker import (
+    HandTracker,
+    HandTrackerConfig,
+    hand_length_m,
+    shape_for_hand_length,
+)
 from tracking.objective import HandObjective, HandObjectiveConfig, make_observation, roi_intrinsics
 from tracking.pso import PSOConfig
 from tracking.render import render_depth

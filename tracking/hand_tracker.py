@@ -94,8 +94,8 @@ class HandTrackerConfig:
         ``min(lost_confidence, lost_relative * reference)``, the reference being a running mean
         (rate ``reference_rate``) of the confidences of the frames tracked so far. A real hand
         that the average model fits at 0.4 throughout is then not "lost" every frame; a pose that
-        slides off the hand (confidence falling to a fraction of the session's) is. 0: the fixed
-        ``lost_confidence`` alone.
+        slides off the hand (confidence falling to a fraction of the session's) is. 0 (or a
+        ``lost_confidence`` above 1, which declares every frame lost): the fixed threshold alone.
     reference_rate : float
         Update rate of that running reference (per frame, in (0, 1]).
     replace_margin : float
@@ -270,7 +270,8 @@ class HandTracker:
         """Confidence below which the current frame counts towards a lost track (see
         ``HandTrackerConfig.lost_relative``)."""
         c = self.config
-        if c.lost_relative <= 0 or self.conf_ref is None:
+        # a fixed threshold above 1 declares every frame lost on purpose (tests, debugging)
+        if c.lost_relative <= 0 or self.conf_ref is None or c.lost_confidence > 1:
             return c.lost_confidence
         return float(min(c.lost_confidence, c.lost_relative * self.conf_ref))
 
