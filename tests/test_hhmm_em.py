@@ -119,18 +119,28 @@ def test_all_labelled_em_equals_supervised() -> None:
                                    rtol=1e-9, atol=1e-12, err_msg=nm)
     np.testing.assert_allclose(em.emissions_[0].means, sup.emissions_[0].means, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(em.emissions_[0].covars, sup.emissions_[0].covars, rtol=1e-9, atol=1e-12)
-    # the supervised estimate is the count ratio: check one entry by hand
+    # the supervised estimate is the count ratio (no priors): brute-force counts per sequence,
+    # every (ADL, AP) row of trans_sub, including its end column
     a, j = labels
-    lift = g.ap_index("LIFT")
-    pour = g.adl_index("POUR")
-    sel = (a[:-1] == pour) & (j[:-1] == lift) & (a[1:] == pour)
-    sel[799] = False  # sequence boundary
-    if sel.sum() > 0:
-        frac = np.mean(j[1:][sel] == lift)
-        n_end = np.sum((a[:-1] == pour) & (j[:-1] == lift) & (a[1:] != pour))
-        expected = (sel & (j[1:] == lift)).sum() / (sel.sum() + n_end)
-        assert frac >= 0
-        np.testing.assert_allclose(sup.params_.trans_sub[pour, lift, lift], expected, rtol=1e-12)
+    K, Mx = g.n_adls, g.n_aps
+    stay = np.zeros((K, Mx, Mx))
+    ends = np.zeros((K, Mx))
+    for lo, hi in ((0, 800), (800, 1400)):
+        for t in range(lo, hi - 1):
+            if a[t + 1] == a[t]:  # no ADL follows itself: same ADL = the AP level went on
+                stay[a[t], j[t], j[t + 1]] += 1
+            else:
+                ends[a[t], j[t]] += 1
+    rows = stay.sum(axis=2) + ends
+    seen = rows > 0
+    assert seen.sum() >= 10  # the sample exercises many rows, not one
+    expected = np.concatenate([stay, ends[..., None]], axis=2)[seen] / rows[seen][:, None]
+    np.testing.assert_allclose(sup.params_.trans_sub[seen], expected, rtol=1e-12, atol=1e-15)
+    # and the entry the old check named, by hand: P(LIFT -> LIFT | POUR)
+    lift, pour = g.ap_index("LIFT"), g.adl_index("POUR")
+    assert rows[pour, lift] > 0 and 0 < stay[pour, lift, lift] < rows[pour, lift]
+    assert sup.params_.trans_sub[pour, lift, lift] == pytest.approx(
+        stay[pour, lift, lift] / rows[pour, lift], rel=1e-12)
 
 
 def test_semi_supervised_clamps_and_fixes_label_switching() -> None:

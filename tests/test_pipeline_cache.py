@@ -75,8 +75,10 @@ def test_interrupted_process_resumes_without_recomputing_finished_stages(tmp_pat
 
 
 def test_interrupted_tracking_resumes_from_finished_chunks(tmp_path, model_dir, monkeypatch):
-    """The real tracker: an interruption mid-stage keeps finished chunks; the rerun reuses them."""
-    pytest.importorskip("tracking.track")
+    """The real tracker: an interruption mid-stage keeps finished chunks; the rerun reuses them.
+
+    The tracker (``tracking.track``, imported by ``hoi.pipeline``) is part of hoi: never skipped.
+    """
     s = write_tiny_session(tmp_path / "s0", n_frames=4)
     real = pipeline.compute_track
     seen: list[int] = []
@@ -95,7 +97,7 @@ def test_interrupted_tracking_resumes_from_finished_chunks(tmp_path, model_dir, 
         pipeline.process_session(s, cfg)
     chunks = A.derived_dir(s) / "track_chunks"
     done = sorted(chunks.glob("chunk_*.npz"))
-    assert len(done) >= 1
+    assert 1 <= len(done) < 4, done  # some of the four one-frame chunks finished, not all
     before = {p.name: p.stat().st_mtime_ns for p in done}
     monkeypatch.setattr(pipeline, "compute_track", real)
     r = pipeline.process_session(s, cfg)

@@ -139,10 +139,23 @@ def test_features_from_tracked_poses_match_ground_truth() -> None:
     Tobj = np.repeat(T_obj[None], 3, 0)
     Xe = features_from_state(np.asarray(est), Tobj, "cup", obj)
     Xg = features_from_state(np.asarray(poses), Tobj, "cup", obj)
-    np.testing.assert_allclose(Xe[:, 0:3], Xg[:, 0:3], atol=0.01)        # palm position, m
-    np.testing.assert_allclose(np.abs(np.sum(Xe[:, 3:7] * Xg[:, 3:7], 1)), 1.0, atol=0.01)
-    np.testing.assert_allclose(Xe[:, 7:11], Xg[:, 7:11], atol=0.25)      # mean finger angles, rad
-    np.testing.assert_allclose(Xe[:, 11:], Xg[:, 11:], atol=0.01)
+    # Only the columns that depend on the hand are compared: palm position (0:3), palm
+    # orientation (3:7), mean finger angles (7:11), palm height along the object's axis (24) and
+    # palm-to-surface distance (25). Columns 11:24 (object position, orientation, class) are
+    # built from the given object pose alone, identical on both sides by construction.
+    hand_cols = np.r_[0:11, 24:26]
+    tol = {"palm_m": 0.002, "finger_rad": 0.06, "rel_m": 0.002}
+    # the truth moves by more than each tolerance over the clip, so a tracker stuck at its
+    # initial pose (or one echoing the reset) fails these checks
+    assert np.abs(Xg[2, 0:3] - Xg[0, 0:3]).max() > 5 * tol["palm_m"]
+    assert np.abs(Xg[2, 7:11] - Xg[0, 7:11]).max() > 2 * tol["finger_rad"]
+    assert np.abs(Xg[2, 24:26] - Xg[0, 24:26]).max() > tol["rel_m"]
+    assert np.all(np.isfinite(Xe[:, hand_cols]))
+    np.testing.assert_allclose(Xe[:, 0:3], Xg[:, 0:3], atol=tol["palm_m"])       # palm position
+    np.testing.assert_allclose(np.abs(np.sum(Xe[:, 3:7] * Xg[:, 3:7], 1)), 1.0, atol=1e-3)
+    np.testing.assert_allclose(Xe[:, 7:11], Xg[:, 7:11], atol=tol["finger_rad"])  # finger angles
+    np.testing.assert_allclose(Xe[:, 24:26], Xg[:, 24:26], atol=tol["rel_m"])     # hand-object
+    np.testing.assert_array_equal(Xe[:, 11:24], Xg[:, 11:24])  # the given object pose
 
 
 def test_observation_rejects_bad_shapes_and_empty_masks() -> None:
