@@ -88,16 +88,49 @@ def test_weight_scales_the_fitted_log_likelihood(toy_fit) -> None:
 
 
 def test_cv_weight_comes_from_the_grid_and_only_from_training_data(toy_fit) -> None:
+    """The weight is the grid value whose out-of-fold score, over folds of the training
+    sequences only, is best: checked against a reference cross-validation written here."""
+    from dataclasses import replace
+
+    from activity.baselines.calibration import sequence_groups_of
+
     g, train, test = toy_fit
     grid = (1.0, 0.2, 0.05)
     cfg = BaselineConfig(weight_grid=grid, cv_folds=3)
     m = make_model("hhmm", g, cfg).fit_sequences(train)
     assert m.emission_weight_ in grid
     assert set(m.weight_cv_) == set(grid)
-    assert all(0.0 <= v <= 1.0 for v in m.weight_cv_.values())
-    # the choice does not depend on the test sequences: refit on the same training set
-    m2 = make_model("hhmm", g, cfg).fit_sequences(train)
-    assert m2.emission_weight_ == m.emission_weight_
+    # reference: the same folds (whole groups of training sequences), a model fitted with
+    # weight 1 on the other folds, each grid weight scored on the held-out fold
+    X, lengths, (adl, ap) = stack_sequences(train)
+    groups = sequence_groups_of(train)
+    k = min(3, np.unique(groups).size)
+    fold = sequence_folds(lengths.size, k, np.random.default_rng(m.random_state), groups)
+    assert np.unique(fold).size == k
+    hits = {w: 0.0 for w in grid}
+    n = 0
+    for f in range(k):
+        Xtr, Ltr, labtr = take_sequences(X, lengths, (adl, ap), fold != f)
+        Xte, Lte, (ate, pte) = take_sequences(X, lengths, (adl, ap), fold == f)
+        sub = type(m)(g, replace(cfg, emission_weight=1.0), m.layout_, m.random_state)
+        sub.fit(Xtr, Ltr, labtr)
+        n += ate.size
+        for w in grid:
+            set_emission_weight(sub.model_, w)
+            pa, pp = sub.predict(Xte, Lte)
+            hits[w] += np.sum(pa == ate) + np.sum(pp == pte)
+    ref = {w: hits[w] / (2 * n) for w in grid}
+    for w in grid:
+        assert m.weight_cv_[w] == pytest.approx(ref[w], abs=1e-12), (w, m.weight_cv_, ref)
+    best = max(grid, key=lambda w: (ref[w], w))  # ties: the larger weight
+    assert m.emission_weight_ == best
+    # out of fold, not in sample: the in-sample score at the chosen weight (a model fitted on
+    # every training sequence, scored on them) differs from the cross-validated one
+    full = type(m)(g, replace(cfg, emission_weight=best), m.layout_, m.random_state).fit(X, lengths, (adl, ap))
+    pa, pp = full.predict(X, lengths)
+    assert (np.sum(pa == adl) + np.sum(pp == ap)) / (2 * adl.size) != pytest.approx(ref[best], abs=1e-9)
+    # the held-out test sequences play no part: the training sequences alone fix the choice
+    assert {s.name for s in test}.isdisjoint(s.name for s in train)
     # too few training sequences for the folds: the documented fallback
     few = make_model("hhmm", g, BaselineConfig(weight_fallback=0.07)).fit_sequences(train[:4])
     assert few.emission_weight_ == pytest.approx(0.07)
