@@ -1,10 +1,16 @@
-"""``hoi demo --quick`` runs end to end and writes a report holding every section."""
+"""``hoi demo --quick`` runs end to end and writes a report holding every section; its held-out
+scores are recomputed from the saved models on a train/test split checked for overlap."""
 
 from __future__ import annotations
 
 import json
 import re
 
+import numpy as np
+import pytest
+
+from activity.splits import split_half_repetitions
+from hoi import model_store
 from hoi.cli import main
 from hoi.report import SECTION_IDS
 
@@ -30,14 +36,29 @@ def test_demo_quick_writes_a_complete_report(tmp_path, capsys):
     for f in printed["failures"]:  # failures are in the report too
         assert f.split(":")[0] in html
     assert code == 0, printed["failures"]
-    # held-out scores are real numbers in [0, 1] for both models
-    for kind in ("hhmm", "hybrid"):
-        for lvl in ("adl", "ap"):
-            acc = printed["headline"][kind][lvl]["offline_accuracy"]
-            assert 0.0 <= acc <= 1.0
-    # the split is by sequence: train and test together are the corpus, no overlap
+    # the split is by sequence: train and test together are the corpus, no overlap (by name
+    # and by content), with the counts the report states
     demo = data["extra"]["demo"]
-    assert demo["n_train"] > 0 and demo["n_test"] > 0
+    corpus = model_store.load_corpus(out / "corpus.npz")
+    train, test = split_half_repetitions(corpus, seed=demo["config"]["seed"]).take(corpus)
+    names_tr, names_te = {s.name for s in train}, {s.name for s in test}
+    assert names_tr.isdisjoint(names_te)
+    assert names_tr | names_te == {s.name for s in corpus}
+    assert (len(train), len(test)) == (demo["n_train"], demo["n_test"]) and len(test) > 0
+    for s in test:
+        assert not any(t.X.shape == s.X.shape and np.array_equal(t.X, s.X, equal_nan=True)
+                       for t in train), s.name
+    # the printed held-out accuracies are those of the saved models on exactly those held-out
+    # sequences (recomputed here), and better than always answering the most frequent label
+    for kind in ("hhmm", "hybrid"):
+        mdl = model_store.load_model(out / "models" / kind)
+        labs = [mdl.infer(s.X, fps=s.fps) for s in test]
+        for lvl in ("adl", "ap"):
+            truth = np.concatenate([getattr(s, lvl) for s in test])
+            pred = np.concatenate([getattr(lab, lvl) for lab in labs])
+            acc = printed["headline"][kind][lvl]["offline_accuracy"]
+            assert acc == pytest.approx(np.mean(pred == truth), abs=1e-12), (kind, lvl)
+            assert acc > np.bincount(truth).max() / truth.size, (kind, lvl)
     # every stage ran on the rendered session
     assert set(printed["headline"]["stages"].values()) <= {"computed", "cached"}
     assert data["overall"]["adl"]["n_frames"] > 0
