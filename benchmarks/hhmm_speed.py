@@ -27,7 +27,7 @@ states and a dense 56 x 56 transition matrix. Two comparisons, same data, same p
 hmmlearn is run with both of its implementations (``log`` and ``scaling``; the log-space EM
 only up to ``--log-em-max-T``); ratios are against the faster one for each operation.
 Measurements are interleaved (ours, hmmlearn, ours, ...) and the best of ``--repeat`` runs is
-kept (one run above T = 10^5), so load drift on a shared machine hits both alike. The result is
+kept (one run from T = 10^5 on), so load drift on a shared machine hits both alike. The result is
 written to ``benchmarks/results/hhmm_speed.json`` (with commit, machine, command and seeds) and
 the last line printed is JSON. The default sizes (T up to 10^5) take about 2 minutes on a loaded
 2-core machine; ``--max-T 1000000`` adds T = 10^6 (several minutes more).
@@ -115,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    logging.getLogger("hmmlearn").setLevel(logging.ERROR)  # "EM did not converge" at n_iter=1
 
     rng = np.random.default_rng(args.seed)
     g = Grammar.thesis()
@@ -179,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     kernels, end_to_end = [], []
     for T in sizes:
         X = Xall[:T]
-        rep = args.repeat if T <= 100_000 else 1
+        rep = args.repeat if T <= 10_000 else 1  # one run from 10^5 on (minutes otherwise)
         # ---- (a) kernels on one identical (T, N) log-emission matrix ----------------------
         ll = np.ascontiguousarray(cm.gather(model.loglik_dense(X)))
         se = np.array([0, T], np.int64)
