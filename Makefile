@@ -12,7 +12,7 @@ export MKL_NUM_THREADS ?= 1
 export NUMBA_NUM_THREADS ?= 2
 export MPLBACKEND ?= Agg
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench bench-unrecorded clean
 
 $(STAMP): pyproject.toml
 	@bash scripts/system-deps.sh
@@ -32,11 +32,31 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q -p no:cacheprovider
 
+# make bench: every benchmark whose figures README.md quotes from benchmarks/results/*.json (each
+# file records commit, machine, command line and seeds), with the README's command lines, then
+# the test that the README's figures equal those files. CPU hours on 2 cores (model_load and the
+# leave-one-user-out seeds dominate). bench-unrecorded: benchmarks that write no results file yet
+# (their README figures are marked bench-stale).
+LOUO_MODELS := hhmm,hybrid,dbn,svm,flat_hmm,hybrid_gb,tcn,hybrid_tcn
+LOUO_SEEDS  := 101 102 103
+BENCH_TMP   := bench-out
+
 bench: $(STAMP)
 	$(PY) benchmarks/hhmm_speed.py
-	$(PY) benchmarks/activity_accuracy.py
-	$(PY) benchmarks/tracking.py
-	$(PY) benchmarks/retarget.py
+	$(PY) benchmarks/online_filter.py --frames 1500 --repeat 5
+	$(PY) benchmarks/model_load.py --frames 100000 --repeat 3
+	$(PY) benchmarks/real_scenes.py
+	for s in $(LOUO_SEEDS); do \
+	  $(PY) benchmarks/activity_louo.py --quick --seeds $$s --models $(LOUO_MODELS) \
+	    --out-dir $(BENCH_TMP)/louo_$$s || exit 1; done
+	$(PY) benchmarks/louo_combine.py $(foreach s,$(LOUO_SEEDS),$(BENCH_TMP)/louo_$(s)/activity_louo_quick.json) \
+	  --name activity_louo_quick_seeds
+	$(PY) -m pytest -q -p no:cacheprovider tests/test_readme_figures.py
+
+bench-unrecorded: $(STAMP)
+	$(PY) benchmarks/activity_accuracy.py --seeds 3
+	$(PY) benchmarks/tracking.py --sessions 6 --frames 40 --budgets 16x10,32x15,64x25,64x25n --seed 9201
+	$(PY) benchmarks/retarget.py --demos 40 --seed 0
 
 clean:
-	rm -rf $(VENV) hoi-demo .pytest_cache .ruff_cache
+	rm -rf $(VENV) hoi-demo .pytest_cache .ruff_cache $(BENCH_TMP)
