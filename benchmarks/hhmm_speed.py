@@ -21,8 +21,10 @@ states and a dense 56 x 56 transition matrix. Two comparisons, same data, same p
     share them). ``filter`` (forward pass: ours ``model.filter``; hmmlearn ``score``),
     ``viterbi`` (``decode``) and ``em_iter`` (one EM iteration: E-step over all frames plus the
     M-step of every parameter). The emission evaluation alone (``emissions``: 19 against 56
-    Gaussians) is timed as well, so that the end-to-end gain splits into the kernel gain and the
-    tying gain.
+    Gaussians) is timed as well, and hmmlearn evaluating only the 19 distinct Gaussians
+    (``emissions_19``), so that the emission gain splits into tying (56 -> 19 Gaussians, both
+    hmmlearn) and implementation (the same 19), and the end-to-end gain into those and the
+    kernel gain.
 
 hmmlearn is run with both of its implementations (``log`` and ``scaling``; the log-space EM
 only up to ``--log-em-max-T``); ratios are against the faster one for each operation.
@@ -115,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
-    logging.getLogger("hmmlearn").setLevel(logging.ERROR)  # "EM did not converge" at n_iter=1
+    for name in ("hmmlearn", "activity"):  # "EM did not converge" at n_iter=1, on purpose
+        logging.getLogger(name).setLevel(logging.WARNING if name == "activity" else logging.ERROR)
 
     rng = np.random.default_rng(args.seed)
     g = Grammar.thesis()
@@ -218,10 +221,16 @@ def main(argv: list[str] | None = None) -> int:
             continue
         # ---- (b) end to end: hoi with its tying against hmmlearn with the same states ----
         refs = {impl: make_ref(impl) for impl in ("scaling", "log")}
+        tied_ref = GaussianHMM(n_components=M, covariance_type="full", init_params="")
+        tied_ref.means_, tied_ref.covars_ = means, covs
         em_impls = [i for i in refs if i == "scaling" or T <= args.log_em_max_T]
         ops: dict[str, tuple[Callable[[], object], dict[str, Callable[[], object]]]] = {
             "emissions": (lambda X=X: node.log_likelihood(X),
                           {"any": lambda X=X, r=refs["scaling"]: r._compute_log_likelihood(X)}),
+            # hmmlearn evaluating only the 19 distinct Gaussians: splits the emission gain into
+            # tying (56 -> 19 Gaussians) and implementation (same 19 Gaussians)
+            "emissions_19": (lambda X=X: node.log_likelihood(X),
+                             {"any": lambda X=X, r=tied_ref: r._compute_log_likelihood(X)}),
             "filter": (lambda X=X: model.filter(X),
                        {i: (lambda r=r, X=X: r.score(X)) for i, r in refs.items()}),
             "viterbi": (lambda X=X: model.viterbi(X),
@@ -240,6 +249,9 @@ def main(argv: list[str] | None = None) -> int:
             "T": T, "hoi_s": ours, "hmmlearn_s": theirs,
             "loglik_abs_diff": {i: abs(float(r.score(X)) - ll_ours) for i, r in refs.items()},
             "speedup_vs_best_hmmlearn": {op: min(theirs[op].values()) / ours[op] for op in ours},
+            # emission gain = tying gain x implementation gain
+            "emission_tying_gain": theirs["emissions"]["any"] / theirs["emissions_19"]["any"],
+            "emission_implementation_gain": theirs["emissions_19"]["any"] / ours["emissions_19"],
         }
         end_to_end.append(erow)
         logger.info("end_to_end %s", json.dumps(erow))
@@ -255,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
         "end_to_end_ratio": {str(r["T"]): {k: round(v, 2) for k, v in
                                            r["speedup_vs_best_hmmlearn"].items()}
                              for r in end_to_end},
+        "emission_split": {str(r["T"]): {"tying": round(r["emission_tying_gain"], 2),
+                                         "implementation": round(r["emission_implementation_gain"], 2)}
+                           for r in end_to_end},
     }
     try:
         from _results import write_result
