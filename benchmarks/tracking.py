@@ -1,37 +1,43 @@
-"""Tracking accuracy and speed on synthetic sessions (hoi.synth) and one real NYU hand frame.
+"""Tracking accuracy on full synthetic sessions rendered in a world the tracker does not model.
 
 Usage::
 
-    .venv/bin/python benchmarks/tracking.py [--sessions 3] [--frames 30] [--budgets 16x10,32x15,64x25]
-                                            [--seed 7001] [--out benchmarks/out]
+    .venv/bin/python benchmarks/tracking.py [--sessions 3] [--stride 2] [--seed 9301] [--quick]
+                                            [--out benchmarks/out] [--data DIR] [--no-real]
 
-For each synthetic session (activity/object pairs cycled over all six objects, seeds from
-``--seed`` on, never used in development) ``--frames`` frames from the start are rendered (every
-1st-3rd planned 30 Hz frame, so that the window covers the approach, the first grasp and 20
-frames after it; the stride is in the session name) with the Kinect-like sensor model of :mod:`hoi.synth.render`, then tracked with
-:func:`tracking.track.track_session`: the hand from the ground-truth pose (and hand model) of the
-window's first frame, as the thesis started from a known pose; the object class and pose are
-found automatically. Every budget in ``--budgets`` tracks the same sessions; the peer comparison
-is the default budget (64x25) against the smallest one, as ratios. A budget with an ``n`` suffix
-(``64x25n``) runs without the local refinement after PSO (:mod:`tracking.refine`), the peer that
-shows what the refinement buys.
+Sessions (seeds from ``--seed`` on; 9301 and later were never used in development, which used
+seeds 8101-8110 and 9001-9010): synthetic user ``k`` of population ``--seed``
+(:class:`hoi.synth.types.SyntheticUser`: hand length 160-210 mm, finger ratios, tempo, style)
+performs one activity with one object (cycled over the six objects), the **full** session
+(approach, activity, retreat), every ``--stride``-th planned 30 Hz frame. Each is rendered in
+the independent world of :mod:`hoi.synth.world` (skinned mesh hand, skin tone, forearm, body
+and face, clutter, Kinect / RealSense sensor models alternating) and tracked by
+:func:`tracking.track.track_session` with its **default** configuration and **default hand
+shape** (not the rendered one), once per init:
 
-Metrics: hand keypoint (21) and fingertip errors (mean, 95th percentile, mm; ``joint_fresh``: the
-keypoint error without the frames the renderer duplicated, whose image repeats the previous
-frame while the ground truth moved on), palm position (mm)
-and orientation (deg); object position (mm), rotation (deg; for the rotationally symmetric cup,
-bottle and salt sprinkler the angle between the up axes), ADD (mm; ADD-S for the symmetric ones),
-class accuracy; frames per second of ``track_session`` after the first frame (``fps``; rendering
-and the first frame's class selection over six models excluded) and overall, on this machine.
-Writes ``tracking_budget.png`` (error vs budget) under ``--out``; the JSON result is the last line.
+- ``gt``: the first frame's true hand parameters as the starting pose (``init="given"``);
+- ``auto``: automatic start (``init="auto"``).
 
-The NYU frame (``../shared/realdata/hand_nyu``; skipped when absent): depth decoded, the hand
-segmented (points within 12 cm of the ground-truth palm centre inside the joints' bounding box), a hand model
-scaled to the ground-truth hand size fitted from a palm pose near the ground truth; reported:
-mean error over 12 of NYU's 14 joints (tips, middle joints, thumb root, palm; wrists skipped),
-after PSO and after the local refinement (kept only when it lowers the objective).
-Two RealSense SR305 frames (no joint ground truth) are segmented (nearest depth band) and fitted
-automatically; only their confidence is reported.
+Peers in the same run: ``tracker_world/gt``, the same plans rendered by the tracker's own
+renderer (:mod:`hoi.synth.render`, sphere hand) and tracked the same way (the old, self-measuring
+set-up); ``hold_first_pose``, the true first pose held for the whole session (no tracker).
+
+Metrics over all frames of all sessions (hand keypoints of the tracker's model with its default
+shape against the rendered hand's true keypoints, ``gt["keypoints"]``):
+mean / p95 joint error (21 keypoints), root-relative (wrist subtracted), Procrustes-aligned
+(similarity, as PA-MPJPE), fingertip and wrist error (mm); % of frames whose mean joint error is
+under 20 / 50 mm; lost frames (no hand estimate) are **failures**: they count as over every
+threshold and carry the error of the last estimate held (the initial pose before any), never a
+NaN that a mean would skip; the longest lost span (frames, s). Objects: position error (mm),
+rotation error (deg, modulo the symmetry that each object's own YAML states; none of the six
+declares one, so the full angle), flips (% frames with rotation error > 90 deg), ADD-S and ADD
+(mm), class accuracy; frames lost count as for the hand. ``fps``: tracked frames per second of
+``track_session`` on this machine (rendering excluded).
+
+Per-frame tracker output and ground truth go to ``<out>/tracks/*.npz`` (the input of
+:mod:`hoi.synth.noise_fit`). The real NYU / SR305 frames of the earlier benchmark are kept
+(``--no-real`` skips them). Results: ``benchmarks/results/tracking.json``
+(:func:`benchmarks._results.write_result`); the JSON result is the last line.
 """
 
 from __future__ import annotations
@@ -46,9 +52,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-# numba threads: 1 unless --workers N asks for more (read before numba is imported)
-_W = next((sys.argv[i + 1] for i, a in enumerate(sys.argv[:-1]) if a == "--workers"), "1")
-os.environ.setdefault("NUMBA_NUM_THREADS", _W if _W.isdigit() and int(_W) > 0 else "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -56,29 +60,16 @@ import numpy as np  # noqa: E402
 
 log = logging.getLogger("benchmarks.tracking")
 
-SYMMETRIC = {"cup", "bottle", "salt_sprinkler"}
 TIPS = [4, 8, 12, 16, 20]
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+SENSORS = ("kinect", "realsense")
 
 
-def _window_plan(plan, n: int):  # noqa: ANN001, ANN202
-    """``n`` frames from the session start (the object is visible before the hand covers it), with
-    a stride of 1-3 frames chosen so that the window reaches 20 frames past the first grasp."""
-    import dataclasses
-
-    g = np.flatnonzero(plan.grasped)
-    g0 = int(g[0]) if len(g) else len(plan) // 2
-    stride = int(np.clip(np.ceil((g0 + 20) / n), 1, 3))
-    sl = slice(0, n * stride, stride)
-    return dataclasses.replace(plan, timestamps_s=plan.timestamps_s[sl], hand=plan.hand[sl],
-                               T_table_object=plan.T_table_object[sl], ap=plan.ap[sl],
-                               adl=plan.adl[sl], grasped=plan.grasped[sl]), stride
-
-
-def make_sessions(root: Path, n_sessions: int, n_frames: int, seed: int) -> list[Path]:
+def make_plans(n_sessions: int, seed: int, stride: int) -> list[tuple[str, object]]:
+    """``(name, plan)`` of each session: user k of population ``seed``, one full activity."""
     from activity.grammar import Grammar
     from hoi.synth.plan import plan_session
-    from hoi.synth.render import render_session
+    from hoi.synth.types import SyntheticUser
     from tracking.types import OBJECT_CLASSES
 
     g = Grammar.thesis()
@@ -87,107 +78,194 @@ def make_sessions(root: Path, n_sessions: int, n_frames: int, seed: int) -> list
         obj = OBJECT_CLASSES[(seed + k) % len(OBJECT_CLASSES)]
         adls = g.adls_for_object(obj)
         adl = adls[(seed // 7 + k) % len(adls)]
-        rng = np.random.default_rng(seed + k)
-        plan, stride = _window_plan(plan_session(g, [(adl, obj)], rng), n_frames)
-        path = root / f"s{seed + k}_{adl}_{obj}_stride{stride}"
-        render_session(plan, path, seed=seed + k, calibration="full", overwrite=True)
-        out.append(path)
+        user = SyntheticUser.from_id(k, seed)
+        plan = plan_session(g, [(adl, obj)], np.random.default_rng([seed, k]), hand_shape=user.hand_shape(),
+                            config=user.motion_config())
+        if stride > 1:
+            plan = plan.take(slice(0, None, stride))
+        out.append((f"s{seed}_{k}_{adl}_{obj}", plan))
     return out
 
 
-def _rot_err(Re: np.ndarray, Rg: np.ndarray, symmetric: bool) -> np.ndarray:
+def render_all(root: Path, plans: list, seed: int, tracker_world: bool) -> dict[str, list[Path]]:
+    from hoi.synth.render import render_session
+    from hoi.synth.world import WorldConfig
+
+    out: dict[str, list[Path]] = {"independent": [], "tracker_world": []}
+    for k, (name, plan) in enumerate(plans):
+        p = root / f"{name}_independent"
+        render_session(plan, p, seed=seed + k, calibration="full", overwrite=True,
+                       world=WorldConfig(sensor=SENSORS[k % 2]))
+        out["independent"].append(p)
+        if tracker_world:
+            q = root / f"{name}_tracker_world"
+            render_session(plan, q, seed=seed + k, calibration="full", overwrite=True)
+            out["tracker_world"].append(q)
+    return out
+
+
+def true_keypoints(gt: dict) -> np.ndarray:
+    """The rendered hand's keypoints (T, 21, 3): ``gt["keypoints"]`` (independent world) or the
+    tracker model with the rendered shape (tracker world)."""
+    if "keypoints" in gt:
+        return np.asarray(gt["keypoints"], np.float64)
+    from tracking.hand_model import HandShape, keypoints
+
+    return keypoints(gt["hand"], HandShape.from_arrays(gt, prefix="hand_shape_"))
+
+
+def held(est: np.ndarray, ok: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """``est`` (T, ...) with lost rows (``~ok``) replaced by the last estimate held (``first`` before any)."""
+    out = np.array(est, dtype=np.float64, copy=True)
+    last = np.asarray(first, np.float64)
+    for i in range(len(out)):
+        if ok[i]:
+            last = out[i]
+        else:
+            out[i] = last
+    return out
+
+
+def procrustes_error(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Mean keypoint error (per frame) after the similarity transform that best maps P onto Q.
+
+    P, Q : (T, K, 3). Umeyama's closed form (rotation with det +1, isotropic scale, translation).
+    """
+    mp, mq = P.mean(1, keepdims=True), Q.mean(1, keepdims=True)
+    X, Y = P - mp, Q - mq
+    C = np.einsum("tki,tkj->tij", Y, X)
+    U, S, Vt = np.linalg.svd(C)
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.ones((len(P), 3))
+    D[:, 2] = d
+    R = U @ (D[:, :, None] * Vt)
+    var = np.sum(X**2, axis=(1, 2))
+    s = np.sum(S * D, axis=1) / np.maximum(var, 1e-12)
+    A = s[:, None, None] * np.einsum("tij,tkj->tki", R, X) + mq
+    return np.linalg.norm(A - Q, axis=2).mean(1)
+
+
+def lost_spans(lost: np.ndarray) -> int:
+    best = run = 0
+    for x in lost:
+        run = run + 1 if x else 0
+        best = max(best, run)
+    return best
+
+
+def rotation_error_deg(Re: np.ndarray, Rg: np.ndarray, symmetry) -> np.ndarray:  # noqa: ANN001
+    """Rotation error (T,) in degrees modulo an object's :class:`tracking.types.ObjectSymmetry`."""
     from perception.se3 import rotation_angle_deg
 
-    if symmetric:
-        c = np.clip(np.einsum("ni,ni->n", Re[:, :, 2], Rg[:, :, 2]), -1, 1)
+    if symmetry.kind == "axial":
+        a = np.asarray(symmetry.axis)
+        c = np.clip(np.einsum("nij,j,nik,k->n", Re, a, Rg, a), -1, 1)
         return np.degrees(np.arccos(c))
-    return rotation_angle_deg(Re, Rg)
+    if symmetry.kind == "discrete":
+        from scipy.spatial.transform import Rotation
+
+        errs = []
+        for k in range(symmetry.order):
+            S = Rotation.from_rotvec(np.asarray(symmetry.axis) * 2 * np.pi * k / symmetry.order).as_matrix()
+            errs.append(rotation_angle_deg(Re @ S, Rg))
+        return np.min(errs, axis=0)
+    return np.asarray(rotation_angle_deg(Re, Rg), np.float64)
 
 
-def evaluate(track, gt: dict, shape) -> dict[str, np.ndarray]:  # noqa: ANN001
+def evaluate(hand_est: np.ndarray, T_est: np.ndarray, obj_class_est: str, gt: dict, fps: float) -> dict:
+    """Per-frame errors of one session (see the module docstring)."""
     from scipy.spatial import cKDTree
 
-    from perception.se3 import quat_angle_deg
     from tracking.hand_model import keypoints
     from tracking.objects import load_object
 
-    n = len(track)
-    hg = gt["hand"][:n]
-    ok = np.all(np.isfinite(track.hand), axis=1)
-    kp_e = keypoints(np.where(ok[:, None], track.hand, hg), shape)
-    kp_g = keypoints(hg, shape)
-    e = np.linalg.norm(kp_e - kp_g, axis=2) * 1e3
-    e[~ok] = np.nan
-    Pe, Pg = track.T_table_object, gt["T_table_object"][:n]
-    sym = gt["obj_class"] in SYMMETRIC
-    pos = np.linalg.norm(Pe[:, :3, 3] - Pg[:, :3, 3], axis=1) * 1e3
-    okp = np.all(np.isfinite(Pe.reshape(n, -1)), axis=1)
-    rot = np.full(n, np.nan)
-    rot[okp] = _rot_err(Pe[okp, :3, :3], Pg[okp, :3, :3], sym)
+    n = len(hand_est)
+    kp_g = true_keypoints(gt)[:n]
+    ok = np.all(np.isfinite(hand_est), axis=1)
+    h = held(hand_est, ok, gt["hand"][0])
+    kp_e = keypoints(h)                               # the tracker's model, default shape
+    e = np.linalg.norm(kp_e - kp_g, axis=2) * 1e3     # (T, 21)
+    rr = np.linalg.norm((kp_e - kp_e[:, :1]) - (kp_g - kp_g[:, :1]), axis=2)[:, 1:].mean(1) * 1e3
+    pa = procrustes_error(kp_e, kp_g) * 1e3
+    joint = e.mean(1)
+    Pg = gt["T_table_object"][:n]
+    okp = np.all(np.isfinite(T_est.reshape(n, -1)), axis=1)
+    Pe = held(T_est, okp, Pg[0])
     obj = load_object(gt["obj_class"])
-    pts = obj.sample_surface(1000, seed=0)
-    add = np.full(n, np.nan)
-    for i in np.flatnonzero(okp):
+    pos = np.linalg.norm(Pe[:, :3, 3] - Pg[:, :3, 3], axis=1) * 1e3
+    rot = rotation_error_deg(Pe[:, :3, :3], Pg[:, :3, :3], obj.symmetry)
+    pts = obj.sample_surface(500, seed=0)
+    adds, add = np.empty(n), np.empty(n)
+    for i in range(n):
         a = pts @ Pe[i, :3, :3].T + Pe[i, :3, 3]
         b = pts @ Pg[i, :3, :3].T + Pg[i, :3, 3]
-        add[i] = (cKDTree(b).query(a)[0].mean() if sym else np.linalg.norm(a - b, axis=1).mean()) * 1e3
-    dup = np.asarray(gt["duplicated"][:n], bool) if "duplicated" in gt else np.zeros(n, bool)
-    # a duplicated frame repeats the previous image while the ground truth moved on: reported
-    # separately (joint_fresh: the frames whose image shows their own ground truth)
-    return {"joint": e, "joint_fresh": np.where(dup[:, None], np.nan, e), "tip": e[:, TIPS], "palm_pos": np.where(ok, np.linalg.norm(track.hand[:, :3] - hg[:, :3], axis=1) * 1e3, np.nan),
-            "palm_rot": np.where(ok, quat_angle_deg(np.nan_to_num(track.hand[:, 3:7]), hg[:, 3:7]), np.nan),
-            "obj_pos": pos, "obj_rot": rot, "add": add}
+        adds[i] = cKDTree(b).query(a)[0].mean() * 1e3
+        add[i] = np.linalg.norm(a - b, axis=1).mean() * 1e3
+    return {"joint": joint, "joint_all": e.reshape(-1), "root_rel": rr, "procrustes": pa, "tip": e[:, TIPS].mean(1),
+            "wrist": e[:, 0], "lost": ~ok, "obj_pos": pos, "obj_rot": rot, "obj_adds": adds, "obj_add": add,
+            "obj_lost": ~okp, "class_ok": obj_class_est == gt["obj_class"], "fps": fps}
 
 
-def _summary(chunks: list[dict[str, np.ndarray]]) -> dict[str, float]:
-    cat = {k: np.concatenate([c[k].reshape(-1) for c in chunks]) for k in chunks[0]}
-    out = {}
-    for k, v in cat.items():
-        out[f"{k}_mean"] = float(np.nanmean(v))
-        out[f"{k}_p95"] = float(np.nanpercentile(v, 95))
-    return out
+def summarise(evals: list[dict]) -> dict:
+    cat = {k: np.concatenate([np.atleast_1d(e[k]) for e in evals]) for k in evals[0] if k not in ("class_ok", "fps")}
+    lost = cat["lost"]
+    r = {"frames": int(len(lost)), "sessions": len(evals)}
+    for k in ("joint", "root_rel", "procrustes", "tip", "wrist", "obj_pos", "obj_rot", "obj_adds", "obj_add"):
+        r[f"{k}_mean"] = round(float(np.mean(cat[k])), 2)
+        r[f"{k}_p95"] = round(float(np.percentile(cat[k], 95)), 2)
+    r["joint_under_20mm_pct"] = round(100 * float(np.mean((cat["joint"] < 20) & ~lost)), 1)
+    r["joint_under_50mm_pct"] = round(100 * float(np.mean((cat["joint"] < 50) & ~lost)), 1)
+    r["hand_lost_pct"] = round(100 * float(lost.mean()), 1)
+    r["longest_lost_span_frames"] = int(max(lost_spans(e["lost"]) for e in evals))
+    r["obj_flip_pct"] = round(100 * float(np.mean(cat["obj_rot"] > 90)), 1)
+    r["obj_lost_pct"] = round(100 * float(cat["obj_lost"].mean()), 1)
+    r["class_accuracy"] = round(float(np.mean([e["class_ok"] for e in evals])), 3)
+    f = [e["fps"] for e in evals if np.isfinite(e["fps"])]
+    r["fps"] = round(float(np.mean(f)), 2) if f else None
+    return r
 
 
-def run_synthetic(paths: list[Path], budgets: list[tuple[int, int, bool]]) -> dict:
+def track_all(paths: list[Path], init: str, dump: Path | None, tag: str) -> list[dict]:
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
-    from tracking.hand_model import HandShape
-    from tracking.hand_tracker import HandTrackerConfig
-    from tracking.pso import PSOConfig
-    from tracking.refine import RefineConfig
     from tracking.track import TrackConfig, track_session
 
-    res: dict = {}
-    for p, g, refine in budgets:
-        evals, n_frames, wall, correct = [], 0, 0.0, 0
-        steady_frames, steady_wall = 0, 0.0
-        for path in paths:
-            s = open_session(path)
-            gt = load_ground_truth(path)
-            shape = HandShape(**{k[len("hand_shape_"):]: gt[k] for k in gt if k.startswith("hand_shape_")})
-            hcfg = HandTrackerConfig(pso=PSOConfig(n_particles=p, n_generations=g),
-                                     refine=RefineConfig() if refine else RefineConfig(iterations=0))
-            cfg = TrackConfig(hand=hcfg, init="given", segmentation="colour")  # the thesis lab set-up it renders
-            stamps: list[float] = []
-            with tempfile.TemporaryDirectory() as td:
-                t0 = time.perf_counter()
-                tr = track_session(s, cfg, initial_hand=gt["hand"][0], hand_shape=shape, work_dir=td,
-                                   progress=lambda done, total, st=stamps: st.append(time.perf_counter()))
-                wall += time.perf_counter() - t0
-            if len(stamps) > 2:  # after frame 0 (which includes object class selection)
-                steady_frames += len(stamps) - 1
-                steady_wall += stamps[-1] - stamps[0]
-            n_frames += len(tr)
-            correct += int(tr.obj_class == gt["obj_class"])
-            evals.append(evaluate(tr, gt, shape))
-            log.info("%s %dx%d: class %s (gt %s), joint mean %.1f mm", path.name, p, g, tr.obj_class,
-                     gt["obj_class"], np.nanmean(evals[-1]["joint"]))
-        r = _summary(evals)
-        okp = np.concatenate([np.isfinite(e["obj_pos"]) for e in evals])
-        r.update(object_pose_frames_frac=float(okp.mean()), refine=bool(refine), fps=steady_frames / max(steady_wall, 1e-9), fps_including_class_selection=n_frames / wall,
-                 class_accuracy=correct / len(paths), frames=n_frames)
-        res[f"{p}x{g}" + ("" if refine else "n")] = r
-    return res
+    evals = []
+    for path in paths:
+        s = open_session(path)
+        gt = load_ground_truth(path)
+        cfg = TrackConfig(init=init)          # the defaults: detect segmentation, default budget
+        stamps: list[float] = []
+        with tempfile.TemporaryDirectory() as td:
+            tr = track_session(s, cfg, initial_hand=gt["hand"][0] if init == "given" else None, work_dir=td,
+                               progress=lambda d, t, st=stamps: st.append(time.perf_counter()))
+        fps = (len(stamps) - 1) / max(stamps[-1] - stamps[0], 1e-9) if len(stamps) > 2 else float("nan")
+        fps_gt = float(gt["fps"])
+        ev = evaluate(tr.hand, tr.T_table_object, tr.obj_class, gt, fps)
+        evals.append(ev)
+        log.info("%s [%s]: joint %.1f mm mean, lost %.0f %%, class %s (gt %s), obj rot %.1f deg, %.1f frames/s",
+                 path.name, tag, ev["joint"].mean(), 100 * ev["lost"].mean(), tr.obj_class, gt["obj_class"],
+                 ev["obj_rot"].mean(), fps)
+        if dump is not None:
+            dump.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(dump / f"{path.name}_{tag}.npz", hand_est=tr.hand, T_est=tr.T_table_object,
+                                obj_class_est=np.array(tr.obj_class), status=np.array(tr.status),
+                                hand_true=gt["hand"], T_true=gt["T_table_object"], obj_class=np.array(gt["obj_class"]),
+                                timestamps_s=gt["timestamps_s"], fps=np.array(fps_gt),
+                                keypoints_true=true_keypoints(gt))
+    return evals
+
+
+def hold_first_pose(paths: list[Path]) -> list[dict]:
+    from hoi.synth.render import load_ground_truth
+
+    out = []
+    for path in paths:
+        gt = load_ground_truth(path)
+        n = len(gt["hand"])
+        out.append(evaluate(np.repeat(gt["hand"][:1], n, 0), np.repeat(gt["T_table_object"][:1], n, 0),
+                            str(gt["obj_class"]), gt, float("nan")))
+    return out
 
 
 def _nyu_frame(root: Path):  # noqa: ANN202
@@ -307,86 +385,53 @@ def run_sr305(budget: tuple[int, int]) -> dict:
     return out
 
 
-def plot(res: dict, out: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = list(res)
-    evals = [int(n.split("x")[0]) * (int(n.split("x")[1].rstrip("n")) + 1) for n in names]
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
-    ax[0].plot(evals, [res[n]["joint_mean"] for n in names], "o-", label="joints mean")
-    ax[0].plot(evals, [res[n]["tip_mean"] for n in names], "s-", label="fingertips mean")
-    ax[0].plot(evals, [res[n]["joint_p95"] for n in names], "^--", label="joints p95")
-    ax[0].axhline(10, color="grey", lw=0.8, ls=":")
-    for n, e in zip(names, evals):
-        ax[0].annotate(n, (e, res[n]["joint_mean"]), fontsize=7)
-    ax[0].set_xscale("log")
-    ax[0].set_xlabel("objective evaluations per frame")
-    ax[0].set_ylabel("hand error (mm)")
-    ax[0].legend(fontsize=7)
-    ax[1].plot(evals, [res[n]["fps"] for n in names], "o-")
-    ax[1].set_xscale("log")
-    ax[1].set_xlabel("objective evaluations per frame")
-    ax[1].set_ylabel("frames / s (whole tracker)")
-    fig.tight_layout()
-    out.mkdir(parents=True, exist_ok=True)
-    p = out / "tracking_budget.png"
-    fig.savefig(p, dpi=120)
-    return p
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sessions", type=int, default=3)
-    ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--budgets", default="16x10,32x15,64x25")
-    ap.add_argument("--seed", type=int, default=8101)
+    ap.add_argument("--stride", type=int, default=2, help="render every K-th planned 30 Hz frame (default 2)")
+    ap.add_argument("--seed", type=int, default=9301)
+    ap.add_argument("--quick", action="store_true", help="one short session (stride 4), no peers but hold_first_pose")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
     ap.add_argument("--data", default=None, help="keep rendered sessions here (default: a temp dir)")
-    ap.add_argument("--workers", type=int, default=1,
-                    help="threads for the hypothesis scoring (tracking.objective.set_workers)")
+    ap.add_argument("--no-real", action="store_true", help="skip the real NYU / SR305 frames")
+    ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/tracking.json")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.workers > 1:
-        from tracking.objective import set_workers
-
-        set_workers(args.workers)
-    budgets = []
-    for b in args.budgets.split(","):
-        b = b.strip().lower()
-        refine = not b.endswith("n")
-        p, g = (int(x) for x in b.rstrip("n").split("x"))
-        budgets.append((p, g, refine))
+    if args.quick:
+        args.sessions, args.stride = 1, 4
+    out = Path(args.out)
+    rows: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as td:
         root = Path(args.data) if args.data else Path(td)
         t0 = time.perf_counter()
-        paths = make_sessions(root, args.sessions, args.frames, args.seed)
+        plans = make_plans(args.sessions, args.seed, args.stride)
+        paths = render_all(root, plans, args.seed, tracker_world=not args.quick)
         render_s = time.perf_counter() - t0
-        syn = run_synthetic(paths, budgets)
-    nyu = run_nyu((64, 25))
-    sr305 = run_sr305((64, 25))
-    png = plot(syn, Path(args.out))
-    default = syn.get("64x25", syn[list(syn)[-1]])
-    peer_name = list(syn)[0]
-    peer = syn[peer_name]
-    goals = {"hand_joint_mean_le_10mm": default["joint_mean"] <= 10.0,
-             "object_pos_le_5mm": default["obj_pos_mean"] <= 5.0,
-             "object_rot_le_3deg": default["obj_rot_mean"] <= 3.0,
-             "fps_ge_10": default["fps"] >= 10.0}
-    result = {
-        "benchmark": "tracking", "sessions": [p.name for p in paths], "frames_per_session": args.frames,
-        "render_s": round(render_s, 1), "workers": args.workers, "budgets": syn, "default_budget": "64x25",
-        "peer": peer_name,
-        "ratio_default_over_peer": {"joint_mean": default["joint_mean"] / peer["joint_mean"],
-                                    "fps": default["fps"] / peer["fps"]},
-        "goals_met": goals, "nyu": nyu, "sr305_auto_fit": sr305, "plot": str(png),
-    }
-    if "64x25" in syn and "64x25n" in syn:
-        un = syn["64x25n"]
-        result["ratio_refined_over_unrefined_64x25"] = {
-            "joint_mean": default["joint_mean"] / un["joint_mean"], "fps": default["fps"] / un["fps"]}
+        dump = out / "tracks"
+        for init in ("gt", "auto"):
+            rows[f"independent/{init}"] = summarise(
+                track_all(paths["independent"], "given" if init == "gt" else "auto", dump, f"independent_{init}"))
+        if paths["tracker_world"]:
+            rows["tracker_world/gt"] = summarise(track_all(paths["tracker_world"], "given", None, "tracker_world_gt"))
+        rows["independent/hold_first_pose"] = summarise(hold_first_pose(paths["independent"]))
+    real = {} if (args.no_real or args.quick) else {"nyu": run_nyu((64, 25)), "sr305_auto_fit": run_sr305((64, 25))}
+    gt_row = rows["independent/gt"]
+    goals = {"synthetic_joint_mean_le_10mm": gt_row["joint_mean"] <= 10.0,
+             "synthetic_joint_p95_le_20mm": gt_row["joint_p95"] <= 20.0,
+             "synthetic_object_pos_le_5mm": gt_row["obj_pos_mean"] <= 5.0,
+             "synthetic_object_rot_le_5deg": gt_row["obj_rot_mean"] <= 5.0}
+    result = {"benchmark": "tracking", "world": "independent (hoi.synth.world)", "seed": args.seed,
+              "sessions": [n for n, _ in plans], "stride": args.stride, "quick": bool(args.quick),
+              "render_s": round(render_s, 1), "tracker_config": "TrackConfig() defaults, default hand shape",
+              "rows": rows, "goals_met_gt_init": goals, **real,
+              "command": "benchmarks/tracking.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+    if "tracker_world/gt" in rows:
+        result["ratio_independent_over_tracker_world_joint_mean"] = round(
+            gt_row["joint_mean"] / max(rows["tracker_world/gt"]["joint_mean"], 1e-9), 2)
+    if not args.no_write:
+        from benchmarks._results import write_result
+
+        write_result("tracking_quick" if args.quick else "tracking", result)
     print(json.dumps(result))
     return 0
 

@@ -74,6 +74,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", choices=("intrinsics", "full", "none"), default="intrinsics",
                         help="what the rendered session.json holds (default: the true intrinsics; "
                              "run 'hoi calibrate' to locate the table)")
+    parser.add_argument("--world", choices=("tracker", "independent"), default="tracker",
+                        help="rendered sessions: 'tracker' (default) draws the tracker's own sphere hand; "
+                             "'independent' a mesh hand, person, clutter and real-sensor noise "
+                             "(hoi.synth.world) that the tracker does not model")
+    parser.add_argument("--sensor", choices=("kinect", "realsense"), default="kinect",
+                        help="depth-sensor model of --world independent (default kinect)")
     parser.add_argument("--grammar", metavar="PATH",
                         help="grammar file (YAML/JSON, docs/grammar.md; default: the thesis grammar). "
                              "Rendering needs the thesis's APs and roles; any grammar works with "
@@ -188,8 +194,13 @@ def run(args: argparse.Namespace) -> int:
                 if args.frame_stride > 1:
                     plan = plan.take(slice(0, None, args.frame_stride))
                 ftask = prog.add_task(f"  {name}", total=len(plan))
+                world: Any = None
+                if getattr(args, "world", "tracker") == "independent":
+                    from hoi.synth.world import WorldConfig
+
+                    world = WorldConfig(sensor=args.sensor)
                 render_session(plan, folder, resolution=args.resolution, seed=hash_seed(args.seed, name),
-                               calibration=args.calibration, overwrite=True,
+                               calibration=args.calibration, overwrite=True, world=world,
                                metadata={"user": u, "repetition": r, "activity": adl, "synth": params},
                                progress=lambda d, t, ft=ftask: prog.update(ft, completed=d, total=t))
                 prog.remove_task(ftask)
@@ -211,9 +222,12 @@ def synth_params(args: argparse.Namespace, grammar: Any, activities: list[tuple[
     Stored in ``session.json``'s ``metadata.synth``, so ``hoi synth --out existing --seed 99``
     renders again instead of keeping the seed-0 session.
     """
-    return {"seed": int(args.seed), "fps": float(args.fps), "resolution": list(args.resolution),
-            "frame_stride": int(args.frame_stride), "calibration": args.calibration,
-            "grammar": grammar.name, "activities": [list(a) for a in activities]}
+    out = {"seed": int(args.seed), "fps": float(args.fps), "resolution": list(args.resolution),
+           "frame_stride": int(args.frame_stride), "calibration": args.calibration,
+           "grammar": grammar.name, "activities": [list(a) for a in activities]}
+    if getattr(args, "world", "tracker") != "tracker":  # absent for the default: old sessions still match
+        out.update(world=args.world, sensor=args.sensor)
+    return out
 
 
 def recorded_params(folder: Path) -> dict[str, Any] | None:

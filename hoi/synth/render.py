@@ -153,7 +153,7 @@ def render_session(plan: SessionPlan, out_dir: str | Path, *, resolution: tuple[
                    seed: int = 0, scene: SceneConfig | None = None, board: BoardSpec | None = None,
                    hand_shape: Any = None, calibration: str = "intrinsics", overwrite: bool = False,
                    metadata: dict[str, Any] | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> Path:
+                   progress: Callable[[int, int], None] | None = None, world: Any = None) -> Path:
     """Render ``plan`` into a hoi session folder with ground truth.
 
     Parameters
@@ -182,6 +182,11 @@ def render_session(plan: SessionPlan, out_dir: str | Path, *, resolution: tuple[
         Extra JSON metadata for ``session.json``.
     progress : callable(done, total), optional
         Called after each rendered frame.
+    world : {None, "tracker", "independent"} or WorldConfig, optional
+        None / ``"tracker"`` (default): the tracker's own sphere hand and renderer
+        (:mod:`tracking.render`). ``"independent"`` or a :class:`hoi.synth.world.WorldConfig`:
+        the independent measuring world of :mod:`hoi.synth.world` (mesh hand, person, clutter,
+        real-sensor noise; ``scene`` and ``hand_shape`` are then ignored).
 
     Returns
     -------
@@ -199,6 +204,16 @@ def render_session(plan: SessionPlan, out_dir: str | Path, *, resolution: tuple[
     from tracking.objects import load_object
     from tracking.render import render_color, render_depth
 
+    if world is not None and world != "tracker":
+        from hoi.synth.world import WorldConfig, render_independent_session
+
+        if world == "independent":
+            world = WorldConfig()
+        if not isinstance(world, WorldConfig):
+            raise SynthInputError(f"render_session: world must be 'tracker', 'independent' or a WorldConfig, got {world!r}")
+        return render_independent_session(plan, out_dir, resolution=resolution, seed=seed, world=world, board=board,
+                                          calibration=calibration, overwrite=overwrite, metadata=metadata,
+                                          progress=progress)
     if calibration not in ("intrinsics", "full", "none"):
         raise SynthInputError(f"render_session: calibration must be 'intrinsics', 'full' or 'none', got {calibration!r}")
     scene = scene if scene is not None else SceneConfig()
