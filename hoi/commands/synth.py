@@ -66,6 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write feature sequences (no rendering) with a tracking-noise model")
     parser.add_argument("--exact-features", action="store_true",
                         help="with --features-only: no tracking noise (ground-truth features)")
+    parser.add_argument("--noise", choices=("default", "fitted"), default="default",
+                        help="with --features-only: the tracking-noise model, 'default' (TrackingNoise()) or "
+                             "'fitted' (fitted to hoi's tracker on the independent rendered world, "
+                             "hoi/synth/data/tracking_noise.json)")
     parser.add_argument("--chain", action="store_true",
                         help="one session per repetition performing all --activity in order with the "
                              "one --object (rendered sessions only)")
@@ -155,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
         chains = {(u, r): [(a, objs[0]) for a in acts or []] for u, _, _, r in specs}
     result: dict[str, Any] = {"ok": True, "out": str(out), "mode": args.mode}
     if args.features_only:
-        noise = TrackingNoise.none() if args.exact_features else TrackingNoise()
+        noise = (TrackingNoise.none() if args.exact_features
+                 else TrackingNoise.fitted() if getattr(args, "noise", "default") == "fitted" else TrackingNoise())
         pairs = list(dict.fromkeys((a, o) for _, a, o, _ in specs))
         with Progress(*columns, console=con, disable=quiet) as prog:
             task = prog.add_task("feature sequences", total=len(specs))

@@ -213,6 +213,18 @@ class TrackingNoise:
         return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, (1, 1))
 
     @classmethod
+    def fitted(cls, path: Any = None) -> TrackingNoise:
+        """The noise fitted to hoi's tracker's errors on sessions of the independent rendered world.
+
+        Read from ``hoi/synth/data/tracking_noise.json`` (or ``path``), written by
+        :mod:`hoi.synth.noise_fit` from ``benchmarks/tracking.py``'s track files; the document
+        also holds the fitted misclassification rate and the fit's provenance.
+        """
+        from hoi.synth.noise_fit import load_fitted_noise
+
+        return load_fitted_noise(path)[0]
+
+    @classmethod
     def tracker_like(cls, hand_pos_sigma_m: float = TRACKER_HAND_POS_SIGMA_M) -> TrackingNoise:
         """Noise at the level hoi's tracker shows, the default of the synthetic-user corpus.
 
