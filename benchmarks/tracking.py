@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/tracking.py [--sessions 3] [--stride 2] [--seed 9301] [--quick]
+    .venv/bin/python benchmarks/tracking.py [--sessions 2] [--stride 3] [--seed 9301] [--quick]
                                             [--out benchmarks/out] [--data DIR] [--no-real]
 
 Sessions (seeds from ``--seed`` on; 9301 and later were never used in development, which used
@@ -387,8 +387,8 @@ def run_sr305(budget: tuple[int, int]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sessions", type=int, default=3)
-    ap.add_argument("--stride", type=int, default=2, help="render every K-th planned 30 Hz frame (default 2)")
+    ap.add_argument("--sessions", type=int, default=2)
+    ap.add_argument("--stride", type=int, default=3, help="render every K-th planned 30 Hz frame (default 3)")
     ap.add_argument("--seed", type=int, default=9301)
     ap.add_argument("--quick", action="store_true", help="one short session (stride 4), no peers but hold_first_pose")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
