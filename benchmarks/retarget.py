@@ -2,16 +2,19 @@
 
 Demonstrations: activities drawn from the thesis grammar (approach + sampled AP sequence +
 retreat) with randomised object placements on the table (x in [-0.15, 0.35] m, y in [-0.4, 0.4] m,
-any yaw; the Panda's base sits at x = -0.45 m) and randomised motion parameters (lift heights,
-tilt angles and axes, shake amplitude/count, durations). Every demonstration is planned with the
-toolbox's ``ik_LM`` (the default) and, in the same run, with its peers ``ik_NR`` and ``ik_GN``.
+any yaw) and randomised motion parameters (lift heights, tilt angles and axes, shake
+amplitude/count, durations). Two planners on the same demonstrations, in the same run:
 
-Prints a table and, as the last line, JSON with per-method success rates, per-AP success rates
-and planning times, failure reasons, and time ratios against ik_LM. ``plans_ok_rate``: whole
-demonstrations planned without a failed AP; ``ap_ok_rate``: APs planned; ``ik_success_rate``: APs
-planned among those attempted (an AP after a failed grasp is ``not_grasped`` and not attempted).
-Times are wall clock (``ms``) and process CPU (``cpu ms``); the CPU figure is the robust one on a
-shared machine.
+- ``ik_LM``, the old planner: the base fixed at (-0.45, 0, 0), frame-by-frame ``ik_LM``, no
+  collision checks; its plans are audited afterwards with the collision model (a planned AP
+  whose samples collide is not collision-free);
+- ``planner``: the base chosen on the table edge (:mod:`robot_transfer.placement`), grasps free
+  about a symmetric object's axis, whole-path redundancy resolution and collision checking.
+
+Prints a table and, as the last line, JSON: per-planner rates of APs / demonstrations planned
+(``ap_ok_rate``, ``plans_ok_rate``) and planned collision-free, per-AP and per-activity rates,
+failure reasons with one example each, the CPU time per AP (``process_time`` around each
+``retarget`` call) and its ratio to ik_LM's. Result file: ``results/retarget_seed<seed>.json``.
 
     .venv/bin/python benchmarks/retarget.py [--demos 40] [--seed 0]
 """
@@ -29,6 +32,7 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
@@ -67,40 +71,82 @@ def make_demos(n: int, seed: int) -> list[tuple[str, list, np.ndarray, np.ndarra
     return demos
 
 
-def run(method: str, demos: list, robot: str) -> dict:
-    cfg = RetargetConfig(ik_method=method)
+def _collision_free_aps(plan, robot: str) -> list[bool]:
+    """Which planned APs of a plan are collision-free (checked after the fact with the new
+    collision model; the fingers may touch the object). Failed APs count as not free."""
+    from robot_transfer.collision import PandaCollisionModel
+    from robot_transfer.placement import table_region
+
+    valid = np.ones(len(plan.T_table_object_plan), bool)
+    table = table_region(plan.T_table_object_plan, valid, plan.config.table_margin_m,
+                         include_xy=plan.T_table_base[:2, 3])
+    cm = PandaCollisionModel(load_robot(robot).ets, plan.T_table_base, table, plan.config.object.radius_m,
+                             plan.config.object.height_m)
+    out = []
+    for a in plan.aps:
+        if not a.ok or a.sample_end <= a.sample_start:
+            out.append(a.ok)
+            continue
+        sl = slice(a.sample_start, a.sample_end)
+        hit = cm.first_collision(plan.q[sl], plan.gripper_width_m[sl], plan.T_table_object_plan[sl],
+                                 fingers_touch_object=True, stride=2)
+        out.append(hit is None)
+    return out
+
+
+def run(name: str, cfg: RetargetConfig, demos: list, robot: str, audit: bool = False) -> dict:
     per_ap_ok: dict[str, list[bool]] = defaultdict(list)
+    per_act_ok: dict[str, list[bool]] = defaultdict(list)
     per_ap_t: dict[str, list[float]] = defaultdict(list)
     reasons: Counter[str] = Counter()
+    examples: dict[str, str] = {}
     plans_ok = 0
-    ik_aps_ok, ik_aps = 0, 0
-    t0, c0 = time.perf_counter(), time.process_time()
-    for _, segs, T, ts in demos:
+    free_aps: list[bool] = []
+    free_plans = 0
+    margins = []
+    cpu = 0.0
+    t0 = time.perf_counter()
+    for act, segs, T, ts in demos:
+        c0 = time.process_time()
         plan = retarget(segs, T, ts, robot=robot, config=cfg)
+        cpu += time.process_time() - c0
         plans_ok += plan.ok
+        per_act_ok[act].append(plan.ok)
         for a in plan.aps:
             per_ap_ok[a.label].append(a.ok)
             per_ap_t[a.label].append(a.planning_s)
             if not a.ok:
                 reasons[a.reason_code] += 1
-            if a.reason_code != "not_grasped":  # APs that actually ran IK
-                ik_aps += 1
-                ik_aps_ok += a.ok
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                examples.setdefault(a.reason_code, f"{a.label}: {a.reason}")
+        if audit:
+            f = _collision_free_aps(plan, robot)
+            free_aps += f
+            free_plans += all(f)
+        if plan.placement is not None and plan.placement.min_joint_margin_fraction == plan.placement.min_joint_margin_fraction:
+            margins.append(plan.placement.min_joint_margin_fraction)
+    wall = time.perf_counter() - t0
     n_aps = sum(len(v) for v in per_ap_ok.values())
-    return {
-        "method": f"ik_{method}",
+    out = {
+        "planner": name,
         "plans_ok_rate": plans_ok / len(demos),
         "ap_ok_rate": sum(sum(v) for v in per_ap_ok.values()) / n_aps,
-        "ik_success_rate": ik_aps_ok / max(ik_aps, 1),
         "seconds_total": wall,
         "cpu_seconds_total": cpu,
-        "ms_per_ap": 1000 * wall / n_aps,
         "cpu_ms_per_ap": 1000 * cpu / n_aps,
         "per_ap": {k: {"n": len(per_ap_ok[k]), "ok_rate": float(np.mean(per_ap_ok[k])),
                        "ms_mean": 1000 * float(np.mean(per_ap_t[k]))} for k in sorted(per_ap_ok)},
+        "per_activity_plans_ok": {k: float(np.mean(v)) for k, v in sorted(per_act_ok.items())},
         "failures": dict(reasons),
+        "failure_examples": examples,
+        "min_joint_margin_fraction_median": float(np.median(margins)) if margins else None,
     }
+    if audit:
+        out["collision_free_ap_rate"] = float(np.mean(free_aps))
+        out["collision_free_plans_rate"] = free_plans / len(demos)
+    else:  # the planner checks collisions itself: planned = planned collision-free
+        out["collision_free_ap_rate"] = out["ap_ok_rate"]
+        out["collision_free_plans_rate"] = out["plans_ok_rate"]
+    return out
 
 
 def main() -> int:
@@ -108,26 +154,35 @@ def main() -> int:
     ap.add_argument("--demos", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--robot", default="Panda")
+    ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
+    ap.add_argument("--no-write", action="store_true", help="do not write the result file")
     args = ap.parse_args()
     load_robot(args.robot)  # import + reach estimate outside the timings
     demos = make_demos(args.demos, args.seed)
-    res = {m: run(m, demos, args.robot) for m in ("LM", "NR", "GN")}
-    lm = res["LM"]
-    print(f"{args.demos} demonstrations ({sum(len(d[1]) for d in demos)} AP segments), robot {args.robot}")
-    print(f"{'method':8} {'plans ok':>9} {'APs ok':>7} {'IK ok':>7} {'ms/AP':>7} {'cpu ms':>7}  failures")
-    for r in res.values():
-        print(f"{r['method']:8} {r['plans_ok_rate']:9.2f} {r['ap_ok_rate']:7.2f} {r['ik_success_rate']:7.2f} "
-              f"{r['ms_per_ap']:7.1f} {r['cpu_ms_per_ap']:7.1f}  {r['failures']}")
-    print(f"\nper AP (ik_LM): {'AP':8} {'n':>4} {'ok':>5} {'ms':>7}")
-    for k, v in lm["per_ap"].items():
-        print(f"               {k:8} {v['n']:4d} {v['ok_rate']:5.2f} {v['ms_mean']:7.1f}")
+    old = RetargetConfig(ik_method="LM", check_collisions=False, optimise_trajectory=False)
+    new = RetargetConfig(ik_method="LM", placement="auto")
+    res = {"ik_LM": run("ik_LM (fixed base, frame by frame, no collision checks)", old, demos, args.robot, audit=True),
+           "planner": run("placement + grasp freedom + whole-path optimisation + collisions", new, demos, args.robot)}
+    print(f"{args.demos} demonstrations ({sum(len(d[1]) for d in demos)} AP segments), robot {args.robot}, "
+          f"seed {args.seed}")
+    print(f"{'planner':8} {'plans ok':>9} {'APs ok':>7} {'free APs':>9} {'free plans':>11} {'cpu ms/AP':>10}  failures")
+    for k, r in res.items():
+        print(f"{k:8} {r['plans_ok_rate']:9.3f} {r['ap_ok_rate']:7.3f} {r['collision_free_ap_rate']:9.3f} "
+              f"{r['collision_free_plans_rate']:11.3f} {r['cpu_ms_per_ap']:10.1f}  {r['failures']}")
+    for code, ex in res["planner"]["failure_examples"].items():
+        print(f"  planner failure {code}: {ex}")
+    new_r, old_r = res["planner"], res["ik_LM"]
     out = {
         "benchmark": "retarget", "robot": args.robot, "n_demos": args.demos, "seed": args.seed,
         "results": res,
-        "time_ratio_vs_LM": {m: res[m]["seconds_total"] / lm["seconds_total"] for m in res},
-        "cpu_time_ratio_vs_LM": {m: res[m]["cpu_seconds_total"] / lm["cpu_seconds_total"] for m in res},
-        "ik_success_ratio_vs_LM": {m: res[m]["ik_success_rate"] / max(lm["ik_success_rate"], 1e-9) for m in res},
+        "cpu_time_per_ap_ratio_vs_ik_LM": new_r["cpu_ms_per_ap"] / old_r["cpu_ms_per_ap"],
+        "goal_ap_collision_free_ge_0.98": new_r["collision_free_ap_rate"] >= 0.98,
+        "goal_demos_collision_free_ge_0.95": new_r["collision_free_plans_rate"] >= 0.95,
     }
+    if not args.no_write:
+        from _results import write_result
+
+        write_result(f"retarget_seed{args.seed}", out, args.out_dir)
     print(json.dumps(out))
     return 0
 

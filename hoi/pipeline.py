@@ -320,13 +320,22 @@ def _stage_infer(ctx: _Ctx) -> StageRecord:
 
 def _stage_retarget(ctx: _Ctx) -> StageRecord:
     out = ctx.derived / A.PLAN_FILE
-    cfg = {"robot": ctx.config.robot}
+    rb = ctx.config.robot_base
+    cfg = {"robot": ctx.config.robot, "robot_base": None if rb is None else list(rb), "placement": "auto"}
     inputs = {A.LABELS_FILE: A.output_hash(ctx.derived, "infer", A.LABELS_FILE),
               A.TRACK_FILE: A.output_hash(ctx.derived, "track", A.TRACK_FILE)}
 
     def compute() -> None:
+        import math
+
+        from robot_transfer import RetargetConfig, base_pose
+
         segs = [Segment(s, e, lab, "ap") for s, e, lab in ctx.labels.segments_ap]
-        plan = retarget(segs, ctx.track.T_table_object, ctx.track.timestamps_s, robot=ctx.config.robot)
+        # the base: --robot-base, else chosen on the edge of the table region the demonstration uses
+        rcfg = (RetargetConfig(placement="auto") if rb is None else
+                RetargetConfig(T_table_base=base_pose(rb[0], rb[1], 0.0, math.radians(rb[2]))))
+        plan = retarget(segs, ctx.track.T_table_object, ctx.track.timestamps_s, robot=ctx.config.robot,
+                        config=rcfg, placement_source=None if rb is None else "given")
         ctx.plan = plan
         save_plan(plan, out)
         try:  # a picture for the report; not part of the artifact

@@ -92,8 +92,14 @@ class ProcessConfig:
     hand_roi: tuple[int, int, int, int] | None = None
     object_colour: bool = False
     user_objects: tuple[tuple[str, str], ...] = ()
+    robot_base: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.robot_base is not None:
+            rb = tuple(float(v) for v in self.robot_base)
+            if len(rb) != 3 or not all(np.isfinite(rb)):
+                raise ValueError(f"ProcessConfig.robot_base: expected (x_m, y_m, yaw_deg), got {self.robot_base!r}")
+            object.__setattr__(self, "robot_base", rb)
         c, r = self.pattern_size
         if int(c) < 2 or int(r) < 2:
             raise ValueError(f"ProcessConfig.pattern_size: expected >= 2x2 inner corners, got {self.pattern_size}")
@@ -420,7 +426,8 @@ class ProcessResult:
                 "calibration_source": self.calibration_source,
                 "problems": [] if self.labels is None else list(self.labels.problems),
                 "plan": None if self.plan is None else {
-                    k: v for k, v in self.plan.summary().items() if k in ("robot", "n_aps", "n_ok", "n_failed")}}
+                    k: v for k, v in self.plan.summary().items()
+                    if k in ("robot", "n_aps", "n_ok", "n_failed", "failures", "placement")}}
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from robot_transfer.types import (
     APParameters,
     APPlan,
     GripperCommand,
+    Placement,
     PlanFormatError,
     RetargetConfig,
     RobotPlan,
@@ -48,6 +49,7 @@ def plan_to_dict(plan: RobotPlan, arrays_file: str, arrays_sha256: str) -> dict[
         "config": plan.config.to_dict(),
         "arrays": {"file": arrays_file, "sha256": arrays_sha256, "n_samples": int(len(plan.t_s))},
         "aps": [a.to_dict() for a in plan.aps],
+        "placement": None if plan.placement is None else plan.placement.to_dict(),
     }
 
 
@@ -136,9 +138,10 @@ def load_plan(json_path: str | Path) -> RobotPlan:
             T_table_base=np.asarray(_req(doc, "T_table_base", str(p)), dtype=np.float64),
             q_rest=np.asarray(_req(doc, "q_rest", str(p)), dtype=np.float64),
             aps=tuple(aps), config=config,
+            placement=None if doc.get("placement") is None else Placement.from_dict(doc["placement"]),
             **{k: arrays[k] for k in _ARRAYS},
         )
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, KeyError) as exc:
         if isinstance(exc, PlanFormatError):
             raise PlanFormatError(f"{p}: {exc}") from exc
         raise PlanFormatError(f"{p}: malformed robot plan: {exc}") from exc

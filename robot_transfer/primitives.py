@@ -191,10 +191,12 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
     -------
     list of (ndarray (4, 4), bool)
         ``(T_object_ee, twisted)``: the plain variants, then each twisted about the approach axis.
-        Side grasps try approach directions within +-60 degrees of the shoulder direction
-        (rotationally symmetric bodies), each horizontal or pitched 30 / 60 degrees down from
-        above (handle grasps too); top grasps try two wrist yaws (four with the twisted ones);
-        handle and tool-end grasps are fixed by the object.
+        Side grasps of an axially symmetric object (``geom.axially_symmetric``) try approach
+        directions within +-90 degrees of the shoulder direction about the axis, otherwise along
+        the object's +-y axis (+-20 degrees); each horizontal or pitched 30 / 60 degrees down from
+        above (handle grasps too); top grasps try six wrist yaws about a symmetric object's axis
+        (two otherwise), each also twisted; tool-end grasps come from above, tilted 0 / +-30
+        degrees about the finger closing axis.
     """
     R = T_table_object[:3, :3]
     c = T_table_object[:3, 3]
@@ -210,14 +212,20 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
     if label in ("GRMID", "GRBOT"):
         z_o = 0.0 if label == "GRMID" else -h / 2 + geom.bottom_grasp_height_m
         p = c + z_o * a
-        for deg in (0, 30, -30, 60, -60):
-            d = rotvec_to_matrix(a * math.radians(deg)) @ d0
+        if geom.axially_symmetric:  # any azimuth about the axis: nearest the shoulder direction first
+            dirs = [rotvec_to_matrix(a * math.radians(deg)) @ d0 for deg in (0, 30, -30, 60, -60, 90, -90)]
+        else:  # along the object's +-y axis (fingers across x), the side facing the robot first
+            yo = R[:, 1] - (R[:, 1] @ a) * a
+            yo = yo / np.linalg.norm(yo) if np.linalg.norm(yo) > 1e-9 else d0
+            base = sorted((yo, -yo), key=lambda v: -float(v @ d0))
+            dirs = [rotvec_to_matrix(a * math.radians(deg)) @ b for b in base for deg in (0, 20, -20)]
+        for d in dirs:
             for pitch in pitches:  # tilt the approach down towards the object axis
                 y = np.cross(a, d)
                 out.append(_frame(rotvec_to_matrix(y * math.radians(pitch)) @ d, y, p))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
-        for deg in (0, 90):
+        for deg in ((0, 90, 30, 120, 60, 150) if geom.axially_symmetric else (0, 90)):
             y = rotvec_to_matrix(a * math.radians(deg)) @ np.cross(a, d0)
             out.append(_frame(-a, y, p))
     elif label == "GRHDL":
@@ -234,7 +242,10 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
         p = c + R @ pt
         e = R @ np.array([pt[0], pt[1], 0.0])
         e = e if np.linalg.norm(e) > 1e-9 else R[:, 0]
-        out.append(_frame(-a, np.cross(a, e), p))
+        y = np.cross(a, e)
+        y = y / np.linalg.norm(y)
+        for tilt in (0.0, 30.0, -30.0):  # the approach tilted about the closing axis: fingers stay across
+            out.append(_frame(rotvec_to_matrix(y * math.radians(tilt)) @ -a, y, p))
     else:
         raise ValueError(f"grasp_candidates: expected one of {sorted(GRASPS)}, got {label!r}")
     twisted = [T @ _rz(twist_rad) for T in out]

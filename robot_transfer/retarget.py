@@ -30,12 +30,17 @@ import numpy as np
 
 from activity.types import Segment
 from perception.se3 import invert, pose_error, rotvec_to_matrix
+from robot_transfer import collision
+from robot_transfer import placement as PL
 from robot_transfer import primitives as P
+from robot_transfer.collision import PandaCollisionModel, TableBox
 from robot_transfer.robot import RobotModel, load_robot
+from robot_transfer.trajectory_opt import BatchKinematics, joint_jerk, limit_margin, optimise_path
 from robot_transfer.types import (
     APParameters,
     APPlan,
     GripperCommand,
+    Placement,
     RetargetConfig,
     RetargetError,
     RobotPlan,
@@ -135,12 +140,59 @@ def _validate(segments: Sequence[Segment], T_table_object: np.ndarray, timestamp
 # the planner
 # ---------------------------------------------------------------------------------------------
 class _Planner:
-    def __init__(self, model: RobotModel, cfg: RetargetConfig) -> None:
+    def __init__(self, model: RobotModel, cfg: RetargetConfig, table: TableBox | None = None) -> None:
         self.m = model
         self.cfg = cfg
         # restarts are drawn here (seeded), not by the solver, so that plans are reproducible
         self.rng = np.random.default_rng(cfg.seed)
         self.ctx: tuple[list[Segment], list[APParameters], np.ndarray] | None = None
+        self.coll: PandaCollisionModel | None = None
+        if cfg.check_collisions and collision.supports(model.name, model.n):
+            self.coll = PandaCollisionModel(model.ets, model.T_table_base, table, cfg.object.radius_m,
+                                            cfg.object.height_m)
+        self.kin = BatchKinematics(model.ets) if cfg.optimise_trajectory else None
+        self.grasping = False  # the AP being planned closes the gripper on the object
+
+    # ---- collisions -----------------------------------------------------------------------
+    def check_collisions(self, q: np.ndarray, width: np.ndarray | float, T_obj: np.ndarray | None,
+                         held: bool, what: str, t: np.ndarray | None = None, stride: int | None = None) -> None:
+        if self.coll is None:
+            return
+        hit = self.coll.first_collision(q, width, T_obj, object_held=held,
+                                        fingers_touch_object=held or self.grasping,
+                                        stride=self.cfg.collision_stride if stride is None else stride)
+        if hit is not None:
+            when = f" at t = {t[hit.sample]:.2f} s into the phase" if t is not None else ""
+            raise _Failure("collision", f"{what}: {hit.link} collides with {hit.other}{when}")
+
+    def collides(self, q: np.ndarray, T_obj: np.ndarray) -> bool:
+        """Whether one configuration holding the object at ``T_obj`` collides."""
+        if self.coll is None:
+            return False
+        w = min(self.cfg.gripper_open_m, 2 * self.cfg.object.radius_m)
+        return self.coll.first_collision(q[None], w, T_obj, object_held=True, fingers_touch_object=True) is not None
+
+    # ---- whole-path redundancy resolution -------------------------------------------------
+    def optimise(self, q_init: np.ndarray, T_ee: np.ndarray) -> np.ndarray | None:
+        """Optimise a phase's configurations jointly (keyframes), then polish every sample with a
+        local IK from the interpolated optimum; None if a sample misses the tolerances."""
+        c = self.cfg
+        K = len(q_init)
+        if K < 3 or self.kin is None:
+            return None
+        kf = np.unique(np.linspace(0, K - 1, min(K, 16)).round().astype(int))
+        Tb = np.linalg.solve(self.m.T_table_base, T_ee[kf])  # base frame
+        q_kf = optimise_path(self.m.ets, Tb, q_init[kf], self.m.qlim, kin=self.kin, max_nfev=10)
+        q_lin = np.stack([np.interp(np.arange(K), kf, q_kf[:, j]) for j in range(self.m.n)], axis=1)
+        out = np.empty_like(q_lin)
+        out[0] = q_init[0]
+        for k in range(1, K):
+            r = self.m.ik(T_ee[k], q_lin[k], method=c.ik_method, ilimit=c.ik_ilimit, slimit=1, tol=c.ik_tol,
+                          position_tol_m=c.position_tol_m, rotation_tol_rad=c.rotation_tol_rad)
+            if not r.success or float(np.abs(r.q - q_lin[k]).max()) > 0.2:
+                return None
+            out[k] = r.q
+        return out
 
     # ---- IK with failure classification ---------------------------------------------------
     def _ik(self, T: np.ndarray, q0: np.ndarray, slimit: int = 1, joint_limits: bool = True
@@ -247,13 +299,28 @@ class _Planner:
             pe, re = pose_error(self.m.fk(q0), T_ee[0])
             if pe > c.position_tol_m or re > c.rotation_tol_rad:
                 q[0] = self.solve_pose(T_ee[0], [q0], what)
+            failure: _Failure | None = None
             for k in range(1, len(s)):
                 qk = self._ik(T_ee[k], q[k - 1], 1)
                 if qk is None:
                     qk = self._ik(T_ee[k], q[k - 1], c.ik_slimit)
                 if qk is None:
-                    raise self._classify(T_ee[k], q[k - 1], f"{what} (t = {t[k]:.2f} s into the phase)")
+                    failure = self._classify(T_ee[k], q[k - 1], f"{what} (t = {t[k]:.2f} s into the phase)")
+                    if self.kin is None:
+                        raise failure
+                    # the rest from limit-free IK (warm-started), clipped into the limits: the
+                    # whole-path optimiser may find a self-motion that keeps every sample feasible
+                    for kk in range(k, len(s)):
+                        qf = self._ik(T_ee[kk], q[kk - 1], 1, joint_limits=False)
+                        q[kk] = np.clip(self.m.wrap(qf) if qf is not None else q[kk - 1], self.m.qlim[0], self.m.qlim[1])
+                    break
                 q[k] = qk
+            if self.kin is not None:
+                q_opt = self.optimise(q, T_ee)
+                if q_opt is not None and (failure is not None or _better(q_opt, q, self.m.qlim)):
+                    q, failure = q_opt, None
+            if failure is not None:
+                raise failure
             step = np.abs(np.diff(q, axis=0)).max(axis=1) if len(q) > 1 else np.zeros(1)
             # a branch switch is an isolated large step; a fast but smooth path has large
             # neighbouring steps too and is slowed down below instead
@@ -277,6 +344,13 @@ class _Planner:
         return np.linspace(0.0, (n - 1) * self.cfg.dt_s, n)
 
 
+def _better(q_new: np.ndarray, q_old: np.ndarray, qlim: np.ndarray) -> bool:
+    """The optimised path keeps more joint-limit margin without bigger joint steps (within 10 %)."""
+    s_new, _ = joint_jerk(q_new)
+    s_old, _ = joint_jerk(q_old)
+    return limit_margin(q_new, qlim)[0] >= limit_margin(q_old, qlim)[0] - 1e-9 and s_new <= 1.1 * s_old + 1e-6
+
+
 def _line(T0: np.ndarray, T1: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     """Straight-line TCP path (toolbox ``ctraj``: linear translation, slerp rotation)."""
     import roboticstoolbox as rtb
@@ -295,7 +369,8 @@ def _line(T0: np.ndarray, T1: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
 # public entry point
 # ---------------------------------------------------------------------------------------------
 def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps_s: np.ndarray,
-             robot: str | RobotModel = "Panda", config: RetargetConfig | None = None) -> RobotPlan:
+             robot: str | RobotModel = "Panda", config: RetargetConfig | None = None, *,
+             placement_source: str | None = None) -> RobotPlan:
     """Plan a robot trajectory that reproduces a demonstration's APs.
 
     Parameters
@@ -311,11 +386,17 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
         Toolbox model name (``"Panda"``), a ``.urdf`` path, or a model from
         :func:`robot_transfer.robot.load_robot` (its base pose then overrides the config's).
     config : RetargetConfig, optional
+        ``config.placement == "auto"`` chooses the base (:mod:`robot_transfer.placement`): the
+        best-ranked candidates are planned in turn until one plans every AP.
+    placement_source : str, optional
+        Recorded in ``plan.placement.source`` for a configured base (``"given"``: the user
+        chose it, e.g. ``--robot-base``); default ``"config"``.
 
     Returns
     -------
     RobotPlan
-        Per-AP status and parameters, plus the joint trajectory of all successful APs.
+        Per-AP status and parameters, plus the joint trajectory of all successful APs;
+        ``placement`` says where the base stands and the plan's margin there.
 
     Raises
     ------
@@ -333,7 +414,59 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
                            None if cfg.q_rest is None else np.asarray(cfg.q_rest), cfg.default_qd_max)
     T_filled, valid = P.fill_invalid(T_raw)
     T_obs = P.smooth_positions(T_filled, cfg.smooth_frames)
-    pl = _Planner(model, cfg)
+    if cfg.placement == "config" or not valid.any():
+        table = PL.table_region(T_obs, valid, cfg.table_margin_m, include_xy=model.T_table_base[:2, 3])
+        plan = _plan_once(segs, T_raw, T_filled, T_obs, valid, ts, model, cfg, table)
+        return _with_placement(plan, "config" if placement_source is None else placement_source, table, 0, 1,
+                               float("nan"))
+    table = PL.table_region(T_obs, valid, cfg.table_margin_m)
+    ranked = PL.rank_bases(model.name, segs, T_obs, valid, cfg.object, table, q_rest=model.q_rest, seed=cfg.seed)
+    best: tuple[tuple[int, float], RobotPlan, PL.BaseCandidate] | None = None
+    n_tried = 0
+    for cand in ranked[:cfg.placement_tries]:
+        n_tried += 1
+        m = PL.placed(model, cand.T_table_base)
+        plan = _plan_once(segs, T_raw, T_filled, T_obs, valid, ts, m, cfg, table)
+        margin = _plan_margins(plan)[1]
+        key = (sum(a.ok for a in plan.aps), margin if math.isfinite(margin) else -1.0)
+        log.info("base candidate (%.2f, %.2f, %.0f deg): %d/%d APs planned", cand.x_m, cand.y_m,
+                 math.degrees(cand.yaw_rad), key[0], len(plan.aps))
+        if best is None or key > best[0]:
+            best = (key, plan, cand)
+        if plan.ok:
+            break
+    assert best is not None
+    return _with_placement(best[1], "auto", table, len(ranked), n_tried, best[2].reach_fraction)
+
+
+def _plan_margins(plan: RobotPlan) -> tuple[float, float, float]:
+    """``(min manipulability, min joint-limit distance (rad), as a fraction of the range)`` over
+    the planned samples."""
+    if len(plan.q) == 0:
+        return float("nan"), float("nan"), float("nan")
+    w = [a.min_manipulability for a in plan.aps if a.ok and math.isfinite(a.min_manipulability)]
+    d, f = limit_margin(plan.q, plan.qlim)
+    return (min(w) if w else float("nan")), d, f
+
+
+def _with_placement(plan: RobotPlan, source: str, table: TableBox, n_cand: int, n_tried: int,
+                    reach: float) -> RobotPlan:
+    from dataclasses import replace
+
+    T = plan.T_table_base
+    w, d, f = _plan_margins(plan)
+    pl = Placement(source=source, x_m=float(T[0, 3]), y_m=float(T[1, 3]),
+                   yaw_rad=float(math.atan2(T[1, 0], T[0, 0])), table_x_m=table.x_range,
+                   table_y_m=table.y_range, n_candidates=n_cand, n_tried=n_tried, key_reach_fraction=reach,
+                   min_manipulability=w, min_joint_margin_rad=d, min_joint_margin_fraction=f)
+    return replace(plan, placement=pl)
+
+
+def _plan_once(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_obs: np.ndarray,
+               valid: np.ndarray, ts: np.ndarray, model: RobotModel, cfg: RetargetConfig,
+               table: TableBox) -> RobotPlan:
+    """Plan the demonstration with the arm standing where ``model`` says."""
+    pl = _Planner(model, cfg, table)
     geom = cfg.object
     hold_w = min(cfg.gripper_open_m, 2 * geom.radius_m)
     open_w = min(cfg.gripper_open_m, 2 * geom.radius_m + cfg.gripper_clearance_m)
@@ -369,6 +502,7 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
             if seg.label in P.NEEDS_GRASP and not st.grasped:
                 raise _Failure("not_grasped", f"{seg.label} moves a held object, but no grasp "
                                               f"succeeded before it")
+            pl.grasping = seg.label in P.GRASPS
             phases, new_state = _build(seg, i, segs, params, st, T_obs, pl, model, cfg, open_w, hold_w)
             D_total = max(cfg.min_duration_s, params.duration_demo_s * cfg.time_scale)
             t_ap, grip_cmds, wmin, vmax = _execute(phases, st, new_state, D_total, t_now, i, seg.label,
@@ -454,7 +588,7 @@ def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index
         keys = fn(np.linspace(0.25, 1.0, 4))
         for Tk in keys:
             qk = pl._ik(Tk @ T_oe, q, 1) if q is not None else None
-            if qk is None:
+            if qk is None or pl.collides(qk, Tk):
                 return n_ok
             n_ok += 1
             q = qk
@@ -477,6 +611,13 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
             pl._check_table(np.stack([T_pre, T_grasp]), f"{label} pre-grasp")
             q_pre = pl.solve_pose(T_pre, [st.q, model.q_rest], f"{label} pre-grasp pose")
             q_g = pl.solve_pose(T_grasp, [q_pre], f"{label} grasp pose")
+        except _Failure as f:
+            first_fail = first_fail or f
+            continue
+        try:
+            pl.check_collisions(np.stack([q_pre, q_g]), min(cfg.gripper_open_m, 2 * cfg.object.radius_m
+                                                            + cfg.gripper_clearance_m),
+                                T_obj, False, f"{label} grasp candidate", stride=1)
         except _Failure as f:
             first_fail = first_fail or f
             continue
@@ -618,22 +759,22 @@ def _execute(phases: list[_Phase], st: _State, ns: _State, D_total: float, t0: f
     for k, ph in enumerate(phases):
         D = max(cfg.min_duration_s, D_total * ph.weight / wsum)
         what = f"{label} phase {k + 1}/{len(phases)} ({ph.kind})"
-        if ph.optional:
-            try:
-                return_val = _run_phase(ph, q, D, what, st, T_obj_hold, pl, model)
-            except _Failure as f:
-                log.debug("%s: optional via motion dropped (%s)", what, f.reason)
-                continue
-        else:
-            return_val = _run_phase(ph, q, D, what, st, T_obj_hold, pl, model)
-        t, qs, T_ee, target, wp, T_obj, w = return_val
+        try:
+            t, qs, T_ee, target, wp, T_obj, w = _run_phase(ph, q, D, what, st, T_obj_hold, pl, model)
+            g = np.full(len(t), grip)
+            for frac, width, _action in sorted(ph.gripper):
+                g[int(round(frac * (len(t) - 1))):] = width
+            pl.check_collisions(qs, g, T_obj, st.grasped, what, t)
+        except _Failure as f:
+            if not ph.optional:
+                raise
+            log.debug("%s: optional via motion dropped (%s)", what, f.reason)
+            continue
         wmin = min(wmin, w)
         dt = t[1] - t[0]
         vmax = max(vmax, float((np.abs(np.diff(qs, axis=0)) / (dt * model.qd_max)).max()))
-        g = np.full(len(t), grip)
         for frac, width, action in sorted(ph.gripper):
             kk = int(round(frac * (len(t) - 1)))
-            g[kk:] = width
             grip = width
             cmds.append(GripperCommand(time_s=t0 + t_ap + t[kk], width_m=width, action=action))
         out.add(t0 + t_ap + t[1:], qs[1:], T_ee[1:], target[1:], wp[1:], T_obj[1:], g[1:],

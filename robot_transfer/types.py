@@ -35,7 +35,11 @@ REASON_CODES: tuple[str, ...] = (
     "not_grasped",         # a manipulation AP without a successful grasp before it
     "no_primitive",        # an AP label the primitive library does not know
     "no_object_pose",      # the demonstration has no valid object pose in the segment
+    "collision",           # an arm link would hit the table, the object or another link (pair named)
 )
+
+#: How the robot base was chosen (``Placement.source``).
+PLACEMENT_SOURCES: tuple[str, ...] = ("config", "given", "auto")
 
 
 class RetargetError(ValueError):
@@ -87,6 +91,11 @@ class ObjectGeometry:
         How far below the top the TCP sits for GRTOP.
     bottom_grasp_height_m : float
         Height of the TCP above the object's bottom for GRBOT.
+    axially_symmetric : bool
+        The object looks the same after any rotation about its z axis (from the object's own
+        description): side and top grasps may then be rotated freely about the axis. When False,
+        side grasps approach along the object's +-x axis (the parallel fingers across its
+        narrow side) and top grasps keep the fingers across x or y.
     """
 
     height_m: float = 0.10
@@ -95,6 +104,7 @@ class ObjectGeometry:
     tool_end_point: tuple[float, float, float] = (0.10, 0.0, 0.0)
     top_grasp_depth_m: float = 0.02
     bottom_grasp_height_m: float = 0.025
+    axially_symmetric: bool = True
 
     def __post_init__(self) -> None:
         if not (self.height_m > 0 and self.radius_m > 0):
@@ -165,6 +175,24 @@ class RetargetConfig:
         Moving-average window over the tracked object positions before measuring (1 = off).
     seed : int
         Seed of the IK solver's random restarts (reproducible plans).
+    placement : str
+        ``"config"``: the base is ``T_table_base``; ``"auto"``: :mod:`robot_transfer.placement`
+        chooses it on the edge of the table region the demonstration uses (``T_table_base`` is
+        then ignored).
+    placement_tries : int
+        With ``"auto"``: how many of the best-ranked bases are planned before giving up (the
+        first one whose plan has no failed AP wins, else the one with the most planned APs).
+    table_margin_m : float
+        The table region: the demonstration's object positions (x, y) plus this margin.
+    check_collisions : bool
+        Test every planned configuration for arm-table, arm-object and self collisions
+        (:mod:`robot_transfer.collision`, Panda only); a colliding phase fails its AP.
+    collision_stride : int
+        Test every ``collision_stride``-th sample of a phase (and its last).
+    optimise_trajectory : bool
+        Resolve the redundancy of each Cartesian phase over all its samples at once
+        (:mod:`robot_transfer.trajectory_opt`), starting from the frame-by-frame IK; when the
+        frame-by-frame IK fails the optimiser is tried from a limit-free initialisation.
     """
 
     T_table_base: Any = field(default_factory=lambda: base_pose())
@@ -195,8 +223,21 @@ class RetargetConfig:
     squeeze_m: float = 0.01
     smooth_frames: int = 5
     seed: int = 0
+    placement: str = "config"
+    placement_tries: int = 3
+    table_margin_m: float = 0.25
+    check_collisions: bool = True
+    collision_stride: int = 2
+    optimise_trajectory: bool = True
 
     def __post_init__(self) -> None:
+        if self.placement not in ("config", "auto"):
+            raise RetargetError(f"RetargetConfig.placement: expected 'config' or 'auto', got {self.placement!r}")
+        for nm in ("placement_tries", "collision_stride"):
+            if int(getattr(self, nm)) < 1:
+                raise RetargetError(f"RetargetConfig.{nm}: expected >= 1, got {getattr(self, nm)}")
+        if not self.table_margin_m >= 0:
+            raise RetargetError(f"RetargetConfig.table_margin_m: expected >= 0, got {self.table_margin_m}")
         object.__setattr__(self, "T_table_base", _as_matrix_tuple(self.T_table_base, "RetargetConfig.T_table_base"))
         if self.q_rest is not None:
             q = tuple(float(v) for v in np.asarray(self.q_rest, dtype=np.float64).ravel())
@@ -246,6 +287,72 @@ class RetargetConfig:
             if isinstance(d.get(k), list):
                 d[k] = tuple(d[k])
         return cls(**d)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where the robot base stands and how much margin the plan keeps there.
+
+    Parameters
+    ----------
+    source : str
+        ``"config"`` (the configuration's ``T_table_base``), ``"given"`` (``--robot-base``) or
+        ``"auto"`` (:func:`robot_transfer.placement.choose_base`).
+    x_m, y_m, yaw_rad : float
+        The base on the table (z = 0: the base stands on the table surface).
+    table_x_m, table_y_m : (2,) tuple of float
+        The table region used for collisions and candidate bases (table frame, m).
+    n_candidates : int
+        Candidate bases ranked (0 unless auto).
+    n_tried : int
+        Candidates planned in full (the chosen one included).
+    key_reach_fraction : float
+        Fraction of the demonstration's key TCP poses the ranking found reachable from the base.
+    min_manipulability : float
+        Smallest Yoshikawa manipulability along the whole plan (NaN: nothing planned).
+    min_joint_margin_rad : float
+        Smallest distance of any joint from its limit along the whole plan (rad).
+    min_joint_margin_fraction : float
+        The same as a fraction of that joint's range.
+    """
+
+    source: str
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    table_x_m: tuple[float, float]
+    table_y_m: tuple[float, float]
+    n_candidates: int = 0
+    n_tried: int = 1
+    key_reach_fraction: float = float("nan")
+    min_manipulability: float = float("nan")
+    min_joint_margin_rad: float = float("nan")
+    min_joint_margin_fraction: float = float("nan")
+
+    def __post_init__(self) -> None:
+        if self.source not in PLACEMENT_SOURCES:
+            raise RetargetError(f"Placement.source: expected one of {PLACEMENT_SOURCES}, got {self.source!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"source": self.source, "x_m": float(self.x_m), "y_m": float(self.y_m),
+                "yaw_deg": math.degrees(self.yaw_rad), "yaw_rad": float(self.yaw_rad),
+                "table_x_m": [float(v) for v in self.table_x_m], "table_y_m": [float(v) for v in self.table_y_m],
+                "n_candidates": int(self.n_candidates), "n_tried": int(self.n_tried),
+                "key_reach_fraction": _num(self.key_reach_fraction),
+                "min_manipulability": _num(self.min_manipulability),
+                "min_joint_margin_rad": _num(self.min_joint_margin_rad),
+                "min_joint_margin_fraction": _num(self.min_joint_margin_fraction)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Placement:
+        f = lambda x: float("nan") if x is None else float(x)  # noqa: E731
+        return cls(source=str(d["source"]), x_m=float(d["x_m"]), y_m=float(d["y_m"]), yaw_rad=float(d["yaw_rad"]),
+                   table_x_m=tuple(float(v) for v in d["table_x_m"]),
+                   table_y_m=tuple(float(v) for v in d["table_y_m"]),
+                   n_candidates=int(d.get("n_candidates", 0)), n_tried=int(d.get("n_tried", 1)),
+                   key_reach_fraction=f(d.get("key_reach_fraction")), min_manipulability=f(d.get("min_manipulability")),
+                   min_joint_margin_rad=f(d.get("min_joint_margin_rad")),
+                   min_joint_margin_fraction=f(d.get("min_joint_margin_fraction")))
 
 
 @dataclass(frozen=True)
@@ -437,6 +544,8 @@ class RobotPlan:
         Which AP (index into ``aps``) each sample belongs to.
     config : RetargetConfig
         The configuration used.
+    placement : Placement or None
+        Where the base stands, how it was chosen and the plan's margin there.
     """
 
     robot: str
@@ -455,6 +564,7 @@ class RobotPlan:
     gripper_width_m: np.ndarray
     ap_index: np.ndarray
     config: RetargetConfig = field(default_factory=RetargetConfig)
+    placement: Placement | None = None
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
@@ -501,4 +611,5 @@ class RobotPlan:
             "n_failed": len(self.failed), "duration_s": self.duration_s, "n_samples": int(len(self.t_s)),
             "failures": [{"index": a.index, "label": a.label, "reason_code": a.reason_code,
                           "reason": a.reason} for a in self.failed],
+            "placement": None if self.placement is None else self.placement.to_dict(),
         }

@@ -258,11 +258,11 @@ def test_malformed_model_folder_exits_1(tmp_path, tracker, model_dir, capsys):
 
 
 class _FarObjectTracker(CountingTracker):
-    """The object 3 m from the robot: no AP can be planned."""
+    """The object 3 m above the table: no base on the table reaches it, no AP can be planned."""
 
     def __call__(self, *a, **k):
         track = super().__call__(*a, **k)
-        track.T_table_object[:, :3, 3] = [3.0, 3.0, 0.0]
+        track.T_table_object[:, :3, 3] = [0.0, 0.0, 3.0]
         return track
 
 
@@ -274,6 +274,9 @@ def test_process_exits_0_when_retarget_planned_only_some_primitives(tmp_path, mo
     doc = _json_out(capsys)
     (summ,) = doc["sessions"]
     assert summ["ok"] is False and summ["plan"]["n_failed"] >= 1
+    # the summary names each failed AP with its reason
+    assert len(summ["plan"]["failures"]) == summ["plan"]["n_failed"]
+    assert all(f["reason_code"] and f["reason"] for f in summ["plan"]["failures"])
     retarget = {st["stage"]: st for st in summ["stages"]}["retarget"]
     assert "primitives not planned" in retarget["reason"]
     # the same plan, cached: still exit 1, as `hoi retarget` on it

@@ -15,6 +15,7 @@ import sys
 from typing import Any
 
 from hoi.commands._tracking_options import add_tracking_arguments, positive_int, tracking_options
+from hoi.commands.retarget import robot_base_arg
 from hoi.types import STAGES, TABLE_MODES
 
 HELP = "run calibrate -> track -> features -> infer -> retarget on sessions (cached, resumable, parallel)"
@@ -57,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "session's own (from `hoi calibrate`) if it has one, else the board if found, "
                              "else the depth (default); chessboard or depth recompute it that way")
     parser.add_argument("--robot", default="Panda", help="robot model for retargeting (default Panda)")
+    parser.add_argument("--robot-base", type=robot_base_arg, metavar="X,Y,YAW", default=None,
+                        help="robot base on the table (m, m, degrees about z) for the retarget stage; default: "
+                             "chosen on the edge of the table region the demonstration uses")
     parser.add_argument("--force", action="append", default=[], choices=STAGES,
                         help="recompute this stage even if its artifact is up to date (repeatable)")
     parser.add_argument("--until", choices=STAGES, help="stop after this stage")
@@ -70,7 +74,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     track = tracking_options(args)
     return ProcessConfig(model=args.model, out=args.out, track_budget=parse_budget(args.budget),
                          track_chunk_frames=args.chunk_frames, max_frames=args.max_frames,
-                         robot=args.robot,
+                         robot=args.robot, robot_base=getattr(args, "robot_base", None),
                          force=tuple(args.force), until=args.until, table=args.table,
                          obj_class=track.get("obj_class"), segmentation=track.get("segmentation"),
                          hand_start_table=track.get("hand_start_table"), hand_roi=track.get("hand_roi"),
@@ -112,7 +116,9 @@ def print_table(summaries: list[dict[str, Any]]) -> None:
         plan = s.get("plan")
         if plan and plan.get("n_failed"):
             notes.append(f"{s['session']}: retarget: {plan['n_failed']} of {plan['n_aps']} primitives "
-                         f"not planned ({by['retarget']['reason'] if 'retarget' in by else ''}); exit 1")
+                         f"not planned; exit 1")
+            notes.extend(f"{s['session']}:   AP {f['index']} {f['label']}: {f['reason_code']}: {f['reason']}"
+                         for f in plan.get("failures", []))
         t.add_row(str(s.get("session", "?")).rsplit("/", 1)[-1], *cells)
     con = Console()
     con.print(t)

@@ -4,6 +4,8 @@ Reads ``derived/labels.json`` (AP segments; falls back to the session's ground-t
 ``labels.csv``) and ``derived/track.npz`` (falls back to the synthetic generator's ``gt.npz``),
 and writes ``derived/robot_plan.json``, ``robot_plan.npz`` and ``robot_plan.png``. Exit code 0
 when every AP was planned, 1 when some failed (the plan is still written and names them).
+The base is placed automatically on the edge of the table region the demonstration uses
+(:mod:`robot_transfer.placement`) unless ``--robot-base X,Y,YAW`` (or ``--base``) gives it.
 
 The object poses and the robot base are in the table frame of the session's one calibration
 (:mod:`hoi.calibration`: ``derived/calibration.json``, else the session's own); its source
@@ -58,13 +60,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="object track .npz with timestamps_s and T_table_object "
                              "(default: derived/track.npz, else the session's gt.npz)")
     parser.add_argument("--out", default=None, help="output folder (default: SESSION/derived)")
+    parser.add_argument("--robot-base", type=robot_base_arg, metavar="X,Y,YAW", default=None,
+                        help="robot base on the table (m, m, degrees about z), overriding the automatic "
+                             "placement; default: chosen on the edge of the table region the "
+                             "demonstration uses so that every AP is reachable with margin")
     parser.add_argument("--base", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW_DEG"), default=None,
-                        help="robot base pose on the table (m, m, m, degrees); default -0.45 0 0 0")
+                        help="robot base pose with a height (m, m, m, degrees); overrides the placement too")
     parser.add_argument("--person", nargs=3, type=float, metavar=("X", "Y", "Z"), default=None,
                         help="where MVTOU moves the object to (table frame, m)")
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="factor on the demonstrated durations (>1 = slower)")
     parser.add_argument("--no-plot", action="store_true", help="do not write robot_plan.png")
+
+
+def robot_base_arg(text: str) -> tuple[float, float, float]:
+    """``"X,Y,YAW"`` (m, m, degrees) -> ``(x, y, yaw_deg)``; argparse type of ``--robot-base``."""
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"expected X,Y,YAW (metres, metres, degrees), got {text!r}")
+    return vals  # type: ignore[return-value]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -132,6 +149,10 @@ def object_geometry(obj_class: str | None) -> ObjectGeometry:
         log.info("no object model for %r (%s); default object geometry", obj_class, exc)
         return ObjectGeometry()
     kw: dict[str, Any] = {"height_m": float(obj.height_m), "radius_m": float(obj.radius_m)}
+    sym = getattr(obj, "symmetry", None)  # the object's own description (tracking's YAML)
+    if sym is not None:
+        axis = np.asarray(getattr(sym, "axis", (0.0, 0.0, 1.0)), dtype=np.float64)
+        kw["axially_symmetric"] = str(getattr(sym, "kind", sym)) == "axial" and abs(float(axis[2])) > 0.99
     grasps = getattr(obj, "grasps", {}) or {}
     for ap, key in (("GRHDL", "handle_point"), ("GRTUE", "tool_end_point")):
         if ap in grasps:
@@ -152,8 +173,8 @@ def _session_object_class(session: Path) -> str | None:
 
 def retarget_session(session: str | Path, *, robot: str = "Panda", labels: str | Path | None = None,
                      track: str | Path | None = None, out: str | Path | None = None,
-                     config: RetargetConfig | None = None, plot: bool = True
-                     ) -> tuple[RobotPlan, dict[str, Path]]:
+                     config: RetargetConfig | None = None, plot: bool = True,
+                     placement_source: str | None = None) -> tuple[RobotPlan, dict[str, Path]]:
     """Plan one session and write ``robot_plan.json`` / ``.npz`` (/ ``.png``).
 
     Returns
@@ -182,7 +203,7 @@ def retarget_session(session: str | Path, *, robot: str = "Panda", labels: str |
     if config is None or config.object == ObjectGeometry():
         cfg = replace(cfg, object=object_geometry(obj))
     log.info("retargeting %d AP segments of %s (object %s) to %s", len(segs), s, obj, robot)
-    plan = retarget(segs, T, ts, robot=robot, config=cfg)
+    plan = retarget(segs, T, ts, robot=robot, config=cfg, placement_source=placement_source)
     json_path, npz_path = save_plan(plan, derived / "robot_plan.json")
     files = {"json": json_path, "npz": npz_path}
     if plot:
@@ -233,16 +254,22 @@ def run(args: argparse.Namespace) -> int:
         return list_robots(args)
     if args.session is None:
         raise ValueError("retarget: expected a SESSION folder (or --robot catalog)")
-    kw: dict[str, Any] = {"time_scale": float(args.time_scale)}
+    kw: dict[str, Any] = {"time_scale": float(args.time_scale), "placement": "auto"}
+    source = None
     if args.base is not None:
         x, y, z, yaw = args.base
         kw["T_table_base"] = base_pose(x, y, z, math.radians(yaw))
+        kw["placement"], source = "config", "given"
+    if getattr(args, "robot_base", None) is not None:
+        x, y, yaw = args.robot_base
+        kw["T_table_base"] = base_pose(x, y, 0.0, math.radians(yaw))
+        kw["placement"], source = "config", "given"
     if args.person is not None:
         kw["person_position"] = tuple(args.person)
     cfg = RetargetConfig(**kw)
     plan, files = retarget_session(args.session, robot=args.robot, labels=args.labels, track=args.track,
                                    out=args.out, config=cfg,
-                                   plot=not args.no_plot)
+                                   plot=not args.no_plot, placement_source=source)
     summ = plan.summary()
     source = table_frame_source(args.session, args.out)
     if getattr(args, "json", False):
@@ -254,4 +281,9 @@ def run(args: argparse.Namespace) -> int:
               f"-> {files['json']}")
         for f in summ["failures"]:
             print(f"  AP {f['index']} {f['label']}: {f['reason_code']}: {f['reason']}")
+        pm = summ.get("placement")
+        if pm:
+            print(f"  base ({pm['source']}): x {pm['x_m']:.2f} m, y {pm['y_m']:.2f} m, yaw {pm['yaw_deg']:.0f} deg; "
+                  f"margin: manipulability >= {pm['min_manipulability'] or float('nan'):.3f}, joints >= "
+                  f"{pm['min_joint_margin_rad'] or float('nan'):.2f} rad from their limits")
     return 0 if plan.ok else 1
