@@ -210,8 +210,10 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
     pitches = (0.0, 30.0, 60.0)
     out: list[np.ndarray] = []
     if label in ("GRMID", "GRBOT"):
-        z_o = 0.0 if label == "GRMID" else -h / 2 + geom.bottom_grasp_height_m
-        p = c + z_o * a
+        # GRBOT: at the bottom grasp height, or up to 4 cm higher (never above the middle) where the
+        # wrist, wider than the fingers, would otherwise reach into the table
+        z_os = (0.0,) if label == "GRMID" else tuple(
+            dict.fromkeys(min(0.0, -h / 2 + geom.bottom_grasp_height_m + dz) for dz in (0.0, 0.02, 0.04)))
         if geom.axially_symmetric:  # any azimuth about the axis: nearest the shoulder direction first
             dirs = [rotvec_to_matrix(a * math.radians(deg)) @ d0 for deg in (0, 30, -30, 60, -60, 90, -90)]
         else:  # along the object's +-y axis (fingers across x), the side facing the robot first
@@ -219,10 +221,12 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
             yo = yo / np.linalg.norm(yo) if np.linalg.norm(yo) > 1e-9 else d0
             base = sorted((yo, -yo), key=lambda v: -float(v @ d0))
             dirs = [rotvec_to_matrix(a * math.radians(deg)) @ b for b in base for deg in (0, 20, -20)]
-        for d in dirs:
-            for pitch in pitches:  # tilt the approach down towards the object axis
-                y = np.cross(a, d)
-                out.append(_frame(rotvec_to_matrix(y * math.radians(pitch)) @ d, y, p))
+        for z_o in z_os:
+            p = c + z_o * a
+            for d in dirs:
+                for pitch in pitches:  # tilt the approach down towards the object axis
+                    y = np.cross(a, d)
+                    out.append(_frame(rotvec_to_matrix(y * math.radians(pitch)) @ d, y, p))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
         for deg in ((0, 90, 30, 120, 60, 150) if geom.axially_symmetric else (0, 90)):

@@ -619,6 +619,7 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
                                                             + cfg.gripper_clearance_m),
                                 T_obj, False, f"{label} grasp candidate", stride=1)
         except _Failure as f:
+            log.debug("%s candidate refused: %s", label, f.reason)
             first_fail = first_fail or f
             continue
         w = float(model.manipulability(np.stack([q_pre, q_g])).min())

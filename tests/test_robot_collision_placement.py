@@ -130,16 +130,18 @@ def test_rest_configuration_is_free_of_self_collisions(panda) -> None:
     assert all(set(p) <= set(PANDA_LINKS) for p in cm.self_pairs)
 
 
-def test_arm_mounted_below_the_table_fails_with_the_link_pair_named() -> None:
+def test_plan_whose_wrist_hits_the_table_fails_with_the_link_pair_named() -> None:
+    # a rest configuration with the TCP 6 cm above the table and the wrist (link 7) in it (found by
+    # a seeded search over random configurations): the first motion starts in collision
+    q_rest = (2.57, -1.6, 2.54, -2.07, 1.32, -0.01, -0.31)
     segs, T, ts = synthetic_demonstration(POUR, DemoSpec(position_xy=(0.05, 0.1)))
-    cfg = RetargetConfig(T_table_base=base_pose(-0.45, 0.0, -0.25))  # the arm rises through the table top
-    plan = retarget(segs, T, ts, config=cfg)
+    plan = retarget(segs, T, ts, config=RetargetConfig(q_rest=q_rest))
     first = plan.aps[0]
     assert first.status == "failed" and first.reason_code == "collision", first
-    assert "collides with table" in first.reason and "panda_link" in first.reason
-    # without collision checking the same plan would pass this AP
-    plan_nc = retarget(segs, T, ts, config=RetargetConfig(T_table_base=base_pose(-0.45, 0.0, -0.25),
-                                                         check_collisions=False))
+    assert "panda_link7 collides with table" in first.reason
+    assert plan.summary()["failures"][0]["reason_code"] == "collision"
+    # without collision checking the same AP is planned
+    plan_nc = retarget(segs, T, ts, config=RetargetConfig(q_rest=q_rest, check_collisions=False))
     assert plan_nc.aps[0].ok
 
 

@@ -140,6 +140,7 @@ def test_cli_bad_input_exit_codes(tmp_path: Path, demo, capsys) -> None:
     np.savez(s2 / "gt.npz", timestamps_s=ts, T_table_object=T)
     (s2 / "labels.csv").write_text("frame,ap\n" + "".join(
         f"{t},{g.label}\n" for g in segs for t in range(g.start, g.end)))
-    assert main(["retarget", str(s2), "--no-plot"]) == 1  # plan written, APs failed
+    # the fixed base 2 m from the object (an automatic placement would stand next to it)
+    assert main(["retarget", str(s2), "--no-plot", "--robot-base=-0.45,0,0"]) == 1  # plan written, APs failed
     assert "unreachable" in capsys.readouterr().out
     assert (s2 / "derived" / "robot_plan.json").is_file()
