@@ -648,6 +648,43 @@ def _backward(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, 
 
 
 @nb.njit(cache=True, nogil=True)
+def _fixed_lag(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, lA1,
+               require_end, la, lag, out):
+    """Fixed-lag smoother: ``out[t] = P(s_t | O_1..min(t + lag, T_q - 1))`` per frame.
+
+    For every frame the backward pass of :func:`_backward` runs over the window
+    ``[t, min(t + lag, T_q - 1)]`` of the log filter ``la`` (T, N), so the window's last
+    frame starts from ``beta = 1``. A frame whose window is cut by the sequence's end
+    (``t + lag > T_q - 1``: decided when the sequence is known to have ended) applies
+    ``require_end`` at the last frame; ``lag >= T_q`` gives the offline smoother. Cost
+    ``O(T * (lag + 1))`` backward steps.
+    """
+    N = cmap.shape[0]
+    K = A1.shape[0]
+    W = lag + 1
+    gam = np.empty((W, N))
+    pe = np.empty(W)
+    c_pi1 = np.zeros(K)
+    c_A1 = np.zeros((K, K))
+    c_pi2 = np.zeros(N)
+    c_blk = np.zeros(blk.shape[0])
+    c_end = np.zeros(N)
+    st = np.zeros(2, np.int64)
+    for q in range(starts.shape[0] - 1):
+        t0 = starts[q]
+        t1 = starts[q + 1]
+        for t in range(t0, t1):
+            e = min(t + lag, t1 - 1)
+            n = e - t + 1
+            st[1] = n
+            _backward(ll[t:e + 1], cmap, st, off, blk, boff, end, pi2, A1, lblk, lend, lpi2,
+                      lA1, require_end and t + lag > t1 - 1, la[t:e + 1], gam[:n], pe[:n],
+                      c_pi1, c_A1, c_pi2, c_blk, c_end)
+            for s in range(N):
+                out[t, s] = gam[0, s]
+
+
+@nb.njit(cache=True, nogil=True)
 def _viterbi(ll, cmap, starts, off, lblk, boff, lend, lpi2, lpi1, lA1, require_end,
              path, seq_lp):
     T = ll.shape[0]
@@ -860,6 +897,29 @@ def smooth_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool,
     return la, p_end, seq_ll
 
 
+def fixed_lag_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool, lag: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Fixed-lag marginals ``P(s_t | O_1..min(t + lag, T_q - 1))`` (T, N) and ``seq_ll``.
+
+    See :func:`_fixed_lag`. Raises :class:`ZeroProbabilityError` when a sequence has zero
+    probability (as the smoother does).
+    """
+    ll, cmap = _split(cm, ll)
+    if int(lag) < 0:
+        raise ActivityInputError(f"lag: expected >= 0 frames, got {lag}")
+    _, la, seq_ll, bad = forward_compact(cm, (ll, cmap), starts, require_end, want_alpha=False,
+                                         keep_log=True)
+    if not np.all(np.isfinite(seq_ll)):
+        q = int(np.flatnonzero(~np.isfinite(seq_ll))[0])
+        raise _impossible_error(q, int(bad[q]) if bad[q] >= 0 else int(starts[q + 1] - starts[q]) - 1)
+    out = np.empty((ll.shape[0], cm.n_states))
+    lblk, lend, lpi2, _, lA1 = cm.logs()
+    lag = int(min(int(lag), ll.shape[0]))
+    _fixed_lag(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.A1, lblk, lend, lpi2,
+               lA1, bool(require_end), la, lag, out)
+    return out, seq_ll
+
+
 def viterbi_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joint Viterbi. Returns compact state path ``(T,)``, end flags ``(T,)``, ``seq_lp``."""
@@ -986,9 +1046,10 @@ def online_emissions(x, F, I, H, need):
     needs the caller, else ``-1``.
 
     Layouts at ``f_off`` after the weight: full Gaussian ``const (G+1,)`` (slot G is 0),
-    ``mus (d, G)``, ``Linv (d, d, G)`` (the factors of
-    :func:`activity.emissions.gaussian._gauss_full_ll`, groups last; G a multiple of 4, padded
-    with zeros), scratch ``y (d, G)`` and ``out (G+1,)``; diagonal ``lvar (G, d)`` (``log 2 pi + log var``),
+    centre ``c (d,)``, the factors ``L_g^-1`` by column ``k``: rows ``i >= k`` of every group,
+    ``(i, g)`` row-major (``G d (d + 1) / 2`` values), ``b (d, G)`` ``= L_g^-1 (mu_g - c)``
+    (:func:`activity.online._pack_full`; G a multiple of 4, padded with zeros), scratch
+    ``y (d,)``, ``z (d, G)`` and ``out (G+1,)``; diagonal ``lvar (G, d)`` (``log 2 pi + log var``),
     ``mus (G, d)``, ``ivar (G, d)``, ``out (G+1,)``; table ``tab (V, G+1)``. At ``i_off``:
     ``cols (d,)`` then ``cmap (N,)`` (compact state -> group slot, G = a group without
     parameters, which adds 0).
@@ -1024,44 +1085,38 @@ def online_emissions(x, F, I, H, need):
                 need[q] = 1
                 status = -2
                 continue
-            # four groups at a time in registers (G is padded to a multiple of 4); per group
-            # the arithmetic of the batch kernel in the same order (z = L[i,0] y0 + L[i,1] y1 ...)
+            # z = L^-1 (x - c) - b for all groups at once: per column k an axpy over the
+            # contiguous rows (i >= k, g) of z; then out[g] = const[g] - 0.5 sum_i z[i, g]^2
             c0 = fo + 1
-            m0 = c0 + G + 1
-            l0 = m0 + G * d
-            y0 = l0 + G * d * d
-            o0 = y0 + G * d
+            cc = c0 + G + 1
+            w0 = cc + d
+            b0 = w0 + G * d * (d + 1) // 2
+            y0 = b0 + d * G
+            z0 = y0 + d
+            o0 = z0 + d * G
+            R = d * G
             for k in range(d):
-                xk = x[I[io + k]]
+                F[y0 + k] = x[I[io + k]] - F[cc + k]
+            for r in range(R):
+                F[z0 + r] = -F[b0 + r]
+            p = w0
+            for k in range(d):
+                yk = F[y0 + k]
+                r0 = k * G
+                zz = F[z0 + r0:z0 + R]
+                ww = F[p:p + R - r0]
+                for r in range(R - r0):
+                    zz[r] += ww[r] * yk
+                p += R - r0
+            oo = F[o0:o0 + G]
+            for g in range(G):
+                oo[g] = 0.0
+            for i in range(d):
+                zi = F[z0 + i * G:z0 + i * G + G]
                 for g in range(G):
-                    F[y0 + k * G + g] = xk - F[m0 + k * G + g]
-            for g in range(0, G, 4):
-                a0 = 0.0
-                a1 = 0.0
-                a2 = 0.0
-                a3 = 0.0
-                for i in range(d):
-                    li = l0 + i * d * G + g
-                    yg = y0 + g
-                    z0 = F[li] * F[yg]
-                    z1 = F[li + 1] * F[yg + 1]
-                    z2 = F[li + 2] * F[yg + 2]
-                    z3 = F[li + 3] * F[yg + 3]
-                    for k in range(1, i + 1):
-                        lk = li + k * G
-                        yk = yg + k * G
-                        z0 += F[lk] * F[yk]
-                        z1 += F[lk + 1] * F[yk + 1]
-                        z2 += F[lk + 2] * F[yk + 2]
-                        z3 += F[lk + 3] * F[yk + 3]
-                    a0 += z0 * z0
-                    a1 += z1 * z1
-                    a2 += z2 * z2
-                    a3 += z3 * z3
-                F[o0 + g] = F[c0 + g] - 0.5 * a0
-                F[o0 + g + 1] = F[c0 + g + 1] - 0.5 * a1
-                F[o0 + g + 2] = F[c0 + g + 2] - 0.5 * a2
-                F[o0 + g + 3] = F[c0 + g + 3] - 0.5 * a3
+                    oo[g] += zi[g] * zi[g]
+            for g in range(G):
+                oo[g] = F[c0 + g] - 0.5 * oo[g]
             F[o0 + G] = 0.0
         elif kind == NODE_GAUSS_DIAG:
             v0 = fo + 1

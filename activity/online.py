@@ -15,8 +15,10 @@ Emission nodes with a kernel fast path: :class:`GaussianNode` (full or diagonal 
 (weights multiply) or a :class:`ProductNode`. Any other node, and a full-covariance Gaussian at
 a frame where only some of its columns are NaN (the marginal needs a Cholesky factor of the
 observed block), goes through the node's own ``log_likelihood``, exactly as in the batch filter.
-The values are the batch filter's to rounding (the Gaussian arithmetic is done in the same
-order as :func:`activity.emissions.gaussian._gauss_full_ll`).
+The values are the batch filter's to rounding (a full Gaussian's whitened residual is formed as
+``L^-1 (x - c) - L^-1 (mu - c)``, one triangular product for all groups, see
+:func:`_pack_full`; relative differences from the batch path are of order 1e-15 times the
+spread of the means over the covariance scale).
 """
 
 from __future__ import annotations
@@ -171,19 +173,30 @@ class OnlineState:
 
 def _pack_full(pk: _Packer, w: float, const: np.ndarray, mus: np.ndarray, Linv: np.ndarray
                ) -> tuple[int, int]:
-    """A full Gaussian's kernel floats, groups last and padded to a multiple of 4 (zero
-    factors: a padded group scores 0). Returns the record's ``(f_off, G)``."""
+    """A full Gaussian's kernel floats (layout in :func:`activity.kernels.online_emissions`);
+    groups padded to a multiple of 4 (zero factors: a padded group scores 0). Returns the
+    record's ``(f_off, G)``.
+
+    The whitened residual ``L_g^-1 (x - mu_g)`` is computed as ``L_g^-1 (x - c) - b_g`` with
+    ``c`` the mean of the group means and ``b_g = L_g^-1 (mu_g - c)`` precomputed, so that one
+    frame is a single triangular matrix-vector product over all groups (contiguous, SIMD)
+    instead of one per group; centring on ``c`` keeps the cancellation to the spread of the
+    means.
+    """
     G0, d = mus.shape
     G = -(-G0 // 4) * 4
     fo = pk.f(w)
     pk.f(np.concatenate([const, np.zeros(G - G0 + 1)]))
-    m = np.zeros((d, G))
-    m[:, :G0] = mus.T
-    pk.f(m)
-    L = np.zeros((d, d, G))
+    c = mus.mean(axis=0)
+    pk.f(c)
+    L = np.zeros((d, d, G))  # (i, k, g)
     L[:, :, :G0] = np.transpose(Linv, (1, 2, 0))
-    pk.f(L)
-    pk.f(np.zeros(d * G + G + 1))  # scratch y (d, G), out (G + 1,)
+    # column k of every factor, rows i >= k, (i, g) row-major: contiguous with z[k*G:]
+    pk.f(np.concatenate([L[k:, k, :].ravel() for k in range(d)]))
+    b = np.zeros((d, G))
+    b[:, :G0] = np.einsum("gik,gk->ig", Linv, mus - c)
+    pk.f(b)
+    pk.f(np.zeros(d + d * G + G + 1))  # scratch y (d,), z (d, G), out (G + 1,)
     return fo, G
 
 

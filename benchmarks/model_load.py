@@ -12,8 +12,15 @@ frames) and saved with :func:`hoi.model_store.save_model`. Measured in the same 
 - ``refit_s``: what loading cost before (schema 2, "retrain" storage): ``train_model`` on the
   stored training set plus the predictions on all of it for the check hash (``fit_s`` +
   ``check_s``), timed once;
-- ``cold_s``: a fresh interpreter that imports hoi and loads the folder (``cold_import_s`` of it
-  is the imports, skops' and scikit-learn's included), timed once.
+- ``cold_s``: a fresh interpreter that imports :mod:`hoi.model_store` and loads the folder,
+  timed once: ``cold_import_s`` is that import, ``cold_load_s`` the first ``load_model`` call
+  (it includes the libraries imported lazily on first use, skops' and scikit-learn's, and
+  numba reading its compiled kernels from its cache), ``cold_second_load_s`` a second load in
+  the same process (the warm figure again, in a fresh process).
+
+What ``load_s`` includes: hashing the files, reading and validating them, rebuilding the
+estimator and recomputing the probe outputs; not the imports nor numba's compilation (done
+once per process; see ``cold_*``). ``load_cpu_s`` is the same call in CPU seconds.
 
 The goal is ``load_s < 1`` for every kind. The last line printed is JSON; the result is also
 written to ``benchmarks/results/model_load.json`` (:mod:`benchmarks._results`).
@@ -58,7 +65,9 @@ from hoi.model_store import load_model
 t1 = time.perf_counter()
 load_model(sys.argv[1])
 t2 = time.perf_counter()
-print(json.dumps({"import_s": t1 - t0, "load_s": t2 - t1}))
+load_model(sys.argv[1])
+t3 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "load_s": t2 - t1, "second_load_s": t3 - t2}))
 """
 
 
@@ -120,6 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
                                      text=True, check=True)
                 cold = json.loads(out.stdout.strip().splitlines()[-1])
                 row["cold_import_s"], row["cold_s"] = cold["import_s"], cold["import_s"] + cold["load_s"]
+                row["cold_load_s"], row["cold_second_load_s"] = cold["load_s"], cold["second_load_s"]
             per_kind[kind] = row
             log.info("%-7s refit %.2f s (fit %.2f + check %.2f), load %.3f s (estimator %.3f s), %.0fx, %s%s",
                      kind, row["refit_s"], fit_s, check_s, row["load_s"], row["estimator_s"], row["speedup"],
@@ -129,7 +139,9 @@ def main(argv: list[str] | None = None) -> dict:
               "max_load_s": max(r["load_s"] for r in per_kind.values()),
               "goal_load_s": 1.0,
               "all_identical": all(r["identical"] for r in per_kind.values())}
-    write_result("model_load", result)
+    # a subset of the kinds goes to its own file (the full record stays in model_load.json)
+    name = "model_load" if set(args.kinds) == set(MODEL_KINDS) else "model_load_" + "_".join(args.kinds)
+    write_result(name, result)
     print(json.dumps(result))
     return result
 

@@ -32,6 +32,17 @@ def _lse(a: np.ndarray) -> float:
     return m + float(np.log(np.sum(np.exp(a - m))))
 
 
+def _lse_axis(a: np.ndarray, axis: int) -> np.ndarray:
+    """``log(sum(exp(a), axis))`` (-inf where every term is -inf): scipy's ``logsumexp``
+    without its per-call overhead (about 4 ms a call; it dominated a dense step)."""
+    m = np.max(a, axis=axis, keepdims=True)
+    ms = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore", under="ignore"):
+        out = np.log(np.sum(np.exp(a - ms), axis=axis, keepdims=True)) + ms
+    out = np.where(np.isfinite(m), out, m)
+    return np.squeeze(out, axis=axis)
+
+
 def _log_matvec(log_v: np.ndarray, A: np.ndarray, logA: np.ndarray, left: bool) -> np.ndarray:
     """``log(exp(log_v) @ A)`` (``left``) or ``log(A @ exp(log_v))``, exact for any range of log_v.
 
@@ -48,9 +59,9 @@ def _log_matvec(log_v: np.ndarray, A: np.ndarray, logA: np.ndarray, left: bool) 
     bad = p < _TINY
     if bad.any():
         if left:
-            out[bad] = logsumexp(log_v[:, None] + logA[:, bad], axis=0)
+            out[bad] = _lse_axis(log_v[:, None] + logA[:, bad], axis=0)
         else:
-            out[bad] = logsumexp(logA[bad, :] + log_v[None, :], axis=1)
+            out[bad] = _lse_axis(logA[bad, :] + log_v[None, :], axis=1)
     return out
 
 
