@@ -34,12 +34,14 @@ from activity._atomic import atomic_save_npz
 from activity.emissions import CategoricalNode, EmissionNode, GaussianNode, node_from_arrays
 from activity.grammar import Grammar
 from activity.kernels import (
+    H_CUR,
     CompactModel,
     ExpectedCounts,
     forward_compact,
     forward_filter,
     online_emissions,
     online_forward,
+    online_step,
     sample_path,
     smooth,
     smooth_compact,
@@ -1100,7 +1102,8 @@ class OnlineFilter:
         # model, the float buffer (it carries the forward message) and the counters; rebuild the
         # rest on load (activity.persist respects __getstate__/__setstate__).
         return {"model": self.model, "F": self._state.F.copy(), "first": self._first,
-                "log_likelihood": self.log_likelihood, "n_frames": self.n_frames}
+                "log_likelihood": self.log_likelihood, "n_frames": self.n_frames,
+                "cur": int(self._state.H[H_CUR])}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.model = state["model"]
@@ -1110,6 +1113,9 @@ class OnlineFilter:
             raise ActivityInputError(f"OnlineFilter state: expected a buffer of shape "
                                      f"{self._state.F.shape}, found {F.shape}")
         self._state.F[:] = F
+        # which of the two log-filter buffers holds the current filter (older states lack it:
+        # they were written when the flag was lost, and restore as buffer 0)
+        self._state.H[H_CUR] = int(state.get("cur", 0))
         self._first = bool(state["first"])
         self.log_likelihood = float(state["log_likelihood"])
         self.n_frames = int(state["n_frames"])
@@ -1117,26 +1123,31 @@ class OnlineFilter:
     def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add one observation ``x`` (n_features,) (NaN = missing); return
         ``(P(ADL_t | O_1..t) (K,), P(AP_t | O_1..t) (M,))`` (new arrays)."""
-        x = np.asarray(x, dtype=np.float64)
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            x = np.asarray(x, dtype=np.float64)
         if x.shape != self._shape:
             raise ActivityInputError(f"x: expected shape {self._shape}, got {x.shape}")
         st = self._state
-        code = online_emissions(x, st.F, st.I, st.H, st.need)
+        if st.slow:
+            code, lc = online_emissions(x, st.F, st.I, st.H, st.need), 0.0
+        else:  # one kernel call: emissions and, when no node needs Python, the forward step
+            code, lc = online_step(self._first, x, st.F, st.I, st.H, st.need)
         if code >= 0:
             raise ActivityInputError(
                 f"X: expected finite values or NaN (missing), found {x[code]} at frame "
                 f"{self.n_frames}, column {code}")
-        if code == -2:
-            for q in np.flatnonzero(st.need[:len(st.fast)]):
-                st.add_fast_node(int(q), x, self._cm)
-        for node, w, cmap in st.slow:
-            st.add_node(node, w, cmap, x)
-        lc = online_forward(self._first, st.F, st.I, st.H)
+        if code == -2 or st.slow:
+            if code == -2:
+                for q in np.flatnonzero(st.need[:len(st.fast)]):
+                    st.add_fast_node(int(q), x, self._cm)
+            for node, w, cmap in st.slow:
+                st.add_node(node, w, cmap, x)
+            lc = online_forward(self._first, st.F, st.I, st.H)
         if lc == -np.inf:
             raise ZeroProbabilityError(
                 f"frame {self.n_frames}: the observation has zero probability under the model "
                 "(zero likelihood in every state it can be in)")
         self._first = False
-        self.log_likelihood += float(lc)
+        self.log_likelihood += lc
         self.n_frames += 1
         return st.p_adl.copy(), st.p_ap.copy()

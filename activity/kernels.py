@@ -1195,3 +1195,18 @@ def online_forward(first, F, I, H):
         F[pa + I[ao + s]] += ea[s]
         F[pj + I[jo + s]] += ea[s]
     return lc
+
+
+@nb.njit(cache=True, nogil=True)
+def online_step(first, x, F, I, H, need):
+    """:func:`online_emissions` then, when the kernel evaluated every node itself (status
+    ``-1``), :func:`online_forward`, in one call (one dispatch less per frame).
+
+    Returns ``(status, log P(O_t | O_<t))``: status ``>= 0`` (a column holding +-inf) or ``-2``
+    (a node needs the caller: the forward step was not run; the caller adds the node and calls
+    :func:`online_forward`); ``-1``: done.
+    """
+    code = online_emissions(x, F, I, H, need)
+    if code != -1:
+        return code, 0.0
+    return code, online_forward(first, F, I, H)

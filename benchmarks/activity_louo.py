@@ -12,8 +12,16 @@ included) and two per-frame references (scikit-learn ``HistGradientBoostingClass
 alone, and with a 1 s median filter on its probabilities: centred offline, trailing online).
 
 Reported: frame accuracy, edit score and F1@{10,25,50} at both levels (ADL, AP), offline
-(Viterbi) and online (forward filter), each the mean over the held-out users of one seed, then
-mean +- sd over the seeds.
+(Viterbi) and online (forward filter, lag 0: the decision for frame t at frame t), each the mean
+over the held-out users of one seed, then mean +- sd over the seeds.
+
+Fixed lag (``--lags-s``, ``--lag-models``): for the HHMM-based kinds a second pass refits each
+fold and scores the fixed-lag smoother (:func:`activity.fixed_lag.fixed_lag_smooth`): the
+decision for frame t is the arg-max of ``P(. | O_1..t+L)``, emitted L frames (``L / rate``
+seconds) late; frames within L of a sequence's end are decided when it ends. Reported per lag
+beside the same fit's offline (Viterbi) and lag-0 accuracy, with the latency in frames and
+seconds (``summary_lag``). Lag 0 is the online column above; a lag > 0 is not "online at no
+latency" and is labelled with its latency everywhere.
 
 Seeds
 -----
@@ -95,6 +103,46 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
             "models": per_model, "folds": lo["folds"]}
 
 
+def lag_pass(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str, Any]:
+    """Fixed-lag accuracies of ``args.lag_models`` on the same folds as :func:`run_seed`."""
+    from activity.baselines import make_model
+    from activity.baselines.base import stack_sequences
+    from activity.experiments import add_velocities, feature_layout
+    from activity.fixed_lag import fixed_lag_smooth, lag_frames
+    from activity.splits import downsample_corpus, leave_one_user_out
+
+    ccfg = UserCorpusConfig(n_users=args.users, repetitions=args.repetitions, max_chain=args.max_chain,
+                            misclassification=args.misclassification,
+                            noise=TrackingNoise.tracker_like(args.noise_mm / 1000.0))
+    seqs = synth_user_corpus(grammar, seed=seed, config=ccfg)
+    kw: dict[str, Any] = dict(experiments=("louo",), models=tuple(args.lag_models), seeds=(seed,),
+                              louo_rate_hz=args.rate_hz, reference_max_iter=args.gb_iter)
+    ecfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(**kw, baseline=BaselineConfig())
+    seqs, feats = feature_layout(seqs, ecfg)
+    data = add_velocities(downsample_corpus(seqs, args.rate_hz, mode="uniform"), ecfg, feats)
+    lags = [lag_frames(s, args.rate_hz) for s in args.lags_s]
+    out: dict[str, Any] = {}
+    for m in args.lag_models:
+        rows: dict[str, list[list[float]]] = {}
+        for sp in leave_one_user_out(data):
+            train, test = sp.take(data)
+            model = make_model(m, grammar, ecfg.baseline, layout=feats.layout, random_state=seed)
+            model.fit_sequences(train)
+            X, lengths, (adl, ap) = stack_sequences(test)
+            X2, l2 = model._prepare_predict(X, lengths)
+            Z, hm = model._hhmm_input(X2, l2), model.model_  # the inner HHMM and its observation
+            preds = {"offline": hm.predict(Z, l2, algorithm="viterbi")}
+            for L in [0, *lags]:
+                pa, pp = fixed_lag_smooth(hm, Z, l2, L)
+                preds[f"lag{L}"] = (pa.argmax(axis=1), pp.argmax(axis=1))
+            for k, (pa, pp) in preds.items():
+                rows.setdefault(k, []).append([float(np.mean((pa == adl)[adl >= 0])),
+                                               float(np.mean((pp == ap)[ap >= 0]))])
+        out[m] = {k: {"adl": float(np.mean([r[0] for r in v])), "ap": float(np.mean([r[1] for r in v]))}
+                  for k, v in rows.items()}
+    return {"seed": seed, "lags_frames": lags, "lags_s": [L / args.rate_hz for L in lags], "models": out}
+
+
 def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Mean +- sd over seeds of every per-seed figure."""
     out: dict[str, Any] = {}
@@ -126,6 +174,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gb-iter", type=int, default=None, help="boosting iterations (default 100; quick 30)")
     ap.add_argument("--models", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
                     help="comma list of model kinds (default: every kind in the registry)")
+    ap.add_argument("--lags-s", type=lambda t: tuple(float(x) for x in t.split(",") if x), default=(0.2, 0.4, 1.0, 2.0),
+                    help="fixed lags (s) scored for --lag-models (default 0.2,0.4,1,2; empty string: none)")
+    ap.add_argument("--lag-models", type=lambda t: tuple(x for x in t.split(",") if x), default=("hhmm",),
+                    help="HHMM-based kinds scored with the fixed-lag smoother (default hhmm)")
     ap.add_argument("--quick", action="store_true", help="one seed, short sessions (a smoke run)")
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
@@ -145,8 +197,11 @@ def main(argv: list[str] | None = None) -> int:
     g = Grammar.thesis()
     t0 = time.perf_counter()
     runs = [run_seed(s, args, g) for s in args.seeds]
+    lag_runs = [lag_pass(s, args, g) for s in args.seeds] if args.lags_s and args.lag_models else []
     total_s = time.perf_counter() - t0
     agg = aggregate(runs)
+    agg_lag = {m: {k: {lvl: _ms([r["models"][m][k][lvl] for r in lag_runs]) for lvl in ("adl", "ap")}
+                   for k in lag_runs[0]["models"][m]} for m in args.lag_models} if lag_runs else {}
 
     print(f"leave one user out: {args.users} users, seeds {list(args.seeds)}, "
           f"{runs[0]['n_sequences']} sessions / {runs[0]['n_frames_30hz']} frames at 30 Hz per seed, "
@@ -163,6 +218,14 @@ def main(argv: list[str] | None = None) -> int:
               f"{pm(off['ap']['accuracy']):>12s} {pm(on['ap']['accuracy']):>12s} "
               f"{off['adl']['edit']['mean']:6.1f}/{off['ap']['edit']['mean']:5.1f} "
               f"{off['ap']['f1@10']['mean']:5.1f}/{off['ap']['f1@25']['mean']:5.1f}/{off['ap']['f1@50']['mean']:5.1f}")
+    if agg_lag:
+        lags = lag_runs[0]["lags_frames"]
+        print(f"fixed lag (accuracy ADL/AP, same fits; decision for frame t emitted at t + L; {args.rate_hz:g} Hz):")
+        for m, d in agg_lag.items():
+            cells = [f"offline {100 * d['offline']['adl']['mean']:.1f}/{100 * d['offline']['ap']['mean']:.1f}"]
+            cells += [f"L={L} ({L / args.rate_hz:g} s) {100 * d[f'lag{L}']['adl']['mean']:.1f}/"
+                      f"{100 * d[f'lag{L}']['ap']['mean']:.1f}" for L in [0, *lags]]
+            print(f"  {m:16s} " + " | ".join(cells))
     result = {
         "benchmark": "activity_louo", "quick": q, "seeds": list(args.seeds),
         "development_seeds": list(DEVELOPMENT_SEEDS), "users": args.users, "repetitions": args.repetitions,
@@ -170,6 +233,10 @@ def main(argv: list[str] | None = None) -> int:
         "misclassification": args.misclassification, "gb_max_iter": args.gb_iter,
         "models": [m for m in agg if m not in ("gb", "gb_median")], "references": ["gb", "gb_median"],
         "summary": agg, "seconds": total_s,
+        "lag_models": list(args.lag_models) if agg_lag else [],
+        "lags_frames": lag_runs[0]["lags_frames"] if lag_runs else [],
+        "lags_s": lag_runs[0]["lags_s"] if lag_runs else [],
+        "summary_lag": agg_lag, "per_seed_lag": lag_runs,
         "per_seed": [{k: v for k, v in r.items() if k != "folds"} for r in runs],
     }
     name = "activity_louo_quick" if q else "activity_louo"
@@ -180,7 +247,10 @@ def main(argv: list[str] | None = None) -> int:
                                     for mode in ("offline", "online") for lvl in ("adl", "ap")}
                                 for m, d in agg.items()},
              "edit_offline": {m: {lvl: round(d["offline"][lvl]["edit"]["mean"], 1) for lvl in ("adl", "ap")}
-                              for m, d in agg.items()}}
+                              for m, d in agg.items()},
+             "fixed_lag_accuracy": {m: {k: {lvl: round(v[lvl]["mean"], 4) for lvl in ("adl", "ap")}
+                                        for k, v in d.items()} for m, d in agg_lag.items()},
+             "lags_s": result["lags_s"]}
     print(json.dumps(short))
     return 0
 
