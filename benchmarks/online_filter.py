@@ -5,11 +5,13 @@ a 26-D full-covariance Gaussian per AP (weighted, :class:`WeightedNode`) and the
 ADL context (:class:`ObjectContextNode`), 27 columns. The frames are sampled from the model, 5 %
 of the Gaussian columns and 2 % of the frames NaN.
 
-``new``: :meth:`OnlineFilter.update` (packed buffers, two numba calls a frame). ``old``: the
+``new``: :meth:`OnlineFilter.update` (packed buffers, one numba call a frame when every node has
+a kernel fast path and the frame needs no partial-covariance marginal; the full Gaussian of all
+groups as one triangular product). ``old``: the
 update this replaced (per-frame validation, ``HierarchicalHMM._compact_loglik`` on a one-row
 array, :func:`activity.kernels._fwd_step`, marginals by matrix product), reproduced here.
 ``batch``: :meth:`HierarchicalHMM.filter` over all frames, per frame. All three run in the same
-process, interleaved, best of ``--repeat``; the new path's marginals are checked against the
+process, interleaved, best of ``--repeat`` in CPU time (``time.process_time``); the new path's marginals are checked against the
 batch filter's. The last line printed is JSON (also written to ``benchmarks/results/``).
 
 Usage::
@@ -130,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.repeat):
         for name, fn in (("new", run_new), ("old", run_old),
                          ("batch", lambda: model.filter(X).adl)):
-            t0 = time.perf_counter()
+            t0 = time.process_time()  # CPU time: less sensitive to other load on a shared machine
             res = fn()
-            best[name] = min(best[name], time.perf_counter() - t0)
+            best[name] = min(best[name], time.process_time() - t0)
             err[name] = float(np.max(np.abs(res - batch.adl)))
     us = {k: v / T * 1e6 for k, v in best.items()}
     result = {
@@ -140,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         "us_per_frame_new": round(us["new"], 3), "us_per_frame_old": round(us["old"], 3),
         "us_per_frame_batch": round(us["batch"], 3), "speedup": round(us["old"] / us["new"], 2),
         "max_abs_diff_vs_batch_new": err["new"], "max_abs_diff_vs_batch_old": err["old"],
-        "repeat": args.repeat,
+        "repeat": args.repeat, "goal_us_per_frame": 20.0,
+        "cpu_time": True,
     }
     for k in ("new", "old", "batch"):
         print(f"{k:>5}: {us[k]:8.2f} us/frame")
