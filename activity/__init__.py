@@ -1,6 +1,7 @@
 """activity: hierarchical HMMs and baselines on plain feature arrays (stand-alone)."""
 
 from activity.emissions import CategoricalNode, EmissionNode, GaussianNode
+from activity.fixed_lag import FixedLagSmoother, fixed_lag_smooth
 from activity.grammar import Grammar
 from activity.hhmm import HierarchicalHMM, OnlineFilter, init_params
 from activity.kernels import forward_filter, smooth, viterbi
@@ -26,6 +27,7 @@ __all__ = [
     "EMMonitor",
     "EmissionNode",
     "FilterResult",
+    "FixedLagSmoother",
     "GaussianNode",
     "Grammar",
     "GrammarError",
@@ -39,6 +41,7 @@ __all__ = [
     "SmoothResult",
     "ViterbiResult",
     "ZeroProbabilityError",
+    "fixed_lag_smooth",
     "forward_filter",
     "init_params",
     "segments_from_labels",

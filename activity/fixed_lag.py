@@ -3,7 +3,7 @@
 The forward filter (:class:`activity.hhmm.OnlineFilter`) answers ``P(s_t | O_1..t)`` at frame
 ``t``: no latency, but it has to commit before the frames that disambiguate a new activity have
 been seen. A fixed-lag smoother answers ``P(s_t | O_1..t+L)`` at frame ``t + L``: the decision
-for frame ``t`` is emitted ``L`` frames late (``L / fps`` seconds), and at ``L >= T - 1`` it is
+for frame ``t`` is emitted ``L`` frames late (``L / fps`` seconds), and at ``L >= T`` it is
 the offline forward-backward smoother. It is the same backward recursion as the smoother
 (:func:`activity.kernels._backward`), run over the window ``[t, t + L]`` of the log filter,
 so it inherits the smoother's numerics (log space, exact to rounding).
@@ -60,7 +60,7 @@ def fixed_lag_smooth(model: HierarchicalHMM, X: np.ndarray, lengths: Any = None,
         Stacked sequences (NaN = missing).
     lengths : array of int, shape (n_seq,), optional
     lag : int
-        Frames of look-ahead (>= 0). ``0`` gives the filter's marginals, ``>= T - 1`` the
+        Frames of look-ahead (>= 0). ``0`` gives the filter's marginals, ``>= T`` the
         offline smoother's.
 
     Returns

@@ -1077,6 +1077,9 @@ class OnlineFilter:
     reports ``-inf`` and carries the prediction on). NaN = missing, as everywhere; a frame of
     NaN only is filtered on the transition model alone.
 
+    :class:`activity.fixed_lag.FixedLagSmoother` runs this filter and decides each frame
+    ``lag`` frames late from ``P(s_t | O_1..t+lag)`` (more accurate, with that latency).
+
     Examples
     --------
     >>> f = OnlineFilter(model)                      # doctest: +SKIP
