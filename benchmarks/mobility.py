@@ -1,18 +1,11 @@
 """The thesis's mobility comparisons (Chapters 3 and 4) on simulated corpora of activity.datasets.
 
 Settings: ``walker-map`` (Chapter 3), ``walker-motion`` and ``wheelchair-motion`` (Chapter 4).
-Models, all in the same run on the same folds, leave-one-user-out:
-
-- ``hhmm``: :class:`activity.HierarchicalHMM` with the thesis's mixed nodes
-  (:func:`activity.datasets.mobility_emissions`: one Gaussian on the sensors, categorical RF
-  and location cell), conditioned on the AP (eq. 4.6), fitted from labels;
-- ``hhmm_eq45``: the same with every node conditioned on (ADL, AP) (eq. 4.5);
-- ``hhmm_em``: ``hhmm`` then unsupervised EM (no labels) on the training users, as the thesis
-  learned its models (started from the supervised fit: the thesis started from hand-set
-  parameters; EM from a k-means start is not reported);
-- ``dbn``: :class:`activity.baselines.LayeredDBN` with the same nodes;
-- ``svm``: :class:`activity.baselines.TwoStageSVM` (SVM-2 on the sensors, SVM-1 on the AP
-  histogram and the location cell, the thesis's Figure 4.11).
+Every model of :func:`activity.datasets.evaluation.run_mobility_comparison` (the code behind
+``hoi evaluate mobility``), on the same folds, leave-one-user-out: ``hhmm`` (supervised, eq. 4.6),
+``hhmm_eq45`` (eq. 4.5), ``hhmm_em`` (EM from the supervised fit), ``hhmm_em_grammar`` (the
+thesis's way: EM from the grammar, emissions from per-AP moments of a labelled seed), ``dbn``
+(layered DBN), ``hybrid_svm`` (HHMM/SVM hybrid), ``svm`` (2-stage SVM).
 
 Offline = Viterbi (the SVM: centred window), online = forward filter (the SVM: causal window).
 Frame accuracy (%) of ADL and AP over the held-out user's frames, pooled over folds.
@@ -20,10 +13,11 @@ The thesis's figures are printed beside ours as anchors: they are its numbers on
 (real walker / wheelchair data for Chapter 4 and Table 3.2's real-data column; BNT models),
 not a reproduction target.
 
-Seeds: the development seed is 1 (used while writing the simulators); the reported run uses
-``--seeds 11`` (default; add 12 for a second draw), not used in development. Usage::
+Seeds: development seeds 1 and 11 (1 while writing the simulators, 11 reported by the first
+pass and then used while investigating); the reported run uses ``--seeds 21 22``, not used in
+development. Usage::
 
-    OMP_NUM_THREADS=1 python benchmarks/mobility.py [--seeds 11] [--users 3] [--days 3]
+    OMP_NUM_THREADS=1 python benchmarks/mobility.py [--seeds 21 22] [--users 3] [--days 3]
 
 The last line printed is JSON (also written to ``benchmarks/results/mobility.json``).
 """
@@ -45,112 +39,38 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from activity import HierarchicalHMM  # noqa: E402
-from activity.baselines import LayeredDBN, TwoStageSVM  # noqa: E402
-from activity.baselines.config import FeatureLayout  # noqa: E402
-from activity.datasets import (  # noqa: E402
-    count_emission_parameters,
-    load_mobility_grammar,
-    make_motion_primitive_corpus,
-    make_walker_map_corpus,
-    mobility_emissions,
+from activity.datasets.evaluation import (  # noqa: E402
+    MOBILITY_MODELS,
+    SETTINGS,
+    THESIS_FIGURES,
+    run_mobility_comparison,
 )
 
 log = logging.getLogger("benchmarks.mobility")
-DEV_SEEDS = (1,)
-
-#: the thesis's figures (its data, its BNT models): ADL / AP frame accuracy (%)
-THESIS = {
-    "walker-map": {
-        "source": "Table 3.2 and Section 3.7: synthetic data (HHMM, L-DBN), real walker data "
-                  "(HHMM, L-DBN, HHMM/SVM), online HHMM on real data",
-        "synthetic": {"hhmm": {"adl": 90.74, "ap": 78.85}, "dbn": {"adl": 54.03, "ap": 59.48}},
-        "real": {"hhmm": {"adl": 97.91, "ap": 81.0}, "dbn": {"adl": 60.95, "ap": 67.0},
-                 "hybrid": {"adl": 99.83, "ap": 81.0}},
-        "real_online": {"hhmm": {"adl": 87.0, "ap": 72.0}},
-    },
-    "walker-motion": {
-        "source": "Tables 4.4-4.5 (real walker data), Section 4.6.2 (online)",
-        "real": {"hhmm": {"adl": 99.57, "ap": 88.88}, "dbn": {"adl": 65.99, "ap": 86.61},
-                 "svm": {"adl": 79.93, "ap": 98.09}},
-        "real_online": {"hhmm": {"adl": 91.0, "ap": 86.0}},
-    },
-    "wheelchair-motion": {
-        "source": "Tables 4.4-4.5 (real wheelchair data), Section 4.6.2 (online)",
-        "real": {"hhmm": {"adl": 98.54, "ap": 93.73}, "dbn": {"adl": 64.30, "ap": 92.83},
-                 "svm": {"adl": 75.06, "ap": 97.91}},
-        "real_online": {"hhmm": {"adl": 91.0, "ap": 93.0}},
-    },
-}
-
-
-def _corpus(setting: str, users: int, days: int, seed: int):
-    if setting == "walker-map":
-        return make_walker_map_corpus(users, days, random_state=seed)
-    return make_motion_primitive_corpus(setting.split("-")[0], users, days, random_state=seed)
-
-
-def _hhmm(g, corpus, condition: str, Xtr, Ltr, labtr, em_iter: int = 0) -> HierarchicalHMM:
-    m = HierarchicalHMM(g, emissions=mobility_emissions(corpus, condition), random_state=0)
-    m.fit(Xtr, Ltr, labels=labtr)
-    if em_iter:
-        em = HierarchicalHMM(g, emissions=m.emissions_, n_iter=em_iter, tol=1e-4, random_state=0,
-                             init_emissions=False)
-        em.fit(Xtr, Ltr)
-        m = em
-    return m
+DEV_SEEDS = (1, 11)
+THESIS = THESIS_FIGURES
 
 
 def _run_setting(setting: str, users: int, days: int, seed: int, em_iter: int) -> dict:
-    corpus = _corpus(setting, users, days, seed)
-    g = load_mobility_grammar(corpus.grammar_name)
-    loc_col = corpus.categorical_columns[1][0]
-    names = ("hhmm", "hhmm_eq45", "hhmm_em", "dbn", "svm")
-    hits = {m: {a: {"adl": 0, "ap": 0} for a in ("offline", "online")} for m in names}
-    n_total = 0
-    fit_s = {m: 0.0 for m in names}
-    n_params = {}
-    for u in range(users):
-        test = corpus.users == u
-        Xtr, Ltr, labtr = corpus.subset(~test)
-        Xte, Lte, (ate, pte) = corpus.subset(test)
-        n_total += ate.size
-        models = {}
-        for nm in names:
-            t0 = time.process_time()
-            if nm == "hhmm":
-                models[nm] = _hhmm(g, corpus, "ap", Xtr, Ltr, labtr)
-            elif nm == "hhmm_eq45":
-                models[nm] = _hhmm(g, corpus, "adl_ap", Xtr, Ltr, labtr)
-            elif nm == "hhmm_em":
-                models[nm] = _hhmm(g, corpus, "ap", Xtr, Ltr, labtr, em_iter)
-            elif nm == "dbn":
-                models[nm] = LayeredDBN(g, emissions=mobility_emissions(corpus, "ap")).fit(Xtr, Ltr, labtr)
-            else:
-                lay = FeatureLayout(object_column=loc_col, n_object_classes=corpus.categorical_columns[1][1])
-                models[nm] = TwoStageSVM(g, layout=lay, random_state=0).fit(
-                    Xtr, Ltr, labtr, groups=corpus.users[~test])
-            fit_s[nm] += time.process_time() - t0
-            for mode, alg in (("offline", "viterbi"), ("online", "filter")):
-                a, p = models[nm].predict(Xte, Lte, algorithm=alg)
-                hits[nm][mode]["adl"] += int((a == ate).sum())
-                hits[nm][mode]["ap"] += int((p == pte).sum())
-        for nm in ("hhmm", "hhmm_eq45"):
-            n_params[nm] = count_emission_parameters(models[nm].emissions_)
-    acc = {m: {mode: {k: round(100.0 * v / n_total, 2) for k, v in d.items()} for mode, d in md.items()}
-           for m, md in hits.items()}
-    return {"frames": int(n_total), "sequences": int(corpus.n_sequences), "n_adls": g.n_adls,
-            "n_aps": g.n_aps, "accuracy": acc, "fit_cpu_s": {k: round(v, 2) for k, v in fit_s.items()},
-            "emission_parameters": n_params}
+    r = run_mobility_comparison(setting, random_state=seed, n_users=users, n_days=days,
+                                models=MOBILITY_MODELS, em_iter=em_iter)
+    keep = ("accuracy", "per_class", "fit_cpu_s", "wall_s", "corpus")
+    out = {k: r[k] for k in keep}
+    out["em"] = {m: [{k: f[k] for k in ("held_out", "drops", "seed_fraction") if k in f}
+                     | {"iterations": len(f["history"]), "first": round(f["history"][0], 2),
+                        "last": round(f["history"][-1], 2)} for f in r["info"][m] if "history" in f]
+                 for m in ("hhmm_em", "hhmm_em_grammar")}
+    out["emission_parameters"] = {m: r["info"][m][0].get("emission_parameters") for m in ("hhmm", "hhmm_eq45")}
+    return out
 
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, nargs="+", default=[11])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[21, 22])
     ap.add_argument("--users", type=int, default=3)
     ap.add_argument("--days", type=int, default=3)
-    ap.add_argument("--em-iter", type=int, default=5)
-    ap.add_argument("--settings", nargs="+", default=list(THESIS))
+    ap.add_argument("--em-iter", type=int, default=10)
+    ap.add_argument("--settings", nargs="+", default=list(SETTINGS))
     ap.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")

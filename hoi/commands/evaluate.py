@@ -22,7 +22,8 @@ log = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("corpus", metavar="CORPUS",
-                        help="folder of labelled sessions, a feature corpus (folder or .npz), or 'synthetic'")
+                        help="folder of labelled sessions, a feature corpus (folder or .npz), 'synthetic', "
+                             "or 'mobility' (the thesis's Chapters 3-4, simulated; see --setting)")
     parser.add_argument("--experiments", default="all", metavar="LIST",
                         help="'all' or a comma list of main,missing,unseen,online,evolution,louo (default all; louo needs >= 2 users)")
     parser.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder to write")
@@ -46,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                  "else the thesis grammar")
     parser.add_argument("--no-cache", action="store_true",
                         help="do not keep finished work units under REPORT_DIR/.cache (no resume)")
+    from hoi.commands.evaluate_mobility import add_mobility_arguments
+
+    add_mobility_arguments(parser)
 
 
 def _parse_list(text: str | None, allowed: tuple[str, ...], what: str,
@@ -89,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
     from activity.experiments import EXPERIMENTS, ExperimentConfig, run_experiments
     from activity.report import write_report
 
+    if args.corpus == "mobility":
+        from hoi.commands.evaluate_mobility import run_mobility
+
+        return run_mobility(args)
     experiments = _parse_list(args.experiments, EXPERIMENTS, "experiments") or EXPERIMENTS
     models = _parse_list(args.models, MODEL_NAMES, "models", MODEL_ALIASES)
     if args.seeds < 1:

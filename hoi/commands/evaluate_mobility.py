@@ -1,0 +1,67 @@
+"""``hoi evaluate mobility --setting walker-map|walker-motion|wheelchair-motion --out DIR``.
+
+The thesis's mobility comparisons (Chapters 3 and 4) on a simulated corpus of
+:mod:`activity.datasets`: HHMM (supervised, eq. 4.6 and 4.5), unsupervised EM (from the
+supervised fit, and from the grammar with a labelled seed), the layered DBN, the HHMM/SVM hybrid
+and the 2-stage SVM, offline and online, leave-one-user-out, with the thesis's figures (on its
+data) printed beside ours. See :func:`activity.datasets.evaluation.run_mobility_comparison`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def add_mobility_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hoi evaluate mobility`` (ignored for other corpora)."""
+    from activity.datasets.evaluation import SETTINGS
+
+    g = parser.add_argument_group("hoi evaluate mobility (CORPUS = 'mobility')")
+    g.add_argument("--setting", choices=SETTINGS, default=None,
+                   help="simulated mobility setting (the thesis's Chapter 3 map, Chapter 4 walker / wheelchair)")
+    g.add_argument("--seed", type=int, default=11, help="simulator seed of 'mobility' (default 11)")
+    g.add_argument("--users", type=int, default=3, help="'mobility': users (leave one out; default 3)")
+    g.add_argument("--days", type=int, default=3, help="'mobility': days per user (default 3)")
+    g.add_argument("--em-iter", type=int, default=10, help="'mobility': EM iterations (default 10)")
+
+
+def run_mobility(args: argparse.Namespace) -> int:
+    """Run the comparison and write the report (report.json / .md / .html + figures)."""
+    from activity.datasets.evaluation import (
+        MOBILITY_MODELS,
+        run_mobility_comparison,
+        write_mobility_report,
+    )
+
+    if args.setting is None:
+        raise ValueError("hoi evaluate mobility: expected --setting walker-map|walker-motion|wheelchair-motion")
+    models = MOBILITY_MODELS
+    if args.models:
+        models = tuple(t.strip() for t in args.models.split(",") if t.strip())
+        if models == ("all",):
+            models = MOBILITY_MODELS
+        bad = [m for m in models if m not in MOBILITY_MODELS]
+        if bad or not models:
+            raise ValueError(f"--models: expected 'all' or a comma list of {','.join(MOBILITY_MODELS)}, "
+                             f"got {args.models!r}")
+    result = run_mobility_comparison(args.setting, random_state=args.seed, n_users=args.users,
+                                     n_days=args.days, models=models, em_iter=args.em_iter)
+    out = Path(args.out)
+    written = write_mobility_report(result, out)
+    info = {"ok": True, "report": str(out / "report.md"), "json": str(out / "report.json"),
+            "n_figures": len(written["figures"]), "setting": args.setting, "seed": args.seed,
+            "accuracy": result["accuracy"], "wall_s": result["wall_s"]}
+    if args.json:
+        print(json.dumps(info))
+    elif not args.quiet:
+        print(f"report written to {out / 'report.md'} (+ report.html, report.json, "
+              f"{len(written['figures'])} figures)")
+        for m, v in result["accuracy"].items():
+            print(f"  {m:16s} offline ADL {v['offline']['adl']:5.1f} %  AP {v['offline']['ap']:5.1f} %   "
+                  f"online ADL {v['online']['adl']:5.1f} %  AP {v['online']['ap']:5.1f} %")
+    return 0

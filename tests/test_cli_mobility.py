@@ -1,0 +1,26 @@
+"""``hoi evaluate mobility``: the CLI path writes the report with the thesis's anchors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hoi.cli import main
+
+
+def test_evaluate_mobility_writes_report(tmp_path, capsys):
+    out = tmp_path / "rep"
+    rc = main(["evaluate", "mobility", "--setting", "wheelchair-motion", "--seed", "5", "--users", "2",
+               "--days", "1", "--models", "hhmm,svm", "--out", str(out), "--json"])
+    assert rc == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["ok"] and info["setting"] == "wheelchair-motion" and set(info["accuracy"]) == {"hhmm", "svm"}
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["seed"] == 5 and rep["thesis"]["real"]["svm"]["adl"] == pytest.approx(75.06)
+    assert (out / "report.html").is_file() and (out / "figures" / "confusion_hhmm_adl.png").is_file()
+
+
+def test_evaluate_mobility_rejects_unknown_model(tmp_path):
+    rc = main(["evaluate", "mobility", "--setting", "walker-map", "--models", "hmm", "--out", str(tmp_path)])
+    assert rc != 0
