@@ -24,3 +24,12 @@ def test_evaluate_mobility_writes_report(tmp_path, capsys):
 def test_evaluate_mobility_rejects_unknown_model(tmp_path):
     rc = main(["evaluate", "mobility", "--setting", "walker-map", "--models", "hmm", "--out", str(tmp_path)])
     assert rc != 0
+
+
+def test_mobility_only_options_are_refused_for_other_corpora(tmp_path, capsys):
+    # --seed used to abbreviate --seeds (a count); it must not be taken silently for 'synthetic'
+    rc = main(["evaluate", "synthetic", "--seed", "5", "--out", str(tmp_path / "rep")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--seed" in err and "mobility" in err
+    assert not (tmp_path / "rep").exists()

@@ -97,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
         from hoi.commands.evaluate_mobility import run_mobility
 
         return run_mobility(args)
+    from hoi.commands.evaluate_mobility import refuse_mobility_options
+
+    refuse_mobility_options(args)
     experiments = _parse_list(args.experiments, EXPERIMENTS, "experiments") or EXPERIMENTS
     models = _parse_list(args.models, MODEL_NAMES, "models", MODEL_ALIASES)
     if args.seeds < 1:

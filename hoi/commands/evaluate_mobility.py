@@ -24,14 +24,35 @@ def add_mobility_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("hoi evaluate mobility (CORPUS = 'mobility')")
     g.add_argument("--setting", choices=SETTINGS, default=None,
                    help="simulated mobility setting (the thesis's Chapter 3 map, Chapter 4 walker / wheelchair)")
-    g.add_argument("--seed", type=int, default=11, help="simulator seed of 'mobility' (default 11)")
-    g.add_argument("--users", type=int, default=3, help="'mobility': users (leave one out; default 3)")
-    g.add_argument("--days", type=int, default=3, help="'mobility': days per user (default 3)")
-    g.add_argument("--em-iter", type=int, default=10, help="'mobility': EM iterations (default 10)")
+    g.add_argument("--seed", type=int, default=None, help="simulator seed of 'mobility' (default 11)")
+    g.add_argument("--users", type=int, default=None, help="'mobility': users (leave one out; default 3)")
+    g.add_argument("--days", type=int, default=None, help="'mobility': days per user (default 3)")
+    g.add_argument("--em-iter", type=int, default=None, help="'mobility': EM iterations (default 10)")
+
+
+MOBILITY_DEFAULTS = {"setting": None, "seed": 11, "users": 3, "days": 3, "em_iter": 10}
+
+
+def refuse_mobility_options(args: argparse.Namespace) -> None:
+    """Raise ``ValueError`` (exit 2) naming any mobility-only option given for another corpus.
+
+    ``--seed`` in particular would otherwise be taken silently (it used to abbreviate ``--seeds``).
+    """
+    given = [f"--{k.replace('_', '-')}" for k in MOBILITY_DEFAULTS if getattr(args, k, None) is not None]
+    if given:
+        raise ValueError(f"hoi evaluate: {', '.join(given)} apply to CORPUS 'mobility' only "
+                         f"(got CORPUS {args.corpus!r}; the number of corpus seeds is --seeds)")
+
+
+def _fill_defaults(args: argparse.Namespace) -> None:
+    for k, v in MOBILITY_DEFAULTS.items():
+        if getattr(args, k, None) is None:
+            setattr(args, k, v)
 
 
 def run_mobility(args: argparse.Namespace) -> int:
     """Run the comparison and write the report (report.json / .md / .html + figures)."""
+    _fill_defaults(args)
     from activity.datasets.evaluation import (
         MOBILITY_MODELS,
         run_mobility_comparison,
