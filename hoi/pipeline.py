@@ -207,6 +207,8 @@ def _track_config(ctx: _Ctx) -> TrackConfig:
         kw["object_colour"] = True
     if ctx.config.user_objects:
         kw["user_objects"] = ctx.config.user_objects
+    if ctx.config.hand_length_m is not None:
+        kw["hand_length_m"] = ctx.config.hand_length_m
     return TrackConfig(**kw)
 
 

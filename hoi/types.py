@@ -73,6 +73,10 @@ class ProcessConfig:
         Use the object colour box as an optional cue.
     user_objects : tuple of (name, mesh path)
         The user's own object meshes (absolute paths).
+    hand_length_m : float or None
+        The user's hand length, wrist to middle fingertip, metres (``--hand-length MM``): the
+        tracker's hand model is scaled to it and the first-frames size calibration is skipped;
+        None = calibrated from the first frames.
     """
 
     model: str | None = None
@@ -92,6 +96,7 @@ class ProcessConfig:
     hand_roi: tuple[int, int, int, int] | None = None
     object_colour: bool = False
     user_objects: tuple[tuple[str, str], ...] = ()
+    hand_length_m: float | None = None
 
     def __post_init__(self) -> None:
         c, r = self.pattern_size
@@ -133,6 +138,12 @@ class ProcessConfig:
         object.__setattr__(self, "object_colour", bool(self.object_colour))
         objs = tuple((str(n), str(p)) for n, p in self.user_objects)
         object.__setattr__(self, "user_objects", objs)
+        if self.hand_length_m is not None:
+            L = float(self.hand_length_m)
+            if not 0.10 <= L <= 0.30:
+                raise ValueError(f"ProcessConfig.hand_length_m: expected 0.10-0.30 m (wrist to middle fingertip) "
+                                 f"or None, got {self.hand_length_m!r}")
+            object.__setattr__(self, "hand_length_m", L)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -147,6 +158,7 @@ class ProcessConfig:
             "hand_roi": None if self.hand_roi is None else list(self.hand_roi),
             "object_colour": self.object_colour,
             "user_objects": [list(o) for o in self.user_objects],
+            "hand_length_m": self.hand_length_m,
         }
 
     @classmethod
@@ -166,6 +178,7 @@ class ProcessConfig:
             hand_roi=None if d.get("hand_roi") is None else tuple(d["hand_roi"]),
             object_colour=bool(d.get("object_colour", False)),
             user_objects=tuple((str(n), str(p)) for n, p in d.get("user_objects", ())),
+            hand_length_m=d.get("hand_length_m"),
         )
 
 

@@ -26,6 +26,12 @@ times depth agreement, both in [0, 1]). The lost-track detector counts frames wi
 below ``lost_confidence``; after ``lost_frames`` such frames the tracker re-initialises
 automatically (keeping the last solution as one of the seeds) instead of drifting; the
 re-initialised pose replaces the tracked one only when it has the lower objective.
+
+Hand-size calibration (real hands differ from the average model): after the first
+``calibrate_frames`` confidently tracked frames, :func:`calibrate_hand_scale` chooses one global
+scale of the hand model that explains those frames jointly best (the pose of every frame refined
+at each candidate scale), and the tracker continues with the scaled model. A known hand length
+(``hoi track --hand-length``) or a given ``HandShape`` disables it.
 """
 
 from __future__ import annotations
@@ -105,6 +111,14 @@ class HandTrackerConfig:
     prior_velocity : bool
         The temporal prior pulls towards the constant-velocity prediction ``x + damping * (x -
         x_prev)`` rather than the last pose (which lags a moving hand).
+    calibrate_frames : int
+        Hand-size calibration (:func:`calibrate_hand_scale`) after this many confidently tracked
+        frames (status ``"ok"``); 0 disables it.
+    calibrate_scale_range : tuple of float
+        Scales of the model searched by the calibration (0.8-1.25: adult hands of about 150-230 mm
+        wrist to middle fingertip against the default 185 mm).
+    calibrate_pso : PSOConfig
+        Per frame and candidate scale, the budget of the pose refinement in the calibration.
     """
 
     pso: PSOConfig = field(default_factory=PSOConfig)
@@ -126,6 +140,9 @@ class HandTrackerConfig:
     reference_rate: float = 0.1
     replace_margin: float = 0.05
     prior_velocity: bool = True
+    calibrate_frames: int = 5
+    calibrate_scale_range: tuple[float, float] = (0.8, 1.25)
+    calibrate_pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=16, n_generations=6))
 
     def __post_init__(self) -> None:
         for name in ("spread_position_m", "spread_quaternion", "spread_angle_rad"):
@@ -139,6 +156,11 @@ class HandTrackerConfig:
             raise ValueError(f"HandTrackerConfig: expected lost_relative in [0, 1], reference_rate in (0, 1] and "
                              f"replace_margin >= 0, got {self.lost_relative}, {self.reference_rate}, "
                              f"{self.replace_margin}")
+        lo, hi = self.calibrate_scale_range
+        if self.calibrate_frames < 0 or not 0.5 <= lo < 1.0 < hi <= 2.0:
+            raise ValueError(f"HandTrackerConfig: expected calibrate_frames >= 0 and calibrate_scale_range "
+                             f"(lo, hi) with 0.5 <= lo < 1 < hi <= 2, got {self.calibrate_frames}, "
+                             f"{self.calibrate_scale_range}")
 
     def spread(self, scale: float = 1.0) -> np.ndarray:
         """Per-parameter swarm spread, shape (27,)."""
@@ -183,6 +205,136 @@ def shape_for_hand_length(length_m: float, base: HandShape | None = None) -> Han
         raise ValueError(f"shape_for_hand_length: expected 0.10-0.30 m (wrist to middle fingertip), got {L!r}")
     b = base or HandShape.default()
     return b.scaled(L / hand_length_m(b))
+
+
+@dataclass(frozen=True)
+class ScaleCalibration:
+    """Result of :func:`calibrate_hand_scale`.
+
+    Attributes
+    ----------
+    scale : float
+        Chosen scale of the base model (1 = unchanged).
+    params : ndarray, shape (K, 27)
+        The frames' poses refined with the scaled model.
+    objective : float
+        Mean per-frame objective at ``scale``.
+    objective_base : float
+        Mean per-frame objective at scale 1 (same refinement): ``objective <= objective_base``.
+    scales, costs : ndarray, shape (S,)
+        Every scale tried (sorted) and its mean per-frame objective.
+    """
+
+    scale: float
+    params: np.ndarray
+    objective: float
+    objective_base: float
+    scales: np.ndarray
+    costs: np.ndarray
+
+    @property
+    def hand_length_m(self) -> float:
+        """Wrist to middle fingertip of the calibrated default hand (metres)."""
+        return self.scale * hand_length_m(HandShape.default())
+
+
+def calibrate_hand_scale(observations: list[HandObservation], poses: np.ndarray, base: HandShape | None = None, *,
+                         scale_range: tuple[float, float] = (0.8, 1.25), coarse_step: float = 0.05,
+                         fine_step: float = 0.01, objective_config: HandObjectiveConfig | None = None,
+                         pso: PSOConfig | None = None, refine: RefineConfig | None = None,
+                         seed: int = 0) -> ScaleCalibration:
+    """One global scale of the hand model from several frames jointly.
+
+    For every candidate scale ``s`` the base shape is scaled about the palm centre
+    (:meth:`HandShape.scaled`) and each frame's pose is refined for it (Levenberg-Marquardt from
+    the given pose, then a short PSO about the result, the same random numbers for every scale so
+    that costs of neighbouring scales differ by the scale, not by the swarm's luck); the cost of
+    ``s`` is the mean of the frames' best objective values (no temporal prior). A coarse grid over
+    ``scale_range`` (1 included), then a fine grid about the best, then the vertex of a parabola
+    through the best fine point and its neighbours (kept only when it is no worse).
+
+    Parameters
+    ----------
+    observations : list of HandObservation
+        K frames of one hand (K >= 1).
+    poses : ndarray, shape (K, 27)
+        Their poses tracked with the base shape.
+    base : HandShape, optional
+        The model being scaled (default average hand).
+    scale_range : (float, float)
+        Smallest and largest scale tried.
+    coarse_step, fine_step : float
+        Grid steps.
+    objective_config : HandObjectiveConfig, optional
+    pso : PSOConfig, optional
+        Per-frame pose refinement budget (default 16 particles x 6 generations).
+    refine : RefineConfig, optional
+    seed : int
+
+    Returns
+    -------
+    ScaleCalibration
+
+    Raises
+    ------
+    ValueError
+        No observations, poses of the wrong shape, or a bad range.
+    """
+    X0 = np.asarray(poses, dtype=np.float64)
+    if len(observations) < 1 or X0.shape != (len(observations), N_PARAMS) or not np.all(np.isfinite(X0)):
+        raise ValueError(f"calibrate_hand_scale: expected K >= 1 observations and finite poses (K, 27), got "
+                         f"{len(observations)} and {X0.shape}")
+    lo, hi = (float(v) for v in scale_range)
+    if not 0 < lo < 1 < hi or not coarse_step > 0 or not fine_step > 0:
+        raise ValueError(f"calibrate_hand_scale: expected 0 < lo < 1 < hi and positive steps, got {scale_range}, "
+                         f"{coarse_step}, {fine_step}")
+    b = base or HandShape.default()
+    ocfg = objective_config or HandObjectiveConfig()
+    pcfg = pso or PSOConfig(n_particles=16, n_generations=6)
+    rcfg = refine or RefineConfig()
+    spread = HandTrackerConfig().spread(0.5)
+    done: dict[float, tuple[float, np.ndarray]] = {}
+
+    def cost(s: float) -> float:
+        s = round(float(s), 6)
+        if s not in done:
+            shape = b.scaled(s)
+            vals, xs = [], []
+            for k, obs in enumerate(observations):
+                f = HandObjective(obs, shape, ocfg)
+                x, fx = X0[k], float(f(X0[k][None])[0])
+                if rcfg.iterations > 0:
+                    r = refine_hand(x, obs, shape, rcfg, f)
+                    if r.accepted and np.isfinite(r.objective_end):
+                        x, fx = r.x, float(r.objective_end)
+                if pcfg.n_generations > 0:
+                    res = pso_minimise(f, x, spread, pcfg, np.random.default_rng([seed, k]),
+                                       lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], project=_project)
+                    if res.f < fx:
+                        x, fx = res.x, float(res.f)
+                vals.append(fx)
+                xs.append(x)
+            done[s] = (float(np.mean(vals)), np.asarray(xs))
+        return done[s][0]
+
+    coarse = np.unique(np.round(np.append(np.arange(lo, hi + 1e-9, coarse_step), 1.0), 6))
+    best = min(coarse, key=cost)
+    fine = np.arange(max(lo, best - coarse_step + fine_step), min(hi, best + coarse_step - fine_step) + 1e-9,
+                     fine_step)
+    best = min(np.append(fine, best), key=cost)
+    left, right = round(best - fine_step, 6), round(best + fine_step, 6)
+    if left >= lo and right <= hi:
+        c0, c1, c2 = cost(left), cost(best), cost(right)
+        den = c0 - 2 * c1 + c2
+        if den > 0:
+            v = float(np.clip(best + 0.5 * fine_step * (c0 - c2) / den, left, right))
+            if cost(v) < c1:
+                best = round(v, 6)
+    scales = np.array(sorted(done))
+    log.info("hand size calibration over %d frames: scale %.3f (objective %.4f, %.4f at scale 1)",
+             len(observations), best, done[round(best, 6)][0], done[1.0][0])
+    return ScaleCalibration(float(best), done[round(best, 6)][1].copy(), done[round(best, 6)][0], done[1.0][0],
+                            scales, np.array([done[v][0] for v in scales]))
 
 
 def _project(X: np.ndarray) -> np.ndarray:
@@ -256,6 +408,12 @@ class HandTracker:
     def __init__(self, shape: HandShape | None = None, config: HandTrackerConfig | None = None) -> None:
         self.shape = shape or HandShape.default()
         self.config = config or HandTrackerConfig()
+        #: the model before size calibration, the calibrated scale, whether calibration runs
+        self.base_shape = self.shape
+        self.scale = 1.0
+        self.calibrate_enabled = self.config.calibrate_frames > 0
+        self.calibration: ScaleCalibration | None = None
+        self._calib_frames: list[tuple[HandObservation, np.ndarray]] = []
         self.rng = np.random.default_rng(self.config.seed)
         self.x: np.ndarray | None = None
         self.x_prev: np.ndarray | None = None
@@ -274,6 +432,34 @@ class HandTracker:
         if c.lost_relative <= 0 or self.conf_ref is None or c.lost_confidence > 1:
             return c.lost_confidence
         return float(min(c.lost_confidence, c.lost_relative * self.conf_ref))
+
+    def set_scale(self, scale: float) -> None:
+        """Use the base model scaled by ``scale`` from now on (a calibration's result, e.g. after a
+        resume); further calibration is off."""
+        s = float(scale)
+        if not (np.isfinite(s) and s > 0):
+            raise ValueError(f"HandTracker.set_scale: expected a positive scale, got {scale!r}")
+        self.scale = s
+        self.shape = self.base_shape.scaled(s) if s != 1.0 else self.base_shape
+        self.calibrate_enabled = False
+        self._calib_frames = []
+
+    def _maybe_calibrate(self, obs: HandObservation, x: np.ndarray) -> ScaleCalibration | None:
+        """Collect a confidently tracked frame; calibrate the size when enough are collected."""
+        cfg = self.config
+        if not self.calibrate_enabled or obs is None:
+            return None
+        self._calib_frames.append((obs, x.copy()))
+        if len(self._calib_frames) < cfg.calibrate_frames:
+            return None
+        observations = [o for o, _ in self._calib_frames]
+        poses = np.stack([p for _, p in self._calib_frames])
+        cal = calibrate_hand_scale(observations, poses, self.base_shape, scale_range=cfg.calibrate_scale_range,
+                                   objective_config=cfg.objective, pso=cfg.calibrate_pso, refine=cfg.refine,
+                                   seed=int(self.rng.integers(2**31)))
+        self.set_scale(cal.scale)
+        self.calibration = cal
+        return cal
 
     def _update_reference(self, conf: float) -> None:
         r = self.config.reference_rate
@@ -294,6 +480,7 @@ class HandTracker:
         self._blob = None
         self._T_obj = None
         self.conf_ref = None
+        self._calib_frames = []   # the calibration's frames must be consecutive tracking
 
     def state(self) -> HandTrackerState:
         """What the next frame depends on (a copy), for :meth:`restore` (e.g. after a resume)."""
@@ -503,5 +690,22 @@ class HandTracker:
                             n_eval)
         self.x_prev, self.x = self.x, x
         status = "ok" if conf >= lost_c else "hand-lost"
-        return HandStep(x.copy(), conf, status, "" if status == "ok" else f"confidence {conf:.2f}",
-                        fx, n_eval)
+        reason = "" if status == "ok" else f"confidence {conf:.2f}"
+        if status == "ok":
+            cal = self._maybe_calibrate(obs, x)
+            if cal is not None:
+                # continue from the poses refined with the calibrated model
+                x = cal.params[-1].copy()
+                self.x = x
+                self.x_prev = cal.params[-2].copy() if len(cal.params) > 1 else None
+                f = HandObjective(obs, self.shape, cfg.objective)
+                fx = float(f(x[None])[0])
+                conf = self._confidence(f, x)
+                self.conf_ref = conf
+                n_eval += int(cal.scales.size) * len(cal.params) * (cfg.calibrate_pso.n_particles
+                                                                    * (cfg.calibrate_pso.n_generations + 1) + 20)
+                reason = (f"hand size calibrated: scale {cal.scale:.3f} (hand length "
+                          f"{1000 * hand_length_m(self.shape):.0f} mm)")
+        else:
+            self._calib_frames = []
+        return HandStep(x.copy(), conf, status, reason, fx, n_eval)

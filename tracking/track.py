@@ -395,7 +395,8 @@ class _SessionTracker:
                 "carry_lost": np.array(self.lost), "carry_no_hand": np.array(self.n_no_hand),
                 "carry_palm": pack(self.palm_prev, (3,)), "carry_obj_centre": pack(self.obj_centre, (3,)),
                 "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
-                "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref)}
+                "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref),
+                "carry_hand_scale": np.array(np.nan if self.ht.calibrate_enabled else self.ht.scale)}
 
     def _restore_carry(self, d: dict[str, np.ndarray]) -> None:
         def unpack(a: np.ndarray) -> np.ndarray | None:
@@ -410,6 +411,9 @@ class _SessionTracker:
         self.obj_T_last, self.obj_conf_last = unpack(d["carry_obj_T"]), float(d["carry_obj_conf"])
         ref = float(d.get("carry_hand_conf_ref", np.nan))
         self.ht.conf_ref = ref if np.isfinite(ref) else None
+        scale = float(d.get("carry_hand_scale", np.nan))   # hand size calibrated in an earlier chunk
+        if np.isfinite(scale):
+            self.ht.set_scale(scale)
 
     def state(self) -> ChunkState:
         points = self.ot.state() if isinstance(self.ot, PointSetTracker) else None
@@ -764,6 +768,8 @@ def track_session(
 
         hand_shape = shape_for_hand_length(cfg.hand_length_m)
     tracker = _SessionTracker(session, cfg, hand_shape or HandShape.default())
+    if hand_shape is not None:
+        tracker.ht.calibrate_enabled = False   # a known hand: no size calibration from the frames
     root = chunk_root(session, work_dir)
     fp = chunk_fingerprint(cfg, initial_hand, hand_shape, session)
     S = int(cfg.chunk_frames)

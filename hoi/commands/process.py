@@ -75,7 +75,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
                          obj_class=track.get("obj_class"), segmentation=track.get("segmentation"),
                          hand_start_table=track.get("hand_start_table"), hand_roi=track.get("hand_roi"),
                          object_colour=track.get("object_colour", False),
-                         user_objects=track.get("user_objects", ()))
+                         user_objects=track.get("user_objects", ()),
+                         hand_length_m=track.get("hand_length_m"))
 
 
 def exit_code(summaries: list[dict[str, Any]]) -> int:
