@@ -91,3 +91,100 @@ def test_calibration_keeps_the_default_hand_near_one_and_costs_are_a_valley() ->
         calibrate_hand_scale([], np.zeros((0, 27)))
     with pytest.raises(ValueError, match="calibrate_frames"):
         HandTrackerConfig(calibrate_frames=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# forearm cut and learned skin (colour segmentation)
+
+
+def _palm_and_arm(arm_width: int = 50, fingers: bool = True) -> tuple[np.ndarray, tuple[int, int], int]:
+    """A disc palm (radius 40 px at (200, 240)) with four fingers to the left and a forearm
+    rectangle running to the right image border."""
+    m = np.zeros((480, 640), np.uint8)
+    import cv2
+
+    cv2.circle(m, (200, 240), 40, 1, -1)
+    m[240 - arm_width // 2: 240 + arm_width // 2, 200:640] = 1
+    if fingers:
+        for dv in (-30, -10, 10, 30):
+            m[240 + dv - 7: 240 + dv + 7, 100:170] = 1
+    return m.astype(bool), (200, 240), 40
+
+
+def test_forearm_cut_keeps_palm_and_fingers_and_removes_the_arm() -> None:
+    from perception.skin import cut_forearm
+
+    m, (pu, pv), r = _palm_and_arm()
+    res = cut_forearm(m, hand_length_px=160)
+    assert res.cut
+    assert np.hypot(res.palm_px[0] - pu, res.palm_px[1] - pv) <= 3, res.palm_px
+    assert res.palm_radius_px == pytest.approx(r, abs=2)
+    assert res.axis[0] > 0.99                       # from the hand towards the arm (+u)
+    vv, uu = np.nonzero(res.hand)
+    assert uu.max() <= pu + 1.4 * r + 2            # nothing of the arm past the wrist line
+    assert res.hand[230, 110] and res.hand[240, 200]  # fingers and palm kept
+    arm_px = m[:, 260:].sum()
+    assert res.forearm[:, 260:].sum() == arm_px      # the whole arm past the wrist removed
+    assert not (res.hand & res.forearm).any() and np.array_equal(res.hand | res.forearm, m)
+    # the same blob mirrored (the arm enters from the left): the same cut, mirrored
+    res_m = cut_forearm(m[:, ::-1], hand_length_px=160)
+    assert np.array_equal(res_m.hand, res.hand[:, ::-1])
+    # a hand without an arm in view is left whole
+    alone, _, _ = _palm_and_arm(arm_width=0)
+    res_a = cut_forearm(alone, hand_length_px=160)
+    assert not res_a.cut and np.array_equal(res_a.hand, alone)
+
+
+def _skin_image() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Background (dark blue-grey), a hand of ordinary skin whose right half is overexposed
+    (near white), a separate white patch and a green patch."""
+    img = np.zeros((120, 200, 3), np.uint8)
+    img[:] = (40, 50, 70)
+    hand = np.zeros((120, 200), bool)
+    hand[30:90, 20:100] = True
+    img[30:90, 20:60] = (200, 140, 120)      # ordinary skin
+    img[30:90, 60:100] = (252, 247, 245)     # overexposed skin
+    img[30:90, 130:160] = (252, 252, 252)    # white paper, not touching the hand
+    img[95:115, 130:160] = (90, 200, 90)     # green
+    ordinary = np.zeros_like(hand)
+    ordinary[30:90, 20:60] = True
+    rng = np.random.default_rng(0)
+    noisy = np.clip(img.astype(int) + rng.integers(-3, 4, img.shape), 0, 255).astype(np.uint8)
+    return noisy, hand, ordinary, img
+
+
+def test_learned_skin_accepts_overexposed_skin_that_the_box_misses_and_updates_slowly() -> None:
+    from perception.segmentation import skin_mask
+    from perception.skin import ColourHandRefiner, ColourHandRefinerConfig, GaussianSkinModel
+
+    img, hand, ordinary, _ = _skin_image()
+    box = skin_mask(img)
+    assert box[ordinary].mean() > 0.95 and box[hand & ~ordinary].mean() < 0.05   # the box misses it
+    model = GaussianSkinModel().fit(img, ordinary)
+    skin, bright = model.skin_masks(img)
+    assert skin[ordinary].mean() > 0.95 and not skin[hand & ~ordinary].any()
+    assert bright[hand & ~ordinary].mean() > 0.95
+    assert not skin[95:115, 130:160].any() and not bright[95:115, 130:160].any()   # green: no
+    # the refiner: bright pixels only in blobs with ordinary skin -> the hand whole, no paper
+    K_ = CameraIntrinsics(200.0, 200.0, 99.5, 59.5, 200, 120)
+    ref = ColourHandRefiner(K_, ColourHandRefinerConfig(forearm=False, max_components=4, min_area_px=50))
+    depth = np.full((120, 200), 0.6, np.float32)
+    mask, _ = ref.refine(img, depth, box, np.ones_like(hand))
+    assert mask[hand].mean() > 0.97 and not mask[30:90, 130:160].any()
+    # update: the mean moves by the rate towards the new frame's mean
+    m0 = model.mean_.copy()
+    shifted = img.copy()
+    shifted[ordinary] = (190, 140, 130)
+    import cv2
+
+    m_frame = cv2.cvtColor(shifted, cv2.COLOR_RGB2YCrCb)[ordinary][:, 1:].astype(float).mean(0)
+    model.update(shifted, ordinary, rate=0.05)
+    np.testing.assert_allclose(model.mean_, 0.95 * m0 + 0.05 * m_frame, atol=1e-9)
+    back = GaussianSkinModel.from_arrays(model.to_arrays())
+    np.testing.assert_array_equal(back.mahalanobis2(img), model.mahalanobis2(img))
+    # the log-likelihood is the Gaussian log density (reference: scipy)
+    from scipy.stats import multivariate_normal
+
+    c = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb)[40, 30, 1:].astype(float)
+    ref_ll = multivariate_normal(model.mean_, model.cov_).logpdf(c)
+    assert model.log_likelihood(img)[40, 30] == pytest.approx(ref_ll, abs=1e-4)

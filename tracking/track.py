@@ -185,6 +185,11 @@ class TrackConfig:
         mask refined at the frame's resolution, see :mod:`tracking.detection`; None = full
         resolution). At 160 a hinted 640-px frame takes about 40-100 ms of CPU (320: 50-160 ms;
         full resolution: 0.15-1.7 s).
+    colour_refine : bool
+        ``"colour"``: refine the colour box's hand with a per-session skin model (learned on the
+        first frame, near-white skin accepted) and cut the forearm off at the wrist, the cut's
+        palm centre seeding the automatic start (:class:`perception.skin.ColourHandRefiner`).
+        False: the box mask as it is.
     seed : int
     """
 
@@ -206,6 +211,7 @@ class TrackConfig:
     seed: int = 0
     hand_length_m: float | None = None
     object_max_points: int | None = 6000
+    colour_refine: bool = True
 
     def __post_init__(self) -> None:
         users = tuple((str(n), str(p)) for n, p in self.user_objects)
@@ -360,6 +366,11 @@ class _SessionTracker:
         self.cand_cfg = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
         self._reset_carry()
         self.detect_ms: list[float] = []
+        self.refiner = None
+        if cfg.colour_refine and not self.detect:
+            from perception.skin import ColourHandRefiner, ColourHandRefinerConfig
+
+            self.refiner = ColourHandRefiner(self.intr, ColourHandRefinerConfig(max_components=16 if self.split else 1))
 
     @property
     def library(self) -> ObjectLibrary:
@@ -396,7 +407,9 @@ class _SessionTracker:
                 "carry_palm": pack(self.palm_prev, (3,)), "carry_obj_centre": pack(self.obj_centre, (3,)),
                 "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
                 "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref),
-                "carry_hand_scale": np.array(np.nan if self.ht.calibrate_enabled else self.ht.scale)}
+                "carry_hand_scale": np.array(np.nan if self.ht.calibrate_enabled else self.ht.scale),
+                **({} if self.refiner is None else
+                   {f"carry_skin_{k}": v for k, v in self.refiner.model.to_arrays().items()})}
 
     def _restore_carry(self, d: dict[str, np.ndarray]) -> None:
         def unpack(a: np.ndarray) -> np.ndarray | None:
@@ -414,6 +427,11 @@ class _SessionTracker:
         scale = float(d.get("carry_hand_scale", np.nan))   # hand size calibrated in an earlier chunk
         if np.isfinite(scale):
             self.ht.set_scale(scale)
+        if self.refiner is not None and "carry_skin_params" in d:
+            from perception.skin import GaussianSkinModel
+
+            self.refiner.model = GaussianSkinModel.from_arrays({k[len("carry_skin_"):]: v for k, v in d.items()
+                                                                if k.startswith("carry_skin_")})
 
     def state(self) -> ChunkState:
         points = self.ot.state() if isinstance(self.ot, PointSetTracker) else None
@@ -475,12 +493,17 @@ class _SessionTracker:
                             frames: FrameRecords) -> tuple[list[str], list[str]]:
         seg = self._segment(frame, depth)
         hand_mask = seg.hand_mask
+        palm_table = None
+        if self.refiner is not None:   # learned skin (overexposure) and the forearm cut at the wrist
+            hand_mask, palm_cam = self.refiner.refine(frame.color, depth, hand_mask, seg.above_table_mask)
+            if palm_cam is not None and self.ht.x is None:
+                palm_table = self.T_table_camera[:3, :3] @ palm_cam + self.T_table_camera[:3, 3]
         if self.split:
             hand_mask = hand_parts_mask(hand_mask, depth, self.intr, self.main_min_px,
                                         self.cfg.hand_part_radius_m, self.cfg.hand_part_min_px)
         notes: list[str] = []
         reasons = self._track_object(i, seg.object_points_table, frames, notes)
-        reasons += self._track_hand(i, depth, hand_mask, frames, notes)
+        reasons += self._track_hand(i, depth, hand_mask, frames, notes, palm_table=palm_table)
         self._withhold_lost_hand(i, frames, reasons, notes)
         self._hand_object_rigidity(i, frames, reasons, notes)
         return reasons, notes
