@@ -188,3 +188,81 @@ def test_learned_skin_accepts_overexposed_skin_that_the_box_misses_and_updates_s
     c = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb)[40, 30, 1:].astype(float)
     ref_ll = multivariate_normal(model.mean_, model.cov_).logpdf(c)
     assert model.log_likelihood(img)[40, 30] == pytest.approx(ref_ll, abs=1e-4)
+
+
+# --------------------------------------------------------------------------------------------
+# real frames (skipped without ../shared/realdata)
+
+NYU = CameraIntrinsics(588.036865, 587.075073, 320.0, 240.0, 640, 480)
+
+
+@pytest.mark.realdata
+def test_nyu_colour_refiner_finds_the_overexposed_hand_not_the_face_and_cuts_the_arm(realdata) -> None:  # noqa: ANN001
+    from perception.io.datasets import read_nyu_hand_frame
+    from perception.segmentation import clean_mask, skin_mask
+    from perception.skin import ColourHandRefiner
+
+    d = realdata / "hand_nyu"
+    rgb, depth, gt = read_nyu_hand_frame(d / "depth_1_0000001.png", d / "rgb_1_0000001.png", d / "groundtruth_frame1.txt")
+    J = np.stack([(gt[:, 0] - NYU.cx) * gt[:, 2] / NYU.fx, (gt[:, 1] - NYU.cy) * gt[:, 2] / NYU.fy, gt[:, 2]], 1) / 1e3
+    band = (depth > 0.5) & (depth < 1.0)                 # hand, arm and face all in the band
+    box = clean_mask(skin_mask(rgb) & band, 5, 150, 1)   # the colour box's largest skin blob
+    ju, jv = gt[:11, 0].astype(int), gt[:11, 1].astype(int)
+    # before: the box's blob is the face (the overexposed palm fails the box); no finger joint on it
+    assert box[jv, ju].mean() < 0.2
+    ref = ColourHandRefiner(NYU)
+    mask, palm = ref.refine(rgb, depth, box, band)
+    assert ref.last_cut is not None and ref.last_cut.cut and ref.last_cut.forearm.sum() > 1000
+    import cv2
+
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    # measured: 11 of 11 finger joints on the refined hand; palm 31 mm from the truth (on the
+    # surface; the true palm centre lies inside the hand)
+    assert near[jv, ju].mean() >= 0.8, near[jv, ju]
+    assert palm is not None and np.linalg.norm(palm - J[13]) < 0.04, 1000 * np.linalg.norm(palm - J[13])
+    # the forearm below the wrist joints is gone
+    wrist_v = int(gt[11:13, 1].max())
+    assert mask[wrist_v + 40:].sum() < 0.02 * mask.sum()
+
+
+@pytest.mark.realdata
+def test_sr305_depth_tracker_stays_on_the_hand(realdata) -> None:  # noqa: ANN001
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import cv2
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from benchmarks.real_hands import SR305_K, _config, _hand_region, _session
+    from perception.table import table_frame_from_plane
+    from perception.types import TablePlane
+    from tracking.track import track_session
+
+    seq = sorted((realdata / "hand_depth_sr305" / "20210326-230536").glob("*.png"), key=lambda p: int(p.stem))[:3]
+    fx, fy, cx, cy = SR305_K
+    K_ = CameraIntrinsics(fx, fy, cx, cy, 640, 480)
+    depths = []
+    for p in seq:
+        dd = cv2.imread(str(p), cv2.IMREAD_UNCHANGED).astype(np.float32) * 0.125e-3
+        dd[(dd <= 0) | (dd > 1.5)] = np.nan
+        depths.append(dd)
+    T_tc = table_frame_from_plane(TablePlane(np.array([0.0, -1.0, 0.0]), 0.6))[0]
+    T_ct = invert(T_tc)
+    with tempfile.TemporaryDirectory() as tmp:
+        s = _session(Path(tmp) / "sr", [(np.zeros((480, 640, 3), np.uint8), dd) for dd in depths], K_, T_tc)
+        tr = track_session(s, _config(True, (16, 6), "detect"), work_dir=None)
+    fitted = 0
+    for i, dd in enumerate(depths):
+        x = tr.hand[i]
+        if not np.all(np.isfinite(x)):
+            continue
+        fitted += 1
+        reg = cv2.dilate(_hand_region(dd).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+        c = T_ct[:3, :3] @ x[:3] + T_ct[:3, 3]
+        u, v = int(round(fx * c[0] / c[2] + cx)), int(round(fy * c[1] / c[2] + cy))
+        assert reg[v, u], (i, u, v)                   # the palm is on the hand nearest the camera
+        _, lab = render_depth(K_, T_ct, hand_params=x, table=False)
+        sil = lab == LABEL_HAND
+        assert (sil & reg).sum() > 0.6 * sil.sum(), (i, (sil & reg).sum() / sil.sum())
+    assert fitted >= 2, tr.reasons
