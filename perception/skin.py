@@ -437,8 +437,11 @@ class ColourHandRefiner:
                         palm_cam = np.array([(u - self.intr.cx) / self.intr.fx * zp,
                                              (v - self.intr.cy) / self.intr.fy * zp, zp])
         if cfg.skin and color is not None and self.model.fitted and mask.any():
+            # learn from the hand's ordinary skin only: bright (near-grey) pixels would pull the
+            # mean towards grey and widen the model frame after frame
             k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-            self.model.update(color, cv2.erode(mask.astype(np.uint8), k).astype(bool))
+            ordinary, _ = self.model.skin_masks(color)
+            self.model.update(color, cv2.erode(mask.astype(np.uint8), k).astype(bool) & ordinary)
         return mask, palm_cam
 
 
