@@ -93,7 +93,6 @@ from tracking.object_classify import (
     ClassifyConfig,
     ObjectLibrary,
     PointSetTracker,
-    classify_candidate,
     load_user_object,
     make_object_tracker,
 )
@@ -645,6 +644,11 @@ class _SessionTracker:
         return reasons, notes
 
     def _pick_first(self, cands: list[ObjectCandidate]) -> ObjectCandidate | None:
+        if self.ot is None:   # first sighting: a resting, library-sized object (tracking.object_select)
+            from tracking.object_select import library_extents, plausible_first_objects
+            self._first_ranked = plausible_first_objects(cands, library_extents(self.library.models.values()),
+                                                         min_points=self.cfg.object.min_points)
+            return (self._first_ranked or [None])[0]
         tall = [c for c in cands if c.max_height_m >= _MIN_OBJECT_HEIGHT_M
                 and len(c.points_table) >= self.cfg.object.min_points]
         # the object the hand touches first, else the best-scoring one (score favours the hand's
@@ -680,8 +684,10 @@ class _SessionTracker:
             pts = np.vstack([c.points_table for c in near]) if near else np.zeros((0, 3))
         if self.ot is None:
             assert first is not None
-            res = classify_candidate(first, self.library, ClassifyConfig(registration=cfg.object),
-                                     camera_centre_table=self.cam_centre)
+            from tracking.object_select import classify_first_object
+            first, res = classify_first_object(self._first_ranked, self.library, ClassifyConfig(registration=cfg.object),
+                                               camera_centre_table=self.cam_centre)
+            pts = first.points_table
             self.obj_name = None if res.is_unknown else res.name
             self.obj_class, self.class_confidence = res.obj_class, res.confidence
             self.ot = make_object_tracker(res, self.library, first, tracker_config=cfg.object,
