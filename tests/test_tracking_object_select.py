@@ -24,7 +24,7 @@ from tracking.object_tracker import ObjectTrackerConfig
 from tracking.objects import load_object
 from tracking.render import render_depth
 
-K = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+K = CameraIntrinsics(262.5, 262.5, 159.5, 119.5, 320, 240)
 T_CT = T_camera_table_look_at((0.0, -0.6, 0.55))
 T_TC = invert(T_CT)
 FAST = ClassifyConfig(use_fpfh=False, registration=ObjectTrackerConfig(upright_yaw_steps=6, icp_max_iteration=12,
