@@ -139,10 +139,14 @@ class PandaCollisionModel:
         None: no table test.
     object_radius_m, object_height_m : float
         The object's cylinder (object frame: centred, along z).
+    object_half_widths_m : (2,) tuple of float, optional
+        Half widths along the object's x and y: the object is then a box of these half widths
+        and ``object_height_m`` (objects that are not axially symmetric).
     """
 
     def __init__(self, ets, T_table_base: np.ndarray, table: TableBox | None,
-                 object_radius_m: float, object_height_m: float) -> None:
+                 object_radius_m: float, object_height_m: float,
+                 object_half_widths_m: tuple[float, float] | None = None) -> None:
         import coal
 
         self.T_table_base = np.asarray(T_table_base, dtype=np.float64)
@@ -159,7 +163,12 @@ class PandaCollisionModel:
         self.table_geom = None if table is None else coal.Box(*table.size)
         self.table_tf = None if table is None else _tf(np.block([[np.eye(3), table.centre[:, None]],
                                                                    [np.zeros((1, 3)), np.ones((1, 1))]]))
-        self.object_geom = coal.Cylinder(float(object_radius_m), float(object_height_m))
+        if object_half_widths_m is None:
+            self.object_geom = coal.Cylinder(float(object_radius_m), float(object_height_m))
+        else:
+            hx, hy = (float(v) for v in object_half_widths_m)
+            self.object_geom = coal.Box(2 * hx, 2 * hy, float(object_height_m))
+            self.object_radius_m = math.hypot(hx, hy)
         self._elements = _ets_elements(ets)
         self._req = coal.CollisionRequest()
         self._res = coal.CollisionResult()

@@ -30,6 +30,7 @@ z is the approach direction, y the finger closing direction.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -170,9 +171,83 @@ def _rz(angle: float) -> np.ndarray:
     return T
 
 
+#: Panda hand geometry about the TCP (Franka's URDF, the ``rtbdata`` meshes' convex hulls, the
+#: physics check's pads): the finger pads span this far back towards the hand and forward of the
+#: TCP along the approach axis, and the hand's hull reaches this close to the TCP.
+PAD_BACK_M, PAD_FORWARD_M, PALM_TO_TCP_M = 0.013, 0.009, 0.0374
+
+
+@dataclass(frozen=True)
+class GraspCandidate:
+    """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
+    before closing (``open_width_m``: the pads straddle the object) and the width where the pads
+    meet the object (``hold_width_m``)."""
+
+    T_object_ee: np.ndarray
+    twisted: bool
+    open_width_m: float
+    hold_width_m: float
+
+
+def straddle_offset(half_depth_m: float, half_width_m: float, open_width_m: float,
+                    clearance_m: float = 0.003) -> tuple[float, float] | None:
+    """Where the TCP stops for a side or top grasp of an elliptic section so that the open pads
+    straddle it and the hand stays clear.
+
+    Parameters
+    ----------
+    half_depth_m : float
+        Semi-axis of the section along the approach axis (m).
+    half_width_m : float
+        Semi-axis along the finger closing axis (m).
+    open_width_m : float
+        Gap between the open pads (m).
+    clearance_m : float
+        Gap kept between each open pad and the surface, and between the hand and the surface.
+
+    Returns
+    -------
+    (offset_m, hold_width_m) or None
+        ``offset_m``: how far before the section's centre (along the approach axis) the TCP
+        stops; ``hold_width_m``: the section's width where the pads close. None when no offset
+        keeps both pads outside the surface while they still overlap the section by 2 mm
+        (the object is too wide for the gripper).
+
+    Notes
+    -----
+    The half chord of the section at depth u (from the centre, along the approach) is
+    ``B sqrt(1 - u^2 / A^2)``; the pads cover ``u in [-offset - PAD_BACK_M, -offset +
+    PAD_FORWARD_M]``, the hand's hull starts at ``-offset - PALM_TO_TCP_M``.
+    """
+    A, B, half_gap = float(half_depth_m), float(half_width_m), 0.5 * float(open_width_m) - clearance_m
+    off_palm = A - PALM_TO_TCP_M + clearance_m
+    if B <= half_gap:
+        off = max(0.0, off_palm)
+    else:
+        off = max(off_palm, PAD_FORWARD_M + A * math.sqrt(max(0.0, 1.0 - (half_gap / B) ** 2)))
+    if off > A - PAD_BACK_M - 0.002:
+        return None
+    u = min(A, max(0.0, off - PAD_FORWARD_M))  # the pads' point nearest the centre
+    hold = 2.0 * B * math.sqrt(max(0.0, 1.0 - (u / A) ** 2))
+    return off, hold
+
+
 def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.ndarray,
                      geom: ObjectGeometry, twist_rad: float = math.pi) -> list[tuple[np.ndarray, bool]]:
     """Candidate grasp transforms ``T_object_ee`` (4, 4) for a grasp AP, best guess first.
+
+    ``(T_object_ee, twisted)`` pairs of :func:`grasp_candidates_detailed` with the Panda's 8 cm
+    opening and no clearance limits (every candidate, also those too wide for the gripper, at
+    the straddling offset where one exists).
+    """
+    return [(c.T_object_ee, c.twisted) for c in grasp_candidates_detailed(
+        label, T_table_object, shoulder_table, geom, twist_rad, open_max_m=0.08, keep_too_wide=True)]
+
+
+def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_table: np.ndarray,
+                              geom: ObjectGeometry, twist_rad: float = math.pi, *, open_max_m: float = 0.08,
+                              clearance_m: float = 0.003, keep_too_wide: bool = False) -> list[GraspCandidate]:
+    """Candidate grasps for a grasp AP, best guess first, each with its finger opening.
 
     Parameters
     ----------
@@ -186,17 +261,27 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
     twist_rad : float
         Rotation of the TCP about its approach axis that makes the *twisted* variants (APTWH's
         inverted hand; pi keeps a parallel gripper's fingers across the object).
+    open_max_m : float
+        The gripper's largest opening (m).
+    clearance_m : float
+        Gap between each open pad and the surface.
+    keep_too_wide : bool
+        Keep directions where the pads cannot straddle the object (TCP on the section's centre).
 
     Returns
     -------
-    list of (ndarray (4, 4), bool)
-        ``(T_object_ee, twisted)``: the plain variants, then each twisted about the approach axis.
-        Side grasps of an axially symmetric object (``geom.axially_symmetric``) try approach
-        directions within +-90 degrees of the shoulder direction about the axis, otherwise along
-        the object's +-y axis (+-20 degrees); each horizontal or pitched 30 / 60 degrees down from
-        above (handle grasps too); top grasps try six wrist yaws about a symmetric object's axis
-        (two otherwise), each also twisted; tool-end grasps come from above, tilted 0 / +-30
-        degrees about the finger closing axis.
+    list of GraspCandidate
+        The plain variants, then each twisted about the approach axis. Side grasps of an axially
+        symmetric object (``geom.axially_symmetric``) try approach directions within +-90 degrees
+        of the shoulder direction about the axis; other objects close the fingers across their
+        narrower horizontal axis first (+-20 degrees), then the wider one; each horizontal or
+        pitched 30 / 60 degrees down from above (handle grasps too). The TCP stops before the
+        section's centre (:func:`straddle_offset`) so the open pads straddle the body and the hand
+        stays clear; a direction without such an offset is dropped. Top grasps try six wrist yaws
+        about a symmetric object's axis (the fingers across x or y otherwise); tool-end grasps
+        come from above, tilted 0 / +-30 degrees about the finger closing axis. Handle and tool
+        grasps close on the part's centre (``handle_point`` / ``tool_end_point``) with the opening
+        from its half width.
     """
     R = T_table_object[:3, :3]
     c = T_table_object[:3, 3]
@@ -207,40 +292,72 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
         d0 = R[:, 0] - (R[:, 0] @ a) * a
     d0 = d0 / np.linalg.norm(d0)
     h = geom.height_m
+    hx, hy = geom.half_widths
     pitches = (0.0, 30.0, 60.0)
-    out: list[np.ndarray] = []
+    out: list[tuple[np.ndarray, float, float]] = []
+
+    def unit(v: np.ndarray) -> np.ndarray:
+        v = v - (v @ a) * a
+        n = np.linalg.norm(v)
+        return v / n if n > 1e-9 else d0
+
+    def fit(A: float, B: float) -> tuple[float, float, float] | None:
+        r = straddle_offset(A, B, open_max_m, clearance_m)
+        if r is None:
+            return (0.0, open_max_m, min(open_max_m, 2 * B)) if keep_too_wide else None
+        return r[0], open_max_m if 2 * B + 2 * clearance_m > open_max_m else 2 * B + 2 * clearance_m, r[1]
+
     if label in ("GRMID", "GRBOT"):
         # GRBOT: at the bottom grasp height, or up to 4 cm higher (never above the middle) where the
         # wrist, wider than the fingers, would otherwise reach into the table
         z_os = (0.0,) if label == "GRMID" else tuple(
             dict.fromkeys(min(0.0, -h / 2 + geom.bottom_grasp_height_m + dz) for dz in (0.0, 0.02, 0.04)))
         if geom.axially_symmetric:  # any azimuth about the axis: nearest the shoulder direction first
-            dirs = [rotvec_to_matrix(a * math.radians(deg)) @ d0 for deg in (0, 30, -30, 60, -60, 90, -90)]
-        else:  # along the object's +-y axis (fingers across x), the side facing the robot first
-            yo = R[:, 1] - (R[:, 1] @ a) * a
-            yo = yo / np.linalg.norm(yo) if np.linalg.norm(yo) > 1e-9 else d0
-            base = sorted((yo, -yo), key=lambda v: -float(v @ d0))
-            dirs = [rotvec_to_matrix(a * math.radians(deg)) @ b for b in base for deg in (0, 20, -20)]
+            dirs = [(rotvec_to_matrix(a * math.radians(deg)) @ d0, hx, hx) for deg in (0, 30, -30, 60, -60, 90, -90)]
+        else:  # approach along an object axis, the fingers across the narrower side first
+            xo, yo = unit(R[:, 0]), unit(R[:, 1])
+            axes = sorted([(yo, hy, hx), (xo, hx, hy)], key=lambda t: t[2])  # (approach, A, B)
+            dirs = []
+            for ax, A, B in axes:
+                for b in sorted((ax, -ax), key=lambda v: -float(v @ d0)):
+                    dirs += [(rotvec_to_matrix(a * math.radians(deg)) @ b, A, B) for deg in (0, 20, -20)]
         for z_o in z_os:
-            p = c + z_o * a
-            for d in dirs:
+            for d, A, B in dirs:
+                f = fit(A, B)
+                if f is None:
+                    continue
+                off, w_open, w_hold = f
                 for pitch in pitches:  # tilt the approach down towards the object axis
                     y = np.cross(a, d)
-                    out.append(_frame(rotvec_to_matrix(y * math.radians(pitch)) @ d, y, p))
+                    z = rotvec_to_matrix(y * math.radians(pitch)) @ d
+                    out.append((_frame(z, y, c + z_o * a - off * z), w_open, w_hold))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
-        for deg in ((0, 90, 30, 120, 60, 150) if geom.axially_symmetric else (0, 90)):
-            y = rotvec_to_matrix(a * math.radians(deg)) @ np.cross(a, d0)
-            out.append(_frame(-a, y, p))
+        tx, ty = geom.top_half_widths
+        if geom.axially_symmetric:
+            ys = [(rotvec_to_matrix(a * math.radians(deg)) @ np.cross(a, d0), max(tx, ty))
+                  for deg in (0, 90, 30, 120, 60, 150)]
+        else:  # the fingers across the narrower axis first
+            ys = sorted([(unit(R[:, 1]), ty), (unit(R[:, 0]), tx)], key=lambda t: t[1])
+        for y, B in ys:
+            if 2 * B + 2 * clearance_m > open_max_m and not keep_too_wide:
+                continue
+            out.append((_frame(-a, y, p), min(open_max_m, 2 * B + 2 * clearance_m), min(open_max_m, 2 * B)))
+    elif label == "GRHDL" and math.hypot(*geom.handle_point[:2]) < 1e-6:
+        # no handle (``handle_point`` on the axis): a side grasp at the handle point's height
+        g2 = ObjectGeometry(**{**{k: getattr(geom, k) for k in geom.__dataclass_fields__},
+                               "bottom_grasp_height_m": geom.height_m / 2 + geom.handle_point[2]})
+        return grasp_candidates_detailed("GRBOT", T_table_object, shoulder_table, g2, twist_rad,
+                                         open_max_m=open_max_m, clearance_m=clearance_m, keep_too_wide=keep_too_wide)
     elif label == "GRHDL":
         ph = np.asarray(geom.handle_point)
         p = c + R @ ph
-        u = -(R @ np.array([ph[0], ph[1], 0.0]))
-        u = u - (u @ a) * a
-        u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-9 else d0
+        u = unit(-(R @ np.array([ph[0], ph[1], 0.0])))
+        hw = geom.handle_half_width_m
         for pitch in pitches:
             y = np.cross(a, u)
-            out.append(_frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p))
+            out.append((_frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p),
+                        min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)))
     elif label == "GRTUE":
         pt = np.asarray(geom.tool_end_point)
         p = c + R @ pt
@@ -248,13 +365,15 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
         e = e if np.linalg.norm(e) > 1e-9 else R[:, 0]
         y = np.cross(a, e)
         y = y / np.linalg.norm(y)
+        hw = geom.tool_end_half_width_m
         for tilt in (0.0, 30.0, -30.0):  # the approach tilted about the closing axis: fingers stay across
-            out.append(_frame(rotvec_to_matrix(y * math.radians(tilt)) @ -a, y, p))
+            out.append((_frame(rotvec_to_matrix(y * math.radians(tilt)) @ -a, y, p),
+                        min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)))
     else:
         raise ValueError(f"grasp_candidates: expected one of {sorted(GRASPS)}, got {label!r}")
-    twisted = [T @ _rz(twist_rad) for T in out]
     Tinv = invert(T_table_object)
-    return [(Tinv @ T, False) for T in out] + [(Tinv @ T, True) for T in twisted]
+    plain = [GraspCandidate(Tinv @ T, False, wo, wh) for T, wo, wh in out]
+    return plain + [GraspCandidate(Tinv @ T @ _rz(twist_rad), True, wo, wh) for T, wo, wh in out]
 
 
 def pre_pose(T_table_ee: np.ndarray, distance_m: float) -> np.ndarray:

@@ -75,6 +75,8 @@ class _State:
     T_obj_ee: np.ndarray | None = None
     gripper_m: float = 0.08
     pending: tuple[str, np.ndarray, np.ndarray] | None = None  # (grasp label, T_obj_ee, q_pre)
+    open_m: float | None = None  # the chosen grasp's opening before closing
+    hold_m: float | None = None  # its width where the pads meet the object
 
 
 @dataclass
@@ -148,8 +150,10 @@ class _Planner:
         self.ctx: tuple[list[Segment], list[APParameters], np.ndarray] | None = None
         self.coll: PandaCollisionModel | None = None
         if cfg.check_collisions and collision.supports(model.name, model.n):
-            self.coll = PandaCollisionModel(model.ets, model.T_table_base, table, cfg.object.radius_m,
-                                            cfg.object.height_m)
+            g = cfg.object
+            self.coll = PandaCollisionModel(
+                model.ets, model.T_table_base, table, g.half_widths[0] if g.axially_symmetric else g.radius_m,
+                g.height_m, object_half_widths_m=None if g.axially_symmetric else g.half_widths)
         self.kin = BatchKinematics(model.ets) if cfg.optimise_trajectory else None
         self.grasping = False  # the AP being planned closes the gripper on the object
 
@@ -165,12 +169,14 @@ class _Planner:
             when = f" at t = {t[hit.sample]:.2f} s into the phase" if t is not None else ""
             raise _Failure("collision", f"{what}: {hit.link} collides with {hit.other}{when}")
 
-    def collides(self, q: np.ndarray, T_obj: np.ndarray) -> bool:
-        """Whether one configuration holding the object at ``T_obj`` collides."""
+    def collides(self, q: np.ndarray, T_obj: np.ndarray, width_m: float | None = None) -> bool:
+        """Whether configurations ``q`` ((7,) or (N, 7)) holding the object at ``T_obj`` ((4, 4) or
+        (N, 4, 4)) collide; every sample is tested."""
         if self.coll is None:
             return False
-        w = min(self.cfg.gripper_open_m, 2 * self.cfg.object.radius_m)
-        return self.coll.first_collision(q[None], w, T_obj, object_held=True, fingers_touch_object=True) is not None
+        w = min(self.cfg.gripper_open_m, 2 * self.cfg.object.radius_m) if width_m is None else width_m
+        q = np.atleast_2d(q)
+        return self.coll.first_collision(q, w, T_obj, object_held=True, fingers_touch_object=True) is not None
 
     # ---- whole-path redundancy resolution -------------------------------------------------
     def optimise(self, q_init: np.ndarray, T_ee: np.ndarray) -> np.ndarray | None:
@@ -561,8 +567,16 @@ def _observed_grasp_pose(segs: list[Segment], i: int, label: str, T_obs: np.ndar
     return T_obs[segs[i].end - 1]
 
 
+#: Samples of a grasp candidate's straight approach line (IK and collisions at every one).
+APPROACH_SAMPLES = 8
+#: Gap between each open finger pad and the object's surface (m).
+GRASP_CLEARANCE_M = 0.003
+#: Samples per manipulation AP in the grasp look-ahead (IK and collisions at every one).
+LOOKAHEAD_SAMPLES = 12
+
+
 def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index: int, pl: _Planner,
-               cfg: RetargetConfig) -> int:
+               cfg: RetargetConfig, hold_w: float | None = None) -> int:
     """How many keyframes of the manipulation that follows the grasp at ``segs[g_index]`` (up to
     the release) have an IK solution reachable by warm starts when holding the object with
     ``T_oe``: grasps are chosen so that the later tilts, inversions and moves stay feasible."""
@@ -585,26 +599,43 @@ def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index
         fn = _object_motion(sg.label, params[j], To, sg, T_obs, cfg)
         if fn is None:
             continue
-        keys = fn(np.linspace(0.25, 1.0, 4))
+        # dense: IK warm-started along LOOKAHEAD_SAMPLES samples, every one collision-checked
+        keys = fn(np.linspace(1.0 / LOOKAHEAD_SAMPLES, 1.0, LOOKAHEAD_SAMPLES))
+        qs = []
         for Tk in keys:
             qk = pl._ik(Tk @ T_oe, q, 1) if q is not None else None
-            if qk is None or pl.collides(qk, Tk):
-                return n_ok
-            n_ok += 1
+            if qk is None:
+                break
+            qs.append(qk)
             q = qk
+        n_hit = len(qs)
+        if qs and pl.collides(np.stack(qs), keys[:len(qs)], width_m=hold_w):
+            n_hit = next(k for k in range(len(qs)) if pl.collides(qs[k], keys[k], width_m=hold_w))
+        n_ok += n_hit
+        if n_hit < len(keys):
+            return n_ok
         To = keys[-1]
     return n_ok
 
 
 def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: _Planner,
-                  model: RobotModel, cfg: RetargetConfig, g_index: int = -1) -> tuple[np.ndarray, np.ndarray]:
-    """Pick the grasp candidate whose pre-grasp and grasp IK work, then the one whose later
-    manipulation keyframes are reachable (:func:`_lookahead`), then the demonstrated hand
-    (twisted for APTWH, plain otherwise), then the best manipulability."""
-    cands = P.grasp_candidates(label, T_obj, model.shoulder_table, cfg.object, cfg.twist_rad)
-    best: tuple[tuple[int, int, float], np.ndarray, np.ndarray] | None = None
+                  model: RobotModel, cfg: RetargetConfig, g_index: int = -1
+                  ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Pick the grasp candidate whose pre-grasp and grasp IK work and whose straight approach line
+    is collision-free at every sample, then the one whose later manipulation stays reachable and
+    collision-free (:func:`_lookahead`), then the demonstrated hand (twisted for APTWH, plain
+    otherwise), then the best manipulability. Returns ``(T_object_ee, q_pre, open width, hold
+    width)``."""
+    cands = P.grasp_candidates_detailed(label, T_obj, model.shoulder_table, cfg.object, cfg.twist_rad,
+                                        open_max_m=cfg.gripper_open_m, clearance_m=GRASP_CLEARANCE_M)
+    if not cands:
+        hx, hy = cfg.object.half_widths
+        raise _Failure("too_wide", f"{label}: no grasp fits the gripper's {100 * cfg.gripper_open_m:.1f} cm opening "
+                                   f"with both pads outside the object (body {200 * hx:.1f} x {200 * hy:.1f} cm)")
+    best: tuple[tuple[int, int, float], np.ndarray, np.ndarray, float, float] | None = None
     first_fail: _Failure | None = None
-    for T_oe, is_tw in cands:
+    for cand in cands:
+        T_oe, is_tw, w_open, w_hold = cand.T_object_ee, cand.twisted, cand.open_width_m, cand.hold_width_m
         T_grasp = T_obj @ T_oe
         T_pre = P.pre_pose(T_grasp, cfg.approach_distance_m)
         try:
@@ -615,22 +646,29 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
             first_fail = first_fail or f
             continue
         try:
-            pl.check_collisions(np.stack([q_pre, q_g]), min(cfg.gripper_open_m, 2 * cfg.object.radius_m
-                                                            + cfg.gripper_clearance_m),
-                                T_obj, False, f"{label} grasp candidate", stride=1)
+            # the straight approach line, densely (IK warm-started from the pre-grasp)
+            line = _line(T_pre, T_grasp)(np.linspace(0.0, 1.0, APPROACH_SAMPLES))
+            q_line = [q_pre]
+            for Tk in line[1:]:
+                qk = pl._ik(Tk, q_line[-1], 1)
+                if qk is None:
+                    raise _Failure("ik_failure", f"{label} grasp candidate: the approach line has no IK")
+                q_line.append(qk)
+            q_g = q_line[-1]
+            pl.check_collisions(np.stack(q_line), w_open, T_obj, False, f"{label} grasp candidate", stride=1)
         except _Failure as f:
             log.debug("%s candidate refused: %s", label, f.reason)
             first_fail = first_fail or f
             continue
         w = float(model.manipulability(np.stack([q_pre, q_g])).min())
-        score = (_lookahead(T_oe, q_g, T_obj, g_index, pl, cfg) if g_index >= 0 else 0,
+        score = (_lookahead(T_oe, q_g, T_obj, g_index, pl, cfg, w_hold) if g_index >= 0 else 0,
                  int(is_tw == twisted), w)
         if best is None or score > best[0]:
-            best = (score, T_oe, q_pre)
+            best = (score, T_oe, q_pre, w_open, w_hold)
     if best is None:
         assert first_fail is not None
         raise first_fail
-    return best[1], best[2]
+    return best[1], best[2], best[3], best[4]
 
 
 def _clear_via(T_via: np.ndarray, q_pre: np.ndarray, q_now: np.ndarray, pl: _Planner, model: RobotModel,
@@ -674,7 +712,7 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
     """The phases of one AP and the state after it (the state's q is filled in by _execute)."""
     lab = seg.label
     ns = _State(q=st.q, T_obj=st.T_obj.copy(), grasped=st.grasped, T_obj_ee=st.T_obj_ee,
-                gripper_m=st.gripper_m, pending=None)
+                gripper_m=st.gripper_m, pending=None, open_m=st.open_m, hold_m=st.hold_m)
     T_ee_now = model.fk(st.q)
 
     def held_path(obj_fn: Callable[[np.ndarray], np.ndarray]) -> PathFn:
@@ -690,21 +728,25 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
         g = _next_grasp(segs, i)
         T_obj = _observed_grasp_pose(segs, i + 1, g, T_obs)
         g_index = next((j for j in range(i + 1, min(i + 3, len(segs))) if segs[j].label == g), -1)
-        T_oe, q_pre = _choose_grasp(g, T_obj, lab == "APTWH", st, pl, model, cfg, g_index)
+        T_oe, q_pre, w_open, w_hold = _choose_grasp(g, T_obj, lab == "APTWH", st, pl, model, cfg, g_index)
         ns.pending = (g, T_oe, q_pre)
+        ns.open_m, ns.hold_m = w_open, w_hold
         ns.T_obj = T_obj.copy()
         T_pre = P.pre_pose(T_obj @ T_oe, cfg.approach_distance_m)
-        return _approach_phases(T_pre, q_pre, T_obj, st, pl, model, cfg, open_w, 1.0), ns
+        return _approach_phases(T_pre, q_pre, T_obj, st, pl, model, cfg, w_open, 1.0), ns
 
     if lab in P.GRASPS:
         T_obj = _observed_grasp_pose(segs, i, lab, T_obs)
         phases: list[_Phase] = []
         if st.pending is not None and st.pending[0] == lab:
             T_oe, q_pre = st.pending[1], st.pending[2]
+            w_open = open_w if st.open_m is None else st.open_m
+            hold_w = hold_w if st.hold_m is None else st.hold_m
         else:
-            T_oe, q_pre = _choose_grasp(lab, T_obj, False, st, pl, model, cfg, i)
+            T_oe, q_pre, w_open, hold_w = _choose_grasp(lab, T_obj, False, st, pl, model, cfg, i)
+            ns.open_m, ns.hold_m = w_open, hold_w
             phases += _approach_phases(P.pre_pose(T_obj @ T_oe, cfg.approach_distance_m), q_pre, T_obj,
-                                       st, pl, model, cfg, open_w, 0.5)
+                                       st, pl, model, cfg, w_open, 0.5)
         T_grasp = T_obj @ T_oe
         T_pre = P.pre_pose(T_grasp, cfg.approach_distance_m)
         line = _line(T_pre, T_grasp)
@@ -722,6 +764,7 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
         sq = max(0.0, st.gripper_m - cfg.squeeze_m)
         return [_Phase("hold", 1.0, gripper=[(0.25, sq, "squeeze"), (0.75, st.gripper_m, "close")])], ns
     elif lab == "RELSE":
+        open_w = cfg.gripper_open_m  # fully open: the object may have turned in the hand
         ns.grasped, ns.T_obj_ee, ns.gripper_m = False, None, open_w
         return [_Phase("hold", 1.0, gripper=[(0.0, open_w, "open")])], ns
     elif lab == "RETRT":

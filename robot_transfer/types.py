@@ -36,6 +36,7 @@ REASON_CODES: tuple[str, ...] = (
     "no_primitive",        # an AP label the primitive library does not know
     "no_object_pose",      # the demonstration has no valid object pose in the segment
     "collision",           # an arm link would hit the table, the object or another link (pair named)
+    "too_wide",            # no grasp of the object fits the gripper's opening with the pads straddling it
 )
 
 #: How the robot base was chosen (``Placement.source``).
@@ -96,6 +97,16 @@ class ObjectGeometry:
         description): side and top grasps may then be rotated freely about the axis. When False,
         side grasps approach along the object's +-x axis (the parallel fingers across its
         narrow side) and top grasps keep the fingers across x or y.
+    half_width_x_m, half_width_y_m : float or None
+        Half widths of the body along the object's x and y axes (from its mesh); None = ``radius_m``.
+        The gripper's opening, the finger-pad placement of side and top grasps and the collision
+        model (a box for objects that are not axially symmetric) use them.
+    top_half_widths_m : (2,) tuple of float or None
+        Half widths along x and y over the top 3.5 cm (where GRTOP's pads close); None = the
+        larger of :attr:`half_widths` and ``radius_m``.
+    handle_half_width_m, tool_end_half_width_m : float
+        Half width of the handle / tool-end part across the gripper's closing direction: the
+        opening of GRHDL / GRTUE is twice this plus the clearance.
     """
 
     height_m: float = 0.10
@@ -105,8 +116,35 @@ class ObjectGeometry:
     top_grasp_depth_m: float = 0.02
     bottom_grasp_height_m: float = 0.025
     axially_symmetric: bool = True
+    half_width_x_m: float | None = None
+    half_width_y_m: float | None = None
+    handle_half_width_m: float = 0.012
+    tool_end_half_width_m: float = 0.012
+    top_half_widths_m: tuple[float, float] | None = None
+
+    @property
+    def half_widths(self) -> tuple[float, float]:
+        """``(half width along x, along y)`` of the body (m); the radius where unknown."""
+        return (self.radius_m if self.half_width_x_m is None else float(self.half_width_x_m),
+                self.radius_m if self.half_width_y_m is None else float(self.half_width_y_m))
+
+    @property
+    def top_half_widths(self) -> tuple[float, float]:
+        """``(x, y)`` half widths where GRTOP's pads close (m)."""
+        if self.top_half_widths_m is not None:
+            return tuple(float(v) for v in self.top_half_widths_m)  # type: ignore[return-value]
+        return tuple(max(v, self.radius_m) for v in self.half_widths)  # type: ignore[return-value]
 
     def __post_init__(self) -> None:
+        if self.top_half_widths_m is not None:
+            object.__setattr__(self, "top_half_widths_m", tuple(float(v) for v in self.top_half_widths_m))
+        for nm in ("half_width_x_m", "half_width_y_m"):
+            v = getattr(self, nm)
+            if v is not None and not (math.isfinite(float(v)) and float(v) > 0):
+                raise RetargetError(f"ObjectGeometry.{nm}: expected a positive half width or None, got {v}")
+        for nm in ("handle_half_width_m", "tool_end_half_width_m"):
+            if not (math.isfinite(float(getattr(self, nm))) and float(getattr(self, nm)) > 0):
+                raise RetargetError(f"ObjectGeometry.{nm}: expected a positive half width, got {getattr(self, nm)}")
         if not (self.height_m > 0 and self.radius_m > 0):
             raise RetargetError(f"ObjectGeometry: expected positive height and radius, got "
                                 f"{self.height_m}, {self.radius_m}")

@@ -158,10 +158,66 @@ def object_geometry(obj_class: str | None) -> ObjectGeometry:
         axis = np.asarray(getattr(sym, "axis", (0.0, 0.0, 1.0)), dtype=np.float64)
         kw["axially_symmetric"] = str(getattr(sym, "kind", sym)) == "axial" and abs(float(axis[2])) > 0.99
     grasps = getattr(obj, "grasps", {}) or {}
-    for ap, key in (("GRHDL", "handle_point"), ("GRTUE", "tool_end_point")):
-        if ap in grasps:
-            kw[key] = tuple(float(v) for v in np.asarray(grasps[ap].T_object_palm)[:3, 3])
+    v = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    if len(v) >= 8:
+        kw.update(mesh_grasp_geometry(v, float(obj.height_m), {
+            ap: np.asarray(grasps[ap].T_object_palm)[:3, 3] for ap in ("GRHDL", "GRTUE") if ap in grasps}))
+    else:
+        for ap, key in (("GRHDL", "handle_point"), ("GRTUE", "tool_end_point")):
+            if ap in grasps:
+                kw[key] = tuple(float(x) for x in np.asarray(grasps[ap].T_object_palm)[:3, 3])
     return ObjectGeometry(**kw)
+
+
+def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict[str, np.ndarray]
+                        ) -> dict[str, Any]:
+    """Grasp geometry of an object mesh for :class:`~robot_transfer.types.ObjectGeometry`.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (V, 3)
+        Mesh vertices in the object frame (m; origin at the bounding-box centre, z up).
+    height_m : float
+    palm_points : dict
+        ``"GRHDL"`` / ``"GRTUE"`` -> (3,) the human palm point of that grasp (object frame).
+
+    Returns
+    -------
+    dict
+        ``half_width_x_m`` / ``half_width_y_m``: the body's half widths over its middle 70 %
+        of height; ``top_half_widths_m``: over its top 3.5 cm (top grasps); ``handle_point`` / ``tool_end_point``: the palm point moved onto the part it
+        grasps (the centre of the mesh within +-1 cm along the approach and +-1.5 cm in
+        height of the vertex nearest the palm point; a human palm sits ~3 cm outside the
+        surface, a gripper closes on the part itself); ``handle_half_width_m`` /
+        ``tool_end_half_width_m``: that part's half width across the gripper's closing axis
+        (horizontal, perpendicular to the point's direction from the axis). No handle:
+        ``handle_point`` on the axis (GRHDL then grasps the body's side).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    band = np.abs(v[:, 2]) <= 0.35 * height_m
+    body = v[band] if band.sum() >= 4 else v
+    top = v[v[:, 2] >= height_m / 2 - 0.035]
+    top = top if len(top) >= 4 else v
+    out: dict[str, Any] = {"half_width_x_m": float(np.abs(body[:, 0]).max()),
+                           "half_width_y_m": float(np.abs(body[:, 1]).max()),
+                           "top_half_widths_m": (float(np.abs(top[:, 0]).max()), float(np.abs(top[:, 1]).max()))}
+    if "GRHDL" not in palm_points:
+        out["handle_point"] = (0.0, 0.0, 0.0)
+    for ap, key, wkey in (("GRHDL", "handle_point", "handle_half_width_m"),
+                          ("GRTUE", "tool_end_point", "tool_end_half_width_m")):
+        if ap not in palm_points:
+            continue
+        p = np.asarray(palm_points[ap], dtype=np.float64)
+        q = v[int(np.argmin(np.linalg.norm(v - p, axis=1)))]
+        e = np.array([q[0], q[1], 0.0])
+        e = e / np.linalg.norm(e) if np.linalg.norm(e) > 1e-9 else np.array([1.0, 0.0, 0.0])
+        y = np.array([-e[1], e[0], 0.0])  # the closing axis
+        near = (np.abs((v - q) @ e) <= 0.01) & (np.abs(v[:, 2] - q[2]) <= 0.015)
+        loc = v[near]
+        c = 0.5 * (loc.min(axis=0) + loc.max(axis=0))
+        out[key] = tuple(float(x) for x in c)
+        out[wkey] = float(max(0.004, 0.5 * (np.ptp(loc @ y))))
+    return out
 
 
 def _session_object_class(session: Path) -> str | None:
