@@ -182,7 +182,7 @@ def main() -> int:
     if not args.no_write:
         from _results import write_result
 
-        write_result(f"retarget_seed{args.seed}", out, args.out_dir)
+        write_result(f"retarget_seed{args.seed}", out, args.out_dir, seeds=[args.seed], command=sys.argv)
     print(json.dumps(out))
     return 0
 

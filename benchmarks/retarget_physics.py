@@ -154,7 +154,8 @@ def main() -> int:
         "physics_config": cfg_p.to_dict(), "demos": demos,
     }
     if not args.no_write:
-        write_result("retarget_physics", out)
+        write_result("retarget_physics" if args.seed == 2024 else f"retarget_physics_seed{args.seed}", out,
+                     seeds=[args.seed], command=sys.argv)
     print(json.dumps(out))
     return 0
 
