@@ -312,15 +312,23 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         # wrist, wider than the fingers, would otherwise reach into the table
         z_os = (0.0,) if label == "GRMID" else tuple(
             dict.fromkeys(min(0.0, -h / 2 + geom.bottom_grasp_height_m + dz) for dz in (0.0, 0.02, 0.04)))
+        ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
         if geom.axially_symmetric:  # any azimuth about the axis: nearest the shoulder direction first
             dirs = [(rotvec_to_matrix(a * math.radians(deg)) @ d0, hx, hx) for deg in (0, 30, -30, 60, -60, 90, -90)]
+            ring = np.c_[hx * np.cos(ang), hx * np.sin(ang)]
         else:  # approach along an object axis, the fingers across the narrower side first
             xo, yo = unit(R[:, 0]), unit(R[:, 1])
-            axes = sorted([(yo, hy, hx), (xo, hx, hy)], key=lambda t: t[2])  # (approach, A, B)
+            axes = sorted([(yo, hy, hx, 1), (xo, hx, hy, 0)], key=lambda t: t[2])  # (approach, A, B, axis)
             dirs = []
-            for ax, A, B in axes:
+            for ax, _A, _B, k in axes:
                 for b in sorted((ax, -ax), key=lambda v: -float(v @ d0)):
-                    dirs += [(rotvec_to_matrix(a * math.radians(deg)) @ b, A, B) for deg in (0, 20, -20)]
+                    for deg in (0, 20, -20):  # the box's extents along the turned axes
+                        ca, sa = abs(math.cos(math.radians(deg))), abs(math.sin(math.radians(deg)))
+                        Ai, Bi = (hx * ca + hy * sa, hy * ca + hx * sa) if k == 0 else (hy * ca + hx * sa, hx * ca + hy * sa)
+                        dirs.append((rotvec_to_matrix(a * math.radians(deg)) @ b, Ai, Bi))
+            ring = np.array([[sx * hx, sy * hy] for sx in (-1, 1) for sy in (-1, 1)])
+        # the body's outline (table frame): its rim (cylinder) or corners (box), top and bottom
+        body = np.concatenate([c + ring[:, :1] * R[:, 0] + ring[:, 1:] * R[:, 1] + zz * a for zz in (-h / 2, h / 2)])
         for z_o in z_os:
             for d, A, B in dirs:
                 f = fit(A, B)
@@ -330,7 +338,13 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
                 for pitch in pitches:  # tilt the approach down towards the object axis
                     y = np.cross(a, d)
                     z = rotvec_to_matrix(y * math.radians(pitch)) @ d
-                    out.append((_frame(z, y, c + z_o * a - off * z), w_open, w_hold))
+                    p = c + z_o * a
+                    # the hand clears the body's outline along a pitched approach too
+                    off_p = max(off, float(((p - body) @ z).max()) - PALM_TO_TCP_M + clearance_m) \
+                        if pitch else off
+                    if off_p > off + 0.01:  # the pads would leave the body
+                        continue
+                    out.append((_frame(z, y, p - off_p * z), w_open, w_hold))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
         tx, ty = geom.top_half_widths

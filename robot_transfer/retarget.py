@@ -655,7 +655,11 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
                     raise _Failure("ik_failure", f"{label} grasp candidate: the approach line has no IK")
                 q_line.append(qk)
             q_g = q_line[-1]
-            pl.check_collisions(np.stack(q_line), w_open, T_obj, False, f"{label} grasp candidate", stride=1)
+            grasping, pl.grasping = pl.grasping, True  # the fingers straddle the object: no finger-object test
+            try:
+                pl.check_collisions(np.stack(q_line), w_open, T_obj, False, f"{label} grasp candidate", stride=1)
+            finally:
+                pl.grasping = grasping
         except _Failure as f:
             log.debug("%s candidate refused: %s", label, f.reason)
             first_fail = first_fail or f
