@@ -22,8 +22,8 @@ from tests.hhmm_helpers import enumerate_paths, random_params
 SEED = 3
 
 
-def _tiny(seed: int, require_end: bool = False) -> tuple[HierarchicalHMM, np.ndarray, np.ndarray]:
-    """(model, X (T, 1), dense loglik (T, K, M)) of a 2-ADL / 3-AP model, T = 6 frames."""
+def _tiny(seed: int, require_end: bool = False, T: int = 6) -> tuple[HierarchicalHMM, np.ndarray, np.ndarray]:
+    """(model, X (T, 1), dense loglik (T, K, M)) of a 2-ADL / 3-AP model, T frames (6)."""
     params = random_params(seed, K=2, M=3, self_top=True, subsets=[[0, 1], [1, 2]])
     K, M = params.n_adls, params.n_aps
     g = GaussianNode([0], "diag", "ap")
@@ -31,21 +31,34 @@ def _tiny(seed: int, require_end: bool = False) -> tuple[HierarchicalHMM, np.nda
     g.set_params(np.array([[-1.0], [0.0], [1.2]]), np.array([[0.5], [0.8], [0.4]]))
     model = HierarchicalHMM.from_params(params, [g], require_end=require_end)
     rng = np.random.default_rng(seed)
-    X = rng.normal(size=(6, 1))
-    ll = np.broadcast_to(g.log_likelihood(X), (6, K, M)).copy()
+    X = rng.normal(size=(T, 1))
+    ll = np.broadcast_to(g.log_likelihood(X), (T, K, M)).copy()
     return model, X, ll
+
+
+_ENUMERATED: dict[tuple[int, int, bool], tuple[HierarchicalHMM, np.ndarray]] = {}
 
 
 def _oracle(model: HierarchicalHMM, ll: np.ndarray, t: int, last: int, require_end: bool
             ) -> np.ndarray:
-    """P(s_t | O_0..last) over the compact states, by enumeration on frames 0..last."""
-    states, paths = enumerate_paths(model.params_, ll[:last + 1], require_end)
-    cm = model._compact()
-    index = {tuple(s): i for i, s in enumerate(cm.states.tolist())}
-    lp = np.full(cm.n_states, -np.inf)
-    for path, _flags, v in paths:
-        i = index[states[path[t]]]
-        lp[i] = np.logaddexp(lp[i], v)
+    """P(s_t | O_0..last) over the compact states, by enumeration on frames 0..last.
+
+    The enumeration of frames 0..last is done once per (model, last, require_end) and kept as a
+    (T', n_compact) table of path log-weights summed per state (the enumeration is the slow part).
+    """
+    key = (id(model), last, require_end)
+    hit = _ENUMERATED.get(key)
+    if hit is None or hit[0] is not model:
+        states, paths = enumerate_paths(model.params_, ll[:last + 1], require_end)
+        cm = model._compact()
+        index = {tuple(s): i for i, s in enumerate(cm.states.tolist())}
+        table = np.full((last + 1, cm.n_states), -np.inf)
+        for path, _flags, v in paths:
+            for u in range(last + 1):
+                i = index[states[path[u]]]
+                table[u, i] = np.logaddexp(table[u, i], v)
+        hit = _ENUMERATED[key] = (model, table)
+    lp = hit[1][t]
     return np.exp(lp - logsumexp(lp))
 
 
@@ -55,7 +68,7 @@ def _joint(model: HierarchicalHMM, p: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 @pytest.mark.parametrize("seed", [SEED, SEED + 1])
 def test_online_filter_is_the_brute_force_forward_marginal(seed: int) -> None:
-    model, X, ll = _tiny(seed)
+    model, X, ll = _tiny(seed, T=5)  # 5 frames: 16k paths to enumerate (6 frames: 131k)
     f = OnlineFilter(model)
     for t in range(X.shape[0]):
         pa, pj = f.update(X[t])
@@ -67,7 +80,7 @@ def test_online_filter_is_the_brute_force_forward_marginal(seed: int) -> None:
 @pytest.mark.parametrize("lag", [1, 2, 4])
 @pytest.mark.parametrize("require_end", [False, True])
 def test_fixed_lag_is_the_brute_force_lagged_marginal(lag: int, require_end: bool) -> None:
-    model, X, ll = _tiny(SEED, require_end)
+    model, X, ll = _tiny(SEED, require_end, T=5)
     T = X.shape[0]
     pa, pj = fixed_lag_smooth(model, X, None, lag)
     for t in range(T):
