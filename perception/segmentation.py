@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from perception.geometry import backproject, register_depth_to_color
+from perception.geometry import backproject, pixel_rays, register_depth_to_color
 from perception.se3 import invert, transform_points
 from perception.types import Calibration, CameraIntrinsics, Frame, Segmentation, TablePlane
 
@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "TablePlaneConfig", "SkinConfig", "ObjectColorConfig", "SegmentationConfig", "table_plane",
     "fit_plane", "above_table_mask", "skin_mask", "hand_mask", "object_mask", "segment_frame",
-    "clean_mask", "plane_from_pose",
+    "clean_mask", "plane_from_pose", "clip_roi",
 ]
 
 
@@ -314,13 +314,39 @@ def object_mask(frame: Frame, calibration: Calibration, config: SegmentationConf
     return clean_mask(m, cfg.morph_kernel_px, cfg.object.min_area_px, cfg.object.max_components)
 
 
+def clip_roi(roi: tuple[int, int, int, int] | None, width: int, height: int,
+             margin_px: int = 0) -> tuple[slice, slice] | None:
+    """Row and column slices of ``roi`` = ``(x, y, w, h)`` grown by ``margin_px`` and clipped.
+
+    Returns None for ``roi=None`` (the whole image); an ROI entirely outside the image gives
+    empty slices.
+    """
+    if roi is None:
+        return None
+    x, y, w, h = (int(round(v)) for v in roi)
+    if w <= 0 or h <= 0:
+        raise ValueError(f"ROI: expected (x, y, w, h) with w, h > 0, got {roi!r}")
+    x0, y0 = min(max(x - margin_px, 0), width), min(max(y - margin_px, 0), height)
+    x1, y1 = max(min(x + w + margin_px, width), x0), max(min(y + h + margin_px, height), y0)
+    return slice(y0, y1), slice(x0, x1)
+
+
 def segment_frame(frame: Frame, calibration: Calibration, config: SegmentationConfig | None = None,
-                  plane: TablePlane | None = None) -> Segmentation:
+                  plane: TablePlane | None = None, *,
+                  roi: tuple[int, int, int, int] | None = None) -> Segmentation:
     """Hand, object and above-table masks plus table-frame point clouds of one frame.
 
     ``plane`` (camera frame) overrides the calibrated table plane for the height tests; pass
     the result of :func:`table_plane` to use the RANSAC-refined one. The point clouds are
     always expressed with ``calibration.T_table_camera``.
+
+    ``roi = (x, y, w, h)`` (colour pixels) restricts the work to that region, so its cost does
+    not grow with the image: the masks are computed on the region grown by four morphology
+    kernels (opening then closing looks that far) and are False outside ``roi``. Inside ``roi``
+    they equal the whole-image masks whenever the kept connected components (the largest
+    ``max_components`` of at least ``min_area_px``) are the same ones, e.g. when the hand and the
+    object lie inside the region. A plane refinement (``plane=None``) still uses the whole depth
+    image.
     """
     cfg = config or SegmentationConfig()
     if calibration.T_table_camera is None:
@@ -328,22 +354,48 @@ def segment_frame(frame: Frame, calibration: Calibration, config: SegmentationCo
     depth = _registered_depth(frame, calibration)
     if plane is None and cfg.refine_plane:
         plane = table_plane(depth, calibration.color, calibration.T_table_camera, cfg.table)
-    pts_cam = backproject(depth, calibration.color)
+    H, W = depth.shape
+    work = clip_roi(roi, W, H, margin_px=4 * max(int(cfg.morph_kernel_px), 1))
+    color = frame.color
+    if work is None:
+        pts_cam = backproject(depth, calibration.color)
+    else:
+        d = depth[work].astype(np.float32, copy=True)
+        d[~(d > 0)] = np.nan
+        pts_cam = pixel_rays(calibration.color)[work] * d[:, :, None]   # bit-equal to backproject
+        color = np.asarray(frame.color)[work]
     pl = plane or plane_from_pose(calibration.T_table_camera)
     h = pl.signed_distance(pts_cam)
     with np.errstate(invalid="ignore"):
         above = (h > cfg.above_min_m) & (h < cfg.above_max_m)
         hand_band = (h > cfg.skin.min_height_m) & (h < cfg.skin.max_height_m)
         obj_band = (h > cfg.object.min_height_m) & (h < cfg.object.max_height_m)
-    hand = clean_mask(skin_mask(frame.color, cfg.skin) & hand_band, cfg.morph_kernel_px,
+    hand = clean_mask(skin_mask(color, cfg.skin) & hand_band, cfg.morph_kernel_px,
                       cfg.skin.min_area_px, cfg.skin.max_components)
-    obj = clean_mask(object_color_mask(frame.color, cfg.object) & obj_band & ~hand,
+    obj = clean_mask(object_color_mask(color, cfg.object) & obj_band & ~hand,
                      cfg.morph_kernel_px, cfg.object.min_area_px, cfg.object.max_components)
-    pts_table = transform_points(calibration.T_table_camera, pts_cam.astype(np.float64))
 
     def cloud(mask: np.ndarray) -> np.ndarray:
-        p = pts_table[mask]
+        # only the mask's points are transformed (the same arithmetic as the whole image)
+        p = transform_points(calibration.T_table_camera, pts_cam[mask].astype(np.float64))
         return p[np.isfinite(p).all(axis=1)]
+
+    if work is not None:
+        inner = clip_roi(roi, W, H)
+        assert inner is not None
+        keep = np.zeros(hand.shape, bool)
+        keep[inner[0].start - work[0].start:inner[0].stop - work[0].start,
+             inner[1].start - work[1].start:inner[1].stop - work[1].start] = True
+        hand, obj, above = hand & keep, obj & keep, above & keep
+        hand_pts, obj_pts = cloud(hand), cloud(obj)
+
+        def full(m: np.ndarray) -> np.ndarray:
+            out = np.zeros((H, W), bool)
+            out[work] = m
+            return out
+
+        return Segmentation(hand_mask=full(hand), object_mask=full(obj), above_table_mask=full(above),
+                            hand_points_table=hand_pts, object_points_table=obj_pts)
 
     return Segmentation(hand_mask=hand, object_mask=obj, above_table_mask=above,
                         hand_points_table=cloud(hand), object_points_table=cloud(obj))

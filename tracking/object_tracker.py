@@ -410,6 +410,31 @@ def fit_quality(observed: np.ndarray, T_table_object: np.ndarray, model: MeshLik
     return FitQuality(fitness=fitness, rmse_m=rmse, coverage=coverage, score=fitness * coverage)
 
 
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (closed form; the ICP step is small, no scipy call)."""
+    th = float(np.sqrt(w @ w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-8:
+        return np.eye(3) + K
+    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
+
+
+def _rotvec_of(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix: atan2 form, exact away from a half turn (else scipy)."""
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    if c < -0.9:
+        return matrix_to_rotvec(R)
+    s = float(np.sqrt(v @ v))
+    if s < 1e-12:
+        return v
+    return v * (np.arctan2(s, c) / s)
+
+
+#: Observed points used by :func:`icp_point_to_plane` (evenly strided subset beyond this).
+ICP_MAX_POINTS = 400
+
+
 def icp_point_to_plane(
     observed: np.ndarray,
     model: MeshLike,
@@ -419,6 +444,7 @@ def icp_point_to_plane(
     T_prior: np.ndarray | None = None,
     camera_centre_table: np.ndarray | None = None,
     max_iteration: int | None = None,
+    max_points: int | None = None,
 ) -> np.ndarray:
     """Point-to-plane ICP (Gauss-Newton) with an optional Gaussian prior on the pose.
 
@@ -442,12 +468,21 @@ def icp_point_to_plane(
         For back-face culling of the model points.
     max_iteration : int, optional
         Overrides ``config.icp_max_iteration``.
+    max_points : int, optional
+        At most this many observed points take part (evenly strided; a voxel-downsampled cloud
+        is in voxel order, so the subset stays spread over the object). Default
+        :data:`ICP_MAX_POINTS`, so that the cost per iteration does not grow with the input
+        resolution (a 640x480 frame gives about 1100 voxels of 5 mm on a bottle, 320x240
+        about 300). 0 = all points.
 
     Returns
     -------
     T_table_object : ndarray, shape (4, 4)
     """
     pts, nrm, _ = model_cloud(model, config.n_model_points, config.seed)
+    cap = ICP_MAX_POINTS if max_points is None else int(max_points)
+    if 0 < cap < len(observed):
+        observed = np.asarray(observed)[np.linspace(0, len(observed) - 1, cap).astype(np.int64)]
     T = np.array(T_init, dtype=np.float64)
     n_it = int(max_iteration or config.icp_max_iteration)
     dists = np.geomspace(config.icp_distance_start_m, config.icp_distance_end_m, max(n_it, 1))
@@ -479,7 +514,7 @@ def icp_point_to_plane(
             g += Jw.T @ r
         if T_prior is not None:
             rt = c - T_prior[:3, 3]
-            rr = matrix_to_rotvec(R @ T_prior[:3, :3].T)
+            rr = _rotvec_of(R @ T_prior[:3, :3].T)
             lt = 1.0 / config.prior_sigma_translation_m**2
             lr = 1.0 / config.prior_sigma_rotation_rad**2
             H[:3, :3] += lr * np.eye(3)
@@ -491,7 +526,7 @@ def icp_point_to_plane(
         H += 1e-6 * np.trace(H) / 6 * np.eye(6) + 1e-9 * np.eye(6)
         xi = -np.linalg.solve(H, g)
         w_, v_ = xi[:3], xi[3:]
-        T = make_T(rotvec_to_matrix(w_) @ R, c + v_)
+        T = make_T(_rodrigues(w_) @ R, c + v_)
         if np.linalg.norm(w_) < 2e-5 and np.linalg.norm(v_) < 2e-6 and it >= 3:
             break
     return T
@@ -517,16 +552,28 @@ def _o3d_cloud(points: np.ndarray, normals: np.ndarray | None, radius: float,
 
 
 def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """Mean point per occupied voxel, shape (M, 3) (NaN rows are dropped first)."""
+    """Mean point per occupied voxel, shape (M, 3) (NaN rows are dropped first).
+
+    Voxels come out in lexicographic order of their integer (x, y, z) index. The three indices
+    are packed into one int64 key (row-major over the cloud's index box), so one 1-D sort and
+    three ``bincount`` sums do the work (the former ``unique(axis=0)`` + ``add.at`` took about
+    10 ms for 6000 points; the result is the same).
+    """
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts) == 0:
         return pts.reshape(0, 3)
     keys = np.floor(pts / voxel_m).astype(np.int64)
-    _, inv, cnt = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, inv, cnt = np.unique(flat, return_inverse=True, return_counts=True)
+    else:  # a cloud spanning an absurd box: the general (slower) path
+        _, inv, cnt = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
-    out = np.zeros((len(cnt), 3))
-    np.add.at(out, inv, pts)
+    m = len(cnt)
+    out = np.stack([np.bincount(inv, weights=pts[:, k], minlength=m) for k in range(3)], axis=1)
     return out / cnt[:, None]
 
 

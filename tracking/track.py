@@ -51,7 +51,7 @@ import json
 import logging
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +126,15 @@ _GRASP_DISTANCE_M = 0.05
 _RELEASE_DISTANCE_M = 0.08
 #: A detected palm this far from the tracked palm re-initialises the hand tracker at once.
 _PALM_JUMP_M = 0.15
+#: Region of interest of the per-frame segmentation (both modes): after a frame that found the
+#: hand (and the object), the next frame is segmented only in the bounding box of their masks
+#: grown by ``_ROI_GROW`` of its size plus ``_ROI_MARGIN`` of the image width on each side, so
+#: the cost does not grow with the image. The whole frame is segmented again on the first frame
+#: of every chunk, every ``_ROI_FULL_EVERY`` frames (``i % _ROI_FULL_EVERY == 0``), after a frame
+#: without hand or object, and when a mask touched the region's border (it may leave it).
+_ROI_GROW = 0.25
+_ROI_MARGIN = 0.08
+_ROI_FULL_EVERY = 30
 
 
 @dataclass(frozen=True)
@@ -270,7 +279,27 @@ def hand_parts_mask(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     Returns
     -------
     ndarray, bool, shape (H, W)
+
+    Notes
+    -----
+    The work is done in the bounding box of ``mask`` (intrinsics shifted to it), so its cost
+    follows the hand's size in pixels, not the image's; the result is the same.
     """
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return np.zeros(mask.shape, bool)
+    if len(rows) < mask.shape[0] or len(cols) < mask.shape[1]:
+        sl = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        sub = replace(intrinsics, cx=intrinsics.cx - cols[0], cy=intrinsics.cy - rows[0],
+                      width=int(cols[-1] + 1 - cols[0]), height=int(rows[-1] + 1 - rows[0]))
+        out = np.zeros(mask.shape, bool)
+        out[sl] = _hand_parts_box(np.asarray(mask)[sl], depth_m[sl], sub, main_min_px, radius_m, min_px)
+        return out
+    return _hand_parts_box(mask, depth_m, intrinsics, main_min_px, radius_m, min_px)
+
+
+def _hand_parts_box(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                    main_min_px: int, radius_m: float, min_px: int) -> np.ndarray:
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros(mask.shape, bool)
@@ -360,6 +389,8 @@ class _SessionTracker:
         self.cand_cfg = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
         self._reset_carry()
         self.detect_ms: list[float] = []
+        self.roi: tuple[int, int, int, int] | None = None   # next frame's segmentation region
+        self.n_full_frames = 0                                 # frames segmented whole (diagnostics)
 
     @property
     def library(self) -> ObjectLibrary:
@@ -436,6 +467,37 @@ class _SessionTracker:
     def start_chunk(self, k: int) -> None:
         """Re-seed the hand tracker per chunk, so a resumed run equals an uninterrupted one."""
         self.ht.rng = np.random.default_rng([self.cfg.seed, k])
+        self.roi = None   # the chunk's first frame is segmented whole (resumed == uninterrupted)
+
+    def _frame_roi(self, i: int) -> tuple[int, int, int, int] | None:
+        """This frame's segmentation region (None: the whole frame); see ``_ROI_FULL_EVERY``."""
+        if self.roi is None or i % _ROI_FULL_EVERY == 0:
+            self.n_full_frames += 1
+            return None
+        return self.roi
+
+    def _next_roi(self, used: tuple[int, int, int, int] | None, *masks: np.ndarray) -> None:
+        """The next frame's region: the masks' box grown (None when one is empty or at the border)."""
+        self.roi = None
+        boxes = []
+        for m in masks:
+            if m is None or not m.any():
+                return
+            rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+            boxes.append((cols[0], rows[0], cols[-1] + 1, rows[-1] + 1))
+        if not boxes:
+            return
+        x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+        x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+        W, H = self.intr.width, self.intr.height
+        if used is not None:   # a mask at the region's border may continue outside it
+            ux, uy, uw, uh = used
+            if (x0 <= max(ux, 0) and ux > 0) or (y0 <= max(uy, 0) and uy > 0) \
+                    or (x1 >= ux + uw and ux + uw < W) or (y1 >= uy + uh and uy + uh < H):
+                return
+        g = int(round(_ROI_GROW * max(x1 - x0, y1 - y0) + _ROI_MARGIN * W))
+        x0, y0, x1, y1 = max(x0 - g, 0), max(y0 - g, 0), min(x1 + g, W), min(y1 + g, H)
+        self.roi = (int(x0), int(y0), int(x1 - x0), int(y1 - y0))
 
     # ------------------------------------------------------------------ per frame
     def track_frame(self, i: int, frames: FrameRecords) -> None:
@@ -469,8 +531,10 @@ class _SessionTracker:
     # ---- the thesis's colour segmentation
     def _track_frame_colour(self, i: int, frame: Frame, depth: np.ndarray,
                             frames: FrameRecords) -> tuple[list[str], list[str]]:
-        seg = self._segment(frame, depth)
+        roi = self._frame_roi(i)
+        seg = self._segment(frame, depth, roi=roi)
         hand_mask = seg.hand_mask
+        self._next_roi(roi, seg.hand_mask, seg.object_mask)
         if self.split:
             hand_mask = hand_parts_mask(hand_mask, depth, self.intr, self.main_min_px,
                                         self.cfg.hand_part_radius_m, self.cfg.hand_part_min_px)
@@ -529,9 +593,9 @@ class _SessionTracker:
         elif self.ot.grasped:
             self.ot.release()
 
-    def _segment(self, frame: Frame, depth: np.ndarray) -> Any:
+    def _segment(self, frame: Frame, depth: np.ndarray, roi: tuple[int, int, int, int] | None = None) -> Any:
         self._refine_plane(depth)
-        return segment_frame(frame, self.calibration, self.seg_cfg, plane=self.plane)
+        return segment_frame(frame, self.calibration, self.seg_cfg, plane=self.plane, roi=roi)
 
     def _refine_plane(self, depth: np.ndarray) -> None:
         if self.plane is None:
