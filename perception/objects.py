@@ -52,8 +52,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perception.geometry import backproject, transform_points
+from perception.geometry import backproject, pixel_rays, transform_points
 from perception.segmentation import ObjectColorConfig, object_color_mask
+from perception.segmentation import clip_roi as _roi_slices
 from perception.table import table_frame_from_plane
 from perception.types import CameraIntrinsics, ObjectCandidate, TablePlane
 
@@ -64,6 +65,7 @@ __all__ = [
     "ObjectCandidateError",
     "object_candidates",
     "oriented_box",
+    "table_support_hull",
 ]
 
 _METHODS = ("depth", "dbscan")
@@ -252,26 +254,85 @@ def _largest_component(mask: np.ndarray) -> np.ndarray:
     return (lab == k) & mask
 
 
-def _over_hull(xy: np.ndarray, table_xy: np.ndarray, margin_m: float) -> np.ndarray:
-    """Whether each (x, y) lies inside the convex hull of ``table_xy`` grown by ``margin_m``."""
+def _hull_of(table_xy: np.ndarray) -> np.ndarray:
+    """Convex hull (K, 2) of table-frame (x, y) points, counter-clockwise; (0, 2) if degenerate."""
     if len(table_xy) < 3:
-        return np.zeros(len(xy), bool)
-    hull = cv2.convexHull(table_xy.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+        return np.zeros((0, 2))
+    hull = cv2.convexHull(np.asarray(table_xy, np.float32)).reshape(-1, 2).astype(np.float64)
+    if len(hull) < 3:
+        return np.zeros((0, 2))
+    a, b = hull, np.roll(hull, -1, axis=0)
+    if float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])) < 0:
+        hull = hull[::-1].copy()
+    return hull
+
+
+def _inside_hull(xy: np.ndarray, hull: np.ndarray, margin_m: float) -> np.ndarray:
+    """Whether each (x, y) lies inside a counter-clockwise convex ``hull`` grown by ``margin_m``."""
     if len(hull) < 3:
         return np.zeros(len(xy), bool)
     # signed distance to each edge of the counter-clockwise hull: inside when all are >= -margin
     a = hull
-    b = np.roll(hull, -1, axis=0)
-    e = b - a
-    area2 = float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
-    if area2 < 0:  # make it counter-clockwise
-        e = -e
-        a = b
+    e = np.roll(hull, -1, axis=0) - a
     nrm = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.maximum(np.linalg.norm(e, axis=1), 1e-12)[:, None]
     inside = np.ones(len(xy), bool)
     for k in range(len(a)):  # hull edges are few (tens)
         inside &= (xy - a[k]) @ nrm[k] >= -margin_m
     return inside
+
+
+def _over_hull(xy: np.ndarray, table_xy: np.ndarray, margin_m: float) -> np.ndarray:
+    """Whether each (x, y) lies inside the convex hull of ``table_xy`` grown by ``margin_m``."""
+    return _inside_hull(xy, _hull_of(table_xy), margin_m)
+
+
+def _workspace(pts: np.ndarray, pts_cam: np.ndarray, z: np.ndarray,
+               cfg: ObjectCandidateConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(in the workspace volume and height band, on the table) masks of table-frame points."""
+    valid = np.isfinite(z)
+    with np.errstate(invalid="ignore"):
+        m = valid.copy()
+        if cfg.xy_box_m is not None:
+            x0, x1, y0, y1 = cfg.xy_box_m
+            m &= (pts[..., 0] >= x0) & (pts[..., 0] <= x1) & (pts[..., 1] >= y0) & (pts[..., 1] <= y1)
+        if cfg.radius_m is not None:
+            cx, cy = cfg.centre_xy_m
+            m &= (pts[..., 0] - cx) ** 2 + (pts[..., 1] - cy) ** 2 <= cfg.radius_m ** 2
+        if cfg.max_distance_m is not None:
+            m &= np.linalg.norm(pts_cam, axis=-1) <= cfg.max_distance_m
+        on_table = m & (np.abs(pts[..., 2]) <= cfg.support_band_m)
+        m &= (pts[..., 2] >= cfg.min_height_m) & (pts[..., 2] <= cfg.max_height_m)
+    return m, on_table
+
+
+def table_support_hull(depth_m: np.ndarray, intrinsics: CameraIntrinsics, table: np.ndarray | TablePlane,
+                       config: ObjectCandidateConfig | None = None) -> np.ndarray:
+    """Convex hull of the table's own points (``require_support``), for reuse over frames.
+
+    The table does not move: :func:`object_candidates` can take this hull (``support_hull_xy``)
+    instead of finding the table's points and their hull in every frame (about 100 ms at
+    640x480), which also lets it work in a region of interest.
+
+    Parameters
+    ----------
+    depth_m, intrinsics, table, config
+        As in :func:`object_candidates` (the whole depth image).
+
+    Returns
+    -------
+    ndarray, shape (K, 2)
+        Hull vertices (table-frame x, y in metres; the frame of ``table``), counter-clockwise;
+        (0, 2) when the table's points are fewer than three or collinear.
+    """
+    cfg = config or ObjectCandidateConfig()
+    d = np.asarray(depth_m)
+    if d.shape != (intrinsics.height, intrinsics.width):
+        raise ObjectCandidateError(f"table_support_hull: depth_m: expected shape "
+                                   f"({intrinsics.height}, {intrinsics.width}), got {d.shape}")
+    pts_cam = backproject(d, intrinsics).astype(np.float64)
+    pts = transform_points(_table_pose(table), pts_cam)
+    _, on_table = _workspace(pts, pts_cam, pts_cam[..., 2], cfg)
+    return _hull_of(pts[_largest_component(on_table)][:, :2])
 
 
 def _components_depth(mask: np.ndarray, z: np.ndarray, cfg: ObjectCandidateConfig) -> np.ndarray:
@@ -329,6 +390,8 @@ def object_candidates(
     color: np.ndarray | None = None,
     hand_point_table: np.ndarray | None = None,
     config: ObjectCandidateConfig | None = None,
+    roi: tuple[int, int, int, int] | None = None,
+    support_hull_xy: np.ndarray | None = None,
 ) -> list[ObjectCandidate]:
     """Object candidates: clustered depth points above the table in the workspace, best first.
 
@@ -348,6 +411,14 @@ def object_candidates(
     hand_point_table : ndarray, shape (3,), optional
         Hand position (table frame) for the nearness factor of the score.
     config : ObjectCandidateConfig, optional
+    roi : (x, y, w, h), optional
+        Work only in this pixel region (the cost then follows the region, not the image): the
+        depth is cut to the region grown by the exclusion dilation and the opening (what those
+        look at), and candidate pixels outside ``roi`` are dropped before clustering. Candidates
+        that do not touch the region's border equal the whole-image ones; masks stay (H, W).
+    support_hull_xy : ndarray, shape (K, 2), optional
+        The table's hull from :func:`table_support_hull` (``require_support``); default: found
+        in this frame's whole depth image.
 
     Returns
     -------
@@ -386,24 +457,27 @@ def object_candidates(
         if not np.all(np.isfinite(hand)):
             hand = None
 
-    pts_cam = backproject(d, intrinsics).astype(np.float64)
+    if cfg.require_support and support_hull_xy is None:
+        support_hull_xy = table_support_hull(d, intrinsics, T_tc, cfg) if roi is not None else None
+    work = _roi_slices(roi, W, H, margin_px=cfg.exclude_dilate_px + cfg.open_px + 8)
+    H_full, W_full = H, W
+    if work is not None:
+        d = d[work]
+        excl = excl[work] if excl is not None else None
+        color = np.asarray(color)[work] if color is not None else None
+        H, W = d.shape
+        dd = d.astype(np.float32, copy=True)
+        dd[~(dd > 0)] = np.nan
+        pts_cam = (pixel_rays(intrinsics)[work] * dd[:, :, None]).astype(np.float64)  # = backproject
+    else:
+        pts_cam = backproject(d, intrinsics).astype(np.float64)
     z = pts_cam[..., 2]
     pts = transform_points(T_tc, pts_cam)
-    valid = np.isfinite(z)
-    with np.errstate(invalid="ignore"):
-        m = valid.copy()
-        if cfg.xy_box_m is not None:
-            x0, x1, y0, y1 = cfg.xy_box_m
-            m &= (pts[..., 0] >= x0) & (pts[..., 0] <= x1) & (pts[..., 1] >= y0) & (pts[..., 1] <= y1)
-        if cfg.radius_m is not None:
-            cx, cy = cfg.centre_xy_m
-            m &= (pts[..., 0] - cx) ** 2 + (pts[..., 1] - cy) ** 2 <= cfg.radius_m ** 2
-        if cfg.max_distance_m is not None:
-            m &= np.linalg.norm(pts_cam, axis=-1) <= cfg.max_distance_m
-        on_table = m & (np.abs(pts[..., 2]) <= cfg.support_band_m)
-        m &= (pts[..., 2] >= cfg.min_height_m) & (pts[..., 2] <= cfg.max_height_m)
+    m, on_table = _workspace(pts, pts_cam, z, cfg)
     if cfg.require_support and m.any():
-        m[m] = _over_hull(pts[m][:, :2], pts[_largest_component(on_table)][:, :2], cfg.support_margin_m)
+        hull = _hull_of(pts[_largest_component(on_table)][:, :2]) if support_hull_xy is None \
+            else np.asarray(support_hull_xy, np.float64).reshape(-1, 2)
+        m[m] = _inside_hull(pts[m][:, :2], hull, cfg.support_margin_m)
     near_excl = np.zeros((H, W), bool)
     if excl is not None and excl.any():
         k = cfg.exclude_dilate_px
@@ -415,6 +489,13 @@ def object_candidates(
     if cfg.open_px > 1:
         kern = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.open_px, cfg.open_px))
         m = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, kern).astype(bool)
+    if work is not None:
+        inner = _roi_slices(roi, W_full, H_full)
+        assert inner is not None
+        keep = np.zeros((H, W), bool)
+        keep[inner[0].start - work[0].start:inner[0].stop - work[0].start,
+             inner[1].start - work[1].start:inner[1].stop - work[1].start] = True
+        m &= keep
     if not m.any():
         return []
     labels = _components_depth(m, z, cfg) if cfg.method == "depth" else _components_dbscan(m, pts, cfg)
@@ -457,6 +538,9 @@ def object_candidates(
         mask = np.zeros(H * W, bool)
         mask[g] = True
         mask = mask.reshape(H, W)
+        if work is not None:
+            crop, mask = mask, np.zeros((H_full, W_full), bool)
+            mask[work] = crop
         out.append(ObjectCandidate(
             mask=mask, points_table=p, centroid_table=centroid, T_table_box=T_box, extent_m=ext,
             n_pixels=len(g), area_m2=area, max_height_m=float(p[:, 2].max()), colour_fraction=frac,

@@ -431,8 +431,10 @@ def _rotvec_of(R: np.ndarray) -> np.ndarray:
     return v * (np.arctan2(s, c) / s)
 
 
-#: Observed points used by :func:`icp_point_to_plane` (evenly strided subset beyond this).
-ICP_MAX_POINTS = 400
+#: Observed points of the tracking ICP's coarse phase (:func:`icp_point_to_plane`, ``max_points``).
+ICP_MAX_POINTS = 600
+#: Iterations on all points after the subsampled ones have converged (see ``max_points``).
+ICP_FINE_ITERATIONS = 4
 
 
 def icp_point_to_plane(
@@ -469,43 +471,47 @@ def icp_point_to_plane(
     max_iteration : int, optional
         Overrides ``config.icp_max_iteration``.
     max_points : int, optional
-        At most this many observed points take part (evenly strided; a voxel-downsampled cloud
-        is in voxel order, so the subset stays spread over the object). Default
-        :data:`ICP_MAX_POINTS`, so that the cost per iteration does not grow with the input
-        resolution (a 640x480 frame gives about 1100 voxels of 5 mm on a bottle, 320x240
-        about 300). 0 = all points.
+        Coarse to fine: the iterations run on at most this many observed points (evenly
+        strided; a voxel-downsampled cloud is in voxel order, so the subset stays spread over
+        the object) until they converge, then at most :data:`ICP_FINE_ITERATIONS` more on all
+        points, so the pose is the full cloud's. Default 0 = all points throughout (the former
+        behaviour; registration and the flip check use it); :class:`ObjectTracker` tracks with
+        :data:`ICP_MAX_POINTS`. A 5 mm voxel grid saturates at about 1000 points on a bottle
+        (640x480 input; 320x240 gives about 300), so the cap bounds the work per frame.
 
     Returns
     -------
     T_table_object : ndarray, shape (4, 4)
     """
     pts, nrm, _ = model_cloud(model, config.n_model_points, config.seed)
-    cap = ICP_MAX_POINTS if max_points is None else int(max_points)
-    if 0 < cap < len(observed):
-        observed = np.asarray(observed)[np.linspace(0, len(observed) - 1, cap).astype(np.int64)]
+    cap = 0 if max_points is None else int(max_points)
+    full_obs = np.asarray(observed)
     T = np.array(T_init, dtype=np.float64)
     n_it = int(max_iteration or config.icp_max_iteration)
     dists = np.geomspace(config.icp_distance_start_m, config.icp_distance_end_m, max(n_it, 1))
     sp = config.point_sigma_m
     refresh = {0, n_it // 2}  # visibility is recomputed at the start and half-way
-    for it in range(n_it):
+    vis: list[Any] = []       # [tree, points, normals] of the camera-facing model samples
+
+    def visible(R: np.ndarray, c: np.ndarray) -> None:
+        face = facing_mask(pts @ R.T + c, nrm @ R.T, camera_centre_table, zbuffer_bin_m=config.zbuffer_bin_m)
+        if face.sum() < 10:
+            face = np.ones(len(pts), bool)
+        vis[:] = [cKDTree(pts[face]), pts[face], nrm[face]]
+
+    def step(obs: np.ndarray, T: np.ndarray, dist: float) -> tuple[np.ndarray, bool, bool]:
+        """One Gauss-Newton step: (new pose, converged, no information)."""
         R, c = T[:3, :3], T[:3, 3]
-        if it in refresh:
-            face = facing_mask(pts @ R.T + c, nrm @ R.T, camera_centre_table,
-                               zbuffer_bin_m=config.zbuffer_bin_m)
-            if face.sum() < 10:
-                face = np.ones(len(pts), bool)
-            tree = cKDTree(pts[face])
-            sub_p, sub_n = pts[face], nrm[face]
-        obs_obj = (observed - c) @ R  # R^T (p - c)
-        d, j = tree.query(obs_obj, k=1, distance_upper_bound=dists[it])
+        tree, sub_p, sub_n = vis
+        obs_obj = (obs - c) @ R  # R^T (p - c)
+        d, j = tree.query(obs_obj, k=1, distance_upper_bound=dist)
         ok = np.isfinite(d)
         H = np.zeros((6, 6))
         g = np.zeros(6)
         if ok.sum() >= 6:
             q = sub_p[j[ok]] @ R.T + c  # table frame
             n = sub_n[j[ok]] @ R.T
-            p = observed[ok]
+            p = obs[ok]
             r = np.einsum("ij,ij->i", n, q - p)
             J = np.hstack([np.cross(q - c, n), n])
             w = np.minimum(1.0, 1.5 * sp / np.maximum(np.abs(r), 1e-12))  # Huber
@@ -522,13 +528,27 @@ def icp_point_to_plane(
             g[:3] += lr * rr
             g[3:] += lt * rt
         if not H.any():
-            break
+            return T, True, True
         H += 1e-6 * np.trace(H) / 6 * np.eye(6) + 1e-9 * np.eye(6)
         xi = -np.linalg.solve(H, g)
         w_, v_ = xi[:3], xi[3:]
-        T = make_T(_rodrigues(w_) @ R, c + v_)
-        if np.linalg.norm(w_) < 2e-5 and np.linalg.norm(v_) < 2e-6 and it >= 3:
+        return make_T(_rodrigues(w_) @ R, c + v_), bool(np.linalg.norm(w_) < 2e-5 and np.linalg.norm(v_) < 2e-6), False
+
+    coarse = 0 < cap < len(full_obs)
+    obs = full_obs[np.linspace(0, len(full_obs) - 1, cap).astype(np.int64)] if coarse else full_obs
+    it = 0
+    for it in range(n_it):
+        if it in refresh:
+            visible(T[:3, :3], T[:3, 3])
+        T, done, empty = step(obs, T, dists[it])
+        if empty or (done and it >= 3):
             break
+    if coarse:   # fine phase: all points at the final correspondence distance
+        visible(T[:3, :3], T[:3, 3])
+        for _ in range(ICP_FINE_ITERATIONS):
+            T, done, empty = step(full_obs, T, dists[it])
+            if done or empty:
+                break
     return T
 
 
@@ -1000,7 +1020,7 @@ class ObjectTracker:
             return ObjectStep(T, self._confidence(reg.quality), "ok",
                               "; ".join(filter(None, [f"initial registration ({reg.method})", note])), reg.quality)
         T = icp_point_to_plane(down, self.model, T_pred, c, T_prior=T_pred,
-                               camera_centre_table=self.camera_centre_table)
+                               camera_centre_table=self.camera_centre_table, max_points=ICP_MAX_POINTS)
         q = fit_quality(down, T, self.model, c, self.camera_centre_table)
         why = self._degraded(q)
         if not why:
