@@ -1,25 +1,34 @@
-"""Hand-tracking speed at 320x240 and 640x480 input, and joint error against the PSO budget.
+"""Tracking speed per stage at 320x240 and 640x480 input, against a peer checkout, and joint error
+against the PSO budget on full rendered sessions.
 
 Usage::
 
-    .venv/bin/python benchmarks/tracking_speed.py [--frames 12] [--budgets 16x10,32x15,64x25]
-                                                  [--seed 7001] [--src DIR] [--out DIR]
+    .venv/bin/python benchmarks/tracking_speed.py [--frames 12] [--seed 7001] [--peer /work/main]
+        [--eval-seeds 9101,9102,9103] [--eval-frames 0] [--budgets 64x25,32x16,...]
+        [--src DIR] [--out DIR] [--skip-speed] [--skip-budget]
 
-One synthetic session (hoi.synth, a bottle ADL, seed ``--seed``) is rendered at both resolutions
-(the same plan and hand), then tracked by :func:`tracking.track.track_session` from the true
-first pose with the true hand shape, the thesis's colour segmentation and the object class given
-(so object classification, a one-off of seconds, stays out of the per-frame numbers), for every
-budget in ``--budgets``. The peer comparison is the budget sweep in the same run (the default
-64x25 against the smallest). ``--src DIR`` imports the tracker from another checkout (e.g. the
-code before a change: run the script once with each and compare the JSON files).
+**Speed** (``runs``): one synthetic session (hoi.synth, a bottle ADL, seed ``--seed``, ``--frames``
+frames) is rendered at both resolutions (the same plan and hand) and tracked by
+:func:`tracking.track.track_session` from the true first pose with the true hand shape and the
+object class given (classification, a one-off of seconds, stays out), with the thesis's colour
+segmentation and with ``"detect"`` (the default). Reported per resolution and segmentation:
+frames per second from **process CPU time** (one core; ``OMP/NUMBA`` threads pinned to 1) after
+the first frame, and CPU ms per frame of each stage (the functions are wrapped by name, so the
+numbers nest: ``object`` holds ``obj.icp``, ``obj.fitq``, ``obj.flip``, ``obj.voxel``; ``hand``
+holds ``hand.pso`` and ``hand.refine``). ``decode`` is reading the two PNGs. The peer
+(``--peer``, default /work/main: the code before this branch) runs the same sessions in a child
+process in the same run (``peer``); ``speedup`` is peer CPU time over ours. CPU time is used
+because the development machine is shared: wall time there measures the neighbours.
 
-Reported per resolution and budget: frames per second from **process CPU time** (one core;
-``OMP/NUMBA`` threads pinned to 1) after the first frame, the hand tracker's CPU share
-(``HandTracker.update``), and the mean / p95 keypoint error (mm). CPU time is used because the
-development machine is shared: wall time there measures the neighbours. Writes
-``docs/figures/tracking_speed.png`` (error and frames/s against the budget) and the JSON result
-(:func:`benchmarks._results.write_result`, name ``tracking_speed``); the last line printed is the
-JSON result.
+**Budget** (``budget``): ``--eval-seeds`` sessions (seeds not used in development; a bottle and a
+mug ADL in turn, whole sessions unless ``--eval-frames``) rendered at 320x240 are tracked with
+each PSO configuration of ``--budgets`` (``PxG``, ``+esK``: early stop after K generations without
+a 0.1 % gain, ``+rN``: N refinement iterations), with the colour segmentation and the true start;
+per configuration the mean and p95 keypoint error (mm) over all frames of all sessions (a frame
+without a hand counts as 100 mm), the mean per session, hypotheses evaluated per frame and
+frames/s. Writes ``docs/figures/tracking_speed.png`` (error and frames/s against the budget) and
+the JSON result (:func:`benchmarks._results.write_result`, name ``tracking_speed``); the last line
+printed is the JSON result.
 """
 
 from __future__ import annotations
@@ -28,9 +37,11 @@ import argparse
 import json
 import logging
 import os
+import subprocess
 import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -42,17 +53,44 @@ import numpy as np  # noqa: E402
 
 log = logging.getLogger("benchmarks.tracking_speed")
 RESOLUTIONS = ((320, 240), (640, 480))
+LOST_MM = 100.0
+DEFAULT_BUDGETS = "64x25,32x16,32x16+r12,32x25+es3,64x25+es3,16x10"
 
 
-def _budgets(text: str) -> list[tuple[int, int]]:
-    out = []
-    for part in text.split(","):
-        p, g = part.lower().split("x")
-        out.append((int(p), int(g)))
+def _budget(text: str) -> dict:
+    """``"32x25+es3+r12"`` -> particles, generations, early stop, refinement iterations."""
+    head, *mods = text.lower().split("+")
+    p, g = head.split("x")
+    out = {"particles": int(p), "generations": int(g), "early_stop": 0, "refine": None}
+    for m in mods:
+        if m.startswith("es"):
+            out["early_stop"] = int(m[2:])
+        elif m.startswith("r"):
+            out["refine"] = int(m[1:])
+        else:
+            raise ValueError(f"budget {text!r}: unknown modifier {m!r} (es<K> or r<N>)")
     return out
 
 
-def render(root: Path, n_frames: int, seed: int) -> dict[str, Path]:
+def _hand_config(text: str | None):  # noqa: ANN202
+    from tracking.hand_tracker import HandTrackerConfig
+
+    if text is None:
+        return HandTrackerConfig()
+    import dataclasses
+
+    b = _budget(text)
+    base = HandTrackerConfig()
+    pso = dataclasses.replace(base.pso, n_particles=b["particles"], n_generations=b["generations"])
+    if b["early_stop"]:
+        pso = dataclasses.replace(pso, early_stop_generations=b["early_stop"])
+    kw = {"pso": pso}
+    if b["refine"] is not None:
+        kw["refine"] = dataclasses.replace(base.refine, iterations=b["refine"])
+    return dataclasses.replace(base, **kw)
+
+
+def render(root: Path, n_frames: int | None, seed: int, resolutions=RESOLUTIONS, obj: str = "bottle") -> dict[str, Path]:  # noqa: ANN001
     import importlib.util
 
     from activity.grammar import Grammar
@@ -63,75 +101,196 @@ def render(root: Path, n_frames: int, seed: int) -> dict[str, Path]:
     bt = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
     spec.loader.exec_module(bt)  # type: ignore[union-attr]
     g = Grammar.thesis()
-    adl = g.adls_for_object("bottle")[0]
+    adl = g.adls_for_object(obj)[0]
     out = {}
-    for w, h in RESOLUTIONS:
-        plan, _ = bt._window_plan(plan_session(g, [(adl, "bottle")], np.random.default_rng(seed)), n_frames)
-        path = root / f"s{w}x{h}"
+    for w, h in resolutions:
+        plan = plan_session(g, [(adl, obj)], np.random.default_rng(seed))
+        if n_frames:
+            plan, _ = bt._window_plan(plan, n_frames)
+        path = root / f"{obj}{seed}_{w}x{h}"
         render_session(plan, path, seed=seed, calibration="full", overwrite=True, resolution=(w, h))
         out[f"{w}x{h}"] = path
     return out
 
 
-def track_one(path: Path, budget: tuple[int, int]) -> dict:
+# --------------------------------------------------------------------------------------------
+# per-stage timing (works on any checkout: functions are wrapped by name where they exist)
+# --------------------------------------------------------------------------------------------
+
+_STAGES = (
+    ("perception.types", "Session.__getitem__", "decode"),
+    ("tracking.track", "segment_frame", "segment"),
+    ("tracking.track", "hand_parts_mask", "hand_parts"),
+    ("tracking.track", "object_candidates", "candidates"),
+    ("tracking.track", "table_support_hull", "candidates.hull"),
+    ("tracking.track", "make_observation", "observation"),
+    ("tracking.detection", "SessionHandDetector.detect", "detect_hand"),
+    ("tracking.object_tracker", "ObjectTracker.update", "object"),
+    ("tracking.object_tracker", "icp_point_to_plane", "obj.icp"),
+    ("tracking.object_tracker", "fit_quality", "obj.fitq"),
+    ("tracking.object_tracker", "ObjectTracker._flip_step", "obj.flip"),
+    ("tracking.object_tracker", "voxel_downsample", "obj.voxel"),
+    ("tracking.hand_tracker", "HandTracker.update", "hand"),
+    ("tracking.hand_tracker", "pso_minimise", "hand.pso"),
+    ("tracking.hand_tracker", "HandTracker._refine", "hand.refine"),
+)
+
+
+def _instrument(acc: dict[str, float]) -> list:
+    import importlib
+
+    undo = []
+    for mod_name, attr, key in _STAGES:
+        mod = importlib.import_module(mod_name)
+        owner, name = (mod, attr) if "." not in attr else (getattr(mod, attr.split(".")[0], None), attr.split(".")[1])
+        f = getattr(owner, name, None) if owner is not None else None
+        if f is None:
+            continue
+
+        def wrapped(*a, _f=f, _k=key, **kw):  # noqa: ANN001, ANN002, ANN003, ANN202
+            t = time.process_time()
+            try:
+                return _f(*a, **kw)
+            finally:
+                acc[_k] += time.process_time() - t
+
+        setattr(owner, name, wrapped)
+        undo.append((owner, name, f))
+    return undo
+
+
+def track_one(path: Path, segmentation: str, hand_budget: str | None = None, stages: bool = True) -> dict:
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
-    from tracking import hand_tracker as ht_mod
     from tracking.hand_model import HandShape, keypoints
-    from tracking.hand_tracker import HandTrackerConfig
-    from tracking.pso import PSOConfig
     from tracking.track import TrackConfig, track_session
 
     s = open_session(path)
     gt = load_ground_truth(path)
     shape = HandShape(**{k[len("hand_shape_"):]: gt[k] for k in gt if k.startswith("hand_shape_")})
-    cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=budget[0], n_generations=budget[1])),
-                      init="given", segmentation="colour", obj_class=str(gt["obj_class"]))
-    hand_cpu = [0.0]
-    orig = ht_mod.HandTracker.update
-
-    def timed(self, *a, **kw):  # noqa: ANN001, ANN002, ANN003, ANN202
-        t = time.process_time()
-        try:
-            return orig(self, *a, **kw)
-        finally:
-            hand_cpu[0] += time.process_time() - t
-
+    cfg = TrackConfig(hand=_hand_config(hand_budget), init="given", segmentation=segmentation,
+                      obj_class=str(gt["obj_class"]))
+    acc: dict[str, float] = defaultdict(float)
+    snap: dict[str, float] = {}
     stamps: list[float] = []
-    ht_mod.HandTracker.update = timed  # type: ignore[method-assign]
+
+    def progress(done: int, total: int) -> None:
+        stamps.append(time.process_time())
+        if done == 1:
+            snap.update(acc)
+
+    undo = _instrument(acc) if stages else []
     try:
         with tempfile.TemporaryDirectory() as td:
-            tr = track_session(s, cfg, initial_hand=gt["hand"][0], hand_shape=shape, work_dir=td,
-                               progress=lambda d, t: stamps.append(time.process_time()))
+            tr = track_session(s, cfg, initial_hand=gt["hand"][0], hand_shape=shape, work_dir=td, progress=progress)
     finally:
-        ht_mod.HandTracker.update = orig  # type: ignore[method-assign]
+        for owner, name, f in reversed(undo):
+            setattr(owner, name, f)
     n = len(tr)
     err = np.linalg.norm(keypoints(tr.hand, shape) - keypoints(gt["hand"][:n], shape), axis=2).mean(axis=1) * 1e3
     steady = (stamps[-1] - stamps[0]) / max(n - 1, 1)
-    return {"fps_cpu": 1.0 / max(steady, 1e-9), "ms_per_frame_cpu": 1e3 * steady,
-            "hand_ms_per_frame_cpu": 1e3 * hand_cpu[0] / n, "joint_mean_mm": float(np.nanmean(err)),
-            "joint_p95_mm": float(np.nanpercentile(err, 95)), "lost_frames": int(np.sum(~np.isfinite(err))),
-            "frames": n}
+    out = {"fps_cpu": 1.0 / max(steady, 1e-9), "ms_per_frame_cpu": 1e3 * steady, "frames": n,
+           "joint_mean_mm": float(np.nanmean(err)) if np.isfinite(err).any() else float("nan"),
+           "lost_frames": int(np.sum(~np.isfinite(err))),
+           "stages_ms_per_frame_cpu": {k: 1e3 * (acc[k] - snap.get(k, 0.0)) / max(n - 1, 1) for k in sorted(acc)},
+           "errors_mm": [float(e) for e in err]}
+    return out
+
+
+def speed_runs(paths: dict[str, Path]) -> dict:
+    track_one(paths["320x240"], "colour", stages=False)   # warm-up: numba compilation, model loading
+    out: dict = {}
+    for key, path in paths.items():
+        for seg in ("colour", "detect"):
+            r = track_one(path, seg)
+            r.pop("errors_mm")
+            out.setdefault(key, {})[seg] = r
+            log.warning("%s %s: %.2f frames/s", key, seg, r["fps_cpu"])
+    return out
+
+
+def _worker(args: argparse.Namespace) -> int:
+    paths = {k: Path(v) for k, v in json.loads(args.worker).items()}
+    print(json.dumps(speed_runs(paths)))
+    return 0
+
+
+def run_peer(peer: str, paths: dict[str, Path]) -> dict | None:
+    env = dict(os.environ, PYTHONPATH=str(Path(peer).resolve()))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--src", str(Path(peer).resolve()),
+           "--worker", json.dumps({k: str(v) for k, v in paths.items()})]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(Path(peer).resolve()))
+    if p.returncode != 0:
+        log.warning("peer %s failed: %s", peer, p.stderr[-2000:])
+        return None
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------------------------
+# error against budget
+# --------------------------------------------------------------------------------------------
+
+
+def budget_runs(root: Path, seeds: list[int], n_frames: int | None, budgets: list[str]) -> dict:
+    sessions = []
+    for k, seed in enumerate(seeds):
+        obj = ("bottle", "mug")[k % 2]
+        sessions.append(render(root, n_frames, seed, resolutions=((320, 240),), obj=obj)["320x240"])
+    out: dict = {}
+    for b in budgets:
+        errs, per, cpu, nfr, lost = [], [], 0.0, 0, 0
+        for path in sessions:
+            r = track_one(path, "colour", hand_budget=b, stages=False)
+            lost += r["lost_frames"]
+            e = np.nan_to_num(np.asarray(r["errors_mm"]), nan=LOST_MM)
+            errs.append(e)
+            per.append(float(e.mean()))
+            cpu += r["ms_per_frame_cpu"] * (r["frames"] - 1)
+            nfr += r["frames"] - 1
+        e = np.concatenate(errs)
+        hb = _budget(b)
+        out[b] = {"joint_mean_mm": float(e.mean()), "joint_p95_mm": float(np.percentile(e, 95)),
+                  "per_session_mean_mm": per, "frames": int(len(e)),
+                  "lost_frames": int(lost),
+                  "hypotheses_budget": hb["particles"] * (hb["generations"] + 1),
+                  "fps_cpu_320x240": nfr / max(cpu / 1e3, 1e-9)}
+        log.warning("budget %s: %.1f mm mean, %.1f p95, %.1f frames/s", b, out[b]["joint_mean_mm"],
+                    out[b]["joint_p95_mm"], out[b]["fps_cpu_320x240"])
+    return {"sessions": [str(p.name) for p in sessions], "configs": out}
 
 
 def plot(res: dict, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
-    for key, rows in res["runs"].items():
-        b = list(rows)
-        evals = [int(x.split("x")[0]) * (int(x.split("x")[1]) + 1) for x in b]
-        ax[0].plot(evals, [rows[x]["joint_mean_mm"] for x in b], "o-", label=key)
-        ax[1].plot(evals, [rows[x]["fps_cpu"] for x in b], "o-", label=key)
-    ax[0].set(xlabel="hypotheses per frame (particles x (generations + 1))", ylabel="mean keypoint error (mm)",
-              xscale="log")
-    ax[1].set(xlabel="hypotheses per frame", ylabel="frames/s (1 core, CPU time)", xscale="log")
-    ax[1].axhline(10, color="grey", ls=":", lw=1)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    bud = res.get("budget", {}).get("configs", {})
+    if bud:
+        names = list(bud)
+        x = [bud[n]["hypotheses_budget"] for n in names]
+        ax[0].scatter(x, [bud[n]["joint_mean_mm"] for n in names], label="mean", zorder=3)
+        ax[0].scatter(x, [bud[n]["joint_p95_mm"] for n in names], marker="^", label="p95", zorder=3)
+        for n, xi in zip(names, x):
+            ax[0].annotate(n, (xi, bud[n]["joint_mean_mm"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax[0].set(xlabel="hypotheses per frame (budget; early stop uses fewer)", ylabel="keypoint error (mm)",
+                  xscale="log", title=f"error vs PSO budget ({len(res['budget']['sessions'])} full sessions, 320x240)")
+    runs = res.get("runs", {})
+    labels, ours, peer = [], [], []
+    for key, segs in runs.items():
+        for seg, r in segs.items():
+            labels.append(f"{key}\n{seg}")
+            ours.append(r["fps_cpu"])
+            p = (res.get("peer") or {}).get(key, {}).get(seg)
+            peer.append(p["fps_cpu"] if p else np.nan)
+    if labels:
+        xs = np.arange(len(labels))
+        ax[1].bar(xs - 0.2, peer, 0.4, label="peer (main)")
+        ax[1].bar(xs + 0.2, ours, 0.4, label="this branch")
+        ax[1].set_xticks(xs, labels, fontsize=7)
+        ax[1].axhline(10, color="grey", ls=":", lw=1)
+        ax[1].set(ylabel="frames/s (1 core, CPU time)", title="default budget, per input size")
     for a in ax:
-        a.legend(fontsize=8)
+        a.legend(fontsize=7)
         a.grid(alpha=0.3)
-    fig.suptitle(f"hand tracking vs PSO budget (synthetic bottle session, {res['frames']} frames, given start)",
-                 fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
@@ -142,33 +301,39 @@ def plot(res: dict, out: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=12)
-    ap.add_argument("--budgets", default="16x10,32x15,64x25")
     ap.add_argument("--seed", type=int, default=7001)
+    ap.add_argument("--peer", default="/work/main", help="checkout compared in the same run ('' = none)")
+    ap.add_argument("--eval-seeds", default="9101,9102,9103")
+    ap.add_argument("--eval-frames", type=int, default=0, help="frames per budget session (0 = whole session)")
+    ap.add_argument("--budgets", default=DEFAULT_BUDGETS)
     ap.add_argument("--src", default=str(ROOT), help="checkout whose tracker is measured")
     ap.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
     ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "tracking_speed.png"))
+    ap.add_argument("--skip-speed", action="store_true")
+    ap.add_argument("--skip-budget", action="store_true")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     sys.path.insert(0, str(Path(args.src).resolve()))
     sys.path.insert(1, str(ROOT))
+    if args.worker:
+        return _worker(args)
     from benchmarks._results import write_result
 
-    budgets = _budgets(args.budgets)
-    res: dict = {"frames": args.frames, "seed": args.seed, "src": str(Path(args.src).resolve()), "runs": {}}
+    res: dict = {"frames": args.frames, "seed": args.seed, "src": str(Path(args.src).resolve()),
+                 "peer_src": args.peer or None, "cpu_time": "process_time, one thread"}
     with tempfile.TemporaryDirectory() as td:
-        paths = render(Path(td), args.frames, args.seed)
-        track_one(paths["320x240"], (8, 2))          # warm-up: numba compilation, model loading
-        for key, path in paths.items():
-            res["runs"][key] = {}
-            for p, g in budgets:
-                r = track_one(path, (p, g))
-                res["runs"][key][f"{p}x{g}"] = r
-                log.warning("%s %dx%d: %.2f frames/s (hand %.0f ms), joints %.1f mm", key, p, g, r["fps_cpu"],
-                            r["hand_ms_per_frame_cpu"], r["joint_mean_mm"])
-    big, small = f"{budgets[-1][0]}x{budgets[-1][1]}", f"{budgets[0][0]}x{budgets[0][1]}"
-    res["peer"] = {k: {"fps_ratio_largest_vs_smallest_budget": v[big]["fps_cpu"] / v[small]["fps_cpu"],
-                       "error_ratio_largest_vs_smallest_budget": v[big]["joint_mean_mm"] / v[small]["joint_mean_mm"]}
-                   for k, v in res["runs"].items()}
+        if not args.skip_speed:
+            paths = render(Path(td), args.frames, args.seed)
+            res["runs"] = speed_runs(paths)
+            if args.peer:
+                res["peer"] = run_peer(args.peer, paths)
+                if res["peer"]:
+                    res["speedup"] = {k: {s: res["peer"][k][s]["ms_per_frame_cpu"] / v[s]["ms_per_frame_cpu"]
+                                          for s in v} for k, v in res["runs"].items()}
+        if not args.skip_budget:
+            res["budget"] = budget_runs(Path(td), [int(s) for s in args.eval_seeds.split(",") if s],
+                                        args.eval_frames or None, [b for b in args.budgets.split(",") if b])
     res["figure"] = str(plot(res, Path(args.figure)))
     write_result("tracking_speed", res, args.out)
     print(json.dumps(res))

@@ -169,3 +169,55 @@ def test_subsampled_icp_converges_to_the_full_icp_pose() -> None:
         for T in (T_all, T_sub):
             assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 4e-3
             assert np.degrees(np.arccos(np.clip(T[:3, 2] @ T_true[:3, 2], -1, 1))) < 3.0
+
+
+def _recording(objective):
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def f(X: np.ndarray) -> np.ndarray:
+        v = objective(X)
+        seen.append((X.copy(), v.copy()))
+        return v
+    return f, seen
+
+
+def test_pso_early_stop_returns_the_best_particle_seen() -> None:
+    from tracking.pso import PSOConfig, pso_minimise
+
+    rng_obj = np.random.default_rng(SEED)
+    A = rng_obj.normal(size=(6, 6))
+    centre = rng_obj.normal(size=6)
+
+    def bumpy(X: np.ndarray) -> np.ndarray:   # a quadratic bowl with ripples: improvement stalls
+        d = (X - centre) @ A.T
+        return np.sum(d**2, axis=1) + 0.3 * np.sum(np.cos(5 * X), axis=1) + 3.0
+
+    cfg = PSOConfig(n_particles=16, n_generations=200, early_stop_generations=4, early_stop_tol=1e-3)
+    f, seen = _recording(bumpy)
+    res = pso_minimise(f, np.zeros(6), 0.5, cfg, np.random.default_rng(1))
+    X_all = np.vstack([x for x, _ in seen])
+    f_all = np.concatenate([v for _, v in seen])
+    assert res.n_evaluations == len(f_all) < cfg.n_evaluations          # it did stop early
+    assert len(res.history) == len(seen)
+    assert res.f == f_all.min()
+    np.testing.assert_array_equal(res.x, X_all[int(np.argmin(f_all))])
+    assert np.all(np.diff(res.history) <= 0)
+    # the last k generations gained less than the tolerance, the one before did not
+    k = cfg.early_stop_generations
+    gains = -np.diff(res.history)
+    assert np.all(gains[-k:] <= cfg.early_stop_tol * np.abs(res.history[-k:]))
+    assert gains[-k - 1] > cfg.early_stop_tol * abs(res.history[-k - 1])
+
+
+def test_pso_early_stop_on_a_flat_objective_runs_k_generations() -> None:
+    from tracking.pso import PSOConfig, pso_minimise
+
+    cfg = PSOConfig(n_particles=8, n_generations=50, early_stop_generations=3)
+    res = pso_minimise(lambda X: np.ones(len(X)), np.zeros(4), 0.1, cfg, np.random.default_rng(0))
+    assert res.n_evaluations == 8 * (3 + 1)
+    # disabled: the whole budget, and the same first generations as with early stopping
+    full = pso_minimise(lambda X: np.ones(len(X)), np.zeros(4), 0.1,
+                        PSOConfig(n_particles=8, n_generations=50), np.random.default_rng(0))
+    assert full.n_evaluations == cfg.n_evaluations
+    with pytest.raises(ValueError, match="early_stop"):
+        PSOConfig(early_stop_generations=-1)

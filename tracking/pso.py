@@ -55,6 +55,12 @@ class PSOConfig:
         0 disables it.
     randomise_every : int
         Period of the re-sampling (generations).
+    early_stop_generations : int
+        Stop when the swarm's best objective has not improved by more than
+        ``early_stop_tol * max(|f|, 1e-12)`` for this many generations in a row (the result is
+        still the best position seen). 0 disables early stopping (always ``n_generations``).
+    early_stop_tol : float
+        Relative improvement below which a generation counts as no improvement.
     """
 
     n_particles: int = 64
@@ -63,8 +69,14 @@ class PSOConfig:
     social: float = 1.3
     randomise_fraction: float = 0.0
     randomise_every: int = 3
+    early_stop_generations: int = 0
+    early_stop_tol: float = 1e-3
 
     def __post_init__(self) -> None:
+        if int(self.early_stop_generations) < 0 or not (np.isfinite(self.early_stop_tol) and self.early_stop_tol >= 0):
+            raise ValueError("PSOConfig: early_stop_generations >= 0 and a finite early_stop_tol >= 0 expected, got "
+                             f"{self.early_stop_generations}, {self.early_stop_tol}")
+        object.__setattr__(self, "early_stop_generations", int(self.early_stop_generations))
         if int(self.n_particles) < 2:
             raise ValueError(f"PSOConfig.n_particles: expected >= 2, got {self.n_particles}")
         if int(self.n_generations) < 0:
@@ -117,8 +129,8 @@ class PSOResult:
     f : float
         Objective at ``x``.
     n_evaluations : int
-        Objective evaluations used.
-    history : ndarray, shape (n_generations + 1,)
+        Objective evaluations used (fewer than the budget after an early stop).
+    history : ndarray, shape (generations run + 1,)
         Best objective value after each generation (non-increasing).
     swarm : ndarray, shape (N, D)
         Personal-best positions at the end (useful to seed the next frame).
@@ -225,7 +237,11 @@ def pso_minimise(
     K = config.constriction
     c1, c2 = config.cognitive, config.social
     n_re = int(round(config.randomise_fraction * n))
+    stall, n_gen = 0, 0
     for gen in range(config.n_generations):
+        if config.early_stop_generations and stall >= config.early_stop_generations:
+            break
+        n_gen += 1
         r1 = rng.random((n, d))
         r2 = rng.random((n, d))
         V = K * (V + c1 * r1 * (P - X) + c2 * r2 * (P[g] - X))
@@ -243,8 +259,10 @@ def pso_minimise(
         P[better] = X[better]
         fP[better] = f[better]
         g = int(np.argmin(fP))
+        gained = history[-1] - fP[g]
+        stall = 0 if gained > config.early_stop_tol * max(abs(float(fP[g])), 1e-12) else stall + 1
         history.append(fP[g])
     return PSOResult(
-        x=P[g].copy(), f=float(fP[g]), n_evaluations=n * (config.n_generations + 1),
+        x=P[g].copy(), f=float(fP[g]), n_evaluations=n * (n_gen + 1),
         history=np.asarray(history), swarm=P,
     )

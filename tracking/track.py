@@ -60,7 +60,7 @@ import numpy as np
 
 from perception.atomic import atomic_save_npz
 from perception.geometry import register_depth_to_color
-from perception.objects import ObjectCandidateConfig, object_candidates
+from perception.objects import ObjectCandidateConfig, object_candidates, table_support_hull
 from perception.se3 import invert
 from perception.segmentation import (
     ObjectColorConfig,
@@ -390,6 +390,7 @@ class _SessionTracker:
         self._reset_carry()
         self.detect_ms: list[float] = []
         self.roi: tuple[int, int, int, int] | None = None   # next frame's segmentation region
+        self.support_hull: np.ndarray | None = None             # table hull ("detect"; whole frames)
         self.n_full_frames = 0                                 # frames segmented whole (diagnostics)
 
     @property
@@ -475,6 +476,17 @@ class _SessionTracker:
             self.n_full_frames += 1
             return None
         return self.roi
+
+    def _union_roi(self, roi: tuple[int, int, int, int], mask: np.ndarray) -> tuple[int, int, int, int]:
+        """``roi`` grown to hold ``mask``'s box (with the usual margin)."""
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        if len(rows) == 0:
+            return roi
+        g = int(round(_ROI_MARGIN * self.intr.width))
+        x0, y0 = min(roi[0], max(int(cols[0]) - g, 0)), min(roi[1], max(int(rows[0]) - g, 0))
+        x1 = max(roi[0] + roi[2], min(int(cols[-1]) + 1 + g, self.intr.width))
+        y1 = max(roi[1] + roi[3], min(int(rows[-1]) + 1 + g, self.intr.height))
+        return (x0, y0, x1 - x0, y1 - y0)
 
     def _next_roi(self, used: tuple[int, int, int, int] | None, *masks: np.ndarray) -> None:
         """The next frame's region: the masks' box grown (None when one is empty or at the border)."""
@@ -685,10 +697,20 @@ class _SessionTracker:
         palm = None
         if det.ok:
             palm = (self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3])
+        roi = self._frame_roi(i) if self.ot is not None and self.obj_centre is not None else None
+        if roi is not None and det.ok:   # this frame's hand is in the region too
+            roi = self._union_roi(roi, det.mask)
+        if roi is None and self.cand_cfg.require_support:
+            # the table does not move: its hull is found on whole frames and reused in between
+            self.support_hull = table_support_hull(depth, self.intr, self.T_table_camera, self.cand_cfg)
         cands = object_candidates(depth, self.intr, self.T_table_camera,
                                   exclude_mask=(det.mask | det.arm_mask) if det.ok else None,
-                                  color=frame.color, hand_point_table=palm, config=self.cand_cfg)
+                                  color=frame.color, hand_point_table=palm, config=self.cand_cfg,
+                                  roi=roi, support_hull_xy=self.support_hull)
         reasons = self._track_object_detect(i, cands, palm, frames, notes)
+        near = [c.mask for c in cands if self.obj_centre is not None
+                and np.linalg.norm(c.centroid_table - self.obj_centre) <= _ASSOCIATION_RADIUS_M]
+        self._next_roi(roi, det.mask if det.ok else None, np.logical_or.reduce(near) if near else None)
         if det.ok:
             self.n_no_hand = 0
             hand_reasons = self._track_hand(i, depth, det.mask, frames, notes, palm_table=palm)
