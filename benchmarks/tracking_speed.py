@@ -311,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "tracking_speed.png"))
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-budget", action="store_true")
+    ap.add_argument("--combine", nargs="*", default=None,
+                    help="result JSON files of earlier runs (e.g. one --skip-budget, one --skip-speed) to merge, "
+                         "plot and write instead of measuring")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -322,6 +325,15 @@ def main(argv: list[str] | None = None) -> int:
 
     res: dict = {"frames": args.frames, "seed": args.seed, "src": str(Path(args.src).resolve()),
                  "peer_src": args.peer or None, "cpu_time": "process_time, one thread"}
+    if args.combine:
+        res = {"combined_from": []}
+        for f in args.combine:
+            d = json.loads(Path(f).read_text())
+            res["combined_from"].append({"file": str(f), "provenance": d.get("provenance")})
+            for k, v in d["result"].items():
+                if k not in ("figure",) and (k not in res or v):
+                    res[k] = v
+        args.skip_speed = args.skip_budget = True
     with tempfile.TemporaryDirectory() as td:
         if not args.skip_speed:
             paths = render(Path(td), args.frames, args.seed)

@@ -431,10 +431,8 @@ def _rotvec_of(R: np.ndarray) -> np.ndarray:
     return v * (np.arctan2(s, c) / s)
 
 
-#: Observed points of the tracking ICP's coarse phase (:func:`icp_point_to_plane`, ``max_points``).
+#: Observed points of the tracking ICP (:func:`icp_point_to_plane`, ``max_points``).
 ICP_MAX_POINTS = 600
-#: Iterations on all points after the subsampled ones have converged (see ``max_points``).
-ICP_FINE_ITERATIONS = 4
 
 
 def icp_point_to_plane(
@@ -471,13 +469,13 @@ def icp_point_to_plane(
     max_iteration : int, optional
         Overrides ``config.icp_max_iteration``.
     max_points : int, optional
-        Coarse to fine: the iterations run on at most this many observed points (evenly
-        strided; a voxel-downsampled cloud is in voxel order, so the subset stays spread over
-        the object) until they converge, then at most :data:`ICP_FINE_ITERATIONS` more on all
-        points, so the pose is the full cloud's. Default 0 = all points throughout (the former
-        behaviour; registration and the flip check use it); :class:`ObjectTracker` tracks with
-        :data:`ICP_MAX_POINTS`. A 5 mm voxel grid saturates at about 1000 points on a bottle
-        (640x480 input; 320x240 gives about 300), so the cap bounds the work per frame.
+        At most this many observed points take part (evenly strided; a voxel-downsampled cloud
+        is in voxel order, so the subset stays spread over the object). Default 0 = all points
+        (the former behaviour; registration and the flip check use it); :class:`ObjectTracker`
+        tracks with :data:`ICP_MAX_POINTS`. A 5 mm voxel grid saturates at about 1100 points on
+        a bottle (640x480 input; 320x240 gives about 300), so the cap halves the tracking ICP at
+        640x480 and bounds it at any input size. (A fine phase on all points after the
+        subsampled one was tried and dropped: it cost more than it saved.)
 
     Returns
     -------
@@ -534,21 +532,13 @@ def icp_point_to_plane(
         w_, v_ = xi[:3], xi[3:]
         return make_T(_rodrigues(w_) @ R, c + v_), bool(np.linalg.norm(w_) < 2e-5 and np.linalg.norm(v_) < 2e-6), False
 
-    coarse = 0 < cap < len(full_obs)
-    obs = full_obs[np.linspace(0, len(full_obs) - 1, cap).astype(np.int64)] if coarse else full_obs
-    it = 0
+    obs = full_obs[np.linspace(0, len(full_obs) - 1, cap).astype(np.int64)] if 0 < cap < len(full_obs) else full_obs
     for it in range(n_it):
         if it in refresh:
             visible(T[:3, :3], T[:3, 3])
         T, done, empty = step(obs, T, dists[it])
         if empty or (done and it >= 3):
             break
-    if coarse:   # fine phase: all points at the final correspondence distance
-        visible(T[:3, :3], T[:3, 3])
-        for _ in range(ICP_FINE_ITERATIONS):
-            T, done, empty = step(full_obs, T, dists[it])
-            if done or empty:
-                break
     return T
 
 

@@ -32,6 +32,9 @@ below ``HandTrackerConfig.lost_confidence`` (``"hand-lost"``) has NaN hand param
 (``"object-lost"``) has a NaN pose. The trackers keep their internal state (the next frame starts
 from it); only the reported values are withheld. ``Track.reasons`` says why, per frame.
 
+Per-frame segmentation and object candidates work in a region of interest around the last
+frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image.
+
 Work is done in chunks of ``TrackConfig.chunk_frames`` frames; each finished chunk is saved
 atomically as ``<session>/derived/track_chunks/chunk_XXXXX.npz`` together with the trackers'
 state, so an interrupted run resumes after the last finished chunk. Chunks of a different
@@ -132,6 +135,9 @@ _PALM_JUMP_M = 0.15
 #: the cost does not grow with the image. The whole frame is segmented again on the first frame
 #: of every chunk, every ``_ROI_FULL_EVERY`` frames (``i % _ROI_FULL_EVERY == 0``), after a frame
 #: without hand or object, and when a mask touched the region's border (it may leave it).
+#: ``"detect"``: the object candidates are found in that region joined with this frame's detected
+#: hand, only once an object is tracked; the table's hull (``require_support``) is found on the
+#: chunk's first frame and reused.
 _ROI_GROW = 0.25
 _ROI_MARGIN = 0.08
 _ROI_FULL_EVERY = 30
@@ -390,7 +396,7 @@ class _SessionTracker:
         self._reset_carry()
         self.detect_ms: list[float] = []
         self.roi: tuple[int, int, int, int] | None = None   # next frame's segmentation region
-        self.support_hull: np.ndarray | None = None             # table hull ("detect"; whole frames)
+        self.support_hull: np.ndarray | None = None             # table hull ("detect"; once per chunk)
         self.n_full_frames = 0                                 # frames segmented whole (diagnostics)
 
     @property
@@ -469,6 +475,7 @@ class _SessionTracker:
         """Re-seed the hand tracker per chunk, so a resumed run equals an uninterrupted one."""
         self.ht.rng = np.random.default_rng([self.cfg.seed, k])
         self.roi = None   # the chunk's first frame is segmented whole (resumed == uninterrupted)
+        self.support_hull = None
 
     def _frame_roi(self, i: int) -> tuple[int, int, int, int] | None:
         """This frame's segmentation region (None: the whole frame); see ``_ROI_FULL_EVERY``."""
@@ -700,8 +707,8 @@ class _SessionTracker:
         roi = self._frame_roi(i) if self.ot is not None and self.obj_centre is not None else None
         if roi is not None and det.ok:   # this frame's hand is in the region too
             roi = self._union_roi(roi, det.mask)
-        if roi is None and self.cand_cfg.require_support:
-            # the table does not move: its hull is found on whole frames and reused in between
+        if self.support_hull is None and self.cand_cfg.require_support:
+            # the table does not move: its hull is found on the chunk's first frame and reused
             self.support_hull = table_support_hull(depth, self.intr, self.T_table_camera, self.cand_cfg)
         cands = object_candidates(depth, self.intr, self.T_table_camera,
                                   exclude_mask=(det.mask | det.arm_mask) if det.ok else None,
