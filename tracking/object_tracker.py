@@ -410,6 +410,31 @@ def fit_quality(observed: np.ndarray, T_table_object: np.ndarray, model: MeshLik
     return FitQuality(fitness=fitness, rmse_m=rmse, coverage=coverage, score=fitness * coverage)
 
 
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (closed form; the ICP step is small, no scipy call)."""
+    th = float(np.sqrt(w @ w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-8:
+        return np.eye(3) + K
+    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
+
+
+def _rotvec_of(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix: atan2 form, exact away from a half turn (else scipy)."""
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    if c < -0.9:
+        return matrix_to_rotvec(R)
+    s = float(np.sqrt(v @ v))
+    if s < 1e-12:
+        return v
+    return v * (np.arctan2(s, c) / s)
+
+
+#: Observed points of the tracking ICP (:func:`icp_point_to_plane`, ``max_points``).
+ICP_MAX_POINTS = 600
+
+
 def icp_point_to_plane(
     observed: np.ndarray,
     model: MeshLike,
@@ -419,6 +444,7 @@ def icp_point_to_plane(
     T_prior: np.ndarray | None = None,
     camera_centre_table: np.ndarray | None = None,
     max_iteration: int | None = None,
+    max_points: int | None = None,
 ) -> np.ndarray:
     """Point-to-plane ICP (Gauss-Newton) with an optional Gaussian prior on the pose.
 
@@ -442,35 +468,48 @@ def icp_point_to_plane(
         For back-face culling of the model points.
     max_iteration : int, optional
         Overrides ``config.icp_max_iteration``.
+    max_points : int, optional
+        At most this many observed points take part (evenly strided; a voxel-downsampled cloud
+        is in voxel order, so the subset stays spread over the object). Default 0 = all points
+        (the former behaviour; registration and the flip check use it); :class:`ObjectTracker`
+        tracks with :data:`ICP_MAX_POINTS`. A 5 mm voxel grid saturates at about 1100 points on
+        a bottle (640x480 input; 320x240 gives about 300), so the cap halves the tracking ICP at
+        640x480 and bounds it at any input size. (A fine phase on all points after the
+        subsampled one was tried and dropped: it cost more than it saved.)
 
     Returns
     -------
     T_table_object : ndarray, shape (4, 4)
     """
     pts, nrm, _ = model_cloud(model, config.n_model_points, config.seed)
+    cap = 0 if max_points is None else int(max_points)
+    full_obs = np.asarray(observed)
     T = np.array(T_init, dtype=np.float64)
     n_it = int(max_iteration or config.icp_max_iteration)
     dists = np.geomspace(config.icp_distance_start_m, config.icp_distance_end_m, max(n_it, 1))
     sp = config.point_sigma_m
     refresh = {0, n_it // 2}  # visibility is recomputed at the start and half-way
-    for it in range(n_it):
+    vis: list[Any] = []       # [tree, points, normals] of the camera-facing model samples
+
+    def visible(R: np.ndarray, c: np.ndarray) -> None:
+        face = facing_mask(pts @ R.T + c, nrm @ R.T, camera_centre_table, zbuffer_bin_m=config.zbuffer_bin_m)
+        if face.sum() < 10:
+            face = np.ones(len(pts), bool)
+        vis[:] = [cKDTree(pts[face]), pts[face], nrm[face]]
+
+    def step(obs: np.ndarray, T: np.ndarray, dist: float) -> tuple[np.ndarray, bool, bool]:
+        """One Gauss-Newton step: (new pose, converged, no information)."""
         R, c = T[:3, :3], T[:3, 3]
-        if it in refresh:
-            face = facing_mask(pts @ R.T + c, nrm @ R.T, camera_centre_table,
-                               zbuffer_bin_m=config.zbuffer_bin_m)
-            if face.sum() < 10:
-                face = np.ones(len(pts), bool)
-            tree = cKDTree(pts[face])
-            sub_p, sub_n = pts[face], nrm[face]
-        obs_obj = (observed - c) @ R  # R^T (p - c)
-        d, j = tree.query(obs_obj, k=1, distance_upper_bound=dists[it])
+        tree, sub_p, sub_n = vis
+        obs_obj = (obs - c) @ R  # R^T (p - c)
+        d, j = tree.query(obs_obj, k=1, distance_upper_bound=dist)
         ok = np.isfinite(d)
         H = np.zeros((6, 6))
         g = np.zeros(6)
         if ok.sum() >= 6:
             q = sub_p[j[ok]] @ R.T + c  # table frame
             n = sub_n[j[ok]] @ R.T
-            p = observed[ok]
+            p = obs[ok]
             r = np.einsum("ij,ij->i", n, q - p)
             J = np.hstack([np.cross(q - c, n), n])
             w = np.minimum(1.0, 1.5 * sp / np.maximum(np.abs(r), 1e-12))  # Huber
@@ -479,7 +518,7 @@ def icp_point_to_plane(
             g += Jw.T @ r
         if T_prior is not None:
             rt = c - T_prior[:3, 3]
-            rr = matrix_to_rotvec(R @ T_prior[:3, :3].T)
+            rr = _rotvec_of(R @ T_prior[:3, :3].T)
             lt = 1.0 / config.prior_sigma_translation_m**2
             lr = 1.0 / config.prior_sigma_rotation_rad**2
             H[:3, :3] += lr * np.eye(3)
@@ -487,12 +526,18 @@ def icp_point_to_plane(
             g[:3] += lr * rr
             g[3:] += lt * rt
         if not H.any():
-            break
+            return T, True, True
         H += 1e-6 * np.trace(H) / 6 * np.eye(6) + 1e-9 * np.eye(6)
         xi = -np.linalg.solve(H, g)
         w_, v_ = xi[:3], xi[3:]
-        T = make_T(rotvec_to_matrix(w_) @ R, c + v_)
-        if np.linalg.norm(w_) < 2e-5 and np.linalg.norm(v_) < 2e-6 and it >= 3:
+        return make_T(_rodrigues(w_) @ R, c + v_), bool(np.linalg.norm(w_) < 2e-5 and np.linalg.norm(v_) < 2e-6), False
+
+    obs = full_obs[np.linspace(0, len(full_obs) - 1, cap).astype(np.int64)] if 0 < cap < len(full_obs) else full_obs
+    for it in range(n_it):
+        if it in refresh:
+            visible(T[:3, :3], T[:3, 3])
+        T, done, empty = step(obs, T, dists[it])
+        if empty or (done and it >= 3):
             break
     return T
 
@@ -517,16 +562,28 @@ def _o3d_cloud(points: np.ndarray, normals: np.ndarray | None, radius: float,
 
 
 def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """Mean point per occupied voxel, shape (M, 3) (NaN rows are dropped first)."""
+    """Mean point per occupied voxel, shape (M, 3) (NaN rows are dropped first).
+
+    Voxels come out in lexicographic order of their integer (x, y, z) index. The three indices
+    are packed into one int64 key (row-major over the cloud's index box), so one 1-D sort and
+    three ``bincount`` sums do the work (the former ``unique(axis=0)`` + ``add.at`` took about
+    10 ms for 6000 points; the result is the same).
+    """
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts) == 0:
         return pts.reshape(0, 3)
     keys = np.floor(pts / voxel_m).astype(np.int64)
-    _, inv, cnt = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, inv, cnt = np.unique(flat, return_inverse=True, return_counts=True)
+    else:  # a cloud spanning an absurd box: the general (slower) path
+        _, inv, cnt = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
-    out = np.zeros((len(cnt), 3))
-    np.add.at(out, inv, pts)
+    m = len(cnt)
+    out = np.stack([np.bincount(inv, weights=pts[:, k], minlength=m) for k in range(3)], axis=1)
     return out / cnt[:, None]
 
 
@@ -953,7 +1010,7 @@ class ObjectTracker:
             return ObjectStep(T, self._confidence(reg.quality), "ok",
                               "; ".join(filter(None, [f"initial registration ({reg.method})", note])), reg.quality)
         T = icp_point_to_plane(down, self.model, T_pred, c, T_prior=T_pred,
-                               camera_centre_table=self.camera_centre_table)
+                               camera_centre_table=self.camera_centre_table, max_points=ICP_MAX_POINTS)
         q = fit_quality(down, T, self.model, c, self.camera_centre_table)
         why = self._degraded(q)
         if not why:

@@ -32,6 +32,9 @@ below ``HandTrackerConfig.lost_confidence`` (``"hand-lost"``) has NaN hand param
 (``"object-lost"``) has a NaN pose. The trackers keep their internal state (the next frame starts
 from it); only the reported values are withheld. ``Track.reasons`` says why, per frame.
 
+Per-frame segmentation and object candidates work in a region of interest around the last
+frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image.
+
 Work is done in chunks of ``TrackConfig.chunk_frames`` frames; each finished chunk is saved
 atomically as ``<session>/derived/track_chunks/chunk_XXXXX.npz`` together with the trackers'
 state, so an interrupted run resumes after the last finished chunk. Chunks of a different
@@ -51,7 +54,7 @@ import json
 import logging
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +63,7 @@ import numpy as np
 
 from perception.atomic import atomic_save_npz
 from perception.geometry import register_depth_to_color
-from perception.objects import ObjectCandidateConfig, object_candidates
+from perception.objects import ObjectCandidateConfig, object_candidates, table_support_hull
 from perception.se3 import invert
 from perception.segmentation import (
     ObjectColorConfig,
@@ -125,6 +128,18 @@ _GRASP_DISTANCE_M = 0.05
 _RELEASE_DISTANCE_M = 0.08
 #: A detected palm this far from the tracked palm re-initialises the hand tracker at once.
 _PALM_JUMP_M = 0.15
+#: Region of interest of the per-frame segmentation (both modes): after a frame that found the
+#: hand (and the object), the next frame is segmented only in the bounding box of their masks
+#: grown by ``_ROI_GROW`` of its size plus ``_ROI_MARGIN`` of the image width on each side, so
+#: the cost does not grow with the image. The whole frame is segmented again on the first frame
+#: of every chunk, every ``_ROI_FULL_EVERY`` frames (``i % _ROI_FULL_EVERY == 0``), after a frame
+#: without hand or object, and when a mask touched the region's border (it may leave it).
+#: ``"detect"``: the object candidates are found in that region joined with this frame's detected
+#: hand, only once an object is tracked; the table's hull (``require_support``) is found on the
+#: chunk's first frame and reused.
+_ROI_GROW = 0.25
+_ROI_MARGIN = 0.08
+_ROI_FULL_EVERY = 30
 
 
 @dataclass(frozen=True)
@@ -275,7 +290,27 @@ def hand_parts_mask(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     Returns
     -------
     ndarray, bool, shape (H, W)
+
+    Notes
+    -----
+    The work is done in the bounding box of ``mask`` (intrinsics shifted to it), so its cost
+    follows the hand's size in pixels, not the image's; the result is the same.
     """
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return np.zeros(mask.shape, bool)
+    if len(rows) < mask.shape[0] or len(cols) < mask.shape[1]:
+        sl = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        sub = replace(intrinsics, cx=intrinsics.cx - cols[0], cy=intrinsics.cy - rows[0],
+                      width=int(cols[-1] + 1 - cols[0]), height=int(rows[-1] + 1 - rows[0]))
+        out = np.zeros(mask.shape, bool)
+        out[sl] = _hand_parts_box(np.asarray(mask)[sl], depth_m[sl], sub, main_min_px, radius_m, min_px)
+        return out
+    return _hand_parts_box(mask, depth_m, intrinsics, main_min_px, radius_m, min_px)
+
+
+def _hand_parts_box(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                    main_min_px: int, radius_m: float, min_px: int) -> np.ndarray:
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros(mask.shape, bool)
@@ -370,6 +405,9 @@ class _SessionTracker:
             from perception.skin import ColourHandRefiner, ColourHandRefinerConfig
 
             self.refiner = ColourHandRefiner(self.intr, ColourHandRefinerConfig(max_components=16 if self.split else 1))
+        self.roi: tuple[int, int, int, int] | None = None   # next frame's segmentation region
+        self.support_hull: np.ndarray | None = None             # table hull ("detect"; once per chunk)
+        self.n_full_frames = 0                                 # frames segmented whole (diagnostics)
 
     @property
     def library(self) -> ObjectLibrary:
@@ -457,6 +495,49 @@ class _SessionTracker:
     def start_chunk(self, k: int) -> None:
         """Re-seed the hand tracker per chunk, so a resumed run equals an uninterrupted one."""
         self.ht.rng = np.random.default_rng([self.cfg.seed, k])
+        self.roi = None   # the chunk's first frame is segmented whole (resumed == uninterrupted)
+        self.support_hull = None
+
+    def _frame_roi(self, i: int) -> tuple[int, int, int, int] | None:
+        """This frame's segmentation region (None: the whole frame); see ``_ROI_FULL_EVERY``."""
+        if self.roi is None or i % _ROI_FULL_EVERY == 0:
+            self.n_full_frames += 1
+            return None
+        return self.roi
+
+    def _union_roi(self, roi: tuple[int, int, int, int], mask: np.ndarray) -> tuple[int, int, int, int]:
+        """``roi`` grown to hold ``mask``'s box (with the usual margin)."""
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        if len(rows) == 0:
+            return roi
+        g = int(round(_ROI_MARGIN * self.intr.width))
+        x0, y0 = min(roi[0], max(int(cols[0]) - g, 0)), min(roi[1], max(int(rows[0]) - g, 0))
+        x1 = max(roi[0] + roi[2], min(int(cols[-1]) + 1 + g, self.intr.width))
+        y1 = max(roi[1] + roi[3], min(int(rows[-1]) + 1 + g, self.intr.height))
+        return (x0, y0, x1 - x0, y1 - y0)
+
+    def _next_roi(self, used: tuple[int, int, int, int] | None, *masks: np.ndarray) -> None:
+        """The next frame's region: the masks' box grown (None when one is empty or at the border)."""
+        self.roi = None
+        boxes = []
+        for m in masks:
+            if m is None or not m.any():
+                return
+            rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+            boxes.append((cols[0], rows[0], cols[-1] + 1, rows[-1] + 1))
+        if not boxes:
+            return
+        x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+        x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+        W, H = self.intr.width, self.intr.height
+        if used is not None:   # a mask at the region's border may continue outside it
+            ux, uy, uw, uh = used
+            if (x0 <= max(ux, 0) and ux > 0) or (y0 <= max(uy, 0) and uy > 0) \
+                    or (x1 >= ux + uw and ux + uw < W) or (y1 >= uy + uh and uy + uh < H):
+                return
+        g = int(round(_ROI_GROW * max(x1 - x0, y1 - y0) + _ROI_MARGIN * W))
+        x0, y0, x1, y1 = max(x0 - g, 0), max(y0 - g, 0), min(x1 + g, W), min(y1 + g, H)
+        self.roi = (int(x0), int(y0), int(x1 - x0), int(y1 - y0))
 
     # ------------------------------------------------------------------ per frame
     def track_frame(self, i: int, frames: FrameRecords) -> None:
@@ -490,13 +571,15 @@ class _SessionTracker:
     # ---- the thesis's colour segmentation
     def _track_frame_colour(self, i: int, frame: Frame, depth: np.ndarray,
                             frames: FrameRecords) -> tuple[list[str], list[str]]:
-        seg = self._segment(frame, depth)
+        roi = self._frame_roi(i)
+        seg = self._segment(frame, depth, roi=roi)
         hand_mask = seg.hand_mask
         palm_table = None
         if self.refiner is not None:   # learned skin (overexposure) and the forearm cut at the wrist
             hand_mask, palm_cam = self.refiner.refine(frame.color, depth, hand_mask, seg.above_table_mask)
             if palm_cam is not None and self.ht.x is None:
                 palm_table = self.T_table_camera[:3, :3] @ palm_cam + self.T_table_camera[:3, 3]
+        self._next_roi(roi, seg.hand_mask, seg.object_mask)
         if self.split:
             hand_mask = hand_parts_mask(hand_mask, depth, self.intr, self.main_min_px,
                                         self.cfg.hand_part_radius_m, self.cfg.hand_part_min_px)
@@ -555,9 +638,9 @@ class _SessionTracker:
         elif self.ot.grasped:
             self.ot.release()
 
-    def _segment(self, frame: Frame, depth: np.ndarray) -> Any:
+    def _segment(self, frame: Frame, depth: np.ndarray, roi: tuple[int, int, int, int] | None = None) -> Any:
         self._refine_plane(depth)
-        return segment_frame(frame, self.calibration, self.seg_cfg, plane=self.plane)
+        return segment_frame(frame, self.calibration, self.seg_cfg, plane=self.plane, roi=roi)
 
     def _refine_plane(self, depth: np.ndarray) -> None:
         if self.plane is None:
@@ -647,10 +730,20 @@ class _SessionTracker:
         palm = None
         if det.ok:
             palm = (self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3])
+        roi = self._frame_roi(i) if self.ot is not None and self.obj_centre is not None else None
+        if roi is not None and det.ok:   # this frame's hand is in the region too
+            roi = self._union_roi(roi, det.mask)
+        if self.support_hull is None and self.cand_cfg.require_support:
+            # the table does not move: its hull is found on the chunk's first frame and reused
+            self.support_hull = table_support_hull(depth, self.intr, self.T_table_camera, self.cand_cfg)
         cands = object_candidates(depth, self.intr, self.T_table_camera,
                                   exclude_mask=(det.mask | det.arm_mask) if det.ok else None,
-                                  color=frame.color, hand_point_table=palm, config=self.cand_cfg)
+                                  color=frame.color, hand_point_table=palm, config=self.cand_cfg,
+                                  roi=roi, support_hull_xy=self.support_hull)
         reasons = self._track_object_detect(i, cands, palm, frames, notes)
+        near = [c.mask for c in cands if self.obj_centre is not None
+                and np.linalg.norm(c.centroid_table - self.obj_centre) <= _ASSOCIATION_RADIUS_M]
+        self._next_roi(roi, det.mask if det.ok else None, np.logical_or.reduce(near) if near else None)
         if det.ok:
             self.n_no_hand = 0
             hand_reasons = self._track_hand(i, depth, det.mask, frames, notes, palm_table=palm)
