@@ -173,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         "per_seed": [{k: v for k, v in r.items() if k != "folds"} for r in runs],
     }
     name = "activity_louo_quick" if q else "activity_louo"
-    path = write_result(name, {**result, "folds": [r["folds"] for r in runs]}, args.out_dir)
+    path = write_result(name, {**result, "folds": [r["folds"] for r in runs]}, args.out_dir,
+                        seeds=list(args.seeds))
     short = {"benchmark": "activity_louo", "quick": q, "seeds": list(args.seeds), "seconds": round(total_s, 1),
              "results_file": str(path),
              "frame_accuracy": {m: {f"{lvl}_{mode}": round(d[mode][lvl]["accuracy"]["mean"], 4)

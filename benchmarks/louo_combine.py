@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
     out = combine(args.files)
-    path = write_result(args.name, {"combined": True, **out}, args.out_dir)
+    path = write_result(args.name, {"combined": True, **out}, args.out_dir, seeds=out["seeds"])
     short = {m: {lvl: round(out["summary"][m]["offline"][lvl]["accuracy"]["mean"], 4)
                  for lvl in ("adl", "ap")} for m in out["summary"]}
     print(json.dumps({"benchmark": "louo_combine", "seeds": out["seeds"], "results_file": str(path),

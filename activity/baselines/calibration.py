@@ -270,7 +270,7 @@ class CalibratedClassifier:
 
     # ---- surface ----------------------------------------------------------------------
     def fit(self, X: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None,
-            lengths: Sequence[int] | None = None) -> CalibratedClassifier:
+            lengths: Sequence[int] | None = None, out_of_fold: bool = True) -> CalibratedClassifier:
         """Fit on frames ``X`` (n, D) with labels ``y`` (n,), ``-1`` = do not learn from.
 
         Parameters
@@ -278,6 +278,9 @@ class CalibratedClassifier:
         groups : per-frame group ids (n,), constant within sequences when ``lengths`` is given;
             None: one group per sequence (``lengths``), else per frame is refused.
         lengths : sequence lengths (required for ``uses_lengths`` estimators).
+        out_of_fold : compute the out-of-fold scores (``oof_proba_``, ``fold_``). False (only
+            with ``method="none"``, where nothing is calibrated on them): the estimator is fitted
+            once, on all frames, and ``oof_proba_`` and ``fold_`` are None.
         """
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y, np.int64)
@@ -291,10 +294,20 @@ class CalibratedClassifier:
                     "CalibratedClassifier: expected groups (n,) or lengths; calibrating on folds of "
                     "single frames is refused")
             L = np.ones(n, np.int64)
+        if not out_of_fold and self.method != "none":
+            raise ActivityInputError(
+                f"CalibratedClassifier.fit: out_of_fold=False needs method='none', got {self.method!r}")
         seq_g = sequence_groups(L, groups)
         if y.shape != (n,) or (y >= self.n_classes).any() or (y < -1).any():
             raise ActivityInputError(f"y: expected ints in [-1, {self.n_classes}) of shape ({n},), got {y.shape}")
         rng = np.random.default_rng(self.random_state)
+        self.classes_ = np.arange(self.n_classes)
+        if not out_of_fold:
+            self.calibrated_ = False
+            self.fold_ = self.oof_proba_ = None
+            self.platt_, self.temperature_ = np.zeros((self.n_classes, 2)), 1.0
+            self.estimator_ = self._fit_one(X, y, L if self.uses_lengths else None, rng)
+            return self
         k = n_group_folds(seq_g, self.n_folds)
         seq_fold = group_folds(seq_g, self.n_folds, rng)
         fold = np.repeat(seq_fold, L)

@@ -8,10 +8,13 @@ object class as ADL context as in the other HHMM-based models.
 
 The classifier is any scikit-learn-style estimator (``fit(X, y)`` and ``predict_proba`` or
 ``decision_function``): scikit-learn's ``HistGradientBoostingClassifier`` by default, the
-thesis's RBF SVM with ``classifier="svm"``, or a temporal network that declares
-``uses_lengths = True`` (called as ``fit(X, y, lengths=lengths)`` and
+thesis's RBF SVM with ``classifier="svm"``, the MS-TCN of :mod:`activity.baselines.tcn` with
+``classifier="tcn"`` (acausal, with a causal twin for ``"filter"``), or a temporal network that
+declares ``uses_lengths = True`` (called as ``fit(X, y, lengths=lengths)`` and
 ``predict_proba(X, lengths=lengths)`` on whole sequences, ``y = -1`` on frames it must not learn
-from). Its probabilities are calibrated on out-of-fold scores, whole groups (users or sessions)
+from). A classifier that looks at future frames (an acausal network) needs a causal
+``online_classifier`` for the online estimate (``algorithm="filter"``); a per-frame classifier
+serves both. Its probabilities are calibrated on out-of-fold scores, whole groups (users or sessions)
 per fold (:class:`~activity.baselines.calibration.CalibratedClassifier`), and the emission
 weight is chosen on the same folds, with the HHMM's transitions refitted without the held-out
 groups.
@@ -21,7 +24,15 @@ Conventions
 - Frames without evidence (every feature NaN): not learned from; their classifier output is NaN,
   which the scaled-likelihood node marginalises (emission term 1).
 - ``log_prior_`` (M,): log of the Laplace-smoothed AP frequencies of the classifier's training
-  frames (``"posterior"`` observation: zeros, no division).
+  frames (``"posterior"`` observation: zeros, no division). The division is by ``P(AP)``, not
+  by the frequency of the (ADL, AP) production state: the classifier labels APs, and the
+  scaled-likelihood node is conditioned on the AP alone (tied across ADLs), so
+  ``P(AP | x) / P(AP)`` is ``p(x | AP) / p(x)``, the same factor ``1 / p(x)`` for every state of
+  a frame, which cancels in every posterior and path of the HHMM (checked against brute-force
+  Bayes in ``tests/test_hybrid_bayes.py``).
+- Probabilities are floored at ``1e-12`` before calibration and at ``1e-6`` in the node, so a
+  class the classifier rules out costs at most ``log(1e-6) - log P(AP)`` per frame, never
+  ``-inf``.
 """
 
 from __future__ import annotations
@@ -57,13 +68,20 @@ def default_classifier(random_state: int | None = 0) -> Any:
     """The default per-frame classifier: scikit-learn's ``HistGradientBoostingClassifier``.
 
     50 boosting iterations (learning rate 0.2, 15 leaves: a tree per class per iteration, so the
-    cost grows with the number of APs), no early stopping (its validation split would be by
-    frame, not by user), a fixed ``random_state``: deterministic. NaN features are handled
-    natively.
+    cost grows with the number of APs), an L2 penalty of 1 on the leaf values, no early stopping
+    (its validation split would be by frame, not by user), a fixed ``random_state``:
+    deterministic. NaN features are handled natively.
+
+    The L2 penalty is required: a leaf value is a Newton step ``-sum(g) / (sum(h) + l2)``, and
+    once the softmax of a well-separated class saturates its hessians ``p (1 - p)`` vanish, so
+    without the penalty the steps explode at this learning rate and the ensemble diverges (on the
+    leave-one-user-out corpus it then predicted one AP almost everywhere: 20 % accuracy on its
+    own *training* frames).
     """
     from sklearn.ensemble import HistGradientBoostingClassifier
 
-    return HistGradientBoostingClassifier(max_iter=50, learning_rate=0.2, max_leaf_nodes=15, early_stopping=False,
+    return HistGradientBoostingClassifier(max_iter=50, learning_rate=0.2, max_leaf_nodes=15, l2_regularization=1.0,
+                                          early_stopping=False,
                                           random_state=0 if random_state is None else random_state)
 
 
@@ -75,19 +93,28 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
     grammar, config, layout, random_state : as every model of :mod:`activity.baselines`.
     classifier : None or ``"gb"`` (:func:`default_classifier`), ``"svm"`` (the thesis's RBF SVM,
         :func:`~activity.baselines.svm.svm_pipeline`, at most ``config.max_svm_frames`` training
-        frames), or an estimator (cloned, never fitted in place; see the module docstring).
+        frames), ``"tcn"`` (an acausal :class:`~activity.baselines.tcn.TCNFrameClassifier` with
+        ``tcn``, and a causal one as ``online_classifier``), or an estimator (cloned, never
+        fitted in place; see the module docstring).
+    online_classifier : the estimator of the online estimate (``algorithm="filter"``), fitted
+        and calibrated like ``classifier``; None: the fitted ``classifier`` itself (right for a
+        per-frame classifier; for ``"tcn"`` the causal network).
     level : ``"ap"``: the classifier labels APs (the only level so far).
     calibrate : True (``"temperature"``), False (``"none"``: the classifier's own
         probabilities) or a method of :data:`~activity.baselines.calibration.CALIBRATIONS`.
     max_frames : at most this many training frames for the classifier (stratified by class);
         None: all (``"svm"``: ``config.max_svm_frames``).
     observation : ``"scaled"`` (divide by the prior) or ``"posterior"`` (``P(AP | x)`` itself).
+    emission_weight : the weight on the scaled log-likelihood, a float > 0 or ``"cv"`` (chosen on
+        grouped folds); None: ``config.emission_weight``.
+    tcn : :class:`~activity.baselines.tcn.TCNConfig` of ``classifier="tcn"`` (None: its defaults).
 
     Attributes
     ----------
     classifier_ : the fitted :class:`~activity.baselines.calibration.CalibratedClassifier`.
+    online_classifier_ : the one of ``online_classifier`` (None: ``classifier_`` serves online).
     log_prior_ : float ndarray (M,).
-    emission_weight_ : the weight on the scaled log-likelihood (``config.emission_weight``, or
+    emission_weight_ : the weight on the scaled log-likelihood (``emission_weight``, or
         chosen from ``config.hybrid_weight_grid`` on grouped folds when it is ``"cv"``).
     weight_cv_ : {weight: mean of ADL and AP accuracy} of that choice (when made).
     """
@@ -97,7 +124,8 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
     def __init__(self, grammar: Grammar | None = None, config: BaselineConfig | None = None,
                  layout: FeatureLayout | None = None, random_state: int | None = 0, *,
                  classifier: Any = None, level: str = "ap", calibrate: bool | str = True,
-                 max_frames: int | None = None, observation: str = "scaled") -> None:
+                 max_frames: int | None = None, observation: str = "scaled", online_classifier: Any = None,
+                 emission_weight: float | str | None = None, tcn: Any = None) -> None:
         super().__init__(grammar, config, layout, random_state)
         if level not in LEVELS:
             raise ActivityInputError(f"HybridHHMM.level: expected one of {LEVELS}, got {level!r}")
@@ -108,29 +136,55 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
         if observation not in ("scaled", "posterior"):
             raise ActivityInputError(
                 f"HybridHHMM.observation: expected 'scaled' or 'posterior', got {observation!r}")
-        if isinstance(classifier, str) and classifier not in ("gb", "svm"):
-            raise ActivityInputError(f"HybridHHMM.classifier: expected 'gb', 'svm' or an estimator, got {classifier!r}")
+        if isinstance(classifier, str) and classifier not in ("gb", "svm", "tcn"):
+            raise ActivityInputError(
+                f"HybridHHMM.classifier: expected 'gb', 'svm', 'tcn' or an estimator, got {classifier!r}")
+        if emission_weight is not None and emission_weight != "cv" and not (
+                isinstance(emission_weight, (int, float)) and emission_weight > 0):
+            raise ActivityInputError(
+                f"HybridHHMM.emission_weight: expected a float > 0, 'cv' or None, got {emission_weight!r}")
+        for nm, est in (("classifier", classifier), ("online_classifier", online_classifier)):
+            if est is not None and not isinstance(est, str) and not (
+                    hasattr(est, "predict_proba") or hasattr(est, "decision_function")):
+                raise ActivityInputError(
+                    f"HybridHHMM.{nm}: expected an estimator with predict_proba or decision_function, "
+                    f"got {type(est).__name__}")
         self.classifier = classifier
         self.level = level
         self.calibrate = calibrate
         self.calibration_method = method
         self.max_frames = max_frames
         self.observation = observation
+        self.online_classifier = online_classifier
+        self.emission_weight = emission_weight
+        self.tcn = tcn
         if classifier == "svm":
             self.name = "hybrid_svm_cal"
+        elif classifier == "tcn":
+            self.name = "hybrid_tcn"
 
     # ---- pieces -----------------------------------------------------------------------
-    def _estimator(self) -> tuple[Any, int | None]:
-        if self.classifier is None or self.classifier == "gb":
+    def _estimator(self, online: bool = False) -> tuple[Any, int | None] | None:
+        """The (unfitted) estimator and its frame budget; ``online``: the online one (None: the
+        offline classifier serves)."""
+        spec = self.classifier
+        if online:
+            if self.online_classifier is None and spec != "tcn":
+                return None
+            spec = self.online_classifier if self.online_classifier is not None else "tcn"
+        if spec is None or spec == "gb":
             return default_classifier(self.random_state), self.max_frames
-        if self.classifier == "svm":
+        if spec == "svm":
             mf = self.max_frames if self.max_frames is not None else self.config.max_svm_frames
             return svm_pipeline(self.config), mf
-        if not (hasattr(self.classifier, "predict_proba") or hasattr(self.classifier, "decision_function")):
-            raise ActivityInputError(
-                f"HybridHHMM.classifier: expected an estimator with predict_proba or decision_function, "
-                f"got {type(self.classifier).__name__}")
-        return self.classifier, self.max_frames
+        if spec == "tcn":
+            from activity.baselines.tcn import TCNFrameClassifier, _seed
+
+            return TCNFrameClassifier(causal=online, config=self.tcn, random_state=_seed(self.random_state)), None
+        return spec, self.max_frames
+
+    def _weight(self) -> float | str:
+        return self.config.emission_weight if self.emission_weight is None else self.emission_weight
 
     def _augment(self, X: np.ndarray, P: np.ndarray) -> np.ndarray:
         return np.hstack([P, object_index(X, self.layout_)[:, None]])
@@ -159,14 +213,25 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
         seq_g = sequence_groups(lengths, groups)
         empty = no_evidence(X)
         y = np.where(empty, -1, ap)  # the classifier does not learn from frames without evidence
+        w = self._weight()
+        groups_f = np.repeat(seq_g, lengths)
         est, max_frames = self._estimator()
         self.classifier_ = CalibratedClassifier(est, M, self.calibration_method, self.config.cv_folds,
                                                 max_frames, random_state=self.random_state)
-        self.classifier_.fit(X, y, groups=np.repeat(seq_g, lengths), lengths=lengths)
+        # out-of-fold scores are needed to calibrate and to choose the weight; else skipped
+        self.classifier_.fit(X, y, groups=groups_f, lengths=lengths,
+                             out_of_fold=self.calibration_method != "none" or w == "cv")
+        self.online_classifier_ = None
+        online = self._estimator(online=True)
+        if online is not None:
+            self.online_classifier_ = CalibratedClassifier(
+                online[0], M, self.calibration_method, self.config.cv_folds, online[1],
+                random_state=self.random_state)
+            self.online_classifier_.fit(X, y, groups=groups_f, lengths=lengths,
+                                        out_of_fold=self.calibration_method != "none")
         self.log_prior_ = (np.log(class_prior(y, M)) if self.observation == "scaled" else np.zeros(M))
         P = _blank(self.classifier_.predict_proba(X, lengths), empty)
         self.model_ = self._hhmm(X, P, lengths, adl, ap)
-        w = self.config.emission_weight
         if w == "cv":
             w = self._cv_weight(X, lengths, adl, ap, empty)
         self.emission_weight_ = float(w)
@@ -180,7 +245,7 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
         transitions were fitted without them (the calibration folds). Falls back to 1 with
         fewer than ``2 * cv_folds`` sequences or a single group."""
         cfg, cal = self.config, self.classifier_
-        if lengths.size < 2 * cfg.cv_folds or not cal.calibrated_:
+        if lengths.size < 2 * cfg.cv_folds or cal.oof_proba_ is None or cal.fold_ is None:
             return 1.0
         oof = _blank(cal.oof_proba_, empty)
         seq_fold = cal.fold_[np.concatenate([[0], np.cumsum(lengths)[:-1]])]
@@ -208,10 +273,17 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
                  ", ".join(f"{w:g}: {v:.3f}" for w, v in self.weight_cv_.items()))
         return best
 
-    def classifier_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None) -> np.ndarray:
-        """The calibrated ``P(AP | x)`` (n, M) before the HHMM; NaN rows on frames without evidence."""
+    def _classifier(self, causal: bool) -> CalibratedClassifier:
+        online = getattr(self, "online_classifier_", None)
+        return online if causal and online is not None else self.classifier_
+
+    def classifier_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
+                         causal: bool = False) -> np.ndarray:
+        """The calibrated ``P(AP | x)`` (n, M) before the HHMM; NaN rows on frames without evidence.
+
+        ``causal``: the online classifier's (``online_classifier_``, where there is one)."""
         X, lengths = self._prepare_predict(X, lengths)
-        return _blank(self.classifier_.predict_proba(X, lengths), no_evidence(X))
+        return _blank(self._classifier(causal).predict_proba(X, lengths), no_evidence(X))
 
     def classifier_predict(self, X: np.ndarray, lengths: Sequence[int] | None = None) -> np.ndarray:
         """The classifier's own per-frame AP decision (arg-max of :meth:`classifier_proba`), (n,)."""
@@ -222,15 +294,18 @@ class HybridHHMM(_WeightedHHMMRate, ActivityModel):
                 algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm)
         X, lengths = self._prepare_predict(X, lengths)
-        adl, ap = self.model_.predict(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
+        Z = self._hhmm_input(X, lengths, causal=algorithm == "filter")
+        adl, ap = self.model_.predict(Z, lengths, algorithm=algorithm)
         return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
 
     def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         self._check_algorithm(algorithm, ("smooth", "filter"))
         X, lengths = self._prepare_predict(X, lengths)
-        return self.model_.predict_proba(self._hhmm_input(X, lengths), lengths, algorithm=algorithm)
+        Z = self._hhmm_input(X, lengths, causal=algorithm == "filter")
+        return self.model_.predict_proba(Z, lengths, algorithm=algorithm)
 
     def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
-        """The inner HHMM's observation ``(n, D')`` of prepared raw features ``X``."""
-        return self._augment(X, self.classifier_proba(X, lengths))
+        """The inner HHMM's observation ``(n, D')`` of prepared raw features ``X`` (the online
+        classifier's probabilities when ``causal``)."""
+        return self._augment(X, self.classifier_proba(X, lengths, causal=causal))

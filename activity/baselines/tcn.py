@@ -69,16 +69,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
-from activity.baselines.base import ActivityModel, check_inputs, object_index
+from activity.baselines.base import ActivityModel, check_inputs
+from activity.baselines.calibration import CalibratedClassifier
 from activity.baselines.config import BaselineConfig, FeatureLayout
-from activity.baselines.hhmm_models import (
-    _WeightedHHMMRate,
-    object_node,
-    set_emission_weight,
-)
-from activity.emissions import ScaledLikelihoodNode
+from activity.baselines.hybrid import HybridHHMM
 from activity.grammar import Grammar
-from activity.hhmm import HierarchicalHMM
 from activity.types import ActivityInputError, NotFittedError
 
 if TYPE_CHECKING:
@@ -577,80 +572,50 @@ class TCNFrameClassifier(ClassifierMixin, BaseEstimator):
         return self.classes_[np.argmax(self.predict_log_proba(X, lengths), axis=1)]
 
 
-class HybridHHMMTCN(_WeightedHHMMRate, ActivityModel):
-    """HHMM on an MS-TCN's scaled likelihoods ``P(AP | x) / P(AP)`` (the SVM hybrid with a TCN).
+class HybridHHMMTCN(HybridHHMM):
+    """HHMM on an MS-TCN's scaled likelihoods ``P(AP | x) / P(AP)``: :class:`HybridHHMM` with
+    ``classifier="tcn"`` (model name ``hybrid_tcn``).
 
-    Two :class:`TCNFrameClassifier` of the AP: acausal (``tcn_``, for ``"viterbi"`` and
-    ``"smooth"``) and causal (``tcn_causal_``, for ``"filter"``, so the online estimate stays
-    causal). The HHMM (``model_``) is the SVM hybrid's: :class:`ScaledLikelihoodNode` with the
-    Laplace-smoothed AP frequencies of the training set as prior, plus the object node. The
-    node has no parameters and the HHMM's transitions come from the labels, so the TCN's
-    (in-sample) training outputs influence nothing.
+    Two :class:`TCNFrameClassifier` of the AP: acausal (``classifier_``, for ``"viterbi"`` and
+    ``"smooth"``) and causal (``online_classifier_``, for ``"filter"``, so the online estimate
+    stays causal). The HHMM (``model_``) is the hybrid's: :class:`ScaledLikelihoodNode` with the
+    Laplace-smoothed AP frequencies of the training set as prior, plus the object node.
 
     Parameters
     ----------
     tcn : :class:`TCNConfig`.
-    emission_weight : weight on the scaled log-likelihood (:class:`WeightedNode`); fixed,
-        not cross-validated.
+    emission_weight : weight on the scaled log-likelihood (:class:`WeightedNode`); a float
+        (default 1, fixed) or ``"cv"`` (chosen on grouped folds).
+    calibrate : as :class:`HybridHHMM`; default False (the network's own probabilities, one fit
+        per network; calibrating costs ``cv_folds`` more fits of each network).
+
+    Notes
+    -----
+    Files saved before this class became a :class:`HybridHHMM` (attributes ``tcn_``,
+    ``tcn_causal_``) load into the new layout (:meth:`__setstate__`) and predict as before.
     """
 
     name = "hybrid_tcn"
 
     def __init__(self, grammar: Grammar | None = None, config: BaselineConfig | None = None,
                  layout: FeatureLayout | None = None, random_state: int | None = 0,
-                 tcn: TCNConfig | None = None, emission_weight: float = 1.0) -> None:
-        super().__init__(grammar, config, layout, random_state)
-        if not emission_weight > 0:
-            raise ActivityInputError(f"emission_weight: expected > 0, got {emission_weight}")
-        self.tcn = tcn or TCNConfig()
-        self.tcn_emission_weight = float(emission_weight)
+                 tcn: TCNConfig | None = None, emission_weight: float | str = 1.0,
+                 calibrate: bool | str = False) -> None:
+        super().__init__(grammar, config, layout, random_state, classifier="tcn", calibrate=calibrate,
+                         emission_weight=emission_weight, tcn=tcn or TCNConfig())
 
-    def _ap_proba(self, X: np.ndarray, lengths: np.ndarray, causal: bool) -> np.ndarray:
-        clf = self.tcn_causal_ if causal else self.tcn_
-        P = np.zeros((X.shape[0], self.grammar.n_aps))
-        P[:, clf.classes_] = clf.predict_proba(X, lengths)
-        return P
-
-    def _augment(self, X: np.ndarray, P: np.ndarray) -> np.ndarray:
-        return np.hstack([P, object_index(X, self.layout_)[:, None]])
-
-    def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
-            labels: tuple[np.ndarray, np.ndarray]) -> HybridHHMMTCN:
-        X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
-        M = self.grammar.n_aps
-        seed = _seed(self.random_state)
-        self.tcn_ = TCNFrameClassifier(False, self.tcn, seed).fit(X, ap, lengths)
-        self.tcn_causal_ = TCNFrameClassifier(True, self.tcn, seed).fit(X, ap, lengths)
-        prior = np.bincount(ap[ap >= 0], minlength=M).astype(float) + 1.0
-        self.log_prior_ = np.log(prior / prior.sum())
-        nodes = [ScaledLikelihoodNode(range(M), self.log_prior_, mix=self.config.ablation.hybrid_mix)]
-        if self.layout_.n_objects:
-            nodes.append(object_node(X, adl, self.layout_, self.config, M, self.grammar.n_adls))
-        self.model_ = HierarchicalHMM(
-            self.grammar, emissions=nodes, n_iter=1, random_state=self.random_state,
-            require_end=self.config.ablation.require_end, **self.config.hhmm_priors(),
-        )
-        self.model_.fit(self._augment(X, self._ap_proba(X, lengths, False)), lengths, labels=(adl, ap))
-        self.emission_weight_ = self.tcn_emission_weight
-        set_emission_weight(self.model_, self.emission_weight_)
-        return self
-
-    def predict(self, X: np.ndarray, lengths: Sequence[int] | None = None,
-                algorithm: str = "viterbi") -> tuple[np.ndarray, np.ndarray]:
-        self._check_algorithm(algorithm)
-        X, lengths = self._prepare_predict(X, lengths)
-        Z = self._hhmm_input(X, lengths, causal=algorithm == "filter")
-        adl, ap = self.model_.predict(Z, lengths, algorithm=algorithm)
-        return np.asarray(adl, np.int64), np.asarray(ap, np.int64)
-
-    def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
-                      algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
-        self._check_algorithm(algorithm, ("smooth", "filter"))
-        X, lengths = self._prepare_predict(X, lengths)
-        Z = self._hhmm_input(X, lengths, causal=algorithm == "filter")
-        return self.model_.predict_proba(Z, lengths, algorithm=algorithm)
-
-    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
-        """The inner HHMM's observation ``(n, D')`` of prepared raw features ``X`` (the causal
-        network's posteriors when ``causal``)."""
-        return self._augment(X, self._ap_proba(X, lengths, causal))
+    def __setstate__(self, state: dict) -> None:
+        """Restore a saved state; the layout before the merge into :class:`HybridHHMM` (the two
+        fitted networks as ``tcn_`` and ``tcn_causal_``) is converted, nothing is refitted."""
+        state = dict(state)
+        if "tcn_" in state and "classifier_" not in state:
+            M = state["grammar"].n_aps
+            for old, new in (("tcn_", "classifier_"), ("tcn_causal_", "online_classifier_")):
+                cal = CalibratedClassifier(state.pop(old), M, "none")
+                cal.estimator_, cal.calibrated_, cal.classes_ = cal.estimator, False, np.arange(M)
+                cal.platt_, cal.temperature_, cal.fold_, cal.oof_proba_ = np.zeros((M, 2)), 1.0, None, None
+                state[new] = cal
+            w = state.pop("tcn_emission_weight", state.get("emission_weight_", 1.0))
+            state.update(classifier="tcn", level="ap", calibrate=False, calibration_method="none",
+                         max_frames=None, observation="scaled", online_classifier=None, emission_weight=w)
+        self.__dict__.update(state)
