@@ -40,8 +40,9 @@ Models
 ``TCNModel``
     A multi-stage temporal convolutional network (MS-TCN, Farha and Gall 2019) with an ADL and
     an AP head: acausal for ``"smooth"``/``"viterbi"`` (per-frame argmax), causal for
-    ``"filter"``. ``HybridHHMMTCN`` (model name ``hybrid_tcn``) is the HHMM on its AP
-    posteriors divided by the AP prior, as ``HybridHHMMSVM`` with the SVM.
+    ``"filter"``. ``HybridHHMMTCN`` (model name ``hybrid_tcn``) is ``HybridHHMM`` with
+    ``classifier="tcn"``: the HHMM on an AP network's posteriors divided by the AP prior (acausal
+    offline, a causal twin online).
 
 Features
 --------

@@ -14,7 +14,8 @@ minutes, in three forms:
     (``fit(X, y, lengths=...)``, ``predict_proba(X, lengths=...)``, ``classes_``,
     ``uses_lengths = True``), the per-frame posterior of an HHMM/TCN hybrid.
 :class:`HybridHHMMTCN`
-    That hybrid: the HHMM on the TCN's scaled likelihoods ``P(AP | x) / P(AP)``
+    That hybrid: :class:`~activity.baselines.hybrid.HybridHHMM` with ``classifier="tcn"``, the
+    HHMM on the TCN's scaled likelihoods ``P(AP | x) / P(AP)``
     (:class:`~activity.emissions.ScaledLikelihoodNode`, as :class:`HybridHHMMSVM` does with the SVM).
 
 Network
