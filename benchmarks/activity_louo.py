@@ -81,7 +81,7 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
     t_gen = time.perf_counter() - t0
     models = tuple(args.models) if args.models else MODEL_NAMES
     kw: dict[str, Any] = dict(experiments=("louo",), models=models, seeds=(seed,), louo_rate_hz=args.rate_hz,
-                              reference_max_iter=args.gb_iter)
+                              reference_max_iter=args.gb_iter, louo_references=tuple(args.references))
     ecfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(
         **kw, baseline=BaselineConfig())
     t1 = time.perf_counter()
@@ -126,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gb-iter", type=int, default=None, help="boosting iterations (default 100; quick 30)")
     ap.add_argument("--models", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
                     help="comma list of model kinds (default: every kind in the registry)")
+    ap.add_argument("--references", type=lambda t: tuple(x for x in t.split(",") if x and x != "none"),
+                    default=("gb", "gb_median"),
+                    help="per-frame references, comma list or 'none' (default gb,gb_median; 'none' for a "
+                         "rerun of some models merged with louo_combine.py --base, which keeps the base's)")
     ap.add_argument("--quick", action="store_true", help="one seed, short sessions (a smoke run)")
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
@@ -168,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         "development_seeds": list(DEVELOPMENT_SEEDS), "users": args.users, "repetitions": args.repetitions,
         "max_chain": args.max_chain, "rate_hz": args.rate_hz, "noise_hand_pos_mm": args.noise_mm,
         "misclassification": args.misclassification, "gb_max_iter": args.gb_iter,
-        "models": [m for m in agg if m not in ("gb", "gb_median")], "references": ["gb", "gb_median"],
+        "models": [m for m in agg if m not in ("gb", "gb_median")], "references": list(args.references),
         "summary": agg, "seconds": total_s,
         "per_seed": [{k: v for k, v in r.items() if k != "folds"} for r in runs],
     }
