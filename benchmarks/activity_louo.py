@@ -89,7 +89,7 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
     t_gen = time.perf_counter() - t0
     models = tuple(args.models) if args.models else MODEL_NAMES
     kw: dict[str, Any] = dict(experiments=("louo",), models=models, seeds=(seed,), louo_rate_hz=args.rate_hz,
-                              reference_max_iter=args.gb_iter)
+                              reference_max_iter=args.gb_iter, louo_references=tuple(args.references))
     ecfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(
         **kw, baseline=BaselineConfig())
     t1 = time.perf_counter()
@@ -178,6 +178,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="fixed lags (s) scored for --lag-models (default 0.2,0.4,1,2; empty string: none)")
     ap.add_argument("--lag-models", type=lambda t: tuple(x for x in t.split(",") if x), default=("hhmm",),
                     help="HHMM-based kinds scored with the fixed-lag smoother (default hhmm)")
+    ap.add_argument("--references", type=lambda t: tuple(x for x in t.split(",") if x and x != "none"),
+                    default=("gb", "gb_median"),
+                    help="per-frame references, comma list or 'none' (default gb,gb_median; 'none' for a "
+                         "rerun of some models merged with louo_combine.py --base, which keeps the base's)")
     ap.add_argument("--quick", action="store_true", help="one seed, short sessions (a smoke run)")
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
@@ -231,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         "development_seeds": list(DEVELOPMENT_SEEDS), "users": args.users, "repetitions": args.repetitions,
         "max_chain": args.max_chain, "rate_hz": args.rate_hz, "noise_hand_pos_mm": args.noise_mm,
         "misclassification": args.misclassification, "gb_max_iter": args.gb_iter,
-        "models": [m for m in agg if m not in ("gb", "gb_median")], "references": ["gb", "gb_median"],
+        "models": [m for m in agg if m not in ("gb", "gb_median")], "references": list(args.references),
         "summary": agg, "seconds": total_s,
         "lag_models": list(args.lag_models) if agg_lag else [],
         "lags_frames": lag_runs[0]["lags_frames"] if lag_runs else [],
@@ -240,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         "per_seed": [{k: v for k, v in r.items() if k != "folds"} for r in runs],
     }
     name = "activity_louo_quick" if q else "activity_louo"
-    path = write_result(name, {**result, "folds": [r["folds"] for r in runs]}, args.out_dir)
+    path = write_result(name, {**result, "folds": [r["folds"] for r in runs]}, args.out_dir,
+                        seeds=list(args.seeds))
     short = {"benchmark": "activity_louo", "quick": q, "seeds": list(args.seeds), "seconds": round(total_s, 1),
              "results_file": str(path),
              "frame_accuracy": {m: {f"{lvl}_{mode}": round(d[mode][lvl]["accuracy"]["mean"], 4)
