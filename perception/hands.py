@@ -62,7 +62,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "HandDetectionConfig", "HandDetectionError", "SkinModel", "detect_hand", "detect_faces",
-    "depth_regions", "hint_from_detection", "workspace_mask",
+    "depth_regions", "hint_from_detection", "palm_centre_near", "workspace_mask",
 ]
 
 
@@ -521,8 +521,8 @@ def _argmax_mask(values: np.ndarray, where: np.ndarray) -> np.ndarray | None:
 
 
 def _extract(blob: np.ndarray, graph: np.ndarray, pts: np.ndarray, px_area: np.ndarray,
-             bdist: np.ndarray, cfg: HandDetectionConfig, border_px: int, n_tips: int
-             ) -> tuple[bool, list[tuple[np.ndarray, np.ndarray, float, float, bool]]]:
+             bdist: np.ndarray, cfg: HandDetectionConfig, border_px: int, n_tips: int,
+             armless: bool = False) -> tuple[bool, list[tuple[np.ndarray, np.ndarray, float, float, bool]]]:
     """Tips, wrist cuts and arms of one candidate blob (all arrays are crops).
 
     The first tip is the blob pixel farthest (geodesically) from the *entry*: the pixels of its
@@ -530,7 +530,9 @@ def _extract(blob: np.ndarray, graph: np.ndarray, pts: np.ndarray, px_area: np.n
     in; for a region off the border, its end nearest the border). Further tips (up to
     ``n_tips``) are the farthest points from the entry and the tips so far (other extremities:
     the other end of a floating arm, a hand hanging in front of the body it shares a region
-    with). Each tip gives one hand hypothesis.
+    with). Each tip gives one hand hypothesis. With ``armless`` (skin blobs), a hand-sized blob
+    off the border whose part past the cut falls into several pieces (the other fingers, the tip
+    being one fingertip) is a hand without an arm: all of it.
 
     Returns (attached, [(hand, arm, cut_m, wrist_width_m, wrist_found), ...]).
     """
@@ -552,6 +554,15 @@ def _extract(blob: np.ndarray, graph: np.ndarray, pts: np.ndarray, px_area: np.n
         n, lab = cv2.connectedComponents(hand.astype(np.uint8), connectivity=8)
         if n > 2:                          # keep the hand's piece that holds the tip
             hand = lab == lab[tip][0]
+        if armless and not attached and arm.any():
+            # an arm is optional: with none entering from the border, what lies past the cut of
+            # a hand-sized blob is an arm only as one piece; several pieces are the other
+            # fingers of a hand whose tip was one fingertip
+            na, alab = cv2.connectedComponents(arm.astype(np.uint8), connectivity=8)
+            sizes = np.bincount(alab[arm], minlength=na)[1:]
+            whole = blob & np.isfinite(d_tip)
+            if int(np.sum(sizes >= 0.1 * sizes.max())) > 1 and float(px_area[whole].sum()) <= cfg.max_hand_area_m2:
+                hand, arm = whole, np.zeros_like(arm)
         short = not np.any(np.isfinite(d_tip) & (d_tip > cfg.wrist_search_m[0]))
         out.append((hand, arm, cut, wrist_w, found or short))
     return attached, out
@@ -599,14 +610,70 @@ def _leaves_range(blob: np.ndarray, depth: np.ndarray, cfg: HandDetectionConfig)
     return bool(beyond.sum() > 0.15 * ring.sum())
 
 
-def _palm_centre(hand: np.ndarray, depth: np.ndarray, intr: CameraIntrinsics, offset_m: float) -> np.ndarray:
+def _palm_centre(hand: np.ndarray, depth: np.ndarray, intr: CameraIntrinsics, offset_m: float,
+                 near: np.ndarray | None = None, min_width_ratio: float = 0.6) -> np.ndarray:
     dt = cv2.distanceTransform(np.pad(hand, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
     v, u = np.unravel_index(int(np.argmax(dt)), dt.shape)
+    if near is not None and np.all(np.isfinite(near)):
+        # continuity: of the palm-wide places (distance transform at least min_width_ratio of
+        # its maximum), the one nearest the previous palm; fingers are thinner and never qualify
+        vs, us = np.nonzero(dt >= max(min_width_ratio * float(dt[v, u]), 1.0))
+        z = depth[vs, us].astype(np.float64)
+        ok = np.isfinite(z) & (z > 0)
+        if ok.any():
+            vs, us, z = vs[ok], us[ok], z[ok]
+            P = np.stack([(us - intr.cx) / intr.fx * z, (vs - intr.cy) / intr.fy * z, z], axis=1)
+            P *= ((np.linalg.norm(P, axis=1) + offset_m) / np.linalg.norm(P, axis=1))[:, None]
+            k = int(np.argmin(np.linalg.norm(P - np.asarray(near, float), axis=1)))
+            v, u = int(vs[k]), int(us[k])
     r = max(int(dt[v, u]), 2)
     win = hand[max(v - r, 0): v + r + 1, max(u - r, 0): u + r + 1]
     z = float(np.nanmedian(depth[max(v - r, 0): v + r + 1, max(u - r, 0): u + r + 1][win]))
     p = np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
     return p * (np.linalg.norm(p) + offset_m) / np.linalg.norm(p)
+
+
+def palm_centre_near(hand_mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                     near_camera: np.ndarray | None, *, offset_m: float = 0.01,
+                     min_width_ratio: float = 0.6) -> np.ndarray:
+    """Palm centre of a hand mask, the palm end chosen by continuity with a previous palm.
+
+    The palm is the wide part of the hand: the places whose distance to the mask's outline is
+    at least ``min_width_ratio`` of the largest (the fingers, thinner, never qualify). Of those,
+    the one nearest ``near_camera`` (a tracked or previous palm) is taken; without it, the
+    widest place (the distance-transform maximum). The point is back-projected at the median
+    depth around it and pushed ``offset_m`` further along the viewing ray.
+
+    Parameters
+    ----------
+    hand_mask : ndarray, bool, shape (H, W)
+    depth_m : ndarray, float32, shape (H, W)
+        Depth in metres registered to the mask (NaN invalid).
+    intrinsics : CameraIntrinsics
+        Camera of the mask (its size).
+    near_camera : ndarray, shape (3,), or None
+        Previous palm centre in the camera frame (metres; x right, y down, z forward).
+    offset_m, min_width_ratio : float
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        Palm centre in the camera frame (metres).
+
+    Raises
+    ------
+    HandDetectionError
+        Mismatched shapes or an empty mask.
+    """
+    m = np.asarray(hand_mask, bool)
+    d = np.asarray(depth_m, np.float32)
+    if m.shape != d.shape or m.shape != (intrinsics.height, intrinsics.width):
+        raise HandDetectionError(f"palm_centre_near: expected mask and depth of shape "
+                                 f"{(intrinsics.height, intrinsics.width)}, got {m.shape} and {d.shape}")
+    if not m.any():
+        raise HandDetectionError("palm_centre_near: expected a non-empty hand mask, got an empty one")
+    near = None if near_camera is None else np.asarray(near_camera, float).reshape(3)
+    return _palm_centre(m, d, intrinsics, offset_m, near, min_width_ratio)
 
 
 def _may_match_hint(blob: np.ndarray, pts: np.ndarray, hint: HandHint, box: np.ndarray | None,
@@ -733,6 +800,8 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
 
     cands: list[_Candidate] = []
     counts: dict[str, int] = {}
+    # continuity: with a previous palm, each candidate's palm end is the one nearest it
+    near_palm = None if hint is None or hint.start_camera is None else np.asarray(hint.start_camera, float)
     hint_box = None
     if hint is not None and hint.roi is not None:
         hx, hy, hw, hh = hint.roi
@@ -759,7 +828,7 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
         crop = (slice(v0, v1), slice(u0, u1))
         n_tips = 2 if float(px_area[blob].sum()) <= cfg.max_hand_area_m2 else cfg.max_tips
         attached, hyps = _extract(blob[crop], graph[crop], pts[crop], px_area[crop], bdist[crop], cfg,
-                                  border_px, n_tips)
+                                  border_px, n_tips, armless=prob is not None)
         rejects = []
         for hand_c, arm_c, cut, wrist_w, shaped in hyps:
             if not hand_c.any():
@@ -768,7 +837,7 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
             arm = np.zeros(shape, bool)
             hand[crop], arm[crop] = hand_c, arm_c
             c = _Candidate(hand, arm, attached, float(np.median(depth[hand])), float(px_area[hand].sum()),
-                           _palm_centre(hand, depth, intrinsics, cfg.palm_offset_m),
+                           _palm_centre(hand, depth, intrinsics, cfg.palm_offset_m, near_palm),
                            1.0 if prob is None else float(np.maximum(prob[hand], 0.5 * sat[hand]).mean()),
                            cut, wrist_w, shaped)
             P = pts[hand]
