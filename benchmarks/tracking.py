@@ -172,7 +172,8 @@ def rotation_error_deg(Re: np.ndarray, Rg: np.ndarray, symmetry) -> np.ndarray: 
     return np.asarray(rotation_angle_deg(Re, Rg), np.float64)
 
 
-def evaluate(hand_est: np.ndarray, T_est: np.ndarray, obj_class_est: str, gt: dict, fps: float) -> dict:
+def evaluate(hand_est: np.ndarray, T_est: np.ndarray, obj_class_est: str, gt: dict, fps: float,
+             hand_scale: float = 1.0) -> dict:
     """Per-frame errors of one session (see the module docstring)."""
     from scipy.spatial import cKDTree
 
@@ -183,7 +184,9 @@ def evaluate(hand_est: np.ndarray, T_est: np.ndarray, obj_class_est: str, gt: di
     kp_g = true_keypoints(gt)[:n]
     ok = np.all(np.isfinite(hand_est), axis=1)
     h = held(hand_est, ok, gt["hand"][0])
-    kp_e = keypoints(h)                               # the tracker's model, default shape
+    from tracking.hand_model import HandShape
+
+    kp_e = keypoints(h, HandShape.default().scaled(hand_scale))   # the tracker's model, calibrated size
     e = np.linalg.norm(kp_e - kp_g, axis=2) * 1e3     # (T, 21)
     rr = np.linalg.norm((kp_e - kp_e[:, :1]) - (kp_g - kp_g[:, :1]), axis=2)[:, 1:].mean(1) * 1e3
     pa = procrustes_error(kp_e, kp_g) * 1e3
@@ -241,14 +244,14 @@ def track_all(paths: list[Path], init: str, dump: Path | None, tag: str) -> list
                                progress=lambda d, t, st=stamps: st.append(time.perf_counter()))
         fps = (len(stamps) - 1) / max(stamps[-1] - stamps[0], 1e-9) if len(stamps) > 2 else float("nan")
         fps_gt = float(gt["fps"])
-        ev = evaluate(tr.hand, tr.T_table_object, tr.obj_class, gt, fps)
+        ev = evaluate(tr.hand, tr.T_table_object, tr.obj_class, gt, fps, hand_scale=tr.hand_scale)
         evals.append(ev)
         log.info("%s [%s]: joint %.1f mm mean, lost %.0f %%, class %s (gt %s), obj rot %.1f deg, %.1f frames/s",
                  path.name, tag, ev["joint"].mean(), 100 * ev["lost"].mean(), tr.obj_class, gt["obj_class"],
                  ev["obj_rot"].mean(), fps)
         if dump is not None:
             dump.mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(dump / f"{path.name}_{tag}.npz", hand_est=tr.hand, T_est=tr.T_table_object,
+            np.savez_compressed(dump / f"{path.name}_{tag}.npz", hand_est=tr.hand, T_est=tr.T_table_object, hand_scale=np.array(tr.hand_scale),
                                 obj_class_est=np.array(tr.obj_class), status=np.array(tr.status),
                                 hand_true=gt["hand"], T_true=gt["T_table_object"], obj_class=np.array(gt["obj_class"]),
                                 timestamps_s=gt["timestamps_s"], fps=np.array(fps_gt),

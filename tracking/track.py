@@ -51,7 +51,7 @@ import json
 import logging
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -645,15 +645,34 @@ class _SessionTracker:
         det = step.detection
         notes: list[str] = []
         palm = None
+        tracked = self.ht.x is not None and not self.lost   # a pose that fitted the last frame
+        fallback = None
+        if det.ok and tracked:
+            # continuity: the palm end of the detected hand nearest the tracked palm
+            from perception.hands import palm_centre_near
+
+            near = self.T_camera_table[:3, :3] @ self.ht.x[:3] + self.T_camera_table[:3, 3]  # type: ignore[index]
+            det = replace(det, palm_center_camera=palm_centre_near(
+                det.mask, depth, self.intr, near, offset_m=detector.config.palm_offset_m))
+        elif not det.ok and tracked:
+            # no hand detected while the tracked pose still fits: track in the pose's region
+            from tracking.hand_fallback import mask_near_pose
+
+            fallback = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
+                                      self.T_camera_table, self.T_table_camera)
+            fallback = fallback if int(fallback.sum()) >= 20 else None
         if det.ok:
             palm = (self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3])
         cands = object_candidates(depth, self.intr, self.T_table_camera,
-                                  exclude_mask=(det.mask | det.arm_mask) if det.ok else None,
+                                  exclude_mask=(det.mask | det.arm_mask) if det.ok else fallback,
                                   color=frame.color, hand_point_table=palm, config=self.cand_cfg)
         reasons = self._track_object_detect(i, cands, palm, frames, notes)
         if det.ok:
             self.n_no_hand = 0
             hand_reasons = self._track_hand(i, depth, det.mask, frames, notes, palm_table=palm)
+        elif fallback is not None:
+            hand_reasons = self._track_hand(i, depth, fallback, frames, notes)
+            notes.append(f"hand: {det.reason}; tracked near the last pose")
         else:
             self.n_no_hand += 1
             self.ht.update(None)
@@ -792,10 +811,12 @@ def track_session(
     n = len(session) if cfg.max_frames is None else min(len(session), int(cfg.max_frames))
     if n == 0:
         raise ValueError(f"track_session: session {session.path} has no frames")
+    scale_base = 1.0   # scale of the tracker's base shape relative to the default (Track.hand_scale)
     if hand_shape is None and cfg.hand_length_m is not None:
-        from tracking.hand_tracker import shape_for_hand_length
+        from tracking.hand_tracker import hand_length_m, shape_for_hand_length
 
         hand_shape = shape_for_hand_length(cfg.hand_length_m)
+        scale_base = hand_length_m(hand_shape) / hand_length_m(HandShape.default())
     tracker = _SessionTracker(session, cfg, hand_shape or HandShape.default())
     if hand_shape is not None:
         tracker.ht.calibrate_enabled = False   # a known hand: no size calibration from the frames
@@ -821,11 +842,12 @@ def track_session(
                 progress(i + 1, n)
         if root is not None:
             save_chunk(root, k, fp, frames, lo, hi, tracker.state())
-    return _finished_track(session, n, frames, tracker.obj_class, tracker.class_confidence)
+    return _finished_track(session, n, frames, tracker.obj_class, tracker.class_confidence,
+                           hand_scale=scale_base * float(tracker.ht.scale))
 
 
 def _finished_track(session: Session, n: int, frames: FrameRecords, obj_class: str | None,
-                    class_confidence: float) -> Track:
+                    class_confidence: float, hand_scale: float = 1.0) -> Track:
     counts = Counter(frames.status)
     if counts.get("ok", 0) < n:
         log.info("tracking %s: %s", session.path, dict(counts))
@@ -838,7 +860,7 @@ def _finished_track(session: Session, n: int, frames: FrameRecords, obj_class: s
                  T_table_object=frames.T_table_object, obj_class=obj_class,
                  class_confidence=float(np.nan_to_num(class_confidence)),
                  hand_confidence=frames.hand_confidence, object_confidence=frames.object_confidence,
-                 status=tuple(frames.status), reasons=tuple(frames.reasons))
+                 status=tuple(frames.status), reasons=tuple(frames.reasons), hand_scale=float(hand_scale))
 
 
 def status_counts(track: Track) -> dict[str, int]:
@@ -864,6 +886,7 @@ def save_track(path: str | Path, track: Track) -> Path:
         "hand_confidence": track.hand_confidence, "object_confidence": track.object_confidence,
         "status": np.array(track.status, dtype="U64"), "reasons": np.array(track.reasons, dtype="U512"),
         "object_status": np.array(track.object_status, dtype="U16"),
+        "hand_scale": np.array(track.hand_scale),
     })
 
 
@@ -898,6 +921,7 @@ def load_track(path: str | Path) -> Track:
                      hand_confidence=d["hand_confidence"], object_confidence=d["object_confidence"],
                      status=tuple(str(s) for s in d["status"]),
                      reasons=tuple(str(s) for s in d["reasons"]) if "reasons" in d else (),
-                     object_status=tuple(str(s) for s in d["object_status"]) if "object_status" in d else ())
+                     object_status=tuple(str(s) for s in d["object_status"]) if "object_status" in d else (),
+                     hand_scale=float(d["hand_scale"]) if "hand_scale" in d else 1.0)
     except ValueError as exc:
         raise ValueError(f"{p}: {exc}") from exc

@@ -88,6 +88,11 @@ class Track:
         points), ``"predicted"`` (too few points, e.g. hidden under the hand: the pose is
         predicted, moved with the holding hand; status ``"object-occluded"``), ``"lost"`` (NaN
         pose). Empty (tracks written before it existed): derived from the poses and ``status``.
+    hand_scale : float
+        Global scale of the tracker's hand model (the session's hand-size calibration,
+        ``HandTracker.scale``): keypoints of ``hand`` are those of ``HandShape.default().scaled(
+        hand_scale)`` (or of the ``hand_shape`` given to the tracker, scaled). 1.0 for tracks
+        written before it existed.
     """
 
     timestamps_s: np.ndarray
@@ -100,6 +105,7 @@ class Track:
     status: tuple[str, ...] = ()
     reasons: tuple[str, ...] = ()
     object_status: tuple[str, ...] = ()
+    hand_scale: float = 1.0
 
     def __post_init__(self) -> None:
         T = len(np.asarray(self.timestamps_s))
@@ -137,6 +143,10 @@ class Track:
             ostat = tuple(("predicted" if "object-occluded" in st.split("+") else "tracked") if h else "lost"
                           for st, h in zip(status, has_pose))
         object.__setattr__(self, "object_status", ostat)
+        scale = float(self.hand_scale)
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"Track.hand_scale: expected a finite scale > 0, got {self.hand_scale!r}")
+        object.__setattr__(self, "hand_scale", scale)
         object.__setattr__(self, "timestamps_s", np.asarray(self.timestamps_s, dtype=np.float64))
         object.__setattr__(self, "hand", hand)
         object.__setattr__(self, "T_table_object", pose)
