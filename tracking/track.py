@@ -648,12 +648,16 @@ class _SessionTracker:
         tracked = self.ht.x is not None and not self.lost   # a pose that fitted the last frame
         fallback = None
         if det.ok and tracked:
-            # continuity: the palm end of the detected hand nearest the tracked palm
+            # continuity: a detected palm past the jump limit at the hand's other end (its curled
+            # fingers wider than the palm seen edge-on) is moved to the palm end near the tracked
+            # palm, rather than restarting the hand there
             from perception.hands import palm_centre_near
 
             near = self.T_camera_table[:3, :3] @ self.ht.x[:3] + self.T_camera_table[:3, 3]  # type: ignore[index]
-            det = replace(det, palm_center_camera=palm_centre_near(
-                det.mask, depth, self.intr, near, offset_m=detector.config.palm_offset_m))
+            if np.linalg.norm(det.palm_center_camera - near) > _PALM_JUMP_M:
+                p_near = palm_centre_near(det.mask, depth, self.intr, near, offset_m=detector.config.palm_offset_m)
+                if np.linalg.norm(p_near - near) <= _PALM_JUMP_M:
+                    det = replace(det, palm_center_camera=p_near)
         elif not det.ok and tracked:
             # no hand detected while the tracked pose still fits: track in the pose's region
             from tracking.hand_fallback import mask_near_pose
