@@ -8,9 +8,14 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-import louo_combine  # noqa: E402
+# benchmarks/ goes on sys.path only while louo_combine is imported: left there, its tracking.py would
+# shadow the tracking package in processes spawned later in the run (Dask workers inherit sys.path)
+_BENCH = str(Path(__file__).resolve().parents[1] / "benchmarks")
+sys.path.insert(0, _BENCH)
+try:
+    import louo_combine  # noqa: E402
+finally:
+    sys.path.remove(_BENCH)
 
 METRICS = ("accuracy", "edit", "f1@10", "f1@25", "f1@50")
 
