@@ -250,6 +250,7 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
     <camera name="strip" pos="{centre[0] + 0.85:.3f} {centre[1] - 0.85:.3f} 0.75" mode="targetbody" target="object"/>
     <site name="cam_target" pos="{cam_target}" size="0.001" rgba="0 0 0 0"/>
     <geom name="table" type="box" size="1.0 1.0 0.02" pos="0 0 -0.02" class="env" rgba="0.75 0.7 0.6 1"/>
+    <geom name="floor" type="plane" size="0 0 0.05" pos="0 0 {-cfg.floor_depth_m:.4f}" class="env" rgba="0.5 0.5 0.5 1"/>
     {_supports_xml(supports)}
     {arm}
     <body name="object" {_pq(To)}>

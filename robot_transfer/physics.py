@@ -25,6 +25,11 @@ RETRT              the released object moved less than ``disturb_tolerance_m``
 others             held, and within ``pose_tolerance_m`` / ``orientation_tolerance_rad`` of the plan
 =================  ==========================================================================
 
+An object that leaves play (ejected faster than ``max_object_speed_m_s``, out of the scene
+bounds, on the floor plane ``floor_depth_m`` below the table, or below the table surface) fails
+the AP being judged as ``dropped`` (``fell_over`` for RELSE, ``disturbed`` for approach and
+retreat, ``not_grasped`` for grasps), and the reason says which, with no other measured number.
+
 Deterministic: fixed time step, fixed solver iterations, no randomness except the seeded initial
 perturbation (``object_pose_noise_m``, off by default). ``MUJOCO_GL`` is set to ``egl`` before
 MuJoCo is imported when unset; without a GL context the run goes on and the result says so.
@@ -80,6 +85,8 @@ class _Snap:
     right: bool
     on_table: bool
     finite: bool = True
+    speed: float = 0.0  # object centre speed (m/s)
+    on_floor: bool = False
 
     @property
     def held(self) -> bool:
@@ -109,8 +116,10 @@ class _Sim:
         self.pad_l, self.pad_r = gid("pad_left"), gid("pad_right")
         obj_body = self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_BODY, "object")
         self.obj_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == obj_body}
-        self.env_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 2}
+        self.floor = gid("floor")
+        self.env_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 2} - {self.floor}
         self.obj_qadr = int(m.jnt_qposadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, "object")])
+        self.obj_dadr = int(m.jnt_dofadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, "object")])
         self.kv_kp = np.asarray(ARM_KV) / np.asarray(ARM_KP)
         self.arm_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 1} - {self.pad_l, self.pad_r}
 
@@ -120,8 +129,9 @@ class _Sim:
         for c in self.data.contact[:self.data.ncon]:
             a, b = int(c.geom1), int(c.geom2)
             for g, other in ((a, b), (b, a)):
-                if g in self.arm_geoms and (other in self.env_geoms or other in self.obj_geoms):
-                    what = "object" if other in self.obj_geoms else (
+                if g in self.arm_geoms and (other in self.env_geoms or other in self.obj_geoms
+                                            or other == self.floor):
+                    what = "object" if other in self.obj_geoms else "floor" if other == self.floor else (
                         "table" if self.mj.mj_id2name(m, self.mj.mjtObj.mjOBJ_GEOM, other) == "table" else "support")
                     body = self.mj.mj_id2name(m, self.mj.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g]))
                     out.add(f"{body}-{what}")
@@ -137,7 +147,7 @@ class _Sim:
             Rf = np.empty(9)
             self.mj.mju_quat2Mat(Rf, q / max(np.linalg.norm(q), 1e-12))
             R = Rf.reshape(3, 3)
-        left = right = table = False
+        left = right = table = floor = False
         for c in d.contact[:d.ncon]:
             a, b = int(c.geom1), int(c.geom2)
             if a in self.obj_geoms or b in self.obj_geoms:
@@ -145,7 +155,10 @@ class _Sim:
                 left |= other == self.pad_l
                 right |= other == self.pad_r
                 table |= other in self.env_geoms
-        return _Snap(float(d.time), p, R, left, right, table, finite)
+                floor |= other == self.floor
+        v = d.qvel[self.obj_dadr:self.obj_dadr + 3]
+        speed = float(np.linalg.norm(v)) if finite else math.inf
+        return _Snap(float(d.time), p, R, left, right, table, finite, speed, floor)
 
     def set_ctrl(self, q_des: np.ndarray, qd_des: np.ndarray, finger_m: float) -> None:
         c = self.data.ctrl
@@ -273,6 +286,7 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
     snaps_start: dict[int, _Snap] = {}
     joint_err = np.zeros(len(plan.aps))
     arm_touch: list[set[str]] = [set() for _ in plan.aps]
+    max_speed = np.zeros(len(plan.aps))
     traj = np.full((N, 7), np.nan)
     stable = True
 
@@ -306,6 +320,7 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
                     joint_err[ap_i] = max(joint_err[ap_i], float(np.abs(sim.data.qpos[:7] - q_des).max()))
             if ap_i >= 0:
                 arm_touch[ap_i] |= sim.arm_contacts()
+                max_speed[ap_i] = max(max_speed[ap_i], sim.snap().speed)
             if not np.all(np.isfinite(sim.data.qpos)):
                 stable = False
                 log.warning("physics check: the simulation diverged at plan time %.2f s", plan.t_s[k + 1])
@@ -320,7 +335,8 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
     if renderer is not None:
         renderer.close()
 
-    outcomes = _judge(plan, cfg, snaps_start, snaps_end, final, joint_err, arm_touch, dz, t_offset)
+    outcomes = _judge(plan, cfg, snaps_start, snaps_end, final, joint_err, arm_touch, dz, t_offset,
+                      max_speed=max_speed)
     return PhysicsResult(aps=tuple(outcomes), planned_ok=plan.ok, n_steps=n_steps, sim_time_s=float(sim.data.time),
                          cpu_s=time.process_time() - c0, n_object_parts=len(parts), object_trajectory=traj,
                          frames=tuple(frames), frame_times_s=tuple(frame_t),
@@ -328,9 +344,26 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
                          object_name=obj.name, config=cfg)
 
 
+def _lost(cfg: PhysicsConfig, s: _Snap, max_speed: float) -> str:
+    """Why the object is out of play at snapshot ``s`` ("" when it is not): ejected faster than any
+    planned motion, out of the scene bounds, on the floor, or below the table surface."""
+    x, y, z = (float(v) for v in s.p)
+    if max_speed > cfg.max_object_speed_m_s:
+        return (f"the object was ejected at {max_speed:.1f} m/s (faster than the "
+                f"{cfg.max_object_speed_m_s:.0f} m/s any planned motion stays under: a contact instability)")
+    if max(abs(x), abs(y)) > cfg.scene_half_extent_m or z < -cfg.floor_depth_m - 0.05:
+        return f"the object left the scene bounds (+-{cfg.scene_half_extent_m:.1f} m, floor {cfg.floor_depth_m:.2f} m down)"
+    if s.on_floor or z < -0.02:
+        return (f"the object fell off the table (its centre {100 * min(-z, cfg.floor_depth_m):.0f} cm below "
+                f"the table surface)")
+    return ""
+
+
 def _judge(plan: RobotPlan, cfg: PhysicsConfig, s0: dict[int, _Snap], s1: dict[int, _Snap], final: _Snap,
-           joint_err: np.ndarray, arm_touch: list[set[str]], dz: float, t_offset: float) -> list[APOutcome]:
+           joint_err: np.ndarray, arm_touch: list[set[str]], dz: float, t_offset: float, *,
+           max_speed: np.ndarray | None = None) -> list[APOutcome]:
     out: list[APOutcome] = []
+    vmax = np.zeros(len(plan.aps)) if max_speed is None else max_speed
     Tp = plan.T_table_object_plan
     aps = plan.aps
     for a in aps:
@@ -351,7 +384,13 @@ def _judge(plan: RobotPlan, cfg: PhysicsConfig, s0: dict[int, _Snap], s1: dict[i
         err = float(np.linalg.norm(e.p - P_end[:3, 3]))
         code, why = "", ""
         lab = a.label
-        if lab in P.APPROACHES:
+        lost = _lost(cfg, e, float(vmax[a.index]))
+        if lost:
+            # the object is out of play: no measured number of this AP means anything any more
+            code = ("fell_over" if lab == "RELSE" else "disturbed" if lab in P.APPROACHES or lab == "RETRT"
+                    else "not_grasped" if lab in P.GRASPS else "dropped")
+            why = lost
+        elif lab in P.APPROACHES:
             moved = float(np.linalg.norm(e.p - st.p))
             if moved > cfg.disturb_tolerance_m:
                 code, why = "disturbed", f"the approach moved the object by {100 * moved:.1f} cm"
@@ -361,7 +400,10 @@ def _judge(plan: RobotPlan, cfg: PhysicsConfig, s0: dict[int, _Snap], s1: dict[i
                                             f"and the right pad {'touches' if e.right else 'misses'} the object")
         elif lab == "LIFT":
             rise, want = float(e.p[2] - st.p[2]), float(P_end[2, 3] - P_start[2, 3])
-            if rise < cfg.lift_fraction * want:
+            if not e.held and not e.on_table:
+                code, why = "dropped", (f"the object left the gripper during the lift (it ends {100 * rise:+.1f} cm "
+                                        f"from where the lift started, planned {100 * want:+.1f} cm)")
+            elif rise < cfg.lift_fraction * want:
                 code, why = "not_lifted", (f"the object rose {100 * rise:.1f} cm of the planned "
                                            f"{100 * want:.1f} cm")
             elif not e.held:

@@ -148,6 +148,15 @@ class PhysicsConfig:
         Number of rendered frames in the strip (0 = no rendering).
     render_width, render_height : int
         Size of each rendered frame (pixels).
+    floor_depth_m : float
+        The floor plane lies this far below the table surface: an object that falls off the
+        table lands there (and is judged ``dropped`` / ``fell_over``) instead of falling forever.
+    scene_half_extent_m : float
+        Scene bounds: an object farther than this from the table centre in x or y, or below the
+        floor, has left the scene.
+    max_object_speed_m_s : float
+        An object faster than this was ejected by a contact instability (no planned motion comes
+        near it); the AP is judged ``dropped`` and the reason says so.
     """
 
     timestep_s: float = 0.002
@@ -170,11 +179,15 @@ class PhysicsConfig:
     strip_frames: int = 6
     render_width: int = 240
     render_height: int = 180
+    floor_depth_m: float = 0.75
+    scene_half_extent_m: float = 1.5
+    max_object_speed_m_s: float = 5.0
 
     def __post_init__(self) -> None:
         for nm in ("timestep_s", "grip_force_n", "friction", "lift_fraction", "place_tolerance_m",
                    "pose_tolerance_m", "orientation_tolerance_rad", "upright_tolerance_rad",
-                   "disturb_tolerance_m", "coacd_threshold"):
+                   "disturb_tolerance_m", "coacd_threshold", "floor_depth_m", "scene_half_extent_m",
+                   "max_object_speed_m_s"):
             v = getattr(self, nm)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected a finite value > 0, got {v!r}")

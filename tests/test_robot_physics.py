@@ -187,3 +187,45 @@ def test_cli_simulate_writes_artifact(tmp_path: Path, capsys) -> None:
     figs.mkdir()
     blocks = physics_blocks([SD()], lambda p, c: (p, c), figs)
     assert blocks and "Physics check" in blocks[0].text
+
+
+def test_object_off_the_table_lands_on_the_floor_and_is_judged_lost() -> None:
+    """The scene has a floor: an object beyond the table's edge falls 0.75 m and stops there."""
+    from robot_transfer.mjcf import scene_xml
+    from robot_transfer.physics import _lost, _Sim
+    from robot_transfer.types import base_pose
+
+    cfg = PhysicsConfig(strip_frames=0)
+    T_obj = np.eye(4)
+    T_obj[:3, 3] = (1.2, 0.0, 0.06)  # the table ends at x = 1.0 m
+    sim = _Sim(scene_xml(base_pose(-0.45, 0.0, 0.0, 0.0), BOX, PARTS, T_obj, cfg), cfg)
+    for _ in range(int(1.0 / cfg.timestep_s)):  # free fall of 0.8 m takes 0.4 s
+        sim.step()
+    s = sim.snap()
+    assert s.on_floor and not s.on_table
+    np.testing.assert_allclose(s.p[2], -cfg.floor_depth_m + 0.05, atol=0.005)  # box half height 0.05
+    why = _lost(cfg, s, s.speed)
+    assert "fell off the table (its centre 70 cm below" in why, why
+    # without the floor it would have kept falling: the reference is free fall, z = 0.06 - g t^2 / 2
+    assert 0.06 - 0.5 * 9.81 * 1.0 ** 2 < s.p[2]
+
+
+def test_judge_of_an_ejected_object_names_it_dropped_with_sane_numbers(lift_plan) -> None:
+    """The hammer of retarget_physics seed 2024: ejected at ~80 m/s during LIFT, 63 m below the table."""
+    from robot_transfer.physics import _judge, _Snap
+
+    cfg = PhysicsConfig(strip_frames=0)
+    I3 = np.eye(3)
+    rest = _Snap(0.0, np.array([0.1, 0.05, 0.05]), I3, False, False, True)
+    gone = _Snap(5.0, np.array([16.6, 754.1, -63.0]), I3, False, False, False, speed=80.0)
+    held = _Snap(1.0, np.array([0.1, 0.05, 0.05]), I3, True, True, True)
+    s0 = {0: rest, 1: rest, 2: held}
+    s1 = {0: rest, 1: held, 2: gone}
+    out = _judge(lift_plan, cfg, s0, s1, gone, np.zeros(3), [set(), set(), set()], 0.0, 0.0,
+                 max_speed=np.array([0.0, 0.05, 80.0]))
+    assert [o.reason_code for o in out] == ["", "", "dropped"]
+    assert "ejected at 80.0 m/s" in out[2].reason and "6300" not in out[2].reason
+    # a slow fall off the table: dropped, with the depth capped at the floor
+    fell = _Snap(5.0, np.array([1.1, 0.05, -0.70]), I3, False, False, False, speed=0.0, on_floor=True)
+    out = _judge(lift_plan, cfg, s0, {**s1, 2: fell}, fell, np.zeros(3), [set(), set(), set()], 0.0, 0.0)
+    assert out[2].reason_code == "dropped" and "fell off the table (its centre 70 cm below" in out[2].reason
