@@ -148,6 +148,8 @@ class _Planner:
         # restarts are drawn here (seeded), not by the solver, so that plans are reproducible
         self.rng = np.random.default_rng(cfg.seed)
         self.ctx: tuple[list[Segment], list[APParameters], np.ndarray] | None = None
+        #: AP index -> True where the held rotation turns about the TCP (raised clear of the table)
+        self.pivot_tcp: dict[int, bool] = {}
         self.coll: PandaCollisionModel | None = None
         if cfg.check_collisions and collision.supports(model.name, model.n):
             g = cfg.object
@@ -596,7 +598,8 @@ def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index
             break
         if sg.label in P.GRASPS or sg.label in P.APPROACHES:
             break
-        fn = _object_motion(sg.label, params[j], To, sg, T_obs, cfg)
+        fn = _object_motion(sg.label, params[j], To, sg, T_obs, cfg,
+                            hold_oe=T_oe if pl.pivot_tcp.get(j, False) else None)
         if fn is None:
             continue
         # dense: IK warm-started along LOOKAHEAD_SAMPLES samples, every one collision-checked
@@ -618,6 +621,50 @@ def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index
     return n_ok
 
 
+#: Turns (about the symmetric object's own axis) of the held rotations' direction that the grasp
+#: choice tries when the demonstrated direction is not feasible (the first is the demonstrated one).
+TILT_YAWS_RAD = tuple(math.radians(d) for d in (0.0, 90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0))
+
+
+def _held_window(segs: list[Segment], g_index: int) -> list[int]:
+    """Indices of the APs that move the object held by the grasp at ``g_index`` (up to the release)."""
+    out = []
+    for j in range(g_index + 1, len(segs)):
+        lab = segs[j].label
+        if lab in ("RELSE", "RETRT") or lab in P.GRASPS or lab in P.APPROACHES:
+            break
+        out.append(j)
+    return out
+
+
+def _lookahead_total(segs: list[Segment], g_index: int) -> int:
+    """The most keyframes :func:`_lookahead` can count for the grasp at ``g_index``."""
+    win = _held_window(segs, g_index)
+    n = sum(LOOKAHEAD_SAMPLES for j in win if segs[j].label not in ("PERLTGR",))
+    end = win[-1] + 1 if win else g_index + 1
+    return n + (2 if end < len(segs) and segs[end].label in ("RELSE", "RETRT") else 0)
+
+
+def _turned_params(params: list[APParameters], window: list[int], segs: list[Segment], yaw: float
+                   ) -> list[APParameters]:
+    """``params`` with every held rotation's object-frame rotation vector turned by ``yaw`` about
+    the object's z axis: for an axially symmetric object held upright this is the same motion in
+    another direction about the vertical (the object's pose after it differs only by a turn about
+    its axis), so UNTLT still undoes TILT."""
+    from dataclasses import replace as _replace
+
+    if yaw == 0.0:
+        return params
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    out = list(params)
+    for j in window:
+        if segs[j].label in P.ROTATIONS or segs[j].label in P.DISPLACEMENTS:
+            w = Rz @ np.asarray(params[j].rotation_object, dtype=np.float64)
+            out[j] = _replace(params[j], rotation_object=tuple(float(v) for v in w))
+    return out
+
+
 def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: _Planner,
                   model: RobotModel, cfg: RetargetConfig, g_index: int = -1
                   ) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -632,8 +679,12 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
         hx, hy = cfg.object.half_widths
         raise _Failure("too_wide", f"{label}: no grasp fits the gripper's {100 * cfg.gripper_open_m:.1f} cm opening "
                                    f"with both pads outside the object (body {200 * hx:.1f} x {200 * hy:.1f} cm)")
-    best: tuple[tuple[int, int, float], np.ndarray, np.ndarray, float, float] | None = None
+    best: tuple[tuple[int, int, float], np.ndarray, np.ndarray, float, float, float, bool] | None = None
     first_fail: _Failure | None = None
+    window = _held_window(pl.ctx[0], g_index) if (g_index >= 0 and pl.ctx is not None) else []
+    n_total = _lookahead_total(pl.ctx[0], g_index) if window else 0
+    if not any(pl.ctx[0][j].label in P.ROTATIONS for j in window):
+        n_total = 0  # nothing to turn: no direction search
     for cand in cands:
         T_oe, is_tw, w_open, w_hold = cand.T_object_ee, cand.twisted, cand.open_width_m, cand.hold_width_m
         T_grasp = T_obj @ T_oe
@@ -665,13 +716,45 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
             first_fail = first_fail or f
             continue
         w = float(model.manipulability(np.stack([q_pre, q_g])).min())
-        score = (_lookahead(T_oe, q_g, T_obj, g_index, pl, cfg, w_hold) if g_index >= 0 else 0,
-                 int(is_tw == twisted), w)
+        pl.pivot_tcp = {}
+        n_look = _lookahead(T_oe, q_g, T_obj, g_index, pl, cfg, w_hold) if g_index >= 0 else 0
+        yaw, pivot = 0.0, False
+        if g_index >= 0 and pl.ctx is not None and n_look < n_total:
+            # the demonstrated rotation fails: the same rotation about the TCP, raised clear of the
+            # table; then (symmetric objects: they pour the same whichever side they tip to) in
+            # another direction about the vertical, about the centre or the TCP
+            segs_c, params_c, T_obs_c = pl.ctx
+            yaws = TILT_YAWS_RAD if cfg.object.axially_symmetric else TILT_YAWS_RAD[:1]
+            for yw in yaws:
+                for pv in (False, True):
+                    if yw == 0.0 and not pv:
+                        continue
+                    pl.ctx = (segs_c, _turned_params(params_c, window, segs_c, yw), T_obs_c)
+                    pl.pivot_tcp = {j: pv for j in window}
+                    try:
+                        n_y = _lookahead(T_oe, q_g, T_obj, g_index, pl, cfg, w_hold)
+                    finally:
+                        pl.ctx, pl.pivot_tcp = (segs_c, params_c, T_obs_c), {}
+                    if n_y > n_look:
+                        n_look, yaw, pivot = n_y, yw, pv
+                    if n_look >= n_total:
+                        break
+                if n_look >= n_total:
+                    break
+        score = (n_look, int(is_tw == twisted), w)
         if best is None or score > best[0]:
-            best = (score, T_oe, q_pre, w_open, w_hold)
+            best = (score, T_oe, q_pre, w_open, w_hold, yaw, pivot)
     if best is None:
         assert first_fail is not None
         raise first_fail
+    pl.pivot_tcp = {j: best[6] for j in window}
+    if best[5] != 0.0 and pl.ctx is not None:
+        segs_c, params_c, T_obs_c = pl.ctx
+        params_c[:] = _turned_params(params_c, window, segs_c, best[5])  # the plan's own parameters
+    if best[5] != 0.0 or best[6]:
+        log.info("%s: held rotations turned by %.0f deg about the object's axis, %s (the demonstrated "
+                 "rotation is not feasible)", label, math.degrees(best[5]),
+                 "about the TCP, raised clear" if best[6] else "about the object's centre")
     return best[1], best[2], best[3], best[4]
 
 
@@ -760,7 +843,8 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
         return phases, ns
 
     To0 = st.T_obj.copy()
-    fn = _object_motion(lab, prm, To0, seg, T_obs, cfg)
+    fn = _object_motion(lab, prm, To0, seg, T_obs, cfg,
+                        hold_oe=st.T_obj_ee if pl.pivot_tcp.get(i, False) else None)
     if fn is not None:
         ns.T_obj = fn(np.array([1.0]))[0]
         return [_Phase("cartesian", 1.0, path=held_path(fn))], ns
@@ -870,10 +954,54 @@ def _run_phase(ph: _Phase, q: np.ndarray, D: float, what: str, st: _State, T_obj
     return t, qs, T_ee, target, wp, T_obj, np.float64(wmin)
 
 
+#: TCP to the wrist (panda_link6's joint axis) along the gripper's approach axis (m), and the
+#: wrist links' radius: a held rotation about the TCP is raised until that point clears the table.
+WRIST_BACK_M = 0.21
+WRIST_RADIUS_M = 0.07
+#: Extra height above the table clearance kept by a raised rotation (m).
+ROTATION_MARGIN_M = 0.03
+
+
+def _pivot_rotation(prm: APParameters, To0: np.ndarray, T_oe: np.ndarray, cfg: RetargetConfig
+                    ) -> Callable[[np.ndarray], np.ndarray]:
+    """A held rotation (the AP's angle and object-frame axis) about the TCP instead of the object's
+    centre, raised (first half of the AP) until the wrist and the object's bounding cylinder stay
+    ``ROTATION_MARGIN_M`` above the table clearance at every sample: the TCP does not sweep an
+    arc, the wrist alone turns, at a height the arm reaches with margin."""
+    w = np.asarray(prm.rotation_object, dtype=np.float64)
+    c = T_oe[:3, 3]
+    Tc, Tci = P.transl(c), P.transl(-c)
+    p_tcp = (To0 @ np.append(c, 1.0))[:3]
+    h2, r = cfg.object.height_m / 2, max(cfg.object.radius_m, *cfg.object.half_widths)
+    need = max(cfg.table_clearance_m, 0.0) + ROTATION_MARGIN_M
+    low = math.inf
+    for si in np.linspace(0.0, 1.0, 25):
+        R = To0[:3, :3] @ rotvec_to_matrix(si * w)
+        z_ee = R @ T_oe[:3, 2]
+        low = min(low, p_tcp[2] - WRIST_BACK_M * z_ee[2] - WRIST_RADIUS_M)
+        ctr = p_tcp[2] - (R @ c)[2]
+        cz = abs(R[2, 2])
+        low = min(low, ctr - (cz * h2 + math.sqrt(max(0.0, 1.0 - cz * cz)) * r))
+    dz = max(0.0, need - low)
+
+    def f(s: np.ndarray) -> np.ndarray:
+        out = []
+        for si in s:
+            up = P.transl([0.0, 0.0, dz * min(1.0, 2.0 * float(si))])
+            out.append(up @ To0 @ Tc @ _rot4(si * w) @ Tci)
+        return np.stack(out)
+
+    return f
+
+
 def _object_motion(lab: str, prm: APParameters, To0: np.ndarray, seg: Segment, T_obs: np.ndarray,
-                   cfg: RetargetConfig) -> Callable[[np.ndarray], np.ndarray] | None:
+                   cfg: RetargetConfig, hold_oe: np.ndarray | None = None
+                   ) -> Callable[[np.ndarray], np.ndarray] | None:
     """The held object's path ``s (k,) -> T_table_object (k, 4, 4)`` of a manipulation AP that
-    starts at ``To0`` (None for APs that do not move the object)."""
+    starts at ``To0`` (None for APs that do not move the object). With ``hold_oe`` (the grasp,
+    object -> TCP) a rotation turns about the TCP and is raised clear (:func:`_pivot_rotation`)."""
+    if lab in P.ROTATIONS and hold_oe is not None:
+        return _pivot_rotation(prm, To0, hold_oe, cfg)
     if lab == "LIFT":
         dz = prm.height_change_m
         fn = lambda s: np.stack([P.transl([0, 0, si * dz]) @ To0 for si in s])  # noqa: E731
