@@ -187,6 +187,69 @@ def _finger_target(timeline: list[tuple[float, float, str]], t: float) -> float:
     return float(min(max(w / 2.0, 0.0), FINGER_MAX_M))
 
 
+#: Slab (m) whose footprint ``stand_foot`` fills, its contact-footprint slab, and the least
+#: distance (m) of the centre of mass inside the contact footprint for an object to stand unaided.
+FOOT_SLAB_M = 0.02
+CONTACT_SLAB_M = 0.003
+STAND_MARGIN_M = 0.01
+
+
+def _parts_com(parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Centre of mass of uniform-density convex parts (object frame)."""
+    from scipy.spatial import ConvexHull
+
+    m, c = 0.0, np.zeros(3)
+    for v, _f in parts:
+        h = ConvexHull(v)
+        o = v[h.vertices].mean(axis=0)
+        for tri in h.simplices:  # tetrahedra from an inner point
+            a, b, cc = v[tri]
+            vol = abs(np.dot(a - o, np.cross(b - o, cc - o))) / 6.0
+            m += vol
+            c += vol * (o + a + b + cc) / 4.0
+    return c / max(m, 1e-18)
+
+
+def _inside_margin(pt: np.ndarray, pts: np.ndarray) -> float:
+    """Signed distance (m) of the 2-D point ``pt`` inside the convex hull of ``pts`` (< 0 outside)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        h = ConvexHull(pts)
+    except (QhullError, ValueError):
+        return -math.inf
+    # each facet: n . x + d <= 0 inside (unit normals)
+    return float(-(h.equations[:, :2] @ pt + h.equations[:, 2]).max())
+
+
+def stand_foot(obj: ObjectMesh, parts: Sequence[tuple[np.ndarray, np.ndarray]], T_table_object: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray] | None:
+    """A flat foot for an object that would not stand unaided at ``T_table_object``, else None.
+
+    The object stands when its centre of mass (of the convex parts) lies at least
+    ``STAND_MARGIN_M`` inside the footprint of its lowest ``CONTACT_SLAB_M``. A mesh with a
+    rounded bottom edge (the spray bottle's contact strip is 2.2 cm wide, its centre of mass 13 cm
+    up and 4 mm off centre) topples by itself in the simulator before the arm moves; the foot,
+    the convex prism over the footprint of the lowest ``FOOT_SLAB_M`` from the lowest point up,
+    gives it the flat base the real object stands on. Returns ``(vertices, faces)`` (object frame).
+    """
+    from scipy.spatial import ConvexHull
+
+    T = np.asarray(T_table_object, dtype=np.float64)
+    v = np.asarray(obj.vertices) @ T[:3, :3].T + T[:3, 3]
+    z0 = float(v[:, 2].min())
+    com = T[:3, :3] @ _parts_com(parts) + T[:3, 3]
+    if _inside_margin(com[:2], v[v[:, 2] < z0 + CONTACT_SLAB_M][:, :2]) >= STAND_MARGIN_M:
+        return None
+    slab = v[v[:, 2] < z0 + FOOT_SLAB_M][:, :2]
+    if _inside_margin(com[:2], slab) < STAND_MARGIN_M / 2:
+        return None  # a wider foot would not hold it either: leave the object as it is
+    ring = slab[ConvexHull(slab).vertices]
+    prism = np.concatenate([np.c_[ring, np.full(len(ring), z0)], np.c_[ring, np.full(len(ring), z0 + FOOT_SLAB_M)]])
+    local = (prism - T[:3, 3]) @ T[:3, :3]
+    return local, ConvexHull(local).simplices
+
+
 def plan_supports(plan: RobotPlan, obj: ObjectMesh, dz: float) -> list[tuple[np.ndarray, float]]:
     """Rack posts under every planned PUTBK that ends above the table (:func:`mjcf.rack_supports`)."""
     out: list[tuple[np.ndarray, float]] = []
@@ -243,6 +306,10 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
         parts = convex_parts(obj, threshold=cfg.coacd_threshold, max_hulls=cfg.coacd_max_hulls,
                              cache_dir=cache_dir)
     T0 = plan.T_table_object_plan[0].copy()
+    foot = stand_foot(obj, parts, T0)
+    if foot is not None:
+        log.info("physics check: %s does not stand unaided on its rounded bottom: a flat foot added", obj.name)
+        parts = [*parts, foot]
     dz = 0.0005 - object_lowest_point(obj, T0)  # rest the object on the table
     T0[2, 3] += dz
     if cfg.object_pose_noise_m > 0:

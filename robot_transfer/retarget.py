@@ -65,6 +65,7 @@ class _Phase:
     path: PathFn | None = None  # cartesian: s (k,) -> (T_table_ee (k,4,4), T_table_object (k,4,4))
     gripper: list[tuple[float, float, str]] = field(default_factory=list)  # (fraction, width, action)
     optional: bool = False  # a via motion: dropped (the next phase starts from here) if infeasible
+    fingers_touch: bool = False  # the open fingers may touch the object (backing off a released object)
 
 
 @dataclass
@@ -861,7 +862,9 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
             T_back = P.pre_pose(T_ee_now, cfg.retreat_distance_m)
             T_up = P.transl([0.0, 0.0, cfg.via_height_m]) @ T_back
             line = _line(T_ee_now, T_back)
-            phases.append(_Phase("cartesian", 0.3, path=lambda s: (line(s), np.repeat(To0[None], len(s), 0))))
+            # straight back along the approach axis: the opened fingers start around the released object
+            phases.append(_Phase("cartesian", 0.3, fingers_touch=True,
+                                 path=lambda s: (line(s), np.repeat(To0[None], len(s), 0))))
             if cfg.via_height_m > 0:
                 up = _line(T_back, T_up)
                 phases.append(_Phase("cartesian", 0.2, optional=True,
@@ -892,11 +895,15 @@ def _execute(phases: list[_Phase], st: _State, ns: _State, D_total: float, t0: f
         D = max(cfg.min_duration_s, D_total * ph.weight / wsum)
         what = f"{label} phase {k + 1}/{len(phases)} ({ph.kind})"
         try:
-            t, qs, T_ee, target, wp, T_obj, w = _run_phase(ph, q, D, what, st, T_obj_hold, pl, model)
-            g = np.full(len(t), grip)
-            for frac, width, _action in sorted(ph.gripper):
-                g[int(round(frac * (len(t) - 1))):] = width
-            pl.check_collisions(qs, g, T_obj, st.grasped, what, t)
+            grasping, pl.grasping = pl.grasping, pl.grasping or ph.fingers_touch
+            try:
+                t, qs, T_ee, target, wp, T_obj, w = _run_phase(ph, q, D, what, st, T_obj_hold, pl, model)
+                g = np.full(len(t), grip)
+                for frac, width, _action in sorted(ph.gripper):
+                    g[int(round(frac * (len(t) - 1))):] = width
+                pl.check_collisions(qs, g, T_obj, st.grasped, what, t)
+            finally:
+                pl.grasping = grasping
         except _Failure as f:
             if not ph.optional:
                 raise

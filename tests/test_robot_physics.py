@@ -229,3 +229,42 @@ def test_judge_of_an_ejected_object_names_it_dropped_with_sane_numbers(lift_plan
     fell = _Snap(5.0, np.array([1.1, 0.05, -0.70]), I3, False, False, False, speed=0.0, on_floor=True)
     out = _judge(lift_plan, cfg, s0, {**s1, 2: fell}, fell, np.zeros(3), [set(), set(), set()], 0.0, 0.0)
     assert out[2].reason_code == "dropped" and "fell off the table (its centre 70 cm below" in out[2].reason
+
+
+def _tilt_after(obj, parts, seconds: float) -> float:
+    from robot_transfer.mjcf import object_lowest_point, scene_xml
+    from robot_transfer.physics import _Sim
+    from robot_transfer.types import base_pose
+
+    cfg = PhysicsConfig(strip_frames=0)
+    T = np.eye(4)
+    T[:3, 3] = (0.2, 0.3, 0.0)
+    T[2, 3] = 0.0005 - object_lowest_point(obj, T)
+    sim = _Sim(scene_xml(base_pose(-0.45, 0.0, 0.0, 0.0), obj, parts, T, cfg), cfg)
+    for _ in range(int(seconds / cfg.timestep_s)):
+        sim.step()
+    return float(np.degrees(np.arccos(np.clip(sim.snap().R[2, 2], -1, 1))))
+
+
+def test_spray_bottle_stands_on_a_flat_foot_and_a_flat_bottle_gets_none() -> None:
+    """The spray bottle's mesh has a rounded bottom (2.2 cm contact strip): unaided it topples in
+    MuJoCo with no arm near it (what retarget_physics seed 2024 blamed on the approach)."""
+    from robot_transfer.physics import _inside_margin, stand_foot
+    from robot_transfer.physics_coacd import convex_parts
+    from robot_transfer.physics_types import ObjectMesh
+    from tracking.objects import load_object
+
+    # _inside_margin against a hand-computed square
+    sq = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    assert _inside_margin(np.array([0.25, 0.5]), sq) == pytest.approx(0.25)
+    assert _inside_margin(np.array([1.5, 0.5]), sq) == pytest.approx(-0.5)
+    m = load_object("spray_bottle")
+    spray = ObjectMesh(m.vertices, m.faces, name="spray_bottle")
+    parts = convex_parts(spray, threshold=0.08, max_hulls=12)
+    assert _tilt_after(spray, parts, 1.0) > 45.0  # falls over by itself
+    foot = stand_foot(spray, parts, np.eye(4))
+    assert foot is not None
+    assert _tilt_after(spray, [*parts, foot], 1.0) < 5.0
+    b = load_object("bottle")
+    bottle = ObjectMesh(b.vertices, b.faces, name="bottle")
+    assert stand_foot(bottle, convex_parts(bottle, threshold=0.08, max_hulls=12), np.eye(4)) is None
