@@ -235,11 +235,11 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
     <default class="arm"><joint armature="0.1" damping="1"/>
       <geom contype="1" conaffinity="0" rgba="0.92 0.92 0.95 1" group="2"/></default>
     <default class="finger"><joint armature="0.05" damping="2"/></default>
-    <default class="pad"><geom contype="1" conaffinity="0" condim="4" friction="{mu} 0.005 0.0001"
+    <default class="pad"><geom contype="1" conaffinity="0" condim="4" friction="{mu} {cfg.torsional_friction_m:.6g} 0.0001"
       solref="0.004 1" rgba="0.2 0.2 0.2 1" group="2"/></default>
     <default class="visual"><geom contype="0" conaffinity="0" group="1"/></default>
     <default class="env"><geom contype="2" conaffinity="5" friction="0.8 0.005 0.0001" group="2"/></default>
-    <default class="object"><geom contype="4" conaffinity="7" condim="4" friction="{mu} 0.005 0.0001"
+    <default class="object"><geom contype="4" conaffinity="7" condim="4" friction="{mu} {cfg.torsional_friction_m:.6g} 0.0001"
       solref="0.004 1" rgba="0.85 0.35 0.2 0.3" group="3"/></default>
   </default>
   <asset>

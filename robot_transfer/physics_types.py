@@ -123,6 +123,11 @@ class PhysicsConfig:
         Force limit of each finger's position actuator (the Panda hand holds 70 N continuously).
     friction : float
         Sliding friction of the finger pads and the object.
+    torsional_friction_m : float
+        Torsional friction of the pads and the object (MuJoCo ``condim`` 4, metres: the friction
+        torque per newton of grip): the sliding friction times the radius of the pads' contact
+        patch (the 1.9 x 2.2 cm pad face: about 1 cm). It alone keeps a held object from turning
+        about the gripper's closing axis (the off-path failures); 0.005 before.
     lift_fraction : float
         LIFT succeeds when the object rose by at least this fraction of the planned height.
     tilt_tolerance_rad : float
@@ -165,6 +170,7 @@ class PhysicsConfig:
     settle_s: float = 0.3
     grip_force_n: float = 40.0
     friction: float = 1.0
+    torsional_friction_m: float = 0.01
     lift_fraction: float = 0.5
     tilt_tolerance_rad: float = math.radians(10.0)
     pose_tolerance_m: float = 0.03
@@ -187,7 +193,7 @@ class PhysicsConfig:
         for nm in ("timestep_s", "grip_force_n", "friction", "lift_fraction", "place_tolerance_m",
                    "pose_tolerance_m", "orientation_tolerance_rad", "upright_tolerance_rad",
                    "disturb_tolerance_m", "coacd_threshold", "floor_depth_m", "scene_half_extent_m",
-                   "max_object_speed_m_s"):
+                   "max_object_speed_m_s", "torsional_friction_m"):
             v = getattr(self, nm)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected a finite value > 0, got {v!r}")
