@@ -183,3 +183,21 @@ def test_tracker_state_restores_into_a_fresh_tracker() -> None:
     assert sa.status == sb.status
     np.testing.assert_array_equal(sa.T_table_object, sb.T_table_object)
     assert ObjectTrackerState.from_arrays(ObjectTrackerState().to_arrays()) == ObjectTrackerState()
+
+
+def test_sparse_cloud_with_few_voxels_registers_instead_of_raising() -> None:
+    # 36 points (>= min_points) in 12 voxels (< min_points after downsampling): registration
+    # used the downsampled cloud and raised ValueError mid-session (seen in benchmarks/tracking.py)
+    cfg = ObjectTrackerConfig()
+    tr = ObjectTracker(_mug_like(), cfg, CAM)
+    rng = np.random.default_rng(0)
+    centres = np.array([[0.02 * i, 0.02 * j, 0.01 + 0.02 * k] for i in range(3) for j in range(2) for k in range(2)])
+    centres += cfg.voxel_m / 2  # voxel centres, so each cluster stays in one voxel
+    pts = np.repeat(centres, 3, axis=0) + rng.uniform(-cfg.voxel_m / 4, cfg.voxel_m / 4, size=(36, 3))
+    from tracking.object_tracker import voxel_downsample
+
+    n_vox = len(voxel_downsample(pts, cfg.voxel_m))
+    assert max(6, cfg.min_points // 4) <= n_vox < cfg.min_points <= len(pts)
+    s = tr.update(pts)
+    assert s.status in ("ok", "lost", "re-registered")
+    assert s.T_table_object.shape == (4, 4)

@@ -986,10 +986,12 @@ class ObjectTracker:
         if len(down) < max(6, c.min_points // 4):
             return self._missing(f"{len(down)} voxels after downsampling", T_table_hand)
         gap, self.n_missing = self.n_missing, 0
+        # registration needs c.min_points points: a sparse cloud (few voxels) registers on all points
+        reg_cloud = down if len(down) >= c.min_points else obs
         if gap >= c.max_gap_frames and self.T_prev is not None:
             log.info("object unseen for %d frames: registering globally", gap)
             self.n_reregistrations += 1
-            reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
+            reg = register_object(reg_cloud, self.model, c, camera_centre_table=self.camera_centre_table,
                                   T_hint=self.T_prev)
             self._since_check = None
             T, note = self._flip_step(obs, reg.T_table_object)
@@ -1001,7 +1003,7 @@ class ObjectTracker:
                               reg.quality)
         T_pred = self.predict(T_table_hand)
         if T_pred is None:
-            reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
+            reg = register_object(reg_cloud, self.model, c, camera_centre_table=self.camera_centre_table,
                                   prefer_upright=True)
             self._since_check = None
             T, note = self._flip_step(obs, reg.T_table_object)
@@ -1020,7 +1022,7 @@ class ObjectTracker:
             return ObjectStep(T, self._confidence(q), "ok", note, q)
         log.info("object fit degraded (%s): re-registering", why)
         self.n_reregistrations += 1
-        reg = register_object(down, self.model, c, camera_centre_table=self.camera_centre_table,
+        reg = register_object(reg_cloud, self.model, c, camera_centre_table=self.camera_centre_table,
                               T_hint=T)
         if reg.quality.score >= q.score and not self._degraded(reg.quality):
             self._since_check = None
