@@ -119,6 +119,29 @@ def kinect_depth(depth_m: np.ndarray, rng: np.random.Generator, scene: SceneConf
     return out.astype(np.float32)
 
 
+def frame_schedule(n: int, scene: SceneConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Which planned frames a session keeps and which it writes twice (a sensor's glitches).
+
+    Parameters
+    ----------
+    n : number of planned frames.
+    scene : its ``drop_frame_prob`` and ``duplicate_frame_prob``.
+    rng : drawn from in a fixed order (two draws of ``n``), so renders stay reproducible.
+
+    Returns
+    -------
+    src : ndarray, int, shape (K,)
+        Planned frame indices that are kept (frame 0 always).
+    dup : ndarray, bool, shape (n,)
+        Frames written twice (never frame 0; only kept frames).
+    """
+    keep = rng.random(n) >= scene.drop_frame_prob
+    keep[0] = True
+    dup = (rng.random(n) < scene.duplicate_frame_prob) & keep
+    dup[0] = False
+    return np.flatnonzero(keep), dup
+
+
 def session_complete(out_dir: str | Path) -> bool:
     """Whether ``out_dir`` holds a finished rendered session (session.json and a valid gt.npz)."""
     root = Path(out_dir)
@@ -227,12 +250,7 @@ def render_session(plan: SessionPlan, out_dir: str | Path, *, resolution: tuple[
     intr, T_table_camera = scene_camera(scene, rng)
     T_camera_table = invert(T_table_camera)
     obj = load_object(plan.obj_class)
-    n = len(plan)
-    keep = rng.random(n) >= scene.drop_frame_prob
-    keep[0] = True
-    dup = (rng.random(n) < scene.duplicate_frame_prob) & keep
-    dup[0] = False
-    src = np.flatnonzero(keep)
+    src, dup = frame_schedule(len(plan), scene, rng)
     calib_views = board_views(intr, board, scene.board_pose_views, rng) if scene.board_pose_views else []
 
     def frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
@@ -274,5 +292,5 @@ def render_session(plan: SessionPlan, out_dir: str | Path, *, resolution: tuple[
         "calib_T_camera_table": np.array([v[1] for v in calib_views]).reshape(-1, 4, 4),
         "activities": np.array(json.dumps([list(a) for a in plan.activities])),
         "fps": np.array(plan.fps), **shape_arrays})
-    log.info("rendered %d of %d frames (%d duplicated) to %s", len(src), n, int(dup.sum()), out)
+    log.info("rendered %d of %d frames (%d duplicated) to %s", len(src), len(plan), int(dup.sum()), out)
     return out

@@ -357,7 +357,13 @@ def render_independent_session(plan: SessionPlan, out_dir: str | Path, *, resolu
     ``scene``/``hand_shape``). Dropped and duplicated frames as :class:`SceneConfig`'s defaults.
     Returns ``out_dir``; ``gt.npz`` as described in the module docstring.
     """
-    from hoi.synth.render import GT_FILE, board_views, scene_camera, session_complete
+    from hoi.synth.render import (
+        GT_FILE,
+        board_views,
+        frame_schedule,
+        scene_camera,
+        session_complete,
+    )
     from perception.io import write_hoi_session
 
     if calibration not in ("intrinsics", "full", "none"):
@@ -372,11 +378,7 @@ def render_independent_session(plan: SessionPlan, out_dir: str | Path, *, resolu
     intr, T_table_camera = scene_camera(scene, rng)
     w = World(plan, intr, T_table_camera, cfg, rng, board)
     n = len(plan)
-    keep = rng.random(n) >= scene.drop_frame_prob
-    keep[0] = True
-    dup = (rng.random(n) < scene.duplicate_frame_prob) & keep
-    dup[0] = False
-    src = np.flatnonzero(keep)
+    src, dup = frame_schedule(n, scene, rng)
     calib_views = board_views(intr, board, scene.board_pose_views, rng) if scene.board_pose_views else []
 
     def frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
