@@ -142,6 +142,21 @@ def frame_schedule(n: int, scene: SceneConfig, rng: np.random.Generator) -> tupl
     return np.flatnonzero(keep), dup
 
 
+def scheduled_frames(src: np.ndarray, dup: np.ndarray, render: Callable[[int], tuple[np.ndarray, np.ndarray]],
+                     progress: Callable[[int, int], None] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Yield ``render(i)`` (colour, depth) for each kept frame of :func:`frame_schedule`, in order;
+    a duplicated frame repeats the previous image instead of rendering; ``progress(done, total)``."""
+    prev: tuple[np.ndarray, np.ndarray] | None = None
+    for j, i in enumerate(src):
+        if dup[i] and prev is not None:
+            yield prev
+        else:
+            prev = render(int(i))
+            yield prev
+        if progress is not None:
+            progress(j + 1, len(src))
+
+
 def session_complete(out_dir: str | Path) -> bool:
     """Whether ``out_dir`` holds a finished rendered session (session.json and a valid gt.npz)."""
     root = Path(out_dir)
@@ -253,21 +268,16 @@ def render_session(plan: SessionPlan, out_dir: str | Path, *, resolution: tuple[
     src, dup = frame_schedule(len(plan), scene, rng)
     calib_views = board_views(intr, board, scene.board_pose_views, rng) if scene.board_pose_views else []
 
+    def render_frame(i: int) -> tuple[np.ndarray, np.ndarray]:
+        depth, labels = render_depth(intr, T_camera_table, hand_params=plan.hand[i], hand_shape=shape,
+                                     obj=obj, T_table_object=plan.T_table_object[i], table=True,
+                                     table_extent_m=_TABLE_EXTENT_M)
+        color = render_color(intr, T_camera_table, depth, labels, board=board, supersample=2)
+        color = np.clip(color.astype(np.float64) + rng.normal(0, 2.0, color.shape), 0, 255).astype(np.uint8)
+        return color, kinect_depth(depth, rng, scene)
+
     def frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        prev: tuple[np.ndarray, np.ndarray] | None = None
-        for j, i in enumerate(src):
-            if dup[i] and prev is not None:
-                yield prev
-            else:
-                depth, labels = render_depth(intr, T_camera_table, hand_params=plan.hand[i], hand_shape=shape,
-                                             obj=obj, T_table_object=plan.T_table_object[i], table=True,
-                                             table_extent_m=_TABLE_EXTENT_M)
-                color = render_color(intr, T_camera_table, depth, labels, board=board, supersample=2)
-                color = np.clip(color.astype(np.float64) + rng.normal(0, 2.0, color.shape), 0, 255).astype(np.uint8)
-                prev = (color, kinect_depth(depth, rng, scene))
-                yield prev
-            if progress is not None:
-                progress(j + 1, len(src))
+        return scheduled_frames(src, dup, render_frame, progress)
 
     cal = None
     if calibration != "none":

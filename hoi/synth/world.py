@@ -362,6 +362,7 @@ def render_independent_session(plan: SessionPlan, out_dir: str | Path, *, resolu
         board_views,
         frame_schedule,
         scene_camera,
+        scheduled_frames,
         session_complete,
     )
     from perception.io import write_hoi_session
@@ -381,17 +382,12 @@ def render_independent_session(plan: SessionPlan, out_dir: str | Path, *, resolu
     src, dup = frame_schedule(n, scene, rng)
     calib_views = board_views(intr, board, scene.board_pose_views, rng) if scene.board_pose_views else []
 
+    def render_frame(i: int) -> tuple[np.ndarray, np.ndarray]:
+        depth, _, color, shadow = w.render(plan.hand[i], plan.T_table_object[i])
+        return color, w.sensor(depth, shadow)
+
     def frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        prev: tuple[np.ndarray, np.ndarray] | None = None
-        for j, i in enumerate(src):
-            if dup[i] and prev is not None:
-                yield prev
-            else:
-                depth, _, color, shadow = w.render(plan.hand[i], plan.T_table_object[i])
-                prev = (color, w.sensor(depth, shadow))
-                yield prev
-            if progress is not None:
-                progress(j + 1, len(src))
+        return scheduled_frames(src, dup, render_frame, progress)
 
     cal = None
     if calibration != "none":
