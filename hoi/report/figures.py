@@ -131,6 +131,9 @@ def track_overlay(path: Path, session: Any, track: Any, hand_shape: Any = None, 
         The session, with a calibration that has ``T_table_camera``.
     track : tracking.types.Track
     hand_shape : tracking.hand_model.HandShape, optional
+        The shape given to the tracker (default: the average hand). It is drawn scaled by the
+        track's own ``hand_scale`` (the session's hand-size calibration), so the drawn hand is the
+        one whose keypoints the track holds.
     n : int
         Frames, evenly spread over the track.
     """
@@ -139,11 +142,12 @@ def track_overlay(path: Path, session: Any, track: Any, hand_shape: Any = None, 
     from perception.atomic import atomic_write_bytes
     from perception.geometry import project_points
     from perception.se3 import invert
-    from tracking.hand_model import forward_kinematics
+    from tracking.hand_model import HandShape, forward_kinematics
     from tracking.objective import render_object_depth, render_spheres
     from tracking.objects import load_object
     from tracking.types import ObjectModelError
 
+    shape = (hand_shape if hand_shape is not None else HandShape.default()).scaled(float(track.hand_scale))
     intr = session.calibration.color
     T_ct = invert(np.asarray(session.calibration.T_table_camera, float))
     try:
@@ -165,7 +169,7 @@ def track_overlay(path: Path, session: Any, track: Any, hand_shape: Any = None, 
                     u, v = project_points(p[None], intr)[0]
                     cv2.circle(img, (int(round(u)), int(round(v))), max(4, intr.width // 60), (230, 40, 230), -1)
         if np.all(np.isfinite(track.hand[i])):
-            c, r = forward_kinematics(track.hand[i][None], hand_shape)
+            c, r = forward_kinematics(track.hand[i][None], shape)
             hd = render_spheres(c, r, intr, T_ct)[0]
             m = np.isfinite(hd)
             img[m] = 0.45 * img[m] + 0.55 * np.array([40, 230, 60])
