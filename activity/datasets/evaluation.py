@@ -14,11 +14,16 @@ of the thesis's comparisons on the same folds, offline and online:
   share of the training frames is reported), then EM on all training frames without labels;
   the EM objective of every fold is recorded and checked for monotonicity;
 - ``dbn``: :class:`~activity.baselines.LayeredDBN` with the same nodes (no termination);
+- ``dbn_free``, ``dbn_free_em``: the L-DBN ablation towards the thesis's L-DBN: the same without
+  the grammar's zeros (:func:`unconstrained_grammar`: every ADL may use every AP), then (``_em``)
+  ``em_iter`` Baum-Welch iterations on its transitions without labels;
 - ``hybrid_svm``: :class:`~activity.baselines.HybridHHMM` with the thesis's RBF SVM (scaled
   likelihoods ``P(AP | x) / P(AP)``, the location cell as ADL context);
 - ``svm``: :class:`~activity.baselines.TwoStageSVM` (the thesis's 2-stage SVM, Figure 4.11).
 
-Offline = Viterbi (SVM: centred window), online = forward filter (SVM: causal window). Frame
+Folds (:func:`mobility_folds`): leave one user out (``"louo"``) or the thesis's two equal sets of
+every user's days (``"half"``). Offline = Viterbi (SVM: centred window), online = forward filter
+(SVM: causal window). Frame
 accuracy (%) of both levels over the held-out users' frames, pooled over folds, with the
 confusion matrices. :data:`THESIS_FIGURES` are the thesis's numbers on its data (anchors, not
 targets). :func:`write_mobility_report` writes ``report.json``, ``report.md``, ``report.html``
@@ -48,17 +53,23 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "MOBILITY_MODELS",
+    "PROTOCOLS",
     "SETTINGS",
     "THESIS_FIGURES",
     "em_from_grammar",
     "labelled_seed",
     "make_mobility_corpus",
+    "mobility_folds",
+    "unconstrained_grammar",
     "run_mobility_comparison",
     "write_mobility_report",
 ]
 
 SETTINGS = ("walker-map", "walker-motion", "wheelchair-motion")
-MOBILITY_MODELS = ("hhmm", "hhmm_eq45", "hhmm_em", "hhmm_em_grammar", "dbn", "hybrid_svm", "svm")
+MOBILITY_MODELS = ("hhmm", "hhmm_eq45", "hhmm_em", "hhmm_em_grammar", "dbn", "dbn_free", "dbn_free_em",
+                   "hybrid_svm", "svm")
+#: evaluation protocols: leave one user out, or the thesis's "two equal sets" (Sections 3.7.2, 4.6)
+PROTOCOLS = ("louo", "half")
 
 #: the thesis's figures (its data, its BNT models): ADL / AP frame accuracy (%)
 THESIS_FIGURES: dict[str, dict[str, Any]] = {
@@ -86,13 +97,55 @@ THESIS_FIGURES: dict[str, dict[str, Any]] = {
 
 
 def make_mobility_corpus(setting: str, n_users: int = 3, n_days: int = 3,
-                         random_state: int | None = None) -> MobilityCorpus:
-    """The simulated corpus of ``setting`` (one of :data:`SETTINGS`)."""
+                         random_state: int | None = None, *,
+                         trips_per_day: tuple[int, int] = (3, 5)) -> MobilityCorpus:
+    """The simulated corpus of ``setting`` (one of :data:`SETTINGS`).
+
+    ``trips_per_day`` goes to the simulator: ``(1, 1)`` gives one trip per sequence
+    (``RW, SU, ..., SD, WGA``, the sequence Section 3.7.1 illustrates), no ``WGA -> RW`` junction.
+    """
     if setting not in SETTINGS:
         raise ActivityInputError(f"setting: expected one of {SETTINGS}, got {setting!r}")
     if setting == "walker-map":
-        return make_walker_map_corpus(n_users, n_days, random_state=random_state)
-    return make_motion_primitive_corpus(setting.split("-")[0], n_users, n_days, random_state=random_state)
+        return make_walker_map_corpus(n_users, n_days, trips_per_day=trips_per_day, random_state=random_state)
+    return make_motion_primitive_corpus(setting.split("-")[0], n_users, n_days, trips_per_day=trips_per_day,
+                                        random_state=random_state)
+
+
+def mobility_folds(corpus: MobilityCorpus, protocol: str = "louo") -> list[tuple[str, np.ndarray]]:
+    """Train / test splits of ``corpus``'s sequences: ``[(name, test_mask (n_sequences,) bool), ...]``.
+
+    ``"louo"``: leave one user out (one fold per user, the held-out user unseen in training).
+    ``"half"``: the thesis's protocol on its real data ("divided in two equal sets for the purpose
+    of training and testing", Sections 3.7.2 and 4.6): every user's days split in two halves
+    (days ``< n_days // 2`` and the rest), trained on one half of every user and tested on the
+    other, both ways (2 folds); the test users are seen in training (other days).
+    """
+    if protocol == "louo":
+        return [(f"user {u}", corpus.users == u) for u in np.unique(corpus.users)]
+    if protocol == "half":
+        n_days = int(corpus.days.max()) + 1
+        if n_days < 2:
+            raise ActivityInputError(f"protocol 'half': expected >= 2 days per user, got {n_days}")
+        first = corpus.days < n_days // 2
+        return [("days second half", ~first), ("days first half", first)]
+    raise ActivityInputError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+
+
+def unconstrained_grammar(grammar: Grammar) -> Grammar:
+    """``grammar``'s ADLs and APs without its zeros: every ADL may use every AP in any order, and
+    follow every ADL (``top: full``).
+
+    For the L-DBN ablation (``dbn_free``): the thesis's L-DBN was started from hand-set
+    "common laws of operation" and learned by EM (Section 4.4.2), not restricted to each ADL's APs.
+    """
+    aps = list(grammar.aps)
+    return Grammar.from_dict({
+        "schema_version": 1, "name": f"{grammar.name}-unconstrained",
+        "description": "every ADL may use every AP (no grammar zeros)",
+        "aps": {a: a for a in aps},
+        "adls": {k: {"description": k, "steps": [{"any_order": aps}]} for k in grammar.adls},
+        "top": "full"}, source=f"unconstrained({grammar.name})")
 
 
 # ---- unsupervised EM from the grammar -------------------------------------------------------
@@ -189,6 +242,11 @@ def _fit(name: str, g: Grammar, corpus: MobilityCorpus, Xtr: np.ndarray, Ltr: np
         return em_from_grammar(g, corpus, Xtr, Ltr, labtr, n_iter=em_iter)
     if name == "dbn":
         return LayeredDBN(g, emissions=mobility_emissions(corpus, "ap")).fit(Xtr, Ltr, labtr), info
+    if name in ("dbn_free", "dbn_free_em"):
+        # the L-DBN ablation: no grammar zeros; _em: then Baum-Welch on the transitions (no labels)
+        n_it = em_iter if name == "dbn_free_em" else 0
+        m = LayeredDBN(unconstrained_grammar(g), n_iter=n_it, emissions=mobility_emissions(corpus, "ap"))
+        return m.fit(Xtr, Ltr, labtr), info
     lay = FeatureLayout(object_column=loc_col, n_object_classes=n_loc)
     if name == "hybrid_svm":
         return HybridHHMM(g, layout=lay, classifier="svm", random_state=0).fit(Xtr, Ltr, labtr, groups=groups), info
@@ -198,8 +256,11 @@ def _fit(name: str, g: Grammar, corpus: MobilityCorpus, Xtr: np.ndarray, Ltr: np
 
 
 def run_mobility_comparison(setting: str, *, random_state: int = 11, n_users: int = 3, n_days: int = 3,
-                            models: Sequence[str] = MOBILITY_MODELS, em_iter: int = 10) -> dict[str, Any]:
-    """Leave-one-user-out comparison of ``models`` on the simulated ``setting`` (module docstring).
+                            models: Sequence[str] = MOBILITY_MODELS, em_iter: int = 10,
+                            protocol: str = "louo", trips_per_day: tuple[int, int] = (3, 5)) -> dict[str, Any]:
+    """Comparison of ``models`` on the simulated ``setting`` (module docstring), on the folds of
+    :func:`mobility_folds` (``protocol``: ``"louo"`` leave one user out, ``"half"`` the thesis's
+    two equal sets); ``trips_per_day`` goes to the simulator (:func:`make_mobility_corpus`).
 
     Returns
     -------
@@ -215,18 +276,21 @@ def run_mobility_comparison(setting: str, *, random_state: int = 11, n_users: in
     bad = [m for m in models if m not in MOBILITY_MODELS]
     if bad or not models:
         raise ActivityInputError(f"models: expected a non-empty subset of {MOBILITY_MODELS}, got {list(models)}")
-    if n_users < 2:
+    if protocol not in PROTOCOLS:
+        raise ActivityInputError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+    if protocol == "louo" and n_users < 2:
         raise ActivityInputError(f"n_users: expected >= 2 (leave one user out), got {n_users}")
+    if protocol == "half" and n_days < 2:
+        raise ActivityInputError(f"n_days: expected >= 2 (protocol 'half'), got {n_days}")
     t_all = time.time()
-    corpus = make_mobility_corpus(setting, n_users, n_days, random_state)
+    corpus = make_mobility_corpus(setting, n_users, n_days, random_state, trips_per_day=trips_per_day)
     g = load_mobility_grammar(corpus.grammar_name)
     K, M = g.n_adls, g.n_aps
     conf = {m: {mode: {"adl": np.zeros((K, K), np.int64), "ap": np.zeros((M, M), np.int64)}
                 for mode in ("offline", "online")} for m in models}
     fit_s = dict.fromkeys(models, 0.0)
     info: dict[str, list] = {m: [] for m in models}
-    for u in range(n_users):
-        test = corpus.users == u
+    for u, test in mobility_folds(corpus, protocol):
         Xtr, Ltr, labtr = corpus.subset(~test)
         Xte, Lte, (ate, pte) = corpus.subset(test)
         for name in models:
@@ -240,7 +304,7 @@ def run_mobility_comparison(setting: str, *, random_state: int = 11, n_users: in
                 a, p = model.predict(Xte, Lte, algorithm=alg)
                 np.add.at(conf[name][mode]["adl"], (ate, np.asarray(a)), 1)
                 np.add.at(conf[name][mode]["ap"], (pte, np.asarray(p)), 1)
-        log.info("%s seed %d: fold %d done", setting, random_state, u)
+        log.info("%s seed %d: fold %s done", setting, random_state, u)
 
     def acc(C: np.ndarray) -> float:
         return round(100.0 * float(np.trace(C)) / max(1, int(C.sum())), 2)
@@ -251,7 +315,10 @@ def run_mobility_comparison(setting: str, *, random_state: int = 11, n_users: in
 
     return {
         "setting": setting, "seed": int(random_state), "n_users": int(n_users), "n_days": int(n_days),
-        "protocol": f"leave-one-user-out, {n_users} users x {n_days} days, seed {random_state}",
+        "protocol": (f"{'leave-one-user-out' if protocol == 'louo' else 'two equal sets of days per user, both ways'}, "
+                     f"{n_users} users x {n_days} days, {trips_per_day[0]}-{trips_per_day[1]} trips a day, "
+                     f"seed {random_state}"),
+        "protocol_name": protocol, "trips_per_day": [int(t) for t in trips_per_day],
         "corpus": {"frames": int(corpus.X.shape[0]), "sequences": corpus.n_sequences, "rate_hz": corpus.rate_hz,
                    "features": list(corpus.feature_names), "adls": list(g.adls), "aps": list(g.aps)},
         "models": list(models), "em_iter": int(em_iter),
@@ -344,7 +411,8 @@ def write_mobility_report(result: Mapping[str, Any], out_dir: str | Path) -> dic
             figs.append(fn)
             doc.img(fn, f"{m} {lvl} confusion")
     doc.h(2, "Configuration")
-    doc.code(json.dumps({k: result[k] for k in ("setting", "seed", "n_users", "n_days", "models", "em_iter")},
+    doc.code(json.dumps({k: result[k] for k in ("setting", "seed", "n_users", "n_days", "models", "em_iter",
+                                                 "protocol_name", "trips_per_day") if k in result},
                         indent=1))
     doc.p(f"Total run time {result.get('wall_s', 0):.1f} s.")
     atomic_write_json(out / "report.json", dict(result))

@@ -28,9 +28,15 @@ def add_mobility_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--users", type=int, default=None, help="'mobility': users (leave one out; default 3)")
     g.add_argument("--days", type=int, default=None, help="'mobility': days per user (default 3)")
     g.add_argument("--em-iter", type=int, default=None, help="'mobility': EM iterations (default 10)")
+    g.add_argument("--protocol", choices=("louo", "half"), default=None,
+                   help="'mobility': folds: leave one user out (default), or 'half': the thesis's two equal "
+                        "sets (every user's days split in two halves, both ways)")
+    g.add_argument("--trips", type=int, nargs=2, metavar=("MIN", "MAX"), default=None,
+                   help="'mobility': trips per simulated day (default 3 5; 1 1: one trip per sequence)")
 
 
-MOBILITY_DEFAULTS = {"setting": None, "seed": 11, "users": 3, "days": 3, "em_iter": 10}
+MOBILITY_DEFAULTS = {"setting": None, "seed": 11, "users": 3, "days": 3, "em_iter": 10, "protocol": "louo",
+                     "trips": (3, 5)}
 
 
 def refuse_mobility_options(args: argparse.Namespace) -> None:
@@ -71,11 +77,13 @@ def run_mobility(args: argparse.Namespace) -> int:
             raise ValueError(f"--models: expected 'all' or a comma list of {','.join(MOBILITY_MODELS)}, "
                              f"got {args.models!r}")
     result = run_mobility_comparison(args.setting, random_state=args.seed, n_users=args.users,
-                                     n_days=args.days, models=models, em_iter=args.em_iter)
+                                     n_days=args.days, models=models, em_iter=args.em_iter,
+                                     protocol=args.protocol, trips_per_day=tuple(args.trips))
     out = Path(args.out)
     written = write_mobility_report(result, out)
     info = {"ok": True, "report": str(out / "report.md"), "json": str(out / "report.json"),
             "n_figures": len(written["figures"]), "setting": args.setting, "seed": args.seed,
+            "protocol": args.protocol,
             "accuracy": result["accuracy"], "wall_s": result["wall_s"]}
     if args.json:
         print(json.dumps(info))
