@@ -6,6 +6,10 @@ of the thesis's comparisons on the same folds, offline and online:
 - ``hhmm``: :class:`~activity.HierarchicalHMM` with the thesis's mixed nodes
   (:func:`~activity.datasets.mobility_emissions`, eq. 4.6: tied per AP), fitted from labels;
 - ``hhmm_eq45``: the same with every node conditioned on (ADL, AP) (eq. 4.5);
+- ``hhmm_mixed``: the Gaussian sensor node on the AP (eq. 4.6), the discrete nodes (RF, location)
+  on (ADL, AP) (eq. 4.5): Chapter 4 uses both kinds of node in one model, and its L-DBN and SVM
+  infer the ADL "using both the inferred APs ... and observation from the sensors" / the
+  "discretised localisation information" (Sections 4.4.1, 4.6.1);
 - ``hhmm_em``: ``hhmm``, then unsupervised EM (no labels) from the supervised fit;
 - ``hhmm_em_grammar``: the thesis's way: unsupervised EM started from the grammar alone
   (the structure's uniform-exit start, ``init_params``) and data-driven emissions: per-AP
@@ -66,8 +70,8 @@ __all__ = [
 ]
 
 SETTINGS = ("walker-map", "walker-motion", "wheelchair-motion")
-MOBILITY_MODELS = ("hhmm", "hhmm_eq45", "hhmm_em", "hhmm_em_grammar", "dbn", "dbn_free", "dbn_free_em",
-                   "hybrid_svm", "svm")
+MOBILITY_MODELS = ("hhmm", "hhmm_eq45", "hhmm_mixed", "hhmm_em", "hhmm_em_grammar", "dbn", "dbn_free",
+                   "dbn_free_em", "hybrid_svm", "svm")
 #: evaluation protocols: leave one user out, or the thesis's "two equal sets" (Sections 3.7.2, 4.6)
 PROTOCOLS = ("louo", "half")
 
@@ -98,18 +102,21 @@ THESIS_FIGURES: dict[str, dict[str, Any]] = {
 
 def make_mobility_corpus(setting: str, n_users: int = 3, n_days: int = 3,
                          random_state: int | None = None, *,
-                         trips_per_day: tuple[int, int] = (3, 5)) -> MobilityCorpus:
+                         trips_per_day: tuple[int, int] = (3, 5),
+                         start_location: str | None = "BED") -> MobilityCorpus:
     """The simulated corpus of ``setting`` (one of :data:`SETTINGS`).
 
-    ``trips_per_day`` goes to the simulator: ``(1, 1)`` gives one trip per sequence
-    (``RW, SU, ..., SD, WGA``, the sequence Section 3.7.1 illustrates), no ``WGA -> RW`` junction.
+    ``trips_per_day`` and ``start_location`` go to the simulator: ``(1, 1)`` with
+    ``start_location=None`` gives one trip per sequence on any route (``RW, SU, ..., SD, WGA``,
+    the sequence Section 3.7.1 illustrates), no ``WGA -> RW`` junction.
     """
     if setting not in SETTINGS:
         raise ActivityInputError(f"setting: expected one of {SETTINGS}, got {setting!r}")
     if setting == "walker-map":
-        return make_walker_map_corpus(n_users, n_days, trips_per_day=trips_per_day, random_state=random_state)
+        return make_walker_map_corpus(n_users, n_days, trips_per_day=trips_per_day, random_state=random_state,
+                                      start_location=start_location)
     return make_motion_primitive_corpus(setting.split("-")[0], n_users, n_days, trips_per_day=trips_per_day,
-                                        random_state=random_state)
+                                        random_state=random_state, start_location=start_location)
 
 
 def mobility_folds(corpus: MobilityCorpus, protocol: str = "louo") -> list[tuple[str, np.ndarray]]:
@@ -224,8 +231,9 @@ def _fit(name: str, g: Grammar, corpus: MobilityCorpus, Xtr: np.ndarray, Ltr: np
 
     loc_col, n_loc = corpus.categorical_columns[1]
     info: dict[str, Any] = {}
-    if name in ("hhmm", "hhmm_eq45", "hhmm_em"):
-        m = HierarchicalHMM(g, emissions=mobility_emissions(corpus, "adl_ap" if name == "hhmm_eq45" else "ap"),
+    if name in ("hhmm", "hhmm_eq45", "hhmm_mixed", "hhmm_em"):
+        cond = {"hhmm_eq45": ("adl_ap", None), "hhmm_mixed": ("ap", "adl_ap")}.get(name, ("ap", None))
+        m = HierarchicalHMM(g, emissions=mobility_emissions(corpus, cond[0], discrete_condition=cond[1]),
                             random_state=0)
         m.fit(Xtr, Ltr, labels=labtr)
         info["emission_parameters"] = count_emission_parameters(m.emissions_)
@@ -257,10 +265,12 @@ def _fit(name: str, g: Grammar, corpus: MobilityCorpus, Xtr: np.ndarray, Ltr: np
 
 def run_mobility_comparison(setting: str, *, random_state: int = 11, n_users: int = 3, n_days: int = 3,
                             models: Sequence[str] = MOBILITY_MODELS, em_iter: int = 10,
-                            protocol: str = "louo", trips_per_day: tuple[int, int] = (3, 5)) -> dict[str, Any]:
+                            protocol: str = "louo", trips_per_day: tuple[int, int] = (3, 5),
+                            start_location: str | None = "BED") -> dict[str, Any]:
     """Comparison of ``models`` on the simulated ``setting`` (module docstring), on the folds of
     :func:`mobility_folds` (``protocol``: ``"louo"`` leave one user out, ``"half"`` the thesis's
-    two equal sets); ``trips_per_day`` goes to the simulator (:func:`make_mobility_corpus`).
+    two equal sets); ``trips_per_day`` and ``start_location`` go to the simulator
+    (:func:`make_mobility_corpus`).
 
     Returns
     -------
@@ -283,7 +293,8 @@ def run_mobility_comparison(setting: str, *, random_state: int = 11, n_users: in
     if protocol == "half" and n_days < 2:
         raise ActivityInputError(f"n_days: expected >= 2 (protocol 'half'), got {n_days}")
     t_all = time.time()
-    corpus = make_mobility_corpus(setting, n_users, n_days, random_state, trips_per_day=trips_per_day)
+    corpus = make_mobility_corpus(setting, n_users, n_days, random_state, trips_per_day=trips_per_day,
+                                  start_location=start_location)
     g = load_mobility_grammar(corpus.grammar_name)
     K, M = g.n_adls, g.n_aps
     conf = {m: {mode: {"adl": np.zeros((K, K), np.int64), "ap": np.zeros((M, M), np.int64)}
@@ -319,6 +330,7 @@ def run_mobility_comparison(setting: str, *, random_state: int = 11, n_users: in
                      f"{n_users} users x {n_days} days, {trips_per_day[0]}-{trips_per_day[1]} trips a day, "
                      f"seed {random_state}"),
         "protocol_name": protocol, "trips_per_day": [int(t) for t in trips_per_day],
+        "start_location": start_location,
         "corpus": {"frames": int(corpus.X.shape[0]), "sequences": corpus.n_sequences, "rate_hz": corpus.rate_hz,
                    "features": list(corpus.feature_names), "adls": list(g.adls), "aps": list(g.aps)},
         "models": list(models), "em_iter": int(em_iter),
@@ -412,7 +424,8 @@ def write_mobility_report(result: Mapping[str, Any], out_dir: str | Path) -> dic
             doc.img(fn, f"{m} {lvl} confusion")
     doc.h(2, "Configuration")
     doc.code(json.dumps({k: result[k] for k in ("setting", "seed", "n_users", "n_days", "models", "em_iter",
-                                                 "protocol_name", "trips_per_day") if k in result},
+                                                 "protocol_name", "trips_per_day", "start_location")
+                         if k in result},
                         indent=1))
     doc.p(f"Total run time {result.get('wall_s', 0):.1f} s.")
     atomic_write_json(out / "report.json", dict(result))

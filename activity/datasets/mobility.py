@@ -314,17 +314,22 @@ def _navigate_motion(day: _Day, route: dict, prof: UserProfile, dt: float,
 
 
 def _simulate_day(setting: str, mp: TopologicalMap, g: Grammar, prof: UserProfile,
-                  trips: int, dt: float, rng: np.random.Generator) -> _Day:
+                  trips: int, dt: float, rng: np.random.Generator, start: str | int = "BED") -> _Day:
     day = _Day(g)
     by_from = _routes_from(mp)
-    here = "BED"
     head = float(rng.uniform(-np.pi, np.pi))
+    first = None
+    if isinstance(start, int):  # the first trip: route number ``start`` of the map, from its origin
+        first = mp.routes[start % len(mp.routes)]
+        here = str(first["from"])
+    else:
+        here = start
     walker = setting != "wheelchair-motion"
-    for _ in range(trips):
+    for trip in range(trips):
         options = by_from.get(here, [])
         if not options:
             break
-        route = options[int(rng.integers(len(options)))]
+        route = first if trip == 0 and first is not None else options[int(rng.integers(len(options)))]
         at = np.array(mp.locations[here], dtype=np.float64)
         _static(day, "RW", "RW", "RW", at, head, _dur(8.0, dt, rng))
         if walker:
@@ -356,11 +361,14 @@ def _check_counts(n_users: int, n_days: int, trips_per_day: tuple[int, int], rat
 
 
 def _corpus(setting: str, n_users: int, n_days: int, trips_per_day: tuple[int, int], rate_hz: float,
-            random_state: int | None) -> MobilityCorpus:
+            random_state: int | None, start_location: str | None = "BED") -> MobilityCorpus:
     _check_counts(n_users, n_days, trips_per_day, rate_hz)
     seed = 0 if random_state is None else int(random_state)
     g = load_mobility_grammar(setting)
     mp = load_map("home-junctions" if setting == "walker-map" else "home-motion")
+    if start_location is not None and start_location not in mp.locations:
+        raise ActivityInputError(f"start_location: expected None or one of {sorted(mp.locations)}, "
+                                 f"got {start_location!r}")
     if setting == "walker-map":
         sensors, names = "walker4", ("IRt", "IRw", "LSG", "RSG")
     elif setting == "walker-motion":
@@ -380,7 +388,9 @@ def _corpus(setting: str, n_users: int, n_days: int, trips_per_day: tuple[int, i
         for dd in range(int(n_days)):
             rng = np.random.default_rng([seed, _SETTING_ID[setting], user, dd + 1])
             trips = int(rng.integers(trips_per_day[0], trips_per_day[1] + 1))
-            day = _simulate_day(setting, mp, g, prof, trips, dt, rng)
+            # start_location None: day d starts on route (user + d) mod n_routes, every route in turn
+            start = (user + dd) if start_location is None else start_location
+            day = _simulate_day(setting, mp, g, prof, trips, dt, rng, start)
             X, pos = _observe(day, sensors, prof, mp, dt, rng)
             Xs.append(X)
             P.append(pos)
@@ -399,7 +409,8 @@ def _corpus(setting: str, n_users: int, n_days: int, trips_per_day: tuple[int, i
 
 
 def make_walker_map_corpus(n_users: int = 3, n_days: int = 4, *, trips_per_day: tuple[int, int] = (3, 5),
-                           rate_hz: float = 2.0, random_state: int | None = None) -> MobilityCorpus:
+                           rate_hz: float = 2.0, random_state: int | None = None,
+                           start_location: str | None = "BED") -> MobilityCorpus:
     """Walker ADLs on the 12-junction map (the thesis's Chapter 3), one sequence per user-day.
 
     Parameters
@@ -408,6 +419,13 @@ def make_walker_map_corpus(n_users: int = 3, n_days: int = 4, *, trips_per_day: 
         Users (each with its own :class:`~activity.datasets.UserProfile`) and days per user.
     trips_per_day : (int, int)
         Inclusive range of trips per day (a day stops early where no route leaves the room).
+    start_location : str or None
+        Where each sequence starts (a location of the map; default ``"BED"``: a day starts in the
+        bedroom). ``None``: day ``d`` of user ``u`` starts with route ``(u + d) mod n_routes`` of
+        the map (from its origin), every route in turn, so that short sequences
+        (``trips_per_day=(1, 1)``, ``n_days`` a multiple of the number of routes) visit every
+        location of interest from every other location the routes allow, equally often, as the
+        thesis's synthetic data (Section 3.7.1).
     rate_hz : float
         Frame rate (Hz).
     random_state : int or None
@@ -418,18 +436,19 @@ def make_walker_map_corpus(n_users: int = 3, n_days: int = 4, *, trips_per_day: 
     MobilityCorpus
         Columns ``IRt, IRw, LSG, RSG, RF, LOC, theta``; the grammar ``walker-map``.
     """
-    return _corpus("walker-map", n_users, n_days, trips_per_day, rate_hz, random_state)
+    return _corpus("walker-map", n_users, n_days, trips_per_day, rate_hz, random_state, start_location)
 
 
 def make_motion_primitive_corpus(device: str = "walker", n_users: int = 3, n_days: int = 4, *,
                                  trips_per_day: tuple[int, int] = (3, 5), rate_hz: float = 2.0,
-                                 random_state: int | None = None) -> MobilityCorpus:
+                                 random_state: int | None = None, start_location: str | None = "BED"
+                                 ) -> MobilityCorpus:
     """Walker or wheelchair ADLs from motion primitives (the thesis's Chapter 4).
 
     Parameters
     ----------
     device : {"walker", "wheelchair"}
-    n_users, n_days, trips_per_day, rate_hz, random_state
+    n_users, n_days, trips_per_day, rate_hz, random_state, start_location
         As :func:`make_walker_map_corpus`.
 
     Returns
@@ -440,4 +459,4 @@ def make_motion_primitive_corpus(device: str = "walker", n_users: int = 3, n_day
     """
     if device not in ("walker", "wheelchair"):
         raise ActivityInputError(f"device: expected 'walker' or 'wheelchair', got {device!r}")
-    return _corpus(f"{device}-motion", n_users, n_days, trips_per_day, rate_hz, random_state)
+    return _corpus(f"{device}-motion", n_users, n_days, trips_per_day, rate_hz, random_state, start_location)

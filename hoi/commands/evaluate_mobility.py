@@ -33,10 +33,13 @@ def add_mobility_arguments(parser: argparse.ArgumentParser) -> None:
                         "sets (every user's days split in two halves, both ways)")
     g.add_argument("--trips", type=int, nargs=2, metavar=("MIN", "MAX"), default=None,
                    help="'mobility': trips per simulated day (default 3 5; 1 1: one trip per sequence)")
+    g.add_argument("--start-location", default=None,
+                   help="'mobility': where each sequence starts (default BED; 'any': the first trip is any "
+                        "route of the map)")
 
 
 MOBILITY_DEFAULTS = {"setting": None, "seed": 11, "users": 3, "days": 3, "em_iter": 10, "protocol": "louo",
-                     "trips": (3, 5)}
+                     "trips": (3, 5), "start_location": "BED"}
 
 
 def refuse_mobility_options(args: argparse.Namespace) -> None:
@@ -78,7 +81,8 @@ def run_mobility(args: argparse.Namespace) -> int:
                              f"got {args.models!r}")
     result = run_mobility_comparison(args.setting, random_state=args.seed, n_users=args.users,
                                      n_days=args.days, models=models, em_iter=args.em_iter,
-                                     protocol=args.protocol, trips_per_day=tuple(args.trips))
+                                     protocol=args.protocol, trips_per_day=tuple(args.trips),
+                                     start_location=None if args.start_location == "any" else args.start_location)
     out = Path(args.out)
     written = write_mobility_report(result, out)
     info = {"ok": True, "report": str(out / "report.md"), "json": str(out / "report.json"),
