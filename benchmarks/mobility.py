@@ -27,7 +27,8 @@ reported by the first pass and then read while diagnosing in session 5); the rep
 
     OMP_NUM_THREADS=1 python benchmarks/mobility.py [--seeds 41 42 43 44 45] [--configs ...]
 
-The last line printed is JSON (also written to ``benchmarks/results/mobility.json``).
+The last line printed is JSON (also written to ``benchmarks/results/mobility_thesis.json``; the
+older ``mobility.json``, seeds 21-22 of the first pass, is what README.md's current text reads).
 """
 
 from __future__ import annotations
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> dict:
     from _results import write_result
 
     cmd = ["python", "benchmarks/mobility.py", *(argv if argv is not None else sys.argv[1:])]
-    write_result("mobility", out, args.out, command=cmd, seeds=args.seeds)
+    write_result("mobility_thesis", out, args.out, command=cmd, seeds=args.seeds)
     summary = {c: {s: {m: v["offline"] | {"online_adl": v["online"]["adl"]} for m, v in d["mean"].items()
                        if m in ("hhmm", "hhmm_mixed", "dbn", "dbn_free_em", "hybrid_svm")}
                    for s, d in cc["settings"].items()} for c, cc in out["configs"].items()}

@@ -33,3 +33,16 @@ def test_mobility_only_options_are_refused_for_other_corpora(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--seed" in err and "mobility" in err
     assert not (tmp_path / "rep").exists()
+
+
+def test_evaluate_mobility_passes_protocol_trips_and_start(tmp_path, capsys):
+    out = tmp_path / "rep"
+    rc = main(["evaluate", "mobility", "--setting", "wheelchair-motion", "--seed", "5", "--users", "2",
+               "--days", "2", "--models", "hhmm", "--protocol", "half", "--trips", "1", "1",
+               "--start-location", "any", "--out", str(out), "--json"])
+    assert rc == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["protocol"] == "half"
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["protocol_name"] == "half" and rep["trips_per_day"] == [1, 1] and rep["start_location"] is None
+    assert rep["corpus"]["sequences"] == 4
