@@ -46,3 +46,16 @@ def test_evaluate_mobility_passes_protocol_trips_and_start(tmp_path, capsys):
     rep = json.loads((out / "report.json").read_text())
     assert rep["protocol_name"] == "half" and rep["trips_per_day"] == [1, 1] and rep["start_location"] is None
     assert rep["corpus"]["sequences"] == 4
+
+
+def test_evaluate_mobility_all_settings_one_report_each(tmp_path, capsys):
+    out = tmp_path / "rep"
+    rc = main(["evaluate", "mobility", "--setting", "all", "--seed", "5", "--users", "2", "--days", "1",
+               "--models", "hhmm", "--out", str(out), "--json"])
+    assert rc == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["setting"] == "all"
+    assert set(info["settings"]) == {"walker-map", "walker-motion", "wheelchair-motion"}
+    for s in info["settings"]:
+        rep = json.loads((out / s / "report.json").read_text())
+        assert rep["setting"] == s and rep["models"] == ["hhmm"]

@@ -22,8 +22,9 @@ def add_mobility_arguments(parser: argparse.ArgumentParser) -> None:
     from activity.datasets.evaluation import SETTINGS
 
     g = parser.add_argument_group("hoi evaluate mobility (CORPUS = 'mobility')")
-    g.add_argument("--setting", choices=SETTINGS, default=None,
-                   help="simulated mobility setting (the thesis's Chapter 3 map, Chapter 4 walker / wheelchair)")
+    g.add_argument("--setting", choices=(*SETTINGS, "all"), default=None,
+                   help="simulated mobility setting (the thesis's Chapter 3 map, Chapter 4 walker / wheelchair); "
+                        "'all': the three, one report each in OUT/<setting>/")
     g.add_argument("--seed", type=int, default=None, help="simulator seed of 'mobility' (default 11)")
     g.add_argument("--users", type=int, default=None, help="'mobility': users (leave one out; default 3)")
     g.add_argument("--days", type=int, default=None, help="'mobility': days per user (default 3)")
@@ -64,12 +65,13 @@ def run_mobility(args: argparse.Namespace) -> int:
     _fill_defaults(args)
     from activity.datasets.evaluation import (
         MOBILITY_MODELS,
+        SETTINGS,
         run_mobility_comparison,
         write_mobility_report,
     )
 
     if args.setting is None:
-        raise ValueError("hoi evaluate mobility: expected --setting walker-map|walker-motion|wheelchair-motion")
+        raise ValueError("hoi evaluate mobility: expected --setting walker-map|walker-motion|wheelchair-motion|all")
     models = MOBILITY_MODELS
     if args.models:
         models = tuple(t.strip() for t in args.models.split(",") if t.strip())
@@ -79,22 +81,28 @@ def run_mobility(args: argparse.Namespace) -> int:
         if bad or not models:
             raise ValueError(f"--models: expected 'all' or a comma list of {','.join(MOBILITY_MODELS)}, "
                              f"got {args.models!r}")
-    result = run_mobility_comparison(args.setting, random_state=args.seed, n_users=args.users,
-                                     n_days=args.days, models=models, em_iter=args.em_iter,
-                                     protocol=args.protocol, trips_per_day=tuple(args.trips),
-                                     start_location=None if args.start_location == "any" else args.start_location)
-    out = Path(args.out)
-    written = write_mobility_report(result, out)
-    info = {"ok": True, "report": str(out / "report.md"), "json": str(out / "report.json"),
-            "n_figures": len(written["figures"]), "setting": args.setting, "seed": args.seed,
-            "protocol": args.protocol,
-            "accuracy": result["accuracy"], "wall_s": result["wall_s"]}
+    settings = SETTINGS if args.setting == "all" else (args.setting,)
+    summary: dict = {}
+    for setting in settings:
+        result = run_mobility_comparison(setting, random_state=args.seed, n_users=args.users,
+                                         n_days=args.days, models=models, em_iter=args.em_iter,
+                                         protocol=args.protocol, trips_per_day=tuple(args.trips),
+                                         start_location=None if args.start_location == "any" else args.start_location)
+        out = Path(args.out) / setting if args.setting == "all" else Path(args.out)
+        written = write_mobility_report(result, out)
+        summary[setting] = {"report": str(out / "report.md"), "json": str(out / "report.json"),
+                            "n_figures": len(written["figures"]), "accuracy": result["accuracy"],
+                            "wall_s": result["wall_s"]}
+        if not args.json and not args.quiet:
+            print(f"{setting}: report written to {out / 'report.md'} (+ report.html, report.json, "
+                  f"{len(written['figures'])} figures)")
+            for m, v in result["accuracy"].items():
+                print(f"  {m:16s} offline ADL {v['offline']['adl']:5.1f} %  AP {v['offline']['ap']:5.1f} %   "
+                      f"online ADL {v['online']['adl']:5.1f} %  AP {v['online']['ap']:5.1f} %")
     if args.json:
-        print(json.dumps(info))
-    elif not args.quiet:
-        print(f"report written to {out / 'report.md'} (+ report.html, report.json, "
-              f"{len(written['figures'])} figures)")
-        for m, v in result["accuracy"].items():
-            print(f"  {m:16s} offline ADL {v['offline']['adl']:5.1f} %  AP {v['offline']['ap']:5.1f} %   "
-                  f"online ADL {v['online']['adl']:5.1f} %  AP {v['online']['ap']:5.1f} %")
+        common = {"ok": True, "seed": args.seed, "protocol": args.protocol}
+        if args.setting == "all":
+            print(json.dumps(common | {"setting": "all", "settings": summary}))
+        else:
+            print(json.dumps(common | {"setting": args.setting} | summary[args.setting]))
     return 0
