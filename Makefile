@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/online_filter.py --frames 1500 --repeat 5
 	$(PY) benchmarks/model_load.py --frames 100000 --repeat 3
 	$(PY) benchmarks/real_scenes.py
+	$(PY) benchmarks/mobility.py --seeds 41 42 43 44 45
 	for s in $(LOUO_SEEDS); do \
 	  $(PY) benchmarks/activity_louo.py --quick --seeds $$s --models $(LOUO_MODELS) \
 	    --out-dir $(BENCH_TMP)/louo_$$s || exit 1; done

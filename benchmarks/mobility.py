@@ -27,8 +27,8 @@ reported by the first pass and then read while diagnosing in session 5); the rep
 
     OMP_NUM_THREADS=1 python benchmarks/mobility.py [--seeds 41 42 43 44 45] [--configs ...]
 
-The last line printed is JSON (also written to ``benchmarks/results/mobility_thesis.json``; the
-older ``mobility.json``, seeds 21-22 of the first pass, is what README.md's current text reads).
+The last line printed is JSON (also written to ``benchmarks/results/mobility_thesis.json``, which the
+README quotes).
 """
 
 from __future__ import annotations
