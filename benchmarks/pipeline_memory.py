@@ -16,9 +16,11 @@ measurement instead of assuming it:
 
 Usage::
 
-    python benchmarks/pipeline_memory.py [--frames 10,20,40] [--budget 64x25] [--out DIR]
+    python benchmarks/pipeline_memory.py [--frames 10,20,40] [--budget 64x25] [--out DIR] [--seed 3]
 
-The last line printed is JSON: frames, peak_rss_mb, tracemalloc_peak_mb, slope_mb_per_1000_frames,
+``--seed`` seeds the rendered session (memory does not depend on it; the default 3 is the one
+used while developing). Writes ``benchmarks/results/pipeline_memory.json``
+(:func:`write_result`: commit, machine, command line, seed). The last line printed is JSON: frames, peak_rss_mb, tracemalloc_peak_mb, slope_mb_per_1000_frames,
 extrapolated_10min_peak_rss_mb, whole_session_frames_mb, ratio_streamed_to_whole, limit_mb,
 within_limit.
 """
@@ -38,6 +40,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the checkout's packages, also when run from benchmarks/
+
+from benchmarks._results import write_result  # noqa: E402
 
 TEN_MINUTES = 18_000
 LIMIT_MB = 2048.0
@@ -97,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", default="64x25", help="tracker PSO budget PARTICLESxGENERATIONS")
     ap.add_argument("--out", help="work folder (default: a temporary folder)")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)
     frames = sorted(int(x) for x in args.frames.split(","))
     if len(frames) < 2 or frames[0] < 1:
@@ -129,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     b = max(float(b), 0.0)  # a negative slope is noise; do not extrapolate memory downwards
     extrap = float(a + b * TEN_MINUTES)
     whole = TEN_MINUTES * W * H * 7 / 2**20
-    print(json.dumps({
+    res = {
         "benchmark": "pipeline_memory", "resolution": [W, H], "budget": args.budget,
         "frames": [int(x) for x in n_arr], "peak_rss_mb": [round(float(x), 1) for x in rss],
         "tracemalloc_peak_mb": [round(float(x), 1) for x in tm],
@@ -139,7 +144,11 @@ def main(argv: list[str] | None = None) -> int:
         "ratio_streamed_to_whole": round(extrap / whole, 4),
         "limit_mb": LIMIT_MB, "within_limit": extrap < LIMIT_MB,
         "stages": rows[-1]["stages"],
-    }))
+        "peak_rss_mb_max": round(float(rss.max()), 1),
+        "track_s": [round(float(r["track_s"]), 2) for r in rows],
+    }
+    path = write_result("pipeline_memory", res, args.out_dir, seeds=[args.seed])
+    print(json.dumps({**res, "results_file": str(path)}))
     return 0
 
 

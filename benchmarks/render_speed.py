@@ -5,13 +5,17 @@ The tracker renders thousands of hand hypotheses per frame at low resolution. Th
 camera rendered at scale 0.25 (64x48 pixels, 48 spheres) against the same computation written
 as a plain numpy loop over hypotheses (all pixels x all spheres per hypothesis, then the
 minimum), which is what one writes without the per-sphere bounding-box kernel. Both produce the
-same images (checked). Also reported: full frame depth + colour rendering times.
+same images (checked). Also reported: full frame depth + colour rendering times. Times are the
+best of ``--repeat`` on a machine other processes may share (the provenance records the CPU).
+``--seed`` only draws the hypotheses' perturbations (speed does not depend on it; 0 is the
+default used while developing, 201 the reported run).
 
 Usage::
 
-    OMP_NUM_THREADS=1 python benchmarks/render_speed.py [--n 2048] [--repeat 3]
+    OMP_NUM_THREADS=1 python benchmarks/render_speed.py [--n 2048] [--repeat 3] [--seed 201]
 
-The last line printed is JSON.
+Writes ``benchmarks/results/render_speed.json`` (:func:`write_result`); the last line printed
+is JSON.
 """
 
 from __future__ import annotations
@@ -20,13 +24,17 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout's packages
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
+from benchmarks._results import write_result  # noqa: E402
 from perception.se3 import invert, look_at, matrix_to_quat  # noqa: E402
 from perception.types import CameraIntrinsics  # noqa: E402
 from tracking.hand_model import forward_kinematics, neutral_pose  # noqa: E402
@@ -60,18 +68,20 @@ def naive_hypotheses(K: CameraIntrinsics, T_ct: np.ndarray, params: np.ndarray,
     return out
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2048, help="hypotheses per batch")
     ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args()
+    ap.add_argument("--seed", type=int, default=201, help="seed of the hypotheses' perturbations")
+    ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
+    args = ap.parse_args(argv)
 
     K, T_ct = _camera()
     obj = load_object("mug")
     Tto = obj.rest_T_table_object(0.15, 0.05, 0.5)
     Tp = Tto @ obj.grasps["GRMID"].T_object_palm
     base = neutral_pose(Tp[:3, 3], matrix_to_quat(Tp[:3, :3]))
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(args.seed)
     P = np.tile(base, (args.n, 1))
     P[:, :3] += rng.normal(0, 0.01, (args.n, 3))
     P[:, 7:] += rng.normal(0, 0.15, (args.n, 20))
@@ -104,7 +114,7 @@ def main() -> None:
         frame[f"{w}x{h}"] = {"depth_s": round(t1 - t0, 4), "color_s": round(t2 - t1, 4)}
         print(f"frame {w}x{h}: depth {t1 - t0:.3f} s, colour {t2 - t1:.3f} s")
     print(f"hypotheses/s: numba {hps:.0f}, naive numpy {hps_naive:.0f}, ratio {hps / hps_naive:.1f}")
-    print(json.dumps({
+    res = {
         "benchmark": "render_speed",
         "hypotheses_per_s": round(hps, 1),
         "naive_hypotheses_per_s": round(hps_naive, 1),
@@ -115,7 +125,10 @@ def main() -> None:
         "numba_threads": numba.get_num_threads(),
         "frame": frame,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
-    }))
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+    }
+    path = write_result("render_speed", res, args.out_dir, seeds=[args.seed])
+    print(json.dumps({**res, "results_file": str(path)}))
 
 
 if __name__ == "__main__":
