@@ -105,7 +105,8 @@ def main(argv: list[str] | None = None) -> None:
     frame = {}
     for w, h in ((320, 240), (640, 480)):
         Kr = K.scaled(w / 640)
-        render_depth(Kr, T_ct, hand_params=base, obj=obj, T_table_object=Tto)
+        d0, lab0 = render_depth(Kr, T_ct, hand_params=base, obj=obj, T_table_object=Tto)
+        render_color(Kr, T_ct, d0, lab0)  # compile both before timing
         t0 = time.perf_counter()
         d, lab = render_depth(Kr, T_ct, hand_params=base, obj=obj, T_table_object=Tto)
         t1 = time.perf_counter()
