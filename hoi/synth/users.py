@@ -11,10 +11,15 @@ an exact object class. Here, as in a real recording:
   (``approach -> activity -> retreat -> approach -> ...``; with the thesis grammar every activity
   has its own approach and retreat), with idle rests between them and short still pauses inside
   them;
-- the object's **class** is misclassified on runs of frames at a stated rate (default
-  :data:`DEFAULT_MISCLASSIFICATION`), to a similar class (:data:`OBJECT_CONFUSIONS`);
+- the object's **class** is misclassified to a similar class (:data:`OBJECT_CONFUSIONS`),
+  either on runs of frames at a stated rate (``misclassification_unit="frames"``, the default:
+  :data:`DEFAULT_MISCLASSIFICATION`, 10 % in 1 s runs, a stated figure, not a measured one) or,
+  as hoi's tracker does, for a whole session with a given probability
+  (``misclassification_unit="session"``: the tracker names one class per session);
 - the tracking noise is a parameter, by default :meth:`TrackingNoise.tracker_like` (15 mm hand
-  jitter, see its docstring for the measured tracker errors behind it).
+  jitter, stated; see its docstring). :meth:`UserCorpusConfig.tracker_fitted` uses instead the
+  noise and the per-session misclassification rate measured on hoi's tracker
+  (``hoi/synth/data/tracking_noise.json``, written by ``benchmarks/tracking_noise.py``).
 
 Repetitions are repetitions: a user's ``r``-th session with an object performs the same activity
 chain in the same order with the same user parameters; only the execution (AP durations around
@@ -35,6 +40,8 @@ import logging
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -47,9 +54,12 @@ from tracking.types import OBJECT_CLASSES
 
 log = logging.getLogger(__name__)
 
-#: Default fraction of frames whose object class is wrong (issue 15 asks for the tracker's rate;
-#: until it is measured on rendered sessions, 10 %).
+#: Default fraction of frames whose object class is wrong: a stated 10 %, kept as the default so
+#: that the leave-one-user-out figures stay comparable; the tracker's measured rate is per
+#: session (see :meth:`UserCorpusConfig.tracker_fitted` and docs/evaluation.md).
 DEFAULT_MISCLASSIFICATION = 0.10
+#: How misclassification can be applied (:attr:`UserCorpusConfig.misclassification_unit`).
+MISCLASSIFICATION_UNITS: tuple[str, ...] = ("frames", "session")
 #: Mean length of one misclassified run (s).
 DEFAULT_MISCLASSIFICATION_RUN_S = 1.0
 #: Which class each object is mistaken for, with relative weights (similar shapes and sizes).
@@ -84,9 +94,13 @@ class UserCorpusConfig:
     max_chain : int, optional
         At most this many activities per session (default: every activity the object allows).
     misclassification : float in [0, 1)
-        Fraction of frames whose object class is wrong.
+        ``misclassification_unit="frames"``: fraction of frames whose object class is wrong;
+        ``"session"``: probability that a session's class is wrong (in all its frames).
     misclassification_run_s : float
-        Mean length of a misclassified run (s).
+        Mean length of a misclassified run (s; frames unit only).
+    misclassification_unit : {"frames", "session"}
+        How misclassification is applied (:func:`misclassify_object` or
+        :func:`misclassify_session`).
     noise : TrackingNoise, optional
         Default :meth:`TrackingNoise.tracker_like`.
     fps : float
@@ -101,6 +115,7 @@ class UserCorpusConfig:
     misclassification_run_s: float = DEFAULT_MISCLASSIFICATION_RUN_S
     noise: TrackingNoise | None = None
     fps: float = 30.0
+    misclassification_unit: str = "frames"
 
     def __post_init__(self) -> None:
         if int(self.n_users) < 1 or int(self.repetitions) < 1:
@@ -112,6 +127,29 @@ class UserCorpusConfig:
             raise SynthInputError("UserCorpusConfig: misclassification_run_s and fps must be > 0")
         if self.max_chain is not None and int(self.max_chain) < 1:
             raise SynthInputError(f"UserCorpusConfig.max_chain: expected >= 1, got {self.max_chain}")
+        if self.misclassification_unit not in MISCLASSIFICATION_UNITS:
+            raise SynthInputError(f"UserCorpusConfig.misclassification_unit: expected one of "
+                                  f"{MISCLASSIFICATION_UNITS}, got {self.misclassification_unit!r}")
+
+    @classmethod
+    def tracker_fitted(cls, path: str | Path | None = None, **kw: Any) -> UserCorpusConfig:
+        """The configuration with the noise and misclassification measured on hoi's tracker.
+
+        Reads the fit (default ``hoi/synth/data/tracking_noise.json``; see
+        :mod:`hoi.synth.noise_fit`): ``noise`` its :class:`TrackingNoise`, ``misclassification``
+        its rate of sessions whose class the tracker got wrong, ``misclassification_unit =
+        "session"``. ``kw`` sets the other fields (and may override these).
+        """
+        from hoi.synth.noise_fit import load_fitted_noise
+
+        noise, doc = load_fitted_noise(path)
+        rate = float(doc["misclassification"])
+        if not 0.0 <= rate < 1.0:
+            raise SynthInputError(f"tracker_fitted: the fit's misclassification {rate} is outside [0, 1); "
+                                  "refit on the current tracker (benchmarks/tracking_noise.py --install)")
+        base: dict[str, Any] = {"noise": noise, "misclassification": rate, "misclassification_unit": "session"}
+        base.update(kw)
+        return cls(**base)
 
 
 def session_chain(grammar: Grammar, user: SyntheticUser, obj: str, max_chain: int | None = None) -> tuple[str, ...]:
@@ -212,6 +250,34 @@ def misclassify_object(X: np.ndarray, obj_class: str, rng: np.random.Generator, 
     return X
 
 
+def misclassify_session(X: np.ndarray, obj_class: str, rng: np.random.Generator, rate: float) -> np.ndarray:
+    """A copy of features ``X`` (T, 26) whose object one-hot names, with probability ``rate``,
+    one wrong class (drawn from :data:`OBJECT_CONFUSIONS` of ``obj_class``) in every frame.
+
+    This is the error hoi's tracker makes: it names one class per session. Rows whose one-hot
+    is NaN (object lost) stay NaN. Draws exactly two numbers from ``rng``.
+
+    Returns
+    -------
+    ndarray, shape (T, 26)
+    """
+    X = np.array(X, dtype=np.float64, copy=True)
+    if X.ndim != 2 or X.shape[1] < ONEHOT_COLUMNS.stop:
+        raise SynthInputError(f"misclassify_session: expected X of shape (T, >= 24), got {X.shape}")
+    if obj_class not in OBJECT_CONFUSIONS:
+        raise SynthInputError(f"misclassify_session: expected one of {tuple(OBJECT_CONFUSIONS)}, got {obj_class!r}")
+    if not 0.0 <= rate < 1.0:
+        raise SynthInputError(f"misclassify_session: expected rate in [0, 1), got {rate}")
+    others, w = zip(*OBJECT_CONFUSIONS[obj_class])
+    wrong = rng.random() < rate
+    cls = others[int(rng.choice(len(others), p=np.asarray(w, float) / np.sum(w)))]
+    if wrong:
+        ok = np.all(np.isfinite(X[:, ONEHOT_COLUMNS]), axis=1)
+        X[ok, ONEHOT_COLUMNS] = 0.0
+        X[ok, ONEHOT_COLUMNS.start + OBJECT_CLASSES.index(cls)] = 1.0
+    return X
+
+
 def session_rng(seed: int, user: int, obj: str, repetition: int) -> np.random.Generator:
     """The random generator of one session (independent of generation order)."""
     return np.random.default_rng([int(seed), 2718281, int(user), _key(obj), int(repetition)])
@@ -249,7 +315,10 @@ def synth_user_session(grammar: Grammar, user: SyntheticUser, obj: str, *, repet
     plan = insert_pauses(plan, grammar, user, rng)
     noise = cfg.noise if cfg.noise is not None else TrackingNoise.tracker_like()
     X = features_of_plan(plan, rng, noise)
-    X = misclassify_object(X, obj, rng, cfg.misclassification, cfg.fps, cfg.misclassification_run_s)
+    if cfg.misclassification_unit == "session":
+        X = misclassify_session(X, obj, rng, cfg.misclassification)
+    else:
+        X = misclassify_object(X, obj, rng, cfg.misclassification, cfg.fps, cfg.misclassification_run_s)
     adl_ix, ap_ix = plan.label_indices(grammar)
     seq = LabelledSequence(X=X, adl=adl_ix, ap=ap_ix, activity="+".join(chain), object_class=obj,
                            repetition=int(repetition), user=int(user.user), fps=float(cfg.fps),
