@@ -13,7 +13,12 @@ seed's full report, ``benchmarks/results/activity_accuracy[_quick].json`` (:func
 commit, machine, command line, seeds) and prints a JSON object as its last line.
 
     .venv/bin/python benchmarks/activity_accuracy.py [--seeds 201,202,203,204,205] [--quick]
-        [--splits N] [--experiments main,missing,unseen,online] [--out DIR] [--out-dir DIR]
+        [--splits N] [--train-sets N] [--experiments main,missing,unseen,online] [--out DIR] [--out-dir DIR]
+
+``--quick``: missing-data rates 1 and 7 Hz with 2 training sets each, 2 drop-out levels, SVMs
+on at most 1500 frames (about 1-2 min a seed on one core); the full settings take about 18 min a
+seed, mostly the missing-data experiment's 50 training sets; ``--train-sets 3`` keeps every
+other full setting (5 rates, 4 drop-out levels, SVMs on 4000 frames) at about a third of that.
 
 Seeds. Reported: :data:`REPORTED_SEEDS` (201-205), never used while developing. Development
 seeds (never reported; the benchmark warns when one is passed): 0 (the CLI's default corpus
@@ -178,6 +183,8 @@ def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
                           "experiments": tuple(args.experiments)}
     if args.thesis_features:
         kw["object_axis"] = False
+    if args.train_sets is not None:
+        kw["n_train_sets"] = args.train_sets
     cfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(**kw)
     out = Path(args.out) / f"seed{seed}"
     res = run_experiments(seqs, g, cfg, progress=sys.stderr.isatty(), cache_dir=out / ".cache")
@@ -211,12 +218,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="fewer missing-data sets and rates (1 and 7 Hz, 2 sets), SVM on <= 1500 frames")
     ap.add_argument("--repetitions", type=int, default=4)
+    ap.add_argument("--train-sets", type=int, default=None,
+                    help="random training sets per rate in the missing-data experiment (default 10; quick 2)")
     ap.add_argument("--no-velocity", action="store_true", help="recorded features only (no velocities)")
     ap.add_argument("--thesis-features", action="store_true",
                     help="the recorded features as they are: no velocities, object quaternion kept")
     args = ap.parse_args(argv)
     if args.splits < 1:
         ap.error("--splits: expected >= 1")
+    if args.train_sets is not None and args.train_sets < 1:
+        ap.error("--train-sets: expected >= 1")
     dev = [s for s in args.seeds if is_development_seed(s)]
     if dev:
         log.warning("seeds %s are development seeds: do not report these figures", dev)
@@ -245,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "activity_accuracy", "quick": args.quick, "seeds": list(args.seeds),
         "development_seeds": list(DEVELOPMENT_SEEDS), "development_seeds_from": 1000,
         "splits_per_seed": args.splits, "experiments": list(args.experiments),
+        "n_train_sets": per_seed[0]["config"]["n_train_sets"], "rates_hz": per_seed[0]["config"]["rates_hz"],
+        "max_svm_frames": per_seed[0]["config"]["baseline"]["max_svm_frames"],
         "repetitions": args.repetitions, "velocity": not (args.no_velocity or args.thesis_features),
         "object_axis": not args.thesis_features,
         "n_sequences": per_seed[0]["n_sequences"],
@@ -255,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": total_s,
         "per_seed": per_seed,
     }
-    name = args.name or ("activity_accuracy_quick" if args.quick else "activity_accuracy")
+    name = args.name or ("activity_accuracy_quick" if args.quick else
+                         "activity_accuracy" if args.train_sets is None else f"activity_accuracy_sets{args.train_sets}")
     path = write_result(name, result, args.out_dir, seeds=list(args.seeds))
     short = {"benchmark": "activity_accuracy", "quick": args.quick, "seeds": list(args.seeds),
              "seconds": round(total_s, 1), "results_file": str(path),
