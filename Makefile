@@ -40,12 +40,22 @@ test: $(STAMP)
 LOUO_MODELS := hhmm,hybrid,dbn,svm,flat_hmm,hybrid_gb,tcn,hybrid_tcn
 LOUO_SEEDS  := 101 102 103
 BENCH_TMP   := bench-out
+# reported corpus seeds of activity_accuracy, perception_calibration and synth_corpus (never used
+# while developing; development seeds: docs/evaluation.md "Seeds")
+ACC_SEEDS   := 201,202,203,204,205
 
 bench: $(STAMP)
 	$(PY) benchmarks/hhmm_speed.py
 	$(PY) benchmarks/online_filter.py --frames 1500 --repeat 5
 	$(PY) benchmarks/model_load.py --frames 100000 --repeat 3
 	$(PY) benchmarks/real_scenes.py
+	$(PY) benchmarks/activity_accuracy.py --quick --seeds $(ACC_SEEDS) --out $(BENCH_TMP)/aa_quick  # activity_accuracy_quick.json
+	$(PY) benchmarks/activity_accuracy.py --seeds $(ACC_SEEDS) --train-sets 3 --out $(BENCH_TMP)/aa_sets3  # activity_accuracy_sets3.json
+	$(PY) benchmarks/perception_calibration.py --seeds $(ACC_SEEDS) --views 10   # perception_calibration.json
+	$(PY) benchmarks/render_speed.py --seed 201                                  # render_speed.json
+	$(PY) benchmarks/synth_corpus.py --seeds $(ACC_SEEDS)                         # synth_corpus.json
+	$(PY) benchmarks/pipeline_memory.py --frames 8,16,32                          # pipeline_memory.json
+	$(PY) benchmarks/tracking_noise.py --sessions 6 --stride 3 --seed 9501        # tracking_noise.json
 	for s in $(LOUO_SEEDS); do \
 	  $(PY) benchmarks/activity_louo.py --quick --seeds $$s --models $(LOUO_MODELS) \
 	    --out-dir $(BENCH_TMP)/louo_$$s || exit 1; done
@@ -54,7 +64,6 @@ bench: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider tests/test_readme_figures.py
 
 bench-unrecorded: $(STAMP)
-	$(PY) benchmarks/activity_accuracy.py --seeds 3
 	$(PY) benchmarks/tracking.py --sessions 6 --frames 40 --budgets 16x10,32x15,64x25,64x25n --seed 9201
 	$(PY) benchmarks/retarget.py --demos 40 --seed 0
 
