@@ -95,7 +95,10 @@ def _readme_checker():  # noqa: ANN202 - the module object
     p = Path(__file__).resolve().parent / "test_readme_figures.py"
     spec = importlib.util.spec_from_file_location("_readme_figures_checker", p)
     assert spec is not None and spec.loader is not None
+    import sys
+
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
 
