@@ -16,9 +16,10 @@ commit, machine, command line, seeds) and prints a JSON object as its last line.
         [--splits N] [--train-sets N] [--experiments main,missing,unseen,online] [--out DIR] [--out-dir DIR]
 
 ``--quick``: missing-data rates 1 and 7 Hz with 2 training sets each, 2 drop-out levels, SVMs
-on at most 1500 frames (about 1-2 min a seed on one core); the full settings take about 18 min a
-seed, mostly the missing-data experiment's 50 training sets; ``--train-sets 3`` keeps every
-other full setting (5 rates, 4 drop-out levels, SVMs on 4000 frames) at about a third of that.
+on at most 1500 frames (about 1-2 min a seed on one shared core); ``--train-sets 3`` keeps every
+other full setting (5 rates, 4 drop-out levels, SVMs on 4000 frames) at 3-8 min a seed; the full
+settings (10 sets per rate, 50 training sets in the missing-data experiment) were not run on
+5 seeds (several times that).
 
 Seeds. Reported: :data:`REPORTED_SEEDS` (201-205), never used while developing. Development
 seeds (never reported; the benchmark warns when one is passed): 0 (the CLI's default corpus
@@ -122,6 +123,11 @@ def goals_table(res: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
+def _rate_key(rate_hz: float) -> str:
+    """``rate_1``, ``rate_0p5``: a key without dots (README references split keys on dots)."""
+    return "rate_" + f"{rate_hz:g}".replace(".", "p")
+
+
 def seed_figures(res: dict[str, Any]) -> dict[str, Any]:
     """The figures of one corpus seed's :func:`run_experiments` result (means over its splits).
 
@@ -130,7 +136,7 @@ def seed_figures(res: dict[str, Any]) -> dict[str, Any]:
     dict
         ``main[model][level][metric]`` (metric in :data:`METRICS`; accuracy a fraction, edit and
         F1@50 in %), ``unseen[model][level][metric]``, ``missing[model][level]`` with ``full`` and
-        ``rate_<hz>`` (accuracy at each training rate) and ``drop_1hz`` (full minus the worst
+        ``rate_<hz>`` (accuracy at each training rate; ``rate_0p5`` for 0.5 Hz) and ``drop_1hz`` (full minus the worst
         rate >= 1 Hz), ``online[model][level]`` with ``online``, ``offline`` and ``gap``, and
         ``goals`` (goal -> value).
     """
@@ -150,7 +156,7 @@ def seed_figures(res: dict[str, Any]) -> dict[str, Any]:
             for lvl in ("adl", "ap"):
                 full = mi["full"][m][lvl]["mean"]
                 row = {"full": full}
-                row.update({f"rate_{r:g}": v["mean"] for r, v in zip(mi["rates_hz"], mi["summary"][m][lvl])})
+                row.update({_rate_key(r): v["mean"] for r, v in zip(mi["rates_hz"], mi["summary"][m][lvl])})
                 drops = [full - v["mean"] for r, v in zip(mi["rates_hz"], mi["summary"][m][lvl]) if r >= 1.0]
                 row["drop_1hz"] = max(drops) if drops else None
                 d[m][lvl] = row

@@ -67,7 +67,7 @@ def test_seed_figures_reads_each_experiment() -> None:
     assert f["main"]["hybrid"]["ap"]["accuracy"] == pytest.approx(0.6)
     m = f["missing"]["hhmm"]["adl"]
     # the drop counts rates >= 1 Hz only (0.5 Hz is reported but not part of the goal)
-    assert m["full"] == 0.9 and m["rate_0.5"] == 0.5 and m["drop_1hz"] == pytest.approx(0.05)
+    assert m["full"] == 0.9 and m["rate_0p5"] == 0.5 and m["drop_1hz"] == pytest.approx(0.05)
     assert f["online"]["hhmm"]["adl"]["gap"] == pytest.approx(0.2)
     assert f["goals"]["main: HHMM ADL accuracy"] == pytest.approx(0.92)
     assert f["goals"]["online vs offline: HHMM ADL gap (reported, no target)"] == pytest.approx(0.2)
