@@ -86,35 +86,3 @@ def test_clopper_pearson_exact_interval() -> None:
     assert a == pytest.approx(1 - d) and b == pytest.approx(1 - c)
     with pytest.raises(ValueError):
         tn.clopper_pearson(4, 3)
-
-
-def _readme_checker():  # noqa: ANN202 - the module object
-    import importlib.util
-    from pathlib import Path
-
-    p = Path(__file__).resolve().parent / "test_readme_figures.py"
-    spec = importlib.util.spec_from_file_location("_readme_figures_checker", p)
-    assert spec is not None and spec.loader is not None
-    import sys
-
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_proposed_s5_seeds_section_matches_the_results_files() -> None:
-    import re
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    path = root / "docs" / "proposed" / "s5-seeds.md"
-    if not path.is_file():
-        pytest.skip("the proposal has been folded into README.md (checked by test_readme_figures)")
-    m = re.search(r"<!-- BEGIN README SECTION -->\n(.*?)<!-- END README SECTION -->", path.read_text(), re.S)
-    assert m is not None, "docs/proposed/s5-seeds.md: expected BEGIN/END README SECTION markers"
-    chk = _readme_checker()
-    first, text = chk.measured_section(m.group(1))
-    problems, n = chk.check_section(text, root / "benchmarks" / "results", first)
-    assert not problems, "\n".join(map(str, problems))
-    assert n >= 60, n

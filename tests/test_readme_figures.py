@@ -16,8 +16,7 @@ Convention (HTML comments, invisible on GitHub):
   cell, unless the table is preceded in its subsection by ``<!-- bench-stale: REASON -->``
   (a table without a results file behind it, to be rerun or removed).
 
-The parser is checked here on the section proposed in ``docs/proposed/s4-bench.md`` and on small
-fixtures that must fail: a wrong number, a missing file, a missing key, an unreferenced number.
+The parser is checked here on small fixtures that must fail: a wrong number, a missing file, a missing key, an unreferenced number.
 """
 
 from __future__ import annotations
@@ -188,29 +187,12 @@ def check_section(text: str, results_dir: Path, first_line: int = 1) -> tuple[li
     return problems, n_checked
 
 
-def _section_of_proposal() -> str:
-    doc = (ROOT / "docs" / "proposed" / "s4-bench.md").read_text()
-    m = re.search(r"<!-- BEGIN README SECTION -->\n(.*?)<!-- END README SECTION -->", doc, re.S)
-    assert m is not None, "docs/proposed/s4-bench.md: expected BEGIN/END README SECTION markers"
-    return m.group(1)
-
-
 # ---------------------------------------------------------------------------------------------
 def test_readme_measured_figures_come_from_results_files() -> None:
     first, text = measured_section((ROOT / "README.md").read_text())
     problems, n = check_section(text, RESULTS, first)
     assert not problems, "\n".join(map(str, problems))
     assert n >= 20, f"expected the measured section's figures to carry references, found {n}"
-
-
-def test_proposed_section_passes() -> None:
-    path = ROOT / "docs" / "proposed" / "s4-bench.md"
-    if not path.is_file():
-        pytest.skip("the proposal has been folded into README.md (checked above)")
-    first, text = measured_section(_section_of_proposal())
-    problems, n = check_section(text, RESULTS, first)
-    assert not problems, "\n".join(map(str, problems))
-    assert n >= 100
 
 
 # ---- the checker itself on fixtures that must fail --------------------------------------------
