@@ -42,7 +42,7 @@ from hoi.commands.retarget import object_geometry  # noqa: E402
 from robot_transfer import RetargetConfig, load_robot, retarget  # noqa: E402
 from robot_transfer.demo import DemoSpec, synthetic_demonstration  # noqa: E402
 from robot_transfer.physics import simulate  # noqa: E402
-from robot_transfer.physics_types import ObjectMesh, PhysicsConfig  # noqa: E402
+from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, object_mass_kg  # noqa: E402
 from tracking.objects import load_object  # noqa: E402
 
 
@@ -79,7 +79,7 @@ def main() -> int:
     rng = np.random.default_rng(args.seed)
     load_robot("Panda")
     models = {o: load_object(o) for s in acts for o in s.objects}  # open3d before coacd
-    meshes = {o: ObjectMesh(m.vertices, m.faces, name=o) for o, m in models.items()}
+    meshes = {o: ObjectMesh(m.vertices, m.faces, name=o, mass_kg=object_mass_kg(o)) for o, m in models.items()}
     geoms = {o: object_geometry(o) for o in models}
     cfg_p = PhysicsConfig(strip_frames=0)
 
@@ -98,7 +98,7 @@ def main() -> int:
             ds = demo_spec(rng, aps, float(models[obj].height_m))
             segs, T, ts = synthetic_demonstration(aps, ds)
             c0 = time.process_time()
-            plan = retarget(segs, T, ts, config=RetargetConfig(object=geoms[obj]))
+            plan = retarget(segs, T, ts, config=RetargetConfig(object=geoms[obj], placement="auto"))
             c1 = time.process_time()
             res = simulate(plan, meshes[obj], cfg_p, render=False)
             c2 = time.process_time()

@@ -53,6 +53,9 @@ FINGER_MAX_M = 0.04
 _FINGER_Z = 0.0584
 PAD_HALF = (0.0095, 0.005, 0.011)
 PAD_POS = (0.0, 0.005, 0.043)
+#: Half extents (m) of the receiver's palm of a handover: a flat 9 x 9 cm plate, 1 cm thick (an
+#: adult's open palm is about 8-9 cm wide), a mocap body parked under the floor until used.
+RECEIVER_HALF = (0.045, 0.045, 0.005)
 
 
 def panda_mesh_dir() -> Path:
@@ -221,26 +224,29 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
     actuators = [f'<position name="act{i + 1}" joint="panda_joint{i + 1}" kp="{ARM_KP[i]}" kv="{ARM_KV[i]}" '
                  f'forcerange="{-ARM_TORQUE[i]} {ARM_TORQUE[i]}" ctrlrange="{kin.qlim[0, i]:.6f} {kin.qlim[1, i]:.6f}"/>'
                  for i in range(7)]
-    f_max = cfg.grip_force_n
-    actuators += [f'<position name="act_finger_{s}" joint="finger_{s}" kp="{FINGER_KP}" kv="{FINGER_KV}" '
-                  f'forcerange="{-f_max} {f_max}" ctrlrange="0 {FINGER_MAX_M}"/>' for s in ("left", "right")]
+    f_max = cfg.grip_force_for(obj.mass_kg)
+    # one drive for both fingers, as in the Panda hand (one motor, the fingers coupled): a tendon
+    # of half their summed opening; each finger pushes with half the tendon force
+    actuators += [f'<position name="act_fingers" tendon="fingers" kp="{FINGER_KP}" kv="{FINGER_KV}" '
+                  f'forcerange="{-2 * f_max} {2 * f_max}" ctrlrange="0 {FINGER_MAX_M}"/>']
     centre = To[:3, 3]
     cam_target = f"{centre[0]:.3f} {centre[1]:.3f} 0.1"
     return f"""<mujoco model="hoi_panda_scene">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{cfg.timestep_s}" integrator="implicitfast" solver="Newton" cone="elliptic"
-          impratio="10" iterations="{int(cfg.solver_iterations)}" ls_iterations="{int(cfg.ls_iterations)}"/>
+          impratio="10" iterations="{int(cfg.solver_iterations)}" ls_iterations="{int(cfg.ls_iterations)}"
+          noslip_iterations="{int(cfg.noslip_iterations)}"/>
   <visual><global offwidth="{int(cfg.render_width)}" offheight="{int(cfg.render_height)}"/></visual>
   <default>
     <default class="arm"><joint armature="0.1" damping="1"/>
       <geom contype="1" conaffinity="0" rgba="0.92 0.92 0.95 1" group="2"/></default>
-    <default class="finger"><joint armature="0.05" damping="2"/></default>
-    <default class="pad"><geom contype="1" conaffinity="0" condim="4" friction="{mu} {cfg.torsional_friction_m:.6g} 0.0001"
-      solref="0.004 1" rgba="0.2 0.2 0.2 1" group="2"/></default>
+    <default class="finger"><joint armature="{cfg.finger_armature:.6g}" damping="2"/></default>
+    <default class="pad"><geom contype="1" conaffinity="0" condim="{int(cfg.pad_condim)}" friction="{mu} {cfg.torsional_friction_m:.6g} {cfg.rolling_friction_m:.6g}"
+      solref="{cfg.contact_timeconst_s:.6g} 1" solimp="{_f(cfg.contact_solimp)}" rgba="0.2 0.2 0.2 1" group="2"/></default>
     <default class="visual"><geom contype="0" conaffinity="0" group="1"/></default>
     <default class="env"><geom contype="2" conaffinity="5" friction="0.8 0.005 0.0001" group="2"/></default>
-    <default class="object"><geom contype="4" conaffinity="7" condim="4" friction="{mu} {cfg.torsional_friction_m:.6g} 0.0001"
-      solref="0.004 1" rgba="0.85 0.35 0.2 0.3" group="3"/></default>
+    <default class="object"><geom contype="4" conaffinity="7" condim="{int(cfg.pad_condim)}" friction="{mu} {cfg.torsional_friction_m:.6g} {cfg.rolling_friction_m:.6g}"
+      solref="{cfg.contact_timeconst_s:.6g} 1" solimp="{_f(cfg.contact_solimp)}" rgba="0.85 0.35 0.2 0.3" group="3"/></default>
   </default>
   <asset>
     {chr(10).join("    " + a for a in assets).lstrip()}
@@ -252,17 +258,22 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
     <geom name="table" type="box" size="1.0 1.0 0.02" pos="0 0 -0.02" class="env" rgba="0.75 0.7 0.6 1"/>
     <geom name="floor" type="plane" size="0 0 0.05" pos="0 0 {-cfg.floor_depth_m:.4f}" class="env" rgba="0.5 0.5 0.5 1"/>
     {_supports_xml(supports)}
+    <body name="receiver" mocap="true" pos="0 0 {-cfg.floor_depth_m - 1.0:.4f}">
+      <geom name="receiver_palm" type="box" size="{_f(RECEIVER_HALF)}" class="env" rgba="0.9 0.75 0.6 1"/>
+    </body>
     {arm}
     <body name="object" {_pq(To)}>
       <freejoint name="object"/>
       {chr(10).join("      " + g for g in obj_geoms).lstrip()}
     </body>
   </worldbody>
+  <tendon><fixed name="fingers"><joint joint="finger_left" coef="0.5"/><joint joint="finger_right" coef="0.5"/></fixed></tendon>
+  <equality><joint joint1="finger_left" joint2="finger_right" solref="0.002 1" solimp="0.95 0.99 0.001"/></equality>
   <actuator>
     {chr(10).join("    " + a for a in actuators).lstrip()}
   </actuator>
   <keyframe><key name="init" qpos="{_f(q0)} 0.04 0.04 {_f(To[:3, 3])} {_f(_quat(To[:3, :3]))}"
-    ctrl="{_f(q0)} 0.04 0.04"/></keyframe>
+    ctrl="{_f(q0)} 0.04"/></keyframe>
 </mujoco>
 """
 

@@ -54,6 +54,7 @@ from robot_transfer.mjcf import (
     ARM_KP,
     ARM_KV,
     FINGER_MAX_M,
+    RECEIVER_HALF,
     build_model,
     import_mujoco,
     object_lowest_point,
@@ -87,6 +88,7 @@ class _Snap:
     finite: bool = True
     speed: float = 0.0  # object centre speed (m/s)
     on_floor: bool = False
+    on_receiver: bool = False  # touches the handover receiver's palm
 
     @property
     def held(self) -> bool:
@@ -117,6 +119,8 @@ class _Sim:
         obj_body = self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_BODY, "object")
         self.obj_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == obj_body}
         self.floor = gid("floor")
+        self.receiver = gid("receiver_palm")
+        self.receiver_mocap = int(m.body_mocapid[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_BODY, "receiver")])
         self.env_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 2} - {self.floor}
         self.obj_qadr = int(m.jnt_qposadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, "object")])
         self.obj_dadr = int(m.jnt_dofadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, "object")])
@@ -147,7 +151,7 @@ class _Sim:
             Rf = np.empty(9)
             self.mj.mju_quat2Mat(Rf, q / max(np.linalg.norm(q), 1e-12))
             R = Rf.reshape(3, 3)
-        left = right = table = floor = False
+        left = right = table = floor = recv = False
         for c in d.contact[:d.ncon]:
             a, b = int(c.geom1), int(c.geom2)
             if a in self.obj_geoms or b in self.obj_geoms:
@@ -156,17 +160,77 @@ class _Sim:
                 right |= other == self.pad_r
                 table |= other in self.env_geoms
                 floor |= other == self.floor
+                recv |= other == self.receiver
         v = d.qvel[self.obj_dadr:self.obj_dadr + 3]
         speed = float(np.linalg.norm(v)) if finite else math.inf
-        return _Snap(float(d.time), p, R, left, right, table, finite, speed, floor)
+        return _Snap(float(d.time), p, R, left, right, table, finite, speed, floor, recv)
+
+    def offer_receiver(self, obj: ObjectMesh) -> None:
+        """Move the receiver's palm (a mocap plate) under the object as it is now: centred under
+        the object's centre, its top ``RECEIVER_GAP_M`` below the object's lowest point."""
+        d = self.data
+        p = d.qpos[self.obj_qadr:self.obj_qadr + 3]
+        R = np.empty(9)
+        self.mj.mju_quat2Mat(R, d.qpos[self.obj_qadr + 3:self.obj_qadr + 7])
+        z_low = float((np.asarray(obj.vertices) @ R.reshape(3, 3).T)[:, 2].min() + p[2])
+        d.mocap_pos[self.receiver_mocap] = (float(p[0]), float(p[1]), z_low - RECEIVER_GAP_M - RECEIVER_HALF[2])
+        d.mocap_quat[self.receiver_mocap] = (1.0, 0.0, 0.0, 0.0)
 
     def set_ctrl(self, q_des: np.ndarray, qd_des: np.ndarray, finger_m: float) -> None:
         c = self.data.ctrl
         c[:7] = q_des + self.kv_kp * qd_des
-        c[7] = c[8] = finger_m
+        c[7] = finger_m  # the coupled fingers' drive (half the opening)
 
     def step(self) -> None:
         self.mj.mj_step(self.model, self.data)
+
+
+def joint_tangents(t_s: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Joint velocities (rad/s) at the plan's samples for a C1 interpolation (Catmull-Rom).
+
+    Central differences ``(q[k+1] - q[k-1]) / (t[k+1] - t[k-1])``; zero at the first and last
+    sample and wherever the arm holds still on either side (a planned stop stays a stop).
+
+    Parameters
+    ----------
+    t_s : ndarray, shape (N,)
+        Sample times (s), non-decreasing.
+    q : ndarray, shape (N, J)
+        Planned joint positions (rad).
+
+    Returns
+    -------
+    ndarray, shape (N, J)
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    v = np.zeros_like(q)
+    if len(t) < 3:
+        return v
+    dt = t[2:] - t[:-2]
+    ok = dt > 1e-9
+    v[1:-1][ok] = (q[2:][ok] - q[:-2][ok]) / dt[ok, None]
+    still_before = np.all(np.abs(q[1:-1] - q[:-2]) < 1e-9, axis=1)
+    still_after = np.all(np.abs(q[2:] - q[1:-1]) < 1e-9, axis=1)
+    v[1:-1][still_before | still_after] = 0.0
+    return v
+
+
+def hermite(qa: np.ndarray, qb: np.ndarray, va: np.ndarray, vb: np.ndarray, span: float, s: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Hermite interpolation between two samples: position (rad) and velocity (rad/s) at
+    fraction ``s`` in [0, 1] of the ``span`` (s) from ``qa`` (velocity ``va``) to ``qb`` (``vb``).
+
+    The commanded velocity is continuous across samples (a linear interpolation jumps at each
+    one, and the position controller answers every jump with an acceleration spike that shakes
+    a held object out of the fingers; Franka's own controller refuses such discontinuities).
+    """
+    s2, s3 = s * s, s * s * s
+    h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+    d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+    q = h00 * qa + h10 * span * va + h01 * qb + h11 * span * vb
+    qd = (d00 * qa + d10 * span * va + d01 * qb + d11 * span * vb) / span
+    return q, qd
 
 
 def _gripper_timeline(plan: RobotPlan) -> list[tuple[float, float, str]]:
@@ -185,6 +249,20 @@ def _finger_target(timeline: list[tuple[float, float, str]], t: float) -> float:
     if action in ("close", "squeeze"):
         return 0.0  # close until the object stops the fingers (force-limited)
     return float(min(max(w / 2.0, 0.0), FINGER_MAX_M))
+
+
+#: Gap (m) between the receiver's palm and the object's lowest point when the palm is offered.
+RECEIVER_GAP_M = 0.002
+
+
+def handover_releases(aps: Sequence[Any]) -> set[int]:
+    """Indices of the RELSE APs that hand the object over: those right after a MVTOU (the object
+    was carried towards the person and is let go in the air, where the person takes it)."""
+    out = set()
+    for prev, a in zip(aps, aps[1:]):
+        if a.label == "RELSE" and prev.label == "MVTOU":
+            out.add(a.index)
+    return out
 
 
 #: Slab (m) whose footprint ``stand_foot`` fills, its contact-footprint slab, and the least
@@ -357,7 +435,11 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
     traj = np.full((N, 7), np.nan)
     stable = True
 
+    handovers = handover_releases(plan.aps)
+
     def record(row: int) -> None:
+        if any(i in handovers for i in start_rows.get(row, [])):
+            sim.offer_receiver(obj)  # the person's open palm comes under the object before the release
         s = sim.snap()
         traj[row, :3] = s.p
         traj[row, 3:] = sim.data.qpos[sim.obj_qadr + 3:sim.obj_qadr + 7]
@@ -371,15 +453,15 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
                 frame_t.append(s.t)
 
     record(0)
+    vel = joint_tangents(plan.t_s, plan.q)
     for k in range(N - 1):
         span = float(plan.t_s[k + 1] - plan.t_s[k])
         n_sub = int(round(span / dt))
         if n_sub > 0:
             qa, qb = plan.q[k], plan.q[k + 1]
-            qd = (qb - qa) / span
             ap_i = int(plan.ap_index[k + 1])
             for j in range(n_sub):
-                q_des = qa + (j + 1) / n_sub * (qb - qa)
+                q_des, qd = hermite(qa, qb, vel[k], vel[k + 1], span, (j + 1) / n_sub)
                 sim.set_ctrl(q_des, qd, _finger_target(timeline, float(plan.t_s[k]) + (j + 1) * dt))
                 sim.step()
                 n_steps += 1
@@ -403,7 +485,7 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
         renderer.close()
 
     outcomes = _judge(plan, cfg, snaps_start, snaps_end, final, joint_err, arm_touch, dz, t_offset,
-                      max_speed=max_speed)
+                      max_speed=max_speed, handovers=handovers)
     return PhysicsResult(aps=tuple(outcomes), planned_ok=plan.ok, n_steps=n_steps, sim_time_s=float(sim.data.time),
                          cpu_s=time.process_time() - c0, n_object_parts=len(parts), object_trajectory=traj,
                          frames=tuple(frames), frame_times_s=tuple(frame_t),
@@ -428,7 +510,8 @@ def _lost(cfg: PhysicsConfig, s: _Snap, max_speed: float) -> str:
 
 def _judge(plan: RobotPlan, cfg: PhysicsConfig, s0: dict[int, _Snap], s1: dict[int, _Snap], final: _Snap,
            joint_err: np.ndarray, arm_touch: list[set[str]], dz: float, t_offset: float, *,
-           max_speed: np.ndarray | None = None) -> list[APOutcome]:
+           max_speed: np.ndarray | None = None, handovers: set[int] | frozenset[int] = frozenset()
+           ) -> list[APOutcome]:
     out: list[APOutcome] = []
     vmax = np.zeros(len(plan.aps)) if max_speed is None else max_speed
     Tp = plan.T_table_object_plan
@@ -493,6 +576,9 @@ def _judge(plan: RobotPlan, cfg: PhysicsConfig, s0: dict[int, _Snap], s1: dict[i
             up = _angle_axis(later.R[:, 2], P_end[:3, 2])
             if e.left or e.right:
                 code, why = "not_released", "a finger still touches the object after the release"
+            elif a.index in handovers and not later.on_receiver:
+                code, why = "fell_over", ("the handed-over object is not on the receiver's palm after the release "
+                                          f"(its centre is {100 * float(later.p[2]):.0f} cm above the table)")
             elif up > cfg.upright_tolerance_rad:
                 code, why = "fell_over", (f"after the release the object's up axis is {math.degrees(up):.0f} deg "
                                           f"from the planned one")

@@ -37,6 +37,25 @@ OUTCOME_REASONS: tuple[str, ...] = (
 )
 
 
+#: Masses (kg) of the objects hoi ships (``tracking/data``): the YCB objects' published masses
+#: (Calli et al., "The YCB object and model set", 2015: 006 mustard bottle 603 g, 022 windex
+#: bottle 1022 g, 025 mug 118 g, 048 hammer 665 g, 065-a cup 13 g), and for the procedural salt
+#: sprinkler an estimate (a 3 mm glass wall of its 5.1 x 10.1 cm revolved profile, ~110 g, half
+#: filled with salt, ~40 g). The inertia comes from the convex parts at uniform density.
+OBJECT_MASS_KG: dict[str, float] = {
+    "bottle": 0.603, "spray_bottle": 1.022, "mug": 0.118, "hammer": 0.665, "cup": 0.013,
+    "salt_sprinkler": 0.15,
+}
+#: Mass (kg) of an object class not in :data:`OBJECT_MASS_KG`.
+DEFAULT_OBJECT_MASS_KG = 0.2
+
+
+def object_mass_kg(obj_class: str | None) -> float:
+    """The mass (kg) of a known object class (:data:`OBJECT_MASS_KG`), else
+    :data:`DEFAULT_OBJECT_MASS_KG`."""
+    return float(OBJECT_MASS_KG.get(str(obj_class), DEFAULT_OBJECT_MASS_KG)) if obj_class else DEFAULT_OBJECT_MASS_KG
+
+
 class PhysicsError(RetargetError):
     """Bad input to the physics check (mesh, plan, cache file, configuration)."""
 
@@ -60,7 +79,7 @@ class ObjectMesh:
     vertices: np.ndarray
     faces: np.ndarray
     name: str = "object"
-    mass_kg: float = 0.2
+    mass_kg: float = DEFAULT_OBJECT_MASS_KG
 
     def __post_init__(self) -> None:
         v = np.ascontiguousarray(self.vertices, dtype=np.float64)
@@ -169,9 +188,11 @@ class PhysicsConfig:
     solver_iterations: int = 10
     ls_iterations: int = 6
     settle_s: float = 0.3
-    grip_force_n: float = 40.0
+    grip_force_n: float = 70.0
+    grip_force_per_kg: float = 100.0
+    grip_force_min_n: float = 20.0
     friction: float = 1.0
-    torsional_friction_m: float = 0.005
+    torsional_friction_m: float = 0.01
     lift_fraction: float = 0.5
     tilt_tolerance_rad: float = math.radians(10.0)
     pose_tolerance_m: float = 0.03
@@ -189,9 +210,15 @@ class PhysicsConfig:
     floor_depth_m: float = 0.75
     scene_half_extent_m: float = 1.5
     max_object_speed_m_s: float = 5.0
+    contact_timeconst_s: float = 0.004
+    contact_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    noslip_iterations: int = 10
+    finger_armature: float = 0.05
+    pad_condim: int = 6
+    rolling_friction_m: float = 0.0001
 
     def __post_init__(self) -> None:
-        for nm in ("timestep_s", "grip_force_n", "friction", "lift_fraction", "place_tolerance_m",
+        for nm in ("timestep_s", "grip_force_n", "grip_force_per_kg", "grip_force_min_n", "friction", "lift_fraction", "place_tolerance_m",
                    "pose_tolerance_m", "orientation_tolerance_rad", "upright_tolerance_rad",
                    "disturb_tolerance_m", "coacd_threshold", "floor_depth_m", "scene_half_extent_m",
                    "max_object_speed_m_s", "torsional_friction_m"):
@@ -209,6 +236,11 @@ class PhysicsConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def grip_force_for(self, mass_kg: float) -> float:
+        """Force (N) per finger the hand closes with on an object of ``mass_kg``:
+        ``grip_force_per_kg * mass_kg`` within [``grip_force_min_n``, ``grip_force_n``]."""
+        return float(min(self.grip_force_n, max(self.grip_force_min_n, self.grip_force_per_kg * mass_kg)))
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ def test_scene_compiles_and_tcp_matches_toolbox_fk() -> None:
     T_obj = np.eye(4)
     T_obj[:3, 3] = (0.2, 0.0, 0.05)
     model = build_model(scene_xml(T_base, BOX, PARTS, T_obj))
-    assert model.nu == 9 and model.nq == 9 + 7  # 7 arm joints, 2 fingers, the object's free joint
+    assert model.nu == 8 and model.nq == 9 + 7  # 7 arm joints + one drive of the 2 coupled fingers; the object's free joint
     d = mujoco.MjData(model)
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp")
     rng = np.random.default_rng(7)
@@ -268,3 +268,31 @@ def test_spray_bottle_stands_on_a_flat_foot_and_a_flat_bottle_gets_none() -> Non
     b = load_object("bottle")
     bottle = ObjectMesh(b.vertices, b.faces, name="bottle")
     assert stand_foot(bottle, convex_parts(bottle, threshold=0.08, max_hulls=12), np.eye(4)) is None
+
+
+@pytest.fixture(scope="module")
+def handover_plan():
+    aps = ["APPRH", "GRMID", "LIFT", "MVTOU", "RELSE", "RETRT"]
+    segs, T, ts = synthetic_demonstration(aps, DemoSpec(position_xy=(0.1, 0.05), ap_duration_s=1.0, lift_m=0.1,
+                                                        move_m=0.1))
+    plan = retarget(segs, T, ts)
+    assert plan.ok, plan.summary()
+    return plan
+
+
+def test_handover_release_lands_on_the_receivers_palm(handover_plan, monkeypatch) -> None:
+    """A handover (RELSE after MVTOU) is released in the air where the person takes it: the
+    receiver's palm comes under the object and holds it, upright, 10+ cm above the table; with no
+    palm offered the released box falls and RELSE fails, naming the receiver."""
+    from robot_transfer.physics import _Sim, handover_releases, simulate
+
+    assert handover_releases(handover_plan.aps) == {4}
+    res = simulate(handover_plan, BOX, FAST, parts=PARTS)
+    rel = res.aps[4]
+    assert [a.reason_code for a in res.aps] == [""] * 6, [a.reason for a in res.aps]
+    assert not rel.held and rel.object_position_m[2] > 0.1  # released, still in the air (on the palm)
+    assert rel.object_tilt_rad < np.radians(10)
+    monkeypatch.setattr(_Sim, "offer_receiver", lambda self, obj: None)  # nobody takes it
+    res = simulate(handover_plan, BOX, FAST, parts=PARTS)
+    assert res.aps[4].reason_code == "fell_over" and "receiver" in res.aps[4].reason, res.aps[4].reason
+    assert res.object_trajectory[-1, 2] < 0.06  # on the table (box half height 0.05)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from robot_transfer import RobotPlan
 from robot_transfer.physics import save_physics, simulate
-from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, PhysicsResult, cylinder_mesh
+from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, PhysicsResult, cylinder_mesh, object_mass_kg
 
 log = logging.getLogger(__name__)
 
@@ -27,7 +27,7 @@ def object_mesh(obj_class: str | None, plan: RobotPlan) -> ObjectMesh:
             from tracking.objects import load_object
 
             o = load_object(obj_class)
-            return ObjectMesh(o.vertices, o.faces, name=str(obj_class))
+            return ObjectMesh(o.vertices, o.faces, name=str(obj_class), mass_kg=object_mass_kg(obj_class))
         except Exception as exc:  # noqa: BLE001 - an unknown class falls back to a cylinder
             log.warning("no object mesh for %r (%s); a cylinder stands in", obj_class, exc)
     return cylinder_mesh(geom.radius_m, geom.height_m)
