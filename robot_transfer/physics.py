@@ -2,12 +2,29 @@
 each AP by what the object does.
 
 The scene (:mod:`robot_transfer.mjcf`) holds the Panda arm and hand, the table and the object
-(its convex decomposition by CoACD, :mod:`robot_transfer.physics_coacd`). The plan's joint
-trajectory drives MuJoCo position actuators (PD gains of the manufacturer's order, gravity
-compensated like Franka's own controller, with the plan's joint velocity fed forward); the
-fingers follow the plan's gripper commands: ``open`` moves them to the commanded width,
-``close`` / ``squeeze`` close them until the object stops them, with the force limited to
-``grip_force_n`` per finger.
+(its convex decomposition by CoACD, :mod:`robot_transfer.physics_coacd`; its mass from
+:data:`~robot_transfer.physics_types.OBJECT_MASS_KG`, its inertia from the parts). The plan's joint
+trajectory, interpolated C1 between its samples (cubic Hermite with Catmull-Rom velocities,
+:func:`hermite`), drives MuJoCo position actuators (PD gains of the manufacturer's order, gravity
+compensated like Franka's own controller, the interpolated joint velocity fed forward). The two
+fingers are coupled like the Panda hand's (one drive, an equality constraint keeps them
+symmetric) and follow the plan's gripper commands: ``open`` moves them to the commanded width,
+``close`` / ``squeeze`` close them until the object stops them, each pushing with
+:meth:`~robot_transfer.physics_types.PhysicsConfig.grip_force_for` the object's mass (20-70 N; the
+hand holds 70 N continuously). Pad and object contacts have torsional and rolling friction
+(``condim`` 6) and MuJoCo's no-slip solver runs after each step.
+
+Handover (a RELSE right after MVTOU, :func:`handover_releases`): the scene has no person, so the
+receiver is modelled by their open palm, a flat 9 x 9 cm plate (a mocap body) that the check
+brings under the object, 2 mm below its lowest point and centred under it, where the object is
+when the RELSE starts (a person takes the object where it is offered). The release then succeeds
+only when no finger touches the object, the object rests on the palm (it was let go where a
+receiver could take it, not dropped or flung) and its up axis stays within
+``upright_tolerance_rad`` of the planned one, judged at the end of the next AP like every RELSE.
+Releasing an object in the air with no one there would make it fall 20-30 cm onto the table,
+which no handover rule should pass, so the palm is what makes the rule checkable; it is not a
+loosening (the object must still be held still, upright, at the planned handover pose to land
+upright on the palm).
 
 Judgement (each AP at the end of its samples; :data:`~robot_transfer.physics_types.OUTCOME_REASONS`):
 
@@ -20,7 +37,8 @@ LIFT               the object rose by ``lift_fraction`` of the planned height an
 TILT / INVRT       held, and turned by at least the planned angle - ``tilt_tolerance_rad``
 PUTBK              the object centre ends within ``place_tolerance_m`` of the planned target
 RELSE              no finger touches it, and by the end of the next AP (or of the run) its up
-                   axis is within ``upright_tolerance_rad`` of the planned one
+                   axis is within ``upright_tolerance_rad`` of the planned one; a handover's
+                   RELSE also needs it resting on the receiver's palm (see above)
 RETRT              the released object moved less than ``disturb_tolerance_m``
 others             held, and within ``pose_tolerance_m`` / ``orientation_tolerance_rad`` of the plan
 =================  ==========================================================================

@@ -139,15 +139,31 @@ class PhysicsConfig:
     settle_s : float
         Simulated time before the plan starts (the object comes to rest) and after it ends.
     grip_force_n : float
-        Force limit of each finger's position actuator (the Panda hand holds 70 N continuously).
+        Largest grasp force (N) per finger: the Panda hand's 70 N continuous force (140 N peak).
+    grip_force_per_kg, grip_force_min_n : float
+        The hand closes on an object of mass m with ``grip_force_per_kg * m`` per finger, at least
+        ``grip_force_min_n`` and at most ``grip_force_n`` (like a Franka user picks the grasp
+        force per object: 100 N/kg holds about five times the weight at friction 1 on two pads;
+        70 N on a 13 g paper cup would only press it into the pads).
     friction : float
-        Sliding friction of the finger pads and the object.
+        Sliding friction of the finger pads and the object (rubber pads on plastic or glass).
     torsional_friction_m : float
-        Torsional friction of the pads and the object (MuJoCo ``condim`` 4, metres: the friction
-        torque per newton of grip): the sliding friction times the radius of the pads' contact
-        patch would give about 0.01 (the 1.9 x 2.2 cm pad face), but at 0.01 the wide box of
-        tests/test_robot_grasp_geometry.py slips out during LIFT and seed 2024's hammer is not
-        lifted, so the default stays 0.005 (turning in the hand remains; see docs/robot_transfer.md).
+        Torsional friction of the pads and the object (metres: friction torque per newton of
+        grip): the sliding friction times the radius of the pad's contact patch, about 0.01 for
+        the 1.9 x 2.2 cm pad face.
+    rolling_friction_m : float
+        Rolling friction (metres), used with ``pad_condim`` 6.
+    pad_condim : int
+        MuJoCo contact dimension of pad and object contacts: 6 (sliding, torsional and rolling
+        friction: a held object does not turn about the closing axis for free), 4 or 3.
+    contact_timeconst_s, contact_solimp : float, (3,) tuple
+        MuJoCo ``solref`` time constant and ``solimp`` of pad and object contacts.
+    noslip_iterations : int
+        MuJoCo's no-slip post-solver iterations: without them the soft contact model lets a held
+        object creep out of the pads (retarget_physics seed 2024: held objects ejected or
+        dropped during SHAKE and the hammer's RAITL / LWRTL).
+    finger_armature : float
+        Reflected inertia (kg) of each finger's drive.
     lift_fraction : float
         LIFT succeeds when the object rose by at least this fraction of the planned height.
     tilt_tolerance_rad : float
@@ -231,6 +247,20 @@ class PhysicsConfig:
         for nm in ("solver_iterations", "ls_iterations", "coacd_max_hulls", "render_width", "render_height"):
             if int(getattr(self, nm)) < 1:
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected >= 1, got {getattr(self, nm)!r}")
+        if int(self.pad_condim) not in (3, 4, 6):
+            raise PhysicsError(f"PhysicsConfig.pad_condim: expected 3, 4 or 6, got {self.pad_condim!r}")
+        if int(self.noslip_iterations) < 0 or not self.finger_armature > 0 or not self.rolling_friction_m >= 0:
+            raise PhysicsError("PhysicsConfig: expected noslip_iterations >= 0, finger_armature > 0, "
+                               f"rolling_friction_m >= 0, got {self.noslip_iterations!r}, "
+                               f"{self.finger_armature!r}, {self.rolling_friction_m!r}")
+        if self.grip_force_min_n > self.grip_force_n:
+            raise PhysicsError(f"PhysicsConfig.grip_force_min_n ({self.grip_force_min_n}) exceeds grip_force_n "
+                               f"({self.grip_force_n})")
+        imp = tuple(float(v) for v in self.contact_solimp)
+        if len(imp) != 3 or not (0 < imp[0] <= imp[1] < 1 and imp[2] > 0) or not self.contact_timeconst_s > 0:
+            raise PhysicsError(f"PhysicsConfig: expected contact_solimp (d0 <= dmax in (0, 1), width > 0) and "
+                               f"contact_timeconst_s > 0, got {self.contact_solimp!r}, {self.contact_timeconst_s!r}")
+        object.__setattr__(self, "contact_solimp", imp)
         if int(self.strip_frames) < 0:
             raise PhysicsError(f"PhysicsConfig.strip_frames: expected >= 0, got {self.strip_frames!r}")
 

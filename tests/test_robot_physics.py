@@ -296,3 +296,62 @@ def test_handover_release_lands_on_the_receivers_palm(handover_plan, monkeypatch
     res = simulate(handover_plan, BOX, FAST, parts=PARTS)
     assert res.aps[4].reason_code == "fell_over" and "receiver" in res.aps[4].reason, res.aps[4].reason
     assert res.object_trajectory[-1, 2] < 0.06  # on the table (box half height 0.05)
+
+
+def test_hermite_interpolation_is_c1_and_exact_on_cubics() -> None:
+    """The executor's joint interpolation: exact on a cubic with its true velocities, velocity
+    continuous across samples with the Catmull-Rom tangents, and a planned stop stays a stop."""
+    from robot_transfer.physics import hermite, joint_tangents
+
+    def f(t):  # a cubic per joint, reference by hand
+        return np.stack([1 + 2 * t - t ** 2 + 0.5 * t ** 3, -0.3 * t ** 3 + t], axis=-1)
+
+    def df(t):
+        return np.stack([2 - 2 * t + 1.5 * t ** 2, -0.9 * t ** 2 + 1], axis=-1)
+
+    ta, tb = 0.4, 0.9
+    for s in (0.0, 0.25, 0.5, 0.8, 1.0):
+        q, qd = hermite(f(ta), f(tb), df(ta), df(tb), tb - ta, s)
+        np.testing.assert_allclose(q, f(ta + s * (tb - ta)), atol=1e-12)
+        np.testing.assert_allclose(qd, df(ta + s * (tb - ta)), atol=1e-12)
+    t = np.array([0.0, 0.02, 0.04, 0.06, 0.08, 0.10, 0.12])
+    q = np.array([[0.0], [0.01], [0.03], [0.03], [0.03], [0.02], [0.0]])
+    v = joint_tangents(t, q)
+    assert v[0, 0] == 0 and v[-1, 0] == 0 and v[2, 0] == 0 and v[3, 0] == 0 and v[4, 0] == 0
+    np.testing.assert_allclose(v[1, 0], 0.03 / 0.04)
+    for k in range(1, len(t) - 1):  # the end velocity of span k-1 is the start velocity of span k
+        _, end = hermite(q[k - 1], q[k], v[k - 1], v[k], t[k] - t[k - 1], 1.0)
+        _, start = hermite(q[k], q[k + 1], v[k], v[k + 1], t[k + 1] - t[k], 0.0)
+        np.testing.assert_allclose(end, start, atol=1e-12)
+
+
+def test_fingers_are_coupled_and_grip_force_follows_the_mass() -> None:
+    """One drive for both fingers (the Panda hand): a side push on one finger moves both together
+    instead of opening one; the grasp force per finger is 100 N/kg within [20, 70] N."""
+    import mujoco
+
+    from robot_transfer.mjcf import scene_xml
+    from robot_transfer.physics import _Sim
+    from robot_transfer.types import base_pose
+
+    cfg = PhysicsConfig(strip_frames=0)
+    assert (cfg.grip_force_for(0.013), cfg.grip_force_for(0.603), cfg.grip_force_for(1.022)) == (20.0, 60.3, 70.0)
+    with pytest.raises(PhysicsError):
+        PhysicsConfig(grip_force_min_n=80.0)
+    T_obj = np.eye(4)
+    T_obj[:3, 3] = (0.3, 0.3, 0.05)  # out of the way
+    sim = _Sim(scene_xml(base_pose(-0.45, 0.0, 0.0, 0.0), BOX, PARTS, T_obj, cfg), cfg)
+    m, d = sim.model, sim.data
+    left = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "panda_leftfinger")
+    q0 = d.qpos[:7].copy()
+    for _ in range(200):  # close half way, then push the left finger open with 15 N along its axis
+        sim.set_ctrl(q0, np.zeros(7), 0.02)
+        sim.step()
+    a0 = d.qpos[7:9].copy()
+    np.testing.assert_allclose(a0, [0.02, 0.02], atol=2e-3)
+    axis = d.xmat[left].reshape(3, 3)[:, 1]  # the left finger's slide axis (opening)
+    d.xfrc_applied[left, :3] = 15.0 * axis
+    for _ in range(200):
+        sim.set_ctrl(q0, np.zeros(7), 0.02)
+        sim.step()
+    assert abs(d.qpos[7] - d.qpos[8]) < 1e-3, d.qpos[7:9]  # independent fingers: only the left one opens

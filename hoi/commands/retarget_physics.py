@@ -14,7 +14,13 @@ from pathlib import Path
 
 from robot_transfer import RobotPlan
 from robot_transfer.physics import save_physics, simulate
-from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, PhysicsResult, cylinder_mesh, object_mass_kg
+from robot_transfer.physics_types import (
+    ObjectMesh,
+    PhysicsConfig,
+    PhysicsResult,
+    cylinder_mesh,
+    object_mass_kg,
+)
 
 log = logging.getLogger(__name__)
 
