@@ -5,7 +5,9 @@ each with one of the activity's objects (the YCB / procedural meshes hoi ships i
 ``tracking/data``, convex-decomposed by CoACD, cached), randomised placement (x in [-0.15,
 0.35] m, y in [-0.4, 0.4] m, any yaw; the Panda's base at x = -0.45 m) and randomised motion
 parameters (same ranges as ``benchmarks/retarget.py``). Each is planned by
-``robot_transfer.retarget`` (ik_LM) and executed by ``robot_transfer.physics.simulate``.
+``robot_transfer.retarget`` (ik_LM, the base placed by ``robot_transfer.placement`` as
+``hoi retarget`` does: ``placement="auto"``) and executed by ``robot_transfer.physics.simulate``
+with the object's mass from ``robot_transfer.physics_types.OBJECT_MASS_KG``.
 
 Peer in the same run: the kinematic planner's own status. ``planned_rate`` is the fraction of
 demonstrations the planner marks fully planned; ``physics_rate`` the fraction that succeed in the
@@ -13,7 +15,9 @@ physics check (every AP's object-state goal met); ``physics_given_planned`` how 
 planned ones actually succeed. Per activity and per AP: success rates and failure reasons.
 Goal (issue #17): ``physics_rate >= 0.9`` per activity.
 
-Seeds: the default seed 2024 was not used while developing the physics check.
+Seeds: 2024 and 5150 are development seeds (the contact model, the finger coupling, the
+interpolation and the handover receiver were developed on them); report on seeds never used
+while developing (6101, 6102).
 
     .venv/bin/python benchmarks/retarget_physics.py [--per-activity 3] [--seed 2024]
 """
@@ -152,6 +156,8 @@ def main() -> int:
         "cpu_s_per_demo": {"plan": plan_cpu / n, "simulate": sim_cpu / n},
         "sim_time_s_per_demo": float(np.mean([d["sim_time_s"] for d in demos])),
         "physics_config": cfg_p.to_dict(), "demos": demos,
+        "object_mass_kg": {o: meshes[o].mass_kg for o in meshes},
+        "grip_force_n": {o: cfg_p.grip_force_for(meshes[o].mass_kg) for o in meshes},
     }
     if not args.no_write:
         write_result("retarget_physics" if args.seed == 2024 else f"retarget_physics_seed{args.seed}", out,
