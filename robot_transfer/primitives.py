@@ -177,6 +177,67 @@ def _rz(angle: float) -> np.ndarray:
 PAD_BACK_M, PAD_FORWARD_M, PALM_TO_TCP_M = 0.013, 0.009, 0.0374
 
 
+#: Half extents (m) of a finger pad (the physics check's pad box: across, closing axis, approach)
+#: and its centre's offset (m) from the TCP along the approach axis.
+PAD_HALF_M, PAD_CENTRE_Z_M = (0.0095, 0.005, 0.011), -0.002
+
+
+def _obb_overlap(c: np.ndarray, R: np.ndarray, h: np.ndarray, H: np.ndarray) -> bool:
+    """Whether an oriented box (centre ``c`` (3,), axes the columns of ``R`` (3, 3), half extents
+    ``h`` (3,)) overlaps the axis-aligned box of half extents ``H`` (3,) centred on the origin
+    (separating axis test over the 15 candidate axes)."""
+    axes = [np.eye(3)[i] for i in range(3)] + [R[:, i] for i in range(3)]
+    axes += [np.cross(np.eye(3)[i], R[:, j]) for i in range(3) for j in range(3)]
+    for ax in axes:
+        n = float(np.linalg.norm(ax))
+        if n < 1e-9:
+            continue
+        ax = ax / n
+        r_obb = float(np.sum(h * np.abs(R.T @ ax)))
+        r_aabb = float(np.sum(H * np.abs(ax)))
+        if abs(float(c @ ax)) > r_obb + r_aabb:
+            return False
+    return True
+
+
+def pads_clear_of_body(T_object_ee: np.ndarray, open_width_m: float, geom: ObjectGeometry,
+                       approach_m: float, clearance_m: float = 0.001, n: int = 21) -> bool:
+    """Whether both open finger pads stay outside the object's body along the final approach line.
+
+    The body is the box of ``geom.half_widths`` x ``geom.height_m`` (the object frame's origin at
+    its centre; used for objects that are not axially symmetric); the pads (each
+    :data:`PAD_HALF_M` grown by ``clearance_m``, ``open_width_m`` apart) are tested at ``n`` poses
+    from ``approach_m`` before the grasp pose (along the TCP's approach axis) to the grasp pose.
+    :func:`straddle_offset` models the section as an ellipse: the corners of a box turned against
+    the closing axis lie outside it, and a pitched approach sweeps the pads through them.
+
+    Parameters
+    ----------
+    T_object_ee : ndarray, shape (4, 4)
+        Grasp TCP pose in the object frame.
+    open_width_m : float
+        Gap between the open pads (m).
+    geom : ObjectGeometry
+    approach_m : float
+        Length of the straight approach line (m).
+
+    Returns
+    -------
+    bool
+    """
+    hx, hy = geom.half_widths
+    H = np.array([hx, hy, geom.height_m / 2])
+    R = np.asarray(T_object_ee)[:3, :3]
+    h = np.asarray(PAD_HALF_M) + clearance_m
+    for s in np.linspace(approach_m, 0.0, n):
+        p = np.asarray(T_object_ee)[:3, 3] - s * R[:, 2]
+        for side in (1.0, -1.0):
+            c = p + R @ np.array([0.0, side * (open_width_m / 2 + PAD_HALF_M[1]), PAD_CENTRE_Z_M])
+            if _obb_overlap(c, R, h, H):
+                return False
+    return True
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
@@ -246,7 +307,8 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
 
 def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_table: np.ndarray,
                               geom: ObjectGeometry, twist_rad: float = math.pi, *, open_max_m: float = 0.08,
-                              clearance_m: float = 0.003, keep_too_wide: bool = False) -> list[GraspCandidate]:
+                              clearance_m: float = 0.003, keep_too_wide: bool = False,
+                              approach_m: float = 0.10) -> list[GraspCandidate]:
     """Candidate grasps for a grasp AP, best guess first, each with its finger opening.
 
     Parameters
@@ -267,6 +329,10 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         Gap between each open pad and the surface.
     keep_too_wide : bool
         Keep directions where the pads cannot straddle the object (TCP on the section's centre).
+    approach_m : float
+        Length of the straight final approach line; side grasps (GRMID, GRBOT) whose open pads
+        would sweep through the body's box along it are dropped (:func:`pads_clear_of_body`),
+        unless ``keep_too_wide``.
 
     Returns
     -------
@@ -362,7 +428,8 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         g2 = ObjectGeometry(**{**{k: getattr(geom, k) for k in geom.__dataclass_fields__},
                                "bottom_grasp_height_m": geom.height_m / 2 + geom.handle_point[2]})
         return grasp_candidates_detailed("GRBOT", T_table_object, shoulder_table, g2, twist_rad,
-                                         open_max_m=open_max_m, clearance_m=clearance_m, keep_too_wide=keep_too_wide)
+                                         open_max_m=open_max_m, clearance_m=clearance_m, keep_too_wide=keep_too_wide,
+                                         approach_m=approach_m)
     elif label == "GRHDL":
         ph = np.asarray(geom.handle_point)
         p = c + R @ ph
@@ -386,6 +453,10 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
     else:
         raise ValueError(f"grasp_candidates: expected one of {sorted(GRASPS)}, got {label!r}")
     Tinv = invert(T_table_object)
+    if label in ("GRMID", "GRBOT") and not keep_too_wide and not geom.axially_symmetric:
+        # a box's corners lie outside the ellipse straddle_offset assumes: the pads must not sweep
+        # through them (a cylinder's sections are the ellipses it assumes)
+        out = [o for o in out if pads_clear_of_body(Tinv @ o[0], o[1], geom, approach_m)]
     plain = [GraspCandidate(Tinv @ T, False, wo, wh) for T, wo, wh in out]
     return plain + [GraspCandidate(Tinv @ T @ _rz(twist_rad), True, wo, wh) for T, wo, wh in out]
 

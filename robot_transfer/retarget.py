@@ -675,7 +675,8 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
     otherwise), then the best manipulability. Returns ``(T_object_ee, q_pre, open width, hold
     width)``."""
     cands = P.grasp_candidates_detailed(label, T_obj, model.shoulder_table, cfg.object, cfg.twist_rad,
-                                        open_max_m=cfg.gripper_open_m, clearance_m=GRASP_CLEARANCE_M)
+                                        open_max_m=cfg.gripper_open_m, clearance_m=GRASP_CLEARANCE_M,
+                                        approach_m=cfg.approach_distance_m)
     if not cands:
         hx, hy = cfg.object.half_widths
         raise _Failure("too_wide", f"{label}: no grasp fits the gripper's {100 * cfg.gripper_open_m:.1f} cm opening "

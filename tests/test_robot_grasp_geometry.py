@@ -155,3 +155,27 @@ def test_planned_grasp_of_a_wide_box_executes_and_lifts() -> None:
     by = {o.label: o for o in res.aps}
     assert by["GRMID"].ok, by["GRMID"].reason
     assert by["LIFT"].ok, by["LIFT"].reason
+
+
+def test_pads_clear_of_body_rejects_a_pitched_turned_approach_through_a_box_corner() -> None:
+    """The wide box (8.4 x 6 x 12 cm) of the test above: a straight side approach across its 6 cm
+    side straddles it with the pads open 8 cm; the planner's earlier choice, pitched 60 degrees
+    down with the closing axis turned 20 degrees (its ellipse model put the pads outside the
+    section), sweeps the left pad through the box's top corner (MuJoCo: the pad hits the box
+    and pushes it away before the fingers close)."""
+    from robot_transfer.primitives import pads_clear_of_body
+
+    size = (0.084, 0.06, 0.12)
+    geom = ObjectGeometry(height_m=size[2], radius_m=math.hypot(size[0], size[1]) / 2, axially_symmetric=False,
+                          half_width_x_m=size[0] / 2, half_width_y_m=size[1] / 2)
+    side = np.eye(4)
+    side[:3, :3] = np.column_stack([[0, 0, -1], [0, 1, 0], [1, 0, 0]])  # approach +x, close along y
+    side[:3, 3] = (-0.02, 0.0, 0.0)
+    assert pads_clear_of_body(side, 0.08, geom, 0.10)
+    assert not pads_clear_of_body(side, 0.05, geom, 0.10)  # 5 cm open: the pads hit the 6 cm side
+    R = np.array([[0.814, 0.342, -0.47], [0.296, -0.94, -0.171], [-0.5, 0.0, -0.866]])
+    u, _, vt = np.linalg.svd(R)
+    pitched = np.eye(4)
+    pitched[:3, :3] = u @ vt
+    pitched[:3, 3] = (0.0199, 0.0073, 0.0367)
+    assert not pads_clear_of_body(pitched, 0.08, geom, 0.10)
