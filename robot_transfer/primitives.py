@@ -330,9 +330,11 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
     keep_too_wide : bool
         Keep directions where the pads cannot straddle the object (TCP on the section's centre).
     approach_m : float
-        Length of the straight final approach line; side grasps (GRMID, GRBOT) whose open pads
-        would sweep through the body's box along it are dropped (:func:`pads_clear_of_body`),
-        unless ``keep_too_wide``.
+        Length of the straight final approach line; side grasps (GRMID, GRBOT) of an object that
+        is not axially symmetric, approaching turned (+-20 degrees) against its axes, whose open
+        pads would sweep through the body's box along it are dropped (:func:`pads_clear_of_body`),
+        unless ``keep_too_wide``. (Straight across an axis the box's width is the ellipse's, and
+        the box is the bounding box: for a mug it includes the handle, so it is not used there.)
 
     Returns
     -------
@@ -380,7 +382,7 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
             dict.fromkeys(min(0.0, -h / 2 + geom.bottom_grasp_height_m + dz) for dz in (0.0, 0.02, 0.04)))
         ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
         if geom.axially_symmetric:  # any azimuth about the axis: nearest the shoulder direction first
-            dirs = [(rotvec_to_matrix(a * math.radians(deg)) @ d0, hx, hx) for deg in (0, 30, -30, 60, -60, 90, -90)]
+            dirs = [(rotvec_to_matrix(a * math.radians(deg)) @ d0, hx, hx, False) for deg in (0, 30, -30, 60, -60, 90, -90)]
             ring = np.c_[hx * np.cos(ang), hx * np.sin(ang)]
         else:  # approach along an object axis, the fingers across the narrower side first
             xo, yo = unit(R[:, 0]), unit(R[:, 1])
@@ -391,12 +393,12 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
                     for deg in (0, 20, -20):  # the box's extents along the turned axes
                         ca, sa = abs(math.cos(math.radians(deg))), abs(math.sin(math.radians(deg)))
                         Ai, Bi = (hx * ca + hy * sa, hy * ca + hx * sa) if k == 0 else (hy * ca + hx * sa, hx * ca + hy * sa)
-                        dirs.append((rotvec_to_matrix(a * math.radians(deg)) @ b, Ai, Bi))
+                        dirs.append((rotvec_to_matrix(a * math.radians(deg)) @ b, Ai, Bi, deg != 0))
             ring = np.array([[sx * hx, sy * hy] for sx in (-1, 1) for sy in (-1, 1)])
         # the body's outline (table frame): its rim (cylinder) or corners (box), top and bottom
         body = np.concatenate([c + ring[:, :1] * R[:, 0] + ring[:, 1:] * R[:, 1] + zz * a for zz in (-h / 2, h / 2)])
         for z_o in z_os:
-            for d, A, B in dirs:
+            for d, A, B, turned in dirs:
                 f = fit(A, B)
                 if f is None:
                     continue
@@ -410,6 +412,10 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
                         if pitch else off
                     if off_p > off + 0.01:  # the pads would leave the body
                         continue
+                    if turned and not keep_too_wide and not pads_clear_of_body(
+                            invert(T_table_object) @ _frame(z, y, p - off_p * z), w_open, geom, approach_m):
+                        continue  # a box turned against the closing axis: its corners lie outside the
+                        # ellipse straddle_offset assumes, and the pads would sweep through them
                     out.append((_frame(z, y, p - off_p * z), w_open, w_hold))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
@@ -453,10 +459,6 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
     else:
         raise ValueError(f"grasp_candidates: expected one of {sorted(GRASPS)}, got {label!r}")
     Tinv = invert(T_table_object)
-    if label in ("GRMID", "GRBOT") and not keep_too_wide and not geom.axially_symmetric:
-        # a box's corners lie outside the ellipse straddle_offset assumes: the pads must not sweep
-        # through them (a cylinder's sections are the ellipses it assumes)
-        out = [o for o in out if pads_clear_of_body(Tinv @ o[0], o[1], geom, approach_m)]
     plain = [GraspCandidate(Tinv @ T, False, wo, wh) for T, wo, wh in out]
     return plain + [GraspCandidate(Tinv @ T @ _rz(twist_rad), True, wo, wh) for T, wo, wh in out]
 
