@@ -125,6 +125,19 @@ def panda_kinematics() -> PandaKinematics:
                            qlim=model.qlim.copy())
 
 
+def strip_camera_position(base_xyz: np.ndarray, object_xyz: np.ndarray) -> np.ndarray:
+    """Where the strip's camera stands (table frame, m): beside the object, across the line from
+    the robot's base to it and a little beyond, 0.45 m up, so the arm does not hide the hand and
+    the object (the camera tracks the object)."""
+    b, c = np.asarray(base_xyz, dtype=np.float64), np.asarray(object_xyz, dtype=np.float64)
+    u = c[:2] - b[:2]
+    n = float(np.linalg.norm(u))
+    u = u / n if n > 1e-6 else np.array([1.0, 0.0])
+    side = np.array([u[1], -u[0]])  # to the right of the base -> object line
+    xy = c[:2] + 0.65 * side + 0.25 * u
+    return np.array([xy[0], xy[1], 0.45])
+
+
 def hull_volume(v: np.ndarray) -> float:
     from scipy.spatial import ConvexHull
 
@@ -231,6 +244,7 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
                   f'forcerange="{-2 * f_max} {2 * f_max}" ctrlrange="0 {FINGER_MAX_M}"/>']
     centre = To[:3, 3]
     cam_target = f"{centre[0]:.3f} {centre[1]:.3f} 0.1"
+    cam = strip_camera_position(Tb[:3, 3], centre)
     return f"""<mujoco model="hoi_panda_scene">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{cfg.timestep_s}" integrator="implicitfast" solver="Newton" cone="elliptic"
@@ -253,7 +267,7 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
   </asset>
   <worldbody>
     <light pos="0 0 2" dir="0 0 -1" directional="true"/>
-    <camera name="strip" pos="{centre[0] + 0.85:.3f} {centre[1] - 0.85:.3f} 0.75" mode="targetbody" target="object"/>
+    <camera name="strip" pos="{_f(cam)}" mode="targetbody" target="object"/>
     <site name="cam_target" pos="{cam_target}" size="0.001" rgba="0 0 0 0"/>
     <geom name="table" type="box" size="1.0 1.0 0.02" pos="0 0 -0.02" class="env" rgba="0.75 0.7 0.6 1"/>
     <geom name="floor" type="plane" size="0 0 0.05" pos="0 0 {-cfg.floor_depth_m:.4f}" class="env" rgba="0.5 0.5 0.5 1"/>
