@@ -37,6 +37,25 @@ OUTCOME_REASONS: tuple[str, ...] = (
 )
 
 
+#: Masses (kg) of the objects hoi ships (``tracking/data``): the YCB objects' published masses
+#: (Calli et al., "The YCB object and model set", 2015: 006 mustard bottle 603 g, 022 windex
+#: bottle 1022 g, 025 mug 118 g, 048 hammer 665 g, 065-a cup 13 g), and for the procedural salt
+#: sprinkler an estimate (a 3 mm glass wall of its 5.1 x 10.1 cm revolved profile, ~110 g, half
+#: filled with salt, ~40 g). The inertia comes from the convex parts at uniform density.
+OBJECT_MASS_KG: dict[str, float] = {
+    "bottle": 0.603, "spray_bottle": 1.022, "mug": 0.118, "hammer": 0.665, "cup": 0.013,
+    "salt_sprinkler": 0.15,
+}
+#: Mass (kg) of an object class not in :data:`OBJECT_MASS_KG`.
+DEFAULT_OBJECT_MASS_KG = 0.2
+
+
+def object_mass_kg(obj_class: str | None) -> float:
+    """The mass (kg) of a known object class (:data:`OBJECT_MASS_KG`), else
+    :data:`DEFAULT_OBJECT_MASS_KG`."""
+    return float(OBJECT_MASS_KG.get(str(obj_class), DEFAULT_OBJECT_MASS_KG)) if obj_class else DEFAULT_OBJECT_MASS_KG
+
+
 class PhysicsError(RetargetError):
     """Bad input to the physics check (mesh, plan, cache file, configuration)."""
 
@@ -60,7 +79,7 @@ class ObjectMesh:
     vertices: np.ndarray
     faces: np.ndarray
     name: str = "object"
-    mass_kg: float = 0.2
+    mass_kg: float = DEFAULT_OBJECT_MASS_KG
 
     def __post_init__(self) -> None:
         v = np.ascontiguousarray(self.vertices, dtype=np.float64)
@@ -120,15 +139,31 @@ class PhysicsConfig:
     settle_s : float
         Simulated time before the plan starts (the object comes to rest) and after it ends.
     grip_force_n : float
-        Force limit of each finger's position actuator (the Panda hand holds 70 N continuously).
+        Largest grasp force (N) per finger: the Panda hand's 70 N continuous force (140 N peak).
+    grip_force_per_kg, grip_force_min_n : float
+        The hand closes on an object of mass m with ``grip_force_per_kg * m`` per finger, at least
+        ``grip_force_min_n`` and at most ``grip_force_n`` (like a Franka user picks the grasp
+        force per object: 100 N/kg holds about five times the weight at friction 1 on two pads;
+        70 N on a 13 g paper cup would only press it into the pads).
     friction : float
-        Sliding friction of the finger pads and the object.
+        Sliding friction of the finger pads and the object (rubber pads on plastic or glass).
     torsional_friction_m : float
-        Torsional friction of the pads and the object (MuJoCo ``condim`` 4, metres: the friction
-        torque per newton of grip): the sliding friction times the radius of the pads' contact
-        patch would give about 0.01 (the 1.9 x 2.2 cm pad face), but at 0.01 the wide box of
-        tests/test_robot_grasp_geometry.py slips out during LIFT and seed 2024's hammer is not
-        lifted, so the default stays 0.005 (turning in the hand remains; see docs/robot_transfer.md).
+        Torsional friction of the pads and the object (metres: friction torque per newton of
+        grip): the sliding friction times the radius of the pad's contact patch, about 0.01 for
+        the 1.9 x 2.2 cm pad face.
+    rolling_friction_m : float
+        Rolling friction (metres), used with ``pad_condim`` 6.
+    pad_condim : int
+        MuJoCo contact dimension of pad and object contacts: 6 (sliding, torsional and rolling
+        friction: a held object does not turn about the closing axis for free), 4 or 3.
+    contact_timeconst_s, contact_solimp : float, (3,) tuple
+        MuJoCo ``solref`` time constant and ``solimp`` of pad and object contacts.
+    noslip_iterations : int
+        MuJoCo's no-slip post-solver iterations: without them the soft contact model lets a held
+        object creep out of the pads (retarget_physics seed 2024: held objects ejected or
+        dropped during SHAKE and the hammer's RAITL / LWRTL).
+    finger_armature : float
+        Reflected inertia (kg) of each finger's drive.
     lift_fraction : float
         LIFT succeeds when the object rose by at least this fraction of the planned height.
     tilt_tolerance_rad : float
@@ -169,9 +204,11 @@ class PhysicsConfig:
     solver_iterations: int = 10
     ls_iterations: int = 6
     settle_s: float = 0.3
-    grip_force_n: float = 40.0
+    grip_force_n: float = 70.0
+    grip_force_per_kg: float = 100.0
+    grip_force_min_n: float = 20.0
     friction: float = 1.0
-    torsional_friction_m: float = 0.005
+    torsional_friction_m: float = 0.01
     lift_fraction: float = 0.5
     tilt_tolerance_rad: float = math.radians(10.0)
     pose_tolerance_m: float = 0.03
@@ -189,9 +226,15 @@ class PhysicsConfig:
     floor_depth_m: float = 0.75
     scene_half_extent_m: float = 1.5
     max_object_speed_m_s: float = 5.0
+    contact_timeconst_s: float = 0.004
+    contact_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    noslip_iterations: int = 10
+    finger_armature: float = 0.05
+    pad_condim: int = 6
+    rolling_friction_m: float = 0.0001
 
     def __post_init__(self) -> None:
-        for nm in ("timestep_s", "grip_force_n", "friction", "lift_fraction", "place_tolerance_m",
+        for nm in ("timestep_s", "grip_force_n", "grip_force_per_kg", "grip_force_min_n", "friction", "lift_fraction", "place_tolerance_m",
                    "pose_tolerance_m", "orientation_tolerance_rad", "upright_tolerance_rad",
                    "disturb_tolerance_m", "coacd_threshold", "floor_depth_m", "scene_half_extent_m",
                    "max_object_speed_m_s", "torsional_friction_m"):
@@ -204,11 +247,30 @@ class PhysicsConfig:
         for nm in ("solver_iterations", "ls_iterations", "coacd_max_hulls", "render_width", "render_height"):
             if int(getattr(self, nm)) < 1:
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected >= 1, got {getattr(self, nm)!r}")
+        if int(self.pad_condim) not in (3, 4, 6):
+            raise PhysicsError(f"PhysicsConfig.pad_condim: expected 3, 4 or 6, got {self.pad_condim!r}")
+        if int(self.noslip_iterations) < 0 or not self.finger_armature > 0 or not self.rolling_friction_m >= 0:
+            raise PhysicsError("PhysicsConfig: expected noslip_iterations >= 0, finger_armature > 0, "
+                               f"rolling_friction_m >= 0, got {self.noslip_iterations!r}, "
+                               f"{self.finger_armature!r}, {self.rolling_friction_m!r}")
+        if self.grip_force_min_n > self.grip_force_n:
+            raise PhysicsError(f"PhysicsConfig.grip_force_min_n ({self.grip_force_min_n}) exceeds grip_force_n "
+                               f"({self.grip_force_n})")
+        imp = tuple(float(v) for v in self.contact_solimp)
+        if len(imp) != 3 or not (0 < imp[0] <= imp[1] < 1 and imp[2] > 0) or not self.contact_timeconst_s > 0:
+            raise PhysicsError(f"PhysicsConfig: expected contact_solimp (d0 <= dmax in (0, 1), width > 0) and "
+                               f"contact_timeconst_s > 0, got {self.contact_solimp!r}, {self.contact_timeconst_s!r}")
+        object.__setattr__(self, "contact_solimp", imp)
         if int(self.strip_frames) < 0:
             raise PhysicsError(f"PhysicsConfig.strip_frames: expected >= 0, got {self.strip_frames!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def grip_force_for(self, mass_kg: float) -> float:
+        """Force (N) per finger the hand closes with on an object of ``mass_kg``:
+        ``grip_force_per_kg * mass_kg`` within [``grip_force_min_n``, ``grip_force_n``]."""
+        return float(min(self.grip_force_n, max(self.grip_force_min_n, self.grip_force_per_kg * mass_kg)))
 
 
 @dataclass(frozen=True)

@@ -177,6 +177,67 @@ def _rz(angle: float) -> np.ndarray:
 PAD_BACK_M, PAD_FORWARD_M, PALM_TO_TCP_M = 0.013, 0.009, 0.0374
 
 
+#: Half extents (m) of a finger pad (the physics check's pad box: across, closing axis, approach)
+#: and its centre's offset (m) from the TCP along the approach axis.
+PAD_HALF_M, PAD_CENTRE_Z_M = (0.0095, 0.005, 0.011), -0.002
+
+
+def _obb_overlap(c: np.ndarray, R: np.ndarray, h: np.ndarray, H: np.ndarray) -> bool:
+    """Whether an oriented box (centre ``c`` (3,), axes the columns of ``R`` (3, 3), half extents
+    ``h`` (3,)) overlaps the axis-aligned box of half extents ``H`` (3,) centred on the origin
+    (separating axis test over the 15 candidate axes)."""
+    axes = [np.eye(3)[i] for i in range(3)] + [R[:, i] for i in range(3)]
+    axes += [np.cross(np.eye(3)[i], R[:, j]) for i in range(3) for j in range(3)]
+    for ax in axes:
+        n = float(np.linalg.norm(ax))
+        if n < 1e-9:
+            continue
+        ax = ax / n
+        r_obb = float(np.sum(h * np.abs(R.T @ ax)))
+        r_aabb = float(np.sum(H * np.abs(ax)))
+        if abs(float(c @ ax)) > r_obb + r_aabb:
+            return False
+    return True
+
+
+def pads_clear_of_body(T_object_ee: np.ndarray, open_width_m: float, geom: ObjectGeometry,
+                       approach_m: float, clearance_m: float = 0.001, n: int = 21) -> bool:
+    """Whether both open finger pads stay outside the object's body along the final approach line.
+
+    The body is the box of ``geom.half_widths`` x ``geom.height_m`` (the object frame's origin at
+    its centre; used for objects that are not axially symmetric); the pads (each
+    :data:`PAD_HALF_M` grown by ``clearance_m``, ``open_width_m`` apart) are tested at ``n`` poses
+    from ``approach_m`` before the grasp pose (along the TCP's approach axis) to the grasp pose.
+    :func:`straddle_offset` models the section as an ellipse: the corners of a box turned against
+    the closing axis lie outside it, and a pitched approach sweeps the pads through them.
+
+    Parameters
+    ----------
+    T_object_ee : ndarray, shape (4, 4)
+        Grasp TCP pose in the object frame.
+    open_width_m : float
+        Gap between the open pads (m).
+    geom : ObjectGeometry
+    approach_m : float
+        Length of the straight approach line (m).
+
+    Returns
+    -------
+    bool
+    """
+    hx, hy = geom.half_widths
+    H = np.array([hx, hy, geom.height_m / 2])
+    R = np.asarray(T_object_ee)[:3, :3]
+    h = np.asarray(PAD_HALF_M) + clearance_m
+    for s in np.linspace(approach_m, 0.0, n):
+        p = np.asarray(T_object_ee)[:3, 3] - s * R[:, 2]
+        for side in (1.0, -1.0):
+            c = p + R @ np.array([0.0, side * (open_width_m / 2 + PAD_HALF_M[1]), PAD_CENTRE_Z_M])
+            if _obb_overlap(c, R, h, H):
+                return False
+    return True
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
@@ -246,7 +307,8 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
 
 def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_table: np.ndarray,
                               geom: ObjectGeometry, twist_rad: float = math.pi, *, open_max_m: float = 0.08,
-                              clearance_m: float = 0.003, keep_too_wide: bool = False) -> list[GraspCandidate]:
+                              clearance_m: float = 0.003, keep_too_wide: bool = False,
+                              approach_m: float = 0.10) -> list[GraspCandidate]:
     """Candidate grasps for a grasp AP, best guess first, each with its finger opening.
 
     Parameters
@@ -267,6 +329,12 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         Gap between each open pad and the surface.
     keep_too_wide : bool
         Keep directions where the pads cannot straddle the object (TCP on the section's centre).
+    approach_m : float
+        Length of the straight final approach line; side grasps (GRMID, GRBOT) of an object that
+        is not axially symmetric, approaching turned (+-20 degrees) against its axes, whose open
+        pads would sweep through the body's box along it are dropped (:func:`pads_clear_of_body`),
+        unless ``keep_too_wide``. (Straight across an axis the box's width is the ellipse's, and
+        the box is the bounding box: for a mug it includes the handle, so it is not used there.)
 
     Returns
     -------
@@ -314,7 +382,7 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
             dict.fromkeys(min(0.0, -h / 2 + geom.bottom_grasp_height_m + dz) for dz in (0.0, 0.02, 0.04)))
         ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
         if geom.axially_symmetric:  # any azimuth about the axis: nearest the shoulder direction first
-            dirs = [(rotvec_to_matrix(a * math.radians(deg)) @ d0, hx, hx) for deg in (0, 30, -30, 60, -60, 90, -90)]
+            dirs = [(rotvec_to_matrix(a * math.radians(deg)) @ d0, hx, hx, False) for deg in (0, 30, -30, 60, -60, 90, -90)]
             ring = np.c_[hx * np.cos(ang), hx * np.sin(ang)]
         else:  # approach along an object axis, the fingers across the narrower side first
             xo, yo = unit(R[:, 0]), unit(R[:, 1])
@@ -325,12 +393,12 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
                     for deg in (0, 20, -20):  # the box's extents along the turned axes
                         ca, sa = abs(math.cos(math.radians(deg))), abs(math.sin(math.radians(deg)))
                         Ai, Bi = (hx * ca + hy * sa, hy * ca + hx * sa) if k == 0 else (hy * ca + hx * sa, hx * ca + hy * sa)
-                        dirs.append((rotvec_to_matrix(a * math.radians(deg)) @ b, Ai, Bi))
+                        dirs.append((rotvec_to_matrix(a * math.radians(deg)) @ b, Ai, Bi, deg != 0))
             ring = np.array([[sx * hx, sy * hy] for sx in (-1, 1) for sy in (-1, 1)])
         # the body's outline (table frame): its rim (cylinder) or corners (box), top and bottom
         body = np.concatenate([c + ring[:, :1] * R[:, 0] + ring[:, 1:] * R[:, 1] + zz * a for zz in (-h / 2, h / 2)])
         for z_o in z_os:
-            for d, A, B in dirs:
+            for d, A, B, turned in dirs:
                 f = fit(A, B)
                 if f is None:
                     continue
@@ -344,6 +412,10 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
                         if pitch else off
                     if off_p > off + 0.01:  # the pads would leave the body
                         continue
+                    if turned and not keep_too_wide and not pads_clear_of_body(
+                            invert(T_table_object) @ _frame(z, y, p - off_p * z), w_open, geom, approach_m):
+                        continue  # a box turned against the closing axis: its corners lie outside the
+                        # ellipse straddle_offset assumes, and the pads would sweep through them
                     out.append((_frame(z, y, p - off_p * z), w_open, w_hold))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
@@ -362,7 +434,8 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         g2 = ObjectGeometry(**{**{k: getattr(geom, k) for k in geom.__dataclass_fields__},
                                "bottom_grasp_height_m": geom.height_m / 2 + geom.handle_point[2]})
         return grasp_candidates_detailed("GRBOT", T_table_object, shoulder_table, g2, twist_rad,
-                                         open_max_m=open_max_m, clearance_m=clearance_m, keep_too_wide=keep_too_wide)
+                                         open_max_m=open_max_m, clearance_m=clearance_m, keep_too_wide=keep_too_wide,
+                                         approach_m=approach_m)
     elif label == "GRHDL":
         ph = np.asarray(geom.handle_point)
         p = c + R @ ph
