@@ -93,7 +93,7 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
     ecfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(
         **kw, baseline=BaselineConfig())
     t1 = time.perf_counter()
-    res = run_experiments(seqs, grammar, ecfg, progress=sys.stderr.isatty())
+    res = run_experiments(seqs, grammar, ecfg, progress=sys.stderr.isatty(), cache_dir=args.cache_dir)
     lo = res["experiments"]["louo"]
     per_model = {m: {mode: {lvl: {k: s[mode][lvl][k]["mean"] for k in METRICS} for lvl in ("adl", "ap")}
                      for mode in ("offline", "online")} | {"fit_s": s["fit_s"]["mean"]}
@@ -184,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
                          "rerun of some models merged with louo_combine.py --base, which keeps the base's)")
     ap.add_argument("--quick", action="store_true", help="one seed, short sessions (a smoke run)")
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
+    ap.add_argument("--cache-dir", default=None,
+                    help="cache of finished (fold, model) units: a killed run resumes where it stopped "
+                         "(the cache is keyed by seed, user and model only: clear it after changing code)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.users < 2:
