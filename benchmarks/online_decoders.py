@@ -1,0 +1,290 @@
+"""Online decoding on leave-one-user-out: where lag-0 errors are, and what latency buys (issues 16, 19).
+
+The corpus, rate and folds of ``benchmarks/activity_louo.py --quick`` (6 synthetic users, one
+repetition, at most 2 activities per session, 5 Hz, tracker-like noise, 10 % object
+misclassification). Each fold fits the HHMM-based kinds of ``--models`` (default ``hhmm``) on
+the other users and decodes the held-out user's sessions with every decoder below; the
+observation is the model's *causal* one (``_hhmm_input(..., causal=True)`` where a model has a
+causal twin, e.g. the causal TCN of ``hybrid_tcn``), except for the offline row.
+
+Decoders and their latency (the decision for frame ``t`` is known at frame ``t + latency``):
+
+- ``offline``: Viterbi on the whole session (not online; the reference).
+- ``lag0``: arg-max of the filter ``P(. | O_1..t)`` (latency 0).
+- ``hyst<tau>``: lag-0 hysteresis on the filter (:func:`activity.fixed_lag.hysteresis_decisions`;
+  latency 0).
+- ``lag<L>``: fixed-lag smoother, ``P(. | O_1..t+L)`` (latency ``L`` frames, ``L / 5`` s; less for
+  the last ``L`` frames of a session, decided at its end).
+- ``adapt<L>_<tau>``: :class:`activity.fixed_lag.AdaptiveLagDecoder`: each frame's label is
+  committed once its posterior reaches ``tau``, at the latest ``L`` frames late (reported: mean,
+  90th percentile and maximum latency in seconds).
+
+Diagnosis (``per_seed[*].diagnosis``, and ``--plot``): ADL and AP frame accuracy against the time
+since the start of the true ADL segment (0.2 s bins at 5 Hz), per ADL role (approach / activity /
+retreat), and where the lag-0 ADL errors go (which ADL the filter chose instead).
+
+Seeds: reported 101-105 (``activity_louo.REPORTED_SEEDS``); development 1001 (the thresholds and
+lags of the grid were chosen on it; every grid point is reported on the reported seeds).
+
+    python benchmarks/online_decoders.py --seeds 1001 --name activity_louo_quick_online_dev --plot P.png
+    python benchmarks/online_decoders.py --seeds 101,102,103,104,105
+
+The last line printed is a JSON object.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout's packages
+
+from hoi._threads import apply_thread_limits  # noqa: E402
+
+apply_thread_limits()
+
+import argparse  # noqa: E402
+import inspect  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import time  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from activity.baselines import make_model  # noqa: E402
+from activity.baselines.base import stack_sequences  # noqa: E402
+from activity.experiments import ExperimentConfig, add_velocities, feature_layout  # noqa: E402
+from activity.fixed_lag import adaptive_lag_decode, fixed_lag_smooth, hysteresis_decisions  # noqa: E402
+from activity.grammar import Grammar  # noqa: E402
+from activity.metrics import level_report  # noqa: E402
+from activity.splits import downsample_corpus, leave_one_user_out  # noqa: E402
+from benchmarks._results import write_result  # noqa: E402
+from hoi.synth import TrackingNoise, UserCorpusConfig, synth_user_corpus  # noqa: E402
+
+log = logging.getLogger("online_decoders")
+
+REPORTED_SEEDS: tuple[int, ...] = (101, 102, 103, 104, 105)
+DEVELOPMENT_SEEDS: tuple[int, ...] = (0, 7, 1001)
+RATE_HZ = 5.0
+BIN_S = 0.2
+N_BINS = 20  # 0 .. 4 s since the segment start
+
+
+def _list(conv):
+    return lambda t: tuple(conv(x) for x in t.split(",") if x.strip())
+
+
+def _causal_input(model: Any, X: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The inner HHMM's observation from causal features only (the online twin where there is one)."""
+    fn = model._hhmm_input
+    if "causal" in inspect.signature(fn).parameters:
+        return fn(X, lengths, causal=True)
+    return fn(X, lengths)
+
+
+def _since_start(y: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Frames since the start of the current true segment, per frame (restarts at each sequence)."""
+    out = np.empty(y.size, np.int64)
+    a = 0
+    for n in lengths:
+        seg = y[a:a + n]
+        t0 = 0
+        for t in range(n):
+            if t and seg[t] != seg[t - 1]:
+                t0 = t
+            out[a + t] = t - t0
+        a += n
+    return out
+
+
+def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) -> dict[str, Any]:
+    X, lengths, (adl, ap) = stack_sequences(test)
+    X2, l2 = model._prepare_predict(X, lengths)
+    l2 = np.asarray(l2)
+    hm = model.model_
+    Z_off = model._hhmm_input(X2, l2)
+    Z = _causal_input(model, X2, l2)
+    preds: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
+    r = hm.viterbi(Z_off, l2)
+    preds["offline"] = (r.adl, r.ap, None, None)
+    pa0, pp0 = fixed_lag_smooth(hm, Z, l2, 0)
+    preds["lag0"] = (pa0.argmax(1), pp0.argmax(1), np.zeros(adl.size), np.zeros(adl.size))
+    for tau in args.hyst:
+        preds[f"hyst{tau:g}"] = (hysteresis_decisions(pa0, l2, tau), hysteresis_decisions(pp0, l2, tau),
+                                 np.zeros(adl.size), np.zeros(adl.size))
+    ends = np.repeat(np.cumsum(l2), l2) - 1 - np.arange(adl.size)  # frames to the session's last
+    for L in args.lags:
+        pa, pp = fixed_lag_smooth(hm, Z, l2, L)
+        lat = np.minimum(L, ends).astype(float)
+        preds[f"lag{L}"] = (pa.argmax(1), pp.argmax(1), lat, lat)
+    for L in args.adapt_lags:
+        for tau in args.thresholds:
+            res = adaptive_lag_decode(hm, Z, l2, max_lag=L, threshold=tau)
+            preds[f"adapt{L}_{tau:g}"] = (res.adl, res.ap, res.adl_latency.astype(float),
+                                          res.ap_latency.astype(float))
+    out: dict[str, Any] = {}
+    since = _since_start(adl, l2)
+    bins = np.minimum(since, N_BINS - 1)
+    role = np.array([0 if a in g.approach_adls else 2 if a in g.retreat_adls else 1 for a in g.adls])[adl]
+    for k, (pa, pp, la, lp) in preds.items():
+        ra, rp = level_report(adl, pa, l2, g.n_adls), level_report(ap, pp, l2, g.n_aps)
+        d: dict[str, Any] = {"adl": {m: ra[m] for m in ("accuracy", "edit")},
+                             "ap": {m: rp[m] for m in ("accuracy", "edit")}}
+        for lvl, lat in (("adl", la), ("ap", lp)):
+            if lat is not None:
+                d[lvl]["latency_mean_s"] = float(lat.mean() / RATE_HZ)
+                d[lvl]["latency_p90_s"] = float(np.percentile(lat, 90) / RATE_HZ)
+                d[lvl]["latency_max_s"] = float(lat.max() / RATE_HZ)
+        ok_a, ok_p = pa == adl, pp == ap
+        d["adl_correct_by_bin"] = np.bincount(bins, ok_a, N_BINS).tolist()
+        d["ap_correct_by_bin"] = np.bincount(bins, ok_p, N_BINS).tolist()
+        d["adl_correct_by_role"] = np.bincount(role, ok_a, 3).tolist()
+        if k == "lag0":
+            d["adl_confusion"] = np.bincount(adl * g.n_adls + pa, minlength=g.n_adls ** 2).reshape(
+                g.n_adls, g.n_adls).tolist()
+        out[k] = d
+    out["_frames_by_bin"] = np.bincount(bins, minlength=N_BINS).tolist()
+    out["_frames_by_role"] = np.bincount(role, minlength=3).tolist()
+    out["_n_frames"] = int(adl.size)
+    return out
+
+
+def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
+    ccfg = UserCorpusConfig(n_users=6, repetitions=1, max_chain=2, misclassification=0.10,
+                            noise=TrackingNoise.tracker_like(0.015))
+    seqs = synth_user_corpus(g, seed=seed, config=ccfg)
+    ecfg = ExperimentConfig.quick(experiments=("louo",), models=tuple(args.models), seeds=(seed,),
+                                  louo_rate_hz=RATE_HZ, reference_max_iter=30)
+    seqs, feats = feature_layout(seqs, ecfg)
+    data = add_velocities(downsample_corpus(seqs, RATE_HZ, mode="uniform"), ecfg, feats)
+    per_model: dict[str, Any] = {}
+    for m in args.models:
+        folds = []
+        for sp in leave_one_user_out(data):
+            t0 = time.perf_counter()
+            train, test = sp.take(data)
+            model = make_model(m, g, ecfg.baseline, layout=feats.layout, random_state=seed)
+            model.fit_sequences(train)
+            f = fold_scores(model, test, g, args)
+            f["user"] = int(test[0].user)
+            f["seconds"] = time.perf_counter() - t0
+            folds.append(f)
+            log.info("seed %d %s user %d: %.0f s", seed, m, f["user"], f["seconds"])
+        per_model[m] = {"folds": folds, "summary": _fold_mean(folds)}
+    return {"seed": seed, "models": per_model}
+
+
+def _fold_mean(folds: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per decoder: mean over the held-out users of each figure; binned counts summed."""
+    out: dict[str, Any] = {}
+    for k in (k for k in folds[0] if not k.startswith("_") and isinstance(folds[0][k], dict)):
+        d: dict[str, Any] = {}
+        for lvl in ("adl", "ap"):
+            d[lvl] = {m: float(np.mean([f[k][lvl][m] for f in folds])) for m in folds[0][k][lvl]}
+        nb = np.sum([f["_frames_by_bin"] for f in folds], axis=0)
+        nr = np.sum([f["_frames_by_role"] for f in folds], axis=0)
+        for lvl in ("adl", "ap"):
+            c = np.sum([f[k][f"{lvl}_correct_by_bin"] for f in folds], axis=0)
+            d[f"{lvl}_accuracy_by_bin"] = (c / np.maximum(nb, 1)).tolist()
+        c = np.sum([f[k]["adl_correct_by_role"] for f in folds], axis=0)
+        d["adl_accuracy_by_role"] = dict(zip(("approach", "activity", "retreat"), (c / np.maximum(nr, 1)).tolist()))
+        if "adl_confusion" in folds[0][k]:
+            d["adl_confusion"] = np.sum([f[k]["adl_confusion"] for f in folds], axis=0).tolist()
+        out[k] = d
+    out["frames_by_bin"] = np.sum([f["_frames_by_bin"] for f in folds], axis=0).tolist()
+    return out
+
+
+def _ms(v: list[float]) -> dict[str, float]:
+    a = np.asarray(v, float)
+    return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0, "n": int(a.size)}
+
+
+def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean +- sd over seeds of each decoder's per-seed figures."""
+    out: dict[str, Any] = {}
+    for m in runs[0]["models"]:
+        s0 = runs[0]["models"][m]["summary"]
+        out[m] = {k: {lvl: {q: _ms([r["models"][m]["summary"][k][lvl][q] for r in runs]) for q in s0[k][lvl]}
+                      for lvl in ("adl", "ap")}
+                  for k in s0 if isinstance(s0[k], dict)}
+    return out
+
+
+def plot(run: dict[str, Any], model: str, path: Path, keys: list[str]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = run["models"][model]["summary"]
+    x = (np.arange(N_BINS) + 0.5) * BIN_S
+    n = np.asarray(s["frames_by_bin"])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, lvl in zip(axes, ("adl", "ap")):
+        for k in keys:
+            lab = k if k == "offline" else f"{k} (mean latency {s[k][lvl].get('latency_mean_s', 0):.2f} s)"
+            ax.plot(x, 100 * np.asarray(s[k][f"{lvl}_accuracy_by_bin"]), marker=".", label=lab)
+        ax.set_xlabel("time since the start of the true ADL segment (s; last bin: >= 3.8 s)")
+        ax.set_title(f"{lvl.upper()} frame accuracy, {model}, seed {run['seed']} (LOUO quick, 5 Hz)")
+        ax.grid(alpha=0.3)
+        ax2 = ax.twinx()
+        ax2.bar(x, n, width=BIN_S * 0.8, alpha=0.12, color="k")
+        ax2.set_ylabel("frames in bin", color="0.5")
+    axes[0].set_ylabel("frame accuracy (%)")
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=_list(int), default=REPORTED_SEEDS)
+    ap.add_argument("--models", type=_list(str), default=("hhmm",), help="HHMM-based kinds (default hhmm)")
+    ap.add_argument("--lags", type=_list(int), default=(1, 2, 3, 5, 7, 10), help="fixed lags (frames at 5 Hz)")
+    ap.add_argument("--adapt-lags", type=_list(int), default=(5, 10), help="adaptive decoder's max lags (frames)")
+    ap.add_argument("--thresholds", type=_list(float), default=(0.8, 0.9), help="adaptive decoder's thresholds")
+    ap.add_argument("--hyst", type=_list(float), default=(0.6,), help="hysteresis thresholds (lag 0)")
+    ap.add_argument("--name", default="activity_louo_quick_online", help="results file name")
+    ap.add_argument("--out-dir", default=None)
+    ap.add_argument("--plot", type=Path, default=None, help="PNG of accuracy vs time since segment start (first seed)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    dev = sorted(set(args.seeds) & set(DEVELOPMENT_SEEDS))
+    if dev:
+        log.warning("seeds %s are development seeds: do not report these figures", dev)
+    g = Grammar.thesis()
+    t0 = time.perf_counter()
+    runs = [run_seed(s, args, g) for s in args.seeds]
+    agg = aggregate(runs)
+    if args.plot is not None:
+        a = args.adapt_lags[-1]
+        keys = ["offline", "lag0", f"hyst{args.hyst[0]:g}", f"lag{5 if 5 in args.lags else args.lags[-1]}",
+                f"adapt{a}_{args.thresholds[0]:g}"]
+        plot(runs[0], args.models[0], args.plot, keys)
+    total = time.perf_counter() - t0
+    for m, d in agg.items():
+        print(f"{m}: seeds {list(args.seeds)}  (accuracy ADL / AP %, edit ADL / AP, mean / max latency s)")
+        for k, v in d.items():
+            lat = (f"{v['adl']['latency_mean_s']['mean']:.2f} / {v['adl']['latency_max_s']['mean']:.1f}"
+                   if "latency_mean_s" in v["adl"] else "offline")
+            print(f"  {k:14s} {100 * v['adl']['accuracy']['mean']:5.1f} / {100 * v['ap']['accuracy']['mean']:5.1f}"
+                  f"   {v['adl']['edit']['mean']:5.1f} / {v['ap']['edit']['mean']:5.1f}   {lat}")
+    result = {"seeds": list(args.seeds), "development_seeds": list(DEVELOPMENT_SEEDS), "rate_hz": RATE_HZ,
+              "models": list(args.models), "lags_frames": list(args.lags), "adapt_lags_frames": list(args.adapt_lags),
+              "thresholds": list(args.thresholds), "hysteresis": list(args.hyst), "bin_s": BIN_S,
+              "summary": agg, "per_seed": runs, "seconds": total,
+              "plot": str(args.plot) if args.plot else None}
+    path = write_result(args.name, result, args.out_dir, seeds=list(args.seeds))
+    short = {m: {k: {lvl: round(v[lvl]["accuracy"]["mean"], 4) for lvl in ("adl", "ap")} for k, v in d.items()}
+             for m, d in agg.items()}
+    print(json.dumps({"benchmark": "online_decoders", "seeds": list(args.seeds), "results_file": str(path),
+                      "seconds": round(total, 1), "accuracy": short}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
