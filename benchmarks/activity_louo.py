@@ -21,7 +21,9 @@ decision for frame t is the arg-max of ``P(. | O_1..t+L)``, emitted L frames (``
 seconds) late; frames within L of a sequence's end are decided when it ends. Reported per lag
 beside the same fit's offline (Viterbi) and lag-0 accuracy, with the latency in frames and
 seconds (``summary_lag``). Lag 0 is the online column above; a lag > 0 is not "online at no
-latency" and is labelled with its latency everywhere.
+latency" and is labelled with its latency everywhere. The smoother reads the model's causal
+observation (a hybrid's online classifier where it has one; the same as the batch online column).
+The adaptive-lag decoder and the diagnosis of the lag-0 errors are ``benchmarks/online_decoders.py``.
 
 Seeds
 -----
@@ -103,6 +105,15 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
             "models": per_model, "folds": lo["folds"]}
 
 
+def _causal_input(model: Any, X: np.ndarray, lengths: Any) -> np.ndarray:
+    """The inner HHMM's observation built from causal features only: the online twin of a
+    hybrid whose classifier looks ahead (``hybrid_tcn``'s causal TCN), else the one input."""
+    import inspect
+
+    fn = model._hhmm_input
+    return fn(X, lengths, causal=True) if "causal" in inspect.signature(fn).parameters else fn(X, lengths)
+
+
 def lag_pass(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str, Any]:
     """Fixed-lag accuracies of ``args.lag_models`` on the same folds as :func:`run_seed`."""
     from activity.baselines import make_model
@@ -130,8 +141,9 @@ def lag_pass(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
             model.fit_sequences(train)
             X, lengths, (adl, ap) = stack_sequences(test)
             X2, l2 = model._prepare_predict(X, lengths)
-            Z, hm = model._hhmm_input(X2, l2), model.model_  # the inner HHMM and its observation
-            preds = {"offline": hm.predict(Z, l2, algorithm="viterbi")}
+            hm = model.model_  # the inner HHMM; offline its observation, online the causal one
+            preds = {"offline": hm.predict(model._hhmm_input(X2, l2), l2, algorithm="viterbi")}
+            Z = _causal_input(model, X2, l2)
             for L in [0, *lags]:
                 pa, pp = fixed_lag_smooth(hm, Z, l2, L)
                 preds[f"lag{L}"] = (pa.argmax(axis=1), pp.argmax(axis=1))
