@@ -38,8 +38,10 @@ test: $(STAMP)
 # leave-one-user-out seeds dominate). bench-unrecorded: benchmarks that write no results file yet
 # (their README figures are marked bench-stale).
 LOUO_MODELS := hhmm,hybrid,dbn,svm,flat_hmm,hybrid_gb,tcn,hybrid_tcn
-LOUO_SEEDS  := 101 102 103
+LOUO_SEEDS  := 101 102 103 104 105
 BENCH_TMP   := bench-out
+comma := ,
+space := $(subst ,, )
 
 bench: $(STAMP)
 	$(PY) benchmarks/hhmm_speed.py
@@ -51,6 +53,8 @@ bench: $(STAMP)
 	    --out-dir $(BENCH_TMP)/louo_$$s || exit 1; done
 	$(PY) benchmarks/louo_combine.py $(foreach s,$(LOUO_SEEDS),$(BENCH_TMP)/louo_$(s)/activity_louo_quick.json) \
 	  --name activity_louo_quick_seeds
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models hhmm,hybrid_tcn \
+	  --plot docs/figures/online_decoders_seed101.png
 	$(PY) -m pytest -q -p no:cacheprovider tests/test_readme_figures.py
 
 bench-unrecorded: $(STAMP)
