@@ -53,7 +53,7 @@ bench: $(STAMP)
 	    --out-dir $(BENCH_TMP)/louo_$$s || exit 1; done
 	$(PY) benchmarks/louo_combine.py $(foreach s,$(LOUO_SEEDS),$(BENCH_TMP)/louo_$(s)/activity_louo_quick.json) \
 	  --name activity_louo_quick_seeds
-	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models hhmm,hybrid_tcn \
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models hhmm \
 	  --plot docs/figures/online_decoders_seed101.png
 	$(PY) -m pytest -q -p no:cacheprovider tests/test_readme_figures.py
 
