@@ -287,18 +287,19 @@ class AdaptiveLagDecoder:
         n = s._n
         g = s._backward(n, require_end)
         out: list[LagDecision] = []
+        age = np.arange(n - 1, -1, -1)
+        rows = np.arange(n)
         for lev, name in ((0, "adl"), (1, "ap")):
             P = g @ self._on[lev]
             P /= P.sum(axis=1, keepdims=True)
-            for i in range(n):
-                if self._done[i, lev]:
-                    continue
-                age = n - 1 - i
-                k = int(P[i].argmax())
-                p = float(P[i, k])
-                if force_all or age >= self.max_lag or p >= self.threshold:
-                    out.append(LagDecision(self._t - 1 - age, name, k, p, age))
-                    self._done[i, lev] = True
+            k = P.argmax(axis=1)
+            p = P[rows, k]
+            sel = ~self._done[:n, lev]
+            if not force_all:
+                sel &= (age >= self.max_lag) | (p >= self.threshold)
+            for i in np.flatnonzero(sel):
+                out.append(LagDecision(int(self._t - 1 - age[i]), name, int(k[i]), float(p[i]), int(age[i])))
+            self._done[:n, lev] |= sel
         out.sort(key=lambda d: (d.frame, d.level))
         return out
 

@@ -21,6 +21,16 @@ from activity.fixed_lag import (
 from activity.types import ActivityInputError
 from tests.test_fixed_lag import SEED, _joint, _oracle, _tiny
 
+_MODELS: dict[bool, tuple] = {}
+
+
+def _model(require_end: bool):
+    """The tiny model of :func:`tests.test_fixed_lag._tiny` (5 frames), shared by the cases so the
+    oracle enumerates its paths once per prefix."""
+    if require_end not in _MODELS:
+        _MODELS[require_end] = _tiny(SEED, require_end, T=5)
+    return _MODELS[require_end]
+
 
 def _replay(model, ll, T: int, max_lag: int, thr: float, require_end: bool):
     """Expected (label, latency, probability) per (level, frame) from the oracle posteriors."""
@@ -44,7 +54,7 @@ def _replay(model, ll, T: int, max_lag: int, thr: float, require_end: bool):
 @pytest.mark.parametrize("thr", [0.55, 0.8, 2.0])
 @pytest.mark.parametrize("require_end", [False, True])
 def test_adaptive_lag_is_the_rule_on_brute_force_posteriors(max_lag: int, thr: float, require_end: bool) -> None:
-    model, X, ll = _tiny(SEED, require_end, T=5)
+    model, X, ll = _model(require_end)
     T = X.shape[0]
     want = _replay(model, ll, T, max_lag, thr, require_end)
     dec = AdaptiveLagDecoder(model, max_lag, thr)
