@@ -240,6 +240,17 @@ def plot(run: dict[str, Any], model: str, path: Path, keys: list[str]) -> None:
     plt.close(fig)
 
 
+def _write(args: argparse.Namespace, runs: list[dict[str, Any]], seconds: float, complete: bool) -> Path:
+    done = [r["seed"] for r in runs]
+    result = {"seeds": done, "seeds_requested": list(args.seeds), "complete": complete,
+              "development_seeds": list(DEVELOPMENT_SEEDS), "rate_hz": RATE_HZ,
+              "models": list(args.models), "lags_frames": list(args.lags), "adapt_lags_frames": list(args.adapt_lags),
+              "thresholds": list(args.thresholds), "hysteresis": list(args.hyst), "bin_s": BIN_S,
+              "summary": aggregate(runs), "per_seed": runs, "seconds": seconds,
+              "plot": str(args.plot) if args.plot else None}
+    return write_result(args.name, result, args.out_dir, seeds=done)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=_list(int), default=REPORTED_SEEDS)
@@ -258,7 +269,10 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("seeds %s are development seeds: do not report these figures", dev)
     g = Grammar.thesis()
     t0 = time.perf_counter()
-    runs = [run_seed(s, args, g) for s in args.seeds]
+    runs: list[dict[str, Any]] = []
+    for s in args.seeds:  # the file is rewritten after every seed: a killed run keeps the seeds done
+        runs.append(run_seed(s, args, g))
+        path = _write(args, runs, time.perf_counter() - t0, complete=len(runs) == len(args.seeds))
     agg = aggregate(runs)
     if args.plot is not None:
         a = args.adapt_lags[-1]
@@ -273,12 +287,6 @@ def main(argv: list[str] | None = None) -> int:
                    if "latency_mean_s" in v["adl"] else "offline")
             print(f"  {k:14s} {100 * v['adl']['accuracy']['mean']:5.1f} / {100 * v['ap']['accuracy']['mean']:5.1f}"
                   f"   {v['adl']['edit']['mean']:5.1f} / {v['ap']['edit']['mean']:5.1f}   {lat}")
-    result = {"seeds": list(args.seeds), "development_seeds": list(DEVELOPMENT_SEEDS), "rate_hz": RATE_HZ,
-              "models": list(args.models), "lags_frames": list(args.lags), "adapt_lags_frames": list(args.adapt_lags),
-              "thresholds": list(args.thresholds), "hysteresis": list(args.hyst), "bin_s": BIN_S,
-              "summary": agg, "per_seed": runs, "seconds": total,
-              "plot": str(args.plot) if args.plot else None}
-    path = write_result(args.name, result, args.out_dir, seeds=list(args.seeds))
     short = {m: {k: {lvl: round(v[lvl]["accuracy"]["mean"], 4) for lvl in ("adl", "ap")} for k, v in d.items()}
              for m, d in agg.items()}
     print(json.dumps({"benchmark": "online_decoders", "seeds": list(args.seeds), "results_file": str(path),
