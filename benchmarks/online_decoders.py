@@ -11,11 +11,11 @@ Decoders and their latency (the decision for frame ``t`` is known at frame ``t +
 
 - ``offline``: Viterbi on the whole session (not online; the reference).
 - ``lag0``: arg-max of the filter ``P(. | O_1..t)`` (latency 0).
-- ``hyst<tau>``: lag-0 hysteresis on the filter (:func:`activity.fixed_lag.hysteresis_decisions`;
+- ``hyst<100 tau>``: lag-0 hysteresis on the filter (:func:`activity.fixed_lag.hysteresis_decisions`;
   latency 0).
 - ``lag<L>``: fixed-lag smoother, ``P(. | O_1..t+L)`` (latency ``L`` frames, ``L / 5`` s; less for
   the last ``L`` frames of a session, decided at its end).
-- ``adapt<L>_<tau>``: :class:`activity.fixed_lag.AdaptiveLagDecoder`: each frame's label is
+- ``adapt<L>_<100 tau>``: :class:`activity.fixed_lag.AdaptiveLagDecoder`: each frame's label is
   committed once its posterior reaches ``tau``, at the latest ``L`` frames late (reported: mean,
   90th percentile and maximum latency in seconds).
 
@@ -111,7 +111,7 @@ def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) ->
     pa0, pp0 = fixed_lag_smooth(hm, Z, l2, 0)
     preds["lag0"] = (pa0.argmax(1), pp0.argmax(1), np.zeros(adl.size), np.zeros(adl.size))
     for tau in args.hyst:
-        preds[f"hyst{tau:g}"] = (hysteresis_decisions(pa0, l2, tau), hysteresis_decisions(pp0, l2, tau),
+        preds[f"hyst{round(100 * tau)}"] = (hysteresis_decisions(pa0, l2, tau), hysteresis_decisions(pp0, l2, tau),
                                  np.zeros(adl.size), np.zeros(adl.size))
     ends = np.repeat(np.cumsum(l2), l2) - 1 - np.arange(adl.size)  # frames to the session's last
     for L in args.lags:
@@ -121,7 +121,7 @@ def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) ->
     for L in args.adapt_lags:
         for tau in args.thresholds:
             res = adaptive_lag_decode(hm, Z, l2, max_lag=L, threshold=tau)
-            preds[f"adapt{L}_{tau:g}"] = (res.adl, res.ap, res.adl_latency.astype(float),
+            preds[f"adapt{L}_{round(100 * tau)}"] = (res.adl, res.ap, res.adl_latency.astype(float),
                                           res.ap_latency.astype(float))
     out: dict[str, Any] = {}
     since = _since_start(adl, l2)
@@ -276,8 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     agg = aggregate(runs)
     if args.plot is not None:
         a = args.adapt_lags[-1]
-        keys = ["offline", "lag0", f"hyst{args.hyst[0]:g}", f"lag{5 if 5 in args.lags else args.lags[-1]}",
-                f"adapt{a}_{args.thresholds[0]:g}"]
+        keys = ["offline", "lag0", f"hyst{round(100 * args.hyst[0])}", f"lag{5 if 5 in args.lags else args.lags[-1]}",
+                f"adapt{a}_{round(100 * args.thresholds[-1])}"]
         plot(runs[0], args.models[0], args.plot, keys)
     total = time.perf_counter() - t0
     for m, d in agg.items():
