@@ -12,7 +12,8 @@ update this replaced (per-frame validation, ``HierarchicalHMM._compact_loglik`` 
 array, :func:`activity.kernels._fwd_step`, marginals by matrix product), reproduced here.
 ``batch``: :meth:`HierarchicalHMM.filter` over all frames, per frame. All three run in the same
 process, interleaved, best of ``--repeat`` in CPU time (``time.process_time``); the new path's marginals are checked against the
-batch filter's. The last line printed is JSON (also written to ``benchmarks/results/``).
+batch filter's. ``adaptive``: :class:`activity.fixed_lag.AdaptiveLagDecoder` (threshold 0.9) at max lags
+of 10 and 60 frames (1/3 s and 2 s at 30 Hz), per frame. The last line printed is JSON (also written to ``benchmarks/results/``).
 
 Usage::
 
@@ -36,7 +37,11 @@ import numpy as np  # noqa: E402
 
 from activity import GaussianNode, Grammar, HHMMStructure, HierarchicalHMM, OnlineFilter  # noqa: E402
 from activity.emissions import ObjectContextNode, WeightedNode  # noqa: E402
+from activity.fixed_lag import AdaptiveLagDecoder  # noqa: E402
 from activity.kernels import _fwd_step  # noqa: E402
+
+#: max lags (frames) at which the adaptive-lag decoder is timed: 1/3 s and 2 s at 30 Hz
+ADAPTIVE_LAGS = (10, 60)
 
 
 def _model(seed: int) -> tuple[HierarchicalHMM, HierarchicalHMM]:
@@ -124,8 +129,15 @@ def main(argv: list[str] | None = None) -> int:
             out[t] = f.update(X[t])[0]
         return out
 
+    def run_adaptive(lag: int) -> None:
+        d = AdaptiveLagDecoder(model, lag, 0.9)
+        for t in range(T):
+            d.update(X[t])
+        d.flush()
+
     run_new()  # compile / warm caches
     run_old()
+    run_adaptive(2)
     batch = model.filter(X)
     best = {"new": np.inf, "old": np.inf, "batch": np.inf}
     err = {}
@@ -136,12 +148,20 @@ def main(argv: list[str] | None = None) -> int:
             res = fn()
             best[name] = min(best[name], time.process_time() - t0)
             err[name] = float(np.max(np.abs(res - batch.adl)))
+    for lag in ADAPTIVE_LAGS:  # the adaptive-lag decoder (one filter update + a window backward pass)
+        b = np.inf
+        for _ in range(args.repeat):
+            t0 = time.process_time()
+            run_adaptive(lag)
+            b = min(b, time.process_time() - t0)
+        best[f"adaptive{lag}"] = b
     us = {k: v / T * 1e6 for k, v in best.items()}
     result = {
         "frames": T, "n_states": int(model._compact().n_states), "n_features": int(model.n_features_),
         "us_per_frame_new": round(us["new"], 3), "us_per_frame_old": round(us["old"], 3),
         "us_per_frame_batch": round(us["batch"], 3), "speedup": round(us["old"] / us["new"], 2),
         "max_abs_diff_vs_batch_new": err["new"], "max_abs_diff_vs_batch_old": err["old"],
+        "us_per_frame_adaptive_lag": {str(lag): round(us[f"adaptive{lag}"], 2) for lag in ADAPTIVE_LAGS},
         "repeat": args.repeat, "goal_us_per_frame": 20.0,
         "cpu_time": True,
     }
