@@ -156,6 +156,12 @@ def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
     seqs = synth_user_corpus(g, seed=seed, config=ccfg)
     ecfg = ExperimentConfig.quick(experiments=("louo",), models=tuple(args.models), seeds=(seed,),
                                   louo_rate_hz=RATE_HZ, reference_max_iter=30)
+    if args.gaussian_condition != "ap":  # the HHMM's Gaussians per (ADL, AP) instead of tied across ADLs
+        import dataclasses
+
+        b = ecfg.baseline
+        ecfg = dataclasses.replace(ecfg, baseline=dataclasses.replace(
+            b, ablation=dataclasses.replace(b.ablation, gaussian_condition=args.gaussian_condition)))
     seqs, feats = feature_layout(seqs, ecfg)
     data = add_velocities(downsample_corpus(seqs, RATE_HZ, mode="uniform"), ecfg, feats)
     per_model: dict[str, Any] = {}
@@ -244,7 +250,7 @@ def _write(args: argparse.Namespace, runs: list[dict[str, Any]], seconds: float,
     done = [r["seed"] for r in runs]
     result = {"seeds": done, "seeds_requested": list(args.seeds), "complete": complete,
               "development_seeds": list(DEVELOPMENT_SEEDS), "rate_hz": RATE_HZ,
-              "models": list(args.models), "lags_frames": list(args.lags), "adapt_lags_frames": list(args.adapt_lags),
+              "models": list(args.models), "gaussian_condition": args.gaussian_condition, "lags_frames": list(args.lags), "adapt_lags_frames": list(args.adapt_lags),
               "thresholds": list(args.thresholds), "hysteresis": list(args.hyst), "bin_s": BIN_S,
               "summary": aggregate(runs), "per_seed": runs, "seconds": seconds,
               "plot": str(args.plot) if args.plot else None}
@@ -259,6 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--adapt-lags", type=_list(int), default=(5, 10), help="adaptive decoder's max lags (frames)")
     ap.add_argument("--thresholds", type=_list(float), default=(0.8, 0.9), help="adaptive decoder's thresholds")
     ap.add_argument("--hyst", type=_list(float), default=(0.6,), help="hysteresis thresholds (lag 0)")
+    ap.add_argument("--gaussian-condition", choices=("ap", "adl_ap"), default="ap",
+                    help="the HHMM Gaussians: per AP, tied across ADLs (default), or per (ADL, AP) "
+                         "(BaselineConfig.ablation.gaussian_condition)")
     ap.add_argument("--name", default="activity_louo_quick_online", help="results file name")
     ap.add_argument("--out-dir", default=None)
     ap.add_argument("--plot", type=Path, default=None, help="PNG of accuracy vs time since segment start (first seed)")
