@@ -55,6 +55,10 @@ bench: $(STAMP)
 	  --name activity_louo_quick_seeds
 	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models hhmm \
 	  --plot docs/figures/online_decoders_seed101.png
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models hybrid_tcn \
+	  --name activity_louo_quick_online_hybrid_tcn
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --gaussian-condition adl_ap \
+	  --name activity_louo_quick_online_adl_ap
 	$(PY) -m pytest -q -p no:cacheprovider tests/test_readme_figures.py
 
 bench-unrecorded: $(STAMP)
