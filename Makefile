@@ -38,11 +38,13 @@ test: $(STAMP)
 # leave-one-user-out seeds dominate). bench-unrecorded: benchmarks that write no results file yet
 # (their README figures are marked bench-stale).
 LOUO_MODELS := hhmm,hybrid,dbn,svm,flat_hmm,hybrid_gb,tcn,hybrid_tcn
-LOUO_SEEDS  := 101 102 103
+LOUO_SEEDS  := 101 102 103 104 105
 BENCH_TMP   := bench-out
 # reported corpus seeds of activity_accuracy, perception_calibration and synth_corpus (never used
 # while developing; development seeds: docs/evaluation.md "Seeds")
 ACC_SEEDS   := 201,202,203,204,205
+comma := ,
+space := $(subst ,, )
 
 bench: $(STAMP)
 	$(PY) benchmarks/hhmm_speed.py
@@ -67,6 +69,12 @@ bench: $(STAMP)
 	    --out-dir $(BENCH_TMP)/louo_$$s || exit 1; done
 	$(PY) benchmarks/louo_combine.py $(foreach s,$(LOUO_SEEDS),$(BENCH_TMP)/louo_$(s)/activity_louo_quick.json) \
 	  --name activity_louo_quick_seeds
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models hhmm \
+	  --plot docs/figures/online_decoders_seed101.png
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models hybrid_tcn \
+	  --name activity_louo_quick_online_hybrid_tcn
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --gaussian-condition adl_ap \
+	  --name activity_louo_quick_online_adl_ap
 	$(PY) -m pytest -q -p no:cacheprovider tests/test_readme_figures.py
 
 bench-unrecorded: $(STAMP)

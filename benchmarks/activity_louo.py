@@ -21,7 +21,9 @@ decision for frame t is the arg-max of ``P(. | O_1..t+L)``, emitted L frames (``
 seconds) late; frames within L of a sequence's end are decided when it ends. Reported per lag
 beside the same fit's offline (Viterbi) and lag-0 accuracy, with the latency in frames and
 seconds (``summary_lag``). Lag 0 is the online column above; a lag > 0 is not "online at no
-latency" and is labelled with its latency everywhere.
+latency" and is labelled with its latency everywhere. The smoother reads the model's causal
+observation (a hybrid's online classifier where it has one; the same as the batch online column).
+The adaptive-lag decoder and the diagnosis of the lag-0 errors are ``benchmarks/online_decoders.py``.
 
 Seeds
 -----
@@ -93,7 +95,7 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
     ecfg = ExperimentConfig.quick(**kw) if args.quick else ExperimentConfig(
         **kw, baseline=BaselineConfig())
     t1 = time.perf_counter()
-    res = run_experiments(seqs, grammar, ecfg, progress=sys.stderr.isatty())
+    res = run_experiments(seqs, grammar, ecfg, progress=sys.stderr.isatty(), cache_dir=args.cache_dir)
     lo = res["experiments"]["louo"]
     per_model = {m: {mode: {lvl: {k: s[mode][lvl][k]["mean"] for k in METRICS} for lvl in ("adl", "ap")}
                      for mode in ("offline", "online")} | {"fit_s": s["fit_s"]["mean"]}
@@ -101,6 +103,15 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
     return {"seed": seed, "n_sequences": len(seqs), "n_frames_30hz": int(sum(len(s) for s in seqs)),
             "users": lo["users"], "generate_s": t_gen, "experiment_s": time.perf_counter() - t1,
             "models": per_model, "folds": lo["folds"]}
+
+
+def _causal_input(model: Any, X: np.ndarray, lengths: Any) -> np.ndarray:
+    """The inner HHMM's observation built from causal features only: the online twin of a
+    hybrid whose classifier looks ahead (``hybrid_tcn``'s causal TCN), else the one input."""
+    import inspect
+
+    fn = model._hhmm_input
+    return fn(X, lengths, causal=True) if "causal" in inspect.signature(fn).parameters else fn(X, lengths)
 
 
 def lag_pass(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str, Any]:
@@ -130,8 +141,9 @@ def lag_pass(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
             model.fit_sequences(train)
             X, lengths, (adl, ap) = stack_sequences(test)
             X2, l2 = model._prepare_predict(X, lengths)
-            Z, hm = model._hhmm_input(X2, l2), model.model_  # the inner HHMM and its observation
-            preds = {"offline": hm.predict(Z, l2, algorithm="viterbi")}
+            hm = model.model_  # the inner HHMM; offline its observation, online the causal one
+            preds = {"offline": hm.predict(model._hhmm_input(X2, l2), l2, algorithm="viterbi")}
+            Z = _causal_input(model, X2, l2)
             for L in [0, *lags]:
                 pa, pp = fixed_lag_smooth(hm, Z, l2, L)
                 preds[f"lag{L}"] = (pa.argmax(axis=1), pp.argmax(axis=1))
@@ -184,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
                          "rerun of some models merged with louo_combine.py --base, which keeps the base's)")
     ap.add_argument("--quick", action="store_true", help="one seed, short sessions (a smoke run)")
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
+    ap.add_argument("--cache-dir", default=None,
+                    help="cache of finished (fold, model) units: a killed run resumes where it stopped "
+                         "(the cache is keyed by seed, user and model only: clear it after changing code)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.users < 2:
