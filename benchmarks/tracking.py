@@ -87,19 +87,25 @@ def make_plans(n_sessions: int, seed: int, stride: int) -> list[tuple[str, objec
     return out
 
 
-def render_all(root: Path, plans: list, seed: int, tracker_world: bool) -> dict[str, list[Path]]:
-    from hoi.synth.render import render_session
+def render_all(root: Path, plans: list, seed: int, tracker_world: bool, stride: int = 0) -> dict[str, list[Path]]:
+    """Render each plan in both worlds under ``root``; a finished session already there (same
+    name, seed, stride, synth schema: :func:`hoi.synth.render.session_complete`) is reused, so a
+    ``--data`` folder caches the slow independent renderer between runs."""
+    from hoi.synth.render import SYNTH_SCHEMA_VERSION, render_session, session_complete
     from hoi.synth.world import WorldConfig
 
     out: dict[str, list[Path]] = {"independent": [], "tracker_world": []}
     for k, (name, plan) in enumerate(plans):
-        p = root / f"{name}_independent"
-        render_session(plan, p, seed=seed + k, calibration="full", overwrite=True,
-                       world=WorldConfig(sensor=SENSORS[k % 2]))
+        key = f"{name}_st{stride}_v{SYNTH_SCHEMA_VERSION}"
+        p = root / f"{key}_independent"
+        if not session_complete(p):
+            render_session(plan, p, seed=seed + k, calibration="full", overwrite=True,
+                           world=WorldConfig(sensor=SENSORS[k % 2]))
         out["independent"].append(p)
         if tracker_world:
-            q = root / f"{name}_tracker_world"
-            render_session(plan, q, seed=seed + k, calibration="full", overwrite=True)
+            q = root / f"{key}_tracker_world"
+            if not session_complete(q):
+                render_session(plan, q, seed=seed + k, calibration="full", overwrite=True)
             out["tracker_world"].append(q)
     return out
 
@@ -395,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=9301)
     ap.add_argument("--quick", action="store_true", help="one short session (stride 4), no peers but hold_first_pose")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
-    ap.add_argument("--data", default=None, help="keep rendered sessions here (default: a temp dir)")
+    ap.add_argument("--data", default=None, help="keep (and reuse) rendered sessions here (default: a temp dir)")
     ap.add_argument("--no-real", action="store_true", help="skip the real NYU / SR305 frames")
     ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/tracking.json")
     args = ap.parse_args(argv)
@@ -408,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(args.data) if args.data else Path(td)
         t0 = time.perf_counter()
         plans = make_plans(args.sessions, args.seed, args.stride)
-        paths = render_all(root, plans, args.seed, tracker_world=not args.quick)
+        paths = render_all(root, plans, args.seed, tracker_world=not args.quick, stride=args.stride)
         render_s = time.perf_counter() - t0
         dump = out / "tracks"
         for init in ("gt", "auto"):

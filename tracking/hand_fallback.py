@@ -1,5 +1,10 @@
 """Hand pixels near a tracked pose, for frames where the hand detector finds no hand.
 
+:func:`mask_within_reach` bounds a detected hand mask by the tracked hand: a skin blob that runs
+on up the bare forearm (the detector's wrist cut missed, the palm centre landing on the
+forearm) keeps only the pixels within the calibrated hand's reach of the tracked palm and not
+beyond its wrist, so the objective is not pulled up the arm.
+
 When :func:`perception.hands.detect_hand` misses a hand the tracker still follows (its skin
 blob cut into pieces by depth edges, a hand touching an object), :func:`mask_near_pose` gives
 the tracker an observation anyway: the frame's pixels inside the tracked model's silhouette
@@ -20,10 +25,10 @@ import cv2
 import numpy as np
 
 from perception.types import CameraIntrinsics
-from tracking.hand_model import HandShape, forward_kinematics
+from tracking.hand_model import HandShape, forward_kinematics, keypoints
 from tracking.objective import render_spheres
 
-__all__ = ["mask_near_pose"]
+__all__ = ["mask_near_pose", "mask_within_reach"]
 
 
 def mask_near_pose(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
@@ -75,3 +80,60 @@ def mask_near_pose(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, in
     height = P @ Tt[2, :3] + Tt[2, 3]
     m[vs[height <= min_height_m], us[height <= min_height_m]] = False
     return m
+
+
+def mask_within_reach(mask: np.ndarray, params: np.ndarray, shape: HandShape, depth_m: np.ndarray,
+                      intrinsics: CameraIntrinsics, T_camera_table: np.ndarray, *, reach_margin_m: float = 0.03,
+                      wrist_margin_m: float = 0.03) -> np.ndarray:
+    """The pixels of ``mask`` that the hand at pose ``params`` can reach.
+
+    A pixel is kept when its 3-D point lies within the model's reach of the palm centre (the
+    largest palm-to-keypoint distance of ``shape`` with the fingers stretched, plus
+    ``reach_margin_m``) and at most ``wrist_margin_m`` past the wrist along the palm-to-wrist
+    direction (the forearm side). Pixels without valid depth are dropped.
+
+    Parameters
+    ----------
+    mask : ndarray, bool, shape (H, W)
+        Detected hand pixels.
+    params : ndarray, shape (27,)
+        Tracked (or predicted) hand parameters, table frame.
+    shape : HandShape
+        The tracker's (calibrated) hand model.
+    depth_m : ndarray, float32, shape (H, W)
+        Depth registered to ``mask`` (metres, NaN invalid).
+    intrinsics : CameraIntrinsics
+    T_camera_table : ndarray, shape (4, 4)
+    reach_margin_m, wrist_margin_m : float
+        Slack for the motion since the pose was fitted (metres).
+
+    Returns
+    -------
+    ndarray, bool, shape (H, W)
+        A subset of ``mask``.
+    """
+    m = np.asarray(mask, bool)
+    d = np.asarray(depth_m, np.float32)
+    if m.shape != d.shape or m.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f"mask_within_reach: expected mask and depth of shape {(intrinsics.height, intrinsics.width)}, "
+                         f"got {m.shape} and {d.shape}")
+    x = np.asarray(params, float)
+    T = np.asarray(T_camera_table, float)
+    from tracking.hand_model import neutral_pose
+
+    stretched = keypoints(neutral_pose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))[None], shape)[0]
+    reach = float(np.max(np.linalg.norm(stretched, axis=1))) + reach_margin_m
+    kp = keypoints(x[None], shape)[0] @ T[:3, :3].T + T[:3, 3]       # camera frame
+    palm = T[:3, :3] @ x[:3] + T[:3, 3]
+    wrist = kp[0]
+    a = wrist - palm
+    a /= max(float(np.linalg.norm(a)), 1e-9)
+    vs, us = np.nonzero(m)
+    z = d[vs, us].astype(np.float64)
+    P = np.stack([(us - intrinsics.cx) / intrinsics.fx * z, (vs - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
+    with np.errstate(invalid="ignore"):
+        keep = np.isfinite(z) & (z > 0) & (np.linalg.norm(P - palm, axis=1) <= reach) \
+            & ((P - wrist) @ a <= wrist_margin_m)
+    out = np.zeros(m.shape, bool)
+    out[vs[keep], us[keep]] = True
+    return out

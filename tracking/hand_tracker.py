@@ -419,6 +419,9 @@ class HandTracker:
         self.x_prev: np.ndarray | None = None
         self.n_low = 0
         self.n_reinit = 0
+        #: a point on the forearm (table frame, metres) for this frame's (re-)initialisation, set
+        #: by the caller from the detector's arm mask; None: no arm in view
+        self.arm_point_table: np.ndarray | None = None
         self._blob: np.ndarray | None = None
         self._T_obj: np.ndarray | None = None
         self.conf_ref: float | None = None
@@ -525,6 +528,7 @@ class HandTracker:
                 grid = np.vstack([clamp_to_limits(at_palm), grid])
         if extra_seeds is not None:
             grid = np.vstack([np.atleast_2d(extra_seeds), grid])
+        grid = self._facing_arm(grid)
         f = HandObjective(obs, self.shape, cfg.objective)
         e = f(grid)
         order = np.argsort(e)
@@ -543,6 +547,27 @@ class HandTracker:
             self._update_reference(conf)
         return HandStep(x.copy(), conf, "ok", "automatic initialisation", fx,
                         len(grid) + res.n_evaluations + 2)
+
+    def _facing_arm(self, grid: np.ndarray, min_cos: float = 0.3) -> np.ndarray:
+        """The seeds of ``grid`` (N, 27) whose wrist points towards the forearm.
+
+        With ``arm_point_table`` set (a forearm point from the detector), a seed is kept when the
+        cosine between its palm-to-wrist direction and its palm-to-arm direction is at least
+        ``min_cos``: the fingers point away from the arm, so a hand re-found at its palm does not
+        come back turned through a half turn. All seeds are kept without an arm point, or when
+        fewer than a quarter would remain.
+        """
+        a = self.arm_point_table
+        if a is None or not np.all(np.isfinite(a)) or len(grid) == 0:
+            return grid
+        from tracking.hand_model import keypoints
+
+        wrist = keypoints(grid, self.shape)[:, 0]
+        d = wrist - grid[:, :3]
+        t = np.asarray(a, float)[None] - grid[:, :3]
+        cos = np.einsum("ij,ij->i", d, t) / np.maximum(np.linalg.norm(d, axis=1) * np.linalg.norm(t, axis=1), 1e-9)
+        keep = cos >= min_cos
+        return grid[keep] if keep.sum() >= max(1, len(grid) // 4) else grid
 
     def _refine(self, x: np.ndarray, fx: float, obs: HandObservation,
                 f: HandObjective) -> tuple[np.ndarray, float]:

@@ -126,8 +126,16 @@ _GRASP_RADIUS_M = 0.15
 #: go when it is further than ``_RELEASE_DISTANCE_M``.
 _GRASP_DISTANCE_M = 0.05
 _RELEASE_DISTANCE_M = 0.08
-#: A detected palm this far from the tracked palm re-initialises the hand tracker at once.
+#: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect":
+#: once the far detections have lasted ``_JUMP_PERSIST_S`` of session time while the tracker
+#: still fits; until then the far detection is taken for something else that looks like a
+#: hand, e.g. skin-coloured clutter while the real hand is hidden behind the object, and the
+#: hand is tracked in its tracked region, :func:`tracking.hand_fallback.mask_near_pose`).
 _PALM_JUMP_M = 0.15
+_JUMP_PERSIST_S = 1.0
+#: The forearm point of a recent detection (at most this old, seconds of session time) orients a
+#: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
+_ARM_MEMORY_S = 0.5
 #: Region of interest of the per-frame segmentation (both modes): after a frame that found the
 #: hand (and the object), the next frame is segmented only in the bounding box of their masks
 #: grown by ``_ROI_GROW`` of its size plus ``_ROI_MARGIN`` of the image width on each side, so
@@ -342,6 +350,43 @@ def _hand_parts_box(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     return keep
 
 
+def _skin_box(color: np.ndarray, where: np.ndarray, cr: tuple[float, float] = (133.0, 178.0),
+              cb: tuple[float, float] = (70.0, 130.0)) -> np.ndarray:
+    """The pixels of ``where`` whose colour lies in a wide, generic YCrCb skin box.
+
+    Parameters
+    ----------
+    color : ndarray, uint8, shape (H, W, 3)
+        RGB image.
+    where : ndarray, bool, shape (H, W)
+        Pixels to test (only these are converted).
+    cr, cb : (float, float)
+        Chroma ranges (OpenCV 8-bit YCrCb).
+
+    Returns
+    -------
+    ndarray, bool, shape (H, W)
+
+    Notes
+    -----
+    Used for the depth pixels at the tracked hand that the session's skin model rejected (a
+    hand over a table of a similar colour, whose histogram the model learned as background):
+    the box keeps skin and wood tones and drops grey, dark or blue sleeves; the table itself is
+    excluded by its height.
+    """
+    out = np.zeros(where.shape, bool)
+    vs, us = np.nonzero(where)
+    if len(vs) == 0:
+        return out
+    rgb = np.asarray(color)[vs, us].astype(np.float64)
+    y = rgb @ np.array([0.299, 0.587, 0.114])
+    c_r = 128.0 + 0.713 * (rgb[:, 0] - y)
+    c_b = 128.0 + 0.564 * (rgb[:, 2] - y)
+    ok = (c_r >= cr[0]) & (c_r <= cr[1]) & (c_b >= cb[0]) & (c_b <= cb[1])
+    out[vs[ok], us[ok]] = True
+    return out
+
+
 def _at_most(points: np.ndarray, n: int | None) -> np.ndarray:
     """At most ``n`` of the points, evenly strided (all when ``n`` is None or not exceeded)."""
     if n is None or len(points) <= n:
@@ -433,6 +478,11 @@ class _SessionTracker:
         self.obj_centre: np.ndarray | None = None  # centroid of the object's last points (table)
         self.obj_T_last: np.ndarray | None = None  # last reported object pose
         self.obj_conf_last = 0.0
+        self.far_since = np.nan           # session time since which detections are far from the tracked palm
+        self.n_lost_run = 0               # frames in a row whose hand was withheld ("detect")
+        self.arm_last: np.ndarray | None = None   # last forearm point seen (table frame; "detect")
+        self.arm_last_t = -np.inf
+        self.obj_mask_prev: np.ndarray | None = None   # the object's pixels in the last frame ("detect")
 
     def _carry_arrays(self) -> dict[str, np.ndarray]:
         def pack(a: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
@@ -443,6 +493,7 @@ class _SessionTracker:
                 "carry_lost": np.array(self.lost), "carry_no_hand": np.array(self.n_no_hand),
                 "carry_palm": pack(self.palm_prev, (3,)), "carry_obj_centre": pack(self.obj_centre, (3,)),
                 "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
+                "carry_far_since": np.array(self.far_since), "carry_lost_run": np.array(self.n_lost_run),
                 "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref),
                 "carry_hand_scale": np.array(np.nan if self.ht.calibrate_enabled else self.ht.scale),
                 **({} if self.refiner is None else
@@ -459,6 +510,8 @@ class _SessionTracker:
         self.lost, self.n_no_hand = bool(d["carry_lost"]), int(d["carry_no_hand"])
         self.palm_prev, self.obj_centre = unpack(d["carry_palm"]), unpack(d["carry_obj_centre"])
         self.obj_T_last, self.obj_conf_last = unpack(d["carry_obj_T"]), float(d["carry_obj_conf"])
+        self.far_since = float(d.get("carry_far_since", np.nan))
+        self.n_lost_run = int(d.get("carry_lost_run", 0))
         ref = float(d.get("carry_hand_conf_ref", np.nan))
         self.ht.conf_ref = ref if np.isfinite(ref) else None
         scale = float(d.get("carry_hand_scale", np.nan))   # hand size calibrated in an earlier chunk
@@ -496,6 +549,8 @@ class _SessionTracker:
         """Re-seed the hand tracker per chunk, so a resumed run equals an uninterrupted one."""
         self.ht.rng = np.random.default_rng([self.cfg.seed, k])
         self.roi = None   # the chunk's first frame is segmented whole (resumed == uninterrupted)
+        self.obj_mask_prev = None   # not carried in chunk files: dropped at every chunk start alike
+        self.arm_last, self.arm_last_t = None, -np.inf
         self.support_hull = None
 
     def _frame_roi(self, i: int) -> tuple[int, int, int, int] | None:
@@ -549,6 +604,7 @@ class _SessionTracker:
             frames.reasons[i] = "no valid depth in the frame"
             if self.detect:
                 self.lost = True
+                self.n_lost_run += 1
             return
         if self.detect:
             reasons, notes = self._track_frame_detect(i, frame, depth, frames)
@@ -728,25 +784,66 @@ class _SessionTracker:
         det = step.detection
         notes: list[str] = []
         palm = None
-        tracked = self.ht.x is not None and not self.lost   # a pose that fitted the last frame
+        # a pose that fitted a recent frame: one or two frames below the lost confidence do not
+        # end the track (the hand tracker itself re-initialises after HandTrackerConfig.lost_frames)
+        tracked = self.ht.x is not None and self.n_lost_run < self.cfg.hand.lost_frames
         fallback = None
+        t_frame = float(frame.timestamp_s)
         if det.ok and tracked:
             # continuity: a detected palm past the jump limit at the hand's other end (its curled
             # fingers wider than the palm seen edge-on) is moved to the palm end near the tracked
             # palm, rather than restarting the hand there
             from perception.hands import palm_centre_near
+            from tracking.hand_fallback import mask_within_reach
 
             near = self.T_camera_table[:3, :3] @ self.ht.x[:3] + self.T_camera_table[:3, 3]  # type: ignore[index]
             if np.linalg.norm(det.palm_center_camera - near) > _PALM_JUMP_M:
                 p_near = palm_centre_near(det.mask, depth, self.intr, near, offset_m=detector.config.palm_offset_m)
                 if np.linalg.norm(p_near - near) <= _PALM_JUMP_M:
                     det = replace(det, palm_center_camera=p_near)
-        elif not det.ok and tracked:
+            if np.linalg.norm(det.palm_center_camera - near) > _PALM_JUMP_M:
+                if not np.isfinite(self.far_since):
+                    self.far_since = t_frame
+                if t_frame - self.far_since < _JUMP_PERSIST_S:
+                    # far from a hand that still fits: something else (skin-coloured clutter,
+                    # the face) while the hand is hidden; track the hand where it is
+                    notes.append(f"hand: detection {np.linalg.norm(det.palm_center_camera - near) * 100:.0f} cm "
+                                 "from the tracked palm ignored")
+                    det = replace(det, status="no-hand", reason="detection far from the tracked hand")
+            else:
+                self.far_since = np.nan
+                # the hand is bounded by the tracked hand's reach: a blob that runs up the bare
+                # forearm does not pull the fit along the arm
+                # joined by the depth pixels at the tracked hand that the skin test missed (a
+                # hand over a skin-coloured table, fingers cut off by depth edges), the held
+                # object's pixels excepted
+                from tracking.hand_fallback import mask_near_pose
+
+                around = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,  # type: ignore[arg-type]
+                                        self.T_camera_table, self.T_table_camera)
+                if self.obj_mask_prev is not None and self.obj_mask_prev.shape == around.shape:
+                    around &= ~self.obj_mask_prev
+                if color is None:
+                    around[:] = False    # depth only: no colour to tell the hand from the sleeve
+                else:
+                    around &= _skin_box(color, around)
+                inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
+                                           self.intr, self.T_camera_table)
+                if int(inside.sum()) >= 20:
+                    dropped = det.mask & ~inside
+                    det = replace(det, mask=inside, arm_mask=(det.arm_mask | dropped) & ~inside,
+                                  palm_center_camera=palm_centre_near(inside, depth, self.intr, near,
+                                                                      offset_m=detector.config.palm_offset_m))
+        elif not tracked:
+            self.far_since = np.nan
+        if not det.ok and tracked:
             # no hand detected while the tracked pose still fits: track in the pose's region
             from tracking.hand_fallback import mask_near_pose
 
             fallback = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
                                       self.T_camera_table, self.T_table_camera)
+            if self.obj_mask_prev is not None and self.obj_mask_prev.shape == fallback.shape:
+                fallback &= ~self.obj_mask_prev    # the held object is not the hand
             fallback = fallback if int(fallback.sum()) >= 20 else None
         if det.ok:
             palm = (self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3])
@@ -764,6 +861,13 @@ class _SessionTracker:
         near = [c.mask for c in cands if self.obj_centre is not None
                 and np.linalg.norm(c.centroid_table - self.obj_centre) <= _ASSOCIATION_RADIUS_M]
         self._next_roi(roi, det.mask if det.ok else None, np.logical_or.reduce(near) if near else None)
+        self.obj_mask_prev = np.logical_or.reduce(near) if near else None
+        arm = self._arm_point(det, depth) if det.ok else None
+        if arm is not None:
+            self.arm_last, self.arm_last_t = arm, t_frame
+        elif self.arm_last is not None and t_frame - self.arm_last_t <= _ARM_MEMORY_S:
+            arm = self.arm_last      # the forearm seen a moment ago (the hand's blob is apart from it now)
+        self.ht.arm_point_table = arm
         if det.ok:
             self.n_no_hand = 0
             hand_reasons = self._track_hand(i, depth, det.mask, frames, notes, palm_table=palm)
@@ -782,9 +886,33 @@ class _SessionTracker:
         self._hand_object_rigidity(i, frames, reasons, notes)
         confident = bool(np.all(np.isfinite(frames.hand[i])))
         self.lost = not confident
+        self.n_lost_run = 0 if confident else self.n_lost_run + 1
+        if confident and self.ht.x is not None:
+            # the next frame's hint is the tracked palm (the fitted hand), not the detection's
+            # palm: a detection that slid up the forearm does not carry the hint with it
+            from perception.types import HandHint
+
+            palm_cam = self.T_camera_table[:3, :3] @ self.ht.x[:3] + self.T_camera_table[:3, 3]
+            h = detector.next_hint
+            detector.next_hint = HandHint(start_camera=tuple(float(v) for v in palm_cam),
+                                          roi=None if h is None else h.roi)
         detector.update_skin(color, det, confident)
         self.palm_prev = palm
         return reasons, notes
+
+    def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
+        """Median point (table frame) of the detection's forearm pixels (None: no arm in view)."""
+        vs, us = np.nonzero(det.arm_mask)
+        if len(vs) < 10:
+            return None
+        z = depth[vs, us].astype(np.float64)
+        ok = np.isfinite(z) & (z > 0)
+        if ok.sum() < 10:
+            return None
+        K = self.intr
+        P = np.stack([(us[ok] - K.cx) / K.fx * z[ok], (vs[ok] - K.cy) / K.fy * z[ok], z[ok]], axis=1)
+        p = np.median(P, axis=0)
+        return self.T_table_camera[:3, :3] @ p + self.T_table_camera[:3, 3]
 
     def _pick_first(self, cands: list[ObjectCandidate]) -> ObjectCandidate | None:
         if self.ot is None:   # first sighting: a resting, library-sized object (tracking.object_select)
