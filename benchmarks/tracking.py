@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/tracking.py [--sessions 2] [--stride 3] [--seed 9301] [--quick]
                                             [--out benchmarks/out] [--data DIR] [--no-real]
+                                            [--budgets 32x25e3 ...]
 
 Sessions (seeds from ``--seed`` on; 9301 and later were never used in development, which used
 seeds 8101-8110 and 9001-9010): synthetic user ``k`` of population ``--seed``
@@ -17,6 +18,9 @@ shape** (not the rendered one), once per init:
 
 - ``gt``: the first frame's true hand parameters as the starting pose (``init="given"``);
 - ``auto``: automatic start (``init="auto"``).
+
+``--budgets`` adds rows ``independent/gt@PxGeE``: the ``gt`` start with the per-frame PSO budget
+``P`` particles x ``G`` generations, early stop after ``E`` generations without improvement.
 
 Peers in the same run: ``tracker_world/gt``, the same plans rendered by the tracker's own
 renderer (:mod:`hoi.synth.render`, sphere hand) and tracked the same way (the old, self-measuring
@@ -36,7 +40,7 @@ declares one, so the full angle), flips (% frames with rotation error > 90 deg),
 
 Per-frame tracker output and ground truth go to ``<out>/tracks/*.npz`` (the input of
 :mod:`hoi.synth.noise_fit`). The real NYU / SR305 frames of the earlier benchmark are kept
-(``--no-real`` skips them). Results: ``benchmarks/results/tracking.json``
+(``--no-real`` skips them). Results: ``benchmarks/results/tracking.json`` (``--result-name`` for another name)
 (:func:`benchmarks._results.write_result`); the JSON result is the last line.
 """
 
@@ -234,16 +238,41 @@ def summarise(evals: list[dict]) -> dict:
     return r
 
 
-def track_all(paths: list[Path], init: str, dump: Path | None, tag: str) -> list[dict]:
+def parse_budget(text: str) -> tuple[int, int, int]:
+    """``"32x25e3"`` -> (particles, generations, early-stop generations; 0 = none)."""
+    import re
+
+    m = re.fullmatch(r"(\d+)x(\d+)(?:e(\d+))?", text.strip())
+    if m is None:
+        raise argparse.ArgumentTypeError(f"budget: expected PxG or PxGeE (e.g. 32x25e3), got {text!r}")
+    return int(m.group(1)), int(m.group(2)), int(m.group(3) or 0)
+
+
+def budget_config(init: str, budget: tuple[int, int, int] | None):  # noqa: ANN201
+    """``TrackConfig(init=init)``, its per-frame PSO replaced by ``budget`` when given."""
+    from dataclasses import replace
+
+    from tracking.track import TrackConfig
+
+    cfg = TrackConfig(init=init)          # the defaults: detect segmentation, default budget
+    if budget is None:
+        return cfg
+    p, g, e = budget
+    return replace(cfg, hand=replace(cfg.hand, pso=replace(cfg.hand.pso, n_particles=p, n_generations=g,
+                                                                early_stop_generations=e)))
+
+
+def track_all(paths: list[Path], init: str, dump: Path | None, tag: str,
+              budget: tuple[int, int, int] | None = None) -> list[dict]:
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
-    from tracking.track import TrackConfig, track_session
+    from tracking.track import track_session
 
     evals = []
     for path in paths:
         s = open_session(path)
         gt = load_ground_truth(path)
-        cfg = TrackConfig(init=init)          # the defaults: detect segmentation, default budget
+        cfg = budget_config(init, budget)
         stamps: list[float] = []
         with tempfile.TemporaryDirectory() as td:
             tr = track_session(s, cfg, initial_hand=gt["hand"][0] if init == "given" else None, work_dir=td,
@@ -404,6 +433,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default=None, help="keep (and reuse) rendered sessions here (default: a temp dir)")
     ap.add_argument("--no-real", action="store_true", help="skip the real NYU / SR305 frames")
     ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/tracking.json")
+    ap.add_argument("--result-name", default=None,
+                    help="results file name without .json (default tracking, or tracking_quick with --quick)")
+    ap.add_argument("--budgets", nargs="*", type=parse_budget, default=[],
+                    help="further per-frame PSO budgets PxG[eE] (E: early-stop generations) tracked on the "
+                         "independent world with the gt start, as rows independent/gt@PxGeE")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.quick:
@@ -420,6 +454,10 @@ def main(argv: list[str] | None = None) -> int:
         for init in ("gt", "auto"):
             rows[f"independent/{init}"] = summarise(
                 track_all(paths["independent"], "given" if init == "gt" else "auto", dump, f"independent_{init}"))
+        for b in args.budgets:
+            name = f"{b[0]}x{b[1]}e{b[2]}"
+            rows[f"independent/gt@{name}"] = summarise(track_all(paths["independent"], "given", None,
+                                                                 f"independent_gt_{name}", budget=b))
         if paths["tracker_world"]:
             rows["tracker_world/gt"] = summarise(track_all(paths["tracker_world"], "given", None, "tracker_world_gt"))
         rows["independent/hold_first_pose"] = summarise(hold_first_pose(paths["independent"]))
@@ -440,7 +478,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_write:
         from benchmarks._results import write_result
 
-        write_result("tracking_quick" if args.quick else "tracking", result)
+        name = args.result_name or ("tracking_quick" if args.quick else "tracking")
+        write_result(name, result, command=["benchmarks/tracking.py", *(argv if argv is not None else sys.argv[1:])],
+                     seeds=[args.seed + k for k in range(args.sessions)])
     print(json.dumps(result))
     return 0
 
