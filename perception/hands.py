@@ -908,7 +908,7 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
     log.debug("detect_hand: %s", reason)
     return HandDetection(mask=best.mask, status="ok", reason=reason, score=score,
                          palm_center_camera=best.palm, roi=_roi_of(best.mask), arm_mask=best.arm & ~best.mask,
-                         mode=mode)
+                         mode=mode, attached=bool(best.attached))
 
 
 def hint_from_detection(detection: HandDetection, margin: float = 0.5) -> HandHint | None:

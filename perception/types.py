@@ -613,6 +613,9 @@ class HandDetection:
         object segmentation.
     mode : str
         ``"colour"`` (skin model and depth) or ``"depth"`` (depth only).
+    attached : bool
+        The hand's depth region enters from the image border (an arm in view carries it);
+        False for a hand floating in view, and when not ok.
     """
 
     mask: np.ndarray
@@ -623,6 +626,7 @@ class HandDetection:
     roi: tuple[int, int, int, int] | None
     arm_mask: np.ndarray
     mode: str = "colour"
+    attached: bool = False
 
     @property
     def ok(self) -> bool:

@@ -88,7 +88,7 @@ def resize_detection(det: HandDetection, shape: tuple[int, int], factor: float) 
     mask = up(det.mask)
     return HandDetection(mask=mask, status=det.status, reason=det.reason, score=det.score,
                          palm_center_camera=np.asarray(det.palm_center_camera, float).copy(), roi=roi,
-                         arm_mask=up(det.arm_mask) & ~mask, mode=det.mode)
+                         arm_mask=up(det.arm_mask) & ~mask, mode=det.mode, attached=det.attached)
 
 
 def refine_mask(detection: HandDetection, depth_m: np.ndarray, factor: float, *,
@@ -140,7 +140,7 @@ def refine_mask(detection: HandDetection, depth_m: np.ndarray, factor: float, *,
     roi = (int(us.min()), int(vs.min()), int(us.max() - us.min() + 1), int(vs.max() - vs.min() + 1))
     return HandDetection(mask=out, status=detection.status, reason=detection.reason, score=detection.score,
                          palm_center_camera=detection.palm_center_camera, roi=roi,
-                         arm_mask=detection.arm_mask & ~out, mode=detection.mode)
+                         arm_mask=detection.arm_mask & ~out, mode=detection.mode, attached=detection.attached)
 
 
 @dataclass(frozen=True)

@@ -126,11 +126,14 @@ _GRASP_RADIUS_M = 0.15
 #: go when it is further than ``_RELEASE_DISTANCE_M``.
 _GRASP_DISTANCE_M = 0.05
 _RELEASE_DISTANCE_M = 0.08
-#: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect":
-#: once the far detections have lasted ``_JUMP_PERSIST_S`` of session time while the tracker
-#: still fits; until then the far detection is taken for something else that looks like a
-#: hand, e.g. skin-coloured clutter while the real hand is hidden behind the object, and the
-#: hand is tracked in its tracked region, :func:`tracking.hand_fallback.mask_near_pose`).
+#: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
+#: once, except while the tracked hand is at the object, within ``_GRASP_RADIUS_M`` of its
+#: centroid, and the far detection floats, no arm from the image border,
+#: ``HandDetection.attached``: then only once such detections have lasted ``_JUMP_PERSIST_S`` of
+#: session time while the tracker still fits; until then the far detection is taken for
+#: something else that looks like a hand, e.g. skin-coloured clutter while the real hand is
+#: hidden behind the object it holds, and the hand is tracked in its tracked region,
+#: :func:`tracking.hand_fallback.mask_near_pose`).
 _PALM_JUMP_M = 0.15
 _JUMP_PERSIST_S = 1.0
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
@@ -804,7 +807,9 @@ class _SessionTracker:
             if np.linalg.norm(det.palm_center_camera - near) > _PALM_JUMP_M:
                 if not np.isfinite(self.far_since):
                     self.far_since = t_frame
-                if t_frame - self.far_since < _JUMP_PERSIST_S:
+                at_object = (self.obj_centre is not None and np.linalg.norm(
+                    self.ht.x[:3] - self.obj_centre) <= _GRASP_RADIUS_M)  # type: ignore[index]
+                if at_object and not det.attached and t_frame - self.far_since < _JUMP_PERSIST_S:
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
                     notes.append(f"hand: detection {np.linalg.norm(det.palm_center_camera - near) * 100:.0f} cm "
