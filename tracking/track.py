@@ -127,15 +127,16 @@ _GRASP_RADIUS_M = 0.15
 _GRASP_DISTANCE_M = 0.05
 _RELEASE_DISTANCE_M = 0.08
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
-#: once, except while the tracked hand is at the object, within ``_GRASP_RADIUS_M`` of its
-#: centroid, and the far detection floats, no arm from the image border,
-#: ``HandDetection.attached``: then only once such detections have lasted ``_JUMP_PERSIST_S`` of
+#: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
+#: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
+#: faster than a hand moves only once such detections have lasted ``_JUMP_PERSIST_S`` of
 #: session time while the tracker still fits; until then the far detection is taken for
-#: something else that looks like a hand, e.g. skin-coloured clutter while the real hand is
-#: hidden behind the object it holds, and the hand is tracked in its tracked region,
+#: something else that looks like a hand, e.g. the face or skin-coloured clutter while the real
+#: hand is hidden behind the object it holds, and the hand is tracked in its tracked region,
 #: :func:`tracking.hand_fallback.mask_near_pose`).
 _PALM_JUMP_M = 0.15
 _JUMP_PERSIST_S = 1.0
+_HAND_SPEED_MAX_M_S = 2.0
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
 #: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
 _ARM_MEMORY_S = 0.5
@@ -483,6 +484,7 @@ class _SessionTracker:
         self.obj_conf_last = 0.0
         self.far_since = np.nan           # session time since which detections are far from the tracked palm
         self.n_lost_run = 0               # frames in a row whose hand was withheld ("detect")
+        self.t_confident = -np.inf        # session time of the last confidently tracked frame ("detect")
         self.arm_last: np.ndarray | None = None   # last forearm point seen (table frame; "detect")
         self.arm_last_t = -np.inf
         self.obj_mask_prev: np.ndarray | None = None   # the object's pixels in the last frame ("detect")
@@ -497,6 +499,7 @@ class _SessionTracker:
                 "carry_palm": pack(self.palm_prev, (3,)), "carry_obj_centre": pack(self.obj_centre, (3,)),
                 "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
                 "carry_far_since": np.array(self.far_since), "carry_lost_run": np.array(self.n_lost_run),
+                "carry_t_confident": np.array(self.t_confident),
                 "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref),
                 "carry_hand_scale": np.array(np.nan if self.ht.calibrate_enabled else self.ht.scale),
                 **({} if self.refiner is None else
@@ -515,6 +518,7 @@ class _SessionTracker:
         self.obj_T_last, self.obj_conf_last = unpack(d["carry_obj_T"]), float(d["carry_obj_conf"])
         self.far_since = float(d.get("carry_far_since", np.nan))
         self.n_lost_run = int(d.get("carry_lost_run", 0))
+        self.t_confident = float(d.get("carry_t_confident", -np.inf))
         ref = float(d.get("carry_hand_conf_ref", np.nan))
         self.ht.conf_ref = ref if np.isfinite(ref) else None
         scale = float(d.get("carry_hand_scale", np.nan))   # hand size calibrated in an earlier chunk
@@ -807,9 +811,10 @@ class _SessionTracker:
             if np.linalg.norm(det.palm_center_camera - near) > _PALM_JUMP_M:
                 if not np.isfinite(self.far_since):
                     self.far_since = t_frame
-                at_object = (self.obj_centre is not None and np.linalg.norm(
-                    self.ht.x[:3] - self.obj_centre) <= _GRASP_RADIUS_M)  # type: ignore[index]
-                if at_object and not det.attached and t_frame - self.far_since < _JUMP_PERSIST_S:
+                dist = float(np.linalg.norm(det.palm_center_camera - near))
+                dt = max(t_frame - self.t_confident, 0.0)
+                implausible = dist > _HAND_SPEED_MAX_M_S * dt   # faster than a hand moves
+                if implausible and t_frame - self.far_since < _JUMP_PERSIST_S:
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
                     notes.append(f"hand: detection {np.linalg.norm(det.palm_center_camera - near) * 100:.0f} cm "
@@ -892,6 +897,8 @@ class _SessionTracker:
         confident = bool(np.all(np.isfinite(frames.hand[i])))
         self.lost = not confident
         self.n_lost_run = 0 if confident else self.n_lost_run + 1
+        if confident:
+            self.t_confident = float(frame.timestamp_s)
         if confident and self.ht.x is not None:
             # the next frame's hint is the tracked palm (the fitted hand), not the detection's
             # palm: a detection that slid up the forearm does not carry the hint with it
