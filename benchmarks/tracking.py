@@ -91,6 +91,16 @@ def make_plans(n_sessions: int, seed: int, stride: int) -> list[tuple[str, objec
     return out
 
 
+def _window_plan(plan, n: int):  # noqa: ANN001, ANN202
+    """``n`` frames from the session start (the object is visible before the hand covers it), with
+    a stride of 1-3 frames chosen so that the window reaches 20 frames past the first grasp;
+    returns ``(plan, stride)``. Used by ``benchmarks/tracking_speed.py``."""
+    g = np.flatnonzero(plan.grasped)
+    g0 = int(g[0]) if len(g) else len(plan) // 2
+    stride = int(np.clip(np.ceil((g0 + 20) / n), 1, 3))
+    return plan.take(slice(0, n * stride, stride)), stride
+
+
 def render_all(root: Path, plans: list, seed: int, tracker_world: bool, stride: int = 0) -> dict[str, list[Path]]:
     """Render each plan in both worlds under ``root``; a finished session already there (same
     name, seed, stride, synth schema: :func:`hoi.synth.render.session_complete`) is reused, so a
