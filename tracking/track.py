@@ -1069,6 +1069,9 @@ def track_session(
             progress(min(start_chunk * S, n), n)
     elif cfg.init == "given":
         tracker.ht.reset(initial_hand)
+        # the given pose is the first frame's hand: a detection far from it on that frame is
+        # faster than a hand moves (see _HAND_SPEED_MAX_M_S), not a reason to restart elsewhere
+        tracker.t_confident = float(session.timestamps_s[0])
 
     for k in range(start_chunk, (n + S - 1) // S):
         lo, hi = k * S, min((k + 1) * S, n)
