@@ -1,0 +1,88 @@
+"""Issue 13: a detection far from a confidently tracked hand (the face, the neck at the image
+border, skin-coloured clutter in the independent world) does not restart the hand when reaching
+it would need a hand faster than ``tracking.track._HAND_SPEED_MAX_M_S``; frames far enough apart
+in time (keyframes) still restart at once. A tiny rendered session; the detector's frame-1 output
+is moved 50 cm away. Seeded; no wall-clock thresholds."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tracking.detection as detection
+from perception.se3 import invert
+from perception.synthetic import T_camera_table_look_at
+from perception.types import Calibration, CameraIntrinsics, Frame, Session
+from tracking.hand_model import clamp_to_limits, neutral_pose
+from tracking.hand_tracker import HandTrackerConfig
+from tracking.pso import PSOConfig
+from tracking.render import render_color, render_depth
+from tracking.track import TrackConfig, track_session
+
+K = CameraIntrinsics(290.0, 290.0, 159.5, 119.5, 320, 240)
+T_TABLE_CAMERA = invert(T_camera_table_look_at(np.array([0.2, -0.45, 0.45]), np.array([0.2, 0.05, 0.05])))
+
+
+def _session(tmp_path: Path, dt_s: float) -> tuple[Session, np.ndarray]:
+    hands = []
+    for t in range(2):
+        p = neutral_pose((0.12 + 0.004 * t, 0.0, 0.14), (0.0, 1.0, 0.0, 0.0))
+        p[11:27] = np.tile([0.3, 0.05, 0.35, 0.2], 4)
+        hands.append(clamp_to_limits(p))
+    T_ct = invert(T_TABLE_CAMERA)
+
+    def loader(i: int) -> Frame:
+        d, lab = render_depth(K, T_ct, hand_params=hands[i], table=True)
+        return Frame(index=i, timestamp_s=i * dt_s, color=render_color(K, T_ct, d, lab), depth_m=d.astype(np.float32))
+
+    s = Session(path=str(tmp_path), format="hoi", n_frames=2, fps=1.0 / dt_s,
+                timestamps_s=(0.0, dt_s), calibration=Calibration(color=K, depth=K, T_table_camera=T_TABLE_CAMERA),
+                loader=loader)
+    return s, np.asarray(hands)
+
+
+@pytest.fixture()
+def far_on_frame_1(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The detector's frame-1 hand moved 50 cm to the side (mask shifted with it)."""
+    calls: list[int] = []
+    real = detection.SessionHandDetector.detect
+
+    def detect(self, color, depth_m, **kw):  # noqa: ANN001, ANN202
+        step = real(self, color, depth_m, **kw)
+        calls.append(1)
+        det = step.detection
+        if len(calls) == 2 and det.ok:
+            det = dataclasses.replace(det, palm_center_camera=det.palm_center_camera + np.array([0.5, 0.0, 0.0]),
+                                      mask=np.roll(det.mask, 120, axis=1), arm_mask=np.zeros_like(det.mask))
+            step = dataclasses.replace(step, detection=det)
+        return step
+
+    monkeypatch.setattr(detection.SessionHandDetector, "detect", detect)
+    return calls
+
+
+def _track(session: Session, hands: np.ndarray):  # noqa: ANN202
+    cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=24, n_generations=10)), init="given",
+                      chunk_frames=2)
+    return track_session(session, cfg, initial_hand=hands[0], work_dir=None)
+
+
+def test_far_detection_faster_than_a_hand_is_ignored(tmp_path: Path, far_on_frame_1: list[int]) -> None:
+    s, hands = _session(tmp_path, dt_s=1.0 / 30.0)
+    tr = _track(s, hands)
+    assert len(far_on_frame_1) == 2
+    assert "re-initialised" not in tr.status[1], tr.reasons[1]
+    assert "ignored" in tr.reasons[1], tr.reasons[1]
+    assert np.all(np.isfinite(tr.hand[1])), tr.reasons[1]
+    assert np.linalg.norm(tr.hand[1, :3] - hands[1, :3]) < 0.05      # still on the true hand
+
+
+def test_far_detection_after_a_long_gap_restarts_the_hand(tmp_path: Path, far_on_frame_1: list[int]) -> None:
+    s, hands = _session(tmp_path, dt_s=1.5)                           # keyframes: 50 cm in 1.5 s is possible
+    tr = _track(s, hands)
+    assert len(far_on_frame_1) == 2
+    assert "ignored" not in tr.reasons[1], tr.reasons[1]
+    assert "re-initialised" in tr.status[1], (tr.status[1], tr.reasons[1])
