@@ -6,8 +6,8 @@ Usage::
                                             [--out benchmarks/out] [--data DIR] [--no-real]
                                             [--budgets 32x25e3 ...]
 
-Sessions (seeds from ``--seed`` on; 9301 and later were never used in development, which used
-seeds 8101-8110 and 9001-9010): synthetic user ``k`` of population ``--seed``
+Sessions (seeds from ``--seed`` on; development used seeds 8101-8110 and 9001-9010, and the
+independent-world fixes of issue 13 used 9301, 9402 and 9503: report on 9604 or later): synthetic user ``k`` of population ``--seed``
 (:class:`hoi.synth.types.SyntheticUser`: hand length 160-210 mm, finger ratios, tempo, style)
 performs one activity with one object (cycled over the six objects), the **full** session
 (approach, activity, retreat), every ``--stride``-th planned 30 Hz frame. Each is rendered in
