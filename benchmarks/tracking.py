@@ -4,9 +4,10 @@ Usage::
 
     .venv/bin/python benchmarks/tracking.py [--sessions 2] [--stride 3] [--seed 9301] [--quick]
                                             [--out benchmarks/out] [--data DIR] [--no-real]
+                                            [--budgets 32x25e3 ...]
 
-Sessions (seeds from ``--seed`` on; 9301 and later were never used in development, which used
-seeds 8101-8110 and 9001-9010): synthetic user ``k`` of population ``--seed``
+Sessions (seeds from ``--seed`` on; development used seeds 8101-8110 and 9001-9010, and the
+independent-world fixes of issue 13 used 9301, 9402 and 9503: report on 9604 or later): synthetic user ``k`` of population ``--seed``
 (:class:`hoi.synth.types.SyntheticUser`: hand length 160-210 mm, finger ratios, tempo, style)
 performs one activity with one object (cycled over the six objects), the **full** session
 (approach, activity, retreat), every ``--stride``-th planned 30 Hz frame. Each is rendered in
@@ -17,6 +18,9 @@ shape** (not the rendered one), once per init:
 
 - ``gt``: the first frame's true hand parameters as the starting pose (``init="given"``);
 - ``auto``: automatic start (``init="auto"``).
+
+``--budgets`` adds rows ``independent/gt@PxGeE``: the ``gt`` start with the per-frame PSO budget
+``P`` particles x ``G`` generations, early stop after ``E`` generations without improvement.
 
 Peers in the same run: ``tracker_world/gt``, the same plans rendered by the tracker's own
 renderer (:mod:`hoi.synth.render`, sphere hand) and tracked the same way (the old, self-measuring
@@ -36,7 +40,7 @@ declares one, so the full angle), flips (% frames with rotation error > 90 deg),
 
 Per-frame tracker output and ground truth go to ``<out>/tracks/*.npz`` (the input of
 :mod:`hoi.synth.noise_fit`). The real NYU / SR305 frames of the earlier benchmark are kept
-(``--no-real`` skips them). Results: ``benchmarks/results/tracking.json``
+(``--no-real`` skips them). Results: ``benchmarks/results/tracking.json`` (``--result-name`` for another name)
 (:func:`benchmarks._results.write_result`); the JSON result is the last line.
 """
 
@@ -87,19 +91,35 @@ def make_plans(n_sessions: int, seed: int, stride: int) -> list[tuple[str, objec
     return out
 
 
-def render_all(root: Path, plans: list, seed: int, tracker_world: bool) -> dict[str, list[Path]]:
-    from hoi.synth.render import render_session
+def _window_plan(plan, n: int):  # noqa: ANN001, ANN202
+    """``n`` frames from the session start (the object is visible before the hand covers it), with
+    a stride of 1-3 frames chosen so that the window reaches 20 frames past the first grasp;
+    returns ``(plan, stride)``. Used by ``benchmarks/tracking_speed.py``."""
+    g = np.flatnonzero(plan.grasped)
+    g0 = int(g[0]) if len(g) else len(plan) // 2
+    stride = int(np.clip(np.ceil((g0 + 20) / n), 1, 3))
+    return plan.take(slice(0, n * stride, stride)), stride
+
+
+def render_all(root: Path, plans: list, seed: int, tracker_world: bool, stride: int = 0) -> dict[str, list[Path]]:
+    """Render each plan in both worlds under ``root``; a finished session already there (same
+    name, seed, stride, synth schema: :func:`hoi.synth.render.session_complete`) is reused, so a
+    ``--data`` folder caches the slow independent renderer between runs."""
+    from hoi.synth.render import SYNTH_SCHEMA_VERSION, render_session, session_complete
     from hoi.synth.world import WorldConfig
 
     out: dict[str, list[Path]] = {"independent": [], "tracker_world": []}
     for k, (name, plan) in enumerate(plans):
-        p = root / f"{name}_independent"
-        render_session(plan, p, seed=seed + k, calibration="full", overwrite=True,
-                       world=WorldConfig(sensor=SENSORS[k % 2]))
+        key = f"{name}_st{stride}_v{SYNTH_SCHEMA_VERSION}"
+        p = root / f"{key}_independent"
+        if not session_complete(p):
+            render_session(plan, p, seed=seed + k, calibration="full", overwrite=True,
+                           world=WorldConfig(sensor=SENSORS[k % 2]))
         out["independent"].append(p)
         if tracker_world:
-            q = root / f"{name}_tracker_world"
-            render_session(plan, q, seed=seed + k, calibration="full", overwrite=True)
+            q = root / f"{key}_tracker_world"
+            if not session_complete(q):
+                render_session(plan, q, seed=seed + k, calibration="full", overwrite=True)
             out["tracker_world"].append(q)
     return out
 
@@ -228,16 +248,41 @@ def summarise(evals: list[dict]) -> dict:
     return r
 
 
-def track_all(paths: list[Path], init: str, dump: Path | None, tag: str) -> list[dict]:
+def parse_budget(text: str) -> tuple[int, int, int]:
+    """``"32x25e3"`` -> (particles, generations, early-stop generations; 0 = none)."""
+    import re
+
+    m = re.fullmatch(r"(\d+)x(\d+)(?:e(\d+))?", text.strip())
+    if m is None:
+        raise argparse.ArgumentTypeError(f"budget: expected PxG or PxGeE (e.g. 32x25e3), got {text!r}")
+    return int(m.group(1)), int(m.group(2)), int(m.group(3) or 0)
+
+
+def budget_config(init: str, budget: tuple[int, int, int] | None):  # noqa: ANN201
+    """``TrackConfig(init=init)``, its per-frame PSO replaced by ``budget`` when given."""
+    from dataclasses import replace
+
+    from tracking.track import TrackConfig
+
+    cfg = TrackConfig(init=init)          # the defaults: detect segmentation, default budget
+    if budget is None:
+        return cfg
+    p, g, e = budget
+    return replace(cfg, hand=replace(cfg.hand, pso=replace(cfg.hand.pso, n_particles=p, n_generations=g,
+                                                                early_stop_generations=e)))
+
+
+def track_all(paths: list[Path], init: str, dump: Path | None, tag: str,
+              budget: tuple[int, int, int] | None = None) -> list[dict]:
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
-    from tracking.track import TrackConfig, track_session
+    from tracking.track import track_session
 
     evals = []
     for path in paths:
         s = open_session(path)
         gt = load_ground_truth(path)
-        cfg = TrackConfig(init=init)          # the defaults: detect segmentation, default budget
+        cfg = budget_config(init, budget)
         stamps: list[float] = []
         with tempfile.TemporaryDirectory() as td:
             tr = track_session(s, cfg, initial_hand=gt["hand"][0] if init == "given" else None, work_dir=td,
@@ -395,9 +440,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=9301)
     ap.add_argument("--quick", action="store_true", help="one short session (stride 4), no peers but hold_first_pose")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
-    ap.add_argument("--data", default=None, help="keep rendered sessions here (default: a temp dir)")
+    ap.add_argument("--data", default=None, help="keep (and reuse) rendered sessions here (default: a temp dir)")
     ap.add_argument("--no-real", action="store_true", help="skip the real NYU / SR305 frames")
     ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/tracking.json")
+    ap.add_argument("--result-name", default=None,
+                    help="results file name without .json (default tracking, or tracking_quick with --quick)")
+    ap.add_argument("--budgets", nargs="*", type=parse_budget, default=[],
+                    help="further per-frame PSO budgets PxG[eE] (E: early-stop generations) tracked on the "
+                         "independent world with the gt start, as rows independent/gt@PxGeE")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.quick:
@@ -408,12 +458,16 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(args.data) if args.data else Path(td)
         t0 = time.perf_counter()
         plans = make_plans(args.sessions, args.seed, args.stride)
-        paths = render_all(root, plans, args.seed, tracker_world=not args.quick)
+        paths = render_all(root, plans, args.seed, tracker_world=not args.quick, stride=args.stride)
         render_s = time.perf_counter() - t0
         dump = out / "tracks"
         for init in ("gt", "auto"):
             rows[f"independent/{init}"] = summarise(
                 track_all(paths["independent"], "given" if init == "gt" else "auto", dump, f"independent_{init}"))
+        for b in args.budgets:
+            name = f"{b[0]}x{b[1]}e{b[2]}"
+            rows[f"independent/gt@{name}"] = summarise(track_all(paths["independent"], "given", None,
+                                                                 f"independent_gt_{name}", budget=b))
         if paths["tracker_world"]:
             rows["tracker_world/gt"] = summarise(track_all(paths["tracker_world"], "given", None, "tracker_world_gt"))
         rows["independent/hold_first_pose"] = summarise(hold_first_pose(paths["independent"]))
@@ -434,7 +488,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_write:
         from benchmarks._results import write_result
 
-        write_result("tracking_quick" if args.quick else "tracking", result)
+        name = args.result_name or ("tracking_quick" if args.quick else "tracking")
+        write_result(name, result, command=["benchmarks/tracking.py", *(argv if argv is not None else sys.argv[1:])],
+                     seeds=[args.seed + k for k in range(args.sessions)])
     print(json.dumps(result))
     return 0
 
