@@ -25,6 +25,7 @@ from activity.splits import split_half_repetitions
 from activity.toy import toy_corpus
 from activity.types import ActivityInputError
 from tests.hhmm_helpers import enumerate_paths, random_params
+from tests.model_helpers import with_test_tcn
 
 D = 2
 
@@ -189,8 +190,8 @@ def corpus():
 @pytest.fixture(scope="module")
 def fitted(corpus):
     train, _ = corpus
-    return {n: make_model(n, Grammar.thesis(), config=BaselineConfig(max_svm_frames=600)).fit_sequences(train)
-            for n in MODEL_NAMES}
+    cfg = BaselineConfig(max_svm_frames=600)  # torch kinds: the small network of tests/model_helpers.py
+    return {n: with_test_tcn(make_model(n, Grammar.thesis(), config=cfg)).fit_sequences(train) for n in MODEL_NAMES}
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)

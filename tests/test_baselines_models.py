@@ -27,6 +27,7 @@ from activity.grammar import Grammar
 from activity.splits import split_half_repetitions
 from activity.toy import SMALL_GRAMMAR, toy_corpus
 from activity.types import ActivityInputError, HHMMParams
+from tests.model_helpers import with_test_tcn
 
 THESIS = Grammar.thesis()
 
@@ -82,7 +83,9 @@ def toy_split():
 @pytest.fixture(scope="module")
 def fitted(toy_split):
     train, _ = toy_split
-    return {name: make_model(name, THESIS, config=FAST).fit_sequences(train) for name in MODEL_NAMES}
+    # the torch kinds with the small network of tests/model_helpers.py (the default one is
+    # trained in test_noise_free_deterministic_grammar_is_recovered_exactly)
+    return {name: with_test_tcn(make_model(name, THESIS, config=FAST)).fit_sequences(train) for name in MODEL_NAMES}
 
 
 def _majority(a: np.ndarray) -> float:

@@ -13,6 +13,7 @@ from activity.toy import toy_corpus
 from hoi import model_store as ms
 from hoi.io import file_sha256
 from hoi.types import MODEL_KINDS
+from tests.model_helpers import with_test_tcn
 
 
 @pytest.fixture(scope="module")
@@ -27,9 +28,13 @@ def folders(corpus, tmp_path_factory):
     train, _ = corpus
     root = tmp_path_factory.mktemp("models")
     out = {}
-    for kind in MODEL_KINDS:
-        m = ms.train_model(kind, train, seed=1)
-        out[kind] = (m, ms.save_model(m, root / kind, train))
+    build = ms._build
+    with pytest.MonkeyPatch.context() as mp:
+        # torch kinds: the small network of tests/model_helpers.py (storage does not depend on its size)
+        mp.setattr(ms, "_build", lambda *a: with_test_tcn(build(*a)))
+        for kind in MODEL_KINDS:
+            m = ms.train_model(kind, train, seed=1)
+            out[kind] = (m, ms.save_model(m, root / kind, train))
     return out
 
 

@@ -19,6 +19,7 @@ from activity.emissions import GaussianNode
 from activity.grammar import Grammar
 from activity.hhmm import HierarchicalHMM, OnlineFilter
 from activity.toy import toy_corpus
+from tests.model_helpers import with_test_tcn
 
 SEED = 0
 HERE = (__name__,)  # this test module's classes are allowed where a test says so
@@ -37,7 +38,9 @@ def corpus():
 @pytest.fixture(scope="module")
 def fitted(corpus):
     train, _, _ = corpus
-    return {k: make_model(k, Grammar.thesis(), random_state=SEED).fit_sequences(train) for k in MODEL_NAMES}
+    # torch kinds: the small network of tests/model_helpers.py (storage does not depend on its size)
+    return {k: with_test_tcn(make_model(k, Grammar.thesis(), random_state=SEED)).fit_sequences(train)
+            for k in MODEL_NAMES}
 
 
 def _no_fit(monkeypatch, model) -> None:
