@@ -42,3 +42,23 @@ def tracker(monkeypatch):
     monkeypatch.setattr(pipeline, "compute_track", tr)
     monkeypatch.setattr(pipeline, "compute_features", fake_features)
     return tr
+
+
+@pytest.fixture(scope="session")
+def demo_quick(tmp_path_factory) -> tuple[Path, int, dict]:
+    """One ``hoi --json demo --quick`` run shared by the tests that need its output
+    (tests/test_demo_quick.py checks it, tests/test_readme_examples.py runs the README's API
+    example on a copy): ``(output folder, exit code, the printed JSON line)``. Tests must not
+    write into the folder; copy it first (``shutil.copytree``)."""
+    import contextlib
+    import io
+    import json
+
+    from hoi.cli import main
+
+    out = tmp_path_factory.mktemp("demo-quick") / "hoi-demo"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["--json", "demo", "--quick", "--out", str(out)])
+    printed = json.loads(buf.getvalue().strip().splitlines()[-1])
+    return out, code, printed

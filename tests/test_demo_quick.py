@@ -11,16 +11,13 @@ import pytest
 
 from activity.splits import split_half_repetitions
 from hoi import model_store
-from hoi.cli import main
 from hoi.report import SECTION_IDS
 
 DEMO_SECTIONS = ("training", "session", "real", *SECTION_IDS)
 
 
-def test_demo_quick_writes_a_complete_report(tmp_path, capsys):
-    out = tmp_path / "hoi-demo"
-    code = main(["--json", "demo", "--quick", "--out", str(out)])
-    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+def test_demo_quick_writes_a_complete_report(demo_quick):
+    out, code, printed = demo_quick  # one run per session (tests/conftest.py), read only here
     assert printed["exit_code"] == code
     html = (out / "report.html").read_text()
     md = (out / "report.md").read_text()

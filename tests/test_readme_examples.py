@@ -27,7 +27,7 @@ def test_block_extraction():
     assert python_blocks(text) == ["a = 1\n"]
 
 
-def test_readme_python_examples_run(tmp_path, monkeypatch):
+def test_readme_python_examples_run(tmp_path, monkeypatch, request):
     if not README.is_file():
         pytest.skip("no README.md")
     blocks = python_blocks(README.read_text())
@@ -35,9 +35,13 @@ def test_readme_python_examples_run(tmp_path, monkeypatch):
         pytest.skip("README.md has no python examples yet")
     monkeypatch.chdir(tmp_path)
     if any("hoi-demo" in b for b in blocks):
-        from hoi.cli import main
+        # the output of `hoi demo --quick --out hoi-demo`: a copy of the session's one run
+        # (tests/conftest.py `demo_quick`; copytree keeps modification times)
+        import shutil
 
-        assert main(["--quiet", "demo", "--quick", "--out", "hoi-demo"]) == 0
+        demo_out, code, _ = request.getfixturevalue("demo_quick")
+        assert code == 0
+        shutil.copytree(demo_out, tmp_path / "hoi-demo")
     demo_track = tmp_path / "hoi-demo" / "sessions" / "demo_session" / "derived" / "track.npz"
     before = demo_track.stat().st_mtime_ns if demo_track.is_file() else None
     ns: dict[str, object] = {"__name__": "__readme__"}
