@@ -136,15 +136,19 @@ def cli_cluster(tmp_path):
     try:
         yield addr, workers, logs
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        # the workers first, then the scheduler; a surviving worker took 8-20 s to finish a
+        # graceful close after SIGTERM (idle wall time in every run), and nothing here tests
+        # the shutdown: 3 s, then SIGKILL
+        for group in (procs[1:], procs[:1]):
+            for p in group:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            for p in group:
+                try:
+                    p.wait(timeout=3)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
 
 
 @pytest.mark.slow
