@@ -94,7 +94,14 @@ def _collision_free_aps(plan, robot: str) -> list[bool]:
     return out
 
 
-def run(name: str, cfg: RetargetConfig, demos: list, robot: str, audit: bool = False) -> dict:
+def run(name: str, cfg: RetargetConfig, demos: list, robot: str, audit: bool = False,
+        alternatives: bool = False) -> dict:
+    """Plan every demo; ``alternatives``: each demo's config gets the grasp alternatives of its
+    activity's grammar (:func:`robot_transfer.primitives.grasp_alternatives`)."""
+    from dataclasses import replace
+
+    from robot_transfer.primitives import grasp_alternatives
+    g = Grammar.thesis()
     per_ap_ok: dict[str, list[bool]] = defaultdict(list)
     per_act_ok: dict[str, list[bool]] = defaultdict(list)
     per_ap_t: dict[str, list[float]] = defaultdict(list)
@@ -108,7 +115,8 @@ def run(name: str, cfg: RetargetConfig, demos: list, robot: str, audit: bool = F
     t0 = time.perf_counter()
     for act, segs, T, ts in demos:
         c0 = time.process_time()
-        plan = retarget(segs, T, ts, robot=robot, config=cfg)
+        cfg_d = replace(cfg, grasp_alternatives=grasp_alternatives(g, act)) if alternatives else cfg
+        plan = retarget(segs, T, ts, robot=robot, config=cfg_d)
         cpu += time.process_time() - c0
         plans_ok += plan.ok
         per_act_ok[act].append(plan.ok)
@@ -162,7 +170,8 @@ def main() -> int:
     old = RetargetConfig(ik_method="LM", check_collisions=False, optimise_trajectory=False)
     new = RetargetConfig(ik_method="LM", placement="auto")
     res = {"ik_LM": run("ik_LM (fixed base, frame by frame, no collision checks)", old, demos, args.robot, audit=True),
-           "planner": run("placement + grasp freedom + whole-path optimisation + collisions", new, demos, args.robot)}
+           "planner": run("placement + grasp freedom (activity's grasp alternatives) + whole-path optimisation + "
+                          "collisions (rack posts included)", new, demos, args.robot, alternatives=True)}
     print(f"{args.demos} demonstrations ({sum(len(d[1]) for d in demos)} AP segments), robot {args.robot}, "
           f"seed {args.seed}")
     print(f"{'planner':8} {'plans ok':>9} {'APs ok':>7} {'free APs':>9} {'free plans':>11} {'cpu ms/AP':>10}  failures")

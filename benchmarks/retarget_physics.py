@@ -47,6 +47,7 @@ from robot_transfer import RetargetConfig, load_robot, retarget  # noqa: E402
 from robot_transfer.demo import DemoSpec, synthetic_demonstration  # noqa: E402
 from robot_transfer.physics import simulate  # noqa: E402
 from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, object_mass_kg  # noqa: E402
+from robot_transfer.primitives import grasp_alternatives  # noqa: E402
 from tracking.objects import load_object  # noqa: E402
 
 
@@ -102,7 +103,8 @@ def main() -> int:
             ds = demo_spec(rng, aps, float(models[obj].height_m))
             segs, T, ts = synthetic_demonstration(aps, ds)
             c0 = time.process_time()
-            plan = retarget(segs, T, ts, config=RetargetConfig(object=geoms[obj], placement="auto"))
+            plan = retarget(segs, T, ts, config=RetargetConfig(object=geoms[obj], placement="auto",
+                                                               grasp_alternatives=grasp_alternatives(g, spec.name)))
             c1 = time.process_time()
             res = simulate(plan, meshes[obj], cfg_p, render=False)
             c2 = time.process_time()
@@ -124,7 +126,8 @@ def main() -> int:
             demos.append({"activity": spec.name, "object": obj, "aps": aps, "planned": plan.ok, "physics_ok": res.ok,
                           "first_failure": None if first is None else
                           {"label": first.label, "reason_code": first.reason_code, "reason": first.reason},
-                          "sim_time_s": res.sim_time_s, "sim_cpu_s": c2 - c1})
+                          "sim_time_s": res.sim_time_s, "sim_cpu_s": c2 - c1,
+                          "executed_grasps": {a.label: a.executed_grasp for a in plan.aps if a.executed_grasp}})
             print(f"{spec.name:9} {obj:14} planned={plan.ok!s:5} physics={res.ok!s:5} "
                   f"{'' if first is None else first.label + ': ' + first.reason_code + ': ' + first.reason[:90]}",
                   flush=True)

@@ -87,8 +87,8 @@ def _tf(T: np.ndarray):
 
 @dataclass(frozen=True)
 class Collision:
-    """The first collision found: ``link`` (an arm link) touches ``other`` (a link, ``"table"``
-    or ``"object"``) at sample ``sample`` of the checked sequence."""
+    """The first collision found: ``link`` (an arm link) touches ``other`` (a link, ``"table"``,
+    ``"object"`` or ``"rack_post"``) at sample ``sample`` of the checked sequence."""
 
     link: str
     other: str
@@ -125,6 +125,50 @@ class TableBox:
     @property
     def size(self) -> np.ndarray:
         return np.array([self.x_range[1] - self.x_range[0], self.y_range[1] - self.y_range[0], self.thickness_m])
+
+
+#: Radius (m) of a rack post in the physics scene (:func:`robot_transfer.mjcf.rack_supports`).
+RACK_POST_RADIUS_M = 0.004
+#: Extra radius (m) the planner gives each post: its posts come from the object's box / cylinder,
+#: the physics scene's from the mesh's lowest centimetre (they agree to a few millimetres).
+RACK_POST_MARGIN_M = 0.004
+
+
+def rack_posts(geom, T_table_object: np.ndarray, min_height_m: float = 0.02) -> list[tuple[np.ndarray, float]]:
+    """The rack posts (a dishwasher rack) under an object put back above the table, as the
+    planner models them: four posts on the diagonals of the table axes, from the table up to
+    1 mm below the object's lowest point, just inside the rim of its lowest part (the top's
+    half widths for an object upside down, the body's otherwise, less 6 mm), as
+    :func:`robot_transfer.mjcf.rack_supports` places them from the mesh.
+
+    Parameters
+    ----------
+    geom : ObjectGeometry
+    T_table_object : ndarray, shape (4, 4)
+        The put-back pose.
+    min_height_m : float
+        No rack when the object's lowest point is within this height of the table.
+
+    Returns
+    -------
+    list of (top, radius)
+        ``top`` (3,): the post's top centre (table frame, m); ``radius`` (m) including
+        :data:`RACK_POST_MARGIN_M`.
+    """
+    T = np.asarray(T_table_object, dtype=np.float64)
+    hx, hy = geom.half_widths
+    corners = np.array([[sx * hx, sy * hy, sz * geom.height_m / 2] for sx in (-1, 1) for sy in (-1, 1)
+                        for sz in (-1, 1)])
+    z = float((corners @ T[:3, :3].T + T[:3, 3])[:, 2].min())
+    if z < min_height_m:
+        return []
+    inverted = T[2, 2] < -0.5
+    r = min(geom.top_half_widths if inverted else geom.half_widths) - 0.006
+    r = max(r, 0.012)
+    c = T[:3, 3]
+    return [(np.array([c[0] + r * math.cos(a), c[1] + r * math.sin(a), z - 0.001]),
+             RACK_POST_RADIUS_M + RACK_POST_MARGIN_M)
+            for a in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4)]
 
 
 class PandaCollisionModel:
@@ -170,9 +214,27 @@ class PandaCollisionModel:
             self.object_geom = coal.Box(2 * hx, 2 * hy, float(object_height_m))
             self.object_radius_m = math.hypot(hx, hy)
         self._elements = _ets_elements(ets)
+        #: fixed obstacles besides the table: (name, coal geometry, transform, centre (3,), radius)
+        self.fixtures: list[tuple[str, object, object, np.ndarray, float]] = []
         self._req = coal.CollisionRequest()
         self._res = coal.CollisionResult()
         self.self_pairs = _cached_self_pairs(self)
+
+    def set_rack_posts(self, posts: list[tuple[np.ndarray, float]]) -> None:
+        """Vertical posts (``(top (3,), radius)``, table frame, m) from the table up to their
+        tops, tested against every link (named ``rack_post``); replaces earlier posts."""
+        import coal
+
+        self.fixtures = []
+        for top, r in posts:
+            top = np.asarray(top, dtype=np.float64)
+            h = float(top[2])
+            if h <= 0:
+                continue
+            T = np.eye(4)
+            T[:3, 3] = [top[0], top[1], h / 2]
+            self.fixtures.append(("rack_post", coal.Cylinder(float(r), h), _tf(T), T[:3, 3].copy(),
+                                  math.hypot(float(r), h / 2)))
 
     # ---- kinematics ------------------------------------------------------------------------
     def link_poses(self, q: np.ndarray, gripper_width_m: np.ndarray | float = 0.08) -> dict[str, np.ndarray]:
@@ -245,8 +307,8 @@ class PandaCollisionModel:
 
     def first_collision(self, q: np.ndarray, gripper_width_m: np.ndarray | float,
                         T_table_object: np.ndarray | None, *, object_held: np.ndarray | bool = False,
-                        fingers_touch_object: np.ndarray | bool = False, stride: int = 1
-                        ) -> Collision | None:
+                        fingers_touch_object: np.ndarray | bool = False, stride: int = 1,
+                        fixtures_only: bool = False) -> Collision | None:
         """The first colliding link pair along a joint sequence, or None.
 
         Parameters
@@ -262,6 +324,8 @@ class PandaCollisionModel:
             Skip finger-object pairs (grasping or holding).
         stride : int
             Test every ``stride``-th sample (and always the last).
+        fixtures_only : bool
+            Test the links against the fixtures (rack posts) only.
         """
         q = np.atleast_2d(np.asarray(q, dtype=np.float64))
         N = len(q)
@@ -285,7 +349,9 @@ class PandaCollisionModel:
             return tfs[key]
 
         tests: list[tuple[int, str, str]] = []  # (sample row, link, other)
-        if self.table_geom is not None:
+        if fixtures_only:
+            To = None
+        if self.table_geom is not None and not fixtures_only:
             tb = self.table
             for nm in PANDA_LINKS[2:]:
                 c, r = C[nm], R[nm]
@@ -300,12 +366,21 @@ class PandaCollisionModel:
                 if nm.endswith("finger"):
                     near &= ~touch
                 tests += [(int(j), nm, "object") for j in np.flatnonzero(near)]
-        for a, b in self.self_pairs:
+        for a, b in (() if fixtures_only else self.self_pairs):
             near = np.linalg.norm(C[a] - C[b], axis=1) < R[a] + R[b]
             tests += [(int(j), a, b) for j in np.flatnonzero(near)]
+        for fi, (_nm, _g, _t, fc, fr) in enumerate(self.fixtures):
+            for nm in PANDA_LINKS[1:]:
+                near = np.linalg.norm(C[nm] - fc, axis=1) < R[nm] + fr
+                tests += [(int(j), nm, f"#fixture{fi}") for j in np.flatnonzero(near)]
         tests.sort(key=lambda x: x[0])
         tfo: dict[int, object] = {}
         for j, a, b in tests:
+            if b.startswith("#fixture"):
+                nm_f, g_f, t_f = self.fixtures[int(b[8:])][:3]
+                if self._hit(self.geoms[a], tf(a, j), g_f, t_f):
+                    return Collision(a, nm_f, int(idx[j]))
+                continue
             if b == "table":
                 hit = self._hit(self.geoms[a], tf(a, j), self.table_geom, self.table_tf)
             elif b == "object":

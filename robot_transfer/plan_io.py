@@ -126,6 +126,7 @@ def load_plan(json_path: str | Path) -> RobotPlan:
                 min_manipulability=_f(a["min_manipulability"]),
                 max_velocity_fraction=_f(a["max_velocity_fraction"]),
                 planning_s=float(a.get("planning_s", 0.0)),
+                executed_grasp=str(a.get("executed_grasp", "")),
             ))
         except (KeyError, TypeError, ValueError) as exc:
             raise PlanFormatError(f"{where}: malformed AP entry: {exc}") from exc

@@ -348,8 +348,8 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         stays clear; a direction without such an offset is dropped. Top grasps try six wrist yaws
         about a symmetric object's axis (the fingers across x or y otherwise); tool-end grasps
         come from above, tilted 0 / +-30 degrees about the finger closing axis. Handle and tool
-        grasps close on the part's centre (``handle_point`` / ``tool_end_point``) with the opening
-        from its half width.
+        grasps close on the part's centre (``handle_point`` / ``tool_end_point``, or
+        ``tool_grip_point`` where the geometry has one) with the opening from its half width.
     """
     R = T_table_object[:3, :3]
     c = T_table_object[:3, 3]
@@ -446,13 +446,16 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
             out.append((_frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p),
                         min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)))
     elif label == "GRTUE":
-        pt = np.asarray(geom.tool_end_point)
+        # the handle's direction from the demonstrated tool end; the pads close on the grip point
+        # (the tool's balance point on the handle) where one is known
+        pe = np.asarray(geom.tool_end_point)
+        pt = pe if geom.tool_grip_point is None else np.asarray(geom.tool_grip_point)
         p = c + R @ pt
-        e = R @ np.array([pt[0], pt[1], 0.0])
+        e = R @ np.array([pe[0], pe[1], 0.0])
         e = e if np.linalg.norm(e) > 1e-9 else R[:, 0]
         y = np.cross(a, e)
         y = y / np.linalg.norm(y)
-        hw = geom.tool_end_half_width_m
+        hw = geom.tool_end_half_width_m if geom.tool_grip_half_width_m is None else geom.tool_grip_half_width_m
         for tilt in (0.0, 30.0, -30.0):  # the approach tilted about the closing axis: fingers stay across
             out.append((_frame(rotvec_to_matrix(y * math.radians(tilt)) @ -a, y, p),
                         min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)))
@@ -466,3 +469,32 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
 def pre_pose(T_table_ee: np.ndarray, distance_m: float) -> np.ndarray:
     """The pose ``distance_m`` back along the TCP's approach (z) axis."""
     return T_table_ee @ transl(np.array([0.0, 0.0, -distance_m]))
+
+
+def grasp_alternatives(grammar, activity: str) -> tuple[str, ...]:
+    """The grasp APs an activity's grammar offers as a choice at one step (e.g. DSHWSH: GRTOP or
+    GRHDL), for :attr:`~robot_transfer.types.RetargetConfig.grasp_alternatives`.
+
+    Parameters
+    ----------
+    grammar : activity.grammar.Grammar
+    activity : str
+        An activity (ADL) name of the grammar.
+
+    Returns
+    -------
+    tuple of str
+        The union of the grasp APs of every step (nested steps included) that offers two or
+        more grasps; empty when no step offers a choice of grasp.
+    """
+    out: list[str] = []
+
+    def walk(steps) -> None:
+        for st in steps:
+            g = [a for a in st.aps if a in GRASPS]
+            if len(g) >= 2:
+                out.extend(a for a in g if a not in out)
+            walk(st.children)
+
+    walk(grammar.spec(activity).steps)
+    return tuple(out)

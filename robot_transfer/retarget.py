@@ -40,6 +40,7 @@ from robot_transfer.types import (
     APParameters,
     APPlan,
     GripperCommand,
+    ObjectGeometry,
     Placement,
     RetargetConfig,
     RetargetError,
@@ -143,7 +144,8 @@ def _validate(segments: Sequence[Segment], T_table_object: np.ndarray, timestamp
 # the planner
 # ---------------------------------------------------------------------------------------------
 class _Planner:
-    def __init__(self, model: RobotModel, cfg: RetargetConfig, table: TableBox | None = None) -> None:
+    def __init__(self, model: RobotModel, cfg: RetargetConfig, table: TableBox | None = None,
+                 rack_posts: list[tuple[np.ndarray, float]] | None = None) -> None:
         self.m = model
         self.cfg = cfg
         # restarts are drawn here (seeded), not by the solver, so that plans are reproducible
@@ -157,8 +159,12 @@ class _Planner:
             self.coll = PandaCollisionModel(
                 model.ets, model.T_table_base, table, g.half_widths[0] if g.axially_symmetric else g.radius_m,
                 g.height_m, object_half_widths_m=None if g.axially_symmetric else g.half_widths)
+            if rack_posts:
+                self.coll.set_rack_posts(rack_posts)
         self.kin = BatchKinematics(model.ets) if cfg.optimise_trajectory else None
         self.grasping = False  # the AP being planned closes the gripper on the object
+        #: grasp AP index -> the alternative grasp executed instead ("" = the demonstrated one)
+        self.executed_grasp: dict[int, str] = {}
 
     # ---- collisions -----------------------------------------------------------------------
     def check_collisions(self, q: np.ndarray, width: np.ndarray | float, T_obj: np.ndarray | None,
@@ -425,7 +431,7 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
     T_obs = P.smooth_positions(T_filled, cfg.smooth_frames)
     if cfg.placement == "config" or not valid.any():
         table = PL.table_region(T_obs, valid, cfg.table_margin_m, include_xy=model.T_table_base[:2, 3])
-        plan = _plan_once(segs, T_raw, T_filled, T_obs, valid, ts, model, cfg, table)
+        plan = _plan_with_racks(segs, T_raw, T_filled, T_obs, valid, ts, model, cfg, table)
         return _with_placement(plan, "config" if placement_source is None else placement_source, table, 0, 1,
                                float("nan"))
     table = PL.table_region(T_obs, valid, cfg.table_margin_m)
@@ -435,7 +441,7 @@ def retarget(segments: Sequence[Segment], T_table_object: np.ndarray, timestamps
     for cand in ranked[:cfg.placement_tries]:
         n_tried += 1
         m = PL.placed(model, cand.T_table_base)
-        plan = _plan_once(segs, T_raw, T_filled, T_obs, valid, ts, m, cfg, table)
+        plan = _plan_with_racks(segs, T_raw, T_filled, T_obs, valid, ts, m, cfg, table)
         margin = _plan_margins(plan)[1]
         key = (sum(a.ok for a in plan.aps), margin if math.isfinite(margin) else -1.0)
         log.info("base candidate (%.2f, %.2f, %.0f deg): %d/%d APs planned", cand.x_m, cand.y_m,
@@ -471,11 +477,77 @@ def _with_placement(plan: RobotPlan, source: str, table: TableBox, n_cand: int, 
     return replace(plan, placement=pl)
 
 
+#: Planning passes with the rack posts of the previous pass's put-backs (see :func:`_plan_with_racks`).
+RACK_PASSES = 3
+
+
+def plan_rack_posts(plan: RobotPlan, geom: ObjectGeometry) -> list[tuple[np.ndarray, float]]:
+    """Rack posts (:func:`collision.rack_posts`) under every planned PUTBK of ``plan`` that ends
+    above the table: where the physics check puts them (:func:`physics.plan_supports`)."""
+    out: list[tuple[np.ndarray, float]] = []
+    for a in plan.aps:
+        if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start:
+            out += collision.rack_posts(geom, plan.T_table_object_plan[a.sample_end - 1])
+    return out
+
+
+def _same_posts(a: list[tuple[np.ndarray, float]], b: list[tuple[np.ndarray, float]], tol_m: float = 0.01) -> bool:
+    return len(a) == len(b) and all(np.linalg.norm(pa - pb) <= tol_m for (pa, _), (pb, _) in zip(a, b))
+
+
+def _plan_with_racks(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_obs: np.ndarray,
+                     valid: np.ndarray, ts: np.ndarray, model: RobotModel, cfg: RetargetConfig,
+                     table: TableBox) -> RobotPlan:
+    """Plan, then, where a PUTBK ends above the table (a rack), plan again with the rack's posts
+    in the collision model from the start (they stand there before the object is grasped; a
+    grasp or motion through one is then refused and another chosen, or the AP fails naming the
+    link and ``rack_post``). The posts depend on where the plan puts the object back, so this
+    repeats until the posts stay within 1 cm (at most :data:`RACK_PASSES` passes); if they still
+    moved, the last plan is checked against its own posts and the first AP whose samples hit
+    one is marked failed."""
+    plan = _plan_once(segs, T_raw, T_filled, T_obs, valid, ts, model, cfg, table)
+    if not (cfg.check_collisions and collision.supports(model.name, model.n)):
+        return plan
+    used: list[tuple[np.ndarray, float]] = []
+    for _ in range(RACK_PASSES):
+        posts = plan_rack_posts(plan, cfg.object)
+        if _same_posts(posts, used):
+            return plan
+        used = posts
+        plan = _plan_once(segs, T_raw, T_filled, T_obs, valid, ts, model, cfg, table, rack_posts=used)
+    posts = plan_rack_posts(plan, cfg.object)
+    if _same_posts(posts, used):
+        return plan
+    return _fail_on_posts(plan, model, cfg, table, posts)
+
+
+def _fail_on_posts(plan: RobotPlan, model: RobotModel, cfg: RetargetConfig, table: TableBox,
+                   posts: list[tuple[np.ndarray, float]]) -> RobotPlan:
+    """``plan`` with the first AP whose samples collide with ``posts`` marked failed."""
+    from dataclasses import replace
+
+    pl = _Planner(model, cfg, table, rack_posts=posts)
+    assert pl.coll is not None
+    aps = list(plan.aps)
+    for i, a in enumerate(aps):
+        if not a.ok or a.sample_end <= a.sample_start:
+            continue
+        sl = slice(a.sample_start, a.sample_end)
+        hit = pl.coll.first_collision(plan.q[sl], plan.gripper_width_m[sl], None, fixtures_only=True)
+        if hit is not None:
+            aps[i] = replace(a, status="failed", reason_code="collision",
+                             reason=f"{a.label}: {hit.link} collides with {hit.other} (the rack's posts under "
+                                    f"the planned put-back)")
+            break
+    return replace(plan, aps=tuple(aps))
+
+
 def _plan_once(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_obs: np.ndarray,
                valid: np.ndarray, ts: np.ndarray, model: RobotModel, cfg: RetargetConfig,
-               table: TableBox) -> RobotPlan:
-    """Plan the demonstration with the arm standing where ``model`` says."""
-    pl = _Planner(model, cfg, table)
+               table: TableBox, rack_posts: list[tuple[np.ndarray, float]] | None = None) -> RobotPlan:
+    """Plan the demonstration with the arm standing where ``model`` says (``rack_posts``: posts
+    in the collision model, :meth:`PandaCollisionModel.set_rack_posts`)."""
+    pl = _Planner(model, cfg, table, rack_posts)
     geom = cfg.object
     hold_w = min(cfg.gripper_open_m, 2 * geom.radius_m)
     open_w = min(cfg.gripper_open_m, 2 * geom.radius_m + cfg.gripper_clearance_m)
@@ -530,7 +602,7 @@ def _plan_once(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_o
                           status="ok", reason_code="", reason="", params=params, t_start_s=t_now,
                           duration_s=t_ap, sample_start=n_before, sample_end=n_after,
                           gripper=tuple(grip_cmds), min_manipulability=wmin, max_velocity_fraction=vmax,
-                          planning_s=time.perf_counter() - tic))
+                          planning_s=time.perf_counter() - tic, executed_grasp=pl.executed_grasp.get(i, "")))
         t_now += t_ap
         st = new_state
 
@@ -674,20 +746,22 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
     collision-free (:func:`_lookahead`), then the demonstrated hand (twisted for APTWH, plain
     otherwise), then the best manipulability. Returns ``(T_object_ee, q_pre, open width, hold
     width)``."""
-    cands = P.grasp_candidates_detailed(label, T_obj, model.shoulder_table, cfg.object, cfg.twist_rad,
-                                        open_max_m=cfg.gripper_open_m, clearance_m=GRASP_CLEARANCE_M,
-                                        approach_m=cfg.approach_distance_m)
-    if not cands:
+    # the demonstrated grasp's candidates, then those of the grasps the activity allows instead
+    labels = [label] + [g for g in cfg.grasp_alternatives if g != label and g in P.GRASPS]
+    cands_l = [(lab_c, cand) for lab_c in labels for cand in P.grasp_candidates_detailed(
+        lab_c, T_obj, model.shoulder_table, cfg.object, cfg.twist_rad, open_max_m=cfg.gripper_open_m,
+        clearance_m=GRASP_CLEARANCE_M, approach_m=cfg.approach_distance_m)]
+    if not cands_l:
         hx, hy = cfg.object.half_widths
         raise _Failure("too_wide", f"{label}: no grasp fits the gripper's {100 * cfg.gripper_open_m:.1f} cm opening "
                                    f"with both pads outside the object (body {200 * hx:.1f} x {200 * hy:.1f} cm)")
-    best: tuple[tuple[int, int, float], np.ndarray, np.ndarray, float, float, float, bool] | None = None
+    best: tuple[tuple[int, int, int, float], np.ndarray, np.ndarray, float, float, float, bool, str] | None = None
     first_fail: _Failure | None = None
     window = _held_window(pl.ctx[0], g_index) if (g_index >= 0 and pl.ctx is not None) else []
     n_total = _lookahead_total(pl.ctx[0], g_index) if window else 0
     if not any(pl.ctx[0][j].label in P.ROTATIONS for j in window):
         n_total = 0  # nothing to turn: no direction search
-    for cand in cands:
+    for lab_c, cand in cands_l:
         T_oe, is_tw, w_open, w_hold = cand.T_object_ee, cand.twisted, cand.open_width_m, cand.hold_width_m
         T_grasp = T_obj @ T_oe
         T_pre = P.pre_pose(T_grasp, cfg.approach_distance_m)
@@ -743,13 +817,17 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
                         break
                 if n_look >= n_total:
                     break
-        score = (n_look, int(is_tw == twisted), w)
+        score = (n_look, int(lab_c == label), int(is_tw == twisted), w)
         if best is None or score > best[0]:
-            best = (score, T_oe, q_pre, w_open, w_hold, yaw, pivot)
+            best = (score, T_oe, q_pre, w_open, w_hold, yaw, pivot, lab_c)
     if best is None:
         assert first_fail is not None
         raise first_fail
     pl.pivot_tcp = {j: best[6] for j in window}
+    if best[7] != label:
+        log.info("%s: executed as %s (an alternative the activity allows; it keeps %d of %d keyframes of "
+                 "the manipulation feasible)", label, best[7], best[0][0], n_total)
+    pl.executed_grasp[g_index] = best[7] if best[7] != label else ""
     if best[5] != 0.0 and pl.ctx is not None:
         segs_c, params_c, T_obs_c = pl.ctx
         params_c[:] = _turned_params(params_c, window, segs_c, best[5])  # the plan's own parameters

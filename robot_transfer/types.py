@@ -107,6 +107,16 @@ class ObjectGeometry:
     handle_half_width_m, tool_end_half_width_m : float
         Half width of the handle / tool-end part across the gripper's closing direction: the
         opening of GRHDL / GRTUE is twice this plus the clearance.
+    tool_grip_point : (3,) tuple of float or None
+        Where a parallel gripper closes for GRTUE instead of ``tool_end_point`` (object frame):
+        the demonstrated tool-end point slid along the handle towards the object's centre of
+        mass (as far as the handle goes). A human hand wraps the handle's end and carries the
+        tool's weight with the palm; two 2 cm pads hold it only by torsional friction about the
+        closing axis, which cannot carry a hammer's gravity torque 13 cm from its centre of mass.
+        None: GRTUE closes on ``tool_end_point``.
+    tool_grip_half_width_m : float or None
+        Half width of the handle at ``tool_grip_point`` across the closing direction (None:
+        ``tool_end_half_width_m``).
     """
 
     height_m: float = 0.10
@@ -121,6 +131,8 @@ class ObjectGeometry:
     handle_half_width_m: float = 0.012
     tool_end_half_width_m: float = 0.012
     top_half_widths_m: tuple[float, float] | None = None
+    tool_grip_point: tuple[float, float, float] | None = None
+    tool_grip_half_width_m: float | None = None
 
     @property
     def half_widths(self) -> tuple[float, float]:
@@ -148,7 +160,13 @@ class ObjectGeometry:
         if not (self.height_m > 0 and self.radius_m > 0):
             raise RetargetError(f"ObjectGeometry: expected positive height and radius, got "
                                 f"{self.height_m}, {self.radius_m}")
-        for nm in ("handle_point", "tool_end_point"):
+        if self.tool_grip_half_width_m is not None and not (
+                math.isfinite(float(self.tool_grip_half_width_m)) and float(self.tool_grip_half_width_m) > 0):
+            raise RetargetError(f"ObjectGeometry.tool_grip_half_width_m: expected a positive half width or None, "
+                                f"got {self.tool_grip_half_width_m}")
+        for nm in ("handle_point", "tool_end_point", "tool_grip_point"):
+            if getattr(self, nm) is None and nm == "tool_grip_point":
+                continue
             v = tuple(float(x) for x in getattr(self, nm))
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
                 raise RetargetError(f"ObjectGeometry.{nm}: expected 3 finite numbers, got {v}")
@@ -231,6 +249,13 @@ class RetargetConfig:
         Resolve the redundancy of each Cartesian phase over all its samples at once
         (:mod:`robot_transfer.trajectory_opt`), starting from the frame-by-frame IK; when the
         frame-by-frame IK fails the optimiser is tried from a limit-free initialisation.
+    grasp_alternatives : tuple of str
+        Grasp APs the demonstrated activity allows in place of the demonstrated grasp (its
+        grammar's choice at that step, :func:`robot_transfer.grasp_alternatives`). The planner
+        executes one of them instead only when it keeps more of the following manipulation
+        reachable and collision-free than every candidate of the demonstrated grasp (or the
+        demonstrated grasp has no candidate that fits the gripper); the AP keeps its label and
+        records the substitute in :attr:`APPlan.executed_grasp`. Empty: the demonstrated grasp only.
     """
 
     T_table_base: Any = field(default_factory=lambda: base_pose())
@@ -267,8 +292,10 @@ class RetargetConfig:
     check_collisions: bool = True
     collision_stride: int = 2
     optimise_trajectory: bool = True
+    grasp_alternatives: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "grasp_alternatives", tuple(str(g) for g in self.grasp_alternatives))
         if self.placement not in ("config", "auto"):
             raise RetargetError(f"RetargetConfig.placement: expected 'config' or 'auto', got {self.placement!r}")
         for nm in ("placement_tries", "collision_stride"):
@@ -321,7 +348,7 @@ class RetargetConfig:
         d = dict(d)
         d["object"] = ObjectGeometry(**{k: tuple(v) if isinstance(v, list) else v
                                         for k, v in d.get("object", {}).items()})
-        for k in ("person_position", "q_rest"):
+        for k in ("person_position", "q_rest", "grasp_alternatives"):
             if isinstance(d.get(k), list):
                 d[k] = tuple(d[k])
         return cls(**d)
@@ -501,6 +528,9 @@ class APPlan:
         Largest |qd| / qd_max along the AP's path.
     planning_s : float
         Wall-clock time spent planning this AP (s; informative only).
+    executed_grasp : str
+        For a grasp AP: the grasp the plan executes instead of the demonstrated one (one of
+        :attr:`RetargetConfig.grasp_alternatives`); ``""`` when it executes the demonstrated one.
     """
 
     index: int
@@ -519,6 +549,7 @@ class APPlan:
     min_manipulability: float = float("nan")
     max_velocity_fraction: float = float("nan")
     planning_s: float = 0.0
+    executed_grasp: str = ""
 
     @property
     def ok(self) -> bool:
@@ -533,7 +564,7 @@ class APPlan:
             "sample_end": self.sample_end, "gripper": [g.to_dict() for g in self.gripper],
             "min_manipulability": _num(self.min_manipulability),
             "max_velocity_fraction": _num(self.max_velocity_fraction),
-            "planning_s": float(self.planning_s),
+            "planning_s": float(self.planning_s), "executed_grasp": self.executed_grasp,
         }
 
 

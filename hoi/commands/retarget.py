@@ -160,8 +160,10 @@ def object_geometry(obj_class: str | None) -> ObjectGeometry:
     grasps = getattr(obj, "grasps", {}) or {}
     v = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
     if len(v) >= 8:
+        f = np.asarray(getattr(obj, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
         kw.update(mesh_grasp_geometry(v, float(obj.height_m), {
-            ap: np.asarray(grasps[ap].T_object_palm)[:3, 3] for ap in ("GRHDL", "GRTUE") if ap in grasps}))
+            ap: np.asarray(grasps[ap].T_object_palm)[:3, 3] for ap in ("GRHDL", "GRTUE") if ap in grasps},
+            centre_of_mass=mesh_centre_of_mass(v, f) if len(f) else None))
     else:
         for ap, key in (("GRHDL", "handle_point"), ("GRTUE", "tool_end_point")):
             if ap in grasps:
@@ -169,8 +171,78 @@ def object_geometry(obj_class: str | None) -> ObjectGeometry:
     return ObjectGeometry(**kw)
 
 
-def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict[str, np.ndarray]
-                        ) -> dict[str, Any]:
+def mesh_centre_of_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Centre of mass (3,) of a uniform solid mesh (its convex hull's where the mesh is not
+    watertight), object frame (m)."""
+    import trimesh
+
+    m = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), process=False)
+    if not m.is_watertight:
+        m = m.convex_hull
+    return np.asarray(m.center_mass, dtype=np.float64)
+
+
+#: Step (m) of the walk along a tool's handle from its end towards the centre of mass.
+GRIP_WALK_STEP_M = 0.005
+#: Half length (m) along the handle of the section the pads close on (the pads are 2 cm long).
+GRIP_SECTION_HALF_M = 0.02
+
+
+def tool_grip_point(vertices: np.ndarray, tool_end: np.ndarray, half_width_m: float,
+                    centre_of_mass: np.ndarray) -> tuple[np.ndarray, float]:
+    """The point on a tool's handle nearest its centre of mass, walking from the tool end.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (V, 3)
+        Mesh vertices (object frame, m).
+    tool_end : ndarray, shape (3,)
+        The tool-end grasp point (on the handle).
+    half_width_m : float
+        The handle's half width there across the closing axis (m).
+    centre_of_mass : ndarray, shape (3,)
+
+    Returns
+    -------
+    point : ndarray, shape (3,)
+        Centre of the handle's section at the farthest step (``GRIP_WALK_STEP_M``) towards the
+        centre of mass's projection on the handle line whose section (``GRIP_SECTION_HALF_M``
+        either side along the handle) is still the handle: no wider than 1.3 times (+ 5 mm) the
+        end's width across the closing axis, nor in height.
+    half_width : float
+        The handle's half width there across the closing axis.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    q0 = np.asarray(tool_end, dtype=np.float64)
+    e = np.array([q0[0], q0[1], 0.0])
+    e = e / np.linalg.norm(e) if np.linalg.norm(e) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    y = np.array([-e[1], e[0], 0.0])
+    s_com = float((np.asarray(centre_of_mass) - q0) @ e)  # negative: towards the centre
+
+    def section(p: np.ndarray) -> np.ndarray:
+        return v[np.abs((v - p) @ e) <= GRIP_SECTION_HALF_M]
+
+    ref = section(q0)
+    if len(ref) < 4 or s_com >= 0:
+        return q0, half_width_m
+    h_ref = float(np.ptp(ref[:, 2]))
+    w_lim = max(1.3 * 2 * half_width_m, 2 * half_width_m + 0.005)
+    best, best_hw = q0, half_width_m
+    for s in np.arange(-GRIP_WALK_STEP_M, s_com - 1e-9, -GRIP_WALK_STEP_M):
+        p = q0 + s * e
+        loc = section(p)
+        if len(loc) < 4 or float(np.ptp(loc @ y)) > w_lim or float(np.ptp(loc[:, 2])) > max(1.3 * h_ref, h_ref + 0.005):
+            break  # the head (or nothing) begins: the last handle point is the grip
+        narrow = loc[np.abs((loc - p) @ e) <= 0.01]
+        narrow = narrow if len(narrow) >= 4 else loc
+        c = 0.5 * (narrow.min(axis=0) + narrow.max(axis=0))
+        best = p - ((p - c) @ y) * y - ((p - c) @ np.array([0.0, 0.0, 1.0])) * np.array([0.0, 0.0, 1.0])
+        best_hw = float(max(0.004, 0.5 * np.ptp(narrow @ y)))
+    return best, best_hw
+
+
+def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict[str, np.ndarray],
+                        centre_of_mass: np.ndarray | None = None) -> dict[str, Any]:
     """Grasp geometry of an object mesh for :class:`~robot_transfer.types.ObjectGeometry`.
 
     Parameters
@@ -191,7 +263,9 @@ def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict
         surface, a gripper closes on the part itself); ``handle_half_width_m`` /
         ``tool_end_half_width_m``: that part's half width across the gripper's closing axis
         (horizontal, perpendicular to the point's direction from the axis). No handle:
-        ``handle_point`` on the axis (GRHDL then grasps the body's side).
+        ``handle_point`` on the axis (GRHDL then grasps the body's side). With
+        ``centre_of_mass`` ((3,), object frame) and a GRTUE palm point: ``tool_grip_point`` /
+        ``tool_grip_half_width_m`` (:func:`tool_grip_point`).
     """
     v = np.asarray(vertices, dtype=np.float64)
     band = np.abs(v[:, 2]) <= 0.35 * height_m
@@ -217,6 +291,11 @@ def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict
         c = 0.5 * (loc.min(axis=0) + loc.max(axis=0))
         out[key] = tuple(float(x) for x in c)
         out[wkey] = float(max(0.004, 0.5 * (np.ptp(loc @ y))))
+        if ap == "GRTUE" and centre_of_mass is not None:
+            gp, ghw = tool_grip_point(v, c, out[wkey], centre_of_mass)
+            if np.linalg.norm(gp - c) > 1e-6:
+                out["tool_grip_point"] = tuple(float(x) for x in gp)
+                out["tool_grip_half_width_m"] = ghw
     return out
 
 
