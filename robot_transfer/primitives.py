@@ -456,14 +456,20 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         y = np.cross(a, e)
         y = y / np.linalg.norm(y)
         hw = geom.tool_end_half_width_m if geom.tool_grip_half_width_m is None else geom.tool_grip_half_width_m
+        # the pads come down on both sides of the handle: open wide (TOOL_APPROACH_CLEARANCE_M a
+        # side) so that a handle that is not a prism (tapered, curved) does not meet a pad
+        w_open = min(open_max_m, 2 * hw + 2 * max(clearance_m, TOOL_APPROACH_CLEARANCE_M))
         for tilt in (0.0, 30.0, -30.0):  # the approach tilted about the closing axis: fingers stay across
-            out.append((_frame(rotvec_to_matrix(y * math.radians(tilt)) @ -a, y, p),
-                        min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)))
+            out.append((_frame(rotvec_to_matrix(y * math.radians(tilt)) @ -a, y, p), w_open, min(open_max_m, 2 * hw)))
     else:
         raise ValueError(f"grasp_candidates: expected one of {sorted(GRASPS)}, got {label!r}")
     Tinv = invert(T_table_object)
     plain = [GraspCandidate(Tinv @ T, False, wo, wh) for T, wo, wh in out]
     return plain + [GraspCandidate(Tinv @ T @ _rz(twist_rad), True, wo, wh) for T, wo, wh in out]
+
+
+#: Gap (m) between each open pad and a tool's handle on the GRTUE approach from above.
+TOOL_APPROACH_CLEARANCE_M = 0.012
 
 
 def pre_pose(T_table_ee: np.ndarray, distance_m: float) -> np.ndarray:

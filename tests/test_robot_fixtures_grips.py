@@ -122,6 +122,8 @@ def test_grtue_closes_at_the_grip_point_when_the_geometry_has_one() -> None:
     for cand in c:
         np.testing.assert_allclose(cand.T_object_ee[:3, 3], (0.01, 0.0, 0.0), atol=1e-9)
         assert abs(cand.hold_width_m - 0.022) < 1e-9
+        # the pads open wide of the handle on the way down (a tapered handle's envelope)
+        assert abs(cand.open_width_m - (0.022 + 2 * P.TOOL_APPROACH_CLEARANCE_M)) < 1e-9
         # the fingers still close across the handle (the object's y)
         assert abs(cand.T_object_ee[1, 1]) > 0.8 or abs(cand.T_object_ee[1, 0]) > 0.8
     plain = ObjectGeometry(**{**{k: getattr(geom, k) for k in geom.__dataclass_fields__}, "tool_grip_point": None})
