@@ -164,6 +164,7 @@ def main() -> int:
     ap.add_argument("--robot", default="Panda")
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     ap.add_argument("--no-write", action="store_true", help="do not write the result file")
+    ap.add_argument("--suffix", default="", help="appended to the results file name (a rerun of a reported seed)")
     args = ap.parse_args()
     load_robot(args.robot)  # import + reach estimate outside the timings
     demos = make_demos(args.demos, args.seed)
@@ -191,7 +192,7 @@ def main() -> int:
     if not args.no_write:
         from _results import write_result
 
-        write_result(f"retarget_seed{args.seed}", out, args.out_dir, seeds=[args.seed], command=sys.argv)
+        write_result(f"retarget_seed{args.seed}{args.suffix}", out, args.out_dir, seeds=[args.seed], command=sys.argv)
     print(json.dumps(out))
     return 0
 

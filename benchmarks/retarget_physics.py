@@ -74,6 +74,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--activities", default="", help="comma-separated subset (default: all)")
     ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/")
+    ap.add_argument("--suffix", default="", help="appended to the results file name (a rerun of a reported seed)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     g = Grammar.thesis()
@@ -163,7 +164,8 @@ def main() -> int:
         "grip_force_n": {o: cfg_p.grip_force_for(meshes[o].mass_kg) for o in meshes},
     }
     if not args.no_write:
-        write_result("retarget_physics" if args.seed == 2024 else f"retarget_physics_seed{args.seed}", out,
+        write_result(("retarget_physics" if args.seed == 2024 else f"retarget_physics_seed{args.seed}")
+                     + args.suffix, out,
                      seeds=[args.seed], command=sys.argv)
     print(json.dumps(out))
     return 0
