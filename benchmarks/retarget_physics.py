@@ -47,6 +47,7 @@ from robot_transfer import RetargetConfig, load_robot, retarget  # noqa: E402
 from robot_transfer.demo import DemoSpec, synthetic_demonstration  # noqa: E402
 from robot_transfer.physics import simulate  # noqa: E402
 from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, object_mass_kg  # noqa: E402
+from robot_transfer.primitives import grasp_alternatives  # noqa: E402
 from tracking.objects import load_object  # noqa: E402
 
 
@@ -73,6 +74,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--activities", default="", help="comma-separated subset (default: all)")
     ap.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/")
+    ap.add_argument("--suffix", default="", help="appended to the results file name (a rerun of a reported seed)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     g = Grammar.thesis()
@@ -102,7 +104,8 @@ def main() -> int:
             ds = demo_spec(rng, aps, float(models[obj].height_m))
             segs, T, ts = synthetic_demonstration(aps, ds)
             c0 = time.process_time()
-            plan = retarget(segs, T, ts, config=RetargetConfig(object=geoms[obj], placement="auto"))
+            plan = retarget(segs, T, ts, config=RetargetConfig(object=geoms[obj], placement="auto",
+                                                               grasp_alternatives=grasp_alternatives(g, spec.name)))
             c1 = time.process_time()
             res = simulate(plan, meshes[obj], cfg_p, render=False)
             c2 = time.process_time()
@@ -124,7 +127,8 @@ def main() -> int:
             demos.append({"activity": spec.name, "object": obj, "aps": aps, "planned": plan.ok, "physics_ok": res.ok,
                           "first_failure": None if first is None else
                           {"label": first.label, "reason_code": first.reason_code, "reason": first.reason},
-                          "sim_time_s": res.sim_time_s, "sim_cpu_s": c2 - c1})
+                          "sim_time_s": res.sim_time_s, "sim_cpu_s": c2 - c1,
+                          "executed_grasps": {a.label: a.executed_grasp for a in plan.aps if a.executed_grasp}})
             print(f"{spec.name:9} {obj:14} planned={plan.ok!s:5} physics={res.ok!s:5} "
                   f"{'' if first is None else first.label + ': ' + first.reason_code + ': ' + first.reason[:90]}",
                   flush=True)
@@ -160,7 +164,8 @@ def main() -> int:
         "grip_force_n": {o: cfg_p.grip_force_for(meshes[o].mass_kg) for o in meshes},
     }
     if not args.no_write:
-        write_result("retarget_physics" if args.seed == 2024 else f"retarget_physics_seed{args.seed}", out,
+        write_result(("retarget_physics" if args.seed == 2024 else f"retarget_physics_seed{args.seed}")
+                     + args.suffix, out,
                      seeds=[args.seed], command=sys.argv)
     print(json.dumps(out))
     return 0
