@@ -52,11 +52,12 @@ bench: $(STAMP)
 	$(PY) benchmarks/model_load.py --frames 100000 --repeat 3
 	$(PY) benchmarks/real_scenes.py
 	$(PY) benchmarks/mobility.py --seeds 41 42 43 44 45
-	$(PY) benchmarks/retarget.py --demos 40 --seed 6103                         # retarget_seed6103.json
-	$(PY) benchmarks/retarget.py --demos 40 --seed 6104                         # retarget_seed6104.json
-	$(PY) benchmarks/retarget_physics.py --seed 6103                            # retarget_physics_seed6103.json
-	$(PY) benchmarks/retarget_physics.py --seed 6104                            # retarget_physics_seed6104.json
-	$(PY) benchmarks/retarget_physics.py --seed 6105 --per-activity 5           # retarget_physics_seed6105.json
+	$(PY) benchmarks/retarget.py --demos 40 --seed 6201                         # retarget_seed6201.json
+	$(PY) benchmarks/retarget.py --demos 40 --seed 6202                         # retarget_seed6202.json
+	$(PY) benchmarks/retarget.py --demos 40 --seed 6103 --suffix _pass5         # retarget_seed6103_pass5.json
+	$(PY) benchmarks/retarget_physics.py --seed 6201                            # retarget_physics_seed6201.json
+	$(PY) benchmarks/retarget_physics.py --seed 6202                            # retarget_physics_seed6202.json
+	$(PY) benchmarks/retarget_physics.py --seed 6103 --suffix _pass5            # retarget_physics_seed6103_pass5.json
 	$(PY) benchmarks/activity_accuracy.py --quick --seeds $(ACC_SEEDS) --out $(BENCH_TMP)/aa_quick  # activity_accuracy_quick.json
 	$(PY) benchmarks/activity_accuracy.py --seeds $(ACC_SEEDS) --train-sets 3 --out $(BENCH_TMP)/aa_sets3  # activity_accuracy_sets3.json
 	$(PY) benchmarks/perception_calibration.py --seeds $(ACC_SEEDS) --views 10   # perception_calibration.json
