@@ -19,7 +19,7 @@ RAITL / LWRTL              the observed rigid displacement (height change and ro
 SHAKE                      sinusoidal oscillation with the observed amplitude, count and axis
 MVTOU                      line towards ``person_position`` over the observed distance
 PERLTGR                    the TCP holds still while the gripper squeezes and releases
-RELSE                      the gripper opens
+RELSE                      the gripper opens fully, then the open hand backs off 3 cm along the approach axis
 RETRT                      back-off along the approach axis, then a joint move to the rest pose
 =========================  =====================================================================
 

@@ -934,7 +934,16 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
     elif lab == "RELSE":
         open_w = cfg.gripper_open_m  # fully open: the object may have turned in the hand
         ns.grasped, ns.T_obj_ee, ns.gripper_m = False, None, open_w
-        return [_Phase("hold", 1.0, gripper=[(0.0, open_w, "open")])], ns
+        phases = [_Phase("hold", 0.5 if cfg.release_backoff_m > 0 else 1.0, gripper=[(0.0, open_w, "open")])]
+        if cfg.release_backoff_m > 0:
+            # the fingers have opened and stopped (the hold); then the open hand backs off along
+            # its approach axis until the pads are off the object's surface: opened in place, a
+            # pad tip or face the object settles against when let go stays in contact
+            T_off = P.pre_pose(T_ee_now, cfg.release_backoff_m)
+            off = _line(T_ee_now, T_off)
+            phases.append(_Phase("cartesian", 0.5, fingers_touch=True,
+                                 path=lambda s: (off(s), np.repeat(To0[None], len(s), 0))))
+        return phases, ns
     elif lab == "RETRT":
         phases = []
         if not st.grasped:

@@ -192,6 +192,12 @@ class RetargetConfig:
         Stand-off of the pre-grasp pose along the approach axis.
     retreat_distance_m : float
         Back-off along the approach axis after RELSE, before the joint move to rest.
+    release_backoff_m : float
+        Part of the release itself: once the fingers have opened to ``gripper_open_m`` (and
+        stopped), RELSE backs the open hand off this far along its approach axis, so that the
+        pads leave the object's surface before the release is judged (an object about as wide as
+        the 8 cm stroke, or one that settles against a pad's tip when let go, otherwise stays
+        in contact with the open pads). More than a pad's length (2.2 cm); 0 = open in place.
     via_height_m : float
         Free moves to and from the object go through a pose this far above the pre-grasp (and
         above the back-off pose on retreat), with a straight vertical line in between; 0 = direct.
@@ -264,6 +270,7 @@ class RetargetConfig:
     object: ObjectGeometry = field(default_factory=ObjectGeometry)
     approach_distance_m: float = 0.10
     retreat_distance_m: float = 0.10
+    release_backoff_m: float = 0.03
     via_height_m: float = 0.10
     twist_rad: float = math.pi
     min_person_distance_m: float = 0.15
@@ -325,7 +332,7 @@ class RetargetConfig:
         for nm in ("ik_ilimit", "ik_slimit", "smooth_frames"):
             if int(getattr(self, nm)) < 1:
                 raise RetargetError(f"RetargetConfig.{nm}: expected >= 1, got {getattr(self, nm)}")
-        for nm in ("approach_distance_m", "retreat_distance_m", "via_height_m", "min_manipulability",
+        for nm in ("approach_distance_m", "retreat_distance_m", "release_backoff_m", "via_height_m", "min_manipulability",
                    "min_person_distance_m", "gripper_clearance_m", "squeeze_m"):
             if getattr(self, nm) < 0:
                 raise RetargetError(f"RetargetConfig.{nm}: expected >= 0, got {getattr(self, nm)}")
