@@ -355,3 +355,53 @@ def test_fingers_are_coupled_and_grip_force_follows_the_mass() -> None:
         sim.set_ctrl(q0, np.zeros(7), 0.02)
         sim.step()
     assert abs(d.qpos[7] - d.qpos[8]) < 1e-3, d.qpos[7:9]  # independent fingers: only the left one opens
+
+
+def test_release_backs_the_open_hand_off_so_no_pad_touches_the_mug() -> None:
+    """A mug put down by a side grasp (the POUR demo of development seed 2024 that failed RELSE):
+    opened in place to the full 8 cm stroke, the mug settles against a pad's tip (a pad still
+    touches it at the end of RELSE: ``not_released``); with the release's back-off along the
+    approach axis (``release_backoff_m``, the default) the pads leave its surface and every AP,
+    RELSE and RETRT included, succeeds. The planned release: the fingers open at its start and the
+    TCP ends ``release_backoff_m`` behind where it opened, along the approach axis."""
+    from activity.grammar import Grammar
+    from hoi.commands.retarget import object_geometry
+    from robot_transfer import RetargetConfig
+    from robot_transfer.primitives import grasp_alternatives
+    from robot_transfer.physics import simulate
+    from robot_transfer.physics_coacd import convex_parts
+    from robot_transfer.physics_types import ObjectMesh, object_mass_kg
+    from robot_transfer.robot import load_robot
+    from tracking.objects import load_object
+
+    m = load_object("mug")
+    mug = ObjectMesh(m.vertices, m.faces, name="mug", mass_kg=object_mass_kg("mug"))
+    parts = convex_parts(mug, threshold=0.08, max_hulls=12)
+    aps = ["APTWH", "GRMID", "LIFT", "TILT", "UNTLT", "PUTBK", "RELSE", "RETRT"]
+    spec = DemoSpec(position_xy=(-0.0788840923599741, -0.33701957299040086), yaw_rad=-2.0054431241815376,
+                    object_height_m=float(m.height_m), ap_duration_s=1.231576270027221, lift_m=0.1003543099648458,
+                    tilt_rad=1.3146790142751223, tilt_axis_object=(1.0, 0.0, 0.0),
+                    putback_offset_xy=(-0.06882114199872845, -0.021818536792040964))
+    segs, T, ts = synthetic_demonstration(aps, spec)
+    geom = object_geometry("mug")
+    alts = grasp_alternatives(Grammar.thesis(), "POUR")
+    cfg = PhysicsConfig(strip_frames=0)
+    results = {}
+    for backoff in (0.0, None):
+        rc = RetargetConfig(object=geom, placement="auto", grasp_alternatives=alts)
+        if backoff is not None:
+            rc = replace(rc, release_backoff_m=backoff)
+        plan = retarget(segs, T, ts, config=rc)
+        assert plan.ok, plan.summary()
+        results[backoff] = (plan, simulate(plan, mug, cfg, parts=parts, render=False))
+    old = results[0.0][1].aps[6]
+    assert old.label == "RELSE" and old.reason_code == "not_released", old.reason
+    plan, res = results[None]
+    assert [a.reason_code for a in res.aps] == [""] * len(aps), [a.reason for a in res.aps]
+    rel = plan.aps[6]
+    assert [g.action for g in rel.gripper] == ["open"] and rel.gripper[0].width_m == pytest.approx(0.08)
+    robot = load_robot("Panda", plan.T_table_base)
+    T0, T1 = robot.fk(plan.q[rel.sample_start - 1]), robot.fk(plan.q[rel.sample_end - 1])
+    back = T0[:3, 3] - T1[:3, 3]
+    assert np.linalg.norm(back) == pytest.approx(RetargetConfig().release_backoff_m, abs=2e-3)
+    assert back @ T0[:3, 2] == pytest.approx(np.linalg.norm(back), abs=2e-3)  # along the approach axis
