@@ -367,10 +367,10 @@ def test_release_backs_the_open_hand_off_so_no_pad_touches_the_mug() -> None:
     from activity.grammar import Grammar
     from hoi.commands.retarget import object_geometry
     from robot_transfer import RetargetConfig
-    from robot_transfer.primitives import grasp_alternatives
     from robot_transfer.physics import simulate
     from robot_transfer.physics_coacd import convex_parts
     from robot_transfer.physics_types import ObjectMesh, object_mass_kg
+    from robot_transfer.primitives import grasp_alternatives
     from robot_transfer.robot import load_robot
     from tracking.objects import load_object
 
