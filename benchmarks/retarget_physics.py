@@ -16,8 +16,9 @@ planned ones actually succeed. Per activity and per AP: success rates and failur
 Goal (issue #17): ``physics_rate >= 0.9`` per activity.
 
 Seeds: 2024 and 5150 are development seeds (the contact model, the finger coupling, the
-interpolation and the handover receiver were developed on them); report on seeds never used
-while developing (6101, 6102).
+interpolation and the handover receiver were developed on them), later passes also developed on
+6101 and 6102; report on seeds never used while developing (pass 5: 6201, 6202; pass 6, the
+release back-off: 6301, 6302).
 
     .venv/bin/python benchmarks/retarget_physics.py [--per-activity 3] [--seed 2024]
 """
