@@ -23,9 +23,15 @@ Pipeline of :func:`detect_hand` for one frame:
 5. **Rejection**: faces (OpenCV's frontal-face Haar cascade on the colour image: a candidate
    mostly inside a face box is dropped), blobs too small or too large for a hand, and blobs
    whose "wrist" is wider than an arm (walls, bodies, table edges).
+   With colour, a skin blob whose depth region continues into a large non-skin piece (a sleeve,
+   the body: :func:`_sleeve`) enters from there instead: a bare forearm and its hand are one
+   skin blob whose hand is the end away from the sleeve, wherever the border is (without a
+   waist the hand is cut ``hand_length_m`` from that end), and a "hand" that runs out of the
+   top of the image (a neck above the torso) is rejected.
 6. **Choice**: a hint (:class:`~perception.types.HandHint`) keeps only candidates near the given
-   palm position or overlapping the given ROI; then arm-attached candidates (their depth region
-   touches the image border) come before floating ones, and the nearest to the camera wins.
+   palm position or overlapping the given ROI; then hand-shaped candidates come first, among
+   them arm-attached ones (on the border or sleeved) count ``attached_bonus_m`` nearer, and the
+   nearest to the camera wins.
 
 Conventions
 -----------
@@ -127,6 +133,10 @@ class HandDetectionConfig:
         Times a too-large depth region is re-split with halved depth-jump tolerances.
     max_tips : int
         Extremities tried as fingertips in a region larger than a hand (2 in a hand-sized one).
+    min_sleeve_area_m2 : float
+        Colour mode: the largest non-skin piece of a skin blob's depth region that touches the
+        blob (a sleeve, the body) counts as the arm the hand enters from when at least this
+        large; the fingertip is then sought from it, not from the image border.
     """
 
     min_height_m: float = 0.004
@@ -155,6 +165,7 @@ class HandDetectionConfig:
     attached_bonus_m: float = 0.05
     max_splits: int = 2
     max_tips: int = 4
+    min_sleeve_area_m2: float = 0.004
 
     def __post_init__(self) -> None:
         for name in ("max_height_m", "max_distance_m", "depth_jump_abs_m", "hand_length_m",
@@ -520,9 +531,36 @@ def _argmax_mask(values: np.ndarray, where: np.ndarray) -> np.ndarray | None:
     return out
 
 
+def _sleeve(blob: np.ndarray, graph: np.ndarray, px_area: np.ndarray,
+            cfg: HandDetectionConfig) -> np.ndarray | None:
+    """The non-skin part of a skin blob's depth region that the arm enters from, or None.
+
+    ``graph`` is the blob joined with its depth region (full-size bool masks). Of the
+    8-connected pieces of ``graph & ~blob`` that touch the blob, the largest by area (m^2,
+    ``px_area``) is the sleeve (or the body the bare arm hangs from) when it is at least
+    ``cfg.min_sleeve_area_m2``: a bare forearm and the hand are one skin blob, and the hand is
+    its end *away* from the sleeve, wherever the image border lies.
+    """
+    rest = graph & ~blob
+    if not rest.any():
+        return None
+    n, lab = cv2.connectedComponents(rest.astype(np.uint8), connectivity=8)
+    ring = cv2.dilate(blob.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & rest
+    touching = np.unique(lab[ring])
+    touching = touching[touching > 0]
+    if len(touching) == 0:
+        return None
+    area = np.bincount(lab.ravel(), weights=px_area.ravel(), minlength=n)
+    best = int(touching[np.argmax(area[touching])])
+    if area[best] < cfg.min_sleeve_area_m2:
+        return None
+    return lab == best
+
+
 def _extract(blob: np.ndarray, graph: np.ndarray, pts: np.ndarray, px_area: np.ndarray,
              bdist: np.ndarray, cfg: HandDetectionConfig, border_px: int, n_tips: int,
-             armless: bool = False) -> tuple[bool, list[tuple[np.ndarray, np.ndarray, float, float, bool]]]:
+             armless: bool = False, sleeve: np.ndarray | None = None,
+             ) -> tuple[bool, list[tuple[np.ndarray, np.ndarray, float, float, bool]]]:
     """Tips, wrist cuts and arms of one candidate blob (all arrays are crops).
 
     The first tip is the blob pixel farthest (geodesically) from the *entry*: the pixels of its
@@ -534,12 +572,21 @@ def _extract(blob: np.ndarray, graph: np.ndarray, pts: np.ndarray, px_area: np.n
     off the border whose part past the cut falls into several pieces (the other fingers, the tip
     being one fingertip) is a hand without an arm: all of it.
 
+    With a ``sleeve`` (a crop mask from :func:`_sleeve`: the non-skin arm or body the skin blob
+    continues into), the entry is the sleeve instead of the border: the arm enters there, the
+    blob counts as attached, the first tip is the blob's end farthest from the sleeve, and the
+    hypothesis counts as hand-shaped (without a waist it is cut ``hand_length_m`` from the tip).
+
     Returns (attached, [(hand, arm, cut_m, wrist_width_m, wrist_found), ...]).
     """
     tol_abs, tol_rel = 1.5 * cfg.depth_jump_abs_m, 1.5 * cfg.depth_jump_rel
     gb = bdist[graph]
-    attached = bool(gb.min() <= border_px)
-    entry = graph & (bdist <= gb.min() + border_px)
+    if sleeve is not None and sleeve.any():
+        attached = True
+        entry = sleeve & graph
+    else:
+        attached = bool(gb.min() <= border_px)
+        entry = graph & (bdist <= gb.min() + border_px)
     d_far = np.where(blob, _geodesic(graph, pts, entry, tol_abs, tol_rel), np.inf)
     out = []
     for k in range(n_tips):
@@ -549,6 +596,10 @@ def _extract(blob: np.ndarray, graph: np.ndarray, pts: np.ndarray, px_area: np.n
         d_tip = _geodesic(blob, pts, tip, tol_abs, tol_rel)
         d_far = np.minimum(d_far, d_tip)
         cut, wrist_w, found = _wrist_cut(d_tip, px_area, cfg)
+        if sleeve is not None and attached:
+            # the arm is known (the sleeve): a hand-shaped candidate whether or not its width
+            # profile shows a waist (without one the cut is ``hand_length_m`` from the tip)
+            found = True
         hand = blob & (d_tip <= cut)
         arm = blob & (d_tip > cut) & (d_tip <= cut + 0.35)
         n, lab = cv2.connectedComponents(hand.astype(np.uint8), connectivity=8)
@@ -820,15 +871,19 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
             continue
         # the blob's depth region: the arm that carries it (colour mode)
         graph = blob
-        if prob is not None and bdist[blob].min() > border_px:
+        if prob is not None:
             rid, cnt = np.unique(regions[blob & (regions > 0)], return_counts=True)
             if len(rid):
                 graph = blob | (regions == rid[np.argmax(cnt)])
+        sleeve = _sleeve(blob, graph, px_area, cfg) if prob is not None else None
+        if sleeve is None and prob is not None and bdist[blob].min() <= border_px:
+            graph = blob                   # an arm from the border: its own blob (as before)
         v0, v1, u0, u1 = _bbox(graph, 1)
         crop = (slice(v0, v1), slice(u0, u1))
         n_tips = 2 if float(px_area[blob].sum()) <= cfg.max_hand_area_m2 else cfg.max_tips
         attached, hyps = _extract(blob[crop], graph[crop], pts[crop], px_area[crop], bdist[crop], cfg,
-                                  border_px, n_tips, armless=prob is not None)
+                                  border_px, n_tips, armless=prob is not None,
+                                  sleeve=None if sleeve is None else sleeve[crop])
         rejects = []
         for hand_c, arm_c, cut, wrist_w, shaped in hyps:
             if not hand_c.any():
@@ -852,8 +907,12 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
                 c.reject = "too long"
             elif faces and (hand & face_mask).sum() > cfg.face_overlap_max * hand.sum():
                 c.reject = "face"
-            elif not attached and _leaves_range(blob, depth, cfg):
+            elif (not attached or sleeve is not None) and _leaves_range(blob, depth, cfg):
                 c.reject = "cut by the workspace range"
+            elif sleeve is not None and int(np.nonzero(hand)[0].min()) <= border_px:
+                # skin that continues out of the top of the image above the body it leaves
+                # (a neck, a head): a hand ends inside the image, away from its sleeve
+                c.reject = "runs out of the image at the top"
             log.debug("candidate: %.0f cm2 at %.2f m, attached %s, cut %.2f m (wrist %s), wrist %.3f m, "
                       "extent %.2f m%s", c.area_m2 * 1e4, c.depth_m, c.attached, cut, shaped, wrist_w,
                       spread, f" -> rejected ({c.reject})" if c.reject else "")
