@@ -137,6 +137,11 @@ class HandDetectionConfig:
         Colour mode: the largest non-skin piece of a skin blob's depth region that touches the
         blob (a sleeve, the body) counts as the arm the hand enters from when at least this
         large; the fingertip is then sought from it, not from the image border.
+    sleeve_min_height_m : float
+        With a table plane, a non-skin piece whose lowest point is nearer the table than this
+        stands on it (an object) and is no sleeve.
+    sleeve_min_reach_m : float
+        A sleeve reaches at least this far (3-D) from where it touches the skin blob.
     """
 
     min_height_m: float = 0.004
@@ -166,6 +171,8 @@ class HandDetectionConfig:
     max_splits: int = 2
     max_tips: int = 4
     min_sleeve_area_m2: float = 0.004
+    sleeve_min_height_m: float = 0.03
+    sleeve_min_reach_m: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("max_height_m", "max_distance_m", "depth_jump_abs_m", "hand_length_m",
@@ -531,15 +538,19 @@ def _argmax_mask(values: np.ndarray, where: np.ndarray) -> np.ndarray | None:
     return out
 
 
-def _sleeve(blob: np.ndarray, graph: np.ndarray, px_area: np.ndarray,
-            cfg: HandDetectionConfig) -> np.ndarray | None:
+def _sleeve(blob: np.ndarray, graph: np.ndarray, px_area: np.ndarray, pts: np.ndarray,
+            cfg: HandDetectionConfig, height: np.ndarray | None = None) -> np.ndarray | None:
     """The non-skin part of a skin blob's depth region that the arm enters from, or None.
 
     ``graph`` is the blob joined with its depth region (full-size bool masks). Of the
     8-connected pieces of ``graph & ~blob`` that touch the blob, the largest by area (m^2,
     ``px_area``) is the sleeve (or the body the bare arm hangs from) when it is at least
     ``cfg.min_sleeve_area_m2``: a bare forearm and the hand are one skin blob, and the hand is
-    its end *away* from the sleeve, wherever the image border lies.
+    its end *away* from the sleeve, wherever the image border lies. With ``height`` (metres
+    above the table plane, (H, W)), pieces that reach down to within ``sleeve_min_height_m`` of
+    the table are objects standing on it, not sleeves; and a sleeve (an arm, a body) reaches at
+    least ``sleeve_min_reach_m`` (3-D, ``pts`` the (H, W, 3) camera points) from where it
+    touches the blob, a thing the fingers touch (a kettle's lid) less.
     """
     rest = graph & ~blob
     if not rest.any():
@@ -551,10 +562,22 @@ def _sleeve(blob: np.ndarray, graph: np.ndarray, px_area: np.ndarray,
     if len(touching) == 0:
         return None
     area = np.bincount(lab.ravel(), weights=px_area.ravel(), minlength=n)
-    best = int(touching[np.argmax(area[touching])])
-    if area[best] < cfg.min_sleeve_area_m2:
-        return None
-    return lab == best
+    if height is not None:
+        low = np.full(n, np.inf)
+        np.minimum.at(low, lab[rest], np.nan_to_num(height[rest], nan=np.inf))
+        touching = touching[low[touching] > cfg.sleeve_min_height_m]
+        if len(touching) == 0:
+            return None
+    for best in touching[np.argsort(-area[touching])]:
+        if area[best] < cfg.min_sleeve_area_m2:
+            return None
+        piece = lab == best
+        P = pts[piece]
+        C = pts[ring & piece]
+        P, C = P[P[:, 2] > 0], C[C[:, 2] > 0]
+        if len(P) and len(C) and float(np.linalg.norm(P - C.mean(0), axis=1).max()) >= cfg.sleeve_min_reach_m:
+            return piece
+    return None
 
 
 def _extract(blob: np.ndarray, graph: np.ndarray, pts: np.ndarray, px_area: np.ndarray,
@@ -815,6 +838,7 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
     regions, edges = depth_regions(depth, ws, cfg)
     pts = _points(depth, intrinsics)
     px_area = np.nan_to_num(depth, nan=0.0).astype(np.float64) ** 2 / (intrinsics.fx * intrinsics.fy)
+    height = None if plane is None else plane.signed_distance(pts)
     bdist = _border_distance(shape)
     scale = max(shape[1] / 640.0, 0.25)
     border_px = max(1, int(round(cfg.border_px * scale)))
@@ -875,7 +899,7 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
             rid, cnt = np.unique(regions[blob & (regions > 0)], return_counts=True)
             if len(rid):
                 graph = blob | (regions == rid[np.argmax(cnt)])
-        sleeve = _sleeve(blob, graph, px_area, cfg) if prob is not None else None
+        sleeve = _sleeve(blob, graph, px_area, pts, cfg, height) if prob is not None else None
         if sleeve is None and prob is not None and bdist[blob].min() <= border_px:
             graph = blob                   # an arm from the border: its own blob (as before)
         v0, v1, u0, u1 = _bbox(graph, 1)

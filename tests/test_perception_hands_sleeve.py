@@ -33,13 +33,13 @@ def _rows(v_camera: float) -> float:
 
 
 def _sleeve_arm_hand() -> tuple[np.ndarray, np.ndarray]:
-    """Sleeve rows 60-117 (19 cm), bare forearm rows 118-175 (19 cm, 6 cm wide), hand rows
+    """Sleeve rows 30-117 (29 cm), bare forearm rows 118-175 (19 cm, 6 cm wide), hand rows
     176-239 (21 cm, 10 cm wide) reaching the bottom border: the hand end of the skin blob is
     nearer the border than the sleeve end."""
     H, W = INTR.height, INTR.width
     skin = np.zeros((H, W), bool)
     cloth = np.zeros((H, W), bool)
-    cloth[60:118, 146:176] = True
+    cloth[30:118, 146:176] = True
     skin[118:176, 151:169] = True
     skin[176:240, 145:175] = True
     return skin, cloth
@@ -62,7 +62,7 @@ def test_waistless_forearm_is_cut_a_hand_length_from_the_end_away_from_the_sleev
     H, W = INTR.height, INTR.width
     skin = np.zeros((H, W), bool)
     cloth = np.zeros((H, W), bool)
-    cloth[60:118, 146:176] = True
+    cloth[30:118, 146:176] = True
     skin[118:240, 148:172] = True          # 40 cm of uniform skin (8 cm wide) to the bottom border
     color, depth = _frame(skin, cloth)
     det = detect_hand(color, depth, INTR, None, config=HandDetectionConfig(use_faces=False, hand_length_m=0.15))
