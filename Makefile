@@ -58,12 +58,16 @@ bench: $(STAMP)
 	$(PY) benchmarks/retarget_physics.py --seed 6201                            # retarget_physics_seed6201.json
 	$(PY) benchmarks/retarget_physics.py --seed 6202                            # retarget_physics_seed6202.json
 	$(PY) benchmarks/retarget_physics.py --seed 6103 --suffix _pass5            # retarget_physics_seed6103_pass5.json
+	$(PY) benchmarks/retarget_physics.py --seed 6301                            # retarget_physics_seed6301.json
+	$(PY) benchmarks/retarget_physics.py --seed 6302                            # retarget_physics_seed6302.json
+	$(PY) benchmarks/retarget_physics.py --seed 6202 --suffix _pass6            # retarget_physics_seed6202_pass6.json
 	$(PY) benchmarks/activity_accuracy.py --quick --seeds $(ACC_SEEDS) --out $(BENCH_TMP)/aa_quick  # activity_accuracy_quick.json
 	$(PY) benchmarks/activity_accuracy.py --seeds $(ACC_SEEDS) --train-sets 3 --out $(BENCH_TMP)/aa_sets3  # activity_accuracy_sets3.json
 	$(PY) benchmarks/perception_calibration.py --seeds $(ACC_SEEDS) --views 10   # perception_calibration.json
 	$(PY) benchmarks/render_speed.py --seed 201                                  # render_speed.json
 	$(PY) benchmarks/synth_corpus.py --seeds $(ACC_SEEDS)                         # synth_corpus.json
 	$(PY) benchmarks/pipeline_memory.py --frames 8,16,32                          # pipeline_memory.json
+	$(PY) benchmarks/tracking.py --sessions 3 --stride 2 --seed 9806 --no-real --result-name tracking_s5_seed9806
 	$(PY) benchmarks/tracking_noise.py --sessions 6 --stride 3 --seed 9501        # tracking_noise.json
 	for s in $(LOUO_SEEDS); do \
 	  $(PY) benchmarks/activity_louo.py --quick --seeds $$s --models $(LOUO_MODELS) \

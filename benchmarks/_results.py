@@ -81,3 +81,19 @@ def write_result(name: str, result: dict[str, Any], out_dir: str | Path | None =
     return atomic_write_json(path, {"benchmark": name,
                                     "provenance": provenance(command=command, seeds=seeds),
                                     "result": result})
+
+
+def seed_list(text: str) -> tuple[int, ...]:
+    """``--seeds`` parser of the benchmarks: a comma list of distinct integers, e.g. ``"201,202"``.
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        An empty list or a repeated seed.
+    """
+    import argparse
+
+    seeds = tuple(int(t) for t in text.split(",") if t.strip())
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected a comma list of distinct seeds, got {text!r}")
+    return seeds

@@ -50,7 +50,7 @@ import numpy as np  # noqa: E402
 from activity.experiments import ExperimentConfig, run_experiments  # noqa: E402
 from activity.grammar import Grammar  # noqa: E402
 from activity.report import write_report  # noqa: E402
-from benchmarks._results import write_result  # noqa: E402
+from benchmarks._results import seed_list, write_result  # noqa: E402
 
 log = logging.getLogger("activity_accuracy")
 
@@ -67,12 +67,6 @@ def is_development_seed(seed: int) -> bool:
     """True for a seed that was used while developing (0, 7 or >= 1000)."""
     return int(seed) in DEVELOPMENT_SEEDS or int(seed) >= 1000
 
-
-def _seed_list(text: str) -> tuple[int, ...]:
-    seeds = tuple(int(t) for t in text.split(",") if t.strip())
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"expected a comma list of distinct seeds, got {text!r}")
-    return seeds
 
 
 def _ms(values: list[float | None]) -> dict[str, float | int]:
@@ -213,7 +207,7 @@ def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=_seed_list, default=REPORTED_SEEDS,
+    ap.add_argument("--seeds", type=seed_list, default=REPORTED_SEEDS,
                     help=f"comma list of corpus seeds (default {','.join(map(str, REPORTED_SEEDS))})")
     ap.add_argument("--splits", type=int, default=1, help="split / model seeds per corpus (seed .. seed+N-1)")
     ap.add_argument("--experiments", type=lambda t: tuple(x for x in t.split(",") if x),

@@ -62,7 +62,7 @@ import numpy as np  # noqa: E402
 from activity.baselines import MODEL_NAMES, BaselineConfig  # noqa: E402
 from activity.experiments import ExperimentConfig, run_experiments  # noqa: E402
 from activity.grammar import Grammar  # noqa: E402
-from benchmarks._results import write_result  # noqa: E402
+from benchmarks._results import seed_list, write_result  # noqa: E402
 from hoi.synth import TrackingNoise, UserCorpusConfig, synth_user_corpus  # noqa: E402
 
 log = logging.getLogger("activity_louo")
@@ -73,12 +73,6 @@ REPORTED_SEEDS: tuple[int, ...] = (101, 102, 103, 104, 105)
 DEVELOPMENT_SEEDS: tuple[int, ...] = (0, 7, 1001)
 METRICS = ("accuracy", "edit", "f1@10", "f1@25", "f1@50")
 
-
-def _seed_list(text: str) -> tuple[int, ...]:
-    seeds = tuple(int(t) for t in text.split(",") if t.strip())
-    if not seeds:
-        raise argparse.ArgumentTypeError(f"expected a comma list of seeds, got {text!r}")
-    return seeds
 
 
 def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str, Any]:
@@ -175,7 +169,7 @@ def _ms(v: list[float]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=_seed_list, default=None,
+    ap.add_argument("--seeds", type=seed_list, default=None,
                     help=f"comma list of corpus seeds (default {','.join(map(str, REPORTED_SEEDS))})")
     ap.add_argument("--users", type=int, default=6, help="synthetic users (>= 2; default 6)")
     ap.add_argument("--repetitions", type=int, default=None, help="sessions per (user, object) (default 2; quick 1)")

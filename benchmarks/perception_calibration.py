@@ -32,7 +32,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from benchmarks._results import write_result  # noqa: E402
+from benchmarks._results import seed_list, write_result  # noqa: E402
 from perception.calibration import (  # noqa: E402
     calibrate_intrinsics,
     locate_table,
@@ -105,16 +105,10 @@ def backprojection_speed(repeat: int = 20) -> dict:
     return {"backproject_ms": 1000 * ours, "open3d_ms": 1000 * theirs, "speedup_vs_open3d": theirs / ours}
 
 
-def _seed_list(text: str) -> tuple[int, ...]:
-    seeds = tuple(int(t) for t in text.split(",") if t.strip())
-    if not seeds:
-        raise argparse.ArgumentTypeError(f"expected a comma list of seeds, got {text!r}")
-    return seeds
-
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=_seed_list, default=REPORTED_SEEDS,
+    ap.add_argument("--seeds", type=seed_list, default=REPORTED_SEEDS,
                     help=f"comma list of seeds (default {','.join(map(str, REPORTED_SEEDS))})")
     ap.add_argument("--views", type=int, default=10)
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")

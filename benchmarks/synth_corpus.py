@@ -39,7 +39,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from activity.grammar import Grammar  # noqa: E402
-from benchmarks._results import write_result  # noqa: E402
+from benchmarks._results import seed_list, write_result  # noqa: E402
 from hoi.synth import TrackingNoise, plan_session, render_session, synth_feature_corpus  # noqa: E402
 
 #: corpus seeds of the reported figures (never used while developing)
@@ -97,18 +97,12 @@ def corpus_figures(g: Grammar, repetitions: int, seed: int) -> dict:
     }
 
 
-def _seed_list(text: str) -> tuple[int, ...]:
-    seeds = tuple(int(t) for t in text.split(",") if t.strip())
-    if not seeds:
-        raise argparse.ArgumentTypeError(f"expected a comma list of seeds, got {text!r}")
-    return seeds
-
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repetitions", type=int, default=4)
     ap.add_argument("--render-frames", type=int, default=40)
-    ap.add_argument("--seeds", type=_seed_list, default=REPORTED_SEEDS,
+    ap.add_argument("--seeds", type=seed_list, default=REPORTED_SEEDS,
                     help=f"comma list of corpus seeds (default {','.join(map(str, REPORTED_SEEDS))})")
     ap.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
     args = ap.parse_args(argv)

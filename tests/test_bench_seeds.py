@@ -20,10 +20,10 @@ def test_reported_seeds_are_not_development_seeds() -> None:
 
 
 def test_seed_list_rejects_duplicates_and_empty() -> None:
-    assert aa._seed_list("201,202") == (201, 202)
+    assert aa.seed_list("201,202") == (201, 202)
     for bad in ("", "201,201"):
         with pytest.raises(Exception, match="distinct seeds"):
-            aa._seed_list(bad)
+            aa.seed_list(bad)
 
 
 def _seed(seed: int, acc: float, gap: float | None) -> dict:

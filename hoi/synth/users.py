@@ -205,6 +205,18 @@ def insert_pauses(plan: SessionPlan, grammar: Grammar, user: SyntheticUser,
                        plan.obj_class, plan.fps, plan.activities, plan.hand_shape)
 
 
+def _checked_misclassify_input(where: str, X: np.ndarray, obj_class: str, rate: float) -> np.ndarray:
+    """A float64 copy of ``X`` after checking the arguments of the misclassification functions."""
+    X = np.array(X, dtype=np.float64, copy=True)
+    if X.ndim != 2 or X.shape[1] < ONEHOT_COLUMNS.stop:
+        raise SynthInputError(f"{where}: expected X of shape (T, >= 24), got {X.shape}")
+    if obj_class not in OBJECT_CONFUSIONS:
+        raise SynthInputError(f"{where}: expected one of {tuple(OBJECT_CONFUSIONS)}, got {obj_class!r}")
+    if not 0.0 <= rate < 1.0:
+        raise SynthInputError(f"{where}: expected rate in [0, 1), got {rate}")
+    return X
+
+
 def misclassify_object(X: np.ndarray, obj_class: str, rng: np.random.Generator, rate: float,
                        fps: float, mean_run_s: float = DEFAULT_MISCLASSIFICATION_RUN_S) -> np.ndarray:
     """A copy of features ``X`` (T, 26) whose object one-hot is wrong on random runs of frames.
@@ -218,13 +230,7 @@ def misclassify_object(X: np.ndarray, obj_class: str, rng: np.random.Generator, 
     -------
     ndarray, shape (T, 26)
     """
-    X = np.array(X, dtype=np.float64, copy=True)
-    if X.ndim != 2 or X.shape[1] < ONEHOT_COLUMNS.stop:
-        raise SynthInputError(f"misclassify_object: expected X of shape (T, >= 24), got {X.shape}")
-    if obj_class not in OBJECT_CONFUSIONS:
-        raise SynthInputError(f"misclassify_object: expected one of {tuple(OBJECT_CONFUSIONS)}, got {obj_class!r}")
-    if not 0.0 <= rate < 1.0:
-        raise SynthInputError(f"misclassify_object: expected rate in [0, 1), got {rate}")
+    X = _checked_misclassify_input("misclassify_object", X, obj_class, rate)
     T = X.shape[0]
     if rate == 0 or T == 0:
         return X
@@ -261,13 +267,7 @@ def misclassify_session(X: np.ndarray, obj_class: str, rng: np.random.Generator,
     -------
     ndarray, shape (T, 26)
     """
-    X = np.array(X, dtype=np.float64, copy=True)
-    if X.ndim != 2 or X.shape[1] < ONEHOT_COLUMNS.stop:
-        raise SynthInputError(f"misclassify_session: expected X of shape (T, >= 24), got {X.shape}")
-    if obj_class not in OBJECT_CONFUSIONS:
-        raise SynthInputError(f"misclassify_session: expected one of {tuple(OBJECT_CONFUSIONS)}, got {obj_class!r}")
-    if not 0.0 <= rate < 1.0:
-        raise SynthInputError(f"misclassify_session: expected rate in [0, 1), got {rate}")
+    X = _checked_misclassify_input("misclassify_session", X, obj_class, rate)
     others, w = zip(*OBJECT_CONFUSIONS[obj_class])
     wrong = rng.random() < rate
     cls = others[int(rng.choice(len(others), p=np.asarray(w, float) / np.sum(w)))]
