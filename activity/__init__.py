@@ -1,7 +1,15 @@
 """activity: hierarchical HMMs and baselines on plain feature arrays (stand-alone)."""
 
 from activity.emissions import CategoricalNode, EmissionNode, GaussianNode
-from activity.fixed_lag import FixedLagSmoother, fixed_lag_smooth
+from activity.fixed_lag import (
+    AdaptiveLagDecoder,
+    AdaptiveLagResult,
+    FixedLagSmoother,
+    LagDecision,
+    adaptive_lag_decode,
+    fixed_lag_smooth,
+    hysteresis_decisions,
+)
 from activity.grammar import Grammar
 from activity.hhmm import HierarchicalHMM, OnlineFilter, init_params
 from activity.kernels import forward_filter, smooth, viterbi
@@ -23,6 +31,8 @@ from activity.types import (
 
 __all__ = [
     "ActivityInputError",
+    "AdaptiveLagDecoder",
+    "AdaptiveLagResult",
     "CategoricalNode",
     "EMMonitor",
     "EmissionNode",
@@ -35,14 +45,17 @@ __all__ = [
     "HHMMStructure",
     "HierarchicalHMM",
     "LabelMismatchError",
+    "LagDecision",
     "LabelledSequence",
     "OnlineFilter",
     "Segment",
     "SmoothResult",
     "ViterbiResult",
     "ZeroProbabilityError",
+    "adaptive_lag_decode",
     "fixed_lag_smooth",
     "forward_filter",
+    "hysteresis_decisions",
     "init_params",
     "segments_from_labels",
     "smooth",
