@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from activity.kernels import _backward, fixed_lag_compact
+from activity.kernels import EndMaskNotSupportedError, _backward, fixed_lag_compact
 from activity.types import ActivityInputError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -88,7 +88,8 @@ def fixed_lag_smooth(model: HierarchicalHMM, X: np.ndarray, lengths: Any = None,
     lag = _check_lag(lag)
     X, starts = model._prep(X, lengths)
     cm = model._compact()
-    gamma, _ = fixed_lag_compact(cm, model._state_loglik(X, cm), starts, model.require_end, lag)
+    gamma, _ = fixed_lag_compact(cm, model._state_loglik(X, cm), starts, model.require_end, lag,
+                                 end_mask=model._end_mask())
     return cm.marginals(gamma)
 
 
@@ -116,6 +117,11 @@ class FixedLagSmoother:
     def __init__(self, model: HierarchicalHMM, lag: int) -> None:
         from activity.hhmm import OnlineFilter
 
+        if getattr(model, "end_states", None) is not None:
+            raise EndMaskNotSupportedError(
+                "FixedLagSmoother: the streaming smoother does not apply a top-level end mask "
+                f"yet (model end_states={model.end_states!r}); use activity.fixed_lag.fixed_lag "
+                "(batch, exact with the mask) or a model with end_states=None")
         self.lag = _check_lag(lag)
         self.filter = OnlineFilter(model)
         self.reset()

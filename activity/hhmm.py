@@ -5,7 +5,9 @@ at ``t = 0`` draw ``ADL ~ pi1`` and ``AP ~ pi2_ADL``. After emitting ``O_t`` in 
 ``(k, i)`` the ADL instance ends (``F_t = 1``) with probability ``A2_k(i, end)``; then the next
 ADL is ``k' ~ A1(k, .)`` and its first AP ``j ~ pi2_k'``. Otherwise ``k`` stays and
 ``j ~ A2_k(i, .)`` renormalised over the non-end columns. A sequence may stop in any state
-unless ``require_end=True`` (then ``F_T = 1``).
+unless ``require_end=True`` (then ``F_T = 1``) and, with ``end_states`` (the grammar's
+top-level end states), only in an ADL allowed to end it: an exact constraint on the last frame
+of every sequence in filtering's log-likelihood, smoothing, Viterbi and EM.
 
 Observations are a product of emission nodes (:mod:`activity.emissions`), NaN marginalised.
 A frame whose columns are all NaN (nothing was found: no hand, no object) is allowed: its
@@ -174,6 +176,16 @@ class HierarchicalHMM:
         Stop when the log-likelihood gain of an iteration is below ``tol``.
     require_end : bool
         Force every sequence to end with a completed ADL (``F_T = 1``).
+    end_states : None, "grammar" or sequence of str
+        ADLs a sequence may end in (its last frame's ADL): ``"grammar"`` takes
+        :meth:`Grammar.end_top` (``top: {end: [...]}``; the roles preset: the retreat ADLs), a
+        sequence names them. Applied exactly as a 0/1 weight on the last frame of every
+        sequence: the log-likelihood is ``log P(O, ADL_T in end_states)``, smoothing, Viterbi
+        and the EM statistics are those of the model conditioned on it. Filtered marginals
+        (:meth:`filter`, :class:`OnlineFilter`) do not see the end, as with ``require_end``;
+        :class:`activity.fixed_lag.FixedLagSmoother` does not apply it yet and refuses such a
+        model (:class:`activity.kernels.EndMaskNotSupportedError`). Default None: no end
+        constraint (the model as before). Not learned: the mask has no parameters.
     min_covar : float
         Variance floor of the Gaussian nodes (an exact constrained M-step), a fraction of each
         feature's variance over the training frames unless ``min_covar_mode="absolute"``.
@@ -237,7 +249,8 @@ class HierarchicalHMM:
                  startprob_prior: float = 1e-2, transmat_prior: float = 1e-2,
                  endprob_prior: float = 1e-2, emissionprob_prior: float = 1e-2,
                  covars_prior: float = 1e-2, min_covar_mode: str = "relative",
-                 emission_weight: float | list[float] | tuple[float, ...] = 1.0) -> None:
+                 emission_weight: float | list[float] | tuple[float, ...] = 1.0,
+                 end_states: str | list[str] | tuple[str, ...] | None = None) -> None:
         self.grammar = grammar
         self.emissions = emissions
         self.n_iter = n_iter
@@ -256,6 +269,7 @@ class HierarchicalHMM:
         self.covars_prior = covars_prior
         self.min_covar_mode = min_covar_mode
         self.emission_weight = emission_weight
+        self.end_states = end_states
 
     # ------------------------------------------------------------------------------------
     # construction helpers
@@ -282,6 +296,7 @@ class HierarchicalHMM:
                                params.start_top > 0, params.trans_top > 0, params.start_sub > 0,
                                params.trans_sub > 0)
         model._set_structure(st)
+        model._end_mask()  # validate end_states
         model._check_params_in_structure(params)
         model.params_ = params
         model.emissions_ = model._bind_nodes(list(emissions))
@@ -355,6 +370,41 @@ class HierarchicalHMM:
                 f"min_covar_mode: expected 'relative' or 'absolute', got {self.min_covar_mode!r}")
         if not float(self.min_covar) > 0:
             raise ActivityInputError(f"min_covar: expected > 0, got {self.min_covar}")
+
+    def _end_mask(self) -> np.ndarray | None:
+        """Bool (K,) ADLs a sequence may end in, from ``end_states`` (None: no constraint)."""
+        es = self.end_states
+        if es is None:
+            return None
+        names = self.structure_.adl_names
+        if isinstance(es, str):
+            if es != "grammar":
+                raise ActivityInputError(
+                    f"end_states: expected None, 'grammar' or a list of ADL names, got {es!r}")
+            if not isinstance(self.grammar, Grammar):
+                raise ActivityInputError(
+                    "end_states='grammar': expected the model to have a grammar; without one "
+                    "pass the ADL names")
+            mask = np.asarray(self.grammar.end_top(), dtype=bool)
+            gnames = tuple(HHMMStructure.from_grammar(self.grammar).adl_names)
+            if gnames != tuple(names) or mask.shape != (len(names),):
+                raise ActivityInputError("end_states='grammar': the grammar's ADLs do not match "
+                                         "the model's structure")
+        else:
+            try:
+                given = [str(a) for a in es]
+            except TypeError as exc:
+                raise ActivityInputError(
+                    f"end_states: expected None, 'grammar' or a list of ADL names, got {es!r}"
+                ) from exc
+            unknown = sorted(set(given) - set(names))
+            if unknown:
+                raise ActivityInputError(
+                    f"end_states: unknown ADL names {unknown}; expected names from {list(names)}")
+            mask = np.array([a in given for a in names], dtype=bool)
+        if not mask.any():
+            raise ActivityInputError("end_states: expected at least one ADL that may end a sequence")
+        return mask
 
     def _node_weights(self, n_nodes: int) -> np.ndarray:
         """Emission weights (n_nodes,) from ``emission_weight`` (validated)."""
@@ -564,6 +614,7 @@ class HierarchicalHMM:
                 f"n_iter/tol: expected n_iter >= 1 and tol >= 0, got {self.n_iter}, {self.tol}")
         self._check_hyper()
         self._set_structure(self._resolve_structure())
+        self._end_mask()  # validate end_states before any work
         X = self._check_X(X, None)
         starts = split_lengths(X.shape[0], lengths)
         # deep copies: fitting never changes the node objects passed to __init__
@@ -658,6 +709,7 @@ class HierarchicalHMM:
                         ap: np.ndarray) -> None:
         st = self.structure_
         K, M = st.n_adls, st.n_aps
+        end_mask = self._end_mask()
         c_st = np.zeros(K)
         c_tt = np.zeros((K, K))
         c_ss = np.zeros((K, M))
@@ -675,6 +727,11 @@ class HierarchicalHMM:
             np.add.at(c_ss, (a[1:][change], j[1:][change]), 1.0)
             if self.require_end:
                 c_ts[a[-1], j[-1], M] += 1
+            if end_mask is not None and not end_mask[a[-1]]:
+                raise ActivityInputError(
+                    f"labels: sequence {q} ends in ADL {st.adl_names[a[-1]]!r}, which end_states "
+                    f"does not allow to end a sequence (allowed: "
+                    f"{[n for n, m in zip(st.adl_names, end_mask) if m]})")
         for nm, c in (("start_top", c_st), ("trans_top", c_tt), ("start_sub", c_ss),
                       ("trans_sub", c_ts)):
             bad = (c > 0) & ~getattr(st, nm)
@@ -712,7 +769,8 @@ class HierarchicalHMM:
         cm = self._compact()
         ll = self._compact_loglik(X, cm)
         self._clamp(ll, cm, adl, ap)
-        _, _, seq_ll, _ = forward_compact(cm, ll, starts, self.require_end, want_alpha=False)
+        _, _, seq_ll, _ = forward_compact(cm, ll, starts, self.require_end, want_alpha=False,
+                                          end_mask=end_mask)
         self.loglik_history_ = (float(seq_ll.sum()),)
         history.append(float(seq_ll.sum()) + self.log_prior())
         self.monitor_ = EMMonitor(tuple(history), 1, True, 0, "supervised")
@@ -734,6 +792,7 @@ class HierarchicalHMM:
         ll_history: list[float] = []
         converged = False
         drops = 0
+        end_mask = self._end_mask()
         for it in range(int(self.n_iter)):
             cm = self._compact()
             if lab is not None:
@@ -742,7 +801,8 @@ class HierarchicalHMM:
             else:
                 ll = self._state_loglik(X, cm)
             counts = ExpectedCounts.zeros(cm)
-            gamma, _, seq_ll = smooth_compact(cm, ll, starts, self.require_end, counts)
+            gamma, _, seq_ll = smooth_compact(cm, ll, starts, self.require_end, counts,
+                                              end_mask=end_mask)
             del ll
             # MAP-EM: the objective is log-likelihood + log prior of the current parameters
             ll_history.append(float(seq_ll.sum()))
@@ -813,7 +873,7 @@ class HierarchicalHMM:
         X, starts = self._prep(X, lengths)
         cm = self._compact()
         alpha, _, seq_ll, _ = forward_compact(cm, self._state_loglik(X, cm), starts,
-                                              self.require_end)
+                                              self.require_end, end_mask=self._end_mask())
         pa, pj = cm.marginals(alpha)
         return FilterResult(float(seq_ll.sum()), seq_ll, pa, pj, alpha, cm.states)
 
@@ -822,7 +882,7 @@ class HierarchicalHMM:
         X, starts = self._prep(X, lengths)
         cm = self._compact()
         gamma, p_end, seq_ll = smooth_compact(cm, self._state_loglik(X, cm), starts,
-                                              self.require_end)
+                                              self.require_end, end_mask=self._end_mask())
         pa, pj = cm.marginals(gamma)
         return SmoothResult(float(seq_ll.sum()), seq_ll, pa, pj, gamma, cm.states, p_end)
 
@@ -831,7 +891,7 @@ class HierarchicalHMM:
         X, starts = self._prep(X, lengths)
         cm = self._compact()
         path, endf, seq_lp = viterbi_compact(cm, self._state_loglik(X, cm), starts,
-                                             self.require_end)
+                                             self.require_end, end_mask=self._end_mask())
         st = cm.states[path]
         return ViterbiResult(float(seq_lp.sum()), seq_lp, st[:, 0].copy(), st[:, 1].copy(), endf)
 
@@ -840,7 +900,8 @@ class HierarchicalHMM:
         X, starts = self._prep(X, lengths)
         cm = self._compact()
         _, _, seq_ll, _ = forward_compact(cm, self._state_loglik(X, cm), starts,
-                                          self.require_end, want_alpha=False)
+                                          self.require_end, want_alpha=False,
+                                          end_mask=self._end_mask())
         return float(seq_ll.sum())
 
     def decode(self, X: np.ndarray, lengths: Any = None) -> tuple[float, np.ndarray, np.ndarray]:
@@ -997,7 +1058,10 @@ class HierarchicalHMM:
                       "covars_prior": float(self.covars_prior),
                       "min_covar_mode": str(self.min_covar_mode),
                       "emission_weight": (float(self.emission_weight) if np.isscalar(self.emission_weight)
-                                          else [float(w) for w in self.emission_weight])},
+                                          else [float(w) for w in self.emission_weight]),
+                      "end_states": (None if self.end_states is None else
+                                     self.end_states if isinstance(self.end_states, str)
+                                     else [str(a) for a in self.end_states])},
             "nodes": nodes_meta,
             "grammar": self.grammar.to_dict() if isinstance(self.grammar, Grammar) else None,
         }

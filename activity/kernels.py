@@ -59,6 +59,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "CompactModel",
+    "EndMaskNotSupportedError",
+    "end_weights",
     "forward_filter",
     "smooth",
     "viterbi",
@@ -379,8 +381,12 @@ def _fwd_step(first, t, ll, cmap, la_prev, ea, la_out, off, blk, boff, end, pi2,
 
 @nb.njit(cache=True, nogil=True)
 def _forward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, lblk, lend, lpi2, lA1,
-             require_end, la, alpha, write_alpha, seq_ll, bad_t):
+             fin, lfin, la, alpha, write_alpha, seq_ll, bad_t):
     """Log-space forward pass over stacked sequences; ``la`` (T, N) = log filter.
+
+    When ``fin``, each sequence's log-likelihood includes the terminal weight
+    ``log sum_s P(s_T | O) exp(lfin[s])`` (``lfin`` (N,): ``log A2(j, end)`` for
+    ``require_end``, ``-inf`` on states whose ADL may not end a sequence, else 0).
 
     ``alpha`` (T, N) receives the filter as probabilities when ``write_alpha``. ``la`` may be
     a (2, N) rolling buffer (rows ``t % 2``) when the log filter is not needed afterwards.
@@ -418,10 +424,10 @@ def _forward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, lblk, lend, lp
                 for s in range(N):
                     alpha[t, s] = ea[s]
         tl = ((t1 - 1) & 1) if roll else t1 - 1
-        if require_end:
+        if fin:
             mx = -np.inf
             for s in range(N):
-                v = la[tl, s] + lend[s]
+                v = la[tl, s] + lfin[s]
                 if v > mx:
                     mx = v
             if mx == -np.inf:
@@ -429,7 +435,7 @@ def _forward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, lblk, lend, lp
             else:
                 acc = 0.0
                 for s in range(N):
-                    acc += np.exp(la[tl, s] + lend[s] - mx)
+                    acc += np.exp(la[tl, s] + lfin[s] - mx)
                 tot += mx + np.log(acc)
         seq_ll[q] = tot
 
@@ -437,6 +443,16 @@ def _forward(ll, cmap, starts, off, blk, boff, end, pi2, pi1, A1, lblk, lend, lp
 @nb.njit(cache=True, nogil=True)
 def _backward(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, lA1,
               require_end, la, gamma, p_end, n_pi1, n_A1, n_pi2, n_blk, n_end):
+    """:func:`_backward_end` without a top-level end mask (terminal weight ``lend`` when
+    ``require_end``, else none)."""
+    _backward_end(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, lA1,
+                  require_end, require_end, lend, la, gamma, p_end, n_pi1, n_A1, n_pi2, n_blk,
+                  n_end)
+
+
+@nb.njit(cache=True, nogil=True)
+def _backward_end(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, lA1,
+                  require_end, fin, lfin, la, gamma, p_end, n_pi1, n_A1, n_pi2, n_blk, n_end):
     """Log-space backward pass with per-step normalisation; writes ``gamma`` (may alias ``la``)
     and accumulates the expected counts.
 
@@ -446,6 +462,9 @@ def _backward(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, 
     on values scaled by the frame's maximum, and any sum below _TINY is recomputed by a
     log-sum-exp. States whose posterior is provably below exp(-700) of the frame's are dropped
     (their beta set to 0): every path through them has posterior mass below that bound.
+
+    ``log beta_T = lfin`` when ``fin`` (see :func:`_forward`), else 0; ``require_end`` counts
+    the forced termination ``F_T = 1`` in ``n_end``.
     """
     N = cmap.shape[0]
     K = A1.shape[0]
@@ -467,7 +486,7 @@ def _backward(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, 
         t1 = starts[q + 1]
         tl = t1 - 1
         for s in range(N):
-            lb[s] = lend[s] if require_end else 0.0
+            lb[s] = lfin[s] if fin else 0.0
         mx = -np.inf
         for s in range(N):
             v = la[tl, s] + lb[s]
@@ -649,14 +668,15 @@ def _backward(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, 
 
 @nb.njit(cache=True, nogil=True)
 def _fixed_lag(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2, lA1,
-               require_end, la, lag, out):
+               require_end, fin, lfin, la, lag, out):
     """Fixed-lag smoother: ``out[t] = P(s_t | O_1..min(t + lag, T_q - 1))`` per frame.
 
     For every frame the backward pass of :func:`_backward` runs over the window
     ``[t, min(t + lag, T_q - 1)]`` of the log filter ``la`` (T, N), so the window's last
     frame starts from ``beta = 1``. A frame whose window is cut by the sequence's end
     (``t + lag > T_q - 1``: decided when the sequence is known to have ended) applies
-    ``require_end`` at the last frame; ``lag >= T_q`` gives the offline smoother. Cost
+    ``require_end`` (the terminal weight ``lfin`` when ``fin``, see :func:`_forward`) at the
+    last frame; ``lag >= T_q`` gives the offline smoother. Cost
     ``O(T * (lag + 1))`` backward steps.
     """
     N = cmap.shape[0]
@@ -677,16 +697,18 @@ def _fixed_lag(ll, cmap, starts, off, blk, boff, end, pi2, A1, lblk, lend, lpi2,
             e = min(t + lag, t1 - 1)
             n = e - t + 1
             st[1] = n
-            _backward(ll[t:e + 1], cmap, st, off, blk, boff, end, pi2, A1, lblk, lend, lpi2,
-                      lA1, require_end and t + lag > t1 - 1, la[t:e + 1], gam[:n], pe[:n],
-                      c_pi1, c_A1, c_pi2, c_blk, c_end)
+            last = t + lag > t1 - 1
+            _backward_end(ll[t:e + 1], cmap, st, off, blk, boff, end, pi2, A1, lblk, lend,
+                          lpi2, lA1, require_end and last, fin and last, lfin, la[t:e + 1],
+                          gam[:n], pe[:n], c_pi1, c_A1, c_pi2, c_blk, c_end)
             for s in range(N):
                 out[t, s] = gam[0, s]
 
 
 @nb.njit(cache=True, nogil=True)
-def _viterbi(ll, cmap, starts, off, lblk, boff, lend, lpi2, lpi1, lA1, require_end,
+def _viterbi(ll, cmap, starts, off, lblk, boff, lend, lpi2, lpi1, lA1, require_end, fin, lfin,
              path, seq_lp):
+    """Joint Viterbi; the last frame adds ``lfin`` when ``fin`` (see :func:`_forward`)."""
     T = ll.shape[0]
     N = cmap.shape[0]
     K = lpi1.shape[0]
@@ -743,7 +765,7 @@ def _viterbi(ll, cmap, starts, off, lblk, boff, lend, lpi2, lpi1, lA1, require_e
         best = -np.inf
         arg = 0
         for s in range(N):
-            v = delta[s] + (lend[s] if require_end else 0.0)
+            v = delta[s] + (lfin[s] if fin else 0.0)
             if v > best:
                 best = v
                 arg = s
@@ -850,8 +872,59 @@ def _impossible_error(seq: int, frame: int) -> ActivityInputError:
         "has zero likelihood in every state the model can be in there)")
 
 
+class EndMaskNotSupportedError(ActivityInputError, NotImplementedError):
+    """A top-level end mask (``HierarchicalHMM(end_states=...)``) was given to an inference
+    routine that does not apply it yet (the streaming fixed-lag smoother)."""
+
+
+def end_weights(cm: CompactModel, require_end: bool, end_mask: np.ndarray | None
+                ) -> tuple[bool, np.ndarray]:
+    """Terminal log weights of the last frame of every sequence: ``(fin, lfin (N,))``.
+
+    ``lfin[s] = log A2_k(j, end)`` when ``require_end`` (else 0), plus ``-inf`` on every
+    compact state ``s = (k, j)`` whose ADL ``k`` may not end a sequence (``end_mask[k]``
+    False). ``fin`` is False (no terminal term at all, the model's default) only when neither
+    is asked for.
+
+    Parameters
+    ----------
+    cm : CompactModel
+    require_end : bool
+    end_mask : bool ndarray, shape (K,), optional
+        ADLs a sequence may end in; None: every ADL.
+    """
+    N = cm.n_states
+    if require_end:
+        with np.errstate(divide="ignore"):
+            lfin = np.log(cm.end)
+    else:
+        lfin = np.zeros(N)
+    if end_mask is None:
+        return bool(require_end), np.ascontiguousarray(lfin)
+    m = np.asarray(end_mask)
+    if m.dtype != np.bool_ or m.shape != (cm.n_adls,):
+        raise ActivityInputError(
+            f"end_mask: expected a bool array of shape ({cm.n_adls},), got {m.dtype} {m.shape}")
+    lfin = np.where(m[cm.states[:, 0]], lfin, -np.inf)
+    return True, np.ascontiguousarray(lfin, dtype=np.float64)
+
+
+def _impossible_end_error(seq: int, end_mask: np.ndarray | None) -> ActivityInputError:
+    return ZeroProbabilityError(
+        f"sequence {seq}: the observations (and labels, if any) have zero probability under "
+        "the model once its last frame must be in an ADL allowed to end a sequence "
+        f"(end mask {None if end_mask is None else np.asarray(end_mask).astype(int).tolist()})")
+
+
+def _raise_impossible(q: int, bad: int, T_q: int, end_mask: np.ndarray | None) -> None:
+    if bad < 0 and end_mask is not None:
+        raise _impossible_end_error(q, end_mask)
+    raise _impossible_error(q, bad if bad >= 0 else T_q - 1)
+
+
 def forward_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool, *,
-                    want_alpha: bool = True, keep_log: bool = False
+                    want_alpha: bool = True, keep_log: bool = False,
+                    end_mask: np.ndarray | None = None
                     ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
     """Log-space forward pass. Returns ``alpha (T, N)`` (filter probabilities, ``None`` unless
     ``want_alpha``), ``log_alpha`` (log filter, (T, N) when ``keep_log``, else a (2, N)
@@ -860,7 +933,8 @@ def forward_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool,
     filter at that frame is the prediction).
 
     ``ll`` is compact ``(T, N)`` or a pair ``(ll (T, C), cmap (N,))``: state ``s`` reads
-    column ``cmap[s]``.
+    column ``cmap[s]``. ``end_mask`` (bool (K,), optional): the ADLs a sequence may end in;
+    it changes ``seq_ll`` only (``log P(O, ADL_T in mask)``; the filter does not see the end).
     """
     ll, cmap = _split(cm, ll)
     T, N = ll.shape[0], cm.n_states
@@ -869,73 +943,84 @@ def forward_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool,
     seq_ll = np.empty(starts.size - 1)
     bad = np.empty(starts.size - 1, np.int64)
     lblk, lend, lpi2, _, lA1 = cm.logs()
+    fin, lfin = end_weights(cm, require_end, end_mask)
     _forward(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.pi1, cm.A1,
-             lblk, lend, lpi2, lA1, bool(require_end), la, alpha, bool(want_alpha), seq_ll, bad)
+             lblk, lend, lpi2, lA1, fin, lfin, la, alpha, bool(want_alpha), seq_ll, bad)
     return (alpha if want_alpha else None), la, seq_ll, bad
 
 
 def smooth_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool,
-                   counts: ExpectedCounts | None = None
+                   counts: ExpectedCounts | None = None, *, end_mask: np.ndarray | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Forward-backward. Returns ``gamma (T, N)``, ``p_end (T,)``, ``seq_ll``; adds to ``counts``.
 
-    Raises :class:`ZeroProbabilityError` when a sequence has zero probability.
+    ``end_mask`` (bool (K,), optional): the ADLs a sequence may end in (posteriors, counts and
+    ``seq_ll`` are those of the model conditioned on it). Raises :class:`ZeroProbabilityError`
+    when a sequence has zero probability.
     """
     ll, cmap = _split(cm, ll)
     _, la, seq_ll, bad = forward_compact(cm, (ll, cmap), starts, require_end, want_alpha=False,
-                                         keep_log=True)
+                                         keep_log=True, end_mask=end_mask)
     if not np.all(np.isfinite(seq_ll)):
         q = int(np.flatnonzero(~np.isfinite(seq_ll))[0])
-        raise _impossible_error(q, int(bad[q]) if bad[q] >= 0 else int(starts[q + 1] - starts[q]) - 1)
+        _raise_impossible(q, int(bad[q]), int(starts[q + 1] - starts[q]), end_mask)
     if counts is None:
         counts = ExpectedCounts.zeros(cm)
     p_end = np.empty(ll.shape[0])
     lblk, lend, lpi2, _, lA1 = cm.logs()
-    _backward(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.A1, lblk, lend, lpi2,
-              lA1, bool(require_end), la, la, p_end,
-              counts.pi1, counts.A1, counts.pi2, counts.blk, counts.end)
+    fin, lfin = end_weights(cm, require_end, end_mask)
+    _backward_end(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.A1, lblk, lend,
+                  lpi2, lA1, bool(require_end), fin, lfin, la, la, p_end,
+                  counts.pi1, counts.A1, counts.pi2, counts.blk, counts.end)
     return la, p_end, seq_ll
 
 
-def fixed_lag_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool, lag: int
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def fixed_lag_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool, lag: int,
+                      *, end_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Fixed-lag marginals ``P(s_t | O_1..min(t + lag, T_q - 1))`` (T, N) and ``seq_ll``.
 
-    See :func:`_fixed_lag`. Raises :class:`ZeroProbabilityError` when a sequence has zero
+    See :func:`_fixed_lag`; ``end_mask`` applies at a sequence's last frame, so only windows
+    that reach it. Raises :class:`ZeroProbabilityError` when a sequence has zero
     probability (as the smoother does).
     """
     ll, cmap = _split(cm, ll)
     if int(lag) < 0:
         raise ActivityInputError(f"lag: expected >= 0 frames, got {lag}")
     _, la, seq_ll, bad = forward_compact(cm, (ll, cmap), starts, require_end, want_alpha=False,
-                                         keep_log=True)
+                                         keep_log=True, end_mask=end_mask)
     if not np.all(np.isfinite(seq_ll)):
         q = int(np.flatnonzero(~np.isfinite(seq_ll))[0])
-        raise _impossible_error(q, int(bad[q]) if bad[q] >= 0 else int(starts[q + 1] - starts[q]) - 1)
+        _raise_impossible(q, int(bad[q]), int(starts[q + 1] - starts[q]), end_mask)
     out = np.empty((ll.shape[0], cm.n_states))
     lblk, lend, lpi2, _, lA1 = cm.logs()
+    fin, lfin = end_weights(cm, require_end, end_mask)
     lag = int(min(int(lag), ll.shape[0]))
     _fixed_lag(ll, cmap, starts, cm.off, cm.blk, cm.boff, cm.end, cm.pi2, cm.A1, lblk, lend, lpi2,
-               lA1, bool(require_end), la, lag, out)
+               lA1, bool(require_end), fin, lfin, la, lag, out)
     return out, seq_ll
 
 
-def viterbi_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool
+def viterbi_compact(cm: CompactModel, ll, starts: np.ndarray, require_end: bool, *,
+                    end_mask: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Joint Viterbi. Returns compact state path ``(T,)``, end flags ``(T,)``, ``seq_lp``."""
+    """Joint Viterbi. Returns compact state path ``(T,)``, end flags ``(T,)``, ``seq_lp``.
+
+    ``end_mask`` (bool (K,), optional): the ADLs the path may end in.
+    """
     ll, cmap = _split(cm, ll)
     T = ll.shape[0]
     path = np.zeros((T, 2), np.int64)
     seq_lp = np.empty(starts.size - 1)
     lblk, lend, lpi2, lpi1, lA1 = cm.logs()
+    fin, lfin = end_weights(cm, require_end, end_mask)
     _viterbi(ll, cmap, starts, cm.off, lblk, cm.boff, lend, lpi2, lpi1, lA1, bool(require_end),
-             path, seq_lp)
+             fin, lfin, path, seq_lp)
     if not np.all(np.isfinite(seq_lp)):
         q = int(np.flatnonzero(~np.isfinite(seq_lp))[0])
         _, _, _, bad = forward_compact(cm, (ll[starts[q]:starts[q + 1]], cmap),
                                        np.array([0, starts[q + 1] - starts[q]], np.int64),
-                                       require_end, want_alpha=False)
-        raise _impossible_error(q, int(bad[0]) if bad[0] >= 0 else int(starts[q + 1] - starts[q]) - 1)
+                                       require_end, want_alpha=False, end_mask=end_mask)
+        _raise_impossible(q, int(bad[0]), int(starts[q + 1] - starts[q]), end_mask)
     return path[:, 0], path[:, 1].astype(bool), seq_lp
 
 
@@ -963,7 +1048,7 @@ def _prepare(params: HHMMParams, loglik: np.ndarray, lengths) -> tuple[CompactMo
 
 
 def forward_filter(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
-                   require_end: bool = False) -> FilterResult:
+                   require_end: bool = False, end_mask: np.ndarray | None = None) -> FilterResult:
     """Forward filtering ``P(ADL_t, AP_t | O_1..t)`` from precomputed log-likelihoods.
 
     Parameters
@@ -975,6 +1060,9 @@ def forward_filter(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
         Lengths of the stacked sequences (default: one sequence).
     require_end : bool
         Force ``F_T = 1`` (only changes the log-likelihood here).
+    end_mask : bool ndarray, shape (K,), optional
+        ADLs a sequence may end in (its last frame's ADL); only changes the log-likelihood
+        here (``log P(O, ADL_T in end_mask)``). Default: every ADL.
 
     Returns
     -------
@@ -983,33 +1071,33 @@ def forward_filter(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
         ``seq_log_likelihood = -inf``; its filter at that frame is the one-step prediction.
     """
     cm, ll, starts = _prepare(params, loglik, lengths)
-    alpha, _, seq_ll, _ = forward_compact(cm, ll, starts, require_end)
+    alpha, _, seq_ll, _ = forward_compact(cm, ll, starts, require_end, end_mask=end_mask)
     p_adl, p_ap = cm.marginals(alpha)
     return FilterResult(float(seq_ll.sum()), seq_ll, p_adl, p_ap, alpha, cm.states)
 
 
 def smooth(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
-           require_end: bool = False) -> SmoothResult:
+           require_end: bool = False, end_mask: np.ndarray | None = None) -> SmoothResult:
     """Forward-backward smoothing ``P(ADL_t, AP_t | O_1..T)`` and ``P(F_t = 1 | O_1..T)``.
 
     Same arguments as :func:`forward_filter`. Raises :class:`ZeroProbabilityError` (an
     :class:`ActivityInputError`) when a sequence has zero probability.
     """
     cm, ll, starts = _prepare(params, loglik, lengths)
-    gamma, p_end, seq_ll = smooth_compact(cm, ll, starts, require_end)
+    gamma, p_end, seq_ll = smooth_compact(cm, ll, starts, require_end, end_mask=end_mask)
     p_adl, p_ap = cm.marginals(gamma)
     return SmoothResult(float(seq_ll.sum()), seq_ll, p_adl, p_ap, gamma, cm.states, p_end)
 
 
 def viterbi(params: HHMMParams, loglik: np.ndarray, lengths=None, *,
-            require_end: bool = False) -> ViterbiResult:
+            require_end: bool = False, end_mask: np.ndarray | None = None) -> ViterbiResult:
     """Most likely joint path over ``(ADL_t, AP_t, F_t)``, ``F_T`` summed out unless required.
 
     Same arguments as :func:`forward_filter`. Raises :class:`ZeroProbabilityError` when a
     sequence has zero probability (no path to decode).
     """
     cm, ll, starts = _prepare(params, loglik, lengths)
-    path, endf, seq_lp = viterbi_compact(cm, ll, starts, require_end)
+    path, endf, seq_lp = viterbi_compact(cm, ll, starts, require_end, end_mask=end_mask)
     st = cm.states[path]
     return ViterbiResult(float(seq_lp.sum()), seq_lp, st[:, 0].copy(), st[:, 1].copy(), endf)
 
