@@ -117,13 +117,14 @@ class FixedLagSmoother:
     def __init__(self, model: HierarchicalHMM, lag: int) -> None:
         from activity.hhmm import OnlineFilter
 
-        if getattr(model, "end_states", None) is not None:
-            raise EndMaskNotSupportedError(
-                "FixedLagSmoother: the streaming smoother does not apply a top-level end mask "
-                f"yet (model end_states={model.end_states!r}); use activity.fixed_lag.fixed_lag "
-                "(batch, exact with the mask) or a model with end_states=None")
         self.lag = _check_lag(lag)
         self.filter = OnlineFilter(model)
+        if model._end_mask() is not None:
+            raise EndMaskNotSupportedError(
+                "FixedLagSmoother: the streaming smoother does not apply a top-level end mask "
+                f"yet (model end_states={model.end_states!r}); use "
+                "activity.fixed_lag.fixed_lag_smooth (batch, exact with the mask) or a model "
+                "with end_states=None")
         self.reset()
 
     def reset(self) -> None:

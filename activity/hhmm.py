@@ -182,10 +182,15 @@ class HierarchicalHMM:
         sequence names them. Applied exactly as a 0/1 weight on the last frame of every
         sequence: the log-likelihood is ``log P(O, ADL_T in end_states)``, smoothing, Viterbi
         and the EM statistics are those of the model conditioned on it. Filtered marginals
-        (:meth:`filter`, :class:`OnlineFilter`) do not see the end, as with ``require_end``;
-        :class:`activity.fixed_lag.FixedLagSmoother` does not apply it yet and refuses such a
-        model (:class:`activity.kernels.EndMaskNotSupportedError`). Default None: no end
-        constraint (the model as before). Not learned: the mask has no parameters.
+        (:meth:`filter`, :class:`OnlineFilter`, whose ``log_likelihood`` leaves the end term
+        out) do not see the end, as with ``require_end``; the batch
+        :func:`activity.fixed_lag.fixed_lag_smooth` applies it to the windows that reach a
+        sequence's end; the streaming :class:`activity.fixed_lag.FixedLagSmoother` does not
+        apply it yet and refuses such a model
+        (:class:`activity.kernels.EndMaskNotSupportedError`); :meth:`sample` and
+        :meth:`predict_sequence` ignore it. Supervised labels must end in an allowed ADL.
+        Default None: no end constraint (bit for bit the model without this option). Not
+        learned: the mask has no parameters.
     min_covar : float
         Variance floor of the Gaussian nodes (an exact constrained M-step), a fraction of each
         feature's variance over the training frames unless ``min_covar_mode="absolute"``.
@@ -373,7 +378,8 @@ class HierarchicalHMM:
 
     def _end_mask(self) -> np.ndarray | None:
         """Bool (K,) ADLs a sequence may end in, from ``end_states`` (None: no constraint)."""
-        es = self.end_states
+        # getattr: a model stored by activity.persist before this option had no attribute
+        es = getattr(self, "end_states", None)
         if es is None:
             return None
         names = self.structure_.adl_names
@@ -405,6 +411,10 @@ class HierarchicalHMM:
         if not mask.any():
             raise ActivityInputError("end_states: expected at least one ADL that may end a sequence")
         return mask
+
+    def _end_states_json(self) -> str | list[str] | None:
+        es = getattr(self, "end_states", None)
+        return None if es is None else es if isinstance(es, str) else [str(a) for a in es]
 
     def _node_weights(self, n_nodes: int) -> np.ndarray:
         """Emission weights (n_nodes,) from ``emission_weight`` (validated)."""
@@ -1059,9 +1069,7 @@ class HierarchicalHMM:
                       "min_covar_mode": str(self.min_covar_mode),
                       "emission_weight": (float(self.emission_weight) if np.isscalar(self.emission_weight)
                                           else [float(w) for w in self.emission_weight]),
-                      "end_states": (None if self.end_states is None else
-                                     self.end_states if isinstance(self.end_states, str)
-                                     else [str(a) for a in self.end_states])},
+                      "end_states": self._end_states_json()},
             "nodes": nodes_meta,
             "grammar": self.grammar.to_dict() if isinstance(self.grammar, Grammar) else None,
         }

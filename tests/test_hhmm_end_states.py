@@ -188,6 +188,26 @@ def test_save_load_round_trip_keeps_end_states(tmp_path) -> None:
         np.testing.assert_array_equal(back.viterbi(X, lengths).adl, m.viterbi(X, lengths).adl)
 
 
+def test_persist_round_trip_keeps_end_states(tmp_path) -> None:
+    from activity.persist import load_model, save_model
+
+    m, X, lengths = _tiny_model("grammar")
+    save_model(m, tmp_path / "m")
+    back = load_model(tmp_path / "m")
+    assert back.end_states == "grammar"
+    np.testing.assert_array_equal(back.viterbi(X, lengths).adl, m.viterbi(X, lengths).adl)
+    # a model stored before the option existed (no attribute) loads as the unconstrained model
+    free, _, _ = _tiny_model(None)
+    del free.end_states
+    save_model(free, tmp_path / "old")
+    old = load_model(tmp_path / "old")
+    assert old._end_mask() is None
+    np.testing.assert_array_equal(old.smooth(X, lengths).state_probs,
+                                  _tiny_model(None)[0].smooth(X, lengths).state_probs)
+    old.save(tmp_path / "old.npz")
+    assert HierarchicalHMM.load(tmp_path / "old.npz").end_states is None
+
+
 def test_invalid_end_states_and_impossible_ends_are_typed_errors() -> None:
     g = Grammar.from_dict(TINY)
     X = np.random.default_rng(0).normal(size=(20, 2))
