@@ -76,9 +76,17 @@ def run(setting: str, seed: int, em_iter: int) -> dict:
                 warnings.simplefilter("ignore")
                 em.fit(Xtr, Ltr)
             score(f"hhmm_em.{es or 'none'}", em, Xte, Lte, ate, pte)
-    acc = {k: {lvl: _acc(np.concatenate(v[lvl])) for lvl in ("adl", "ap")} for k, v in hits.items()}
-    ends = {k: _acc(np.concatenate(v)) for k, v in last_ok.items()}
-    return {"accuracy": acc, "last_frame_adl_accuracy": ends, "frames": int(corpus.X.shape[0]),
+    acc: dict = {}
+    for key, v in hits.items():
+        model, es, alg = key.split(".")
+        acc.setdefault(model, {}).setdefault(es, {})[alg] = {
+            lvl: _acc(np.concatenate(v[lvl])) for lvl in ("adl", "ap")}
+    ends: dict = {}
+    for key, v in last_ok.items():
+        model, es = key.split(".")
+        ok = np.concatenate(v)
+        ends.setdefault(model, {})[es] = {"correct": int(ok.sum()), "of": int(ok.size)}
+    return {"accuracy": acc, "last_frame_adl": ends, "frames": int(corpus.X.shape[0]),
             "sequences": int(corpus.n_sequences)}
 
 
@@ -94,9 +102,11 @@ def main() -> None:
                  "settings": {}}
     for s in args.settings:
         per = {seed: run(s, seed, args.em_iter) for seed in args.seeds}
-        keys = per[args.seeds[0]]["accuracy"].keys()
-        mean = {k: {lvl: round(float(np.mean([per[sd]["accuracy"][k][lvl] for sd in args.seeds])), 2)
-                    for lvl in ("adl", "ap")} for k in keys}
+        first = per[args.seeds[0]]["accuracy"]
+        mean = {m: {es: {alg: {lvl: round(float(np.mean([per[sd]["accuracy"][m][es][alg][lvl]
+                                                         for sd in args.seeds])), 2)
+                               for lvl in ("adl", "ap")} for alg in first[m][es]}
+                    for es in first[m]} for m in first}
         out["settings"][s] = {"per_seed": {str(k): v for k, v in per.items()}, "mean": mean}
     out["wall_s"] = round(time.time() - t0, 1)
     write_result(args.name, out, seeds=args.seeds, command=sys.argv)
