@@ -386,6 +386,8 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
         CoACD cache folder (:func:`robot_transfer.physics_coacd.convex_parts`).
     render : bool
         Render the strip of frames (``config.strip_frames``) when a GL context is available.
+        The frames are drawn from a copy of the simulation's ``MjData``: the simulated states
+        and the judgement are the same with and without the strip.
 
     Returns
     -------
@@ -416,11 +418,12 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
     sim = _Sim(xml, cfg)
     mj = sim.mj
 
-    renderer, render_problem = None, ""
+    renderer, render_problem, render_data = None, "", None
     strip_aps = _strip_indices(plan.aps, cfg.strip_frames) if render else set()
     if strip_aps:
         try:
             renderer = mj.Renderer(sim.model, height=int(cfg.render_height), width=int(cfg.render_width))
+            render_data = mj.MjData(sim.model)
         except Exception as exc:  # noqa: BLE001 - no GL context: EGL/OSMesa/GLFW each fail differently
             render_problem = f"no OpenGL context for MuJoCo's offscreen renderer (MUJOCO_GL=" \
                              f"{os.environ.get('MUJOCO_GL')}): {type(exc).__name__}: {exc}"
@@ -466,7 +469,11 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
         for i in end_rows.get(row, []):
             snaps_end[i] = s
             if renderer is not None and i in strip_aps:
-                renderer.update_scene(sim.data, camera="strip")
+                # render from a copy: the renderer only reads, but the simulated MjData (its
+                # warm start, arena and derived quantities) must not depend on whether a strip
+                # is drawn (test_rendering_the_strip_does_not_change_the_simulation)
+                mj.mj_copyData(render_data, sim.model, sim.data)
+                renderer.update_scene(render_data, camera="strip")
                 frames.append(np.asarray(renderer.render()).copy())
                 frame_t.append(s.t)
 

@@ -238,6 +238,42 @@ def pads_clear_of_body(T_object_ee: np.ndarray, open_width_m: float, geom: Objec
     return True
 
 
+#: Narrowest section (m) between the pads that a side or top grasp measured on the mesh may
+#: close on (less: the pads would close on air or a sliver of the surface).
+MIN_HOLD_WIDTH_M = 0.01
+
+
+def pad_band_half_width(points: np.ndarray, T_object_ee: np.ndarray, approach_m: float) -> tuple[float, float]:
+    """The object's section between the finger pads, measured on its surface points.
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+        Surface points of the object (object frame, m; :attr:`ObjectGeometry.surface_points_m`).
+    T_object_ee : ndarray, shape (4, 4)
+        Grasp TCP pose in the object frame (z: approach, y: finger closing axis).
+    approach_m : float
+        Length of the straight final approach line (m).
+
+    Returns
+    -------
+    (swept_half_m, hold_width_m) : tuple of float
+        ``swept_half_m``: the largest ``|y|`` (TCP frame) of the surface within the pads' band
+        (``|x| <=`` :data:`PAD_HALF_M` [0]) anywhere the pads pass on the approach and at the
+        grasp (``z`` from ``-PAD_BACK_M - approach_m`` to ``PAD_FORWARD_M``): the open pads
+        must be wider apart than twice this. ``hold_width_m``: the surface's extent along ``y``
+        in the pads' band at the grasp pose (where they close; 0 when they close on nothing).
+    """
+    T = np.asarray(T_object_ee, dtype=np.float64)
+    q = (np.asarray(points, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]  # TCP frame
+    band = np.abs(q[:, 0]) <= PAD_HALF_M[0]
+    swept = band & (q[:, 2] >= -PAD_BACK_M - approach_m) & (q[:, 2] <= PAD_FORWARD_M)
+    hold = band & (q[:, 2] >= -PAD_BACK_M) & (q[:, 2] <= PAD_FORWARD_M)
+    sw = float(np.abs(q[swept, 1]).max()) if swept.any() else 0.0
+    hw = float(np.ptp(q[hold, 1])) if hold.any() else 0.0
+    return sw, hw
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
@@ -416,7 +452,15 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
                             invert(T_table_object) @ _frame(z, y, p - off_p * z), w_open, geom, approach_m):
                         continue  # a box turned against the closing axis: its corners lie outside the
                         # ellipse straddle_offset assumes, and the pads would sweep through them
-                    out.append((_frame(z, y, p - off_p * z), w_open, w_hold))
+                    T_g = _frame(z, y, p - off_p * z)
+                    if geom.surface_points_m is not None:  # the mesh's own section between the pads
+                        T_oe = invert(T_table_object) @ T_g
+                        sw, hw = pad_band_half_width(geom.surface_points_m, T_oe, approach_m)
+                        if (2 * sw + 2 * clearance_m > open_max_m or hw < MIN_HOLD_WIDTH_M) and not keep_too_wide:
+                            continue  # too wide to straddle and let go with the clearance a side,
+                            # or the pads would close on (almost) nothing
+                        w_open, w_hold = min(open_max_m, 2 * sw + 2 * clearance_m), min(open_max_m, hw)
+                    out.append((T_g, w_open, w_hold))
     elif label == "GRTOP":
         p = c + (h / 2 - geom.top_grasp_depth_m) * a
         tx, ty = geom.top_half_widths
@@ -428,7 +472,14 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         for y, B in ys:
             if 2 * B + 2 * clearance_m > open_max_m and not keep_too_wide:
                 continue
-            out.append((_frame(-a, y, p), min(open_max_m, 2 * B + 2 * clearance_m), min(open_max_m, 2 * B)))
+            w_open, w_hold = min(open_max_m, 2 * B + 2 * clearance_m), min(open_max_m, 2 * B)
+            if geom.surface_points_m is not None:  # the mesh's own section between the pads
+                sw, hw = pad_band_half_width(geom.surface_points_m, invert(T_table_object) @ _frame(-a, y, p),
+                                             approach_m)
+                if (2 * sw + 2 * clearance_m > open_max_m or hw < MIN_HOLD_WIDTH_M) and not keep_too_wide:
+                    continue
+                w_open, w_hold = min(open_max_m, 2 * sw + 2 * clearance_m), min(open_max_m, hw)
+            out.append((_frame(-a, y, p), w_open, w_hold))
     elif label == "GRHDL" and math.hypot(*geom.handle_point[:2]) < 1e-6:
         # no handle (``handle_point`` on the axis): a side grasp at the handle point's height
         g2 = ObjectGeometry(**{**{k: getattr(geom, k) for k in geom.__dataclass_fields__},

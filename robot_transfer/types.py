@@ -117,6 +117,13 @@ class ObjectGeometry:
     tool_grip_half_width_m : float or None
         Half width of the handle at ``tool_grip_point`` across the closing direction (None:
         ``tool_end_half_width_m``).
+    surface_points_m : ndarray, shape (P, 3), or None
+        Points sampled densely on the object's mesh surface (object frame, m). Where given, the
+        side and top grasps measure the object's section between the finger pads from them
+        (:func:`robot_transfer.primitives.pad_band_half_width`) instead of the ellipse of
+        :attr:`half_widths`: a grasp whose section leaves less than the clearance to the
+        gripper's stroke is ``too_wide``. Not compared, not written to JSON (a plan read back
+        keeps its planned grasps).
     """
 
     height_m: float = 0.10
@@ -133,6 +140,7 @@ class ObjectGeometry:
     top_half_widths_m: tuple[float, float] | None = None
     tool_grip_point: tuple[float, float, float] | None = None
     tool_grip_half_width_m: float | None = None
+    surface_points_m: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def half_widths(self) -> tuple[float, float]:
@@ -148,6 +156,11 @@ class ObjectGeometry:
         return tuple(max(v, self.radius_m) for v in self.half_widths)  # type: ignore[return-value]
 
     def __post_init__(self) -> None:
+        if self.surface_points_m is not None:
+            sp = np.asarray(self.surface_points_m, dtype=np.float64)
+            if sp.ndim != 2 or sp.shape[1] != 3 or not len(sp) or not np.all(np.isfinite(sp)):
+                raise RetargetError(f"ObjectGeometry.surface_points_m: expected finite points (P, 3), got shape {sp.shape}")
+            object.__setattr__(self, "surface_points_m", sp)
         if self.top_half_widths_m is not None:
             object.__setattr__(self, "top_half_widths_m", tuple(float(v) for v in self.top_half_widths_m))
         for nm in ("half_width_x_m", "half_width_y_m"):
@@ -347,6 +360,7 @@ class RetargetConfig:
         from dataclasses import asdict
 
         d = asdict(self)
+        d["object"].pop("surface_points_m", None)
         d["T_table_base"] = [list(r) for r in self.T_table_base]
         return d
 

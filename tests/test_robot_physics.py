@@ -101,6 +101,23 @@ def test_simulation_is_deterministic(lift_plan) -> None:
     assert not np.array_equal(a.object_trajectory, c.object_trajectory)
 
 
+def test_rendering_the_strip_does_not_change_the_simulation(lift_plan) -> None:
+    """The same demo simulated with the strip rendered (every AP's end) and without: identical
+    object trajectories, judgements and final state (the frames are drawn from a copy of the
+    MjData)."""
+    from robot_transfer.physics import simulate
+
+    cfg = replace(FAST, strip_frames=3, object_pose_noise_m=0.002, seed=5)
+    on = simulate(lift_plan, BOX, cfg, parts=PARTS, render=True)
+    if not on.render_available:
+        pytest.skip(f"no offscreen renderer here: {on.render_problem}")
+    off = simulate(lift_plan, BOX, cfg, parts=PARTS, render=False)
+    assert len(on.frames) == 3 and len(off.frames) == 0
+    assert np.asarray(on.frames[-1]).std() > 0  # a real picture, not an empty buffer
+    np.testing.assert_array_equal(on.object_trajectory, off.object_trajectory)
+    assert [x.to_dict() for x in on.aps] == [x.to_dict() for x in off.aps]
+
+
 def test_no_gl_is_reported_not_raised(lift_plan, monkeypatch) -> None:
     import mujoco
 
@@ -383,7 +400,10 @@ def test_release_backs_the_open_hand_off_so_no_pad_touches_the_mug() -> None:
                     tilt_rad=1.3146790142751223, tilt_axis_object=(1.0, 0.0, 0.0),
                     putback_offset_xy=(-0.06882114199872845, -0.021818536792040964))
     segs, T, ts = synthetic_demonstration(aps, spec)
-    geom = object_geometry("mug")
+    # the box-ellipse geometry (no surface points): the planner then grasps the mug's body within
+    # 1 mm a side of the stroke, the case the back-off was made for; with the mesh's section
+    # (the default) that body grasp is too wide and POUR's alternative is executed
+    geom = replace(object_geometry("mug"), surface_points_m=None)
     alts = grasp_alternatives(Grammar.thesis(), "POUR")
     cfg = PhysicsConfig(strip_frames=0)
     results = {}

@@ -163,7 +163,7 @@ def object_geometry(obj_class: str | None) -> ObjectGeometry:
         f = np.asarray(getattr(obj, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
         kw.update(mesh_grasp_geometry(v, float(obj.height_m), {
             ap: np.asarray(grasps[ap].T_object_palm)[:3, 3] for ap in ("GRHDL", "GRTUE") if ap in grasps},
-            centre_of_mass=mesh_centre_of_mass(v, f) if len(f) else None))
+            centre_of_mass=mesh_centre_of_mass(v, f) if len(f) else None, faces=f if len(f) else None))
     else:
         for ap, key in (("GRHDL", "handle_point"), ("GRTUE", "tool_end_point")):
             if ap in grasps:
@@ -241,8 +241,37 @@ def tool_grip_point(vertices: np.ndarray, tool_end: np.ndarray, half_width_m: fl
     return best, best_hw
 
 
+#: Largest spacing (m) of the surface points the grasp planner measures the pads' section on.
+SURFACE_POINT_SPACING_M = 0.002
+
+
+def mesh_surface_points(vertices: np.ndarray, faces: np.ndarray,
+                        spacing_m: float = SURFACE_POINT_SPACING_M) -> np.ndarray:
+    """Points (P, 3) on a mesh's surface no further than about ``spacing_m`` apart (object frame, m).
+
+    Every triangle is covered by a barycentric grid fine enough that its longest edge is split
+    into steps of at most ``spacing_m``; the vertices are included. Deterministic.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    tri = v[f]  # (F, 3, 3)
+    edge = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
+    n_div = np.clip(np.ceil(edge / float(spacing_m)).astype(np.int64), 1, 64)
+    out = [v]
+    for n in np.unique(n_div):
+        if n < 2:
+            continue
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = (i + j) <= n
+        bary = np.stack([i[keep], j[keep], n - i[keep] - j[keep]], axis=1) / float(n)  # (B, 3)
+        t = tri[n_div == n]
+        out.append(np.einsum("bk,fkd->fbd", bary, t).reshape(-1, 3))
+    return np.concatenate(out)
+
+
 def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict[str, np.ndarray],
-                        centre_of_mass: np.ndarray | None = None) -> dict[str, Any]:
+                        centre_of_mass: np.ndarray | None = None,
+                        faces: np.ndarray | None = None) -> dict[str, Any]:
     """Grasp geometry of an object mesh for :class:`~robot_transfer.types.ObjectGeometry`.
 
     Parameters
@@ -265,7 +294,11 @@ def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict
         (horizontal, perpendicular to the point's direction from the axis). No handle:
         ``handle_point`` on the axis (GRHDL then grasps the body's side). With
         ``centre_of_mass`` ((3,), object frame) and a GRTUE palm point: ``tool_grip_point`` /
-        ``tool_grip_half_width_m`` (:func:`tool_grip_point`).
+        ``tool_grip_half_width_m`` (:func:`tool_grip_point`). With ``faces`` ((F, 3) vertex
+        indices): ``surface_points_m`` (:func:`mesh_surface_points`), on which the planner
+        measures the section between the finger pads of side and top grasps (the box of the
+        half widths is an ellipse's bound there: a mug's is centred on the box with its
+        handle, and the pads hold a chord 4.5 mm wider than it predicts).
     """
     v = np.asarray(vertices, dtype=np.float64)
     band = np.abs(v[:, 2]) <= 0.35 * height_m
@@ -296,6 +329,8 @@ def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict
             if np.linalg.norm(gp - c) > 1e-6:
                 out["tool_grip_point"] = tuple(float(x) for x in gp)
                 out["tool_grip_half_width_m"] = ghw
+    if faces is not None and len(faces):
+        out["surface_points_m"] = mesh_surface_points(v, faces)
     return out
 
 
