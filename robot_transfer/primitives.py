@@ -274,6 +274,15 @@ def pad_band_half_width(points: np.ndarray, T_object_ee: np.ndarray, approach_m:
     return sw, hw
 
 
+def pad_band_centre(points: np.ndarray, T_object_ee: np.ndarray, approach_m: float) -> float:
+    """Middle (m) along the TCP's closing axis of the surface the open pads pass on the approach
+    and at the grasp (the band of :func:`pad_band_half_width`); 0 when the band is empty."""
+    T = np.asarray(T_object_ee, dtype=np.float64)
+    q = (np.asarray(points, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]
+    m = (np.abs(q[:, 0]) <= PAD_HALF_M[0]) & (q[:, 2] >= -PAD_BACK_M - approach_m) & (q[:, 2] <= PAD_FORWARD_M)
+    return float(0.5 * (q[m, 1].max() + q[m, 1].min())) if m.any() else 0.0
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
@@ -455,6 +464,13 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
                     T_g = _frame(z, y, p - off_p * z)
                     if geom.surface_points_m is not None:  # the mesh's own section between the pads
                         T_oe = invert(T_table_object) @ T_g
+                        # a section not symmetric about the TCP (a spray bottle's): centre the TCP
+                        # on it along the closing axis
+                        dy = pad_band_centre(geom.surface_points_m, T_oe, approach_m)
+                        if abs(dy) > 0.001:
+                            T_g = T_g.copy()
+                            T_g[:3, 3] += dy * T_g[:3, 1]
+                            T_oe = invert(T_table_object) @ T_g
                         sw, hw = pad_band_half_width(geom.surface_points_m, T_oe, approach_m)
                         if (2 * sw + 2 * clearance_m > open_max_m or hw < MIN_HOLD_WIDTH_M) and not keep_too_wide:
                             continue  # too wide to straddle and let go with the clearance a side,
