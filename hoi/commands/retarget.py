@@ -298,7 +298,7 @@ def mesh_grasp_geometry(vertices: np.ndarray, height_m: float, palm_points: dict
         indices): ``surface_points_m`` (:func:`mesh_surface_points`), on which the planner
         measures the section between the finger pads of side and top grasps (the box of the
         half widths is an ellipse's bound there: a mug's is centred on the box with its
-        handle, and the pads hold a chord 4.5 mm wider than it predicts).
+        handle, and the pads of its front grasp hold 77 mm where it predicts 74 mm).
     """
     v = np.asarray(vertices, dtype=np.float64)
     band = np.abs(v[:, 2]) <= 0.35 * height_m
