@@ -61,6 +61,9 @@ bench: $(STAMP)
 	$(PY) benchmarks/retarget_physics.py --seed 6301                            # retarget_physics_seed6301.json
 	$(PY) benchmarks/retarget_physics.py --seed 6302                            # retarget_physics_seed6302.json
 	$(PY) benchmarks/retarget_physics.py --seed 6202 --suffix _pass6            # retarget_physics_seed6202_pass6.json
+	$(PY) benchmarks/retarget_physics.py --seed 6401                            # retarget_physics_seed6401.json
+	$(PY) benchmarks/retarget_physics.py --seed 6402                            # retarget_physics_seed6402.json
+	$(PY) benchmarks/retarget.py --demos 40 --seed 6401                         # retarget_seed6401.json
 	$(PY) benchmarks/activity_accuracy.py --quick --seeds $(ACC_SEEDS) --out $(BENCH_TMP)/aa_quick  # activity_accuracy_quick.json
 	$(PY) benchmarks/activity_accuracy.py --seeds $(ACC_SEEDS) --train-sets 3 --out $(BENCH_TMP)/aa_sets3  # activity_accuracy_sets3.json
 	$(PY) benchmarks/perception_calibration.py --seeds $(ACC_SEEDS) --views 10   # perception_calibration.json
