@@ -838,7 +838,8 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
     regions, edges = depth_regions(depth, ws, cfg)
     pts = _points(depth, intrinsics)
     px_area = np.nan_to_num(depth, nan=0.0).astype(np.float64) ** 2 / (intrinsics.fx * intrinsics.fy)
-    height = None if plane is None else plane.signed_distance(pts)
+    # heights above the table: only the colour mode's sleeve test (:func:`_sleeve`) reads them
+    height = None if plane is None or color is None else plane.signed_distance(pts)
     bdist = _border_distance(shape)
     scale = max(shape[1] / 640.0, 0.25)
     border_px = max(1, int(round(cfg.border_px * scale)))

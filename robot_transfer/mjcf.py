@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_transfer.physics_types import ObjectMesh, PhysicsConfig, PhysicsError
+from robot_transfer.primitives import PAD_HALF_M
 
 
 def import_mujoco():  # noqa: ANN201 - the mujoco module
@@ -51,7 +52,7 @@ FINGER_KP, FINGER_KV = 3000.0, 20.0
 FINGER_MAX_M = 0.04
 #: Finger origin in the hand frame and pad geometry in the finger frame (inner face at y = 0).
 _FINGER_Z = 0.0584
-PAD_HALF = (0.0095, 0.005, 0.011)
+PAD_HALF = PAD_HALF_M   # the planner's pad box (robot_transfer.primitives): one size for both
 PAD_POS = (0.0, 0.005, 0.043)
 #: Half extents (m) of the receiver's palm of a handover: a flat 9 x 9 cm plate, 1 cm thick (an
 #: adult's open palm is about 8-9 cm wide), a mocap body parked under the floor until used.

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from perception.geometry import project_points
 from perception.se3 import invert
 from perception.types import CameraIntrinsics
 from tracking.hand_fallback import mask_within_reach
@@ -34,10 +35,6 @@ def _T_camera_table() -> np.ndarray:
     return invert(T)
 
 
-def _project(P: np.ndarray) -> np.ndarray:
-    return np.stack([P[:, 0] / P[:, 2] * K.fx + K.cx, P[:, 1] / P[:, 2] * K.fy + K.cy], axis=1)
-
-
 def _hand_and_forearm(length_m: float = 0.25):
     """Depth and masks of a hand on the table plus a forearm running on from its wrist."""
     shape = HandShape.default()
@@ -52,7 +49,7 @@ def _hand_and_forearm(length_m: float = 0.25):
     t = np.linspace(0.0, length_m, 400)
     line = kp[0][None] + t[:, None] * a[None]                      # table frame
     cam = line @ T_ct[:3, :3].T + T_ct[:3, 3]
-    uv = np.round(_project(cam)).astype(int)
+    uv = np.round(project_points(cam, K)).astype(int)
     arm = np.zeros(hand.shape, bool)
     t_px = np.full(hand.shape, np.nan)
     for (u, v), z, tt in zip(uv, cam[:, 2], t):

@@ -817,7 +817,7 @@ class _SessionTracker:
                 if implausible and t_frame - self.far_since < _JUMP_PERSIST_S:
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
-                    notes.append(f"hand: detection {np.linalg.norm(det.palm_center_camera - near) * 100:.0f} cm "
+                    notes.append(f"hand: detection {dist * 100:.0f} cm "
                                  "from the tracked palm ignored")
                     det = replace(det, status="no-hand", reason="detection far from the tracked hand")
             else:
@@ -921,8 +921,9 @@ class _SessionTracker:
         ok = np.isfinite(z) & (z > 0)
         if ok.sum() < 10:
             return None
-        K = self.intr
-        P = np.stack([(us[ok] - K.cx) / K.fx * z[ok], (vs[ok] - K.cy) / K.fy * z[ok], z[ok]], axis=1)
+        from perception.geometry import pixel_rays
+
+        P = pixel_rays(self.intr)[vs[ok], us[ok]].astype(np.float64) * z[ok, None]
         p = np.median(P, axis=0)
         return self.T_table_camera[:3, :3] @ p + self.T_table_camera[:3, 3]
 
