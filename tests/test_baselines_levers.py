@@ -72,6 +72,64 @@ def toy_fit() -> tuple[Grammar, list[LabelledSequence], list[LabelledSequence]]:
     return g, train, test
 
 
+@pytest.mark.parametrize("kind", ["dbn", "flat_hmm"])
+def test_product_hmm_weight_scales_the_continuous_node_only(toy_fit, kind: str) -> None:
+    """The product-state baselines weight their Gaussian node as WeightedNode does in the HHMM:
+    ``w * log N(x | AP) + log P(object | ...)``, the object term unweighted."""
+    g, train, test = toy_fit
+    m = make_model(kind, g, BaselineConfig(emission_weight=0.25)).fit_sequences(train)
+    assert m.emission_weight_ == 0.25
+    X, lengths, _ = stack_sequences(test)
+    X, _ = m._prepare_predict(X, lengths)
+    ll_w = m._emission_loglik(X)
+    gauss = np.asarray(m.gauss_.log_likelihood(X)).reshape(X.shape[0], -1)[:, m.state_ap_]
+    m.emission_weight_ = 1.0
+    ll_1 = m._emission_loglik(X)
+    np.testing.assert_allclose(ll_1 - ll_w, 0.75 * gauss, rtol=1e-9, atol=1e-9)
+    # the weight changes the decoding (the test is not vacuous on this corpus)
+    m.emission_weight_ = 0.25
+    p_w = m.predict(*stack_sequences(test)[:2])[1]
+    m.emission_weight_ = 1e-4
+    assert not np.array_equal(m.predict(*stack_sequences(test)[:2])[1], p_w)
+
+
+@pytest.mark.parametrize("kind", ["dbn", "flat_hmm"])
+def test_product_hmm_weight_survives_save_and_load(toy_fit, kind: str, tmp_path) -> None:
+    from activity.persist import load_model, save_model
+
+    g, train, test = toy_fit
+    m = make_model(kind, g, BaselineConfig(weight_grid=(1.0, 0.1), cv_folds=3)).fit_sequences(train)
+    save_model(m, tmp_path / "m.zip")
+    back = load_model(tmp_path / "m.zip")
+    assert back.emission_weight_ == m.emission_weight_
+    X, lengths, _ = stack_sequences(test)
+    for a, b in zip(m.predict(X, lengths), back.predict(X, lengths)):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("kind", ["dbn", "flat_hmm"])
+def test_product_hmm_adapt_rate_keeps_durations_in_seconds(toy_fit, kind: str) -> None:
+    """adapt_rate converts stay probabilities p -> p ** (from/to), rows normalised, zeros kept,
+    the same conversion rescale_durations makes for the HHMM."""
+    g, train, _ = toy_fit
+    m = make_model(kind, g, BaselineConfig(emission_weight=0.5)).fit_sequences(train)
+    A0 = m.A_.copy()
+    assert m.adapt_rate(30.0, 10.0) is True
+    d = np.diag(A0)
+    np.testing.assert_allclose(np.diag(m.A_), d ** 3.0, rtol=1e-12)
+    np.testing.assert_allclose(m.A_.sum(axis=1), 1.0, rtol=1e-12)
+    assert np.array_equal(m.A_ == 0, A0 == 0)
+    # expected stay in seconds: 1 / (1 - p) frames at 30 Hz ~ 1 / (1 - p**3) frames at 10 Hz
+    long = d > 0.95
+    assert long.any()
+    np.testing.assert_allclose((1 / (1 - d[long])) / 30.0, (1 / (1 - d[long] ** 3)) / 10.0, rtol=0.1)
+    with np.errstate(divide="ignore"):
+        np.testing.assert_array_equal(m.logA_, np.log(m.A_))
+    assert m.emission_weight_ == 0.5  # weight_rate_adapt is off by default
+    with pytest.raises(ActivityInputError):
+        m.adapt_rate(30.0, 0.0)
+
+
 def test_weight_scales_the_fitted_log_likelihood(toy_fit) -> None:
     g, train, test = toy_fit
     m = make_model("hhmm", g, BaselineConfig(emission_weight=1.0)).fit_sequences(train)
@@ -87,9 +145,19 @@ def test_weight_scales_the_fitted_log_likelihood(toy_fit) -> None:
     np.testing.assert_allclose(m.model_.emissions_[0].log_likelihood(Z), base, rtol=0, atol=0)
 
 
-def test_cv_weight_comes_from_the_grid_and_only_from_training_data(toy_fit) -> None:
+def _set_weight(model, w: float) -> None:
+    """The emission weight of a fitted generative baseline (HHMM-based or product HMM)."""
+    if hasattr(model, "model_"):
+        set_emission_weight(model.model_, w)
+    else:
+        model.emission_weight_ = float(w)
+
+
+@pytest.mark.parametrize("kind", ["hhmm", "dbn", "flat_hmm"])
+def test_cv_weight_comes_from_the_grid_and_only_from_training_data(toy_fit, kind: str) -> None:
     """The weight is the grid value whose out-of-fold score, over folds of the training
-    sequences only, is best: checked against a reference cross-validation written here."""
+    sequences only, is best: checked against a reference cross-validation written here. The
+    same lever, by the same procedure, for the HHMM and for the product-state baselines."""
     from dataclasses import replace
 
     from activity.baselines.calibration import sequence_groups_of
@@ -97,7 +165,7 @@ def test_cv_weight_comes_from_the_grid_and_only_from_training_data(toy_fit) -> N
     g, train, test = toy_fit
     grid = (1.0, 0.2, 0.05)
     cfg = BaselineConfig(weight_grid=grid, cv_folds=3)
-    m = make_model("hhmm", g, cfg).fit_sequences(train)
+    m = make_model(kind, g, cfg).fit_sequences(train)
     assert m.emission_weight_ in grid
     assert set(m.weight_cv_) == set(grid)
     # reference: the same folds (whole groups of training sequences), a model fitted with
@@ -114,9 +182,10 @@ def test_cv_weight_comes_from_the_grid_and_only_from_training_data(toy_fit) -> N
         Xte, Lte, (ate, pte) = take_sequences(X, lengths, (adl, ap), fold == f)
         sub = type(m)(g, replace(cfg, emission_weight=1.0), m.layout_, m.random_state)
         sub.fit(Xtr, Ltr, labtr)
+        assert sub.emission_weight_ == 1.0
         n += ate.size
         for w in grid:
-            set_emission_weight(sub.model_, w)
+            _set_weight(sub, w)
             pa, pp = sub.predict(Xte, Lte)
             hits[w] += np.sum(pa == ate) + np.sum(pp == pte)
     ref = {w: hits[w] / (2 * n) for w in grid}
@@ -132,7 +201,7 @@ def test_cv_weight_comes_from_the_grid_and_only_from_training_data(toy_fit) -> N
     # the held-out test sequences play no part: the training sequences alone fix the choice
     assert {s.name for s in test}.isdisjoint(s.name for s in train)
     # too few training sequences for the folds: the documented fallback
-    few = make_model("hhmm", g, BaselineConfig(weight_fallback=0.07)).fit_sequences(train[:4])
+    few = make_model(kind, g, BaselineConfig(weight_fallback=0.07)).fit_sequences(train[:4])
     assert few.emission_weight_ == pytest.approx(0.07)
     with pytest.raises(ActivityInputError):
         BaselineConfig(emission_weight="auto")

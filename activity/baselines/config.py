@@ -240,7 +240,8 @@ class BaselineConfig:
         mean of all class covariances, regularised discriminant analysis): what
         :func:`~activity.emissions.shrink_covariances` shrinks towards.
     emission_weight : weight (temperature) on the frame-wise observation log-likelihood of
-        the HHMM-based models (:class:`~activity.emissions.WeightedNode`), or ``"cv"``: the
+        the generative models: the HHMM-based ones (:class:`~activity.emissions.WeightedNode`),
+        the layered DBN and the flat HMM (their continuous node), or ``"cv"``: the
         value of ``weight_grid`` with the best mean of ADL and AP frame accuracy in
         ``cv_folds``-fold cross-validation over the *training* sequences (``weight_fallback``
         with fewer than ``2 * cv_folds`` training sequences). The chosen value is

@@ -19,8 +19,7 @@ from activity.baselines.svm import (
     _xyg,
     choose_weight,
     cross_val_svm,
-    sequence_folds,
-    take_sequences,
+    cv_emission_weight,
 )
 from activity.emissions import (
     CategoricalNode,
@@ -157,30 +156,14 @@ class HHMMClassifier(_WeightedHHMMRate, ActivityModel):
     def _cv_weight(self, X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray,
                    seq_g: np.ndarray | None = None) -> float:
         """Emission weight by cross-validation over the training sequences, whole groups
-        (``seq_g``, per sequence: users or sessions) per fold (see BaselineConfig)."""
-        cfg = self.config
-        seq_g = np.arange(lengths.size) if seq_g is None else seq_g
-        k = min(cfg.cv_folds, int(np.unique(seq_g).size))
-        if lengths.size < 2 * cfg.cv_folds or k < 2:
-            return float(cfg.weight_fallback)
-        rng = np.random.default_rng(self.random_state)
-        fold = sequence_folds(lengths.size, k, rng, seq_g)
-        sub_cfg = replace(cfg, emission_weight=1.0)
-        scores = {float(w): (0.0, 0.0) for w in cfg.weight_grid}
-        n = 0
-        for f in range(k):
-            Xtr, Ltr, labtr = take_sequences(X, lengths, (adl, ap), fold != f)
-            Xte, Lte, (ate, pte) = take_sequences(X, lengths, (adl, ap), fold == f)
-            sub = type(self)(self.grammar, sub_cfg, self.layout_, self.random_state).fit(Xtr, Ltr, labtr)
-            n += int(np.sum((ate >= 0) & (pte >= 0)))
-            for w in scores:
-                set_emission_weight(sub.model_, w)
-                a, b = _weight_score(sub.predict(Xte, Lte), ate, pte)
-                scores[w] = (scores[w][0] + a, scores[w][1] + b)
-        self.weight_cv_ = {w: ((a + b) / (2 * max(n, 1))) for w, (a, b) in scores.items()}
-        best = choose_weight(scores, n)
-        log.info("%s: emission weight %.3g by %d-fold grouped CV (%s)", self.name, best, k,
-                 ", ".join(f"{w:g}: {v:.3f}" for w, v in self.weight_cv_.items()))
+        (``seq_g``, per sequence: users or sessions) per fold (:func:`cv_emission_weight`)."""
+        sub_cfg = replace(self.config, emission_weight=1.0)
+        best, table = cv_emission_weight(
+            lambda Xtr, Ltr, lab: type(self)(self.grammar, sub_cfg, self.layout_, self.random_state).fit(Xtr, Ltr, lab),
+            lambda sub, w: set_emission_weight(sub.model_, w),
+            X, lengths, adl, ap, seq_g, self.config, self.random_state, self.name)
+        if table:
+            self.weight_cv_ = table
         return best
 
     def predict(self, X: np.ndarray, lengths: Sequence[int] | None = None,

@@ -5,11 +5,13 @@ from __future__ import annotations
 import copy
 import logging
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 from scipy.special import logsumexp
 
 from activity.baselines.base import ActivityModel, _bounds, object_index
+from activity.baselines.calibration import sequence_groups
 from activity.baselines.config import BaselineConfig, FeatureLayout
 from activity.baselines.dense_hmm import (
     _log,
@@ -20,6 +22,7 @@ from activity.baselines.dense_hmm import (
     hmm_smooth,
     hmm_viterbi,
 )
+from activity.baselines.svm import cv_emission_weight
 from activity.emissions import CategoricalNode, EmissionNode, GaussianNode, ObjectContextNode
 from activity.grammar import Grammar
 from activity.kernels import _TINY
@@ -90,14 +93,22 @@ def fit_nodes_supervised(nodes: Sequence[EmissionNode], X: np.ndarray, adl: np.n
 
 
 def nodes_loglik(nodes: Sequence[EmissionNode], X: np.ndarray, state_adl: np.ndarray,
-                 state_ap: np.ndarray) -> np.ndarray:
-    """Summed log-likelihoods of ``nodes`` for the product states ``(state_adl, state_ap)``, (n, S)."""
+                 state_ap: np.ndarray, weights: Sequence[float] | None = None) -> np.ndarray:
+    """Summed log-likelihoods of ``nodes`` for the product states ``(state_adl, state_ap)``, (n, S).
+
+    ``weights`` (one per node, default 1): each node's log-likelihood is multiplied by its
+    weight before the sum (the emission weight, as :class:`~activity.emissions.WeightedNode`
+    does in the HHMM).
+    """
     out = np.zeros((X.shape[0], state_adl.size))
-    for node in nodes:
+    w = [1.0] * len(nodes) if weights is None else [float(v) for v in weights]
+    if len(w) != len(nodes):
+        raise ActivityInputError(f"nodes_loglik: expected {len(nodes)} weights, got {len(w)}")
+    for node, wn in zip(nodes, w):
         ll = np.asarray(node.log_likelihood(X), dtype=np.float64)
         kk = state_adl if ll.shape[1] > 1 else np.zeros_like(state_adl)
         jj = state_ap if ll.shape[2] > 1 else np.zeros_like(state_ap)
-        out += ll[:, kk, jj]
+        out += ll[:, kk, jj] if wn == 1.0 else wn * ll[:, kk, jj]
     if np.isnan(out).any() or np.isposinf(out).any():
         raise ActivityInputError("emission log-likelihoods: expected values in [-inf, inf), found NaN/+inf")
     return out
@@ -109,13 +120,68 @@ def _per_frame(loglik: np.ndarray) -> np.ndarray:
 
 
 class _ProductHMM(ActivityModel):
-    """Shared machinery: a dense HMM whose states map to (ADL, AP) pairs."""
+    """Shared machinery: a dense HMM whose states map to (ADL, AP) pairs.
+
+    The levers the HHMM-based models tune are tuned here the same way: the *emission weight*
+    ``emission_weight_`` multiplies the log-likelihood of the continuous observation (the
+    Gaussian node, or the first of ``emissions``) as :class:`~activity.emissions.WeightedNode`
+    does in the HHMM; with ``BaselineConfig.emission_weight == "cv"`` it is chosen by the same
+    grouped cross-validation over the training sequences (:func:`cv_emission_weight`, the
+    same grid, folds and score). :meth:`adapt_rate` converts the learned self-transitions to
+    another frame rate as :func:`~activity.baselines.rescale_durations` does for the HHMM
+    (and rescales the weight under ``ablation.weight_rate_adapt``).
+    """
 
     state_adl_: np.ndarray
     state_ap_: np.ndarray
+    emission_weight_: float = 1.0  # models stored before the weight existed load with 1
 
     def _emission_loglik(self, X: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def _clone(self, config: BaselineConfig) -> _ProductHMM:
+        """An unfitted copy of this model's constructor arguments with ``config``."""
+        raise NotImplementedError
+
+    def _tune_weight(self, X: np.ndarray, lengths: np.ndarray, adl: np.ndarray, ap: np.ndarray,
+                     groups: Sequence[object] | np.ndarray | None) -> None:
+        """Set ``emission_weight_`` from ``config.emission_weight`` (a float, or ``"cv"``)."""
+        w = self.config.emission_weight
+        if w == "cv":
+            sub_cfg = replace(self.config, emission_weight=1.0)
+            w, table = cv_emission_weight(
+                lambda Xtr, Ltr, lab: self._clone(sub_cfg).fit(Xtr, Ltr, lab),
+                lambda sub, v: setattr(sub, "emission_weight_", float(v)),
+                X, lengths, adl, ap, sequence_groups(lengths, groups), self.config,
+                self.random_state, self.name)
+            if table:
+                self.weight_cv_ = table
+        self.emission_weight_ = float(w)
+
+    def adapt_rate(self, from_hz: float, to_hz: float) -> bool:
+        """Convert the learned per-frame durations from ``from_hz`` to ``to_hz`` (in place).
+
+        Every state's stay probability ``p`` becomes ``p ** (from_hz / to_hz)`` (the same
+        expected duration in seconds) and the rest of its row is rescaled to keep it
+        normalised, as :func:`~activity.baselines.rescale_durations` does for the HHMM's AP
+        self-transitions. With ``ablation.weight_rate_adapt`` the emission weight is
+        multiplied by ``from_hz / to_hz``. Returns True.
+        """
+        if not (from_hz > 0 and to_hz > 0 and np.isfinite(from_hz) and np.isfinite(to_hz)):
+            raise ActivityInputError(f"adapt_rate: expected finite rates > 0 (Hz), got {from_hz}, {to_hz}")
+        factor = from_hz / to_hz
+        A = np.array(self.A_, dtype=np.float64, copy=True)
+        i = np.arange(A.shape[0])
+        p = A[i, i]
+        ok = (p > 0) & (p < 1)
+        p_new = np.where(ok, np.power(np.where(ok, p, 0.5), factor), p)
+        A *= np.where(ok, (1.0 - p_new) / np.where(ok, 1.0 - p, 1.0), 1.0)[:, None]
+        A[i, i] = p_new
+        self.A_ = A
+        self.logA_ = _log(A)
+        if self.config.ablation.weight_rate_adapt:
+            self.emission_weight_ = float(self.emission_weight_ * factor)
+        return True
 
     def _per_sequence(self, X: np.ndarray, lengths: np.ndarray, algorithm: str) -> list[np.ndarray]:
         logB = self._emission_loglik(X)
@@ -208,9 +274,17 @@ class LayeredDBN(_ProductHMM):
         m2 &= sub[:, None, :]
         return sub, m1, m2
 
+    def _clone(self, config: BaselineConfig) -> LayeredDBN:
+        return LayeredDBN(self.grammar, config, self.layout_, self.random_state, self.n_iter,
+                          emissions=self.emissions)
+
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
-            labels: tuple[np.ndarray, np.ndarray]) -> LayeredDBN:
+            labels: tuple[np.ndarray, np.ndarray],
+            groups: Sequence[object] | np.ndarray | None = None) -> LayeredDBN:
+        """Supervised fit; ``groups`` (per sequence or frame): the folds of the emission weight's
+        cross-validation (whole users or sessions per fold), default one per sequence."""
         X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
+        self.emission_weight_ = 1.0  # Baum-Welch (n_iter) runs on the unweighted emissions
         g, cfg = self.grammar, self.config
         K, M = g.n_adls, g.n_aps
         sub, m1, m2 = self._masks()
@@ -242,6 +316,7 @@ class LayeredDBN(_ProductHMM):
             self.emissions_ = fit_nodes_supervised(self.emissions, X, adl, ap, sub, cfg)
             for it in range(self.n_iter):
                 self._em_step(X, lengths, it)
+            self._tune_weight(X, lengths, adl, ap, groups)
             return self
         self.gcols_ = self.layout_.gaussian_columns(X.shape[1])
         self.gauss_ = _labelled_gaussian(X, np.where(lab, ap, -1), M, self.gcols_, cfg)
@@ -258,6 +333,7 @@ class LayeredDBN(_ProductHMM):
             self.obj_node_.set_params(_normalise(co))
         for it in range(self.n_iter):
             self._em_step(X, lengths, it)
+        self._tune_weight(X, lengths, adl, ap, groups)
         return self
 
     def _build_transitions(self) -> None:
@@ -304,11 +380,13 @@ class LayeredDBN(_ProductHMM):
         log.debug("LayeredDBN EM iteration %d done", it)
 
     def _emission_loglik(self, X: np.ndarray) -> np.ndarray:
+        w = self.emission_weight_
         if getattr(self, "emissions_", None) is not None:
-            return nodes_loglik(self.emissions_, X, self.state_adl_, self.state_ap_)
+            return nodes_loglik(self.emissions_, X, self.state_adl_, self.state_ap_,
+                                [w] + [1.0] * (len(self.emissions_) - 1))
         lg = _per_frame(self.gauss_.log_likelihood(X))  # (n, M)
         lo = _per_frame(self.obj_node_.log_likelihood(object_index(X, self.layout_)[:, None]))  # (n, K)
-        return lg[:, self.state_ap_] + lo[:, self.state_adl_]
+        return w * lg[:, self.state_ap_] + lo[:, self.state_adl_]
 
 
 class FlatHMM(_ProductHMM):
@@ -328,9 +406,15 @@ class FlatHMM(_ProductHMM):
         super().__init__(grammar, config, layout, random_state)
         self.emissions = emissions
 
+    def _clone(self, config: BaselineConfig) -> FlatHMM:
+        return FlatHMM(self.grammar, config, self.layout_, self.random_state, emissions=self.emissions)
+
     def fit(self, X: np.ndarray, lengths: Sequence[int] | None,
-            labels: tuple[np.ndarray, np.ndarray]) -> FlatHMM:
+            labels: tuple[np.ndarray, np.ndarray],
+            groups: Sequence[object] | np.ndarray | None = None) -> FlatHMM:
+        """Supervised fit; ``groups``: the folds of the emission weight's CV (see LayeredDBN.fit)."""
         X, lengths, adl, ap = self._prepare_fit(X, lengths, labels)
+        self.emission_weight_ = 1.0
         K, M = self.grammar.n_adls, self.grammar.n_aps
         cfg = self.config
         self.state_ap_ = np.arange(M)
@@ -369,13 +453,15 @@ class FlatHMM(_ProductHMM):
         np.add.at(marg, (ap[okm], adl[okm]), 1.0)
         self.adl_table_ = _normalise(tab)
         self.adl_marginal_ = _normalise(marg)
+        self._tune_weight(X, lengths, adl, ap, groups)
         return self
 
     def _emission_loglik(self, X: np.ndarray) -> np.ndarray:
+        w = self.emission_weight_
         if getattr(self, "emissions_", None) is not None:
             return nodes_loglik(self.emissions_, X, np.zeros(self.state_ap_.size, np.int64),
-                                self.state_ap_)
-        return (_per_frame(self.gauss_.log_likelihood(X))
+                                self.state_ap_, [w] + [1.0] * (len(self.emissions_) - 1))
+        return (w * _per_frame(self.gauss_.log_likelihood(X))
                 + _per_frame(self.obj_node_.log_likelihood(object_index(X, self.layout_)[:, None])))
 
     def _readout_adl(self, X: np.ndarray, adl: np.ndarray, ap: np.ndarray,

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -177,6 +178,63 @@ def choose_weight(scores: dict[float, tuple[float, float]], n: int) -> float:
     """The weight with the best mean of ADL and AP accuracy (ties: the larger weight)."""
     best = max(scores, key=lambda w: ((scores[w][0] + scores[w][1]) / (2 * max(n, 1)), w))
     return float(best)
+
+
+def cv_emission_weight(fit_sub: Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]], Any],
+                       set_weight: Callable[[Any, float], None], X: np.ndarray, lengths: np.ndarray,
+                       adl: np.ndarray, ap: np.ndarray, seq_groups: np.ndarray | None,
+                       config: BaselineConfig, random_state: int | None,
+                       name: str = "model") -> tuple[float, dict[float, float]]:
+    """The emission weight of ``config.weight_grid`` chosen by grouped cross-validation.
+
+    The one lever every generative baseline (HHMM, layered DBN, flat HMM) tunes on its training
+    data, by the same procedure: ``cv_folds`` folds of whole groups (``seq_groups``, one per
+    sequence: users or sessions, see :mod:`activity.baselines.calibration`), a sub-model fitted
+    with weight 1 on the other folds (``fit_sub(X, lengths, labels)``), each weight set on it
+    (``set_weight(sub, w)``) and its Viterbi decoding of the held-out fold scored by the mean of
+    ADL and AP frame accuracy (:func:`choose_weight`; ties: the larger weight).
+
+    Parameters
+    ----------
+    X : ndarray (n, D)
+        Prepared training features (the model's ``fit`` input after ``_prepare_fit``).
+    lengths : ndarray (n_sequences,)
+    adl, ap : ndarray (n,)
+        Frame labels (-1: unlabelled, not scored).
+    seq_groups : ndarray (n_sequences,) or None
+        The group of every sequence; None: one group per sequence.
+
+    Returns
+    -------
+    weight : float
+        The chosen weight, or ``config.weight_fallback`` with fewer than ``2 * cv_folds``
+        sequences or fewer than two groups.
+    scores : dict
+        ``{weight: mean of ADL and AP held-out accuracy}`` (empty on the fallback).
+    """
+    cfg = config
+    seq_g = np.arange(lengths.size) if seq_groups is None else seq_groups
+    k = min(cfg.cv_folds, int(np.unique(seq_g).size))
+    if lengths.size < 2 * cfg.cv_folds or k < 2:
+        return float(cfg.weight_fallback), {}
+    rng = np.random.default_rng(random_state)
+    fold = sequence_folds(lengths.size, k, rng, seq_g)
+    scores = {float(w): (0.0, 0.0) for w in cfg.weight_grid}
+    n = 0
+    for f in range(k):
+        Xtr, Ltr, labtr = take_sequences(X, lengths, (adl, ap), fold != f)
+        Xte, Lte, (ate, pte) = take_sequences(X, lengths, (adl, ap), fold == f)
+        sub = fit_sub(Xtr, Ltr, labtr)
+        n += int(np.sum((ate >= 0) & (pte >= 0)))
+        for w in scores:
+            set_weight(sub, w)
+            a, b = _weight_score(sub.predict(Xte, Lte), ate, pte)
+            scores[w] = (scores[w][0] + a, scores[w][1] + b)
+    table = {w: ((a + b) / (2 * max(n, 1))) for w, (a, b) in scores.items()}
+    best = choose_weight(scores, n)
+    log.info("%s: emission weight %.3g by %d-fold grouped CV (%s)", name, best, k,
+             ", ".join(f"{w:g}: {v:.3f}" for w, v in table.items()))
+    return best, table
 
 
 def _xy(X: np.ndarray, y: np.ndarray, groups: np.ndarray, config: BaselineConfig,

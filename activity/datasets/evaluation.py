@@ -226,7 +226,7 @@ def em_from_grammar(grammar: Grammar, corpus: MobilityCorpus, X: np.ndarray, len
 def _fit(name: str, g: Grammar, corpus: MobilityCorpus, Xtr: np.ndarray, Ltr: np.ndarray,
          labtr: tuple[np.ndarray, np.ndarray], groups: np.ndarray, em_iter: int) -> tuple[Any, dict]:
     from activity.baselines import HybridHHMM, LayeredDBN, TwoStageSVM
-    from activity.baselines.config import FeatureLayout
+    from activity.baselines.config import BaselineConfig, FeatureLayout
     from activity.hhmm import HierarchicalHMM
 
     loc_col, n_loc = corpus.categorical_columns[1]
@@ -248,12 +248,15 @@ def _fit(name: str, g: Grammar, corpus: MobilityCorpus, Xtr: np.ndarray, Ltr: np
         return m, info
     if name == "hhmm_em_grammar":
         return em_from_grammar(g, corpus, Xtr, Ltr, labtr, n_iter=em_iter)
+    # the HHMMs above have no emission weight, so neither have the L-DBNs (the same levers)
+    unweighted = BaselineConfig(emission_weight=1.0)
     if name == "dbn":
-        return LayeredDBN(g, emissions=mobility_emissions(corpus, "ap")).fit(Xtr, Ltr, labtr), info
+        return LayeredDBN(g, unweighted, emissions=mobility_emissions(corpus, "ap")).fit(Xtr, Ltr, labtr), info
     if name in ("dbn_free", "dbn_free_em"):
         # the L-DBN ablation: no grammar zeros; _em: then Baum-Welch on the transitions (no labels)
         n_it = em_iter if name == "dbn_free_em" else 0
-        m = LayeredDBN(unconstrained_grammar(g), n_iter=n_it, emissions=mobility_emissions(corpus, "ap"))
+        m = LayeredDBN(unconstrained_grammar(g), unweighted, n_iter=n_it,
+                       emissions=mobility_emissions(corpus, "ap"))
         return m.fit(Xtr, Ltr, labtr), info
     lay = FeatureLayout(object_column=loc_col, n_object_classes=n_loc)
     if name == "hybrid_svm":
