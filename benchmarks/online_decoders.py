@@ -23,6 +23,14 @@ Diagnosis (``per_seed[*].diagnosis``, and ``--plot``): ADL and AP frame accuracy
 since the start of the true ADL segment (0.2 s bins at 5 Hz), per ADL role (approach / activity /
 retreat), and where the lag-0 ADL errors go (which ADL the filter chose instead).
 
+``--models oracle_ap`` (not a model: a bound): an HHMM of the same grammar that observes the
+*true* AP of every frame (a categorical node, conditioned on the AP) and the observed object
+class (the same context node as ``hhmm``), fitted on the training users' labels: a perfect AP
+recogniser. Its lag-0 vs offline ADL gap is the part of the online gap that the grammar's
+ambiguity alone causes (an activity is not identified before its distinctive APs), whatever the
+per-frame perception; it is no bound for a model whose emissions carry activity-specific
+evidence beyond the AP (e.g. ``--gaussian-condition adl_ap``).
+
 Seeds: reported 101-105 (``activity_louo.REPORTED_SEEDS``); development 1001 (the thresholds and
 lags of the grid were chosen on it; every grid point is reported on the reported seeds).
 
@@ -98,6 +106,50 @@ def _since_start(y: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     return out
 
 
+class OracleAP:
+    """The ``oracle_ap`` bound (module docstring): an HHMM observing ``[true AP, object class]``.
+
+    Duck-types the three members :func:`fold_scores` reads (``_prepare_predict``,
+    ``_hhmm_input``, ``model_``); ``_hhmm_input`` reads the true AP from the features' labels
+    given to :meth:`observe` (the test sessions' own labels: the point of an oracle).
+    """
+
+    def __init__(self, g: Grammar, layout: Any, config: Any) -> None:
+        self.g, self.layout, self.config = g, layout, config
+        self._Z: np.ndarray | None = None
+
+    def _obs(self, X: np.ndarray, ap: np.ndarray) -> np.ndarray:
+        from activity.baselines.base import object_index
+
+        return np.column_stack([ap.astype(np.float64), object_index(X, self.layout)])
+
+    def fit_sequences(self, train: list) -> OracleAP:
+        from activity.emissions import CategoricalNode, ObjectContextNode
+        from activity.hhmm import HierarchicalHMM
+
+        X, lengths, (adl, ap) = stack_sequences(train)
+        Z = self._obs(X, ap)
+        co = np.zeros((self.g.n_adls, max(1, self.layout.n_objects)), bool)
+        ok = np.isfinite(Z[:, 1]) & (adl >= 0)
+        co[adl[ok], Z[ok, 1].astype(np.int64)] = True
+        self.model_ = HierarchicalHMM(self.g, emissions=[CategoricalNode(0, self.g.n_aps, condition="ap"),
+                                                         ObjectContextNode(1, co)],
+                                      n_iter=1, random_state=0, **self.config.hhmm_priors())
+        self.model_.fit(Z, lengths, labels=(adl, ap))
+        return self
+
+    def observe(self, test: list) -> None:
+        X, _, (_, ap) = stack_sequences(test)
+        self._Z = self._obs(X, ap)
+
+    def _prepare_predict(self, X: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return X, np.asarray(lengths)
+
+    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+        assert self._Z is not None and self._Z.shape[0] == X.shape[0], "observe(test) first"
+        return self._Z
+
+
 def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) -> dict[str, Any]:
     X, lengths, (adl, ap) = stack_sequences(test)
     X2, l2 = model._prepare_predict(X, lengths)
@@ -154,7 +206,8 @@ def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
     ccfg = UserCorpusConfig(n_users=6, repetitions=1, max_chain=2, misclassification=0.10,
                             noise=TrackingNoise.tracker_like(0.015))
     seqs = synth_user_corpus(g, seed=seed, config=ccfg)
-    ecfg = ExperimentConfig.quick(experiments=("louo",), models=tuple(args.models), seeds=(seed,),
+    ecfg = ExperimentConfig.quick(experiments=("louo",), models=tuple(m for m in args.models if m != "oracle_ap") or ("hhmm",),
+                                  seeds=(seed,),
                                   louo_rate_hz=RATE_HZ, reference_max_iter=30)
     if args.gaussian_condition != "ap":  # the HHMM's Gaussians per (ADL, AP) instead of tied across ADLs
         import dataclasses
@@ -170,8 +223,12 @@ def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
         for sp in leave_one_user_out(data):
             t0 = time.perf_counter()
             train, test = sp.take(data)
-            model = make_model(m, g, ecfg.baseline, layout=feats.layout, random_state=seed)
-            model.fit_sequences(train)
+            if m == "oracle_ap":
+                model: Any = OracleAP(g, feats.layout, ecfg.baseline).fit_sequences(train)
+                model.observe(test)
+            else:
+                model = make_model(m, g, ecfg.baseline, layout=feats.layout, random_state=seed)
+                model.fit_sequences(train)
             f = fold_scores(model, test, g, args)
             f["user"] = int(test[0].user)
             f["seconds"] = time.perf_counter() - t0
@@ -260,7 +317,7 @@ def _write(args: argparse.Namespace, runs: list[dict[str, Any]], seconds: float,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=_list(int), default=REPORTED_SEEDS)
-    ap.add_argument("--models", type=_list(str), default=("hhmm",), help="HHMM-based kinds (default hhmm)")
+    ap.add_argument("--models", type=_list(str), default=("hhmm",), help="HHMM-based kinds (default hhmm), or oracle_ap (the bound of a perfect AP recogniser)")
     ap.add_argument("--lags", type=_list(int), default=(1, 2, 3, 5, 7, 10), help="fixed lags (frames at 5 Hz)")
     ap.add_argument("--adapt-lags", type=_list(int), default=(5, 10), help="adaptive decoder's max lags (frames)")
     ap.add_argument("--thresholds", type=_list(float), default=(0.8, 0.9), help="adaptive decoder's thresholds")
