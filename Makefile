@@ -83,6 +83,8 @@ bench: $(STAMP)
 	  --name activity_louo_quick_online_hybrid_tcn
 	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --gaussian-condition adl_ap \
 	  --name activity_louo_quick_online_adl_ap
+	$(PY) benchmarks/online_decoders.py --seeds $(subst $(space),$(comma),$(LOUO_SEEDS)) --models oracle_ap \
+	  --name activity_louo_quick_online_oracle_ap
 	$(PY) -m pytest -q -p no:cacheprovider tests/test_readme_figures.py
 
 bench-unrecorded: $(STAMP)
