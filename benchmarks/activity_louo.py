@@ -99,15 +99,6 @@ def run_seed(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
             "models": per_model, "folds": lo["folds"]}
 
 
-def _causal_input(model: Any, X: np.ndarray, lengths: Any) -> np.ndarray:
-    """The inner HHMM's observation built from causal features only: the online twin of a
-    hybrid whose classifier looks ahead (``hybrid_tcn``'s causal TCN), else the one input."""
-    import inspect
-
-    fn = model._hhmm_input
-    return fn(X, lengths, causal=True) if "causal" in inspect.signature(fn).parameters else fn(X, lengths)
-
-
 def lag_pass(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str, Any]:
     """Fixed-lag accuracies of ``args.lag_models`` on the same folds as :func:`run_seed`."""
     from activity.baselines import make_model
@@ -134,10 +125,10 @@ def lag_pass(seed: int, args: argparse.Namespace, grammar: Grammar) -> dict[str,
             model = make_model(m, grammar, ecfg.baseline, layout=feats.layout, random_state=seed)
             model.fit_sequences(train)
             X, lengths, (adl, ap) = stack_sequences(test)
-            X2, l2 = model._prepare_predict(X, lengths)
-            hm = model.model_  # the inner HHMM; offline its observation, online the causal one
-            preds = {"offline": hm.predict(model._hhmm_input(X2, l2), l2, algorithm="viterbi")}
-            Z = _causal_input(model, X2, l2)
+            # the inner HHMM; offline its observation, online the causal one (a hybrid's causal twin)
+            hm, Z_off, l2 = model.hhmm_observation(X, lengths)
+            preds = {"offline": hm.predict(Z_off, l2, algorithm="viterbi")}
+            _, Z, _ = model.hhmm_observation(X, lengths, causal=True)
             for L in [0, *lags]:
                 pa, pp = fixed_lag_smooth(hm, Z, l2, L)
                 preds[f"lag{L}"] = (pa.argmax(axis=1), pp.argmax(axis=1))

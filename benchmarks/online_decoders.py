@@ -4,7 +4,7 @@ The corpus, rate and folds of ``benchmarks/activity_louo.py --quick`` (6 synthet
 repetition, at most 2 activities per session, 5 Hz, tracker-like noise, 10 % object
 misclassification). Each fold fits the HHMM-based kinds of ``--models`` (default ``hhmm``) on
 the other users and decodes the held-out user's sessions with every decoder below; the
-observation is the model's *causal* one (``_hhmm_input(..., causal=True)`` where a model has a
+observation is the model's *causal* one (``hhmm_observation(..., causal=True)``: where a model has a
 causal twin, e.g. the causal TCN of ``hybrid_tcn``), except for the offline row.
 
 Decoders and their latency (the decision for frame ``t`` is known at frame ``t + latency``):
@@ -52,7 +52,6 @@ from hoi._threads import apply_thread_limits  # noqa: E402
 apply_thread_limits()
 
 import argparse  # noqa: E402
-import inspect  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
 import time  # noqa: E402
@@ -83,14 +82,6 @@ def _list(conv):
     return lambda t: tuple(conv(x) for x in t.split(",") if x.strip())
 
 
-def _causal_input(model: Any, X: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """The inner HHMM's observation from causal features only (the online twin where there is one)."""
-    fn = model._hhmm_input
-    if "causal" in inspect.signature(fn).parameters:
-        return fn(X, lengths, causal=True)
-    return fn(X, lengths)
-
-
 def _since_start(y: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Frames since the start of the current true segment, per frame (restarts at each sequence)."""
     out = np.empty(y.size, np.int64)
@@ -109,9 +100,9 @@ def _since_start(y: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 class OracleAP:
     """The ``oracle_ap`` bound (module docstring): an HHMM observing ``[true AP, object class]``.
 
-    Duck-types the three members :func:`fold_scores` reads (``_prepare_predict``,
-    ``_hhmm_input``, ``model_``); ``_hhmm_input`` reads the true AP from the features' labels
-    given to :meth:`observe` (the test sessions' own labels: the point of an oracle).
+    Duck-types the one member :func:`fold_scores` reads, ``hhmm_observation``, which returns the
+    true APs of the sessions given to :meth:`observe` (the test sessions' own labels: the point
+    of an oracle).
     """
 
     def __init__(self, g: Grammar, layout: Any, config: Any) -> None:
@@ -142,21 +133,17 @@ class OracleAP:
         X, _, (_, ap) = stack_sequences(test)
         self._Z = self._obs(X, ap)
 
-    def _prepare_predict(self, X: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return X, np.asarray(lengths)
-
-    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-        assert self._Z is not None and self._Z.shape[0] == X.shape[0], "observe(test) first"
-        return self._Z
+    def hhmm_observation(self, X: np.ndarray, lengths: Any, *, causal: bool = False) -> tuple[Any, np.ndarray, np.ndarray]:
+        """``(model_, [true AP, object], lengths)`` of the observed sessions (``causal`` changes nothing)."""
+        if self._Z is None or self._Z.shape[0] != X.shape[0]:
+            raise RuntimeError("OracleAP: call observe(test) with the sessions being decoded first")
+        return self.model_, self._Z, np.asarray(lengths)
 
 
 def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) -> dict[str, Any]:
     X, lengths, (adl, ap) = stack_sequences(test)
-    X2, l2 = model._prepare_predict(X, lengths)
-    l2 = np.asarray(l2)
-    hm = model.model_
-    Z_off = model._hhmm_input(X2, l2)
-    Z = _causal_input(model, X2, l2)
+    hm, Z_off, l2 = model.hhmm_observation(X, lengths)
+    _, Z, _ = model.hhmm_observation(X, lengths, causal=True)
     preds: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
     r = hm.viterbi(Z_off, l2)
     preds["offline"] = (r.adl, r.ap, None, None)

@@ -4,26 +4,41 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks import activity_louo, online_decoders
-
-
-class _Hybrid:
-    """A model whose observation has an acausal and a causal (online) version."""
-
-    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
-        return X + (1.0 if causal else 0.0)
-
-
-class _Plain:
-    def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-        return X * 2.0
+from benchmarks import online_decoders
 
 
 def test_online_passes_take_the_causal_twin_where_there_is_one() -> None:
-    X = np.zeros((4, 2))
-    for helper in (activity_louo._causal_input, online_decoders._causal_input):
-        np.testing.assert_array_equal(helper(_Hybrid(), X, np.array([4])), X + 1.0)
-        np.testing.assert_array_equal(helper(_Plain(), X + 1.0, np.array([4])), np.full((4, 2), 2.0))
+    """ActivityModel.hhmm_observation (what both benchmarks decode): the inner HHMM and its
+    observation, the causal twin where the model has one, an error where there is no HHMM."""
+    import pytest
+
+    from activity.baselines import BaselineConfig, HHMMClassifier, make_model
+    from activity.baselines.base import stack_sequences
+    from activity.grammar import Grammar
+    from activity.toy import toy_corpus
+    from activity.types import ActivityInputError
+
+    class _Twin(HHMMClassifier):  # a model whose online observation differs (as hybrid_tcn's)
+        def _hhmm_input(self, X: np.ndarray, lengths: np.ndarray, causal: bool = False) -> np.ndarray:
+            return super()._hhmm_input(X, lengths) + (1.0 if causal else 0.0)
+
+    g = Grammar.thesis()
+    seqs = toy_corpus(g, n_repetitions=2, noise=0.5, seed=2, activities=["POUR", "DRINK"])
+    cfg = BaselineConfig(emission_weight=0.1)
+    X, lengths, _ = stack_sequences(seqs)
+    m = make_model("hhmm", g, cfg).fit_sequences(seqs)
+    hm, Z, lens = m.hhmm_observation(X, lengths)
+    assert hm is m.model_ and Z.shape[0] == X.shape[0]
+    np.testing.assert_array_equal(lens, lengths)
+    for a, b in zip(hm.predict(Z, lens, algorithm="viterbi"), m.predict(X, lengths)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(m.hhmm_observation(X, lengths, causal=True)[1], Z)  # one observation
+    t = _Twin(g, cfg).fit_sequences(seqs)
+    _, Zo, _ = t.hhmm_observation(X, lengths)
+    _, Zc, _ = t.hhmm_observation(X, lengths, causal=True)
+    np.testing.assert_array_equal(Zc, Zo + 1.0)
+    with pytest.raises(ActivityInputError, match="HierarchicalHMM"):
+        make_model("dbn", g, cfg).fit_sequences(seqs).hhmm_observation(X, lengths)
 
 
 def test_time_since_segment_start_restarts_at_each_segment_and_sequence() -> None:

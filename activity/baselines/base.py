@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -155,6 +156,51 @@ class ActivityModel:
     def predict_proba(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                       algorithm: str = "smooth") -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
+
+    def hhmm_observation(self, X: np.ndarray, lengths: Sequence[int] | None = None, *,
+                         causal: bool = False) -> tuple[Any, np.ndarray, np.ndarray]:
+        """The inner HHMM of an HHMM-based model and its observation of raw features ``X``.
+
+        For decoders that run on the :class:`~activity.hhmm.HierarchicalHMM` itself
+        (:class:`~activity.fixed_lag.AdaptiveLagDecoder`, :class:`~activity.hhmm.OnlineFilter`,
+        :func:`~activity.fixed_lag.fixed_lag_smooth`) on a fitted ``HHMMClassifier`` or hybrid.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_frames, n_features)
+            The raw features ``fit`` saw (same columns).
+        lengths : sequence of int, optional
+        causal : bool
+            The online observation: models with a causal twin (the TCN hybrid's causal
+            network) use it; the others have one observation for both.
+
+        Returns
+        -------
+        model : HierarchicalHMM
+        Z : ndarray, shape (n_frames, D')
+            The observation ``model`` decodes (scaled, augmented, classifier outputs, ...).
+        lengths : ndarray of int, shape (n_sequences,)
+
+        Raises
+        ------
+        ActivityInputError
+            The model is not built on a ``HierarchicalHMM`` (layered DBN, flat HMM, SVM, TCN).
+        NotFittedError
+            Not fitted.
+        """
+        import inspect
+
+        from activity.hhmm import HierarchicalHMM
+
+        X, lens = self._prepare_predict(X, lengths)
+        inner = getattr(self, "model_", None)
+        fn = getattr(self, "_hhmm_input", None)
+        if not isinstance(inner, HierarchicalHMM) or fn is None:
+            raise ActivityInputError(f"{type(self).__name__}: expected a model built on a HierarchicalHMM "
+                                     "(hhmm, hybrid*, hybrid_gb, hybrid_tcn), this one has none")
+        if causal and "causal" in inspect.signature(fn).parameters:
+            return inner, fn(X, lens, causal=True), lens
+        return inner, fn(X, lens), lens
 
     def predict_sequence(self, X: np.ndarray, lengths: Sequence[int] | None = None,
                          segments: np.ndarray | None = None) -> np.ndarray:
