@@ -323,19 +323,32 @@ def _stage_infer(ctx: _Ctx) -> StageRecord:
 def _stage_retarget(ctx: _Ctx) -> StageRecord:
     out = ctx.derived / A.PLAN_FILE
     rb = ctx.config.robot_base
-    cfg = {"robot": ctx.config.robot, "robot_base": None if rb is None else list(rb), "placement": "auto"}
+    # "object": the tracked object's geometry (its mesh's grasp sections), "alternatives": the grasps
+    # the labelled activity's grammar step allows, both as `hoi retarget` plans (plans of older
+    # code, with the default object and the demonstrated grasps only, are recomputed)
+    cfg = {"robot": ctx.config.robot, "robot_base": None if rb is None else list(rb), "placement": "auto",
+           "object": "tracked class", "alternatives": "labelled activity"}
     inputs = {A.LABELS_FILE: A.output_hash(ctx.derived, "infer", A.LABELS_FILE),
               A.TRACK_FILE: A.output_hash(ctx.derived, "track", A.TRACK_FILE)}
 
     def compute() -> None:
         import math
 
+        from hoi.commands.retarget import (
+            activity_grasp_alternatives,
+            demonstrated_activity,
+            object_geometry,
+        )
         from robot_transfer import RetargetConfig, base_pose
 
         segs = [Segment(s, e, lab, "ap") for s, e, lab in ctx.labels.segments_ap]
+        adl_segs = [Segment(s, e, lab, "adl") for s, e, lab in ctx.labels.segments_adl]
+        grammar = model_store.model_grammar(Path(str(ctx.config.model)))
+        alts = activity_grasp_alternatives(grammar, demonstrated_activity(segs, adl_segs, grammar))
         # the base: --robot-base, else chosen on the edge of the table region the demonstration uses
-        rcfg = (RetargetConfig(placement="auto") if rb is None else
-                RetargetConfig(T_table_base=base_pose(rb[0], rb[1], 0.0, math.radians(rb[2]))))
+        kw = {"object": object_geometry(ctx.track.obj_class), "grasp_alternatives": alts}
+        rcfg = (RetargetConfig(placement="auto", **kw) if rb is None else
+                RetargetConfig(T_table_base=base_pose(rb[0], rb[1], 0.0, math.radians(rb[2])), **kw))
         plan = retarget(segs, ctx.track.T_table_object, ctx.track.timestamps_s, robot=ctx.config.robot,
                         config=rcfg, placement_source=None if rb is None else "given")
         ctx.plan = plan

@@ -144,3 +144,43 @@ def test_cli_bad_input_exit_codes(tmp_path: Path, demo, capsys) -> None:
     assert main(["retarget", str(s2), "--no-plot", "--robot-base=-0.45,0,0"]) == 1  # plan written, APs failed
     assert "unreachable" in capsys.readouterr().out
     assert (s2 / "derived" / "robot_plan.json").is_file()
+
+
+def test_demonstrated_activity_from_adl_segments() -> None:
+    """The activity the grasps lie in (approach and retreat skipped); none for two activities;
+    an ADL the grammar does not know is an error naming it."""
+    from activity.grammar import Grammar
+    from activity.types import Segment
+    from hoi.commands.retarget import activity_grasp_alternatives, demonstrated_activity
+    from robot_transfer import RetargetError
+
+    g = Grammar.thesis()
+    ap = [Segment(0, 10, "APPRH", "ap"), Segment(10, 20, "GRTOP", "ap"), Segment(20, 40, "INVRT", "ap"),
+          Segment(40, 50, "RETRT", "ap")]
+    adl = [Segment(0, 11, "APPRH", "adl"), Segment(11, 40, "DSHWSH", "adl"), Segment(40, 50, "RETRT", "adl")]
+    assert demonstrated_activity(ap, adl, g) == "DSHWSH"  # the grasp overlaps DSHWSH most
+    assert set(activity_grasp_alternatives(g, "DSHWSH")) == {"GRTOP", "GRHDL"}
+    assert activity_grasp_alternatives(g, None) == ()
+    two = ap + [Segment(50, 60, "GRMID", "ap")]
+    assert demonstrated_activity(two, adl + [Segment(50, 60, "POUR", "adl")], g) is None
+    assert demonstrated_activity(ap, [], g) is None
+    with pytest.raises(RetargetError, match="WAVE"):
+        demonstrated_activity(ap, [Segment(0, 50, "WAVE", "adl")], g)
+    with pytest.raises(RetargetError, match="APPRH"):
+        activity_grasp_alternatives(g, "APPRH")  # an approach, not an activity
+
+
+@pytest.mark.parametrize("labels", ["json", "csv"])
+def test_cli_offers_the_grasps_the_labelled_activity_allows(tmp_path: Path, demo, labels: str, capsys) -> None:
+    """``hoi retarget`` reads the activity from the labels (a hand-over: GRTOP, GRHDL or GRMID at
+    its grasp step) and records the alternatives in the plan; ``--activity none`` offers none;
+    an unknown activity is exit 2."""
+    s = _session(tmp_path, demo, labels=labels)
+    assert main(["--json", "retarget", str(s), "--no-plot"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(out["grasp_alternatives"]) == {"GRTOP", "GRHDL", "GRMID"}
+    assert set(load_plan(s / "derived" / "robot_plan.json").config.grasp_alternatives) == {"GRTOP", "GRHDL", "GRMID"}
+    assert main(["--json", "retarget", str(s), "--no-plot", "--activity", "none"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["grasp_alternatives"] == []
+    assert main(["retarget", str(s), "--no-plot", "--activity", "JUGGLE"]) == 2
+    assert "JUGGLE" in capsys.readouterr().err

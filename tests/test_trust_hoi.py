@@ -544,3 +544,20 @@ def test_robot_plan_figure_not_drawn_when_aps_failed(tmp_path):
     assert not plan.ok and not np.all(np.isfinite(plan.T_table_object_plan))
     out = plot_plan(plan, tmp_path / "plan.png", T_bad)
     assert Path(out).is_file() and Path(out).stat().st_size > 1000
+
+
+def test_process_plans_with_the_tracked_objects_geometry(tmp_path, model_dir, monkeypatch):
+    """`hoi process`'s retarget stage plans with the tracked class's geometry (the mug's, not the
+    default 3.5 cm cylinder), as `hoi retarget` does; the activity's grasp alternatives come from
+    the same helpers (tested with `hoi retarget` in test_robot_plan_io.py)."""
+    from hoi.commands.retarget import object_geometry
+    from robot_transfer import ObjectGeometry, load_plan
+
+    monkeypatch.setattr(pipeline, "compute_track", CountingTracker())
+    monkeypatch.setattr(pipeline, "compute_features", fake_features)
+    s = write_tiny_session(tmp_path / "s0")
+    main(["--quiet", "process", str(s), "--model", str(model_dir)])
+    plan = load_plan(s / "derived" / "robot_plan.json")
+    mug = object_geometry("mug")
+    assert mug.height_m != ObjectGeometry().height_m
+    assert plan.config.object.height_m == mug.height_m and plan.config.object.radius_m == mug.radius_m

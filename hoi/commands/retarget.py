@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from activity.types import Segment, segments_from_labels
+from hoi.commands._grammar import add_grammar_argument, load_grammar
 from robot_transfer import (
     ObjectGeometry,
     RetargetConfig,
@@ -71,6 +72,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="factor on the demonstrated durations (>1 = slower)")
     parser.add_argument("--no-plot", action="store_true", help="do not write robot_plan.png")
+    parser.add_argument("--activity", default="auto", metavar="NAME",
+                        help="the demonstrated activity, whose grammar may offer another grasp where the "
+                             "demonstrated one does not fit (e.g. DSHWSH: GRTOP or GRHDL): 'auto' (default) "
+                             "from the labels' ADL segments, an activity name, or 'none' (demonstrated "
+                             "grasps only)")
+    add_grammar_argument(parser, "grammar file of the labels (YAML/JSON); default: the grammar of the model "
+                                 "labels.json names, else the thesis grammar")
     parser.add_argument("--simulate", action="store_true",
                         help="execute the plan in MuJoCo (Panda, table, object mesh) and judge each AP by the "
                              "object's state: derived/robot_physics.json and robot_physics_strip.png; exit 1 "
@@ -117,6 +125,81 @@ def read_segments(path: str | Path) -> list[Segment]:
         return [Segment(int(s["start"]), int(s["end"]), str(s["label"]), "ap") for s in raw]
     except (KeyError, TypeError, ValueError) as exc:
         raise RetargetError(f"{p}: expected segments.ap as a list of {{start, end, label}}: {exc}") from exc
+
+
+def read_activity_segments(path: str | Path) -> list[Segment]:
+    """ADL segments of a labels file: ``labels.json``'s ``segments.adl`` or a ``labels.csv``
+    ``adl`` column; empty when the file has none (read :func:`read_segments` first: it
+    validates the file)."""
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        with open(p, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows or "adl" not in rows[0]:
+            return []
+        if "frame" in rows[0]:
+            rows.sort(key=lambda r: int(r["frame"]))
+        return [sg for sg in segments_from_labels([r["adl"] for r in rows], "adl") if sg.label]
+    try:
+        raw = json.loads(p.read_text()).get("segments", {}).get("adl", [])
+        return [Segment(int(x["start"]), int(x["end"]), str(x["label"]), "adl") for x in raw]
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise RetargetError(f"{p}: expected segments.adl as a list of {{start, end, label}}: {exc}") from exc
+
+
+def demonstrated_activity(ap_segments: list[Segment], adl_segments: list[Segment], grammar: Any) -> str | None:
+    """The one activity (an ADL of role ``"activity"``) that the demonstration's grasps belong to.
+
+    Each grasp AP segment is assigned the ADL segment it overlaps most; ADLs of other roles
+    (approach, retreat) are skipped. Returns None when no grasp lies in an activity or the
+    grasps lie in different activities (a session chaining activities: which grasp may replace
+    which then differs per grasp, and none is offered).
+
+    Raises
+    ------
+    RetargetError
+        An ADL label that the grammar does not know.
+    """
+    from robot_transfer.primitives import GRASPS
+
+    found: list[str] = []
+    for sg in ap_segments:
+        if sg.label not in GRASPS:
+            continue
+        best, overlap = None, 0
+        for a in adl_segments:
+            ov = min(sg.end, a.end) - max(sg.start, a.start)
+            if ov > overlap:
+                best, overlap = a.label, ov
+        if best is None:
+            continue
+        if best not in grammar.adls:
+            raise RetargetError(f"labels: ADL {best!r} is not in the grammar ({', '.join(grammar.adls)}); "
+                                "pass the model's grammar with --grammar")
+        if grammar.spec(best).role == "activity" and best not in found:
+            found.append(best)
+    if len(found) > 1:
+        log.warning("the grasps lie in several activities (%s): no grasp alternatives offered", ", ".join(found))
+    return found[0] if len(found) == 1 else None
+
+
+def activity_grasp_alternatives(grammar: Any, activity: str | None) -> tuple[str, ...]:
+    """:func:`robot_transfer.grasp_alternatives` of ``activity`` (empty for None).
+
+    Raises
+    ------
+    RetargetError
+        ``activity`` is not an activity of ``grammar``.
+    """
+    from robot_transfer.primitives import grasp_alternatives
+
+    if activity is None:
+        return ()
+    acts = [a.name for a in grammar.adl_specs if a.role == "activity"]
+    if activity not in acts:
+        raise RetargetError(f"activity: expected one of the grammar's activities ({', '.join(acts)}), "
+                            f"got {activity!r}")
+    return grasp_alternatives(grammar, activity)
 
 
 def read_track(path: str | Path) -> tuple[np.ndarray, np.ndarray, str | None]:
@@ -345,11 +428,38 @@ def _session_object_class(session: Path) -> str | None:
     return None
 
 
+def _labels_grammar(labels: Path) -> Any:
+    """The grammar of the model a ``labels.json`` names in its header (a readable model
+    folder), else the thesis grammar."""
+    from activity.grammar import Grammar
+
+    if labels.suffix.lower() == ".json":
+        try:
+            model = json.loads(labels.read_text()).get("header", {}).get("model")
+        except (OSError, ValueError, AttributeError):
+            model = None
+        if model and Path(model).is_dir():
+            from hoi.model_store import model_grammar
+
+            try:
+                return model_grammar(model)
+            except Exception as exc:  # noqa: BLE001 - a moved or damaged model: the default grammar
+                log.warning("grammar of model %s not read (%s); the thesis grammar is used", model, exc)
+    return Grammar.thesis()
+
+
 def retarget_session(session: str | Path, *, robot: str = "Panda", labels: str | Path | None = None,
                      track: str | Path | None = None, out: str | Path | None = None,
                      config: RetargetConfig | None = None, plot: bool = True,
-                     placement_source: str | None = None) -> tuple[RobotPlan, dict[str, Path]]:
+                     placement_source: str | None = None, grammar: Any = None,
+                     activity: str | None = "auto") -> tuple[RobotPlan, dict[str, Path]]:
     """Plan one session and write ``robot_plan.json`` / ``.npz`` (/ ``.png``).
+
+    ``activity``: the demonstrated activity, whose grammar step may offer another grasp in place
+    of the demonstrated one (``RetargetConfig.grasp_alternatives``): ``"auto"`` (default) from
+    the labels' ADL segments (:func:`demonstrated_activity`), a name of ``grammar``, or None
+    (the demonstrated grasps only). ``grammar``: default the grammar of the model the labels
+    name, else the thesis grammar. A ``config`` that already lists alternatives keeps them.
 
     Returns
     -------
@@ -376,6 +486,12 @@ def retarget_session(session: str | Path, *, robot: str = "Panda", labels: str |
     cfg = config if config is not None else RetargetConfig()
     if config is None or config.object == ObjectGeometry():
         cfg = replace(cfg, object=object_geometry(obj))
+    if not cfg.grasp_alternatives and activity is not None:
+        g = grammar if grammar is not None else _labels_grammar(Path(labels))
+        act = demonstrated_activity(segs, read_activity_segments(labels), g) if activity == "auto" else activity
+        cfg = replace(cfg, grasp_alternatives=activity_grasp_alternatives(g, act))
+        if act is not None:
+            log.info("demonstrated activity %s: grasp alternatives %s", act, ", ".join(cfg.grasp_alternatives) or "none")
     log.info("retargeting %d AP segments of %s (object %s) to %s", len(segs), s, obj, robot)
     plan = retarget(segs, T, ts, robot=robot, config=cfg, placement_source=placement_source)
     json_path, npz_path = save_plan(plan, derived / "robot_plan.json")
@@ -441,9 +557,12 @@ def run(args: argparse.Namespace) -> int:
     if args.person is not None:
         kw["person_position"] = tuple(args.person)
     cfg = RetargetConfig(**kw)
+    act = getattr(args, "activity", "auto")
     plan, files = retarget_session(args.session, robot=args.robot, labels=args.labels, track=args.track,
                                    out=args.out, config=cfg,
-                                   plot=not args.no_plot, placement_source=source)
+                                   plot=not args.no_plot, placement_source=source,
+                                   grammar=load_grammar(args.grammar) if getattr(args, "grammar", None) else None,
+                                   activity=None if act == "none" else act)
     summ = plan.summary()
     source = table_frame_source(args.session, args.out)
     physics = None
@@ -455,12 +574,15 @@ def run(args: argparse.Namespace) -> int:
         files.update({f"physics_{k}": v for k, v in pfiles.items()})
     if getattr(args, "json", False):
         print(json.dumps({"ok": plan.ok and (physics is None or physics.ok), **summ, "calibration_source": source,
+                          "grasp_alternatives": list(plan.config.grasp_alternatives),
                           **({"physics": physics.summary()} if physics is not None else {}),
                           "files": {k: str(v) for k, v in files.items()}}))
     elif not getattr(args, "quiet", False):
         print(f"{summ['n_ok']}/{summ['n_aps']} APs planned for {plan.robot} "
               f"({summ['duration_s']:.1f} s, {summ['n_samples']} samples; table from {source}) "
               f"-> {files['json']}")
+        if plan.config.grasp_alternatives:
+            print(f"  grasps the activity allows in place of a demonstrated one: {', '.join(plan.config.grasp_alternatives)}")
         for f in summ["failures"]:
             print(f"  AP {f['index']} {f['label']}: {f['reason_code']}: {f['reason']}")
         pm = summ.get("placement")
