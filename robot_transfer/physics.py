@@ -143,6 +143,10 @@ class _Sim:
         self.obj_qadr = int(m.jnt_qposadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, "object")])
         self.obj_dadr = int(m.jnt_dofadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, "object")])
         self.kv_kp = np.asarray(ARM_KV) / np.asarray(ARM_KP)
+        self.finger_qadr = [int(m.jnt_qposadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, nm)])
+                            for nm in ("finger_left", "finger_right")]
+        self.cfg = cfg
+        self.finger_cmd = float(self.data.ctrl[7])  # the drive's speed-limited command (keyframe: open)
         self.arm_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 1} - {self.pad_l, self.pad_r}
 
     def arm_contacts(self) -> set[str]:
@@ -194,13 +198,58 @@ class _Sim:
         d.mocap_pos[self.receiver_mocap] = (float(p[0]), float(p[1]), z_low - RECEIVER_GAP_M - RECEIVER_HALF[2])
         d.mocap_quat[self.receiver_mocap] = (1.0, 0.0, 0.0, 0.0)
 
+    def finger_opening(self) -> float:
+        """Mean finger opening now (m per finger, half the jaw width)."""
+        return 0.5 * float(self.data.qpos[self.finger_qadr[0]] + self.data.qpos[self.finger_qadr[1]])
+
     def set_ctrl(self, q_des: np.ndarray, qd_des: np.ndarray, finger_m: float) -> None:
         c = self.data.ctrl
         c[:7] = q_des + self.kv_kp * qd_des
-        c[7] = finger_m  # the coupled fingers' drive (half the opening)
+        # the coupled fingers' drive (half the opening), moved at the hand's speed
+        self.finger_cmd = finger_command(self.finger_cmd, finger_m, self.finger_opening(), self.cfg)
+        c[7] = self.finger_cmd
 
     def step(self) -> None:
         self.mj.mj_step(self.model, self.data)
+
+
+def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: PhysicsConfig) -> float:
+    """The finger drive's command for the next step: the target reached at the hand's speed.
+
+    The Franka Hand moves its jaws at a commanded speed (at most 0.05 m/s per finger) until they
+    are blocked, then presses with the grasp force; a step command would drive the simulated
+    fingers to about 1.3 m/s within one step and slam the pads into the object
+    (``PhysicsConfig.finger_speed_m_s``).
+
+    Parameters
+    ----------
+    previous_m : float
+        The command of the previous step (m per finger).
+    target_m : float
+        Where the gripper timeline wants the fingers (m per finger; 0 for a grasp: close until the
+        object stops them, the force limited by the actuator's force range).
+    opening_m : float
+        The fingers' opening now (m per finger).
+    cfg : PhysicsConfig
+        ``finger_speed_m_s`` (0: return ``target_m``, a step), ``finger_blocked_m``,
+        ``timestep_s``.
+
+    Returns
+    -------
+    float
+        The command (m per finger): at most ``finger_speed_m_s * timestep_s`` from
+        ``previous_m`` towards ``target_m``; ``target_m`` itself once closing fingers are
+        blocked (the command has passed them by more than ``finger_blocked_m``), so that the
+        drive presses with the grasp force.
+    """
+    if cfg.finger_speed_m_s <= 0:
+        return float(target_m)
+    step = cfg.finger_speed_m_s * cfg.timestep_s
+    if target_m < previous_m:  # closing
+        if opening_m - previous_m > cfg.finger_blocked_m:
+            return float(target_m)
+        return float(max(target_m, previous_m - step))
+    return float(min(target_m, previous_m + step))
 
 
 def joint_tangents(t_s: np.ndarray, q: np.ndarray) -> np.ndarray:

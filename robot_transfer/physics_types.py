@@ -164,6 +164,17 @@ class PhysicsConfig:
         dropped during SHAKE and the hammer's RAITL / LWRTL).
     finger_armature : float
         Reflected inertia (kg) of each finger's drive.
+    finger_speed_m_s : float
+        Fastest the hand's drive moves each finger (m/s; 0 = a step command, the behaviour before
+        pass 8). The Franka Hand's grasp moves the jaws at a commanded speed of at most 0.1 m/s
+        of opening width (frankx ``Gripper::max_speed``; libfranka's ``grasp(width, speed,
+        force)``), 0.05 m/s per finger, until they are blocked, then presses with the grasp
+        force. A step command drove the fingers to 1.3 m/s within one 2 ms step; the pads hit
+        the object at that speed, penetrated its hull and the contact threw object and fingers
+        apart (development seed 6101, a bottle's GRMID: ``not_grasped``, both pads missing).
+    finger_blocked_m : float
+        The fingers count as blocked (the object stops them) when the speed-limited command has
+        passed them by this much (m per finger); the drive then presses with the grasp force.
     lift_fraction : float
         LIFT succeeds when the object rose by at least this fraction of the planned height.
     tilt_tolerance_rad : float
@@ -230,6 +241,8 @@ class PhysicsConfig:
     contact_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
     noslip_iterations: int = 10
     finger_armature: float = 0.05
+    finger_speed_m_s: float = 0.05
+    finger_blocked_m: float = 0.002
     pad_condim: int = 6
     rolling_friction_m: float = 0.0001
 
@@ -241,7 +254,7 @@ class PhysicsConfig:
             v = getattr(self, nm)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected a finite value > 0, got {v!r}")
-        for nm in ("settle_s", "tilt_tolerance_rad", "object_pose_noise_m"):
+        for nm in ("settle_s", "tilt_tolerance_rad", "object_pose_noise_m", "finger_speed_m_s", "finger_blocked_m"):
             if not getattr(self, nm) >= 0:
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected >= 0, got {getattr(self, nm)!r}")
         for nm in ("solver_iterations", "ls_iterations", "coacd_max_hulls", "render_width", "render_height"):

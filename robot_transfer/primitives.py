@@ -283,6 +283,45 @@ def pad_band_centre(points: np.ndarray, T_object_ee: np.ndarray, approach_m: flo
     return float(0.5 * (q[m, 1].max() + q[m, 1].min())) if m.any() else 0.0
 
 
+def _mesh_fit(points: np.ndarray, T_table_object: np.ndarray, T_table_ee: np.ndarray, approach_m: float,
+              open_max_m: float, clearance_m: float) -> tuple[np.ndarray, float | None, float | None]:
+    """A grasp pose fitted to the mesh's section between the pads.
+
+    The TCP is moved along the closing axis onto the middle of the surface the open pads pass
+    (:func:`pad_band_centre`, when more than 1 mm off), then the open and hold widths are
+    measured (:func:`pad_band_half_width`).
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+        Surface points (object frame, m).
+    T_table_object, T_table_ee : ndarray, shape (4, 4)
+        The object's pose and the grasp TCP pose in the table frame.
+    approach_m : float
+        Length of the straight final approach line (m).
+    open_max_m, clearance_m : float
+        The gripper's stroke and the gap kept between each open pad and the surface (m).
+
+    Returns
+    -------
+    (T_table_ee, open_width_m, hold_width_m)
+        The (centred) TCP pose, the pads' opening before closing (the swept section plus the
+        clearance a side) and the section where they close; both widths None when the section
+        is too wide for the stroke with the clearance, or narrower than
+        :data:`MIN_HOLD_WIDTH_M` (the pads would close on almost nothing).
+    """
+    Tinv = invert(T_table_object)
+    T_g = np.asarray(T_table_ee, dtype=np.float64)
+    dy = pad_band_centre(points, Tinv @ T_g, approach_m)
+    if abs(dy) > 0.001:
+        T_g = T_g.copy()
+        T_g[:3, 3] += dy * T_g[:3, 1]
+    sw, hw = pad_band_half_width(points, Tinv @ T_g, approach_m)
+    if 2 * sw + 2 * clearance_m > open_max_m or hw < MIN_HOLD_WIDTH_M:
+        return T_g, None, None
+    return T_g, min(open_max_m, 2 * sw + 2 * clearance_m), min(open_max_m, hw)
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
@@ -510,8 +549,20 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         hw = geom.handle_half_width_m
         for pitch in pitches:
             y = np.cross(a, u)
-            out.append((_frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p),
-                        min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)))
+            T_g = _frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p)
+            w_open, w_hold = min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)
+            if geom.surface_points_m is not None:
+                # the mesh's own section between the pads, as for side and top grasps: the handle's
+                # half width is measured at the handle point only, but the open pads sweep the
+                # surface all along the approach (a spray bottle's trigger, a hammer's head)
+                T_g, w_open, w_hold = _mesh_fit(geom.surface_points_m, T_table_object, T_g, approach_m,
+                                                open_max_m, clearance_m)
+                if w_open is None:
+                    if not keep_too_wide:
+                        continue
+                    T_g, w_open, w_hold = _frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p), \
+                        min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)
+            out.append((T_g, w_open, w_hold))
     elif label == "GRTUE":
         # the handle's direction from the demonstrated tool end; the pads close on the grip point
         # (the tool's balance point on the handle) where one is known
