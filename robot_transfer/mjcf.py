@@ -50,6 +50,33 @@ ARM_KV = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0)
 ARM_TORQUE = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 FINGER_KP, FINGER_KV = 3000.0, 20.0
 FINGER_MAX_M = 0.04
+#: How far (m) the finger drive's pressing command lies beyond the force-limited one, so that the
+#: drive stays saturated at its force limit with the fingers closed to 0 (:func:`finger_press_ctrl`).
+FINGER_PRESS_MARGIN_M = 0.002
+
+
+def finger_press_ctrl(grip_force_n: float) -> float:
+    """The finger drive's command (m, half the opening) that presses with ``grip_force_n`` per finger
+    whatever the object's width.
+
+    The drive is a position servo of stiffness :data:`FINGER_KP` on the tendon of half the two
+    fingers' opening, force-limited to ``2 * grip_force_n`` (each finger gets half the tendon
+    force). Commanding 0 (closed) presses with ``FINGER_KP * opening``: 34 N a finger on the
+    spray bottle's 4.5 cm, not its 70 N. The Franka Hand's grasp is force-controlled (libfranka's
+    ``grasp(width, speed, force)``): a command below 0 by the force limit over the stiffness keeps
+    the servo saturated, so the pads press with the grasp force at any width.
+
+    Parameters
+    ----------
+    grip_force_n : float
+        Grasp force per finger (N).
+
+    Returns
+    -------
+    float
+        The command (m), negative.
+    """
+    return -(2.0 * float(grip_force_n) / FINGER_KP) - FINGER_PRESS_MARGIN_M
 #: Finger origin in the hand frame and pad geometry in the finger frame (inner face at y = 0).
 _FINGER_Z = 0.0584
 PAD_HALF = PAD_HALF_M   # the planner's pad box (robot_transfer.primitives): one size for both
@@ -242,7 +269,7 @@ def scene_xml(T_table_base: np.ndarray, obj: ObjectMesh, parts: Sequence[tuple[n
     # one drive for both fingers, as in the Panda hand (one motor, the fingers coupled): a tendon
     # of half their summed opening; each finger pushes with half the tendon force
     actuators += [f'<position name="act_fingers" tendon="fingers" kp="{FINGER_KP}" kv="{FINGER_KV}" '
-                  f'forcerange="{-2 * f_max} {2 * f_max}" ctrlrange="0 {FINGER_MAX_M}"/>']
+                  f'forcerange="{-2 * f_max} {2 * f_max}" ctrlrange="{finger_press_ctrl(f_max):.6f} {FINGER_MAX_M}"/>']
     centre = To[:3, 3]
     cam_target = f"{centre[0]:.3f} {centre[1]:.3f} 0.1"
     cam = strip_camera_position(Tb[:3, 3], centre)

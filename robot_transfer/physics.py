@@ -145,8 +145,13 @@ class _Sim:
         self.kv_kp = np.asarray(ARM_KV) / np.asarray(ARM_KP)
         self.finger_qadr = [int(m.jnt_qposadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, nm)])
                             for nm in ("finger_left", "finger_right")]
+        self.finger_dadr = [int(m.jnt_dofadr[self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_JOINT, nm)])
+                            for nm in ("finger_left", "finger_right")]
         self.cfg = cfg
         self.finger_cmd = float(self.data.ctrl[7])  # the drive's speed-limited command (keyframe: open)
+        # a grasp presses with the grasp force at any width (mjcf.finger_press_ctrl): the lower
+        # end of the drive's control range
+        self.finger_press = float(m.actuator_ctrlrange[7, 0]) if cfg.grip_force_controlled else 0.0
         self.arm_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 1} - {self.pad_l, self.pad_r}
 
     def arm_contacts(self) -> set[str]:
@@ -206,14 +211,18 @@ class _Sim:
         c = self.data.ctrl
         c[:7] = q_des + self.kv_kp * qd_des
         # the coupled fingers' drive (half the opening), moved at the hand's speed
-        self.finger_cmd = finger_command(self.finger_cmd, finger_m, self.finger_opening(), self.cfg)
+        d, (il, ir) = self.data, self.finger_dadr
+        target = self.finger_press if finger_m <= 0.0 else finger_m  # 0: close, press with the grasp force
+        self.finger_cmd = finger_command(self.finger_cmd, target, self.finger_opening(), self.cfg,
+                                         0.5 * float(d.qvel[il] + d.qvel[ir]))
         c[7] = self.finger_cmd
 
     def step(self) -> None:
         self.mj.mj_step(self.model, self.data)
 
 
-def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: PhysicsConfig) -> float:
+def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: PhysicsConfig,
+                   opening_speed_m_s: float = 0.0) -> float:
     """The finger drive's command for the next step: the target reached at the hand's speed.
 
     The Franka Hand moves its jaws at a commanded speed (at most 0.05 m/s per finger) until they
@@ -233,23 +242,30 @@ def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: Ph
     cfg : PhysicsConfig
         ``finger_speed_m_s`` (0: return ``target_m``, a step), ``finger_blocked_m``,
         ``timestep_s``.
+    opening_speed_m_s : float
+        The fingers' opening speed now (m/s per finger; negative while closing).
 
     Returns
     -------
     float
         The command (m per finger): at most ``finger_speed_m_s * timestep_s`` from
-        ``previous_m`` towards ``target_m``; ``target_m`` itself once closing fingers are
-        blocked (the command has passed them by more than ``finger_blocked_m``), so that the
-        drive presses with the grasp force.
+        ``previous_m`` (opening: from the larger of ``previous_m`` and ``opening_m``) towards
+        ``target_m``; ``target_m`` itself once closing fingers are
+        blocked (the command has passed them by more than ``finger_blocked_m`` and they have
+        stopped: slower than a fifth of ``finger_speed_m_s``), so that the drive presses with
+        the grasp force. A pad that meets the object first pushes it along at the hand's speed
+        until the other pad meets it, as the Franka Hand's single drive does.
     """
     if cfg.finger_speed_m_s <= 0:
         return float(target_m)
     step = cfg.finger_speed_m_s * cfg.timestep_s
     if target_m < previous_m:  # closing
-        if opening_m - previous_m > cfg.finger_blocked_m:
+        if opening_m - previous_m > cfg.finger_blocked_m and abs(opening_speed_m_s) < 0.2 * cfg.finger_speed_m_s:
             return float(target_m)
         return float(max(target_m, previous_m - step))
-    return float(min(target_m, previous_m + step))
+    # opening: from where the fingers are (a pressing command lies below them: letting go of the
+    # force is immediate), at the hand's speed
+    return float(min(target_m, max(previous_m, opening_m) + step))
 
 
 def joint_tangents(t_s: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -314,7 +330,7 @@ def _finger_target(timeline: list[tuple[float, float, str]], t: float) -> float:
         else:
             break
     if action in ("close", "squeeze"):
-        return 0.0  # close until the object stops the fingers (force-limited)
+        return 0.0  # close until the object stops the fingers, then press (_Sim.set_ctrl)
     return float(min(max(w / 2.0, 0.0), FINGER_MAX_M))
 
 

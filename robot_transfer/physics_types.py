@@ -172,9 +172,20 @@ class PhysicsConfig:
         force. A step command drove the fingers to 1.3 m/s within one 2 ms step; the pads hit
         the object at that speed, penetrated its hull and the contact threw object and fingers
         apart (development seed 6101, a bottle's GRMID: ``not_grasped``, both pads missing).
+    grip_force_controlled : bool
+        A grasp presses with the grasp force whatever the object's width (the drive commanded
+        below closed, :func:`robot_transfer.mjcf.finger_press_ctrl`), as the Franka Hand's
+        force-controlled grasp does. False: the drive is commanded to 0 (closed) and presses
+        with its stiffness times the opening, capped at the grasp force (the model before pass
+        8: 34 N a finger on the 1.02 kg spray bottle instead of 70 N).
     finger_blocked_m : float
-        The fingers count as blocked (the object stops them) when the speed-limited command has
-        passed them by this much (m per finger); the drive then presses with the grasp force.
+        The fingers count as blocked (the object stops them) when they have stopped (slower than
+        a fifth of ``finger_speed_m_s``) and the speed-limited command has passed them by this
+        much (m per finger); the drive then presses with the grasp force. 5 mm: the drive
+        (3000 N/m) pushes with 15 N before it counts as blocked, more than the table friction of
+        the heaviest object (0.8 x 9.81 N/kg x 1.022 kg = 8.0 N), so a pad that meets the
+        object first slides it towards the other pad, as the hand's speed servo would, instead
+        of pressing it one-sided with the grasp force.
     lift_fraction : float
         LIFT succeeds when the object rose by at least this fraction of the planned height.
     tilt_tolerance_rad : float
@@ -242,7 +253,8 @@ class PhysicsConfig:
     noslip_iterations: int = 10
     finger_armature: float = 0.05
     finger_speed_m_s: float = 0.05
-    finger_blocked_m: float = 0.002
+    grip_force_controlled: bool = True
+    finger_blocked_m: float = 0.005
     pad_condim: int = 6
     rolling_friction_m: float = 0.0001
 
