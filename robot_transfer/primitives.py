@@ -283,6 +283,72 @@ def pad_band_centre(points: np.ndarray, T_object_ee: np.ndarray, approach_m: flo
     return float(0.5 * (q[m, 1].max() + q[m, 1].min())) if m.any() else 0.0
 
 
+#: Friction coefficient of the finger pads on the objects (rubber on plastic or glass; the physics
+#: check's ``PhysicsConfig.friction``): a pad holds only where the surface's normal lies within
+#: ``atan(PAD_FRICTION)`` of the closing axis (the friction cone); beyond, the squeeze pushes the
+#: object out of the pads.
+PAD_FRICTION = 1.0
+#: Radius (m) of the surface patch whose principal axes give the normal at a pad's contact point.
+CONTACT_PATCH_RADIUS_M = 0.005
+#: Safety factor on the pads' friction for a secure contact: the normal within
+#: ``atan(PAD_FRICTION / GRASP_FRICTION_SAFETY)`` (26.6 deg) of the closing axis, the usual factor
+#: 2 of grasp design against a friction coefficient that is an estimate and a soft pad contact
+#: that is not a point.
+GRASP_FRICTION_SAFETY = 2.0
+
+
+def secure_contacts(points: np.ndarray | None, T_object_ee: np.ndarray) -> bool:
+    """Whether both pads meet the mesh's surface within the friction cone, with the safety factor
+    :data:`GRASP_FRICTION_SAFETY` (:func:`pad_contact_angles`); True without surface points."""
+    if points is None:
+        return True
+    lim = math.atan(PAD_FRICTION / GRASP_FRICTION_SAFETY)
+    return max(pad_contact_angles(points, T_object_ee)) <= lim
+
+
+def pad_contact_angles(points: np.ndarray, T_object_ee: np.ndarray) -> tuple[float, float]:
+    """Angles (rad) between the closing axis and the surface normal where each pad meets the object.
+
+    Each pad face (``|x| <=`` :data:`PAD_HALF_M` [0], ``z`` from ``-PAD_BACK_M`` to
+    ``PAD_FORWARD_M`` in the TCP frame) closes along the TCP's y axis and first meets the surface
+    point farthest out along its side within its footprint (the centroid of the points within
+    0.5 mm of it). The normal there is the least principal axis of the surface points within
+    :data:`CONTACT_PATCH_RADIUS_M`. A flat side faces the pad (0); a rounded edge under the pad's
+    rim slopes away from it (the spray bottle's body, 9.5 x 8.3 cm, wider than the stroke along
+    both axes, can be straddled only at its rounded front edge: 40-53 deg).
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+        Surface points of the object (object frame, m).
+    T_object_ee : ndarray, shape (4, 4)
+        Grasp TCP pose in the object frame (y: finger closing axis).
+
+    Returns
+    -------
+    (left, right) : tuple of float
+        Angles (rad) for the pad on the +y and the -y side; pi / 2 where a pad meets nothing.
+    """
+    T = np.asarray(T_object_ee, dtype=np.float64)
+    q = (np.asarray(points, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]
+    foot = (np.abs(q[:, 0]) <= PAD_HALF_M[0]) & (q[:, 2] >= -PAD_BACK_M) & (q[:, 2] <= PAD_FORWARD_M)
+    out = []
+    for sgn in (1.0, -1.0):
+        if not foot.any():
+            out.append(math.pi / 2)
+            continue
+        yy = sgn * q[foot, 1]
+        c = q[foot][yy >= yy.max() - 0.0005].mean(axis=0)
+        near = q[np.linalg.norm(q - c, axis=1) <= CONTACT_PATCH_RADIUS_M]
+        if len(near) < 4:
+            out.append(math.pi / 2)
+            continue
+        w, v = np.linalg.eigh(np.cov((near - near.mean(axis=0)).T))
+        n = v[:, 0]
+        out.append(float(math.acos(min(1.0, abs(float(n[1]))))))
+    return out[0], out[1]
+
+
 def _mesh_fit(points: np.ndarray, T_table_object: np.ndarray, T_table_ee: np.ndarray, approach_m: float,
               open_max_m: float, clearance_m: float) -> tuple[np.ndarray, float | None, float | None]:
     """A grasp pose fitted to the mesh's section between the pads.

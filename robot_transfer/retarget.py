@@ -743,8 +743,9 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
                   ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Pick the grasp candidate whose pre-grasp and grasp IK work and whose straight approach line
     is collision-free at every sample, then the one whose later manipulation stays reachable and
-    collision-free (:func:`_lookahead`), then the demonstrated hand (twisted for APTWH, plain
-    otherwise), then the best manipulability. Returns ``(T_object_ee, q_pre, open width, hold
+    collision-free (:func:`_lookahead`), then pads on surfaces within the friction cone
+    (:func:`robot_transfer.primitives.secure_contacts`), then the demonstrated grasp (an
+    alternative of ``cfg.grasp_alternatives`` otherwise), then the demonstrated hand (twisted for APTWH, plain otherwise), then the best manipulability. Returns ``(T_object_ee, q_pre, open width, hold
     width)``."""
     # the demonstrated grasp's candidates, then those of the grasps the activity allows instead
     labels = [label] + [g for g in cfg.grasp_alternatives if g != label and g in P.GRASPS]
@@ -817,7 +818,12 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
                         break
                 if n_look >= n_total:
                     break
-        score = (n_look, int(lab_c == label), int(is_tw == twisted), w)
+        # among equally feasible candidates, the pads on surfaces within the friction cone first
+        # (a rounded edge under a pad squeezes the object out: P.secure_contacts), then the
+        # demonstrated grasp: an alternative the activity allows replaces it where it has no
+        # secure candidate and the alternative has one
+        secure = int(P.secure_contacts(cfg.object.surface_points_m, T_oe))
+        score = (n_look, secure, int(lab_c == label), int(is_tw == twisted), w)
         if best is None or score > best[0]:
             best = (score, T_oe, q_pre, w_open, w_hold, yaw, pivot, lab_c)
     if best is None:

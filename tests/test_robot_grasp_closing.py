@@ -199,3 +199,67 @@ def test_a_grasp_presses_with_the_grasp_force_at_any_width(monkeypatch) -> None:
     f_old, w_old = out[False]
     assert -f_old == pytest.approx(FINGER_KP * w_old, rel=0.05)
     assert -f_old < 0.6 * 2 * f_max
+
+
+def _cylinder_points(r: float, z_axis: float, n_theta: int = 720, n_x: int = 41) -> np.ndarray:
+    """Points on a cylinder of radius ``r`` about the TCP frame's x axis, its axis ``z_axis`` ahead
+    along the approach (z); the pads close along y."""
+    th = np.linspace(0.0, 2 * np.pi, n_theta, endpoint=False)
+    xs = np.linspace(-0.03, 0.03, n_x)
+    x, t = np.meshgrid(xs, th)
+    return np.c_[x.ravel(), r * np.sin(t).ravel(), z_axis + r * np.cos(t).ravel()]
+
+
+def test_pad_contact_angle_is_the_slope_under_the_pads_rim() -> None:
+    """A cylinder (r 4 cm) straddled with its axis 2.9 cm ahead of the TCP: the pads' front rim
+    (0.9 cm ahead) meets its surface 2 cm off the axis, where the normal is asin(2 / 4) = 30 deg
+    from the closing axis, outside the secure cone (26.6 deg); straddled through its axis the
+    pads face it squarely."""
+    from robot_transfer.primitives import (
+        GRASP_FRICTION_SAFETY,
+        PAD_FORWARD_M,
+        PAD_FRICTION,
+        pad_contact_angles,
+        secure_contacts,
+    )
+
+    r, zc = 0.04, 0.029
+    T = np.eye(4)
+    edge = _cylinder_points(r, zc)
+    want = np.arcsin((zc - PAD_FORWARD_M) / r)
+    for a in pad_contact_angles(edge, T):
+        assert a == pytest.approx(want, abs=np.radians(3.0))
+    assert np.arctan(PAD_FRICTION / GRASP_FRICTION_SAFETY) < want
+    assert not secure_contacts(edge, T)
+    square = _cylinder_points(r, 0.0)
+    assert max(pad_contact_angles(square, T)) < np.radians(3.0)
+    assert secure_contacts(square, T)
+    assert secure_contacts(None, T)  # no mesh: nothing to judge
+
+
+def test_a_mug_poured_by_its_body_edge_is_poured_by_its_handle() -> None:
+    """Development seed 2024, demo 0 (POUR with the mug, GRMID): the mug's only straddling GRMID
+    (from the handle's side, pass 7) puts the pads on its body 50-67 deg off the closing axis, and
+    they slid off onto the handle (``not_grasped``). The planner now prefers grasps whose pads
+    meet the surface within the friction cone: POUR's alternative GRHDL is executed and every AP
+    succeeds."""
+    from robot_transfer.physics import simulate
+    from robot_transfer.primitives import secure_contacts
+
+    aps = ["APTWH", "GRMID", "LIFT", "TILT", "UNTLT", "PUTBK", "RELSE", "RETRT"]
+    spec = DemoSpec(position_xy=(-0.0788840923599741, -0.33701957299040086), yaw_rad=-2.0054431241815376,
+                    object_height_m=0.08120300021255389, ap_duration_s=1.231576270027221,
+                    lift_m=0.1003543099648458, tilt_rad=1.3146790142751223, tilt_axis_object=(1.0, 0.0, 0.0),
+                    putback_offset_xy=(-0.06882114199872845, -0.021818536792040964))
+    plan, mesh = _demo("mug", aps, spec, "POUR")
+    assert plan.ok, plan.summary()
+    g = plan.aps[1]
+    assert g.label == "GRMID" and g.executed_grasp == "GRHDL"
+    from hoi.commands.retarget import object_geometry
+    from robot_transfer.primitives import invert
+
+    k = g.sample_end - 1
+    T_oe = invert(plan.T_table_object_plan[k]) @ plan.T_table_ee[k]
+    assert secure_contacts(object_geometry("mug").surface_points_m, T_oe)
+    res = simulate(plan, mesh, PhysicsConfig(strip_frames=0), render=False)
+    assert [a.reason_code for a in res.aps] == [""] * len(aps), [a.reason for a in res.aps]
