@@ -8,10 +8,12 @@ trajectory, interpolated C1 between its samples (cubic Hermite with Catmull-Rom 
 :func:`hermite`), drives MuJoCo position actuators (PD gains of the manufacturer's order, gravity
 compensated like Franka's own controller, the interpolated joint velocity fed forward). The two
 fingers are coupled like the Panda hand's (one drive, an equality constraint keeps them
-symmetric) and follow the plan's gripper commands: ``open`` moves them to the commanded width,
-``close`` / ``squeeze`` close them until the object stops them, each pushing with
-:meth:`~robot_transfer.physics_types.PhysicsConfig.grip_force_for` the object's mass (20-70 N; the
-hand holds 70 N continuously). Pad and object contacts have torsional and rolling friction
+symmetric) and follow the plan's gripper commands at the Franka Hand's speed (at most
+``finger_speed_m_s``, 0.05 m/s a finger, :func:`finger_command`): ``open`` moves them to the
+commanded width, ``close`` / ``squeeze`` close them until the object stops them, then each presses
+with :meth:`~robot_transfer.physics_types.PhysicsConfig.grip_force_for` the object's mass (20-70 N;
+the hand holds 70 N continuously) whatever the object's width, as the hand's force-controlled
+grasp does (:func:`robot_transfer.mjcf.finger_press_ctrl`). Pad and object contacts have torsional and rolling friction
 (``condim`` 6) and MuJoCo's no-slip solver runs after each step.
 
 Handover (a RELSE right after MVTOU, :func:`handover_releases`): the scene has no person, so the
