@@ -283,6 +283,111 @@ def pad_band_centre(points: np.ndarray, T_object_ee: np.ndarray, approach_m: flo
     return float(0.5 * (q[m, 1].max() + q[m, 1].min())) if m.any() else 0.0
 
 
+#: Friction coefficient of the finger pads on the objects (rubber on plastic or glass; the physics
+#: check's ``PhysicsConfig.friction``): a pad holds only where the surface's normal lies within
+#: ``atan(PAD_FRICTION)`` of the closing axis (the friction cone); beyond, the squeeze pushes the
+#: object out of the pads.
+PAD_FRICTION = 1.0
+#: Radius (m) of the surface patch whose principal axes give the normal at a pad's contact point.
+CONTACT_PATCH_RADIUS_M = 0.005
+#: Safety factor on the pads' friction for a secure contact: the normal within
+#: ``atan(PAD_FRICTION / GRASP_FRICTION_SAFETY)`` (26.6 deg) of the closing axis, the usual factor
+#: 2 of grasp design against a friction coefficient that is an estimate and a soft pad contact
+#: that is not a point.
+GRASP_FRICTION_SAFETY = 2.0
+
+
+def secure_contacts(points: np.ndarray | None, T_object_ee: np.ndarray) -> bool:
+    """Whether both pads meet the mesh's surface within the friction cone, with the safety factor
+    :data:`GRASP_FRICTION_SAFETY` (:func:`pad_contact_angles`); True without surface points."""
+    if points is None:
+        return True
+    lim = math.atan(PAD_FRICTION / GRASP_FRICTION_SAFETY)
+    return max(pad_contact_angles(points, T_object_ee)) <= lim
+
+
+def pad_contact_angles(points: np.ndarray, T_object_ee: np.ndarray) -> tuple[float, float]:
+    """Angles (rad) between the closing axis and the surface normal where each pad meets the object.
+
+    Each pad face (``|x| <=`` :data:`PAD_HALF_M` [0], ``z`` from ``-PAD_BACK_M`` to
+    ``PAD_FORWARD_M`` in the TCP frame) closes along the TCP's y axis and first meets the surface
+    point farthest out along its side within its footprint (the centroid of the points within
+    0.5 mm of it). The normal there is the least principal axis of the surface points within
+    :data:`CONTACT_PATCH_RADIUS_M`. A flat side faces the pad (0); a rounded edge under the pad's
+    rim slopes away from it (the spray bottle's body, 9.5 x 8.3 cm, wider than the stroke along
+    both axes, can be straddled only at its rounded front edge: 40-53 deg).
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+        Surface points of the object (object frame, m).
+    T_object_ee : ndarray, shape (4, 4)
+        Grasp TCP pose in the object frame (y: finger closing axis).
+
+    Returns
+    -------
+    (left, right) : tuple of float
+        Angles (rad) for the pad on the +y and the -y side; pi / 2 where a pad meets nothing.
+    """
+    T = np.asarray(T_object_ee, dtype=np.float64)
+    q = (np.asarray(points, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]
+    foot = (np.abs(q[:, 0]) <= PAD_HALF_M[0]) & (q[:, 2] >= -PAD_BACK_M) & (q[:, 2] <= PAD_FORWARD_M)
+    out = []
+    for sgn in (1.0, -1.0):
+        if not foot.any():
+            out.append(math.pi / 2)
+            continue
+        yy = sgn * q[foot, 1]
+        c = q[foot][yy >= yy.max() - 0.0005].mean(axis=0)
+        near = q[np.linalg.norm(q - c, axis=1) <= CONTACT_PATCH_RADIUS_M]
+        if len(near) < 4:
+            out.append(math.pi / 2)
+            continue
+        w, v = np.linalg.eigh(np.cov((near - near.mean(axis=0)).T))
+        n = v[:, 0]
+        out.append(float(math.acos(min(1.0, abs(float(n[1]))))))
+    return out[0], out[1]
+
+
+def _mesh_fit(points: np.ndarray, T_table_object: np.ndarray, T_table_ee: np.ndarray, approach_m: float,
+              open_max_m: float, clearance_m: float) -> tuple[np.ndarray, float | None, float | None]:
+    """A grasp pose fitted to the mesh's section between the pads.
+
+    The TCP is moved along the closing axis onto the middle of the surface the open pads pass
+    (:func:`pad_band_centre`, when more than 1 mm off), then the open and hold widths are
+    measured (:func:`pad_band_half_width`).
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+        Surface points (object frame, m).
+    T_table_object, T_table_ee : ndarray, shape (4, 4)
+        The object's pose and the grasp TCP pose in the table frame.
+    approach_m : float
+        Length of the straight final approach line (m).
+    open_max_m, clearance_m : float
+        The gripper's stroke and the gap kept between each open pad and the surface (m).
+
+    Returns
+    -------
+    (T_table_ee, open_width_m, hold_width_m)
+        The (centred) TCP pose, the pads' opening before closing (the swept section plus the
+        clearance a side) and the section where they close; both widths None when the section
+        is too wide for the stroke with the clearance, or narrower than
+        :data:`MIN_HOLD_WIDTH_M` (the pads would close on almost nothing).
+    """
+    Tinv = invert(T_table_object)
+    T_g = np.asarray(T_table_ee, dtype=np.float64)
+    dy = pad_band_centre(points, Tinv @ T_g, approach_m)
+    if abs(dy) > 0.001:
+        T_g = T_g.copy()
+        T_g[:3, 3] += dy * T_g[:3, 1]
+    sw, hw = pad_band_half_width(points, Tinv @ T_g, approach_m)
+    if 2 * sw + 2 * clearance_m > open_max_m or hw < MIN_HOLD_WIDTH_M:
+        return T_g, None, None
+    return T_g, min(open_max_m, 2 * sw + 2 * clearance_m), min(open_max_m, hw)
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
@@ -510,8 +615,20 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         hw = geom.handle_half_width_m
         for pitch in pitches:
             y = np.cross(a, u)
-            out.append((_frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p),
-                        min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)))
+            T_g = _frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p)
+            w_open, w_hold = min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)
+            if geom.surface_points_m is not None:
+                # the mesh's own section between the pads, as for side and top grasps: the handle's
+                # half width is measured at the handle point only, but the open pads sweep the
+                # surface all along the approach (a spray bottle's trigger, a hammer's head)
+                T_g, w_open, w_hold = _mesh_fit(geom.surface_points_m, T_table_object, T_g, approach_m,
+                                                open_max_m, clearance_m)
+                if w_open is None:
+                    if not keep_too_wide:
+                        continue
+                    T_g, w_open, w_hold = _frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p), \
+                        min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)
+            out.append((T_g, w_open, w_hold))
     elif label == "GRTUE":
         # the handle's direction from the demonstrated tool end; the pads close on the grip point
         # (the tool's balance point on the handle) where one is known
