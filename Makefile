@@ -65,6 +65,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/retarget_physics.py --seed 6402                            # retarget_physics_seed6402.json
 	$(PY) benchmarks/retarget.py --demos 40 --seed 6401                         # retarget_seed6401.json
 	$(PY) benchmarks/activity_accuracy.py --quick --seeds $(ACC_SEEDS) --out $(BENCH_TMP)/aa_quick  # activity_accuracy_quick.json
+	$(PY) benchmarks/activity_accuracy.py --seeds $(ACC_SEEDS) --out $(BENCH_TMP)/aa_full  # activity_accuracy.json (10 training sets per rate)
 	$(PY) benchmarks/activity_accuracy.py --seeds $(ACC_SEEDS) --train-sets 3 --out $(BENCH_TMP)/aa_sets3  # activity_accuracy_sets3.json
 	$(PY) benchmarks/perception_calibration.py --seeds $(ACC_SEEDS) --views 10   # perception_calibration.json
 	$(PY) benchmarks/render_speed.py --seed 201                                  # render_speed.json
