@@ -14,31 +14,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from tracking_helpers import K, T_camera_table
 
 from perception.geometry import project_points
-from perception.se3 import invert
-from perception.types import CameraIntrinsics
 from tracking.hand_fallback import mask_within_reach
 from tracking.hand_model import HandShape, keypoints, neutral_pose
 from tracking.hand_tracker import HandTracker
 from tracking.render import LABEL_HAND, render_depth
 from tracking.track import _skin_box
 
-K = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
-
-
-def _T_camera_table() -> np.ndarray:
-    a = np.deg2rad(150.0)        # camera 0.55 m above the table, looking down at 60 deg
-    T = np.eye(4)
-    T[:3, :3] = [[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]]
-    T[:3, 3] = (0.0, 0.3, 0.5)
-    return invert(T)
-
 
 def _hand_and_forearm(length_m: float = 0.25):
     """Depth and masks of a hand on the table plus a forearm running on from its wrist."""
     shape = HandShape.default()
-    T_ct = _T_camera_table()
+    T_ct = T_camera_table()
     x = neutral_pose((0.0, 0.0, 0.06), (1.0, 0.0, 0.0, 0.0))
     depth, lab = render_depth(K, T_ct, hand_params=x, hand_shape=shape, table=True)
     depth = depth.astype(np.float32)

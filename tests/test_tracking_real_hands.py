@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tracking_helpers import K, T_camera_table
 
 from perception.se3 import invert
 from perception.types import CameraIntrinsics
@@ -20,16 +21,6 @@ from tracking.objective import make_observation
 from tracking.pso import PSOConfig
 from tracking.render import LABEL_HAND, render_depth
 
-K = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
-
-
-def _T_camera_table() -> np.ndarray:
-    a = np.deg2rad(150.0)        # camera 0.55 m above the table, looking down at 60 deg
-    T = np.eye(4)
-    T[:3, :3] = [[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]]
-    T[:3, 3] = (0.0, 0.3, 0.5)
-    return invert(T)
-
 
 def _poses(n: int) -> list[np.ndarray]:
     """A hand moving over the table and closing its fingers slowly."""
@@ -43,7 +34,7 @@ def _poses(n: int) -> list[np.ndarray]:
 
 def _session(scale: float, n: int):
     shape = HandShape.default().scaled(scale)
-    T_ct = _T_camera_table()
+    T_ct = T_camera_table()
     poses, obs = _poses(n), []
     for p in poses:
         d, lab = render_depth(K, T_ct, hand_params=p, hand_shape=shape, table=True)
