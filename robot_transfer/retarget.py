@@ -67,6 +67,9 @@ class _Phase:
     gripper: list[tuple[float, float, str]] = field(default_factory=list)  # (fraction, width, action)
     optional: bool = False  # a via motion: dropped (the next phase starts from here) if infeasible
     fingers_touch: bool = False  # the open fingers may touch the object (backing off a released object)
+    #: a free joint move with nothing held: its joint line is tested against the object, the table
+    #: and the arm itself, and replaced by a detour through waypoint configurations where it collides
+    free: bool = False
 
 
 @dataclass
@@ -844,39 +847,137 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
     return best[1], best[2], best[3], best[4]
 
 
-def _clear_via(T_via: np.ndarray, q_pre: np.ndarray, q_now: np.ndarray, pl: _Planner, model: RobotModel,
-               cfg: RetargetConfig) -> np.ndarray | None:
-    """An IK solution of the via pose whose joint-space move from ``q_now`` keeps the TCP above the
-    table (local solutions from several seeds first, then random restarts)."""
-    import roboticstoolbox as rtb
+#: Largest joint change (rad) between two configurations tested along a free joint move.
+FREE_MOVE_STEP_RAD = 0.02
+#: Heights above ``via_height_m`` (m) tried for the via pose of an approach when no IK solution's
+#: joint move to it is collision-free (a tall object: the hand passes over it, then goes down).
+VIA_RAISES_M = (0.0, 0.1, 0.2, 0.3)
+#: Heights (m) the TCP of a detour's waypoints is raised above the move's start / end pose.
+DETOUR_RAISES_M = (0.15, 0.3)
+#: Random waypoints drawn about the joint-space midpoint (std ``DETOUR_SPREAD_RAD``) when no
+#: structured detour is free.
+DETOUR_RANDOM = 24
+DETOUR_SPREAD_RAD = 0.5
 
-    seeds = [q_pre, q_now, model.q_rest]
-    seeds += [pl.rng.uniform(model.qlim[0], model.qlim[1]) for _ in range(8)]
-    sols = [q for sd in seeds if (q := pl._ik(T_via, sd, 1)) is not None]
-    sols.sort(key=lambda q: float(np.abs(q - q_now).sum()))
-    for q in sols:
-        if pl.m.manipulability(q[None])[0] < cfg.min_manipulability:
-            continue
-        path = np.asarray(rtb.jtraj(q_now, q, 40).q)
-        if cfg.table_clearance_m < 0 or model.fk(path)[:, 2, 3].min() >= cfg.table_clearance_m:
-            return q
+
+def _free_line_hit(q0: np.ndarray, q1: np.ndarray, width_m: float, T_obj: np.ndarray | None, pl: _Planner,
+                   model: RobotModel, cfg: RetargetConfig) -> str | None:
+    """What the straight joint-space line from ``q0`` to ``q1`` (the path ``jtraj`` follows: its
+    quintic scaling changes the speed along the line, not the line) hits, tested every
+    ``FREE_MOVE_STEP_RAD`` of the largest joint change: ``"<link> collides with <other>"``, a TCP
+    below the table clearance, or None when it is free.
+
+    Parameters
+    ----------
+    q0, q1 : ndarray, shape (7,)
+        Joint configurations (rad).
+    width_m : float
+        Finger opening along the move (m).
+    T_obj : ndarray, shape (4, 4), or None
+        The object's pose in the table frame (standing, not held).
+    """
+    n = max(2, int(math.ceil(float(np.abs(q1 - q0).max()) / FREE_MOVE_STEP_RAD)) + 1)
+    path = q0 + np.linspace(0.0, 1.0, n)[:, None] * (q1 - q0)
+    if cfg.table_clearance_m >= 0:
+        z = model.fk(path)[:, 2, 3]
+        if z.min() < cfg.table_clearance_m - 1e-9:
+            return f"the TCP goes below the table clearance (z = {z.min():.3f} m)"
+    if pl.coll is None:
+        return None
+    hit = pl.coll.first_collision(path, width_m, T_obj, object_held=False, fingers_touch_object=pl.grasping,
+                                  stride=1)
+    return None if hit is None else f"{hit.link} collides with {hit.other}"
+
+
+def _detour(q0: np.ndarray, q1: np.ndarray, width_m: float, T_obj: np.ndarray | None, pl: _Planner,
+            model: RobotModel, cfg: RetargetConfig) -> list[np.ndarray] | None:
+    """Waypoint configurations ``[w1, ..., q1]`` whose joint lines from ``q0`` are all free
+    (:func:`_free_line_hit`), or None: first the structured detours (lift the hand above its start
+    pose, move above the end pose, go down: one or two waypoints, the TCP raised by
+    ``DETOUR_RAISES_M``; through the rest configuration), the one with the shortest joint path;
+    then single waypoints drawn about the joint-space midpoint (seeded, ``pl.rng``), the first
+    free one. Waypoints keep the manipulability above ``cfg.min_manipulability``."""
+    def ok_wp(q: np.ndarray | None) -> bool:
+        return q is not None and float(model.manipulability(q[None])[0]) >= cfg.min_manipulability
+
+    def free(seq: list[np.ndarray]) -> bool:
+        qs = [q0, *seq]
+        return all(_free_line_hit(a, b, width_m, T_obj, pl, model, cfg) is None for a, b in zip(qs[:-1], qs[1:]))
+
+    T0, T1 = model.fk(q0), model.fk(q1)
+    ups0 = [pl._ik(P.transl([0.0, 0.0, h]) @ T0, q0, 1) for h in DETOUR_RAISES_M]
+    ups1 = [pl._ik(P.transl([0.0, 0.0, h]) @ T1, q1, 1) for h in DETOUR_RAISES_M]
+    cands: list[list[np.ndarray]] = []
+    for u0, u1 in zip(ups0, ups1):
+        if ok_wp(u0):
+            cands.append([u0])
+        if ok_wp(u1):
+            cands.append([u1])
+        if ok_wp(u0) and ok_wp(u1):
+            cands.append([u0, u1])
+    cands.append([model.q_rest.copy()])
+    found = [c for c in cands if free([*c, q1])]
+    if found:
+        best = min(found, key=lambda c: sum(float(np.abs(b - a).sum()) for a, b in zip([q0, *c], [*c, q1])))
+        return [*best, q1]
+    lo, hi = model.qlim
+    mid = 0.5 * (q0 + q1)
+    for _ in range(DETOUR_RANDOM):
+        w = np.clip(mid + pl.rng.normal(0.0, DETOUR_SPREAD_RAD, model.n), lo, hi)
+        if ok_wp(w) and free([w, q1]):
+            return [w, q1]
     return None
+
+
+def _clear_via(T_pre: np.ndarray, q_pre: np.ndarray, q_now: np.ndarray, pl: _Planner, model: RobotModel,
+               cfg: RetargetConfig, width_m: float = 0.08, T_obj: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The via pose above the pre-grasp ``T_pre`` and an IK solution of it, ``(q_via, T_via)``:
+    the via pose ``via_height_m`` above it, raised by ``VIA_RAISES_M`` in turn, and at each height
+    the IK solutions (local ones from several seeds, then random restarts) nearest ``q_now`` first;
+    the first whose joint move from ``q_now`` is free of the object (at ``T_obj``, the fingers
+    opened to ``width_m``), the table and the arm itself (:func:`_free_line_hit`). When none is,
+    the nearest solution at the lowest height whose move keeps the TCP above the table (the joint
+    phase then looks for a detour: :func:`_detour`); None when there is none."""
+    fallback: tuple[np.ndarray, np.ndarray] | None = None
+    for k, dz in enumerate(VIA_RAISES_M):
+        T_via = P.transl([0.0, 0.0, cfg.via_height_m + dz]) @ T_pre
+        seeds = [q_pre, q_now, model.q_rest]
+        seeds += [pl.rng.uniform(model.qlim[0], model.qlim[1]) for _ in range(8)]
+        sols = [q for sd in seeds if (q := pl._ik(T_via, sd, 1)) is not None]
+        sols.sort(key=lambda q: float(np.abs(q - q_now).sum()))
+        for q in sols:
+            if pl.m.manipulability(q[None])[0] < cfg.min_manipulability:
+                continue
+            hit = _free_line_hit(q_now, q, width_m, T_obj, pl, model, cfg)
+            if hit is None:
+                if k > 0 or fallback is not None:
+                    log.debug("via pose raised by %.2f m: its joint move is collision-free", dz)
+                return q, T_via
+            if k == 0 and fallback is None and "below the table" not in hit:
+                fallback = (q, T_via)
+        if pl.coll is None:
+            break  # nothing but the table to clear: a higher via does not help
+    return fallback
 
 
 def _approach_phases(T_pre: np.ndarray, q_pre: np.ndarray, T_obj: np.ndarray, st: _State, pl: _Planner,
                      model: RobotModel, cfg: RetargetConfig, open_w: float, weight: float) -> list[_Phase]:
-    """Joint move to a via pose ``via_height_m`` above the pre-grasp, then straight down to it
-    (keeps the free move clear of the table); a direct joint move when the via pose has no IK."""
+    """Joint move to a via pose ``via_height_m`` (or higher: :func:`_clear_via`) above the
+    pre-grasp, then straight down to it (keeps the free move clear of the table and of a tall
+    object); a direct joint move when the via pose has no IK. The joint move is a free one
+    (:attr:`_Phase.free`: a detour where its line collides)."""
     grip = [(0.0, open_w, "open")]
+    free = not st.grasped
     if cfg.via_height_m > 0:
-        T_via = P.transl([0.0, 0.0, cfg.via_height_m]) @ T_pre
-        q_via = _clear_via(T_via, q_pre, st.q, pl, model, cfg)
-        if q_via is not None:
+        via = _clear_via(T_pre, q_pre, st.q, pl, model, cfg, max(open_w, st.gripper_m), T_obj)
+        if via is not None:
+            q_via, T_via = via
             down = _line(T_via, T_pre)
-            return [_Phase("joint", 0.6 * weight, q_target=q_via, gripper=grip),
+            return [_Phase("joint", 0.6 * weight, q_target=q_via, gripper=grip, free=free),
                     _Phase("cartesian", 0.4 * weight,
                            path=lambda s: (down(s), np.repeat(T_obj[None], len(s), 0)))]
-    return [_Phase("joint", weight, q_target=q_pre, gripper=grip)]
+    return [_Phase("joint", weight, q_target=q_pre, gripper=grip, free=free)]
 
 
 def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _State, T_obs: np.ndarray,
@@ -963,7 +1064,7 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
                 up = _line(T_back, T_up)
                 phases.append(_Phase("cartesian", 0.2, optional=True,
                                      path=lambda s: (up(s), np.repeat(To0[None], len(s), 0))))
-        phases.append(_Phase("joint", 0.5, q_target=model.q_rest.copy()))
+        phases.append(_Phase("joint", 0.5, q_target=model.q_rest.copy(), free=not st.grasped))
         return phases, ns
     raise _Failure("no_primitive", f"no robot primitive for AP {lab!r}")  # pragma: no cover
 
@@ -1022,17 +1123,52 @@ def _execute(phases: list[_Phase], st: _State, ns: _State, D_total: float, t0: f
     return t_ap, cmds, (wmin if math.isfinite(wmin) else float("nan")), vmax
 
 
+def _joint_legs(q: np.ndarray, targets: list[np.ndarray], D: float, what: str, pl: _Planner
+                ) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Joint moves from ``q`` through ``targets`` in turn (each a ``jtraj`` at rest at both ends,
+    ``D`` split by the largest joint change), concatenated on the plan's sample grid: times (K,)
+    (s), configurations (K, 7) (rad) and the sample index where each move ends."""
+    if len(targets) == 1:
+        t, qs = pl.joint_phase(q, targets[0], D, what)
+        return t, qs, [len(t) - 1]
+    span = [float(np.abs(b - a).max()) for a, b in zip([q, *targets[:-1]], targets)]
+    tot = sum(span) or 1.0
+    ts, qss, t_end, q_k = [np.zeros(1)], [q[None]], 0.0, q
+    for qt, sp in zip(targets, span):
+        t, qs = pl.joint_phase(q_k, qt, D * sp / tot, what)
+        ts.append(t_end + t[1:])
+        qss.append(qs[1:])
+        t_end += float(t[-1])
+        q_k = qs[-1]
+    t_all = np.concatenate(ts)
+    ends = list(np.cumsum([len(x) for x in ts[1:]]).astype(int))
+    return t_all, np.concatenate(qss), [int(e) for e in ends]
+
+
 def _run_phase(ph: _Phase, q: np.ndarray, D: float, what: str, st: _State, T_obj_hold: np.ndarray,
                pl: _Planner, model: RobotModel) -> tuple[np.ndarray, ...]:
     """Plan one phase: (t, q, T_ee, target, is_waypoint, T_obj, min manipulability)."""
     wmin = math.inf
     if ph.kind == "joint":
         assert ph.q_target is not None
-        t, qs = pl.joint_phase(q, ph.q_target, D, what)
+        targets = [ph.q_target]
+        if ph.free:
+            width = max([st.gripper_m] + [w_ for _f, w_, _a in ph.gripper])
+            hit = _free_line_hit(q, ph.q_target, width, T_obj_hold, pl, model, pl.cfg)
+            if hit is not None and "below the table" not in hit:
+                legs = _detour(q, ph.q_target, width, T_obj_hold, pl, model, pl.cfg)
+                if legs is None:
+                    raise _Failure("collision", f"{what}: {hit} (no detour through "
+                                                f"{len(DETOUR_RAISES_M) * 3 + 1 + DETOUR_RANDOM} waypoint "
+                                                f"configurations is free)")
+                log.debug("%s: %s; detour through %d waypoint(s)", what, hit, len(legs) - 1)
+                targets = legs
+        t, qs, ends = _joint_legs(q, targets, D, what, pl)
         T_ee = model.fk(qs)
         target = T_ee.copy()
         wp = np.zeros(len(t), bool)
         wp[-1] = True
+        wp[ends] = True  # a detour's waypoints are fixed poses too
         if st.grasped and st.T_obj_ee is not None:
             T_obj = T_ee @ invert(st.T_obj_ee)
         else:
