@@ -46,15 +46,23 @@ def rescale_durations(params: Any, factor: float) -> Any:
     """
     if not factor > 0:
         raise ActivityInputError(f"rescale_durations: expected factor > 0, got {factor}")
-    T = np.array(params.trans_sub, dtype=np.float64, copy=True)
-    i = np.arange(T.shape[1])
-    p = T[:, i, i]  # (K, M)
+    T = rescale_stay(params.trans_sub, factor)
+    return type(params)(params.start_top, params.trans_top, params.start_sub, T)
+
+
+def rescale_stay(T: np.ndarray, factor: float) -> np.ndarray:
+    """Transition rows ``T`` (..., n, n') with each state's stay probability ``p = T[..., i, i]``
+    (i < n) raised to ``factor`` and the rest of its row rescaled to keep it normalised (a copy;
+    stay probabilities of 0 or 1 and structural zeros unchanged): the conversion of
+    :func:`rescale_durations`, shared with the product-state models' ``adapt_rate``."""
+    T = np.array(T, dtype=np.float64, copy=True)
+    i = np.arange(T.shape[-2])
+    p = T[..., i, i]
     ok = (p > 0) & (p < 1)
     p_new = np.where(ok, np.power(np.where(ok, p, 0.5), factor), p)
-    scale = np.where(ok, (1.0 - p_new) / np.where(ok, 1.0 - p, 1.0), 1.0)
-    T *= scale[:, :, None]
-    T[:, i, i] = p_new
-    return type(params)(params.start_top, params.trans_top, params.start_sub, T)
+    T *= np.where(ok, (1.0 - p_new) / np.where(ok, 1.0 - p, 1.0), 1.0)[..., None]
+    T[..., i, i] = p_new
+    return T
 
 
 def smooth_hhmm(model: Any, weight: float) -> None:

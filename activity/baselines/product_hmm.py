@@ -22,6 +22,7 @@ from activity.baselines.dense_hmm import (
     hmm_smooth,
     hmm_viterbi,
 )
+from activity.baselines.hhmm_models import rescale_stay
 from activity.baselines.svm import cv_emission_weight
 from activity.emissions import CategoricalNode, EmissionNode, GaussianNode, ObjectContextNode
 from activity.grammar import Grammar
@@ -170,13 +171,7 @@ class _ProductHMM(ActivityModel):
         if not (from_hz > 0 and to_hz > 0 and np.isfinite(from_hz) and np.isfinite(to_hz)):
             raise ActivityInputError(f"adapt_rate: expected finite rates > 0 (Hz), got {from_hz}, {to_hz}")
         factor = from_hz / to_hz
-        A = np.array(self.A_, dtype=np.float64, copy=True)
-        i = np.arange(A.shape[0])
-        p = A[i, i]
-        ok = (p > 0) & (p < 1)
-        p_new = np.where(ok, np.power(np.where(ok, p, 0.5), factor), p)
-        A *= np.where(ok, (1.0 - p_new) / np.where(ok, 1.0 - p, 1.0), 1.0)[:, None]
-        A[i, i] = p_new
+        A = rescale_stay(self.A_, factor)
         self.A_ = A
         self.logA_ = _log(A)
         if self.config.ablation.weight_rate_adapt:

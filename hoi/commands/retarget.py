@@ -99,20 +99,24 @@ def robot_base_arg(text: str) -> tuple[float, float, float]:
 # ---------------------------------------------------------------------------------------------
 # readers
 # ---------------------------------------------------------------------------------------------
-def read_segments(path: str | Path) -> list[Segment]:
-    """AP segments from ``labels.json`` (schema 1 or 2) or a per-frame ``labels.csv`` (column ``ap``)."""
+def _level_segments(path: str | Path, level: str, required: bool) -> list[Segment]:
+    """Segments of one level (``"ap"`` or ``"adl"``) from ``labels.json`` (schema 1 or 2) or a
+    per-frame ``labels.csv`` (a column named ``level``); a file without that level is an error
+    when ``required``, else empty."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"labels file {p} not found")
     if p.suffix.lower() == ".csv":
         with open(p, newline="") as fh:
             rows = list(csv.DictReader(fh))
-        if not rows or "ap" not in rows[0]:
-            raise RetargetError(f"{p}: expected a CSV with an 'ap' column (one row per frame), "
+        if not rows or level not in rows[0]:
+            if not required:
+                return []
+            raise RetargetError(f"{p}: expected a CSV with an '{level}' column (one row per frame), "
                                 f"found columns {list(rows[0]) if rows else []}")
         if "frame" in rows[0]:
             rows.sort(key=lambda r: int(r["frame"]))
-        return segments_from_labels([r["ap"] for r in rows], "ap")
+        return [sg for sg in segments_from_labels([r[level] for r in rows], level) if sg.label or required]
     try:
         doc = json.loads(p.read_text())
     except json.JSONDecodeError as exc:
@@ -121,30 +125,21 @@ def read_segments(path: str | Path) -> list[Segment]:
         found = doc.get("schema_version") if isinstance(doc, dict) else type(doc).__name__
         raise RetargetError(f"{p}: expected labels schema_version in {LABELS_SCHEMA_VERSIONS}, found {found!r}")
     try:
-        raw = doc["segments"]["ap"]
-        return [Segment(int(s["start"]), int(s["end"]), str(s["label"]), "ap") for s in raw]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RetargetError(f"{p}: expected segments.ap as a list of {{start, end, label}}: {exc}") from exc
+        raw = doc["segments"][level] if required else (doc.get("segments") or {}).get(level, [])
+        return [Segment(int(x["start"]), int(x["end"]), str(x["label"]), level) for x in raw]
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise RetargetError(f"{p}: expected segments.{level} as a list of {{start, end, label}}: {exc}") from exc
+
+
+def read_segments(path: str | Path) -> list[Segment]:
+    """AP segments from ``labels.json`` (schema 1 or 2) or a per-frame ``labels.csv`` (column ``ap``)."""
+    return _level_segments(path, "ap", required=True)
 
 
 def read_activity_segments(path: str | Path) -> list[Segment]:
     """ADL segments of a labels file: ``labels.json``'s ``segments.adl`` or a ``labels.csv``
-    ``adl`` column; empty when the file has none (read :func:`read_segments` first: it
-    validates the file)."""
-    p = Path(path)
-    if p.suffix.lower() == ".csv":
-        with open(p, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows or "adl" not in rows[0]:
-            return []
-        if "frame" in rows[0]:
-            rows.sort(key=lambda r: int(r["frame"]))
-        return [sg for sg in segments_from_labels([r["adl"] for r in rows], "adl") if sg.label]
-    try:
-        raw = json.loads(p.read_text()).get("segments", {}).get("adl", [])
-        return [Segment(int(x["start"]), int(x["end"]), str(x["label"]), "adl") for x in raw]
-    except (AttributeError, KeyError, TypeError, ValueError) as exc:
-        raise RetargetError(f"{p}: expected segments.adl as a list of {{start, end, label}}: {exc}") from exc
+    ``adl`` column; empty when the file has none."""
+    return _level_segments(path, "adl", required=False)
 
 
 def demonstrated_activity(ap_segments: list[Segment], adl_segments: list[Segment], grammar: Any) -> str | None:
