@@ -14,7 +14,9 @@ commanded width, ``close`` / ``squeeze`` close them until the object stops them,
 with :meth:`~robot_transfer.physics_types.PhysicsConfig.grip_force_for` the object's mass (20-70 N;
 the hand holds 70 N continuously) whatever the object's width, as the hand's force-controlled
 grasp does (:func:`robot_transfer.mjcf.finger_press_ctrl`). Pad and object contacts have torsional and rolling friction
-(``condim`` 6) and MuJoCo's no-slip solver runs after each step.
+(``condim`` 6) and MuJoCo's no-slip solver runs after each step. The step is 1 ms: at 2 ms the
+pressing fingers bounced on light held objects (``PhysicsConfig.timestep_s``,
+``PhysicsResult.grip_unstable_steps``).
 
 Handover (a RELSE right after MVTOU, :func:`handover_releases`): the scene has no person, so the
 receiver is modelled by their open palm, a flat 9 x 9 cm plate (a mocap body) that the check
@@ -83,6 +85,8 @@ from robot_transfer.mjcf import (
 )
 from robot_transfer.physics_coacd import convex_parts
 from robot_transfer.physics_types import (
+    GRIP_UNSTABLE_GAP_M,
+    GRIP_UNSTABLE_SPEED_M_S,
     PHYSICS_SCHEMA_VERSION,
     APOutcome,
     ObjectMesh,
@@ -155,6 +159,8 @@ class _Sim:
         # end of the drive's control range
         self.finger_press = float(m.actuator_ctrlrange[7, 0]) if cfg.grip_force_controlled else 0.0
         self.arm_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 1} - {self.pad_l, self.pad_r}
+        self.pressing = False  # the gripper timeline closes the hand (close / squeeze)
+        self.grip_unstable_steps = 0  # PhysicsResult.grip_unstable_steps
 
     def arm_contacts(self) -> set[str]:
         """``<arm body>-<table|object|support>`` pairs in contact now."""
@@ -214,13 +220,19 @@ class _Sim:
         c[:7] = q_des + self.kv_kp * qd_des
         # the coupled fingers' drive (half the opening), moved at the hand's speed
         d, (il, ir) = self.data, self.finger_dadr
-        target = self.finger_press if finger_m <= 0.0 else finger_m  # 0: close, press with the grasp force
+        self.pressing = finger_m <= 0.0
+        target = self.finger_press if self.pressing else finger_m  # 0: close, press with the grasp force
         self.finger_cmd = finger_command(self.finger_cmd, target, self.finger_opening(), self.cfg,
                                          0.5 * float(d.qvel[il] + d.qvel[ir]))
         c[7] = self.finger_cmd
 
     def step(self) -> None:
         self.mj.mj_step(self.model, self.data)
+        if self.pressing:
+            d, (il, ir), (pl_, pr_) = self.data, self.finger_dadr, self.finger_qadr
+            if (abs(float(d.qpos[pl_] - d.qpos[pr_])) > GRIP_UNSTABLE_GAP_M
+                    or max(abs(float(d.qvel[il])), abs(float(d.qvel[ir]))) > GRIP_UNSTABLE_SPEED_M_S):
+                self.grip_unstable_steps += 1
 
 
 def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: PhysicsConfig,
@@ -582,7 +594,7 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
                          cpu_s=time.process_time() - c0, n_object_parts=len(parts), object_trajectory=traj,
                          frames=tuple(frames), frame_times_s=tuple(frame_t),
                          render_available=renderer is not None, render_problem=render_problem,
-                         object_name=obj.name, config=cfg)
+                         object_name=obj.name, config=cfg, grip_unstable_steps=sim.grip_unstable_steps)
 
 
 def _lost(cfg: PhysicsConfig, s: _Snap, max_speed: float) -> str:

@@ -133,7 +133,15 @@ class PhysicsConfig:
     Parameters
     ----------
     timestep_s : float
-        Simulation step (fixed).
+        Simulation step (fixed). 1 ms (pass 10; 2 ms before): with the hand pressing at its
+        force limit (the drive saturated, so its damping is clipped away too) the light fingers
+        (0.065 kg with the drive's armature) and a light held object bounced in the pads at
+        2 ms, the contact time constant ``contact_timeconst_s`` being only twice the step (the
+        least MuJoCo allows; the fingers' coupling constraint, 2 ms, was clamped to 4 ms):
+        development seeds 6601 / 6602 / 6401, 63 held demos: 629 steps with the fingers
+        bouncing (:attr:`PhysicsResult.grip_unstable_steps`) in 27 demos and 5 objects lost
+        (salt sprinkler in SHAKE, mug and bottle at TILT -> UNTLT) at 2 ms; 113 steps in 15
+        demos and none lost at 1 ms (1.5 x the CPU time).
     solver_iterations, ls_iterations : int
         Newton solver iterations and line-search iterations per step (few: the scene is small).
     settle_s : float
@@ -222,7 +230,7 @@ class PhysicsConfig:
         near it); the AP is judged ``dropped`` and the reason says so.
     """
 
-    timestep_s: float = 0.002
+    timestep_s: float = 0.001
     solver_iterations: int = 10
     ls_iterations: int = 6
     settle_s: float = 0.3
@@ -366,6 +374,12 @@ class APOutcome:
                 "arm_contacts": list(self.arm_contacts)}
 
 
+#: A pressing hand's coupled fingers more than this apart (m, per finger opening) or faster than
+#: this (m/s) are bouncing on the object (:attr:`PhysicsResult.grip_unstable_steps`).
+GRIP_UNSTABLE_GAP_M = 0.001
+GRIP_UNSTABLE_SPEED_M_S = 0.2
+
+
 @dataclass(frozen=True, eq=False)
 class PhysicsResult:
     """Outcome of executing one plan in the physics check.
@@ -392,6 +406,12 @@ class PhysicsResult:
     render_available : bool
     render_problem : str
         Why there is no strip (``""`` when there is one or none was asked for).
+    grip_unstable_steps : int
+        Simulation steps in which the hand pressed (a close or squeeze, the drive at its force
+        limit) while its coupled fingers were more than ``GRIP_UNSTABLE_GAP_M`` apart from each
+        other or moved faster than ``GRIP_UNSTABLE_SPEED_M_S``: the pads bouncing on the object,
+        a contact instability (a held object does neither; a closing hand moves at
+        ``finger_speed_m_s``, 0.05 m/s). Diagnostic only; the judge does not read it.
     """
 
     aps: tuple[APOutcome, ...]
@@ -407,6 +427,7 @@ class PhysicsResult:
     render_problem: str = ""
     object_name: str = "object"
     config: PhysicsConfig = field(default_factory=PhysicsConfig)
+    grip_unstable_steps: int = 0
 
     @property
     def ok(self) -> bool:
@@ -419,6 +440,6 @@ class PhysicsResult:
 
     def summary(self) -> dict[str, Any]:
         return {"ok": self.ok, "planned_ok": self.planned_ok, "n_aps": len(self.aps),
-                "n_ok": sum(a.ok for a in self.aps),
+                "n_ok": sum(a.ok for a in self.aps), "grip_unstable_steps": int(self.grip_unstable_steps),
                 "failures": [{"index": a.index, "label": a.label, "reason_code": a.reason_code,
                               "reason": a.reason} for a in self.failed]}

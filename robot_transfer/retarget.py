@@ -168,6 +168,11 @@ class _Planner:
         self.grasping = False  # the AP being planned closes the gripper on the object
         #: grasp AP index -> the alternative grasp executed instead ("" = the demonstrated one)
         self.executed_grasp: dict[int, str] = {}
+        #: the AP being planned when it is acceleration-limited (RetargetConfig.acceleration_limited)
+        self.accel_ap: int | None = None
+        #: AP index -> (time stretch for the acceleration limits, largest acceleration / limit)
+        self.accel: dict[int, tuple[float, float]] = {}
+        self.qdd_max = joint_acceleration_limits(model, cfg)
 
     # ---- collisions -----------------------------------------------------------------------
     def check_collisions(self, q: np.ndarray, width: np.ndarray | float, T_obj: np.ndarray | None,
@@ -307,7 +312,8 @@ class _Planner:
 
         c = self.cfg
         D0 = D
-        for _ in range(8):
+        D_vel: float | None = None
+        for _ in range(12 if self.accel_ap is not None else 8):
             t = self._times(D)
             s = np.asarray(rtb.quintic(0.0, 1.0, t / t[-1]).q, dtype=np.float64).ravel()
             T_ee, T_obj = path(s)
@@ -349,17 +355,84 @@ class _Planner:
                 raise _Failure("ik_failure", f"{what}: IK switched solution branch (joint step "
                                              f"{step[k]:.2f} rad between samples at t = {t[k + 1]:.2f} s)")
             r = self._vel_ratio(q, t[1] - t[0]) / c.velocity_fraction
-            if r <= 1.0:
+            ra = 0.0
+            if self.accel_ap is not None and r <= 1.0:
+                ra = acceleration_ratio(t, T_ee, q, c.max_tcp_acceleration_m_s2, self.qdd_max) / c.acceleration_fraction
+                if ra > 1.0:
+                    D_vel = D_vel if D_vel is not None else D  # what the velocity limits alone needed
+            if r <= 1.0 and ra <= 1.0:
+                if self.accel_ap is not None:
+                    sc, fr = self.accel.get(self.accel_ap, (1.0, 0.0))
+                    self.accel[self.accel_ap] = (max(sc, D / D_vel if D_vel else 1.0),
+                                                 max(fr, ra * c.acceleration_fraction))
                 return t, q, T_ee, T_obj
-            if D * r > 50.0 * max(D0, c.min_duration_s):
+            grow = r if r > 1.0 else math.sqrt(ra)  # accelerations scale with 1 / duration^2
+            if D * grow > 50.0 * max(D0, c.min_duration_s):
                 break
-            D *= r * 1.02
+            D *= grow * 1.02
+        if self.accel_ap is not None and D_vel is not None:
+            raise _Failure("ik_failure", f"{what}: accelerations did not settle under the arm's limits")
         raise _Failure("ik_failure", f"{what}: joint speeds did not settle under the limits "
                                      f"(path too close to a singularity)")
 
     def _times(self, D: float) -> np.ndarray:
         n = max(2, int(math.ceil(D / self.cfg.dt_s)) + 1)
         return np.linspace(0.0, (n - 1) * self.cfg.dt_s, n)
+
+
+#: The Panda's joint acceleration limits (rad/s^2; Franka's documented "limits for Panda"; the
+#: Robotics Toolbox model carries velocity limits only).
+PANDA_QDD_MAX = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)
+
+
+def joint_acceleration_limits(model: RobotModel, cfg: RetargetConfig) -> np.ndarray | None:
+    """Joint acceleration limits (rad/s^2, shape (n,)) the planner keeps to, or None where unknown:
+    ``cfg.joint_acceleration_limits`` when given, else :data:`PANDA_QDD_MAX` for the 7-joint Panda."""
+    if cfg.joint_acceleration_limits:
+        if len(cfg.joint_acceleration_limits) != model.n:
+            raise RetargetError(f"RetargetConfig.joint_acceleration_limits: expected {model.n} values, got "
+                                f"{len(cfg.joint_acceleration_limits)}")
+        return np.asarray(cfg.joint_acceleration_limits, dtype=np.float64)
+    if "panda" in model.name.lower() and model.n == 7:
+        return np.asarray(PANDA_QDD_MAX)
+    return None
+
+
+def acceleration_ratio(t_s: np.ndarray, T_ee: np.ndarray, q: np.ndarray, tcp_limit_m_s2: float,
+                       qdd_max: np.ndarray | None) -> float:
+    """Largest commanded acceleration of a sampled path as a fraction of its limit.
+
+    Second differences on the plan's (uniform) samples, the accelerations the executor's C1
+    interpolation commands between them: the TCP's translational acceleration against
+    ``tcp_limit_m_s2`` and each joint's against ``qdd_max`` (skipped when None).
+
+    Parameters
+    ----------
+    t_s : ndarray, shape (N,)
+        Sample times (s), uniform.
+    T_ee : ndarray, shape (N, 4, 4)
+        TCP poses (m).
+    q : ndarray, shape (N, n)
+        Joint positions (rad).
+    tcp_limit_m_s2 : float
+    qdd_max : ndarray, shape (n,), or None
+
+    Returns
+    -------
+    float
+        max(|a_tcp| / tcp_limit, |qdd_j| / qdd_max_j) over the samples (0 for fewer than 3).
+    """
+    if len(t_s) < 3:
+        return 0.0
+    dt = float(t_s[1] - t_s[0])
+    p = np.asarray(T_ee)[:, :3, 3]
+    a = np.linalg.norm(p[2:] - 2.0 * p[1:-1] + p[:-2], axis=1) / dt ** 2
+    out = float(a.max()) / tcp_limit_m_s2
+    if qdd_max is not None:
+        qq = np.asarray(q)
+        qdd = np.abs(qq[2:] - 2.0 * qq[1:-1] + qq[:-2]) / dt ** 2
+        out = max(out, float((qdd / qdd_max).max()))
+    return out
 
 
 def _better(q_new: np.ndarray, q_old: np.ndarray, qlim: np.ndarray) -> bool:
@@ -605,7 +678,9 @@ def _plan_once(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_o
                           status="ok", reason_code="", reason="", params=params, t_start_s=t_now,
                           duration_s=t_ap, sample_start=n_before, sample_end=n_after,
                           gripper=tuple(grip_cmds), min_manipulability=wmin, max_velocity_fraction=vmax,
-                          planning_s=time.perf_counter() - tic, executed_grasp=pl.executed_grasp.get(i, "")))
+                          planning_s=time.perf_counter() - tic, executed_grasp=pl.executed_grasp.get(i, ""),
+                          acceleration_time_scale=pl.accel.get(i, (1.0, math.nan))[0],
+                          max_acceleration_fraction=pl.accel.get(i, (1.0, math.nan))[1]))
         t_now += t_ap
         st = new_state
 
@@ -1086,6 +1161,7 @@ def _execute(phases: list[_Phase], st: _State, ns: _State, D_total: float, t0: f
     cmds: list[GripperCommand] = []
     wmin, vmax = math.inf, 0.0
     T_obj_hold = st.T_obj if st.grasped else ns.T_obj
+    pl.accel_ap = ap_i if label in cfg.acceleration_limited else None
     for k, ph in enumerate(phases):
         D = max(cfg.min_duration_s, D_total * ph.weight / wsum)
         what = f"{label} phase {k + 1}/{len(phases)} ({ph.kind})"

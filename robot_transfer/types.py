@@ -227,6 +227,21 @@ class RetargetConfig:
     velocity_fraction : float
         Joint speeds stay below this fraction of the robot's velocity limits (durations are
         stretched until they do).
+    acceleration_limited : tuple of str
+        APs whose Cartesian phases are also stretched until the commanded accelerations stay
+        below ``acceleration_fraction`` of the arm's limits (pass 10: ``("SHAKE",)``; the
+        oscillation is the one held motion whose peak TCP acceleration, sampled on the quintic
+        time scaling, came near or above the Panda's Cartesian limit: 5.5-29 m/s^2 on the
+        development seeds' shakes, joint accelerations 3-8 times Franka's limits).
+    max_tcp_acceleration_m_s2 : float
+        The arm's Cartesian translational acceleration limit (the Panda's: 13 m/s^2, Franka's
+        documented Cartesian limits).
+    joint_acceleration_limits : tuple of float
+        Joint acceleration limits (rad/s^2), one per joint; empty: the robot's documented ones
+        where known (:data:`robot_transfer.retarget.PANDA_QDD_MAX` for the 7-joint Panda; the
+        toolbox models carry velocity limits only), none otherwise.
+    acceleration_fraction : float
+        Accelerations of the ``acceleration_limited`` APs stay below this fraction of the limits.
     default_qd_max : float
         Velocity limit (rad/s or m/s) used for joints whose model has none.
     min_manipulability : float
@@ -291,6 +306,10 @@ class RetargetConfig:
     time_scale: float = 1.0
     min_duration_s: float = 0.3
     velocity_fraction: float = 0.8
+    acceleration_limited: tuple[str, ...] = ("SHAKE",)
+    max_tcp_acceleration_m_s2: float = 13.0
+    joint_acceleration_limits: tuple[float, ...] = ()
+    acceleration_fraction: float = 0.8
     default_qd_max: float = 1.0
     min_manipulability: float = 0.01
     ik_method: str = "LM"
@@ -335,7 +354,16 @@ class RetargetConfig:
         object.__setattr__(self, "person_position", p)
         if self.ik_method not in ("LM", "NR", "GN"):
             raise RetargetError(f"RetargetConfig.ik_method: expected 'LM', 'NR' or 'GN', got {self.ik_method!r}")
+        object.__setattr__(self, "acceleration_limited", tuple(str(x) for x in self.acceleration_limited))
+        qdd = tuple(float(v) for v in self.joint_acceleration_limits)
+        if not all(math.isfinite(v) and v > 0 for v in qdd):
+            raise RetargetError(f"RetargetConfig.joint_acceleration_limits: expected finite values > 0, got {qdd}")
+        object.__setattr__(self, "joint_acceleration_limits", qdd)
+        if not 0 < self.acceleration_fraction <= 1:
+            raise RetargetError(f"RetargetConfig.acceleration_fraction: expected in (0, 1], got "
+                                f"{self.acceleration_fraction}")
         positive = ("dt_s", "time_scale", "min_duration_s", "velocity_fraction", "default_qd_max",
+                    "max_tcp_acceleration_m_s2",
                     "ik_tol", "position_tol_m", "rotation_tol_rad", "max_joint_step_rad", "gripper_open_m")
         for nm in positive:
             if not getattr(self, nm) > 0:
@@ -369,7 +397,8 @@ class RetargetConfig:
         d = dict(d)
         d["object"] = ObjectGeometry(**{k: tuple(v) if isinstance(v, list) else v
                                         for k, v in d.get("object", {}).items()})
-        for k in ("person_position", "q_rest", "grasp_alternatives"):
+        for k in ("person_position", "q_rest", "grasp_alternatives", "acceleration_limited",
+                  "joint_acceleration_limits"):
             if isinstance(d.get(k), list):
                 d[k] = tuple(d[k])
         return cls(**d)
@@ -552,6 +581,13 @@ class APPlan:
     executed_grasp : str
         For a grasp AP: the grasp the plan executes instead of the demonstrated one (one of
         :attr:`RetargetConfig.grasp_alternatives`); ``""`` when it executes the demonstrated one.
+    acceleration_time_scale : float
+        Factor by which the AP's Cartesian phases were stretched beyond what the velocity limits
+        needed, so that the accelerations stay under the arm's limits
+        (:attr:`RetargetConfig.acceleration_limited`); 1 = not stretched.
+    max_acceleration_fraction : float
+        Largest commanded acceleration along those phases as a fraction of its limit (the TCP's
+        translational one or a joint's, whichever is nearest; NaN: not checked).
     """
 
     index: int
@@ -571,6 +607,8 @@ class APPlan:
     max_velocity_fraction: float = float("nan")
     planning_s: float = 0.0
     executed_grasp: str = ""
+    acceleration_time_scale: float = 1.0
+    max_acceleration_fraction: float = float("nan")
 
     @property
     def ok(self) -> bool:
@@ -586,6 +624,8 @@ class APPlan:
             "min_manipulability": _num(self.min_manipulability),
             "max_velocity_fraction": _num(self.max_velocity_fraction),
             "planning_s": float(self.planning_s), "executed_grasp": self.executed_grasp,
+            "acceleration_time_scale": float(self.acceleration_time_scale),
+            "max_acceleration_fraction": _num(self.max_acceleration_fraction),
         }
 
 
