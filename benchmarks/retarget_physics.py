@@ -129,6 +129,9 @@ def main() -> int:
                           "first_failure": None if first is None else
                           {"label": first.label, "reason_code": first.reason_code, "reason": first.reason},
                           "sim_time_s": res.sim_time_s, "sim_cpu_s": c2 - c1,
+                          "grip_unstable_steps": res.grip_unstable_steps,
+                          "acceleration_time_scale": {a.label: a.acceleration_time_scale for a in plan.aps
+                                                      if a.acceleration_time_scale != 1.0},
                           "executed_grasps": {a.label: a.executed_grasp for a in plan.aps if a.executed_grasp}})
             print(f"{spec.name:9} {obj:14} planned={plan.ok!s:5} physics={res.ok!s:5} "
                   f"{'' if first is None else first.label + ': ' + first.reason_code + ': ' + first.reason[:90]}",
@@ -160,6 +163,8 @@ def main() -> int:
         "by_activity": by_act, "by_ap": by_ap, "first_failure_reasons": dict(reasons),
         "cpu_s_per_demo": {"plan": plan_cpu / n, "simulate": sim_cpu / n},
         "sim_time_s_per_demo": float(np.mean([d["sim_time_s"] for d in demos])),
+        "grip_unstable_steps": {"total": int(sum(d["grip_unstable_steps"] for d in demos)),
+                                "demos_with_any": int(sum(d["grip_unstable_steps"] > 0 for d in demos))},
         "physics_config": cfg_p.to_dict(), "demos": demos,
         "object_mass_kg": {o: meshes[o].mass_kg for o in meshes},
         "grip_force_n": {o: cfg_p.grip_force_for(meshes[o].mass_kg) for o in meshes},

@@ -128,7 +128,7 @@ def load_plan(json_path: str | Path) -> RobotPlan:
                 planning_s=float(a.get("planning_s", 0.0)),
                 executed_grasp=str(a.get("executed_grasp", "")),
                 acceleration_time_scale=float(a.get("acceleration_time_scale", 1.0)),
-                max_acceleration_fraction=_f(a.get("max_acceleration_fraction")),
+                max_acceleration_fraction=float(a.get("max_acceleration_fraction", 0.0)),
             ))
         except (KeyError, TypeError, ValueError) as exc:
             raise PlanFormatError(f"{where}: malformed AP entry: {exc}") from exc

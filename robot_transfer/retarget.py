@@ -679,8 +679,8 @@ def _plan_once(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_o
                           duration_s=t_ap, sample_start=n_before, sample_end=n_after,
                           gripper=tuple(grip_cmds), min_manipulability=wmin, max_velocity_fraction=vmax,
                           planning_s=time.perf_counter() - tic, executed_grasp=pl.executed_grasp.get(i, ""),
-                          acceleration_time_scale=pl.accel.get(i, (1.0, math.nan))[0],
-                          max_acceleration_fraction=pl.accel.get(i, (1.0, math.nan))[1]))
+                          acceleration_time_scale=pl.accel.get(i, (1.0, 0.0))[0],
+                          max_acceleration_fraction=pl.accel.get(i, (1.0, 0.0))[1]))
         t_now += t_ap
         st = new_state
 

@@ -587,7 +587,7 @@ class APPlan:
         (:attr:`RetargetConfig.acceleration_limited`); 1 = not stretched.
     max_acceleration_fraction : float
         Largest commanded acceleration along those phases as a fraction of its limit (the TCP's
-        translational one or a joint's, whichever is nearest; NaN: not checked).
+        translational one or a joint's, whichever is nearest; 0: not checked).
     """
 
     index: int
@@ -608,7 +608,7 @@ class APPlan:
     planning_s: float = 0.0
     executed_grasp: str = ""
     acceleration_time_scale: float = 1.0
-    max_acceleration_fraction: float = float("nan")
+    max_acceleration_fraction: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -625,7 +625,7 @@ class APPlan:
             "max_velocity_fraction": _num(self.max_velocity_fraction),
             "planning_s": float(self.planning_s), "executed_grasp": self.executed_grasp,
             "acceleration_time_scale": float(self.acceleration_time_scale),
-            "max_acceleration_fraction": _num(self.max_acceleration_fraction),
+            "max_acceleration_fraction": float(self.max_acceleration_fraction),
         }
 
 

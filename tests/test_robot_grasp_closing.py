@@ -29,8 +29,8 @@ def test_finger_command_moves_at_the_hand_speed_and_presses_once_blocked() -> No
     assert finger_command(0.03, 0.0, 0.03, cfg) == pytest.approx(0.03 - step)
     # opening is speed-limited too, and never overshoots the target
     assert finger_command(0.03, 0.04, 0.03, cfg) == pytest.approx(0.03 + step)
-    assert finger_command(0.0399, 0.04, 0.0399, cfg) == pytest.approx(0.04)
-    assert finger_command(0.0201, 0.02, 0.0201, cfg) == pytest.approx(0.02)
+    assert finger_command(0.04 - 0.5 * step, 0.04, 0.04 - 0.5 * step, cfg) == pytest.approx(0.04)
+    assert finger_command(0.02 + 0.5 * step, 0.02, 0.02 + 0.5 * step, cfg) == pytest.approx(0.02)
     # opening from a pressing command (below the fingers): from where the fingers are
     assert finger_command(-0.04, 0.04, 0.02, cfg) == pytest.approx(0.02 + step)
     # blocked: stopped, the command has passed the fingers by more than finger_blocked_m -> press
@@ -107,8 +107,10 @@ def test_a_step_closed_hand_throws_the_bottle_away_the_speed_limited_one_pours()
     assert plan.ok, plan.summary()
     parts = convex_parts(mesh, threshold=0.08, max_hulls=12)
     cfg = PhysicsConfig(strip_frames=0)
-    old = simulate(plan, mesh, replace(cfg, finger_speed_m_s=0.0, grip_force_controlled=False), parts=parts,
-                   render=False)
+    # the drive of before pass 8 at the step of before pass 10 (2 ms; at 1 ms the step-closed hand
+    # no longer throws this bottle away: the slam was as much the 2 ms step's as the drive's)
+    old = simulate(plan, mesh, replace(cfg, finger_speed_m_s=0.0, grip_force_controlled=False, timestep_s=0.002),
+                   parts=parts, render=False)
     assert old.aps[1].label == "GRMID" and old.aps[1].reason_code == "not_grasped", old.aps[1].reason
     new = simulate(plan, mesh, cfg, parts=parts, render=False)
     assert [a.reason_code for a in new.aps] == [""] * len(aps), [a.reason for a in new.aps]
@@ -169,8 +171,12 @@ def test_a_grasp_presses_with_the_grasp_force_at_any_width(monkeypatch) -> None:
     from robot_transfer.mjcf import FINGER_KP
     box = replace(box_mesh((0.05, 0.05, 0.10)), mass_kg=1.0)
     parts = [(np.asarray(box.vertices), np.asarray(box.faces))]
+    # 1.5 s an AP: the plan (the default 3.5 cm cylinder's geometry, open 7.6 cm) leaves the hand
+    # 0.3 of the grasp AP to close, and it needs 0.26 s for the 13 mm a finger to the box plus the
+    # push of the first pad: with 0.8 or 1 s an AP the second pad touches within milliseconds of
+    # the GRMID's end (just before it at the 2 ms step, just after at 1 ms; pass 10)
     segs, T, ts = synthetic_demonstration(["APPRH", "GRMID", "LIFT"],
-                                          DemoSpec(position_xy=(0.1, 0.05), ap_duration_s=0.8, lift_m=0.1))
+                                          DemoSpec(position_xy=(0.1, 0.05), ap_duration_s=1.5, lift_m=0.1))
     plan = retarget(segs, T, ts)
     assert plan.ok, plan.summary()
     forces: list[tuple[float, float]] = []

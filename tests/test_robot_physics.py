@@ -361,14 +361,15 @@ def test_fingers_are_coupled_and_grip_force_follows_the_mass() -> None:
     m, d = sim.model, sim.data
     left = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "panda_leftfinger")
     q0 = d.qpos[:7].copy()
-    for _ in range(200):  # close half way, then push the left finger open with 15 N along its axis
+    n_steps = int(round(0.4 / cfg.timestep_s))  # 0.4 s: the hand closes 2 cm a finger at 0.05 m/s
+    for _ in range(n_steps):  # close half way, then push the left finger open with 15 N along its axis
         sim.set_ctrl(q0, np.zeros(7), 0.02)
         sim.step()
     a0 = d.qpos[7:9].copy()
     np.testing.assert_allclose(a0, [0.02, 0.02], atol=2e-3)
     axis = d.xmat[left].reshape(3, 3)[:, 1]  # the left finger's slide axis (opening)
     d.xfrc_applied[left, :3] = 15.0 * axis
-    for _ in range(200):
+    for _ in range(n_steps):
         sim.set_ctrl(q0, np.zeros(7), 0.02)
         sim.step()
     assert abs(d.qpos[7] - d.qpos[8]) < 1e-3, d.qpos[7:9]  # independent fingers: only the left one opens
