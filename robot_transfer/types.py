@@ -742,4 +742,8 @@ class RobotPlan:
             "failures": [{"index": a.index, "label": a.label, "reason_code": a.reason_code,
                           "reason": a.reason} for a in self.failed],
             "placement": None if self.placement is None else self.placement.to_dict(),
+            # APs slowed down for the arm's acceleration limits (RetargetConfig.acceleration_limited)
+            "acceleration_time_scaled": [{"index": a.index, "label": a.label,
+                                          "time_scale": float(a.acceleration_time_scale)}
+                                         for a in self.aps if a.acceleration_time_scale > 1.0],
         }

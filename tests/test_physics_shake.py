@@ -90,6 +90,8 @@ def test_shake_is_stretched_to_the_arms_acceleration_limits_keeping_amplitude_an
     r1 = acceleration_ratio(t1, T1, q1, 13.0, qdd)
     assert r1 <= 0.8 + 1e-9 and a1.max_acceleration_fraction == pytest.approx(r1, abs=0.05)
     assert a1.acceleration_time_scale > 1.5
+    assert [x["label"] for x in scaled.summary()["acceleration_time_scaled"]] == ["SHAKE"]
+    assert unscaled.summary()["acceleration_time_scaled"] == []
     assert a1.duration_s == pytest.approx(a0.duration_s * a1.acceleration_time_scale, rel=0.05)
     # the demonstrated oscillation: amplitude and cycle count unchanged, only slower
     d = O1[:, :3, 3] - O1[0, :3, 3]

@@ -580,6 +580,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"  grasps the activity allows in place of a demonstrated one: {', '.join(plan.config.grasp_alternatives)}")
         for f in summ["failures"]:
             print(f"  AP {f['index']} {f['label']}: {f['reason_code']}: {f['reason']}")
+        for f in summ.get("acceleration_time_scaled", []):
+            print(f"  AP {f['index']} {f['label']}: {f['time_scale']:.2f} x slower than the velocity limits allow, "
+                  f"for the arm's acceleration limits")
         pm = summ.get("placement")
         if pm:
             print(f"  base ({pm['source']}): x {pm['x_m']:.2f} m, y {pm['y_m']:.2f} m, yaw {pm['yaw_deg']:.0f} deg; "
