@@ -137,9 +137,11 @@ RACK_POST_MARGIN_M = 0.004
 def rack_posts(geom, T_table_object: np.ndarray, min_height_m: float = 0.02) -> list[tuple[np.ndarray, float]]:
     """The rack posts (a dishwasher rack) under an object put back above the table, as the
     planner models them: four posts on the diagonals of the table axes, from the table up to
-    1 mm below the object's lowest point, just inside the rim of its lowest part (the top's
-    half widths for an object upside down, the body's otherwise, less 6 mm), as
-    :func:`robot_transfer.mjcf.rack_supports` places them from the mesh.
+    1 mm below the object's lowest point, just inside the rim of its lowest part, as
+    :func:`robot_transfer.mjcf.rack_supports` places them from the mesh: with the geometry's
+    ``surface_points_m`` the same rule on those points (the rim of the lowest centimetre,
+    about its own centre, less 6 mm), else about the object's centre at the top's half widths
+    for an object upside down, the body's otherwise, less 6 mm.
 
     Parameters
     ----------
@@ -162,10 +164,20 @@ def rack_posts(geom, T_table_object: np.ndarray, min_height_m: float = 0.02) -> 
     z = float((corners @ T[:3, :3].T + T[:3, 3])[:, 2].min())
     if z < min_height_m:
         return []
-    inverted = T[2, 2] < -0.5
-    r = min(geom.top_half_widths if inverted else geom.half_widths) - 0.006
-    r = max(r, 0.012)
-    c = T[:3, 3]
+    pts = getattr(geom, "surface_points_m", None)
+    if pts is not None and len(pts):
+        # the mesh's surface points: the physics check's rule (the rim of the lowest centimetre,
+        # about its own centre, 6 mm inside)
+        v = np.asarray(pts, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+        z = float(v[:, 2].min())
+        low = v[v[:, 2] < z + 0.01]
+        c = 0.5 * (low.min(axis=0) + low.max(axis=0))
+        r = max(float(np.max(np.linalg.norm(low[:, :2] - c[:2], axis=1))) - 0.006, 0.012)
+    else:
+        inverted = T[2, 2] < -0.5
+        r = min(geom.top_half_widths if inverted else geom.half_widths) - 0.006
+        r = max(r, 0.012)
+        c = T[:3, 3]
     return [(np.array([c[0] + r * math.cos(a), c[1] + r * math.sin(a), z - 0.001]),
              RACK_POST_RADIUS_M + RACK_POST_MARGIN_M)
             for a in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4)]

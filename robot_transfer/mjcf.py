@@ -341,14 +341,16 @@ def rack_supports(obj: ObjectMesh, T_table_object: np.ndarray, min_height_m: flo
     (a dishwasher rack): none when its lowest point is within ``min_height_m`` of the table.
 
     The posts stand just inside the rim of the object's lowest centimetre, on the
-    diagonals of the table axes, their tops 1 mm below the object's lowest point.
+    diagonals of the table axes about that rim's centre (the middle of its horizontal
+    extent: a mug's rim is centred on its body, not on the box that includes its handle),
+    their tops 1 mm below the object's lowest point.
     """
     z = object_lowest_point(obj, T_table_object)
     if z < min_height_m:
         return []
     v = obj.vertices @ np.asarray(T_table_object)[:3, :3].T + np.asarray(T_table_object)[:3, 3]
-    c = np.asarray(T_table_object)[:3, 3]
     low = v[v[:, 2] < z + 0.01]
+    c = 0.5 * (low.min(axis=0) + low.max(axis=0)) if len(low) else np.asarray(T_table_object)[:3, 3]
     r = float(np.max(np.linalg.norm(low[:, :2] - c[:2], axis=1))) - 0.006 if len(low) else 0.02
     r = max(r, 0.012)
     out = []

@@ -424,6 +424,43 @@ def plan_supports(plan: RobotPlan, obj: ObjectMesh, dz: float) -> list[tuple[np.
     return out
 
 
+def _rack_arrival(plan: RobotPlan, obj: ObjectMesh, dz: float, sim: _Sim) -> tuple[int, Any]:
+    """The rack's posts (:func:`plan_supports`) stand from the start of the first PUTBK that ends
+    above the table, not before: the demonstration's object stood on the table where the rack's
+    posts stand (a put-back a few centimetres from where it was picked up), and a rack there from
+    the start would pierce the object standing on the table, or its handle.
+
+    Returns
+    -------
+    (row, enable)
+        The plan sample at whose recording the posts are enabled (-1: no rack), and the function
+        that enables them (their collision bits and colour restored). Until then they neither
+        collide nor show in the strip.
+    """
+    m = sim.model
+    ids = [g for g in range(m.ngeom) if (sim.mj.mj_id2name(m, sim.mj.mjtObj.mjOBJ_GEOM, g) or "").startswith("support")]
+    row = next((max(a.sample_start - 1, 0) for a in plan.aps if a.label == "PUTBK" and a.ok
+                and a.sample_end > a.sample_start
+                and rack_supports(obj, _shifted(plan.T_table_object_plan[a.sample_end - 1], dz))), -1)
+    if not ids or row <= 0:
+        return -1, lambda: None
+    saved = [(int(m.geom_contype[g]), int(m.geom_conaffinity[g]), float(m.geom_rgba[g, 3])) for g in ids]
+    for g in ids:
+        m.geom_contype[g], m.geom_conaffinity[g], m.geom_rgba[g, 3] = 0, 0, 0.0
+
+    def enable() -> None:
+        for g, (ct, ca, alpha) in zip(ids, saved):
+            m.geom_contype[g], m.geom_conaffinity[g], m.geom_rgba[g, 3] = ct, ca, alpha
+
+    return row, enable
+
+
+def _shifted(T: np.ndarray, dz: float) -> np.ndarray:
+    out = np.array(T, dtype=np.float64)
+    out[2, 3] += dz
+    return out
+
+
 def _strip_indices(aps: Sequence[Any], n: int) -> set[int]:
     done = [a.index for a in aps if a.ok and a.sample_end > a.sample_start]
     if n <= 0 or not done:
@@ -484,6 +521,7 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
                     q_init=plan.q[0])
     sim = _Sim(xml, cfg)
     mj = sim.mj
+    rack_row, rack_on = _rack_arrival(plan, obj, dz, sim)
 
     renderer, render_problem, render_data = None, "", None
     strip_aps = _strip_indices(plan.aps, cfg.strip_frames) if render else set()
@@ -526,6 +564,8 @@ def simulate(plan: RobotPlan, obj: ObjectMesh, config: PhysicsConfig | None = No
     handovers = handover_releases(plan.aps)
 
     def record(row: int) -> None:
+        if row == rack_row:
+            rack_on()  # the rack's posts stand from the start of the PUTBK that puts the object into it
         if any(i in handovers for i in start_rows.get(row, [])):
             sim.offer_receiver(obj)  # the person's open palm comes under the object before the release
         s = sim.snap()

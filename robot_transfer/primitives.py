@@ -388,6 +388,49 @@ def _mesh_fit(points: np.ndarray, T_table_object: np.ndarray, T_table_ee: np.nda
     return T_g, min(open_max_m, 2 * sw + 2 * clearance_m), min(open_max_m, hw)
 
 
+#: Heights (m) above the handle point, along the object's axis, at which a handle grasp held
+#: through an inversion (and one of an object without a handle) is also tried.
+HIGH_GRASP_RAISES_M = (0.01, 0.015, 0.02)
+#: Pitches (degrees down) also tried for a grasp held through an inversion: it ends pitched as much
+#: up, the wrist ``sin(pitch)`` x 0.21 m below the TCP (4 cm at 10 deg), but above it at the grasp.
+INVERSION_PITCHES_DEG = (10.0, 20.0)
+#: Gap (m) kept between a raised side grasp's pads and the object's top.
+HIGH_GRASP_TOP_MARGIN_M = 0.008
+#: How far (m) the Panda's wrist (link 7's hull about the flange axis) reaches below the TCP of a
+#: horizontal hand (the ``rtbdata`` hulls: 4.4 cm; the hand's own hull 3.2 cm): a horizontal
+#: grasp needs its TCP this high above the table, plus the collision margin.
+HAND_BELOW_TCP_M = 0.044
+
+
+def pads_on_part(points: np.ndarray, T_object_ee: np.ndarray, margin_m: float = 0.003) -> bool:
+    """Whether the part between the finger pads spans the pads' whole width at the grasp.
+
+    The surface points within the pads' footprint along the approach (``z`` from ``-PAD_BACK_M``
+    to ``PAD_FORWARD_M``, TCP frame, any ``y``) must reach to within ``margin_m`` of both rims of
+    the pads across the closing axis (``x = +-PAD_HALF_M[0]``): a pad whose rim overhangs the
+    part's end (a handle's top) presses on an edge.
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+        Surface points of the object (object frame, m).
+    T_object_ee : ndarray, shape (4, 4)
+        Grasp TCP pose in the object frame.
+    margin_m : float
+
+    Returns
+    -------
+    bool
+    """
+    T = np.asarray(T_object_ee, dtype=np.float64)
+    q = (np.asarray(points, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]
+    foot = (q[:, 2] >= -PAD_BACK_M) & (q[:, 2] <= PAD_FORWARD_M) & (np.abs(q[:, 0]) <= PAD_HALF_M[0] + margin_m)
+    if not foot.any():
+        return False
+    x = q[foot, 0]
+    return bool(x.min() <= -PAD_HALF_M[0] + margin_m and x.max() >= PAD_HALF_M[0] - margin_m)
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     """One grasp: ``T_object_ee`` (4, 4), whether it is the twisted variant, the finger opening
@@ -458,7 +501,9 @@ def grasp_candidates(label: str, T_table_object: np.ndarray, shoulder_table: np.
 def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_table: np.ndarray,
                               geom: ObjectGeometry, twist_rad: float = math.pi, *, open_max_m: float = 0.08,
                               clearance_m: float = 0.003, keep_too_wide: bool = False,
-                              approach_m: float = 0.10) -> list[GraspCandidate]:
+                              approach_m: float = 0.10, side_heights_m: tuple[float, ...] | None = None,
+                              pitches_deg: tuple[float, ...] = (0.0, 30.0, 60.0),
+                              for_inversion: bool = False) -> list[GraspCandidate]:
     """Candidate grasps for a grasp AP, best guess first, each with its finger opening.
 
     Parameters
@@ -485,6 +530,15 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         pads would sweep through the body's box along it are dropped (:func:`pads_clear_of_body`),
         unless ``keep_too_wide``. (Straight across an axis the box's width is the ellipse's, and
         the box is the bounding box: for a mug it includes the handle, so it is not used there.)
+    side_heights_m : tuple of float, optional
+        Heights (m, object frame, from the centre along its axis) of the TCP for side grasps
+        (GRMID, GRBOT); default the middle (GRMID) or the bottom grasp height and up to 4 cm
+        higher, never above the middle (GRBOT).
+    pitches_deg : tuple of float
+        Pitches (degrees down from the horizontal) of side and handle approaches.
+    for_inversion : bool
+        The grasp holds the object through an inversion (INVRT): handle grasps (GRHDL) also
+        come slightly pitched (:data:`INVERSION_PITCHES_DEG`) and raised (see Returns).
 
     Returns
     -------
@@ -500,6 +554,15 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         come from above, tilted 0 / +-30 degrees about the finger closing axis. Handle and tool
         grasps close on the part's centre (``handle_point`` / ``tool_end_point``, or
         ``tool_grip_point`` where the geometry has one) with the opening from its half width.
+        With ``for_inversion`` a handle grasp is also tried pitched
+        :data:`INVERSION_PITCHES_DEG` and, horizontal or so pitched, raised along the object's
+        axis by :data:`HIGH_GRASP_RAISES_M` where the pads stay on the handle
+        (:func:`pads_on_part`); a handle grasp of an object without a handle (a side grasp) the
+        same, up to :data:`HIGH_GRASP_TOP_MARGIN_M` below the top. An inversion negates the
+        vertical component of every direction fixed in the hand: a hand pitched 30 or 60 deg
+        down ends as much up, its wrist below the TCP; a horizontal hand's wrist reaches
+        :data:`HAND_BELOW_TCP_M` below the TCP (into the table at a mug's handle point) unless
+        the TCP is raised.
     """
     R = T_table_object[:3, :3]
     c = T_table_object[:3, 3]
@@ -511,7 +574,7 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
     d0 = d0 / np.linalg.norm(d0)
     h = geom.height_m
     hx, hy = geom.half_widths
-    pitches = (0.0, 30.0, 60.0)
+    pitches = tuple(pitches_deg)
     out: list[tuple[np.ndarray, float, float]] = []
 
     def unit(v: np.ndarray) -> np.ndarray:
@@ -530,6 +593,8 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         # wrist, wider than the fingers, would otherwise reach into the table
         z_os = (0.0,) if label == "GRMID" else tuple(
             dict.fromkeys(min(0.0, -h / 2 + geom.bottom_grasp_height_m + dz) for dz in (0.0, 0.02, 0.04)))
+        if side_heights_m is not None:
+            z_os = tuple(float(z) for z in side_heights_m)
         ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
         if geom.axially_symmetric:  # any azimuth about the axis: nearest the shoulder direction first
             dirs = [(rotvec_to_matrix(a * math.radians(deg)) @ d0, hx, hx, False) for deg in (0, 30, -30, 60, -60, 90, -90)]
@@ -605,17 +670,42 @@ def grasp_candidates_detailed(label: str, T_table_object: np.ndarray, shoulder_t
         # no handle (``handle_point`` on the axis): a side grasp at the handle point's height
         g2 = ObjectGeometry(**{**{k: getattr(geom, k) for k in geom.__dataclass_fields__},
                                "bottom_grasp_height_m": geom.height_m / 2 + geom.handle_point[2]})
-        return grasp_candidates_detailed("GRBOT", T_table_object, shoulder_table, g2, twist_rad,
-                                         open_max_m=open_max_m, clearance_m=clearance_m, keep_too_wide=keep_too_wide,
-                                         approach_m=approach_m)
+        kw = dict(open_max_m=open_max_m, clearance_m=clearance_m, keep_too_wide=keep_too_wide, approach_m=approach_m)
+        base = grasp_candidates_detailed("GRBOT", T_table_object, shoulder_table, g2, twist_rad, **kw)
+        if not for_inversion:
+            return base
+        # held through an inversion: also horizontal and slightly pitched (INVERSION_PITCHES_DEG)
+        # at the handle height and raised towards the top (HIGH_GRASP_RAISES_M, the pads still on
+        # the side, HIGH_GRASP_TOP_MARGIN_M below the top)
+        top = geom.height_m / 2 - PAD_HALF_M[0] - HIGH_GRASP_TOP_MARGIN_M  # highest TCP (object frame)
+        z0 = min(0.0, geom.handle_point[2])
+        z_hi = [z for z in (z0 + r for r in HIGH_GRASP_RAISES_M) if z <= top + 1e-9]
+        extra = grasp_candidates_detailed("GRMID", T_table_object, shoulder_table, geom, twist_rad, **kw,
+                                          side_heights_m=(z0,), pitches_deg=INVERSION_PITCHES_DEG)
+        if z_hi:
+            extra += grasp_candidates_detailed("GRMID", T_table_object, shoulder_table, geom, twist_rad, **kw,
+                                               side_heights_m=tuple(z_hi), pitches_deg=(0.0,) + INVERSION_PITCHES_DEG)
+        plain = [c for c in base + extra if not c.twisted]
+        return plain + [c for c in base + extra if c.twisted]  # plain variants first, then twisted
     elif label == "GRHDL":
         ph = np.asarray(geom.handle_point)
-        p = c + R @ ph
         u = unit(-(R @ np.array([ph[0], ph[1], 0.0])))
         hw = geom.handle_half_width_m
-        for pitch in pitches:
+        # each pitch at the handle point; held through an inversion also slightly pitched
+        # (INVERSION_PITCHES_DEG) and, horizontal or slightly pitched, raised along the handle
+        # (HIGH_GRASP_RAISES_M) where the pads stay on it: a horizontal hand's wrist reaches
+        # HAND_BELOW_TCP_M below the TCP, at a mug's handle point into the table
+        poses = [(pitch, 0.0) for pitch in pitches]
+        if for_inversion:
+            poses += [(pitch, 0.0) for pitch in INVERSION_PITCHES_DEG]
+            poses += [(pitch, r) for r in HIGH_GRASP_RAISES_M for pitch in (0.0,) + INVERSION_PITCHES_DEG]
+        for pitch, rz in poses:
+            p = c + R @ ph + rz * a
             y = np.cross(a, u)
             T_g = _frame(rotvec_to_matrix(y * math.radians(pitch)) @ u, y, p)
+            if rz > 0.0 and (geom.surface_points_m is None
+                             or not pads_on_part(geom.surface_points_m, invert(T_table_object) @ T_g)):
+                continue  # raised only where the mesh shows the part under the whole pad
             w_open, w_hold = min(open_max_m, 2 * hw + 2 * clearance_m), min(open_max_m, 2 * hw)
             if geom.surface_points_m is not None:
                 # the mesh's own section between the pads, as for side and top grasps: the handle's

@@ -70,6 +70,8 @@ class _Phase:
     #: a free joint move with nothing held: its joint line is tested against the object, the table
     #: and the arm itself, and replaced by a detour through waypoint configurations where it collides
     free: bool = False
+    #: a cartesian phase whose path starts where the phase before it ends: dropped with it
+    follows_optional: bool = False
 
 
 @dataclass
@@ -164,12 +166,23 @@ class _Planner:
                 g.height_m, object_half_widths_m=None if g.axially_symmetric else g.half_widths)
             if rack_posts:
                 self.coll.set_rack_posts(rack_posts)
+        #: the rack posts' fixtures and the index of the AP from which they stand (the first PUTBK
+        #: that ends above the table; 0: from the start); :meth:`posts_for`
+        self._posts = [] if self.coll is None else list(self.coll.fixtures)
+        self.rack_from = 0
         self.kin = BatchKinematics(model.ets) if cfg.optimise_trajectory else None
         self.grasping = False  # the AP being planned closes the gripper on the object
         #: grasp AP index -> the alternative grasp executed instead ("" = the demonstrated one)
         self.executed_grasp: dict[int, str] = {}
 
     # ---- collisions -----------------------------------------------------------------------
+    def posts_for(self, ap_index: int) -> None:
+        """Put the rack posts into the collision model for planning AP ``ap_index``: they stand
+        from :attr:`rack_from` on (the rack the object is put back into is there from that
+        PUTBK's start, as in the physics check), not before."""
+        if self.coll is not None and self._posts:
+            self.coll.fixtures = self._posts if ap_index >= self.rack_from else []
+
     def check_collisions(self, q: np.ndarray, width: np.ndarray | float, T_obj: np.ndarray | None,
                          held: bool, what: str, t: np.ndarray | None = None, stride: int | None = None) -> None:
         if self.coll is None:
@@ -494,6 +507,17 @@ def plan_rack_posts(plan: RobotPlan, geom: ObjectGeometry) -> list[tuple[np.ndar
     return out
 
 
+def rack_from(segs: Sequence[Segment], T_obs: np.ndarray, geom: ObjectGeometry) -> int:
+    """Index of the first PUTBK whose demonstrated end pose is above the table (a rack:
+    :func:`collision.rack_posts` places posts under it); the rack's posts stand from that AP's
+    start on (before it the object stood where the rack will be: a rack standing there from
+    the start would pierce it). 0 (from the start) when no PUTBK ends on a rack."""
+    for i, sg in enumerate(segs):
+        if sg.label == "PUTBK" and sg.end > sg.start and collision.rack_posts(geom, T_obs[sg.end - 1]):
+            return i
+    return 0
+
+
 def _same_posts(a: list[tuple[np.ndarray, float]], b: list[tuple[np.ndarray, float]], tol_m: float = 0.01) -> bool:
     return len(a) == len(b) and all(np.linalg.norm(pa - pb) <= tol_m for (pa, _), (pb, _) in zip(a, b))
 
@@ -502,9 +526,8 @@ def _plan_with_racks(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarra
                      valid: np.ndarray, ts: np.ndarray, model: RobotModel, cfg: RetargetConfig,
                      table: TableBox) -> RobotPlan:
     """Plan, then, where a PUTBK ends above the table (a rack), plan again with the rack's posts
-    in the collision model from the start (they stand there before the object is grasped; a
-    grasp or motion through one is then refused and another chosen, or the AP fails naming the
-    link and ``rack_post``). The posts depend on where the plan puts the object back, so this
+    in the collision model from that PUTBK's start on (:func:`rack_from`; a motion through one
+    is then refused and another chosen, or the AP fails naming the link and ``rack_post``). The posts depend on where the plan puts the object back, so this
     repeats until the posts stay within 1 cm (at most :data:`RACK_PASSES` passes); if they still
     moved, the last plan is checked against its own posts and the first AP whose samples hit
     one is marked failed."""
@@ -532,9 +555,11 @@ def _fail_on_posts(plan: RobotPlan, model: RobotModel, cfg: RetargetConfig, tabl
     pl = _Planner(model, cfg, table, rack_posts=posts)
     assert pl.coll is not None
     aps = list(plan.aps)
+    first = next((a.index for a in aps if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start
+                  and collision.rack_posts(cfg.object, plan.T_table_object_plan[a.sample_end - 1])), 0)
     for i, a in enumerate(aps):
-        if not a.ok or a.sample_end <= a.sample_start:
-            continue
+        if not a.ok or a.sample_end <= a.sample_start or a.index < first:
+            continue  # the rack stands from its PUTBK on
         sl = slice(a.sample_start, a.sample_end)
         hit = pl.coll.first_collision(plan.q[sl], plan.gripper_width_m[sl], None, fixtures_only=True)
         if hit is not None:
@@ -551,6 +576,7 @@ def _plan_once(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_o
     """Plan the demonstration with the arm standing where ``model`` says (``rack_posts``: posts
     in the collision model, :meth:`PandaCollisionModel.set_rack_posts`)."""
     pl = _Planner(model, cfg, table, rack_posts)
+    pl.rack_from = rack_from(segs, T_obs, cfg.object)
     geom = cfg.object
     hold_w = min(cfg.gripper_open_m, 2 * geom.radius_m)
     open_w = min(cfg.gripper_open_m, 2 * geom.radius_m + cfg.gripper_clearance_m)
@@ -573,6 +599,7 @@ def _plan_once(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarray, T_o
         tic = time.perf_counter()
         params = all_params[i]
         n_before = out.count()
+        pl.posts_for(i)
         try:
             if seg.label not in P.KNOWN_APS:
                 raise _Failure("no_primitive", f"no robot primitive for AP {seg.label!r}; known: "
@@ -688,8 +715,12 @@ def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index
             qs.append(qk)
             q = qk
         n_hit = len(qs)
-        if qs and pl.collides(np.stack(qs), keys[:len(qs)], width_m=hold_w):
-            n_hit = next(k for k in range(len(qs)) if pl.collides(qs[k], keys[k], width_m=hold_w))
+        pl.posts_for(j)  # the rack's posts stand from its PUTBK on
+        try:
+            if qs and pl.collides(np.stack(qs), keys[:len(qs)], width_m=hold_w):
+                n_hit = next(k for k in range(len(qs)) if pl.collides(qs[k], keys[k], width_m=hold_w))
+        finally:
+            pl.posts_for(g_index)
         n_ok += n_hit
         if n_hit < len(keys):
             return n_ok
@@ -700,6 +731,53 @@ def _lookahead(T_oe: np.ndarray, q_grasp: np.ndarray, T_obj: np.ndarray, g_index
 #: Turns (about the symmetric object's own axis) of the held rotations' direction that the grasp
 #: choice tries when the demonstrated direction is not feasible (the first is the demonstrated one).
 TILT_YAWS_RAD = tuple(math.radians(d) for d in (0.0, 90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0))
+
+
+def _rotation_yaws(T_oe: np.ndarray, window: list[int], segs: list[Segment], params: list[APParameters],
+                   symmetric: bool) -> list[float]:
+    """Turns (rad, about the object's axis) of the held rotations' direction that the grasp
+    choice tries, the demonstrated direction first.
+
+    An axially symmetric object tries :data:`TILT_YAWS_RAD`. Where every rotation the grasp
+    holds is an inversion (INVRT: the goal is the object upside down; about which horizontal
+    axis it turns decides only the yaw it ends at), any object also tries the turn that puts
+    the inversion's axis along the grasp's approach axis, either way: turned about the TCP this
+    is a roll of the hand about its own axis (joint 7 alone on a Panda), which leaves a
+    horizontal hand horizontal, where any other horizontal axis ends the hand pitched (the
+    inversion negates the vertical component of every direction fixed in the hand). Then
+    (objects that are not symmetric) the quarter and half turns.
+
+    Parameters
+    ----------
+    T_oe : ndarray, shape (4, 4)
+        The grasp (object frame -> TCP).
+    window : list of int
+        Indices of the APs the grasp holds the object for (:func:`_held_window`).
+    segs, params : lists
+        The segments and their measured parameters.
+    symmetric : bool
+        ``ObjectGeometry.axially_symmetric``.
+
+    Returns
+    -------
+    list of float
+    """
+    base = list(TILT_YAWS_RAD) if symmetric else [0.0]
+    moving = [j for j in window if segs[j].label in P.ROTATIONS or segs[j].label in P.DISPLACEMENTS]
+    if not moving or any(segs[j].label != "INVRT" for j in moving):
+        return base
+    w = np.asarray(params[moving[0]].rotation_object, dtype=np.float64)
+    z = np.asarray(T_oe, dtype=np.float64)[:3, 2]  # approach axis, object frame
+    if math.hypot(w[0], w[1]) < 1e-6 or math.hypot(z[0], z[1]) < 0.5:
+        return base  # not about a horizontal axis, or a grasp that does not approach from the side
+    roll = math.atan2(z[1], z[0]) - math.atan2(w[1], w[0])
+    extra = [roll, roll + math.pi] + ([] if symmetric else [math.pi / 2, -math.pi / 2, math.pi])
+    out = [0.0]
+    for y in extra + base:
+        y = math.remainder(y, 2 * math.pi)
+        if all(abs(math.remainder(y - o, 2 * math.pi)) > 1e-3 for o in out):
+            out.append(y)
+    return out
 
 
 def _held_window(segs: list[Segment], g_index: int) -> list[int]:
@@ -752,16 +830,19 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
     width)``."""
     # the demonstrated grasp's candidates, then those of the grasps the activity allows instead
     labels = [label] + [g for g in cfg.grasp_alternatives if g != label and g in P.GRASPS]
+    window = _held_window(pl.ctx[0], g_index) if (g_index >= 0 and pl.ctx is not None) else []
+    # held through an inversion: handle grasps also slightly pitched and raised (see
+    # P.grasp_candidates_detailed), whose hand an inversion about its approach axis keeps clear
+    inverts = any(pl.ctx[0][j].label == "INVRT" for j in window)
     cands_l = [(lab_c, cand) for lab_c in labels for cand in P.grasp_candidates_detailed(
         lab_c, T_obj, model.shoulder_table, cfg.object, cfg.twist_rad, open_max_m=cfg.gripper_open_m,
-        clearance_m=GRASP_CLEARANCE_M, approach_m=cfg.approach_distance_m)]
+        clearance_m=GRASP_CLEARANCE_M, approach_m=cfg.approach_distance_m, for_inversion=inverts)]
     if not cands_l:
         hx, hy = cfg.object.half_widths
         raise _Failure("too_wide", f"{label}: no grasp fits the gripper's {100 * cfg.gripper_open_m:.1f} cm opening "
                                    f"with both pads outside the object (body {200 * hx:.1f} x {200 * hy:.1f} cm)")
     best: tuple[tuple[int, int, int, float], np.ndarray, np.ndarray, float, float, float, bool, str] | None = None
     first_fail: _Failure | None = None
-    window = _held_window(pl.ctx[0], g_index) if (g_index >= 0 and pl.ctx is not None) else []
     n_total = _lookahead_total(pl.ctx[0], g_index) if window else 0
     if not any(pl.ctx[0][j].label in P.ROTATIONS for j in window):
         n_total = 0  # nothing to turn: no direction search
@@ -804,7 +885,7 @@ def _choose_grasp(label: str, T_obj: np.ndarray, twisted: bool, st: _State, pl: 
             # table; then (symmetric objects: they pour the same whichever side they tip to) in
             # another direction about the vertical, about the centre or the TCP
             segs_c, params_c, T_obs_c = pl.ctx
-            yaws = TILT_YAWS_RAD if cfg.object.axially_symmetric else TILT_YAWS_RAD[:1]
+            yaws = _rotation_yaws(T_oe, window, segs_c, params_c, cfg.object.axially_symmetric)
             for yw in yaws:
                 for pv in (False, True):
                     if yw == 0.0 and not pv:
@@ -1057,12 +1138,17 @@ def _build(seg: Segment, i: int, segs: list[Segment], prm: APParameters, st: _St
             T_back = P.pre_pose(T_ee_now, cfg.retreat_distance_m)
             T_up = P.transl([0.0, 0.0, cfg.via_height_m]) @ T_back
             line = _line(T_ee_now, T_back)
-            # straight back along the approach axis: the opened fingers start around the released object
-            phases.append(_Phase("cartesian", 0.3, fingers_touch=True,
+            # straight back along the approach axis: the opened fingers start around the released
+            # object. After a release that backed the hand off already (RELSE, release_backoff_m)
+            # the pads are off the object's surface: where this line leaves the arm's reach or
+            # limits (a hand that grasped a handle facing away from the robot) it is dropped and
+            # the hand goes up / to rest from there, each move still collision-checked
+            backed_off = cfg.release_backoff_m > 0 and i > 0 and segs[i - 1].label == "RELSE"
+            phases.append(_Phase("cartesian", 0.3, fingers_touch=True, optional=backed_off,
                                  path=lambda s: (line(s), np.repeat(To0[None], len(s), 0))))
             if cfg.via_height_m > 0:
                 up = _line(T_back, T_up)
-                phases.append(_Phase("cartesian", 0.2, optional=True,
+                phases.append(_Phase("cartesian", 0.2, optional=True, follows_optional=backed_off,
                                      path=lambda s: (up(s), np.repeat(To0[None], len(s), 0))))
         phases.append(_Phase("joint", 0.5, q_target=model.q_rest.copy(), free=not st.grasped))
         return phases, ns
@@ -1086,9 +1172,14 @@ def _execute(phases: list[_Phase], st: _State, ns: _State, D_total: float, t0: f
     cmds: list[GripperCommand] = []
     wmin, vmax = math.inf, 0.0
     T_obj_hold = st.T_obj if st.grasped else ns.T_obj
+    dropped = False
     for k, ph in enumerate(phases):
         D = max(cfg.min_duration_s, D_total * ph.weight / wsum)
         what = f"{label} phase {k + 1}/{len(phases)} ({ph.kind})"
+        if ph.follows_optional and dropped:
+            log.debug("%s: dropped with the optional phase before it", what)
+            continue
+        dropped = False
         try:
             grasping, pl.grasping = pl.grasping, pl.grasping or ph.fingers_touch
             try:
@@ -1103,6 +1194,7 @@ def _execute(phases: list[_Phase], st: _State, ns: _State, D_total: float, t0: f
             if not ph.optional:
                 raise
             log.debug("%s: optional via motion dropped (%s)", what, f.reason)
+            dropped = True
             continue
         wmin = min(wmin, w)
         dt = t[1] - t[0]
@@ -1231,6 +1323,48 @@ def _pivot_rotation(prm: APParameters, To0: np.ndarray, T_oe: np.ndarray, cfg: R
     return f
 
 
+#: Height (m) above its put-back pose from which an object put back into a rack comes straight
+#: down onto the rack's posts.
+RACK_DESCENT_M = 0.03
+
+
+def _rack_putback(To0: np.ndarray, T_end: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """A PUTBK into a rack (its end pose above the table): the object rises (where it is lower)
+    to :data:`RACK_DESCENT_M` above the put-back pose, moves over it horizontally, then comes
+    straight down onto the posts, each leg from rest to rest: a straight line from below
+    would sweep the object's lower rim through the posts standing under its put-back rim.
+
+    Parameters
+    ----------
+    To0, T_end : ndarray, shape (4, 4)
+        The object's pose at the start and the end of the PUTBK (same orientation).
+
+    Returns
+    -------
+    callable
+        ``s (k,) -> T_table_object (k, 4, 4)``, ``s`` in [0, 1].
+    """
+    p0, p1 = To0[:3, 3].copy(), T_end[:3, 3].copy()
+    z_hi = max(float(p0[2]), float(p1[2]) + RACK_DESCENT_M)
+    pts = [p0, np.array([p0[0], p0[1], z_hi]), np.array([p1[0], p1[1], z_hi]), p1]
+    lens = np.array([np.linalg.norm(b - a) for a, b in zip(pts[:-1], pts[1:])])
+    cum = np.r_[0.0, np.cumsum(lens)] / max(float(lens.sum()), 1e-12)
+
+    def f(s: np.ndarray) -> np.ndarray:
+        out = []
+        for si in np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0):
+            k = int(min(np.searchsorted(cum, si, side="right") - 1, 2))
+            span = cum[k + 1] - cum[k]
+            u = 0.0 if span <= 1e-12 else (si - cum[k]) / span
+            u = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)  # rest to rest on each leg
+            T = To0.copy()
+            T[:3, 3] = pts[k] + u * (pts[k + 1] - pts[k])
+            out.append(T)
+        return np.stack(out)
+
+    return f
+
+
 def _object_motion(lab: str, prm: APParameters, To0: np.ndarray, seg: Segment, T_obs: np.ndarray,
                    cfg: RetargetConfig, hold_oe: np.ndarray | None = None
                    ) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -1248,6 +1382,9 @@ def _object_motion(lab: str, prm: APParameters, To0: np.ndarray, seg: Segment, T
         target = To0[:3, 3] + np.array([d[0], d[1], 0.0])
         target[2] = z_end
         delta = target - To0[:3, 3]
+        T_end = P.transl(delta) @ To0
+        if collision.rack_posts(cfg.object, T_end):
+            return _rack_putback(To0, T_end)
         fn = lambda s: np.stack([P.transl(si * delta) @ To0 for si in s])  # noqa: E731
     elif lab in P.ROTATIONS:
         w = np.array(prm.rotation_object)
