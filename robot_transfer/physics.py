@@ -424,11 +424,18 @@ def plan_supports(plan: RobotPlan, obj: ObjectMesh, dz: float) -> list[tuple[np.
     return out
 
 
+#: Height (m) above the rack posts' tops the planned object's lowest point has reached when the
+#: rack arrives under it (:func:`_rack_arrival`).
+RACK_ARRIVAL_CLEARANCE_M = 0.005
+
+
 def _rack_arrival(plan: RobotPlan, obj: ObjectMesh, dz: float, sim: _Sim) -> tuple[int, Any]:
-    """The rack's posts (:func:`plan_supports`) stand from the start of the first PUTBK that ends
-    above the table, not before: the demonstration's object stood on the table where the rack's
-    posts stand (a put-back a few centimetres from where it was picked up), and a rack there from
-    the start would pierce the object standing on the table, or its handle.
+    """The rack's posts (:func:`plan_supports`) stand from the first PUTBK that ends above the
+    table on, once the planned object is above their tops (the rack slides in under it), not
+    before: the demonstration's object stood on the table where the rack's posts stand (a
+    put-back a few centimetres from where it was picked up), and a rack there from the start
+    would pierce the object standing on the table, or its handle, or the object lifted less
+    than the rack's height.
 
     Returns
     -------
@@ -439,10 +446,17 @@ def _rack_arrival(plan: RobotPlan, obj: ObjectMesh, dz: float, sim: _Sim) -> tup
     """
     m = sim.model
     ids = [g for g in range(m.ngeom) if (sim.mj.mj_id2name(m, sim.mj.mjtObj.mjOBJ_GEOM, g) or "").startswith("support")]
-    row = next((max(a.sample_start - 1, 0) for a in plan.aps if a.label == "PUTBK" and a.ok
-                and a.sample_end > a.sample_start
-                and rack_supports(obj, _shifted(plan.T_table_object_plan[a.sample_end - 1], dz))), -1)
-    if not ids or row <= 0:
+    pb = next((a for a in plan.aps if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start
+               and rack_supports(obj, _shifted(plan.T_table_object_plan[a.sample_end - 1], dz))), None)
+    if not ids or pb is None:
+        return -1, lambda: None
+    # the rack slides in under the object: from the first sample of its PUTBK at which the planned
+    # object is above the posts' tops (RACK_ARRIVAL_CLEARANCE_M), else from the PUTBK's start
+    tops = max(float(p[2]) for p, _r in rack_supports(obj, _shifted(plan.T_table_object_plan[pb.sample_end - 1], dz)))
+    rows = range(max(pb.sample_start - 1, 0), pb.sample_end)
+    row = next((r for r in rows if object_lowest_point(obj, _shifted(plan.T_table_object_plan[r], dz))
+                >= tops + RACK_ARRIVAL_CLEARANCE_M), rows[0])
+    if row <= 0:
         return -1, lambda: None
     saved = [(int(m.geom_contype[g]), int(m.geom_conaffinity[g]), float(m.geom_rgba[g, 3])) for g in ids]
     for g in ids:

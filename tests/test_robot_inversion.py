@@ -31,6 +31,15 @@ CUP = (["APTWH", "GRTOP", "LIFT", "INVRT", "PUTBK", "RELSE", "RETRT"],
                 tilt_axis_object=(1.0, 0.0, 0.0), putback_offset_xy=(-0.020196520134923242, 0.04447374786720208),
                 putback_height_m=0.12), "cup")
 
+# --seed 6105 (development), demonstration 1: the mug (GRTOP too wide: executed as GRHDL) lifted 9 cm,
+# less than the rack's 12 cm, and put back 1.2 cm from where it was: a rack standing from the
+# PUTBK's start pierces the inverted mug; it arrives once the mug is above its posts.
+MUG_LOW = (["APPRH", "GRTOP", "LIFT", "INVRT", "PUTBK", "RELSE", "RETRT"],
+           DemoSpec(position_xy=(0.1340533212213029, 0.32803622379048303), yaw_rad=2.6913961088925094,
+                    object_height_m=0.08120300021255389, ap_duration_s=1.5597232166120594,
+                    lift_m=0.09235987056436386, tilt_axis_object=(1.0, 0.0, 0.0),
+                    putback_offset_xy=(-0.010979224476916223, -0.0036500059752670867), putback_height_m=0.12), "mug")
+
 
 def _geom(name: str):
     from hoi.commands.retarget import object_geometry
@@ -160,7 +169,7 @@ def test_rack_posts_stand_from_their_putback_on() -> None:
     assert R.rack_from(segs2, T2, g) == 0  # no rack: posts (if any) from the start
 
 
-@pytest.mark.parametrize("case", [MUG, CUP], ids=["mug", "cup"])
+@pytest.mark.parametrize("case", [MUG, CUP, MUG_LOW], ids=["mug", "cup", "mug-lifted-below-the-rack"])
 def test_dshwsh_inverts_into_the_rack_collision_free_and_succeeds_in_the_physics_check(case) -> None:
     """Dev-seed DSHWSH demonstrations plan every AP (base: PUTBK panda_link6 against the table); an
     independent re-check of every sample finds no link against the table; the object ends upside
