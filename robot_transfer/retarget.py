@@ -527,9 +527,10 @@ def _plan_with_racks(segs: list[Segment], T_raw: np.ndarray, T_filled: np.ndarra
                      table: TableBox) -> RobotPlan:
     """Plan, then, where a PUTBK ends above the table (a rack), plan again with the rack's posts
     in the collision model from that PUTBK's start on (:func:`rack_from`; a motion through one
-    is then refused and another chosen, or the AP fails naming the link and ``rack_post``). The posts depend on where the plan puts the object back, so this
-    repeats until the posts stay within 1 cm (at most :data:`RACK_PASSES` passes); if they still
-    moved, the last plan is checked against its own posts and the first AP whose samples hit
+    is then refused and another chosen, or the AP fails naming the link and ``rack_post``). The
+    posts depend on where the plan puts the object back, so this repeats until the posts stay
+    within 1 cm (at most :data:`RACK_PASSES` passes); if they still moved, the last plan is
+    checked against its own posts (from the rack's PUTBK on) and the first AP whose samples hit
     one is marked failed."""
     plan = _plan_once(segs, T_raw, T_filled, T_obs, valid, ts, model, cfg, table)
     if not (cfg.check_collisions and collision.supports(model.name, model.n)):
@@ -742,9 +743,10 @@ def _rotation_yaws(T_oe: np.ndarray, window: list[int], segs: list[Segment], par
     holds is an inversion (INVRT: the goal is the object upside down; about which horizontal
     axis it turns decides only the yaw it ends at), any object also tries the turn that puts
     the inversion's axis along the grasp's approach axis, either way: turned about the TCP this
-    is a roll of the hand about its own axis (joint 7 alone on a Panda), which leaves a
-    horizontal hand horizontal, where any other horizontal axis ends the hand pitched (the
-    inversion negates the vertical component of every direction fixed in the hand). Then
+    is a roll of the hand about its own axis (joint 7 alone on a Panda), which leaves the hand
+    where it is; another horizontal axis turns a horizontal hand's heading by twice the angle
+    between them (the arm swings round the object), and any inversion turns a pitched-down hand
+    as much up (it negates the vertical component of every direction fixed in the hand). Then
     (objects that are not symmetric) the quarter and half turns.
 
     Parameters
