@@ -4,7 +4,8 @@ Usage::
 
     .venv/bin/python benchmarks/tracking.py [--sessions 2] [--stride 3] [--seed 9301] [--quick]
                                             [--out benchmarks/out] [--data DIR] [--no-real]
-                                            [--budgets 32x25e3 ...]
+                                            [--budgets 32x25e3 ...] [--resolution 640x480]
+                                            [--frames N]
 
 Sessions (seeds from ``--seed`` on; development used seeds 8101-8110 and 9001-9010, and the
 independent-world fixes of issue 13 used 9301, 9402 and 9503: report on 9604 or later): synthetic user ``k`` of population ``--seed``
@@ -18,6 +19,11 @@ shape** (not the rendered one), once per init:
 
 - ``gt``: the first frame's true hand parameters as the starting pose (``init="given"``);
 - ``auto``: automatic start (``init="auto"``).
+
+``--resolution WxH`` renders the independent world (and the tracker-world peer) at that input
+size (default 320x240: the same camera field of view, so a 640x480 session shows the same scene
+with twice the pixels per side); ``--frames N`` keeps the first ``N`` frames of each session
+(after the stride; 0 = the whole session).
 
 ``--budgets`` adds rows ``independent/gt@PxGeE``: the ``gt`` start with the per-frame PSO budget
 ``P`` particles x ``G`` generations, early stop after ``E`` generations without improvement.
@@ -101,25 +107,44 @@ def _window_plan(plan, n: int):  # noqa: ANN001, ANN202
     return plan.take(slice(0, n * stride, stride)), stride
 
 
-def render_all(root: Path, plans: list, seed: int, tracker_world: bool, stride: int = 0) -> dict[str, list[Path]]:
+def parse_resolution(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480)."""
+    import re
+
+    m = re.fullmatch(r"(\d+)x(\d+)", text.strip())
+    if m is None or min(int(m.group(1)), int(m.group(2))) < 32:
+        raise argparse.ArgumentTypeError(f"resolution: expected WxH (e.g. 640x480, sides >= 32), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def render_all(root: Path, plans: list, seed: int, tracker_world: bool, stride: int = 0,
+               resolution: tuple[int, int] = (320, 240), frames: int = 0) -> dict[str, list[Path]]:
     """Render each plan in both worlds under ``root``; a finished session already there (same
-    name, seed, stride, synth schema: :func:`hoi.synth.render.session_complete`) is reused, so a
-    ``--data`` folder caches the slow independent renderer between runs."""
+    name, seed, stride, resolution, frames, synth schema: :func:`hoi.synth.render.session_complete`)
+    is reused, so a ``--data`` folder caches the slow independent renderer between runs.
+
+    ``resolution`` is the rendered ``(width, height)`` (the camera's field of view does not
+    change with it); ``frames`` > 0 keeps each plan's first ``frames`` frames."""
     from hoi.synth.render import SYNTH_SCHEMA_VERSION, render_session, session_complete
     from hoi.synth.world import WorldConfig
 
+    res = (int(resolution[0]), int(resolution[1]))
+    tag = "" if res == (320, 240) else f"_{res[0]}x{res[1]}"
+    tag += f"_n{int(frames)}" if frames else ""
     out: dict[str, list[Path]] = {"independent": [], "tracker_world": []}
     for k, (name, plan) in enumerate(plans):
-        key = f"{name}_st{stride}_v{SYNTH_SCHEMA_VERSION}"
+        if frames:
+            plan = plan.take(slice(0, int(frames)))
+        key = f"{name}_st{stride}{tag}_v{SYNTH_SCHEMA_VERSION}"
         p = root / f"{key}_independent"
         if not session_complete(p):
             render_session(plan, p, seed=seed + k, calibration="full", overwrite=True,
-                           world=WorldConfig(sensor=SENSORS[k % 2]))
+                           world=WorldConfig(sensor=SENSORS[k % 2]), resolution=res)
         out["independent"].append(p)
         if tracker_world:
             q = root / f"{key}_tracker_world"
             if not session_complete(q):
-                render_session(plan, q, seed=seed + k, calibration="full", overwrite=True)
+                render_session(plan, q, seed=seed + k, calibration="full", overwrite=True, resolution=res)
             out["tracker_world"].append(q)
     return out
 
@@ -448,6 +473,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budgets", nargs="*", type=parse_budget, default=[],
                     help="further per-frame PSO budgets PxG[eE] (E: early-stop generations) tracked on the "
                          "independent world with the gt start, as rows independent/gt@PxGeE")
+    ap.add_argument("--resolution", type=parse_resolution, default=(320, 240),
+                    help="rendered input size WxH (default 320x240; e.g. 640x480)")
+    ap.add_argument("--frames", type=int, default=0, help="first N frames of each session (0 = whole sessions)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.quick:
@@ -458,7 +486,8 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(args.data) if args.data else Path(td)
         t0 = time.perf_counter()
         plans = make_plans(args.sessions, args.seed, args.stride)
-        paths = render_all(root, plans, args.seed, tracker_world=not args.quick, stride=args.stride)
+        paths = render_all(root, plans, args.seed, tracker_world=not args.quick, stride=args.stride,
+                           resolution=args.resolution, frames=args.frames)
         render_s = time.perf_counter() - t0
         dump = out / "tracks"
         for init in ("gt", "auto"):
@@ -479,6 +508,7 @@ def main(argv: list[str] | None = None) -> int:
              "synthetic_object_rot_le_5deg": gt_row["obj_rot_mean"] <= 5.0}
     result = {"benchmark": "tracking", "world": "independent (hoi.synth.world)", "seed": args.seed,
               "sessions": [n for n, _ in plans], "stride": args.stride, "quick": bool(args.quick),
+              "resolution": f"{args.resolution[0]}x{args.resolution[1]}", "frames": args.frames or None,
               "render_s": round(render_s, 1), "tracker_config": "TrackConfig() defaults, default hand shape",
               "rows": rows, "goals_met_gt_init": goals, **real,
               "command": "benchmarks/tracking.py " + " ".join(argv if argv is not None else sys.argv[1:])}

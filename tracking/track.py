@@ -33,7 +33,11 @@ below ``HandTrackerConfig.lost_confidence`` (``"hand-lost"``) has NaN hand param
 from it); only the reported values are withheld. ``Track.reasons`` says why, per frame.
 
 Per-frame segmentation and object candidates work in a region of interest around the last
-frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image.
+frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image. Input
+frames wider than ``TrackConfig.work_width_px`` (default 320) are first reduced by an integer
+factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera adjusted), so
+a 640x480 recording is tracked at 320x240: every stage after decoding costs and behaves as at
+that working resolution.
 
 Work is done in chunks of ``TrackConfig.chunk_frames`` frames; each finished chunk is saved
 atomically as ``<session>/derived/track_chunks/chunk_XXXXX.npz`` together with the trackers'
@@ -108,6 +112,13 @@ from tracking.types import (
     ObjectTrackerState,
     Track,
     TrackingError,
+)
+from tracking.working import (
+    reduce_color,
+    reduce_depth,
+    scale_roi,
+    working_calibration,
+    working_factor,
 )
 
 log = logging.getLogger(__name__)
@@ -211,6 +222,12 @@ class TrackConfig:
         mask refined at the frame's resolution, see :mod:`tracking.detection`; None = full
         resolution). At 160 a hinted 640-px frame takes about 40-100 ms of CPU (320: 50-160 ms;
         full resolution: 0.15-1.7 s).
+    work_width_px : int or None
+        Working width of every per-frame stage: a wider input is reduced by the integer factor
+        ``width // work_width_px`` (:mod:`tracking.working`; 640x480 -> 320x240, 1280x720 ->
+        320x180, 848x480 -> 424x240) before detection, segmentation, object points and the hand
+        objective; ``hand_roi`` stays in input pixels. None: full resolution (the former
+        behaviour, whose per-frame cost grows with the image).
     colour_refine : bool
         ``"colour"``: refine the colour box's hand with a per-session skin model (learned on the
         first frame, near-white skin accepted) and cut the forearm off at the wrist, the cut's
@@ -238,6 +255,7 @@ class TrackConfig:
     hand_length_m: float | None = None
     object_max_points: int | None = 6000
     colour_refine: bool = True
+    work_width_px: int | None = 320
 
     def __post_init__(self) -> None:
         users = tuple((str(n), str(p)) for n, p in self.user_objects)
@@ -250,6 +268,8 @@ class TrackConfig:
             raise ValueError(f"TrackConfig.detect_width_px: expected >= 32 or None, got {self.detect_width_px}")
         if self.hand_length_m is not None and not 0.10 <= float(self.hand_length_m) <= 0.30:
             raise ValueError(f"TrackConfig.hand_length_m: expected 0.10-0.30 m or None, got {self.hand_length_m!r}")
+        if self.work_width_px is not None and int(self.work_width_px) < 64:
+            raise ValueError(f"TrackConfig.work_width_px: expected >= 64 or None, got {self.work_width_px}")
         if self.object_max_points is not None and int(self.object_max_points) < 100:
             raise ValueError(f"TrackConfig.object_max_points: expected >= 100 or None, got {self.object_max_points}")
         if self.segmentation not in ("detect", "colour"):
@@ -421,9 +441,12 @@ class _SessionTracker:
 
     def __init__(self, session: Session, cfg: TrackConfig, shape: HandShape) -> None:
         self.session = session
-        self.calibration: Calibration = session.calibration  # type: ignore[assignment]
         self.cfg = cfg
-        self.intr, self.T_camera_table = _camera(session.calibration, session.path)
+        _camera(session.calibration, session.path)   # a session without a table pose fails here
+        # the working resolution (tracking.working): every stage below sees the reduced frame
+        self.work_k = working_factor(session.calibration.color.width, cfg.work_width_px)  # type: ignore[union-attr]
+        self.calibration: Calibration = working_calibration(session.calibration, self.work_k)  # type: ignore[arg-type]
+        self.intr, self.T_camera_table = _camera(self.calibration, session.path)
         self.T_table_camera = np.asarray(self.calibration.T_table_camera, float)
         self.cam_centre = self.T_table_camera[:3, 3]
         self.detect = cfg.segmentation == "detect"
@@ -605,7 +628,10 @@ class _SessionTracker:
     def track_frame(self, i: int, frames: FrameRecords) -> None:
         """Track frame ``i`` and write its results into ``frames``."""
         frame = self.session[i]
-        depth = _registered_depth(frame, self.calibration)
+        depth = _registered_depth(frame, self.session.calibration)  # type: ignore[arg-type]
+        if self.work_k > 1:
+            depth = reduce_depth(depth, self.work_k)
+            frame = Frame(frame.index, frame.timestamp_s, reduce_color(frame.color, self.work_k), depth)
         if not np.any(np.isfinite(depth) & (depth > 0)):
             frames.status[i] = "no-depth"
             frames.reasons[i] = "no valid depth in the frame"
@@ -774,7 +800,7 @@ class _SessionTracker:
             cfg = self.cfg
             self.detector = SessionHandDetector(
                 self.intr, self.plane if self.plane is not None else plane_from_pose(self.T_table_camera),
-                self.T_camera_table, start_table=cfg.hand_start_table, roi=cfg.hand_roi,
+                self.T_camera_table, start_table=cfg.hand_start_table, roi=scale_roi(cfg.hand_roi, self.work_k),
                 work_width_px=cfg.detect_width_px)
         return self.detector
 

@@ -1,0 +1,112 @@
+"""The tracker's working resolution: input frames wider than it are reduced by an integer factor.
+
+Every per-frame stage of :func:`tracking.track.track_session` (hand detection, segmentation,
+object candidates, the hand objective's region of interest, object points) works on the reduced
+frame with the camera adjusted (:func:`scale_intrinsics`), so its cost and its behaviour follow
+the working resolution, not the input's: a 640x480 frame is tracked like a 320x240 frame of the
+same field of view. Only decoding the input (and this reduction) grows with the image.
+
+Sampling convention (factor ``k``): working pixel ``(j, i)`` takes the depth of input pixel
+``(k*j + k//2, k*i + k//2)`` (one sample: no mixing of depths across an edge, no flying pixels)
+and the mean colour of the input block ``[k*j, k*j + k) x [k*i, k*i + k)`` (colour noise
+averages out; the block's centre lies ``(k - 1)/2 - k//2`` input pixels from the depth sample,
+at most half an input pixel). :func:`scale_intrinsics` is exact for the depth samples: a point
+that projects to input pixel ``(k*j + k//2, k*i + k//2)`` projects to working pixel ``(j, i)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from perception.types import Calibration, CameraIntrinsics
+
+
+def working_factor(width: int, work_width_px: int | None) -> int:
+    """Integer reduction factor of an input ``width`` pixels wide (1: no reduction).
+
+    Parameters
+    ----------
+    width : int
+        Input width (pixels).
+    work_width_px : int or None
+        Working width; None or an input no wider than it: 1. Otherwise ``width // work_width_px``
+        (so the working width lies between ``work_width_px`` and twice it).
+
+    Returns
+    -------
+    int
+    """
+    if work_width_px is None or int(width) <= int(work_width_px):
+        return 1
+    if int(work_width_px) < 1:
+        raise ValueError(f"working_factor: expected work_width_px >= 1, got {work_width_px}")
+    return max(1, int(width) // int(work_width_px))
+
+
+def scale_intrinsics(intrinsics: CameraIntrinsics, k: int) -> CameraIntrinsics:
+    """The camera of the working image (input reduced by ``k``, sampling convention above).
+
+    ``fx / k``, ``fy / k``, ``cx' = (cx - k//2) / k`` (same for ``cy``), size ``W // k`` x
+    ``H // k``; the distortion coefficients act on normalised coordinates and are kept.
+
+    Parameters
+    ----------
+    intrinsics : CameraIntrinsics
+        Input camera (pixels).
+    k : int
+        Reduction factor (>= 1; 1 returns ``intrinsics``).
+
+    Returns
+    -------
+    CameraIntrinsics
+    """
+    k = int(k)
+    if k < 1:
+        raise ValueError(f"scale_intrinsics: expected k >= 1, got {k}")
+    if k == 1:
+        return intrinsics
+    o = k // 2
+    return replace(intrinsics, fx=intrinsics.fx / k, fy=intrinsics.fy / k, cx=(intrinsics.cx - o) / k,
+                   cy=(intrinsics.cy - o) / k, width=intrinsics.width // k, height=intrinsics.height // k)
+
+
+def working_calibration(calibration: Calibration, k: int) -> Calibration:
+    """``calibration`` for frames whose depth is registered to colour and reduced by ``k``:
+    colour and depth both the reduced colour camera, ``T_color_depth`` the identity."""
+    if k == 1:
+        return calibration
+    c = scale_intrinsics(calibration.color, k)
+    return replace(calibration, color=c, depth=c, T_color_depth=np.eye(4))
+
+
+def reduce_depth(depth_m: np.ndarray, k: int) -> np.ndarray:
+    """Depth (H, W) -> (H // k, W // k): input pixel ``(k*i + k//2, k*j + k//2)`` per working pixel."""
+    k = int(k)
+    if k == 1:
+        return depth_m
+    h, w = depth_m.shape[0] // k, depth_m.shape[1] // k
+    o = k // 2
+    return np.ascontiguousarray(depth_m[o::k, o::k][:h, :w])
+
+
+def reduce_color(color: np.ndarray, k: int) -> np.ndarray:
+    """Colour (H, W, 3) uint8 -> (H // k, W // k, 3): mean of each ``k`` x ``k`` input block."""
+    k = int(k)
+    if k == 1:
+        return color
+    h, w = color.shape[0] // k, color.shape[1] // k
+    c = np.ascontiguousarray(color[: h * k, : w * k])
+    return cv2.resize(c, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def scale_roi(roi: tuple[int, int, int, int] | None, k: int) -> tuple[int, int, int, int] | None:
+    """An input-pixel region ``(x, y, w, h)`` in working pixels (covering it; at least 1 x 1)."""
+    if roi is None or k == 1:
+        return roi
+    x, y, w, h = (int(v) for v in roi)
+    x0, y0 = x // k, y // k
+    x1, y1 = -(-(x + w) // k), -(-(y + h) // k)
+    return x0, y0, max(x1 - x0, 1), max(y1 - y0, 1)
