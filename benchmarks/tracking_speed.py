@@ -6,6 +6,7 @@ Usage::
     .venv/bin/python benchmarks/tracking_speed.py [--frames 12] [--seed 7001] [--peer /work/main]
         [--eval-seeds 9101,9102,9103] [--eval-frames 0] [--budgets 64x25,32x16,...]
         [--src DIR] [--out DIR] [--skip-speed] [--skip-budget]
+        [--world independent --seed 9908 --sessions 3 --stride 2 --frames 60] [--result-name NAME]
 
 **Speed** (``runs``): one synthetic session (hoi.synth, a bottle ADL, seed ``--seed``, ``--frames``
 frames) is rendered at both resolutions (the same plan and hand) and tracked by
@@ -19,6 +20,20 @@ holds ``hand.pso`` and ``hand.refine``). ``decode`` is reading the two PNGs. The
 (``--peer``, default /work/main: the code before this branch) runs the same sessions in a child
 process in the same run (``peer``); ``speedup`` is peer CPU time over ours. CPU time is used
 because the development machine is shared: wall time there measures the neighbours.
+
+**Independent world** (``--world independent``): the sessions of ``benchmarks/tracking.py``
+(population ``--seed``, ``--sessions`` users, every ``--stride``-th planned frame, the first
+``--frames`` of each; :mod:`hoi.synth.world`: skinned mesh hand, forearm, body, clutter, sensor
+noise) are rendered at both resolutions (the same plans, camera field of view and noise seeds)
+and tracked with the **default** ``TrackConfig(init="given")`` (``"detect"`` segmentation, the
+default hand shape, the object class not given) from the true first pose. Per resolution:
+frames/s from process CPU time over all sessions (each session's first frame left out), CPU ms
+per frame of each stage (as above, plus ``reduce``: the working-resolution reduction of
+:mod:`tracking.working` where the checkout has it, and ``other``: the rest of the frame), and
+the joint error of ``benchmarks/tracking.py`` (:func:`evaluate`: lost frames hold the last
+estimate) per session and over all frames; the peer runs the same rendered sessions. With the
+budget part, the error against the budget is measured on these sessions at 320x240 as well
+(``budget_independent``; the figure's left panel shows both worlds).
 
 **Budget** (``budget``): ``--eval-seeds`` sessions (seeds not used in development; a bottle and a
 mug ADL in turn, whole sessions unless ``--eval-frames``) rendered at 320x240 are tracked with
@@ -119,6 +134,8 @@ def render(root: Path, n_frames: int | None, seed: int, resolutions=RESOLUTIONS,
 
 _STAGES = (
     ("perception.types", "Session.__getitem__", "decode"),
+    ("tracking.track", "reduce_depth", "reduce"),
+    ("tracking.track", "reduce_color", "reduce"),
     ("tracking.track", "segment_frame", "segment"),
     ("tracking.track", "hand_parts_mask", "hand_parts"),
     ("tracking.track", "object_candidates", "candidates"),
@@ -197,6 +214,109 @@ def track_one(path: Path, segmentation: str, hand_budget: str | None = None, sta
     return out
 
 
+#: Stages that do not nest in one another (their sum and ``other`` make up the frame).
+_TOP_STAGES = ("decode", "reduce", "segment", "hand_parts", "detect_hand", "candidates", "observation", "object", "hand")
+
+
+def _load_bt():  # noqa: ANN202
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_bt", ROOT / "benchmarks" / "tracking.py")
+    bt = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(bt)  # type: ignore[union-attr]
+    return bt
+
+
+def track_independent(path: Path, hand_budget: str | None = None, stages: bool = True) -> dict:
+    """Track one independent-world session with the default configuration (``init="given"``,
+    default hand shape, no class given): CPU frames/s, stages, joint errors (mm, per frame)."""
+    import dataclasses
+
+    from hoi.synth.render import load_ground_truth
+    from perception.io import open_session
+    from tracking.track import TrackConfig, track_session
+
+    bt = _load_bt()
+    s = open_session(path)
+    gt = load_ground_truth(path)
+    cfg = TrackConfig(init="given")
+    if hand_budget is not None:
+        cfg = dataclasses.replace(cfg, hand=_hand_config(hand_budget))
+    acc: dict[str, float] = defaultdict(float)
+    snap: dict[str, float] = {}
+    stamps: list[float] = []
+
+    def progress(done: int, total: int) -> None:
+        stamps.append(time.process_time())
+        if done == 1:
+            snap.update(acc)
+
+    undo = _instrument(acc) if stages else []
+    try:
+        with tempfile.TemporaryDirectory() as td:
+            tr = track_session(s, cfg, initial_hand=gt["hand"][0], work_dir=td, progress=progress)
+    finally:
+        for owner, name, f in reversed(undo):
+            setattr(owner, name, f)
+    n = len(tr)
+    ev = bt.evaluate(tr.hand, tr.T_table_object, tr.obj_class, gt, float("nan"), hand_scale=tr.hand_scale)
+    return {"cpu_s": stamps[-1] - stamps[0], "frames": n, "timed_frames": n - 1,
+            "stages_cpu_s": {k: acc[k] - snap.get(k, 0.0) for k in acc},
+            "errors_mm": [float(e) for e in ev["joint"]], "lost_frames": int(ev["lost"].sum()),
+            "obj_pos_mean_mm": float(ev["obj_pos"].mean()), "obj_class": str(tr.obj_class),
+            "obj_class_true": str(gt["obj_class"])}
+
+
+def independent_runs(paths: dict[str, list[Path]], hand_budget: str | None = None, stages: bool = True) -> dict:
+    """Per resolution: the sessions of :func:`track_independent` summed (see the module docstring)."""
+    out: dict = {}
+    for key, sess in paths.items():
+        rs = [track_independent(p, hand_budget, stages) for p in sess]
+        cpu = sum(r["cpu_s"] for r in rs)
+        nfr = sum(r["timed_frames"] for r in rs)
+        st: dict[str, float] = defaultdict(float)
+        for r in rs:
+            for k, v in r["stages_cpu_s"].items():
+                st[k] += v
+        ms = {k: round(1e3 * v / max(nfr, 1), 2) for k, v in sorted(st.items())}
+        if stages:
+            ms["other"] = round(1e3 * cpu / max(nfr, 1) - sum(ms.get(k, 0.0) for k in _TOP_STAGES), 2)
+        e = np.concatenate([r["errors_mm"] for r in rs])
+        out[key] = {"fps_cpu": round(nfr / max(cpu, 1e-9), 2), "ms_per_frame_cpu": round(1e3 * cpu / max(nfr, 1), 2),
+                    "frames": int(sum(r["frames"] for r in rs)), "sessions": [p.name for p in sess],
+                    "joint_mean_mm": round(float(e.mean()), 2), "joint_p95_mm": round(float(np.percentile(e, 95)), 2),
+                    "per_session_joint_mean_mm": [round(float(np.mean(r["errors_mm"])), 2) for r in rs],
+                    "lost_frames": int(sum(r["lost_frames"] for r in rs)),
+                    "obj_pos_mean_mm": round(float(np.mean([r["obj_pos_mean_mm"] for r in rs])), 2),
+                    "class_ok": [r["obj_class"] == r["obj_class_true"] for r in rs],
+                    **({"stages_ms_per_frame_cpu": ms} if stages else {})}
+        log.warning("%s independent: %.2f frames/s CPU, joint %.1f mm (%s)", key, out[key]["fps_cpu"],
+                    out[key]["joint_mean_mm"], out[key]["per_session_joint_mean_mm"])
+    return out
+
+
+def render_independent(root: Path, seed: int, sessions: int, stride: int, frames: int,
+                       resolutions=RESOLUTIONS) -> dict[str, list[Path]]:  # noqa: ANN001
+    bt = _load_bt()
+    plans = bt.make_plans(sessions, seed, stride)
+    return {f"{w}x{h}": bt.render_all(root, plans, seed, tracker_world=False, stride=stride, resolution=(w, h),
+                                      frames=frames)["independent"] for w, h in resolutions}
+
+
+def budget_runs_independent(sessions: list[Path], budgets: list[str]) -> dict:
+    out: dict = {}
+    for b in budgets:
+        r = independent_runs({"320x240": sessions}, hand_budget=b, stages=False)["320x240"]
+        hb = _budget(b)
+        out[b] = {"joint_mean_mm": r["joint_mean_mm"], "joint_p95_mm": r["joint_p95_mm"],
+                  "per_session_mean_mm": r["per_session_joint_mean_mm"], "frames": r["frames"],
+                  "lost_frames": r["lost_frames"], "hypotheses_budget": hb["particles"] * (hb["generations"] + 1),
+                  "fps_cpu_320x240": r["fps_cpu"]}
+        log.warning("independent budget %s: %.1f mm mean, %.1f p95, %.1f frames/s", b, r["joint_mean_mm"],
+                    r["joint_p95_mm"], r["fps_cpu"])
+    return {"sessions": [p.name for p in sessions], "configs": out}
+
+
 def speed_runs(paths: dict[str, Path]) -> dict:
     track_one(paths["320x240"], "colour", stages=False)   # warm-up: numba compilation, model loading
     out: dict = {}
@@ -210,15 +330,20 @@ def speed_runs(paths: dict[str, Path]) -> dict:
 
 
 def _worker(args: argparse.Namespace) -> int:
-    paths = {k: Path(v) for k, v in json.loads(args.worker).items()}
+    spec = json.loads(args.worker)
+    if args.world == "independent":
+        print(json.dumps(independent_runs({k: [Path(p) for p in v] for k, v in spec.items()})))
+        return 0
+    paths = {k: Path(v) for k, v in spec.items()}
     print(json.dumps(speed_runs(paths)))
     return 0
 
 
-def run_peer(peer: str, paths: dict[str, Path]) -> dict | None:
+def run_peer(peer: str, paths: dict, world: str = "tracker") -> dict | None:
     env = dict(os.environ, PYTHONPATH=str(Path(peer).resolve()))
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--src", str(Path(peer).resolve()),
-           "--worker", json.dumps({k: str(v) for k, v in paths.items()})]
+    enc = {k: ([str(p) for p in v] if isinstance(v, list) else str(v)) for k, v in paths.items()}
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--src", str(Path(peer).resolve()), "--world", world,
+           "--worker", json.dumps(enc)]
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(Path(peer).resolve()))
     if p.returncode != 0:
         log.warning("peer %s failed: %s", peer, p.stderr[-2000:])
@@ -263,16 +388,24 @@ def plot(res: dict, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
-    bud = res.get("budget", {}).get("configs", {})
-    if bud:
+    worlds = [("tracker's renderer", res.get("budget", {}), "C0"),
+              ("independent world", res.get("budget_independent", {}), "C3")]
+    n_sess = []
+    for label, part, col in worlds:
+        bud = part.get("configs", {})
+        if not bud:
+            continue
+        n_sess.append(f"{len(part['sessions'])} {label}")
         names = list(bud)
         x = [bud[n]["hypotheses_budget"] for n in names]
-        ax[0].scatter(x, [bud[n]["joint_mean_mm"] for n in names], label="mean", zorder=3)
-        ax[0].scatter(x, [bud[n]["joint_p95_mm"] for n in names], marker="^", label="p95", zorder=3)
+        ax[0].scatter(x, [bud[n]["joint_mean_mm"] for n in names], color=col, label=f"{label}: mean", zorder=3)
+        ax[0].scatter(x, [bud[n]["joint_p95_mm"] for n in names], color=col, marker="^", label=f"{label}: p95",
+                      zorder=3, alpha=0.6)
         for n, xi in zip(names, x):
             ax[0].annotate(n, (xi, bud[n]["joint_mean_mm"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    if n_sess:
         ax[0].set(xlabel="hypotheses per frame (budget; early stop uses fewer)", ylabel="keypoint error (mm)",
-                  xscale="log", title=f"error vs PSO budget ({len(res['budget']['sessions'])} full sessions, 320x240)")
+                  xscale="log", yscale="log", title=f"error vs PSO budget, 320x240 ({', '.join(n_sess)} sessions)")
     runs = res.get("runs", {})
     labels, ours, peer = [], [], []
     for key, segs in runs.items():
@@ -281,9 +414,14 @@ def plot(res: dict, out: Path) -> Path:
             ours.append(r["fps_cpu"])
             p = (res.get("peer") or {}).get(key, {}).get(seg)
             peer.append(p["fps_cpu"] if p else np.nan)
+    for key, r in res.get("independent", {}).items():
+        labels.append(f"{key}\nindependent")
+        ours.append(r["fps_cpu"])
+        p = (res.get("peer_independent") or {}).get(key)
+        peer.append(p["fps_cpu"] if p else np.nan)
     if labels:
         xs = np.arange(len(labels))
-        ax[1].bar(xs - 0.2, peer, 0.4, label="peer (main)")
+        ax[1].bar(xs - 0.2, peer, 0.4, label=f"peer ({res.get('peer_label') or 'main'})")
         ax[1].bar(xs + 0.2, ours, 0.4, label="this branch")
         ax[1].set_xticks(xs, labels, fontsize=7)
         ax[1].axhline(10, color="grey", ls=":", lw=1)
@@ -314,6 +452,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--combine", nargs="*", default=None,
                     help="result JSON files of earlier runs (e.g. one --skip-budget, one --skip-speed) to merge, "
                          "plot and write instead of measuring")
+    ap.add_argument("--world", choices=("tracker", "independent"), default="tracker",
+                    help="speed on the tracker's own renderer (default) or on benchmarks/tracking.py's independent world")
+    ap.add_argument("--sessions", type=int, default=3, help="independent world: sessions (users of population --seed)")
+    ap.add_argument("--stride", type=int, default=2, help="independent world: every K-th planned 30 Hz frame")
+    ap.add_argument("--world-frames", type=int, default=60,
+                    help="independent world: first N frames of each session (0 = whole sessions)")
+    ap.add_argument("--data", default=None, help="independent world: keep (and reuse) rendered sessions here")
+    ap.add_argument("--result-name", default="tracking_speed", help="results file name without .json")
+    ap.add_argument("--budget-from", default=None,
+                    help="independent world: a results file whose tracker-world 'budget' part is shown in the "
+                         "figure beside the independent world's (copied with its provenance, not re-measured)")
+    ap.add_argument("--peer-label", default=None, help="name of the peer in the figure (default main)")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -334,7 +484,27 @@ def main(argv: list[str] | None = None) -> int:
                 if k not in ("figure",) and (k not in res or v):
                     res[k] = v
         args.skip_speed = args.skip_budget = True
+    res["world"] = args.world
+    res["peer_label"] = args.peer_label
+    if args.world == "independent":
+        res.update({"sessions": args.sessions, "stride": args.stride, "world_frames": args.world_frames})
     with tempfile.TemporaryDirectory() as td:
+        if args.world == "independent" and not (args.skip_speed and args.skip_budget):
+            ipaths = render_independent(Path(args.data or td), args.seed, args.sessions, args.stride,
+                                        args.world_frames)
+            if not args.skip_speed:
+                track_independent(ipaths["320x240"][0], stages=False)   # warm-up: numba, model loading
+                res["independent"] = independent_runs(ipaths)
+                if args.peer:
+                    res["peer_independent"] = run_peer(args.peer, ipaths, "independent")
+                    if res["peer_independent"]:
+                        res["speedup_independent"] = {
+                            k: round(res["peer_independent"][k]["ms_per_frame_cpu"] / v["ms_per_frame_cpu"], 2)
+                            for k, v in res["independent"].items()}
+            if not args.skip_budget:
+                res["budget_independent"] = budget_runs_independent(ipaths["320x240"],
+                                                                    [b for b in args.budgets.split(",") if b])
+            args.skip_speed = args.skip_budget = True   # the tracker-world runs are not repeated
         if not args.skip_speed:
             paths = render(Path(td), args.frames, args.seed)
             res["runs"] = speed_runs(paths)
@@ -346,8 +516,15 @@ def main(argv: list[str] | None = None) -> int:
         if not args.skip_budget:
             res["budget"] = budget_runs(Path(td), [int(s) for s in args.eval_seeds.split(",") if s],
                                         args.eval_frames or None, [b for b in args.budgets.split(",") if b])
+    if args.budget_from:
+        d = json.loads(Path(args.budget_from).read_text())
+        if d["result"].get("budget"):
+            res["budget"] = d["result"]["budget"]
+            res["budget_from"] = {"file": Path(args.budget_from).name, "provenance": d.get("provenance")}
     res["figure"] = str(plot(res, Path(args.figure)))
-    write_result("tracking_speed", res, args.out)
+    seeds = [args.seed + k for k in range(args.sessions)] if args.world == "independent" else [args.seed]
+    write_result(args.result_name, res, args.out, command=["benchmarks/tracking_speed.py", *(argv if argv is not None else sys.argv[1:])],
+                 seeds=seeds)
     print(json.dumps(res))
     return 0
 
