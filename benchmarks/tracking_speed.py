@@ -29,7 +29,9 @@ and tracked with the **default** ``TrackConfig(init="given")`` (``"detect"`` seg
 default hand shape, the object class not given) from the true first pose. Per resolution:
 frames/s from process CPU time over all sessions (each session's first frame left out), CPU ms
 per frame of each stage (as above, plus ``reduce``: the working-resolution reduction of
-:mod:`tracking.working` where the checkout has it, and ``other``: the rest of the frame), and
+:mod:`tracking.working` where the checkout has it, ``classify``: the first object's class and
+``hand.calibrate``: the hand-size calibration, both once per session, and ``other``: the rest
+of the frame), ``fps_cpu_steady`` without those two one-offs, and
 the joint error of ``benchmarks/tracking.py`` (:func:`evaluate`: lost frames hold the last
 estimate) per session and over all frames; the peer runs the same rendered sessions. With the
 budget part, the error against the budget is measured on these sessions at 320x240 as well
@@ -150,7 +152,12 @@ _STAGES = (
     ("tracking.hand_tracker", "HandTracker.update", "hand"),
     ("tracking.hand_tracker", "pso_minimise", "hand.pso"),
     ("tracking.hand_tracker", "HandTracker._refine", "hand.refine"),
+    ("tracking.hand_tracker", "calibrate_hand_scale", "hand.calibrate"),
+    ("tracking.object_select", "classify_first_object", "classify"),
 )
+#: One-off stages (once per session: the first object's class, the hand-size calibration),
+#: left out of ``fps_cpu_steady``.
+_ONE_OFF = ("classify", "hand.calibrate")
 
 
 def _instrument(acc: dict[str, float]) -> list:
@@ -215,7 +222,8 @@ def track_one(path: Path, segmentation: str, hand_budget: str | None = None, sta
 
 
 #: Stages that do not nest in one another (their sum and ``other`` make up the frame).
-_TOP_STAGES = ("decode", "reduce", "segment", "hand_parts", "detect_hand", "candidates", "observation", "object", "hand")
+_TOP_STAGES = ("decode", "reduce", "segment", "hand_parts", "detect_hand", "candidates", "observation", "object", "hand",
+               "classify")
 
 
 def _load_bt():  # noqa: ANN202
@@ -282,7 +290,10 @@ def independent_runs(paths: dict[str, list[Path]], hand_budget: str | None = Non
         if stages:
             ms["other"] = round(1e3 * cpu / max(nfr, 1) - sum(ms.get(k, 0.0) for k in _TOP_STAGES), 2)
         e = np.concatenate([r["errors_mm"] for r in rs])
+        one_off = sum(st.get(k, 0.0) for k in _ONE_OFF)
         out[key] = {"fps_cpu": round(nfr / max(cpu, 1e-9), 2), "ms_per_frame_cpu": round(1e3 * cpu / max(nfr, 1), 2),
+                    "fps_cpu_steady": round(nfr / max(cpu - one_off, 1e-9), 2),
+                    "one_off_cpu_s": round(one_off, 2),
                     "frames": int(sum(r["frames"] for r in rs)), "sessions": [p.name for p in sess],
                     "joint_mean_mm": round(float(e.mean()), 2), "joint_p95_mm": round(float(np.percentile(e, 95)), 2),
                     "per_session_joint_mean_mm": [round(float(np.mean(r["errors_mm"])), 2) for r in rs],
@@ -290,7 +301,7 @@ def independent_runs(paths: dict[str, list[Path]], hand_budget: str | None = Non
                     "obj_pos_mean_mm": round(float(np.mean([r["obj_pos_mean_mm"] for r in rs])), 2),
                     "class_ok": [r["obj_class"] == r["obj_class_true"] for r in rs],
                     **({"stages_ms_per_frame_cpu": ms} if stages else {})}
-        log.warning("%s independent: %.2f frames/s CPU, joint %.1f mm (%s)", key, out[key]["fps_cpu"],
+        log.warning("%s independent: %.2f frames/s CPU (%.2f without one-offs), joint %.1f mm (%s)", key, out[key]["fps_cpu"], out[key]["fps_cpu_steady"],
                     out[key]["joint_mean_mm"], out[key]["per_session_joint_mean_mm"])
     return out
 
