@@ -128,6 +128,13 @@ class ObjectTrackerConfig:
     flip_voxel_m : float
         Voxel size of the cloud the flip cost is computed on (finer than ``voxel_m``: the
         asymmetric detail is small).
+    reregister_backoff_max : int
+        After a re-registration that did not recover a degraded fit, the next one is tried only
+        after 1, then 2, 4, ... up to this many degraded frames (the tracking ICP from the kept
+        pose in between, status ``"object-lost"``); a good fit ends the back-off. A global
+        registration costs tens to hundreds of ms, so an object that stays unexplained (hidden
+        by the hand, a wrong candidate) no longer pays it on every frame. 0: every frame (the
+        former behaviour).
     predict_max_frames : int
         An object without enough points keeps a predicted pose (status ``"predicted"``: moved
         with the hand that holds it, else where it was) for at most this many frames in a row;
@@ -166,6 +173,7 @@ class ObjectTrackerConfig:
     flip_icp_iterations: int = 10
     flip_voxel_m: float = 0.0035
     predict_max_frames: int = 90
+    reregister_backoff_max: int = 8
 
     def __post_init__(self) -> None:
         for name in ("voxel_m", "normal_radius_m", "fpfh_radius_m", "ransac_distance_m",
@@ -181,6 +189,8 @@ class ObjectTrackerConfig:
             raise ValueError(f"ObjectTrackerConfig.min_fitness: expected in [0, 1], got {self.min_fitness}")
         if self.n_model_points < 100 or self.min_points < 3 or self.icp_max_iteration < 1:
             raise ValueError("ObjectTrackerConfig: n_model_points >= 100, min_points >= 3, icp_max_iteration >= 1")
+        if self.reregister_backoff_max < 0:
+            raise ValueError(f"ObjectTrackerConfig.reregister_backoff_max: expected >= 0, got {self.reregister_backoff_max}")
         if self.flip_check_every < 0 or self.predict_max_frames < 0 or self.flip_icp_iterations < 1:
             raise ValueError("ObjectTrackerConfig: flip_check_every >= 0, predict_max_frames >= 0 and "
                              f"flip_icp_iterations >= 1 expected, got {self.flip_check_every}, "
@@ -823,6 +833,8 @@ class ObjectTracker:
         self.T_hand_object: np.ndarray | None = None
         self._flip_evidence = 0.0
         self._since_check: int | None = None   # None: check on the next tracked frame, threshold 0
+        self._rereg_wait = 0                   # degraded frames before the next re-registration
+        self._rereg_gap = 0                    # the current back-off (frames)
 
     def reset(self, T_table_object: np.ndarray | None = None) -> None:
         """Forget the motion history; optionally set a known pose (e.g. ground truth)."""
@@ -830,11 +842,13 @@ class ObjectTracker:
         self.T_prev2 = None
         self.T_hand_object = None
         self._flip_evidence, self._since_check = 0.0, None
+        self._rereg_wait = self._rereg_gap = 0
 
     def state(self) -> ObjectTrackerState:
         """What the next frame depends on (a copy), for :meth:`restore` (e.g. after a resume)."""
         return ObjectTrackerState(self.T_prev, self.T_prev2, self.n_missing, self.T_hand_object,
-                                  self._flip_evidence, -1 if self._since_check is None else self._since_check)
+                                  self._flip_evidence, -1 if self._since_check is None else self._since_check,
+                                  self._rereg_wait, self._rereg_gap)
 
     def restore(self, state: ObjectTrackerState) -> None:
         """Continue from a :meth:`state` (same model and configuration)."""
@@ -842,6 +856,7 @@ class ObjectTracker:
         self.T_hand_object = state.T_hand_object
         self._flip_evidence = state.flip_evidence
         self._since_check = None if state.since_flip_check < 0 else state.since_flip_check
+        self._rereg_wait, self._rereg_gap = state.reregister_wait, state.reregister_gap
 
     # ---- hand-object rigidity (the thesis's combined tracker)
     @property
@@ -1016,15 +1031,22 @@ class ObjectTracker:
         q = fit_quality(down, T, self.model, c, self.camera_centre_table)
         why = self._degraded(q)
         if not why:
+            self._rereg_wait = self._rereg_gap = 0
             T, note = self._flip_step(obs, T)
             self._accept(T)
             self._anchor(T, T_table_hand)
             return ObjectStep(T, self._confidence(q), "ok", note, q)
+        if self._rereg_wait > 0:   # the last re-registrations did not recover: back off
+            self._rereg_wait -= 1
+            self._accept(T)
+            return ObjectStep(T, 0.5 * self._confidence(q), "object-lost",
+                              f"{why}; re-registration deferred ({self._rereg_wait + 1} more frame(s))", q)
         log.info("object fit degraded (%s): re-registering", why)
         self.n_reregistrations += 1
         reg = register_object(reg_cloud, self.model, c, camera_centre_table=self.camera_centre_table,
                               T_hint=T)
         if reg.quality.score >= q.score and not self._degraded(reg.quality):
+            self._rereg_wait = self._rereg_gap = 0
             self._since_check = None
             T, note = self._flip_step(obs, reg.T_table_object)
             self._accept(T)
@@ -1032,7 +1054,9 @@ class ObjectTracker:
             self.T_prev2 = None
             return ObjectStep(T, self._confidence(reg.quality), "re-registered",
                               "; ".join(filter(None, [f"{why}; re-registered by {reg.method}", note])), reg.quality)
-        # neither fits well: keep the better pose, flag low confidence
+        # neither fits well: keep the better pose, flag low confidence, back off
+        self._rereg_gap = min(max(1, 2 * self._rereg_gap), c.reregister_backoff_max)
+        self._rereg_wait = self._rereg_gap
         best_T, best_q = (reg.T_table_object, reg.quality) if reg.quality.score > q.score else (T, q)
         self._accept(best_T)
         return ObjectStep(best_T, 0.5 * self._confidence(best_q), "object-lost",

@@ -230,6 +230,11 @@ class ObjectTrackerState:
         Accumulated log-odds of a half-turn flip (:mod:`tracking.object_flip`).
     since_flip_check : int
         Tracked frames since the last flip check (-1: check on the next frame, threshold 0).
+    reregister_wait : int
+        Degraded frames still to go before the next re-registration is tried
+        (``ObjectTrackerConfig.reregister_backoff_max``).
+    reregister_gap : int
+        The current back-off (frames) after re-registrations that did not recover the fit.
     """
 
     T_prev: np.ndarray | None = None
@@ -238,6 +243,8 @@ class ObjectTrackerState:
     T_hand_object: np.ndarray | None = None
     flip_evidence: float = 0.0
     since_flip_check: int = -1
+    reregister_wait: int = 0
+    reregister_gap: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "T_prev", _copy(self.T_prev))
@@ -246,21 +253,27 @@ class ObjectTrackerState:
         object.__setattr__(self, "T_hand_object", _copy(self.T_hand_object))
         object.__setattr__(self, "flip_evidence", float(self.flip_evidence))
         object.__setattr__(self, "since_flip_check", int(self.since_flip_check))
+        object.__setattr__(self, "reregister_wait", int(self.reregister_wait))
+        object.__setattr__(self, "reregister_gap", int(self.reregister_gap))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The chunk-file arrays (``obj_missing``, ``obj_T``, ``obj_T_prev``, ``obj_T_hand``,
-        ``obj_flip``: evidence and frames since the check; NaN for None)."""
+        ``obj_flip``: evidence and frames since the check, ``obj_rereg``: the re-registration
+        back-off; NaN for None)."""
         return {"obj_missing": np.array(self.n_missing), "obj_T": _pack(self.T_prev, (4, 4)),
                 "obj_T_prev": _pack(self.T_prev2, (4, 4)), "obj_T_hand": _pack(self.T_hand_object, (4, 4)),
-                "obj_flip": np.array([self.flip_evidence, self.since_flip_check], dtype=np.float64)}
+                "obj_flip": np.array([self.flip_evidence, self.since_flip_check], dtype=np.float64),
+                "obj_rereg": np.array([self.reregister_wait, self.reregister_gap], dtype=np.int64)}
 
     @classmethod
     def from_arrays(cls, d: dict[str, np.ndarray]) -> ObjectTrackerState:
         """Inverse of :meth:`to_arrays` (chunks written before the grasp and flip fields read as
-        not held, no evidence)."""
+        not held, no evidence, no back-off)."""
         flip = np.asarray(d["obj_flip"], float) if "obj_flip" in d else np.array([0.0, -1.0])
+        rereg = np.asarray(d["obj_rereg"], np.int64) if "obj_rereg" in d else np.zeros(2, np.int64)
         return cls(_unpack(d["obj_T"]), _unpack(d["obj_T_prev"]), int(d["obj_missing"]),
-                   _unpack(d["obj_T_hand"]) if "obj_T_hand" in d else None, float(flip[0]), int(flip[1]))
+                   _unpack(d["obj_T_hand"]) if "obj_T_hand" in d else None, float(flip[0]), int(flip[1]),
+                   int(rereg[0]), int(rereg[1]))
 
 
 @dataclass(frozen=True)
