@@ -532,10 +532,12 @@ def main(argv: list[str] | None = None) -> int:
         if d["result"].get("budget"):
             res["budget"] = d["result"]["budget"]
             res["budget_from"] = {"file": Path(args.budget_from).name, "provenance": d.get("provenance")}
-    res["figure"] = str(plot(res, Path(args.figure)))
+    res["figure"] = str(Path(args.figure))
     seeds = [args.seed + k for k in range(args.sessions)] if args.world == "independent" else [args.seed]
+    # the result first: its provenance's "dirty" flag must not count the figure this run redraws
     write_result(args.result_name, res, args.out, command=["benchmarks/tracking_speed.py", *(argv if argv is not None else sys.argv[1:])],
                  seeds=seeds)
+    plot(res, Path(args.figure))
     print(json.dumps(res))
     return 0
 
