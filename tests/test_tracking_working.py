@@ -156,8 +156,8 @@ def _session(tmp_path: Path) -> tuple[Session, np.ndarray]:
     return s, hands
 
 
-@pytest.mark.parametrize("work", [320, None])
-def test_track_session_works_at_the_working_resolution(tmp_path: Path, monkeypatch, work) -> None:
+@pytest.mark.parametrize(("work", "segmentation"), [(320, "detect"), (None, "detect"), (320, "colour")])
+def test_track_session_works_at_the_working_resolution(tmp_path: Path, monkeypatch, work, segmentation) -> None:
     import tracking.track as tt
 
     shapes: list[tuple[int, int]] = []
@@ -170,7 +170,7 @@ def test_track_session_works_at_the_working_resolution(tmp_path: Path, monkeypat
     monkeypatch.setattr(tt, "make_observation", spy)
     s, hands = _session(tmp_path)
     cfg = tt.TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=24, n_generations=10)), init="given",
-                         obj_class="mug", work_width_px=work)
+                         obj_class="mug", work_width_px=work, segmentation=segmentation)
     tr = tt.track_session(s, cfg, initial_hand=hands[0], work_dir=tmp_path / f"w{work}")
     want = (240, 320) if work == 320 else (480, 640)
     assert shapes and all(a == want and b == want for a, b in shapes), shapes
