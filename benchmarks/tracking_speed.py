@@ -399,7 +399,8 @@ def plot(res: dict, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
-    worlds = [("tracker's renderer", res.get("budget", {}), "C0"),
+    src = res.get("budget_from", {}).get("provenance", {}).get("commit")
+    worlds = [("tracker's renderer" + (f" ({src[:7]})" if src else ""), res.get("budget", {}), "C0"),
               ("independent world", res.get("budget_independent", {}), "C3")]
     n_sess = []
     for label, part, col in worlds:
@@ -416,7 +417,7 @@ def plot(res: dict, out: Path) -> Path:
             ax[0].annotate(n, (xi, bud[n]["joint_mean_mm"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
     if n_sess:
         ax[0].set(xlabel="hypotheses per frame (budget; early stop uses fewer)", ylabel="keypoint error (mm)",
-                  xscale="log", yscale="log", title=f"error vs PSO budget, 320x240 ({', '.join(n_sess)} sessions)")
+                  xscale="log", yscale="log", title=f"error vs PSO budget, 320x240\n({', '.join(n_sess)} sessions)")
     runs = res.get("runs", {})
     labels, ours, peer = [], [], []
     for key, segs in runs.items():
