@@ -132,9 +132,13 @@ class ObjectTrackerConfig:
         After a re-registration that did not recover a degraded fit, the next one is tried only
         after 1, then 2, 4, ... up to this many degraded frames (the tracking ICP from the kept
         pose in between, status ``"object-lost"``); a good fit ends the back-off. A global
-        registration costs tens to hundreds of ms, so an object that stays unexplained (hidden
-        by the hand, a wrong candidate) no longer pays it on every frame. 0: every frame (the
-        former behaviour).
+        registration costs a few hundred ms of CPU, so an object that stays unexplained (hidden
+        by the hand, a wrong candidate) then no longer pays it on every frame. 0 (default):
+        every degraded frame re-registers. Off by default: on development sessions whose object
+        stayed unexplained it saved a third to a half of the CPU time but changed the object's
+        error both ways (a mug 34 -> 84 mm position error with 8, 34 -> 34 mm with 2; at
+        640x480 39 -> 70 mm with 2, the rotation better), so it is a speed option, not a free
+        gain.
     predict_max_frames : int
         An object without enough points keeps a predicted pose (status ``"predicted"``: moved
         with the hand that holds it, else where it was) for at most this many frames in a row;
@@ -173,7 +177,7 @@ class ObjectTrackerConfig:
     flip_icp_iterations: int = 10
     flip_voxel_m: float = 0.0035
     predict_max_frames: int = 90
-    reregister_backoff_max: int = 8
+    reregister_backoff_max: int = 0
 
     def __post_init__(self) -> None:
         for name in ("voxel_m", "normal_radius_m", "fpfh_radius_m", "ransac_distance_m",
