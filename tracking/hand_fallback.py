@@ -12,6 +12,11 @@ grown by ``margin_px``, whose depth lies within ``depth_tol_m`` of the model's d
 above the table. The hand tracker then refines its pose there as on any other frame; its
 confidence decides whether the pose stands (failure is still data).
 
+:func:`arm_past_fingertips` is a plausibility check of a fitted pose against the depth: the hand
+is the free end of the arm, so a fit whose fingers point along observed surface that goes on past
+the fingertips at the hand's depth (the bare or sleeved forearm, the real hand further along it)
+has slid up the arm, wherever its confidence says it fits.
+
 Conventions
 -----------
 - Hand parameters in the table frame (:mod:`tracking.hand_model`); ``T_camera_table`` maps
@@ -28,7 +33,7 @@ from perception.types import CameraIntrinsics
 from tracking.hand_model import HandShape, forward_kinematics, keypoints
 from tracking.objective import render_spheres
 
-__all__ = ["mask_near_pose", "mask_within_reach"]
+__all__ = ["arm_past_fingertips", "mask_near_pose", "mask_within_reach"]
 
 
 def mask_near_pose(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
@@ -137,3 +142,97 @@ def mask_within_reach(mask: np.ndarray, params: np.ndarray, shape: HandShape, de
     out = np.zeros(m.shape, bool)
     out[vs[keep], us[keep]] = True
     return out
+
+
+def arm_past_fingertips(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                        T_camera_table: np.ndarray, T_table_camera: np.ndarray, *,
+                        exclude: np.ndarray | None = None, direction_table: np.ndarray | None = None,
+                        offsets_m: tuple[float, ...] = (0.0, 0.02, 0.04, 0.06),
+                        across_m: float = 0.015, depth_tol_m: float = 0.04,
+                        min_height_m: float = 0.02) -> np.ndarray:
+    """Fraction of probe points past the hand's fingertips that lie on observed surface.
+
+    The probes continue the hand's axis (wrist to middle-finger knuckle; or ``direction_table``,
+    e.g. from a point on the forearm to the palm) from the palm centre: at the stretched hand's
+    reach plus each of ``offsets_m``, on the axis and ``across_m`` to either side (in the palm
+    plane; horizontally for ``direction_table``), 12 probes by default. A probe counts as on the surface when
+    the frame's depth at its pixel is valid, within ``depth_tol_m`` of the probe's own depth,
+    that pixel's 3-D point is more than ``min_height_m`` above the table (z = 0) and the pixel
+    is not in ``exclude`` (the held object). A hand at the end of its arm has air, the table or
+    the object past its fingertips (fraction near 0); a pose fitted on the forearm has the rest
+    of the arm, or the real hand, there (fraction near 1).
+
+    Parameters
+    ----------
+    params : ndarray, shape (27,) or (N, 27)
+        Hand parameters, table frame.
+    shape : HandShape
+        The tracker's (calibrated) hand model.
+    depth_m : ndarray, float32, shape (H, W)
+        Depth registered to ``intrinsics`` (metres, NaN invalid).
+    intrinsics : CameraIntrinsics
+    T_camera_table, T_table_camera : ndarray, shape (4, 4)
+    exclude : ndarray, bool, shape (H, W), optional
+        Pixels that do not count (the tracked object's).
+    direction_table : ndarray, shape (3,), optional
+        The direction to probe along (table frame; normalised here) instead of each pose's hand
+        axis: the way from the forearm to the palm, along which an arm goes on past a hand fitted
+        on the forearm whatever the fitted hand's orientation.
+    offsets_m : tuple of float
+        Distances past the reach (metres).
+    across_m, depth_tol_m, min_height_m : float
+        See above (metres).
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Fraction in [0, 1] of the probes inside the image that are on the surface (0 when none
+        is inside the image).
+    """
+    P = np.atleast_2d(np.asarray(params, float))
+    if P.shape[1] != 27:
+        raise ValueError(f"arm_past_fingertips: expected params of shape (27,) or (N, 27), got {np.shape(params)}")
+    d = np.asarray(depth_m, np.float32)
+    H, W = intrinsics.height, intrinsics.width
+    if d.shape != (H, W) or (exclude is not None and np.shape(exclude) != (H, W)):
+        raise ValueError(f"arm_past_fingertips: expected depth (and exclude) of shape {(H, W)}, got {d.shape}")
+    from tracking.hand_model import neutral_pose
+
+    stretched = keypoints(neutral_pose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))[None], shape)[0]
+    reach = float(np.max(np.linalg.norm(stretched, axis=1)))
+    kp = keypoints(P, shape)                                   # (N, 21, 3) table frame
+    if direction_table is not None:
+        a = np.asarray(direction_table, float).reshape(3)
+        axis = np.repeat(a[None], len(P), axis=0)
+        side = np.repeat(np.cross(a, [0.0, 0.0, 1.0])[None], len(P), axis=0)
+        if not np.linalg.norm(side[0]) > 1e-6:                # straight down: any horizontal side
+            side[:] = [1.0, 0.0, 0.0]
+    else:
+        axis = kp[:, 9] - kp[:, 0]
+        side = kp[:, 17] - kp[:, 5]                             # index to little knuckle: across the palm
+    axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-9)
+    side -= np.einsum("ij,ij->i", side, axis)[:, None] * axis
+    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
+    off = np.asarray(offsets_m, float)
+    lat = np.array([-across_m, 0.0, across_m])
+    probes = (P[:, None, None, :3] + axis[:, None, None] * (reach + off)[None, :, None, None]
+              + side[:, None, None] * lat[None, None, :, None]).reshape(len(P), -1, 3)
+    T = np.asarray(T_camera_table, float)
+    pc = probes @ T[:3, :3].T + T[:3, 3]                        # camera frame
+    z = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(pc[..., 0] / z * intrinsics.fx + intrinsics.cx)
+        v = np.round(pc[..., 1] / z * intrinsics.fy + intrinsics.cy)
+    inside = (z > 0) & np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    ui = np.where(inside, u, 0).astype(np.int64)
+    vi = np.where(inside, v, 0).astype(np.int64)
+    zo = d[vi, ui].astype(np.float64)
+    Tt = np.asarray(T_table_camera, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        obs = np.stack([(ui - intrinsics.cx) / intrinsics.fx * zo, (vi - intrinsics.cy) / intrinsics.fy * zo, zo], -1)
+        height = obs @ Tt[2, :3] + Tt[2, 3]
+        on = inside & np.isfinite(zo) & (zo > 0) & (np.abs(zo - z) <= depth_tol_m) & (height > min_height_m)
+    if exclude is not None:
+        on &= ~np.asarray(exclude, bool)[vi, ui]
+    n_in = inside.sum(axis=1)
+    return np.where(n_in > 0, on.sum(axis=1) / np.maximum(n_in, 1), 0.0)

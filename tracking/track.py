@@ -133,13 +133,22 @@ _RELEASE_DISTANCE_M = 0.08
 #: session time while the tracker still fits; until then the far detection is taken for
 #: something else that looks like a hand, e.g. the face or skin-coloured clutter while the real
 #: hand is hidden behind the object it holds, and the hand is tracked in its tracked region,
-#: :func:`tracking.hand_fallback.mask_near_pose`).
+#: :func:`tracking.hand_fallback.mask_near_pose`). Past ``_JUMP_PERSIST_S`` such a detection
+#: restarts the hand only when the tracked hand no longer fits (its last frame below the lost
+#: confidence or withheld): a face or skin-coloured clutter in view for seconds while the tracked
+#: hand fits the depth at its place is not a reason to move it.
 _PALM_JUMP_M = 0.15
 _JUMP_PERSIST_S = 1.0
 _HAND_SPEED_MAX_M_S = 2.0
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
 #: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
 _ARM_MEMORY_S = 0.5
+#: Plausibility of a fitted hand against the depth ("detect"): a pose with more than this
+#: fraction of the probes past its fingertips on observed surface at the hand's depth
+#: (:func:`tracking.hand_fallback.arm_past_fingertips`; the held object's pixels do not count)
+#: lies on the forearm, not at its end: it is rejected (the frame's hand is withheld and the
+#: tracker goes on from the last accepted pose) instead of being followed up the arm.
+_ARM_PAST_TIPS_MAX = 0.3
 #: Region of interest of the per-frame segmentation (both modes): after a frame that found the
 #: hand (and the object), the next frame is segmented only in the bounding box of their masks
 #: grown by ``_ROI_GROW`` of its size plus ``_ROI_MARGIN`` of the image width on each side, so
@@ -814,7 +823,11 @@ class _SessionTracker:
                 dist = float(np.linalg.norm(det.palm_center_camera - near))
                 dt = max(t_frame - self.t_confident, 0.0)
                 implausible = dist > _HAND_SPEED_MAX_M_S * dt   # faster than a hand moves
-                if implausible and t_frame - self.far_since < _JUMP_PERSIST_S:
+                # a far detection that lasts restarts the hand only once the tracked hand stops
+                # fitting (a frame below the lost confidence, or a withheld one): the face or
+                # clutter in view for seconds does not capture a hand that still fits the depth
+                holding = self.n_lost_run == 0 and self.ht.n_low == 0
+                if implausible and (t_frame - self.far_since < _JUMP_PERSIST_S or holding):
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
                     notes.append(f"hand: detection {dist * 100:.0f} cm "
@@ -878,6 +891,8 @@ class _SessionTracker:
         elif self.arm_last is not None and t_frame - self.arm_last_t <= _ARM_MEMORY_S:
             arm = self.arm_last      # the forearm seen a moment ago (the hand's blob is apart from it now)
         self.ht.arm_point_table = arm
+        before = self.ht.state(), self.ht.n_low
+        obj_now = np.logical_or.reduce(near) if near else None
         if det.ok:
             self.n_no_hand = 0
             hand_reasons = self._track_hand(i, depth, det.mask, frames, notes, palm_table=palm)
@@ -892,6 +907,7 @@ class _SessionTracker:
             hand_reasons = ["no-hand"]
             notes.append(f"hand: {det.reason}")
         reasons += [r for r in hand_reasons if r not in reasons]
+        self._reject_on_forearm(i, depth, obj_now, before, frames, reasons, notes)
         self._withhold_lost_hand(i, frames, reasons, notes)
         self._hand_object_rigidity(i, frames, reasons, notes)
         confident = bool(np.all(np.isfinite(frames.hand[i])))
@@ -911,6 +927,46 @@ class _SessionTracker:
         detector.update_skin(color, det, confident)
         self.palm_prev = palm
         return reasons, notes
+
+    def _reject_on_forearm(self, i: int, depth: np.ndarray, obj_mask: np.ndarray | None,
+                           before: tuple[Any, int], frames: FrameRecords, reasons: list[str],
+                           notes: list[str]) -> None:
+        """Withhold frame ``i``'s hand when the fit lies on the forearm (see ``_ARM_PAST_TIPS_MAX``).
+
+        ``before`` is the hand tracker's state and low-confidence count before this frame: the
+        tracker goes back to it (one more low frame), so the next frame starts from the last
+        accepted pose rather than from the pose that slid up the arm.
+        """
+        x = frames.hand[i]
+        if not np.all(np.isfinite(x)):
+            return
+        import cv2
+
+        from tracking.hand_fallback import arm_past_fingertips
+
+        excl = None
+        if obj_mask is not None and obj_mask.shape == depth.shape:
+            excl = cv2.dilate(obj_mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+        frac = float(arm_past_fingertips(x, self.ht.shape, depth, self.intr, self.T_camera_table,
+                                         self.T_table_camera, exclude=excl)[0])
+        arm = self.ht.arm_point_table
+        if arm is not None and np.all(np.isfinite(arm)) and np.linalg.norm(x[:3] - arm) > 1e-3:
+            # and along the way from the forearm to the palm, whatever the fitted orientation
+            frac = max(frac, float(arm_past_fingertips(x, self.ht.shape, depth, self.intr, self.T_camera_table,
+                                                       self.T_table_camera, exclude=excl,
+                                                       direction_table=x[:3] - arm)[0]))
+        if frac <= _ARM_PAST_TIPS_MAX:
+            return
+        state, n_low = before
+        self.ht.restore(state)
+        self.ht.n_low = n_low + 1
+        frames.hand[i] = np.nan
+        if "re-initialised" in reasons:
+            reasons.remove("re-initialised")
+        if "hand-lost" not in reasons:
+            reasons.append("hand-lost")
+        notes.append(f"hand: the arm goes on past the fitted fingertips ({100 * frac:.0f} % of the probes); "
+                     "fit on the forearm rejected")
 
     def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
         """Median point (table frame) of the detection's forearm pixels (None: no arm in view)."""
