@@ -4,6 +4,9 @@
   no surface past its fingertips; the same hand slid up the forearm (the fit that follows the
   bare forearm) has the arm, and the real hand, there, whichever way its fingers point when the
   probes follow the way from the forearm to the palm; the held object's pixels do not count.
+- ``tracking.track``: a fit that moved onto the forearm (more probes on the surface than the last
+  accepted pose has on the same frame) is withheld and the tracker goes on from the last
+  accepted pose; a fit that did not move there stands;
 - ``tracking.track``: a far detection that lasts past ``_JUMP_PERSIST_S`` does not move a hand
   that still fits the depth at its place (the face or clutter in view for seconds).
 
@@ -28,7 +31,7 @@ from perception.synthetic import T_camera_table_look_at
 from perception.types import Calibration, CameraIntrinsics, Frame, Session
 from tracking.hand_fallback import arm_past_fingertips
 from tracking.hand_model import HandShape, clamp_to_limits, keypoints, neutral_pose
-from tracking.hand_tracker import HandTrackerConfig
+from tracking.hand_tracker import HandStep, HandTracker, HandTrackerConfig
 from tracking.pso import PSOConfig
 from tracking.render import LABEL_HAND, render_color, render_depth
 from tracking.track import TrackConfig, track_session
@@ -98,6 +101,58 @@ def test_excluded_pixels_do_not_count_and_shapes_are_checked() -> None:
         arm_past_fingertips(x[:20], shape, depth, K, T_ct, invert(T_ct))
     with pytest.raises(ValueError, match="arm_past_fingertips"):
         arm_past_fingertips(x, shape, depth[:10], K, T_ct, invert(T_ct))
+
+
+# ---- the tracker withholds a fit that moved onto the forearm
+def _forearm_session(tmp_path: Path) -> tuple[Session, np.ndarray, np.ndarray]:
+    shape, T_ct, x, depth, a = _hand_and_forearm()
+    _, lab = render_depth(K, T_ct, hand_params=x, hand_shape=shape, table=True)
+    color = render_color(K, T_ct, depth, lab)
+
+    def loader(i: int) -> Frame:
+        return Frame(index=i, timestamp_s=i / 30.0, color=color, depth_m=depth.copy())
+
+    s = Session(path=str(tmp_path), format="hoi", n_frames=3, fps=30.0, timestamps_s=(0.0, 1 / 30.0, 2 / 30.0),
+                calibration=Calibration(color=K, depth=K, T_table_camera=invert(T_ct)), loader=loader)
+    return s, x, a
+
+
+def _track_with_frame_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, shift_m: float):  # noqa: ANN202
+    """Track the static hand-and-forearm session from the true pose; frame 1's fit is replaced
+    by the true pose moved ``shift_m`` up the forearm."""
+    s, x, a = _forearm_session(tmp_path)
+    real = HandTracker.update
+    calls: list[int] = []
+
+    def update(self, obs, **kw):  # noqa: ANN001, ANN202
+        calls.append(1)
+        if len(calls) != 2 or self.x is None:
+            return real(self, obs, **kw)
+        moved = x.copy()
+        moved[:3] += shift_m * a
+        self.x_prev, self.x = self.x, moved
+        return HandStep(moved.copy(), 0.9, "ok", "", 0.1, 1)
+
+    monkeypatch.setattr(HandTracker, "update", update)
+    cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=24, n_generations=10), calibrate_frames=0),
+                      init="given", chunk_frames=3)
+    return track_session(s, cfg, initial_hand=x, work_dir=None), x, calls
+
+
+def test_a_fit_moved_up_the_forearm_is_withheld_and_tracking_goes_on_from_the_last_pose(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tr, x, calls = _track_with_frame_1(tmp_path, monkeypatch, 0.15)
+    assert len(calls) >= 3
+    assert not np.all(np.isfinite(tr.hand[1])), tr.reasons[1]
+    assert "fit on the forearm rejected" in tr.reasons[1], tr.reasons[1]
+    assert np.all(np.isfinite(tr.hand[2])), tr.reasons[2]
+    assert np.linalg.norm(tr.hand[2, :3] - x[:3]) < 0.03          # from the last accepted pose, not the arm
+
+
+def test_a_fit_that_stays_at_the_arms_end_stands(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tr, x, _ = _track_with_frame_1(tmp_path, monkeypatch, 0.005)
+    assert np.all(np.isfinite(tr.hand[1])), tr.reasons[1]
+    assert "forearm" not in tr.reasons[1]
 
 
 # ---- a far detection that lasts, while the tracked hand still fits

@@ -147,7 +147,7 @@ def mask_within_reach(mask: np.ndarray, params: np.ndarray, shape: HandShape, de
 def arm_past_fingertips(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
                         T_camera_table: np.ndarray, T_table_camera: np.ndarray, *,
                         exclude: np.ndarray | None = None, direction_table: np.ndarray | None = None,
-                        offsets_m: tuple[float, ...] = (0.0, 0.02, 0.04, 0.06),
+                        offsets_m: tuple[float, ...] = (0.04, 0.06, 0.08, 0.10),
                         across_m: float = 0.015, depth_tol_m: float = 0.04,
                         min_height_m: float = 0.02) -> np.ndarray:
     """Fraction of probe points past the hand's fingertips that lie on observed surface.

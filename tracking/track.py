@@ -134,12 +134,14 @@ _RELEASE_DISTANCE_M = 0.08
 #: something else that looks like a hand, e.g. the face or skin-coloured clutter while the real
 #: hand is hidden behind the object it holds, and the hand is tracked in its tracked region,
 #: :func:`tracking.hand_fallback.mask_near_pose`). Past ``_JUMP_PERSIST_S`` such a detection
-#: restarts the hand only when the tracked hand no longer fits (its last frame below the lost
-#: confidence or withheld): a face or skin-coloured clutter in view for seconds while the tracked
-#: hand fits the depth at its place is not a reason to move it.
+#: restarts the hand only when the tracked hand no longer fits as well as the session's hand does
+#: (its last frame below ``_HOLD_RELATIVE`` times the hand tracker's running reference
+#: confidence, below the lost confidence, or withheld): a face or skin-coloured clutter in view for seconds while the
+#: tracked hand fits the depth at its place is not a reason to move it.
 _PALM_JUMP_M = 0.15
 _JUMP_PERSIST_S = 1.0
 _HAND_SPEED_MAX_M_S = 2.0
+_HOLD_RELATIVE = 0.8
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
 #: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
 _ARM_MEMORY_S = 0.5
@@ -149,6 +151,15 @@ _ARM_MEMORY_S = 0.5
 #: lies on the forearm, not at its end: it is rejected (the frame's hand is withheld and the
 #: tracker goes on from the last accepted pose) instead of being followed up the arm.
 _ARM_PAST_TIPS_MAX = 0.3
+#: ... probed also along the way from the detector's forearm point to the palm when that point is
+#: at least this far from the fitted palm (metres).
+_ARM_POINT_MIN_M = 0.15
+#: ... and only when the last accepted pose has at least this fraction fewer probes on the surface
+#: on the same frame.
+_ARM_PAST_TIPS_MARGIN = 0.25
+#: ... the reference being the last reported hand pose while it is at most this old (seconds of
+#: session time; the tracker then goes on from it).
+_GOOD_MEMORY_S = 1.0
 #: Region of interest of the per-frame segmentation (both modes): after a frame that found the
 #: hand (and the object), the next frame is segmented only in the bounding box of their masks
 #: grown by ``_ROI_GROW`` of its size plus ``_ROI_MARGIN`` of the image width on each side, so
@@ -457,6 +468,9 @@ class _SessionTracker:
         self.detector: SessionHandDetector | None = None
         self.cand_cfg = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
         self._reset_carry()
+        self.x_good: np.ndarray | None = None
+        self.t_good = -np.inf
+        self.conf_last = 0.0              # the last frame's reported hand confidence ("detect")
         self.detect_ms: list[float] = []
         self.refiner = None
         if cfg.colour_refine and not self.detect:
@@ -567,6 +581,8 @@ class _SessionTracker:
         self.roi = None   # the chunk's first frame is segmented whole (resumed == uninterrupted)
         self.obj_mask_prev = None   # not carried in chunk files: dropped at every chunk start alike
         self.arm_last, self.arm_last_t = None, -np.inf
+        self.x_good, self.t_good = None, -np.inf   # the last reported hand pose and its time ("detect")
+        self.conf_last = 0.0
         self.support_hull = None
 
     def _frame_roi(self, i: int) -> tuple[int, int, int, int] | None:
@@ -824,9 +840,11 @@ class _SessionTracker:
                 dt = max(t_frame - self.t_confident, 0.0)
                 implausible = dist > _HAND_SPEED_MAX_M_S * dt   # faster than a hand moves
                 # a far detection that lasts restarts the hand only once the tracked hand stops
-                # fitting (a frame below the lost confidence, or a withheld one): the face or
+                # fitting about as well as the session's hand does (its last frame below
+                # _HOLD_RELATIVE of the running reference confidence, or lost, or withheld): the face or
                 # clutter in view for seconds does not capture a hand that still fits the depth
-                holding = self.n_lost_run == 0 and self.ht.n_low == 0
+                holding = (self.n_lost_run == 0 and self.ht.n_low == 0 and self.ht.conf_ref is not None
+                           and self.conf_last >= _HOLD_RELATIVE * self.ht.conf_ref)
                 if implausible and (t_frame - self.far_since < _JUMP_PERSIST_S or holding):
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
@@ -907,7 +925,7 @@ class _SessionTracker:
             hand_reasons = ["no-hand"]
             notes.append(f"hand: {det.reason}")
         reasons += [r for r in hand_reasons if r not in reasons]
-        self._reject_on_forearm(i, depth, obj_now, before, frames, reasons, notes)
+        self._reject_on_forearm(i, t_frame, depth, obj_now, before, frames, reasons, notes)
         self._withhold_lost_hand(i, frames, reasons, notes)
         self._hand_object_rigidity(i, frames, reasons, notes)
         confident = bool(np.all(np.isfinite(frames.hand[i])))
@@ -915,6 +933,8 @@ class _SessionTracker:
         self.n_lost_run = 0 if confident else self.n_lost_run + 1
         if confident:
             self.t_confident = float(frame.timestamp_s)
+            self.x_good, self.t_good = frames.hand[i].copy(), t_frame
+        self.conf_last = float(frames.hand_confidence[i]) if confident else 0.0
         if confident and self.ht.x is not None:
             # the next frame's hint is the tracked palm (the fitted hand), not the detection's
             # palm: a detection that slid up the forearm does not carry the hint with it
@@ -928,17 +948,25 @@ class _SessionTracker:
         self.palm_prev = palm
         return reasons, notes
 
-    def _reject_on_forearm(self, i: int, depth: np.ndarray, obj_mask: np.ndarray | None,
+    def _reject_on_forearm(self, i: int, t_frame: float, depth: np.ndarray, obj_mask: np.ndarray | None,
                            before: tuple[Any, int], frames: FrameRecords, reasons: list[str],
                            notes: list[str]) -> None:
-        """Withhold frame ``i``'s hand when the fit lies on the forearm (see ``_ARM_PAST_TIPS_MAX``).
+        """Withhold frame ``i``'s hand when the fit moved onto the forearm (see ``_ARM_PAST_TIPS_MAX``).
 
-        ``before`` is the hand tracker's state and low-confidence count before this frame: the
-        tracker goes back to it (one more low frame), so the next frame starts from the last
-        accepted pose rather than from the pose that slid up the arm.
+        ``before`` is the hand tracker's state and low-confidence count before this frame. The
+        reference is the last reported pose when it is at most ``_GOOD_MEMORY_S`` old, else the
+        tracker's pose before this frame. The fit is rejected when more of its probes than
+        ``_ARM_PAST_TIPS_MAX`` are on the surface and at least ``_ARM_PAST_TIPS_MARGIN`` more than
+        those of the reference on this same frame: the fit went where the arm goes on past its
+        fingertips, the reference did not (surface that lies behind both, a torso just behind the
+        fingers, is not the fit's doing). The tracker goes back to ``before`` (one more low frame)
+        with the reference as its pose, so the next frame starts from the last reported pose
+        rather than from the pose that slid up the arm.
         """
         x = frames.hand[i]
-        if not np.all(np.isfinite(x)):
+        state, n_low = before
+        ref = self.x_good if self.x_good is not None and t_frame - self.t_good <= _GOOD_MEMORY_S else state.x
+        if not np.all(np.isfinite(x)) or ref is None:
             return
         import cv2
 
@@ -947,26 +975,36 @@ class _SessionTracker:
         excl = None
         if obj_mask is not None and obj_mask.shape == depth.shape:
             excl = cv2.dilate(obj_mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
-        frac = float(arm_past_fingertips(x, self.ht.shape, depth, self.intr, self.T_camera_table,
-                                         self.T_table_camera, exclude=excl)[0])
+        both = np.stack([x, ref])
+
+        def probe(direction: np.ndarray | None, k: int | None = None) -> np.ndarray:
+            pts = both if k is None else both[k:k + 1]
+            return arm_past_fingertips(pts, self.ht.shape, depth, self.intr, self.T_camera_table,
+                                       self.T_table_camera, exclude=excl, direction_table=direction)
+
+        f_new, f_old = (float(v) for v in probe(None))
         arm = self.ht.arm_point_table
-        if arm is not None and np.all(np.isfinite(arm)) and np.linalg.norm(x[:3] - arm) > 1e-3:
-            # and along the way from the forearm to the palm, whatever the fitted orientation
-            frac = max(frac, float(arm_past_fingertips(x, self.ht.shape, depth, self.intr, self.T_camera_table,
-                                                       self.T_table_camera, exclude=excl,
-                                                       direction_table=x[:3] - arm)[0]))
-        if frac <= _ARM_PAST_TIPS_MAX:
+        if arm is not None and np.all(np.isfinite(arm)) and min(np.linalg.norm(x[:3] - arm),
+                                                                np.linalg.norm(ref[:3] - arm)) >= _ARM_POINT_MIN_M:
+            # and along the way from the forearm to each palm, whatever the fitted orientation
+            # (a forearm point near the palm, the wrist's pixels, gives no direction)
+            d_new = float(probe(x[:3] - arm, 0)[0])
+            d_old = float(probe(ref[:3] - arm, 1)[0])
+            if d_new - d_old > f_new - f_old:
+                f_new, f_old = d_new, d_old
+        if f_new <= _ARM_PAST_TIPS_MAX or f_new - f_old < _ARM_PAST_TIPS_MARGIN:
             return
-        state, n_low = before
         self.ht.restore(state)
         self.ht.n_low = n_low + 1
+        if ref is not state.x:
+            self.ht.x, self.ht.x_prev = ref.copy(), None
         frames.hand[i] = np.nan
         if "re-initialised" in reasons:
             reasons.remove("re-initialised")
         if "hand-lost" not in reasons:
             reasons.append("hand-lost")
-        notes.append(f"hand: the arm goes on past the fitted fingertips ({100 * frac:.0f} % of the probes); "
-                     "fit on the forearm rejected")
+        notes.append(f"hand: the arm goes on past the fitted fingertips ({100 * f_new:.0f} % of the probes, "
+                     f"{100 * f_old:.0f} % for the last reported pose); fit on the forearm rejected")
 
     def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
         """Median point (table frame) of the detection's forearm pixels (None: no arm in view)."""
