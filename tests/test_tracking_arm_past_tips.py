@@ -7,6 +7,8 @@
 - ``tracking.track``: a fit that moved onto the forearm (more probes on the surface than the last
   accepted pose has on the same frame) is withheld and the tracker goes on from the last
   accepted pose; a fit that did not move there stands;
+- :func:`tracking.hand_fallback.surface_around`: a hand above the table stands out in depth; a
+  pose on a surface at its own depth (a pose left on the torso) does not;
 - ``tracking.track``: a far detection that lasts past ``_JUMP_PERSIST_S`` does not move a hand
   that still fits the depth at its place (the face or clutter in view for seconds).
 
@@ -29,7 +31,7 @@ from perception.geometry import project_points
 from perception.se3 import invert
 from perception.synthetic import T_camera_table_look_at
 from perception.types import Calibration, CameraIntrinsics, Frame, Session
-from tracking.hand_fallback import arm_past_fingertips
+from tracking.hand_fallback import arm_past_fingertips, surface_around
 from tracking.hand_model import HandShape, clamp_to_limits, keypoints, neutral_pose
 from tracking.hand_tracker import HandStep, HandTracker, HandTrackerConfig
 from tracking.pso import PSOConfig
@@ -101,6 +103,25 @@ def test_excluded_pixels_do_not_count_and_shapes_are_checked() -> None:
         arm_past_fingertips(x[:20], shape, depth, K, T_ct, invert(T_ct))
     with pytest.raises(ValueError, match="arm_past_fingertips"):
         arm_past_fingertips(x, shape, depth[:10], K, T_ct, invert(T_ct))
+
+
+def test_a_hand_above_the_table_stands_out_and_one_on_a_wall_does_not() -> None:
+    shape = HandShape.default()
+    T_ct = T_camera_table()
+    x = neutral_pose((0.0, 0.0, 0.06), (1.0, 0.0, 0.0, 0.0))
+    depth, lab = render_depth(K, T_ct, hand_params=x, hand_shape=shape, table=True)
+    depth = depth.astype(np.float32)
+    free = surface_around(x, shape, depth, K, T_ct, invert(T_ct))
+    assert free <= 0.1
+    hand = lab == LABEL_HAND
+    z_hand = float(np.median(depth[hand]))
+    wall = np.where(hand, depth, z_hand + 0.01).astype(np.float32)     # a surface 1 cm behind the hand
+    assert surface_around(x, shape, wall, K, T_ct, invert(T_ct)) >= 0.8
+    assert surface_around(x, shape, wall, K, T_ct, invert(T_ct), exclude=np.ones(wall.shape, bool)) == 0.0
+    with pytest.raises(ValueError, match="surface_around"):
+        surface_around(x, shape, depth[:10], K, T_ct, invert(T_ct))
+    with pytest.raises(ValueError, match="surface_around"):
+        surface_around(x, shape, depth, K, T_ct, invert(T_ct), ring_px=(5, 5))
 
 
 # ---- the tracker withholds a fit that moved onto the forearm

@@ -15,7 +15,10 @@ confidence decides whether the pose stands (failure is still data).
 :func:`arm_past_fingertips` is a plausibility check of a fitted pose against the depth: the hand
 is the free end of the arm, so a fit whose fingers point along observed surface that goes on past
 the fingertips at the hand's depth (the bare or sleeved forearm, the real hand further along it)
-has slid up the arm, wherever its confidence says it fits.
+has slid up the arm, wherever its confidence says it fits. :func:`surface_around` says how much
+of a ring around the fitted hand's silhouette is observed surface at the hand's depth: a hand in
+the air, on an object or over the table stands out in depth; a pose fitted on the torso or another
+large surface does not.
 
 Conventions
 -----------
@@ -33,7 +36,7 @@ from perception.types import CameraIntrinsics
 from tracking.hand_model import HandShape, forward_kinematics, keypoints
 from tracking.objective import render_spheres
 
-__all__ = ["arm_past_fingertips", "mask_near_pose", "mask_within_reach"]
+__all__ = ["arm_past_fingertips", "mask_near_pose", "mask_within_reach", "surface_around"]
 
 
 def mask_near_pose(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
@@ -236,3 +239,71 @@ def arm_past_fingertips(params: np.ndarray, shape: HandShape, depth_m: np.ndarra
         on &= ~np.asarray(exclude, bool)[vi, ui]
     n_in = inside.sum(axis=1)
     return np.where(n_in > 0, on.sum(axis=1) / np.maximum(n_in, 1), 0.0)
+
+
+def surface_around(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                   T_camera_table: np.ndarray, T_table_camera: np.ndarray, *, exclude: np.ndarray | None = None,
+                   ring_px: tuple[int, int] = (3, 9), depth_tol_m: float = 0.03,
+                   min_height_m: float = 0.02) -> float:
+    """Fraction of a ring around the hand's silhouette that is observed surface at its depth.
+
+    The ring is the model's silhouette (:func:`tracking.objective.render_spheres`) grown by
+    ``ring_px[1]`` pixels less the silhouette grown by ``ring_px[0]``. A ring pixel counts as
+    surface when its depth is valid and within the model's depth range widened by
+    ``depth_tol_m``, its 3-D point is more than ``min_height_m`` above the table (z = 0) and it
+    is not in ``exclude`` (the held object). The forearm meets a real hand's wrist (a part of
+    the ring); a pose fitted on the torso or a wall is surrounded by it.
+
+    Parameters
+    ----------
+    params : ndarray, shape (27,)
+        Hand parameters, table frame.
+    shape : HandShape
+    depth_m : ndarray, float32, shape (H, W)
+        Depth registered to ``intrinsics`` (metres, NaN invalid).
+    intrinsics : CameraIntrinsics
+    T_camera_table, T_table_camera : ndarray, shape (4, 4)
+    exclude : ndarray, bool, shape (H, W), optional
+    ring_px : tuple of int
+        Inner and outer growth of the silhouette (pixels), inner < outer.
+    depth_tol_m, min_height_m : float
+        See above (metres).
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 when the model is out of view.
+    """
+    d = np.asarray(depth_m, np.float32)
+    H, W = intrinsics.height, intrinsics.width
+    if d.shape != (H, W) or (exclude is not None and np.shape(exclude) != (H, W)):
+        raise ValueError(f"surface_around: expected depth (and exclude) of shape {(H, W)}, got {d.shape}")
+    r0, r1 = int(ring_px[0]), int(ring_px[1])
+    if not 0 <= r0 < r1:
+        raise ValueError(f"surface_around: expected ring_px (inner, outer) with 0 <= inner < outer, got {ring_px}")
+    c, r = forward_kinematics(np.asarray(params, float)[None], shape)
+    model = render_spheres(c, r, intrinsics, np.asarray(T_camera_table, float))[0]
+    sil = np.isfinite(model)
+    if not sil.any():
+        return 0.0
+    u8 = sil.astype(np.uint8)
+
+    def grow(k: int) -> np.ndarray:
+        if k == 0:
+            return sil
+        return cv2.dilate(u8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))).astype(bool)
+
+    ring = grow(r1) & ~grow(r0)
+    if exclude is not None:
+        ring &= ~np.asarray(exclude, bool)
+    vs, us = np.nonzero(ring)
+    if len(vs) == 0:
+        return 0.0
+    lo, hi = float(np.min(model[sil])) - depth_tol_m, float(np.max(model[sil])) + depth_tol_m
+    z = d[vs, us].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        P = np.stack([(us - intrinsics.cx) / intrinsics.fx * z, (vs - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
+        Tt = np.asarray(T_table_camera, float)
+        height = P @ Tt[2, :3] + Tt[2, 3]
+        on = np.isfinite(z) & (z > lo) & (z < hi) & (height > min_height_m)
+    return float(on.mean())

@@ -134,14 +134,15 @@ _RELEASE_DISTANCE_M = 0.08
 #: something else that looks like a hand, e.g. the face or skin-coloured clutter while the real
 #: hand is hidden behind the object it holds, and the hand is tracked in its tracked region,
 #: :func:`tracking.hand_fallback.mask_near_pose`). Past ``_JUMP_PERSIST_S`` such a detection
-#: restarts the hand only when the tracked hand no longer fits as well as the session's hand does
-#: (its last frame below ``_HOLD_RELATIVE`` times the hand tracker's running reference
-#: confidence, below the lost confidence, or withheld): a face or skin-coloured clutter in view for seconds while the
-#: tracked hand fits the depth at its place is not a reason to move it.
+#: restarts the hand only when the tracked hand no longer fits (its last frame below the lost
+#: confidence, or withheld) or is embedded in a surface (more than ``_SURROUNDED_MAX`` of a ring
+#: around its silhouette at its depth, :func:`tracking.hand_fallback.surface_around`: a pose left
+#: on the torso): a face or skin-coloured clutter in view for seconds while the tracked hand fits
+#: the depth at its place is not a reason to move it.
 _PALM_JUMP_M = 0.15
 _JUMP_PERSIST_S = 1.0
 _HAND_SPEED_MAX_M_S = 2.0
-_HOLD_RELATIVE = 0.8
+_SURROUNDED_MAX = 0.5
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
 #: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
 _ARM_MEMORY_S = 0.5
@@ -470,7 +471,6 @@ class _SessionTracker:
         self._reset_carry()
         self.x_good: np.ndarray | None = None
         self.t_good = -np.inf
-        self.conf_last = 0.0              # the last frame's reported hand confidence ("detect")
         self.detect_ms: list[float] = []
         self.refiner = None
         if cfg.colour_refine and not self.detect:
@@ -582,7 +582,6 @@ class _SessionTracker:
         self.obj_mask_prev = None   # not carried in chunk files: dropped at every chunk start alike
         self.arm_last, self.arm_last_t = None, -np.inf
         self.x_good, self.t_good = None, -np.inf   # the last reported hand pose and its time ("detect")
-        self.conf_last = 0.0
         self.support_hull = None
 
     def _frame_roi(self, i: int) -> tuple[int, int, int, int] | None:
@@ -840,11 +839,10 @@ class _SessionTracker:
                 dt = max(t_frame - self.t_confident, 0.0)
                 implausible = dist > _HAND_SPEED_MAX_M_S * dt   # faster than a hand moves
                 # a far detection that lasts restarts the hand only once the tracked hand stops
-                # fitting about as well as the session's hand does (its last frame below
-                # _HOLD_RELATIVE of the running reference confidence, or lost, or withheld): the face or
-                # clutter in view for seconds does not capture a hand that still fits the depth
-                holding = (self.n_lost_run == 0 and self.ht.n_low == 0 and self.ht.conf_ref is not None
-                           and self.conf_last >= _HOLD_RELATIVE * self.ht.conf_ref)
+                # fitting (its last frame lost or withheld) or no longer stands out in depth
+                # (_stands_out): the face or clutter in view for seconds does not capture a
+                # hand that still fits the depth
+                holding = self.n_lost_run == 0 and self.ht.n_low == 0 and self._stands_out(depth)
                 if implausible and (t_frame - self.far_since < _JUMP_PERSIST_S or holding):
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
@@ -934,7 +932,6 @@ class _SessionTracker:
         if confident:
             self.t_confident = float(frame.timestamp_s)
             self.x_good, self.t_good = frames.hand[i].copy(), t_frame
-        self.conf_last = float(frames.hand_confidence[i]) if confident else 0.0
         if confident and self.ht.x is not None:
             # the next frame's hint is the tracked palm (the fitted hand), not the detection's
             # palm: a detection that slid up the forearm does not carry the hint with it
@@ -947,6 +944,15 @@ class _SessionTracker:
         detector.update_skin(color, det, confident)
         self.palm_prev = palm
         return reasons, notes
+
+    def _stands_out(self, depth: np.ndarray) -> bool:
+        """Whether the tracked hand stands out in depth (see ``_SURROUNDED_MAX``)."""
+        from tracking.hand_fallback import surface_around
+
+        excl = self.obj_mask_prev if self.obj_mask_prev is not None and self.obj_mask_prev.shape == depth.shape \
+            else None
+        return surface_around(self.ht.x, self.ht.shape, depth, self.intr, self.T_camera_table,  # type: ignore[arg-type]
+                              self.T_table_camera, exclude=excl) <= _SURROUNDED_MAX
 
     def _reject_on_forearm(self, i: int, t_frame: float, depth: np.ndarray, obj_mask: np.ndarray | None,
                            before: tuple[Any, int], frames: FrameRecords, reasons: list[str],
