@@ -21,6 +21,7 @@ from tracking.objective import HandObjective, make_observation
 from tracking.pso import PSOConfig
 from tracking.render import LABEL_HAND, render_color, render_depth
 from tracking.working import (
+    expand_mask,
     reduce_color,
     reduce_depth,
     scale_intrinsics,
@@ -176,6 +177,78 @@ def test_track_session_works_at_the_working_resolution(tmp_path: Path, monkeypat
     assert shapes and all(a == want and b == want for a, b in shapes), shapes
     err = np.linalg.norm(keypoints(tr.hand) - keypoints(hands), axis=2).mean(axis=1)
     assert np.all(err < 0.015), err
+
+
+def test_expand_mask_covers_each_working_pixels_block() -> None:
+    m = np.zeros((3, 4), bool)
+    m[1, 2] = True
+    m[2, 3] = True
+    out = expand_mask(m, 2, (7, 9))     # sizes not divisible by k: the last row / column repeats
+    assert out.shape == (7, 9)
+    want = np.zeros((7, 9), bool)
+    want[2:4, 4:6] = True
+    want[4:7, 6:9] = True
+    np.testing.assert_array_equal(out, want)
+    # reducing the expanded mask by block sampling gives the working mask back
+    np.testing.assert_array_equal(reduce_depth(out.astype(np.float32), 2).astype(bool), m)
+    assert expand_mask(None, 2, (7, 9)) is None
+    with pytest.raises(ValueError, match="expand_mask"):
+        expand_mask(np.zeros((4, 4), bool), 2, (7, 9))
+
+
+def _first_object_session(tmp_path: Path, name: str, x: float, y: float, yaw: float,
+                          n: int = 2) -> tuple[Session, np.ndarray, np.ndarray]:
+    """A 640x480 session (the tracker's own renderer): the object resting, the hand apart."""
+    from tracking.objects import load_object
+
+    obj = load_object(name)
+    hands = np.asarray([_hand(t) for t in range(n)])
+    pose = obj.rest_T_table_object(x, y, yaw)
+    T_ct = invert(T_TABLE_CAMERA)
+
+    def loader(i: int) -> Frame:
+        d, lab = render_depth(K640, T_ct, hand_params=hands[i], obj=obj, T_table_object=pose, table=True)
+        return Frame(index=i, timestamp_s=i / 30.0, color=render_color(K640, T_ct, d, lab), depth_m=d.astype(np.float32))
+
+    s = Session(path=str(tmp_path), format="hoi", n_frames=n, fps=30.0, timestamps_s=tuple(i / 30.0 for i in range(n)),
+                calibration=Calibration(color=K640, depth=K640, T_table_camera=T_TABLE_CAMERA), loader=loader)
+    return s, hands, pose
+
+
+def test_first_object_is_classified_on_the_input_frame_while_tracking_at_the_working_resolution(
+        tmp_path: Path, monkeypatch) -> None:
+    """A cup whose 320x240 reduction no model accepts (its cluster there is "unknown") is classified
+    as at full resolution: the one-off classification sees the 640x480 frame, once; every per-frame
+    stage (object candidates, hand objective) stays at 320x240, and the classified pose is the
+    full-resolution one (metres, table frame)."""
+    import tracking.track as tt
+
+    calls: list[tuple[int, int]] = []
+    orig_cands = tt.object_candidates
+
+    def cands_spy(depth, intrinsics, *a, **kw):  # noqa: ANN001, ANN002, ANN003, ANN202
+        calls.append(depth.shape)
+        assert (intrinsics.height, intrinsics.width) == depth.shape
+        return orig_cands(depth, intrinsics, *a, **kw)
+
+    monkeypatch.setattr(tt, "object_candidates", cands_spy)
+    out, shapes = {}, {}
+    for work in (320, None):
+        calls.clear()
+        s, hands, pose = _first_object_session(tmp_path / f"s{work}", "cup", 0.25, 0.15, 0.5)
+        cfg = tt.TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=6)), init="given",
+                             work_width_px=work)
+        tr = tt.track_session(s, cfg, initial_hand=hands[0], work_dir=tmp_path / f"w{work}")
+        out[work] = tr
+        shapes[work] = sorted(calls)
+    assert out[None].obj_class == "cup"
+    assert out[320].obj_class == out[None].obj_class
+    # per frame at 320x240, the input frame once (the first object)
+    assert shapes[320] == [(240, 320)] * len(hands) + [(480, 640)], shapes
+    assert shapes[None] == [(480, 640)] * len(hands), shapes
+    for tr in out.values():
+        assert np.linalg.norm(tr.T_table_object[0][:3, 3] - pose[:3, 3]) < 0.01
+    np.testing.assert_allclose(out[320].T_table_object[0][:3, 3], out[None].T_table_object[0][:3, 3], atol=0.005)
 
 
 def test_work_width_is_validated() -> None:

@@ -114,6 +114,7 @@ from tracking.types import (
     TrackingError,
 )
 from tracking.working import (
+    expand_mask,
     reduce_color,
     reduce_depth,
     scale_roi,
@@ -889,11 +890,12 @@ class _SessionTracker:
         if self.support_hull is None and self.cand_cfg.require_support:
             # the table does not move: its hull is found on the chunk's first frame and reused
             self.support_hull = table_support_hull(depth, self.intr, self.T_table_camera, self.cand_cfg)
+        exclude = (det.mask | det.arm_mask) if det.ok else fallback
         cands = object_candidates(depth, self.intr, self.T_table_camera,
-                                  exclude_mask=(det.mask | det.arm_mask) if det.ok else fallback,
+                                  exclude_mask=exclude,
                                   color=frame.color, hand_point_table=palm, config=self.cand_cfg,
                                   roi=roi, support_hull_xy=self.support_hull)
-        reasons = self._track_object_detect(i, cands, palm, frames, notes)
+        reasons = self._track_object_detect(i, cands, palm, frames, notes, exclude=exclude)
         near = [c.mask for c in cands if self.obj_centre is not None
                 and np.linalg.norm(c.centroid_table - self.obj_centre) <= _ASSOCIATION_RADIUS_M]
         self._next_roi(roi, det.mask if det.ok else None, np.logical_or.reduce(near) if near else None)
@@ -966,8 +968,48 @@ class _SessionTracker:
         touching = [c for c in tall if c.touches_exclusion]
         return (touching or tall or [None])[0]
 
+    def _first_candidates_full(self, i: int, exclude: np.ndarray | None,
+                               palm: np.ndarray | None) -> list[ObjectCandidate]:
+        """The plausible first objects of frame ``i`` found on the input (full-resolution) frame.
+
+        The one-off first-object classification looks at the input's detail (a 640x480 frame's
+        mug handle and rim, which the working resolution blurs into clusters that no model
+        accepts) while every per-frame stage stays at the working resolution: the frame is
+        decoded again, its candidates found with the input camera (``session.calibration``) and
+        the working exclusion mask (hand and arm) expanded to input pixels
+        (:func:`tracking.working.expand_mask`); the support hull and the points are in the table
+        frame (metres), so the candidates' points, boxes and the classified pose need no scaling.
+        Empty: none plausible (the caller keeps the working-resolution ones).
+
+        Parameters
+        ----------
+        i : int
+            Frame index.
+        exclude : ndarray (h, w) bool or None
+            This frame's exclusion mask in working pixels.
+        palm : ndarray (3,) or None
+            Detected palm, table frame (metres).
+
+        Returns
+        -------
+        list of ObjectCandidate
+            :func:`tracking.object_select.plausible_first_objects` of the input frame's candidates.
+        """
+        from tracking.object_select import library_extents, plausible_first_objects
+
+        frame = self.session[i]
+        depth = _registered_depth(frame, self.session.calibration)  # type: ignore[arg-type]
+        intr, _ = _camera(self.session.calibration, self.session.path)
+        mask = expand_mask(exclude, self.work_k, depth.shape[:2])
+        cands = object_candidates(depth, intr, self.T_table_camera, exclude_mask=mask, color=frame.color,
+                                  hand_point_table=palm, config=self.cand_cfg, roi=None,
+                                  support_hull_xy=self.support_hull)
+        return plausible_first_objects(cands, library_extents(self.library.models.values()),
+                                       min_points=self.cfg.object.min_points)
+
     def _track_object_detect(self, i: int, cands: list[ObjectCandidate], palm: np.ndarray | None,
-                             frames: FrameRecords, notes: list[str]) -> list[str]:
+                             frames: FrameRecords, notes: list[str],
+                             exclude: np.ndarray | None = None) -> list[str]:
         cfg = self.cfg
         held = (palm is not None and self.palm_prev is not None and self.obj_centre is not None
                 and np.linalg.norm(self.palm_prev - self.obj_centre) <= _GRASP_RADIUS_M)
@@ -995,7 +1037,10 @@ class _SessionTracker:
         if self.ot is None:
             assert first is not None
             from tracking.object_select import classify_first_object
-            first, res = classify_first_object(self._first_ranked, self.library, ClassifyConfig(registration=cfg.object),
+            ranked = self._first_ranked
+            if self.work_k > 1:   # the one-off classification sees the input frame (full resolution)
+                ranked = self._first_candidates_full(i, exclude, palm) or ranked
+            first, res = classify_first_object(ranked, self.library, ClassifyConfig(registration=cfg.object),
                                                camera_centre_table=self.cam_centre)
             pts = first.points_table
             self.obj_name = None if res.is_unknown else res.name

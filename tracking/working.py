@@ -110,3 +110,39 @@ def scale_roi(roi: tuple[int, int, int, int] | None, k: int) -> tuple[int, int, 
     x0, y0 = x // k, y // k
     x1, y1 = -(-(x + w) // k), -(-(y + h) // k)
     return x0, y0, max(x1 - x0, 1), max(y1 - y0, 1)
+
+
+def expand_mask(mask: np.ndarray | None, k: int, shape: tuple[int, int]) -> np.ndarray | None:
+    """A working-pixel mask (h, w) as an input-pixel mask of ``shape`` (H, W).
+
+    Working pixel ``(j, i)`` covers the input block ``[k*j, k*j + k) x [k*i, k*i + k)`` (the
+    block its colour averages); the input rows and columns past ``k * h`` / ``k * w`` (a size not
+    divisible by ``k``) repeat the last working row / column.
+
+    Parameters
+    ----------
+    mask : ndarray (h, w) bool or None
+        ``h == H // k``, ``w == W // k``; None is returned as None.
+    k : int
+        Reduction factor (1: ``mask`` itself, its shape checked).
+    shape : tuple of int
+        Input ``(H, W)``.
+
+    Returns
+    -------
+    ndarray (H, W) bool or None
+    """
+    if mask is None:
+        return None
+    k = int(k)
+    H, W = int(shape[0]), int(shape[1])
+    m = np.asarray(mask, bool)
+    if m.shape != (H // k, W // k):
+        raise ValueError(f"expand_mask: expected a ({H // k}, {W // k}) mask for input {H}x{W} and k={k}, "
+                         f"got {m.shape}")
+    if k == 1:
+        return m
+    out = np.repeat(np.repeat(m, k, axis=0), k, axis=1)
+    if out.shape != (H, W):
+        out = np.pad(out, ((0, H - out.shape[0]), (0, W - out.shape[1])), mode="edge")
+    return out
