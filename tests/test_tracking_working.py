@@ -251,6 +251,35 @@ def test_first_object_is_classified_on_the_input_frame_while_tracking_at_the_wor
     np.testing.assert_allclose(out[320].T_table_object[0][:3, 3], out[None].T_table_object[0][:3, 3], atol=0.005)
 
 
+def test_colour_segmentation_classifies_the_first_object_on_the_input_frame(tmp_path: Path, monkeypatch) -> None:
+    """``"colour"``: the first object's points for the one-off classification come from the 640x480
+    frame segmented once; every other segmentation is at 320x240; the class is the full-resolution one."""
+    import tracking.track as tt
+
+    calls: list[tuple[int, int]] = []
+    orig_seg = tt.segment_frame
+
+    def seg_spy(frame, calibration, *a, **kw):  # noqa: ANN001, ANN002, ANN003, ANN202
+        calls.append(frame.depth_m.shape)
+        return orig_seg(frame, calibration, *a, **kw)
+
+    monkeypatch.setattr(tt, "segment_frame", seg_spy)
+    out, shapes = {}, {}
+    for work in (320, None):
+        calls.clear()
+        s, hands, pose = _first_object_session(tmp_path / f"s{work}", "mug", 0.30, 0.08, 2.0)
+        cfg = tt.TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=6)), init="given",
+                             work_width_px=work, segmentation="colour")
+        out[work] = tt.track_session(s, cfg, initial_hand=hands[0], work_dir=tmp_path / f"w{work}")
+        shapes[work] = sorted(calls)
+    assert out[320].obj_class == out[None].obj_class == "mug"
+    assert shapes[320] == [(240, 320)] * len(hands) + [(480, 640)], shapes
+    assert shapes[None] == [(480, 640)] * len(hands), shapes
+    for tr in out.values():   # the mug's first fit (colour path: about 12 mm off at either resolution)
+        assert np.linalg.norm(tr.T_table_object[0][:3, 3] - pose[:3, 3]) < 0.02
+    np.testing.assert_allclose(out[320].T_table_object[0][:3, 3], out[None].T_table_object[0][:3, 3], atol=0.005)
+
+
 def test_work_width_is_validated() -> None:
     from tracking.track import TrackConfig
 

@@ -451,13 +451,9 @@ class _SessionTracker:
         self.T_table_camera = np.asarray(self.calibration.T_table_camera, float)
         self.cam_centre = self.T_table_camera[:3, 3]
         self.detect = cfg.segmentation == "detect"
-        kernel = cfg.morph_kernel_px if cfg.morph_kernel_px is not None else (1 if self.intr.width <= 400 else 3)
         self.main_min_px = SkinConfig().min_area_px
         self.split = cfg.hand_part_radius_m > 0
-        self.seg_cfg = SegmentationConfig(
-            morph_kernel_px=int(kernel),
-            skin=SkinConfig(min_area_px=int(cfg.hand_part_min_px), max_components=16) if self.split
-            else SkinConfig())
+        self.seg_cfg = self._segmentation_config(self.intr.width)
         self.plane: Any = None
         self.ht = HandTracker(shape, cfg.hand)
         self._library: ObjectLibrary | None = None
@@ -481,6 +477,15 @@ class _SessionTracker:
         self.roi: tuple[int, int, int, int] | None = None   # next frame's segmentation region
         self.support_hull: np.ndarray | None = None             # table hull ("detect"; once per chunk)
         self.n_full_frames = 0                                 # frames segmented whole (diagnostics)
+
+    def _segmentation_config(self, width: int) -> SegmentationConfig:
+        """The ``"colour"`` segmentation's configuration for frames ``width`` pixels wide."""
+        cfg = self.cfg
+        kernel = cfg.morph_kernel_px if cfg.morph_kernel_px is not None else (1 if int(width) <= 400 else 3)
+        return SegmentationConfig(
+            morph_kernel_px=int(kernel),
+            skin=SkinConfig(min_area_px=int(cfg.hand_part_min_px), max_components=16) if self.split
+            else SkinConfig())
 
     @property
     def library(self) -> ObjectLibrary:
@@ -744,6 +749,9 @@ class _SessionTracker:
         """Classify (first frame with enough points) and track the object; the frame's reasons."""
         cfg = self.cfg
         if self.ot is None and len(points_table) >= cfg.object.min_points:
+            if self.work_k > 1:   # the one-off classification sees the input frame (full resolution)
+                full = self._object_points_full(i)
+                points_table = full if len(full) >= cfg.object.min_points else points_table
             res = classify_object(points_table, {c: load_object(c) for c in OBJECT_CLASSES},
                                   cfg.object, camera_centre_table=self.cam_centre, prefer_upright=True)
             self.obj_name = self.obj_class = res.obj_class
@@ -756,6 +764,16 @@ class _SessionTracker:
         return self._object_step(i, self.ot.update(_at_most(points_table, self.cfg.object_max_points),
                                                    T_table_hand=self._palm_pose_predicted()),
                                  frames, notes)
+
+    def _object_points_full(self, i: int) -> np.ndarray:
+        """``"colour"``: the object points (table frame, metres, (N, 3)) of frame ``i`` segmented
+        on the input (full-resolution) frame, for the one-off first classification (the
+        segmentation configured as ``work_width_px=None`` would; the table plane is in metres)."""
+        frame = self.session[i]
+        cal = self.session.calibration
+        seg = segment_frame(frame, cal, self._segmentation_config(cal.color.width),  # type: ignore[arg-type, union-attr]
+                            plane=self.plane, roi=None)
+        return np.asarray(seg.object_points_table, float).reshape(-1, 3)
 
     def _object_step(self, i: int, ostep: Any, frames: FrameRecords, notes: list[str]) -> list[str]:
         """Record an object step; a lost fit is reported as NaN (failure is data)."""
