@@ -36,8 +36,15 @@ Per-frame segmentation and object candidates work in a region of interest around
 frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image. Input
 frames wider than ``TrackConfig.work_width_px`` (default 320) are first reduced by an integer
 factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera adjusted), so
-a 640x480 recording is tracked at 320x240: every stage after decoding costs and behaves as at
-that working resolution.
+a 640x480 recording is tracked at 320x240: every per-frame stage after decoding costs and behaves
+as at that working resolution. The one-off first-object classification is the exception: it
+decodes that frame again and finds the object's points on the input frame with the input camera
+(``"detect"``: :meth:`_SessionTracker._first_candidates_full`, the working hand / arm mask
+expanded by :func:`tracking.working.expand_mask`; ``"colour"``:
+:meth:`_SessionTracker._object_points_full`), so a 640x480 object is classified as at full
+resolution (the detail a 320x240 reduction loses, e.g. a mug's handle and rim, decides the class);
+its points and pose are in the table frame (metres), so tracking continues at the working
+resolution from them without any scaling.
 
 Work is done in chunks of ``TrackConfig.chunk_frames`` frames; each finished chunk is saved
 atomically as ``<session>/derived/track_chunks/chunk_XXXXX.npz`` together with the trackers'
