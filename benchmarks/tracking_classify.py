@@ -16,6 +16,9 @@ and the true first hand pose (``init="given"``), twice in the same run:
   one-off first-object classification on the input frame);
 - ``full``: ``work_width_px=None`` (every stage at the input resolution; the peer).
 
+``--variants working`` runs one of them (e.g. over an earlier checkout's ``tracking`` package on
+``PYTHONPATH``, compared by hand).
+
 Per session: the classified object (``class``, against the true one), mean joint error (mm, 21
 keypoints of the tracker's model against the rendered hand's, lost frames holding the last
 estimate as in ``benchmarks/tracking.py``), mean object position error (mm) and the CPU time of
@@ -64,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=B.parse_resolution, default=(640, 480))
     ap.add_argument("--frames", type=int, default=0, help="first N frames of each session (0 = whole sessions)")
     ap.add_argument("--data", default=None, help="keep (and reuse) rendered sessions here (default: a temp dir)")
+    ap.add_argument("--variants", default="working,full", choices=["working,full", "working", "full"],
+                    help="which runs (default both; one alone for a checkout compared by hand)")
     ap.add_argument("--result-name", default="tracking_classify")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
@@ -76,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 
     stage: list[float] = []
     orig_classify = object_select.classify_first_object
-    orig_full = tt._SessionTracker._first_candidates_full
+    orig_full = getattr(tt._SessionTracker, "_first_candidates_full", None)   # None: a checkout before it
 
     def timed_classify(*a, **kw):  # noqa: ANN002, ANN003, ANN202
         t0 = time.process_time()
@@ -93,10 +98,11 @@ def main(argv: list[str] | None = None) -> int:
             stage.append(time.process_time() - t0)
 
     object_select.classify_first_object = timed_classify
-    tt._SessionTracker._first_candidates_full = timed_full
+    if orig_full is not None:
+        tt._SessionTracker._first_candidates_full = timed_full
 
     res = (int(args.resolution[0]), int(args.resolution[1]))
-    variants = {"working": 320, "full": None}
+    variants = {tag: {"working": 320, "full": None}[tag] for tag in args.variants.split(",")}
     sessions = []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.data) if args.data else Path(tmp)
@@ -125,14 +131,16 @@ def main(argv: list[str] | None = None) -> int:
                 log.info("%s [%s]: class %s (true %s), joint %.1f mm, object %.1f mm, first object %.0f ms CPU",
                          name, tag, tr.obj_class, gt["obj_class"], ev["joint"].mean(), np.mean(ev["obj_pos"]),
                          1e3 * sum(stage))
-            row["same_class"] = row["working"]["class"] == row["full"]["class"]
+            if len(variants) == 2:
+                row["same_class"] = row["working"]["class"] == row["full"]["class"]
             sessions.append(row)
     summary = {tag: {"class_accuracy": float(np.mean([r[tag]["class_ok"] for r in sessions])),
                      "joint_mean_mm": round(float(np.mean([r[tag]["joint_mean_mm"] for r in sessions])), 2),
                      "first_object_cpu_ms_mean": round(float(np.mean([r[tag]["first_object_cpu_ms"]
                                                                       for r in sessions])), 1)}
                for tag in variants}
-    summary["same_class_fraction"] = float(np.mean([r["same_class"] for r in sessions]))
+    if len(variants) == 2:
+        summary["same_class_fraction"] = float(np.mean([r["same_class"] for r in sessions]))
     result = {"seed": args.seed, "resolution": f"{res[0]}x{res[1]}", "stride": args.stride,
               "sessions": sessions, "summary": summary}
     if not args.no_write:
