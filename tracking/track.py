@@ -36,8 +36,15 @@ Per-frame segmentation and object candidates work in a region of interest around
 frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image. Input
 frames wider than ``TrackConfig.work_width_px`` (default 320) are first reduced by an integer
 factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera adjusted), so
-a 640x480 recording is tracked at 320x240: every stage after decoding costs and behaves as at
-that working resolution.
+a 640x480 recording is tracked at 320x240: every per-frame stage after decoding costs and behaves
+as at that working resolution. The one-off first-object classification is the exception: it
+decodes that frame again and finds the object's points on the input frame with the input camera
+(``"detect"``: :meth:`_SessionTracker._first_candidates_full`, the working hand / arm mask
+expanded by :func:`tracking.working.expand_mask`; ``"colour"``:
+:meth:`_SessionTracker._object_points_full`), so a 640x480 object is classified as at full
+resolution (the detail a 320x240 reduction loses, e.g. a mug's handle and rim, decides the class);
+its points and pose are in the table frame (metres), so tracking continues at the working
+resolution from them without any scaling.
 
 Work is done in chunks of ``TrackConfig.chunk_frames`` frames; each finished chunk is saved
 atomically as ``<session>/derived/track_chunks/chunk_XXXXX.npz`` together with the trackers'
@@ -114,6 +121,7 @@ from tracking.types import (
     TrackingError,
 )
 from tracking.working import (
+    expand_mask,
     reduce_color,
     reduce_depth,
     scale_roi,
@@ -450,13 +458,9 @@ class _SessionTracker:
         self.T_table_camera = np.asarray(self.calibration.T_table_camera, float)
         self.cam_centre = self.T_table_camera[:3, 3]
         self.detect = cfg.segmentation == "detect"
-        kernel = cfg.morph_kernel_px if cfg.morph_kernel_px is not None else (1 if self.intr.width <= 400 else 3)
         self.main_min_px = SkinConfig().min_area_px
         self.split = cfg.hand_part_radius_m > 0
-        self.seg_cfg = SegmentationConfig(
-            morph_kernel_px=int(kernel),
-            skin=SkinConfig(min_area_px=int(cfg.hand_part_min_px), max_components=16) if self.split
-            else SkinConfig())
+        self.seg_cfg = self._segmentation_config(self.intr.width)
         self.plane: Any = None
         self.ht = HandTracker(shape, cfg.hand)
         self._library: ObjectLibrary | None = None
@@ -480,6 +484,15 @@ class _SessionTracker:
         self.roi: tuple[int, int, int, int] | None = None   # next frame's segmentation region
         self.support_hull: np.ndarray | None = None             # table hull ("detect"; once per chunk)
         self.n_full_frames = 0                                 # frames segmented whole (diagnostics)
+
+    def _segmentation_config(self, width: int) -> SegmentationConfig:
+        """The ``"colour"`` segmentation's configuration for frames ``width`` pixels wide."""
+        cfg = self.cfg
+        kernel = cfg.morph_kernel_px if cfg.morph_kernel_px is not None else (1 if int(width) <= 400 else 3)
+        return SegmentationConfig(
+            morph_kernel_px=int(kernel),
+            skin=SkinConfig(min_area_px=int(cfg.hand_part_min_px), max_components=16) if self.split
+            else SkinConfig())
 
     @property
     def library(self) -> ObjectLibrary:
@@ -743,6 +756,9 @@ class _SessionTracker:
         """Classify (first frame with enough points) and track the object; the frame's reasons."""
         cfg = self.cfg
         if self.ot is None and len(points_table) >= cfg.object.min_points:
+            if self.work_k > 1:   # the one-off classification sees the input frame (full resolution)
+                full = self._object_points_full(i)
+                points_table = full if len(full) >= cfg.object.min_points else points_table
             res = classify_object(points_table, {c: load_object(c) for c in OBJECT_CLASSES},
                                   cfg.object, camera_centre_table=self.cam_centre, prefer_upright=True)
             self.obj_name = self.obj_class = res.obj_class
@@ -755,6 +771,16 @@ class _SessionTracker:
         return self._object_step(i, self.ot.update(_at_most(points_table, self.cfg.object_max_points),
                                                    T_table_hand=self._palm_pose_predicted()),
                                  frames, notes)
+
+    def _object_points_full(self, i: int) -> np.ndarray:
+        """``"colour"``: the object points (table frame, metres, (N, 3)) of frame ``i`` segmented
+        on the input (full-resolution) frame, for the one-off first classification (the
+        segmentation configured as ``work_width_px=None`` would; the table plane is in metres)."""
+        frame = self.session[i]
+        cal = self.session.calibration
+        seg = segment_frame(frame, cal, self._segmentation_config(cal.color.width),  # type: ignore[arg-type, union-attr]
+                            plane=self.plane, roi=None)
+        return np.asarray(seg.object_points_table, float).reshape(-1, 3)
 
     def _object_step(self, i: int, ostep: Any, frames: FrameRecords, notes: list[str]) -> list[str]:
         """Record an object step; a lost fit is reported as NaN (failure is data)."""
@@ -889,11 +915,12 @@ class _SessionTracker:
         if self.support_hull is None and self.cand_cfg.require_support:
             # the table does not move: its hull is found on the chunk's first frame and reused
             self.support_hull = table_support_hull(depth, self.intr, self.T_table_camera, self.cand_cfg)
+        exclude = (det.mask | det.arm_mask) if det.ok else fallback
         cands = object_candidates(depth, self.intr, self.T_table_camera,
-                                  exclude_mask=(det.mask | det.arm_mask) if det.ok else fallback,
+                                  exclude_mask=exclude,
                                   color=frame.color, hand_point_table=palm, config=self.cand_cfg,
                                   roi=roi, support_hull_xy=self.support_hull)
-        reasons = self._track_object_detect(i, cands, palm, frames, notes)
+        reasons = self._track_object_detect(i, cands, palm, frames, notes, exclude=exclude)
         near = [c.mask for c in cands if self.obj_centre is not None
                 and np.linalg.norm(c.centroid_table - self.obj_centre) <= _ASSOCIATION_RADIUS_M]
         self._next_roi(roi, det.mask if det.ok else None, np.logical_or.reduce(near) if near else None)
@@ -966,8 +993,48 @@ class _SessionTracker:
         touching = [c for c in tall if c.touches_exclusion]
         return (touching or tall or [None])[0]
 
+    def _first_candidates_full(self, i: int, exclude: np.ndarray | None,
+                               palm: np.ndarray | None) -> list[ObjectCandidate]:
+        """The plausible first objects of frame ``i`` found on the input (full-resolution) frame.
+
+        The one-off first-object classification looks at the input's detail (a 640x480 frame's
+        mug handle and rim, which the working resolution blurs into clusters that no model
+        accepts) while every per-frame stage stays at the working resolution: the frame is
+        decoded again, its candidates found with the input camera (``session.calibration``) and
+        the working exclusion mask (hand and arm) expanded to input pixels
+        (:func:`tracking.working.expand_mask`); the support hull and the points are in the table
+        frame (metres), so the candidates' points, boxes and the classified pose need no scaling.
+        Empty: none plausible (the caller keeps the working-resolution ones).
+
+        Parameters
+        ----------
+        i : int
+            Frame index.
+        exclude : ndarray (h, w) bool or None
+            This frame's exclusion mask in working pixels.
+        palm : ndarray (3,) or None
+            Detected palm, table frame (metres).
+
+        Returns
+        -------
+        list of ObjectCandidate
+            :func:`tracking.object_select.plausible_first_objects` of the input frame's candidates.
+        """
+        from tracking.object_select import library_extents, plausible_first_objects
+
+        frame = self.session[i]
+        depth = _registered_depth(frame, self.session.calibration)  # type: ignore[arg-type]
+        intr, _ = _camera(self.session.calibration, self.session.path)
+        mask = expand_mask(exclude, self.work_k, depth.shape[:2])
+        cands = object_candidates(depth, intr, self.T_table_camera, exclude_mask=mask, color=frame.color,
+                                  hand_point_table=palm, config=self.cand_cfg, roi=None,
+                                  support_hull_xy=self.support_hull)
+        return plausible_first_objects(cands, library_extents(self.library.models.values()),
+                                       min_points=self.cfg.object.min_points)
+
     def _track_object_detect(self, i: int, cands: list[ObjectCandidate], palm: np.ndarray | None,
-                             frames: FrameRecords, notes: list[str]) -> list[str]:
+                             frames: FrameRecords, notes: list[str],
+                             exclude: np.ndarray | None = None) -> list[str]:
         cfg = self.cfg
         held = (palm is not None and self.palm_prev is not None and self.obj_centre is not None
                 and np.linalg.norm(self.palm_prev - self.obj_centre) <= _GRASP_RADIUS_M)
@@ -995,7 +1062,10 @@ class _SessionTracker:
         if self.ot is None:
             assert first is not None
             from tracking.object_select import classify_first_object
-            first, res = classify_first_object(self._first_ranked, self.library, ClassifyConfig(registration=cfg.object),
+            ranked = self._first_ranked
+            if self.work_k > 1:   # the one-off classification sees the input frame (full resolution)
+                ranked = self._first_candidates_full(i, exclude, palm) or ranked
+            first, res = classify_first_object(ranked, self.library, ClassifyConfig(registration=cfg.object),
                                                camera_centre_table=self.cam_centre)
             pts = first.points_table
             self.obj_name = None if res.is_unknown else res.name
