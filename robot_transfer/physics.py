@@ -10,8 +10,9 @@ compensated like Franka's own controller, the interpolated joint velocity fed fo
 fingers are coupled like the Panda hand's (one drive, an equality constraint keeps them
 symmetric) and follow the plan's gripper commands at the Franka Hand's speed (at most
 ``finger_speed_m_s``, 0.05 m/s a finger, :func:`finger_command`): ``open`` moves them to the
-commanded width, ``close`` / ``squeeze`` close them until the object stops them, then each presses
-with :meth:`~robot_transfer.physics_types.PhysicsConfig.grip_force_for` the object's mass (20-70 N;
+commanded width, ``close`` / ``squeeze`` close them until the object stops them, then each presses,
+the force rising at ``grip_force_rate_n_s`` (1500 N/s, no force step), with
+:meth:`~robot_transfer.physics_types.PhysicsConfig.grip_force_for` the object's mass (20-70 N;
 the hand holds 70 N continuously) whatever the object's width, as the hand's force-controlled
 grasp does (:func:`robot_transfer.mjcf.finger_press_ctrl`). Pad and object contacts have torsional and rolling friction
 (``condim`` 6) and MuJoCo's no-slip solver runs after each step. The step is 1 ms: at 2 ms the
@@ -75,6 +76,7 @@ from robot_transfer import primitives as P
 from robot_transfer.mjcf import (
     ARM_KP,
     ARM_KV,
+    FINGER_KP,
     FINGER_MAX_M,
     RECEIVER_HALF,
     build_model,
@@ -255,7 +257,7 @@ def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: Ph
         The fingers' opening now (m per finger).
     cfg : PhysicsConfig
         ``finger_speed_m_s`` (0: return ``target_m``, a step), ``finger_blocked_m``,
-        ``timestep_s``.
+        ``grip_force_rate_n_s``, ``timestep_s``.
     opening_speed_m_s : float
         The fingers' opening speed now (m/s per finger; negative while closing).
 
@@ -275,7 +277,12 @@ def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: Ph
     step = cfg.finger_speed_m_s * cfg.timestep_s
     if target_m < previous_m:  # closing
         if opening_m - previous_m > cfg.finger_blocked_m and abs(opening_speed_m_s) < 0.2 * cfg.finger_speed_m_s:
-            return float(target_m)
+            if cfg.grip_force_rate_n_s <= 0:
+                return float(target_m)
+            # pressing: the command moves on towards the pressing command at the rate that
+            # raises each pad's force by grip_force_rate_n_s (the tendon carries both pads' force)
+            press_step = 2.0 * cfg.grip_force_rate_n_s / FINGER_KP * cfg.timestep_s
+            return float(max(target_m, previous_m - max(press_step, step)))
         return float(max(target_m, previous_m - step))
     # opening: from where the fingers are (a pressing command lies below them: letting go of the
     # force is immediate), at the hand's speed

@@ -194,6 +194,15 @@ class PhysicsConfig:
         the heaviest object (0.8 x 9.81 N/kg x 1.022 kg = 8.0 N), so a pad that meets the
         object first slides it towards the other pad, as the hand's speed servo would, instead
         of pressing it one-sided with the grasp force.
+    grip_force_rate_n_s : float
+        Once the fingers are blocked, the force of each pad rises at most this fast (N/s) to the
+        grasp force (the drive's command moves on at ``2 * grip_force_rate_n_s / FINGER_KP`` m/s
+        towards the pressing command instead of jumping to it); 0 = the jump of passes 8-11.
+        1500 N/s: 60 N in 40 ms. The jump, a step of 15 N to 60 N a pad within one 1 ms step,
+        threw a 0.6 kg bottle out of the pads at 2.7 m/s and drove the fingers beyond their
+        range (development seed 6801 demo 56, DRINK GRMID ``not_grasped``), and left a 13 g cup
+        pressed unevenly until its pads bounced during PUTBK, one sank 10 mm into its hull and
+        dragged it on the release (demo 54, RELSE ``not_released``).
     lift_fraction : float
         LIFT succeeds when the object rose by at least this fraction of the planned height.
     tilt_tolerance_rad : float
@@ -263,6 +272,7 @@ class PhysicsConfig:
     finger_speed_m_s: float = 0.05
     grip_force_controlled: bool = True
     finger_blocked_m: float = 0.005
+    grip_force_rate_n_s: float = 1500.0
     pad_condim: int = 6
     rolling_friction_m: float = 0.0001
 
@@ -274,7 +284,8 @@ class PhysicsConfig:
             v = getattr(self, nm)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected a finite value > 0, got {v!r}")
-        for nm in ("settle_s", "tilt_tolerance_rad", "object_pose_noise_m", "finger_speed_m_s", "finger_blocked_m"):
+        for nm in ("settle_s", "tilt_tolerance_rad", "object_pose_noise_m", "finger_speed_m_s", "finger_blocked_m",
+                   "grip_force_rate_n_s"):
             if not getattr(self, nm) >= 0:
                 raise PhysicsError(f"PhysicsConfig.{nm}: expected >= 0, got {getattr(self, nm)!r}")
         for nm in ("solver_iterations", "ls_iterations", "coacd_max_hulls", "render_width", "render_height"):

@@ -1,7 +1,7 @@
 """Trace one demonstration of ``benchmarks/retarget_physics.py`` step by step in the physics check.
 
-Replays the benchmark's generator for ``--seed`` (3 demos an activity, every activity, as the
-benchmark draws them), plans demo ``--demo`` and simulates it, printing every ``--every``-th
+Replays the benchmark's generator for ``--seed`` (``--per-activity`` demos an activity, default 3,
+every activity, as the benchmark draws them), plans demo ``--demo`` and simulates it, printing every ``--every``-th
 step between ``--t0`` and ``--t1`` (simulated seconds, the 0.3 s settle included):
 
 ``t``, the normal force (N) and deepest penetration (mm) of the left / right pad's contacts with
@@ -50,6 +50,7 @@ def main() -> int:
     ap.add_argument("--t0", type=float, default=0.0)
     ap.add_argument("--t1", type=float, default=1e9)
     ap.add_argument("--every", type=int, default=10)
+    ap.add_argument("--per-activity", type=int, default=3, help="demos an activity, as the benchmark's flag")
     ap.add_argument("--timestep", type=float, default=None, help="PhysicsConfig.timestep_s (default: its own)")
     ap.add_argument("--no-acceleration-limit", action="store_true", help="plan with acceleration_limited=()")
     args = ap.parse_args()
@@ -59,7 +60,7 @@ def main() -> int:
     chosen = None
     k = 0
     for spec in (s for s in g.adl_specs if s.role == "activity"):
-        for _ in range(3):
+        for _ in range(args.per_activity):
             obj = spec.objects[int(rng.integers(len(spec.objects)))]
             appr = spec.approaches or ("APPRH",)
             aps = [str(appr[int(rng.integers(len(appr)))])] + g.sample_aps(spec.name, rng) + ["RETRT"]
