@@ -34,7 +34,11 @@ def test_finger_command_moves_at_the_hand_speed_and_presses_once_blocked() -> No
     # opening from a pressing command (below the fingers): from where the fingers are
     assert finger_command(-0.04, 0.04, 0.02, cfg) == pytest.approx(0.02 + step)
     # blocked: stopped, the command has passed the fingers by more than finger_blocked_m -> press
-    assert finger_command(0.02, 0.0, 0.02 + cfg.finger_blocked_m + 1e-4, cfg, 0.0) == 0.0
+    # (pass 12: the press force rises at grip_force_rate_n_s; 0 restores the jump to the target)
+    press_step = 2.0 * cfg.grip_force_rate_n_s / 3000.0 * cfg.timestep_s
+    assert finger_command(0.02, 0.0, 0.02 + cfg.finger_blocked_m + 1e-4, cfg, 0.0) == pytest.approx(0.02 - press_step)
+    assert finger_command(0.02, 0.0, 0.02 + cfg.finger_blocked_m + 1e-4,
+                          replace(cfg, grip_force_rate_n_s=0.0), 0.0) == 0.0
     assert finger_command(0.02, 0.0, 0.02 + cfg.finger_blocked_m - 1e-4, cfg, 0.0) == pytest.approx(0.02 - step)
     # one pad pushing the object along: still moving at the hand's speed, not blocked
     assert finger_command(0.02, 0.0, 0.02 + cfg.finger_blocked_m + 1e-4, cfg,
