@@ -162,6 +162,7 @@ class _Sim:
         self.finger_press = float(m.actuator_ctrlrange[7, 0]) if cfg.grip_force_controlled else 0.0
         self.arm_geoms = {g for g in range(m.ngeom) if m.geom_contype[g] == 1} - {self.pad_l, self.pad_r}
         self.pressing = False  # the gripper timeline closes the hand (close / squeeze)
+        self.blocked = False  # the object has stopped the closing fingers (fingers_blocked) during this close
         self.grip_unstable_steps = 0  # PhysicsResult.grip_unstable_steps
 
     def arm_contacts(self) -> set[str]:
@@ -224,8 +225,12 @@ class _Sim:
         d, (il, ir) = self.data, self.finger_dadr
         self.pressing = finger_m <= 0.0
         target = self.finger_press if self.pressing else finger_m  # 0: close, press with the grasp force
-        self.finger_cmd = finger_command(self.finger_cmd, target, self.finger_opening(), self.cfg,
-                                         0.5 * float(d.qvel[il] + d.qvel[ir]))
+        opening, speed = self.finger_opening(), 0.5 * float(d.qvel[il] + d.qvel[ir])
+        # blocked once during this close: the press goes on (its force rising) whatever the fingers
+        # do next; a pad pushing the object along on its own would otherwise toggle it off
+        self.blocked = self.pressing and (self.blocked or (
+            target < self.finger_cmd and fingers_blocked(self.finger_cmd, opening, speed, self.cfg)))
+        self.finger_cmd = finger_command(self.finger_cmd, target, opening, self.cfg, speed, blocked=self.blocked)
         c[7] = self.finger_cmd
 
     def step(self) -> None:
@@ -237,8 +242,17 @@ class _Sim:
                 self.grip_unstable_steps += 1
 
 
+def fingers_blocked(previous_m: float, opening_m: float, opening_speed_m_s: float, cfg: PhysicsConfig) -> bool:
+    """Whether closing fingers are blocked by the object: the speed-limited command ``previous_m``
+    has passed their opening ``opening_m`` by more than ``cfg.finger_blocked_m`` and they have
+    stopped (``|opening_speed_m_s|`` under a fifth of ``cfg.finger_speed_m_s``); metres per
+    finger, m/s."""
+    return bool(opening_m - previous_m > cfg.finger_blocked_m
+                and abs(opening_speed_m_s) < 0.2 * cfg.finger_speed_m_s)
+
+
 def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: PhysicsConfig,
-                   opening_speed_m_s: float = 0.0) -> float:
+                   opening_speed_m_s: float = 0.0, *, blocked: bool = False) -> float:
     """The finger drive's command for the next step: the target reached at the hand's speed.
 
     The Franka Hand moves its jaws at a commanded speed (at most 0.05 m/s per finger) until they
@@ -260,6 +274,9 @@ def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: Ph
         ``grip_force_rate_n_s``, ``timestep_s``.
     opening_speed_m_s : float
         The fingers' opening speed now (m/s per finger; negative while closing).
+    blocked : bool
+        The fingers were blocked (:func:`fingers_blocked`) at an earlier step of this close: the
+        press goes on rising even where a pad pushing the object along moves the fingers again.
 
     Returns
     -------
@@ -276,7 +293,7 @@ def finger_command(previous_m: float, target_m: float, opening_m: float, cfg: Ph
         return float(target_m)
     step = cfg.finger_speed_m_s * cfg.timestep_s
     if target_m < previous_m:  # closing
-        if opening_m - previous_m > cfg.finger_blocked_m and abs(opening_speed_m_s) < 0.2 * cfg.finger_speed_m_s:
+        if blocked or fingers_blocked(previous_m, opening_m, opening_speed_m_s, cfg):
             if cfg.grip_force_rate_n_s <= 0:
                 return float(target_m)
             # pressing: the command moves on towards the pressing command at the rate that
