@@ -5,7 +5,10 @@ The two development-seed demonstrations replayed here are seed 6801, demos 54 an
 ``benchmarks/retarget_physics.py --per-activity 10`` (DRINK): with the jump (passes 8-11), the
 0.6 kg bottle was thrown out of the pads as the force stepped from 15 to 60 N a pad
 (GRMID ``not_grasped``), and the 13 g cup's pads bounced during PUTBK, one sank 10 mm into its hull
-and dragged it on the release (RELSE ``not_released``).
+and dragged it on the release (RELSE ``not_released``). Demo 23 (TLUSE, the hammer met by one pad
+first) shows why the press, once blocked, goes on rising through the close: a rise that stopped
+whenever the pad pushing the hammer along moved again slid it at 1 cm/s, and the other pad arrived
+after GRTUE was judged (``not_grasped``).
 """
 
 from __future__ import annotations
@@ -23,6 +26,15 @@ from robot_transfer.demo import DemoSpec, synthetic_demonstration
 from robot_transfer.physics_types import ObjectMesh, PhysicsConfig
 
 DRINK_APS = ["APPRH", "GRMID", "LIFT", "MVTOU", "TILT", "UNTLT", "PUTBK", "RELSE", "RETRT"]
+TLUSE_APS = ["APPRH", "GRTUE", "LIFT"] + ["RAITL", "LWRTL"] * 5 + ["PUTBK", "RELSE", "RETRT"]
+#: Seed 6801 demo 23 (the hammer).
+HAMMER_SPEC = DemoSpec(
+    position_xy=(-0.07010920058062028, 0.01894171071387829), yaw_rad=-2.445057974584331,
+    object_height_m=0.032820001069922, ap_duration_s=1.138641976016082, lift_m=0.15340430741575123,
+    tilt_rad=0.7757087781377549, tilt_axis_object=(1.0, 0.0, 0.0), shake_amplitude_m=0.03186909704973536,
+    shake_count=3, raise_m=0.0971606198907527, raise_rad=0.48823442113282434, move_m=0.1632741762573504,
+    move_direction=(0.6204263829997306, -0.4585199684272013, 0.41700474144490846),
+    putback_offset_xy=(-0.09359487155278443, -0.008083627043124163))
 #: Seed 6801 demo 54 (the cup) and demo 56 (the bottle), as the benchmark's generator draws them.
 CUP_SPEC = DemoSpec(
     position_xy=(-0.018907799589117175, -0.051670219344758295), yaw_rad=-0.8855276351130796,
@@ -71,7 +83,23 @@ def test_the_press_force_rises_at_the_rate_once_blocked() -> None:
         PhysicsConfig(grip_force_rate_n_s=-1.0)
 
 
-def _drink(obj: str, spec: DemoSpec):
+def test_once_blocked_the_press_goes_on_while_a_pad_pushes_the_object() -> None:
+    """Fingers moving at 1.2 cm/s (a pad pushing the object along): not blocked by themselves (one
+    speed-limited step), but the press rises on when they were blocked earlier in the close."""
+    from robot_transfer.physics import finger_command, fingers_blocked
+
+    cfg = PhysicsConfig(strip_frames=0)
+    step = cfg.finger_speed_m_s * cfg.timestep_s
+    press_step = 2.0 * cfg.grip_force_rate_n_s / 3000.0 * cfg.timestep_s
+    prev, opening, v = 0.018, 0.018 + cfg.finger_blocked_m + 1e-4, -0.012
+    assert not fingers_blocked(prev, opening, v, cfg) and fingers_blocked(prev, opening, 0.0, cfg)
+    assert finger_command(prev, -0.04, opening, cfg, v) == pytest.approx(prev - step)
+    assert finger_command(prev, -0.04, opening, cfg, v, blocked=True) == pytest.approx(prev - press_step)
+    # opening is never held back by an earlier block
+    assert finger_command(prev, 0.04, opening, cfg, v, blocked=True) == pytest.approx(opening + step)
+
+
+def _drink(obj: str, spec: DemoSpec, aps: list[str] = DRINK_APS, activity: str = "DRINK"):
     from activity.grammar import Grammar
     from hoi.commands.retarget import object_geometry
     from robot_transfer import RetargetConfig
@@ -81,9 +109,9 @@ def _drink(obj: str, spec: DemoSpec):
 
     m = load_object(obj)
     mesh = ObjectMesh(m.vertices, m.faces, name=obj, mass_kg=object_mass_kg(obj))
-    segs, T, ts = synthetic_demonstration(DRINK_APS, spec)
+    segs, T, ts = synthetic_demonstration(aps, spec)
     plan = retarget(segs, T, ts, config=RetargetConfig(object=object_geometry(obj), placement="auto",
-                                                       grasp_alternatives=grasp_alternatives(Grammar.thesis(), "DRINK")))
+                                                       grasp_alternatives=grasp_alternatives(Grammar.thesis(), activity)))
     assert plan.ok, plan.summary()
     return plan, mesh
 
@@ -108,3 +136,22 @@ def test_a_rising_press_holds_and_releases_what_the_jump_lost(obj, spec, jump_fa
     assert rising.ok, [(o.label, o.reason) for o in rising.aps if not o.ok]
     assert rising.grip_unstable_steps < jump.grip_unstable_steps
     assert np.isfinite(rising.object_trajectory).all()
+
+
+def test_a_hammer_met_by_one_pad_is_grasped_within_the_grasp(monkeypatch) -> None:
+    """Dev-seed 6801 demo 23: one pad meets the hammer first and pushes it to the other. With the
+    press rising on once blocked every AP succeeds; with a rise that stops whenever the fingers
+    move again (``blocked`` ignored) the other pad arrives after GRTUE is judged."""
+    from robot_transfer import physics as ph
+    from robot_transfer.physics_coacd import convex_parts
+
+    plan, mesh = _drink("hammer", HAMMER_SPEC, TLUSE_APS, "TLUSE")
+    parts = convex_parts(mesh, threshold=0.08, max_hulls=12)
+    cfg = PhysicsConfig(strip_frames=0)
+    res = ph.simulate(plan, mesh, cfg, parts=parts, render=False)
+    assert res.ok, [(o.label, o.reason) for o in res.aps if not o.ok]
+    orig = ph.finger_command
+    monkeypatch.setattr(ph, "finger_command", lambda *a, blocked=False, **k: orig(*a, **k))
+    toggled = ph.simulate(plan, mesh, cfg, parts=parts, render=False)
+    first = next(o for o in toggled.aps if not o.ok)
+    assert (first.label, first.reason_code) == ("GRTUE", "not_grasped"), first.reason
