@@ -121,7 +121,9 @@ def test_the_unscaled_shake_bounces_the_pads_at_2_ms_and_is_held_at_1_ms(sprinkl
     _scaled, unscaled, mesh, parts = sprinkler
     cfg = PhysicsConfig(strip_frames=0)
     assert cfg.timestep_s == 0.001
-    old = simulate(unscaled, mesh, replace(cfg, timestep_s=0.002), parts=parts, render=False)
+    # the drive of passes 8-11 (the press force jumping to the grasp force): with the force
+    # rising (pass 12, grip_force_rate_n_s) the 2 ms step holds this plan too
+    old = simulate(unscaled, mesh, replace(cfg, timestep_s=0.002, grip_force_rate_n_s=0.0), parts=parts, render=False)
     shake = next(a for a in old.aps if a.label == "SHAKE")
     assert shake.reason_code == "dropped", shake.reason
     assert old.grip_unstable_steps > 50
