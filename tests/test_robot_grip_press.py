@@ -122,7 +122,9 @@ def _drink(obj: str, spec: DemoSpec, aps: list[str] = DRINK_APS, activity: str =
 ])
 def test_a_rising_press_holds_and_releases_what_the_jump_lost(obj, spec, jump_fails) -> None:
     """The same plan: with the force jump the demonstration fails where it did at pass 11, with the
-    rising force every AP succeeds, and the pressing fingers stay together (fewer unstable steps)."""
+    default rising force every AP succeeds, and the pressing fingers stay together (fewer unstable
+    steps). The bottle holds at 750, 1500 and 3000 N/s; the cup's outcome is sensitive to the rate
+    (it fails at 750 and 3000 N/s as with the jump): for it this pins the default's behaviour."""
     from robot_transfer.physics import simulate
     from robot_transfer.physics_coacd import convex_parts
 
