@@ -12,8 +12,9 @@ tracker's own renderer (:mod:`hoi.synth.render`, the ``tracker_world`` peer ther
 ``--resolution``, tracked by :func:`tracking.track.track_session` with the default configuration
 and the true first hand pose (``init="given"``), twice in the same run:
 
-- ``working``: the default ``work_width_px=320`` (every per-frame stage at 320 px wide; the
-  one-off first-object classification on the input frame);
+- ``working``: ``work_width_px=320`` (the tracker's default when this was measured; now 640):
+  every per-frame stage at 320 px wide, the one-off first-object classification on the input
+  frame;
 - ``full``: ``work_width_px=None`` (every stage at the input resolution; the peer).
 
 ``--variants working`` runs one of them (e.g. over an earlier checkout's ``tracking`` package on

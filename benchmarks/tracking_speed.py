@@ -70,6 +70,11 @@ import numpy as np  # noqa: E402
 
 log = logging.getLogger("benchmarks.tracking_speed")
 RESOLUTIONS = ((320, 240), (640, 480))
+
+#: ``TrackConfig.work_width_px`` of the independent-world runs (``--work-width``; 0 = None). The
+#: tracker's default is 640 (VGA untouched); this benchmark's default, 320, is the setting
+#: ``tracking_speed_s7.json`` measured (then the tracker's default).
+WORK_WIDTH_PX: int | None = 320
 LOST_MM = 100.0
 DEFAULT_BUDGETS = "64x25,32x16,32x16+r12,32x25+es3,64x25+es3,16x10"
 
@@ -248,6 +253,8 @@ def track_independent(path: Path, hand_budget: str | None = None, stages: bool =
     s = open_session(path)
     gt = load_ground_truth(path)
     cfg = TrackConfig(init="given")
+    if hasattr(cfg, "work_width_px"):           # a peer checkout before the working resolution has none
+        cfg = dataclasses.replace(cfg, work_width_px=WORK_WIDTH_PX)
     if hand_budget is not None:
         cfg = dataclasses.replace(cfg, hand=_hand_config(hand_budget))
     acc: dict[str, float] = defaultdict(float)
@@ -354,7 +361,7 @@ def run_peer(peer: str, paths: dict, world: str = "tracker") -> dict | None:
     env = dict(os.environ, PYTHONPATH=str(Path(peer).resolve()))
     enc = {k: ([str(p) for p in v] if isinstance(v, list) else str(v)) for k, v in paths.items()}
     cmd = [sys.executable, str(Path(__file__).resolve()), "--src", str(Path(peer).resolve()), "--world", world,
-           "--worker", json.dumps(enc)]
+           "--work-width", str(WORK_WIDTH_PX or 0), "--worker", json.dumps(enc)]
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(Path(peer).resolve()))
     if p.returncode != 0:
         log.warning("peer %s failed: %s", peer, p.stderr[-2000:])
@@ -476,8 +483,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="independent world: a results file whose tracker-world 'budget' part is shown in the "
                          "figure beside the independent world's (copied with its provenance, not re-measured)")
     ap.add_argument("--peer-label", default=None, help="name of the peer in the figure (default main)")
+    ap.add_argument("--work-width", type=int, default=320,
+                    help="independent world: TrackConfig.work_width_px (0 = full resolution; default 320)")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    global WORK_WIDTH_PX
+    WORK_WIDTH_PX = int(args.work_width) or None
     logging.basicConfig(level=logging.WARNING)
     sys.path.insert(0, str(Path(args.src).resolve()))
     sys.path.insert(1, str(ROOT))

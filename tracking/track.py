@@ -34,10 +34,11 @@ from it); only the reported values are withheld. ``Track.reasons`` says why, per
 
 Per-frame segmentation and object candidates work in a region of interest around the last
 frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image. Input
-frames wider than ``TrackConfig.work_width_px`` (default 320) are first reduced by an integer
-factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera adjusted), so
-a 640x480 recording is tracked at 320x240: every per-frame stage after decoding costs and behaves
-as at that working resolution. The one-off first-object classification is the exception: it
+frames wider than ``TrackConfig.work_width_px`` (default 640; 320 for speed) are first reduced
+by an integer factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera
+adjusted), so a 1280x720 recording is tracked at 640x360 (at 320, a 640x480 one at 320x240):
+every per-frame stage after decoding costs and behaves as at that working resolution. The
+one-off first-object classification is the exception: it
 decodes that frame again and finds the object's points on the input frame with the input camera
 (``"detect"``: :meth:`_SessionTracker._first_candidates_full`, the working hand / arm mask
 expanded by :func:`tracking.working.expand_mask`; ``"colour"``:
@@ -232,10 +233,14 @@ class TrackConfig:
         full resolution: 0.15-1.7 s).
     work_width_px : int or None
         Working width of every per-frame stage: a wider input is reduced by the integer factor
-        ``width // work_width_px`` (:mod:`tracking.working`; 640x480 -> 320x240, 1280x720 ->
-        320x180, 848x480 -> 424x240) before detection, segmentation, object points and the hand
-        objective; ``hand_roi`` stays in input pixels. None: full resolution (the former
-        behaviour, whose per-frame cost grows with the image).
+        ``width // work_width_px`` (:mod:`tracking.working`; at 640: 1280x720 -> 640x360, VGA
+        and smaller unchanged; at 320: 640x480 -> 320x240, 848x480 -> 424x240) before
+        detection, segmentation, object points and the hand objective; ``hand_roi`` stays in
+        input pixels. None: full resolution (per-frame cost grows with the image). The default
+        is 640, not 320: at 320 a VGA recording tracks about 1.4 times faster (README,
+        "Tracking"), but on the shipped real CERD counter clip (640x360) the hand's fit then
+        stays below the lost threshold in the frames where the hand is in view
+        (tests/test_tracking_real_scenes.py).
     colour_refine : bool
         ``"colour"``: refine the colour box's hand with a per-session skin model (learned on the
         first frame, near-white skin accepted) and cut the forearm off at the wrist, the cut's
@@ -263,7 +268,7 @@ class TrackConfig:
     hand_length_m: float | None = None
     object_max_points: int | None = 6000
     colour_refine: bool = True
-    work_width_px: int | None = 320
+    work_width_px: int | None = 640
 
     def __post_init__(self) -> None:
         users = tuple((str(n), str(p)) for n, p in self.user_objects)
