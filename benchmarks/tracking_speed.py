@@ -188,17 +188,13 @@ def _instrument(acc: dict[str, float]) -> list:
     return undo
 
 
-def track_one(path: Path, segmentation: str, hand_budget: str | None = None, stages: bool = True) -> dict:
-    from hoi.synth.render import load_ground_truth
-    from perception.io import open_session
-    from tracking.hand_model import HandShape, keypoints
-    from tracking.track import TrackConfig, track_session
+def _timed_track(s, cfg, initial_hand: np.ndarray, stages: bool, **kw):
+    """``track_session`` with per-stage CPU accumulators (:func:`_instrument`, when ``stages``).
 
-    s = open_session(path)
-    gt = load_ground_truth(path)
-    shape = HandShape(**{k[len("hand_shape_"):]: gt[k] for k in gt if k.startswith("hand_shape_")})
-    cfg = TrackConfig(hand=_hand_config(hand_budget), init="given", segmentation=segmentation,
-                      obj_class=str(gt["obj_class"]))
+    Returns ``(track, acc, snap, stamps)``: the stages' CPU seconds, their values after the first
+    frame (untimed: model loading, first object) and the process time after each frame."""
+    from tracking.track import track_session
+
     acc: dict[str, float] = defaultdict(float)
     snap: dict[str, float] = {}
     stamps: list[float] = []
@@ -211,10 +207,25 @@ def track_one(path: Path, segmentation: str, hand_budget: str | None = None, sta
     undo = _instrument(acc) if stages else []
     try:
         with tempfile.TemporaryDirectory() as td:
-            tr = track_session(s, cfg, initial_hand=gt["hand"][0], hand_shape=shape, work_dir=td, progress=progress)
+            tr = track_session(s, cfg, initial_hand=initial_hand, work_dir=td, progress=progress, **kw)
     finally:
         for owner, name, f in reversed(undo):
             setattr(owner, name, f)
+    return tr, acc, snap, stamps
+
+
+def track_one(path: Path, segmentation: str, hand_budget: str | None = None, stages: bool = True) -> dict:
+    from hoi.synth.render import load_ground_truth
+    from perception.io import open_session
+    from tracking.hand_model import HandShape, keypoints
+    from tracking.track import TrackConfig
+
+    s = open_session(path)
+    gt = load_ground_truth(path)
+    shape = HandShape(**{k[len("hand_shape_"):]: gt[k] for k in gt if k.startswith("hand_shape_")})
+    cfg = TrackConfig(hand=_hand_config(hand_budget), init="given", segmentation=segmentation,
+                      obj_class=str(gt["obj_class"]))
+    tr, acc, snap, stamps = _timed_track(s, cfg, gt["hand"][0], stages, hand_shape=shape)
     n = len(tr)
     err = np.linalg.norm(keypoints(tr.hand, shape) - keypoints(gt["hand"][:n], shape), axis=2).mean(axis=1) * 1e3
     steady = (stamps[-1] - stamps[0]) / max(n - 1, 1)
@@ -247,7 +258,7 @@ def track_independent(path: Path, hand_budget: str | None = None, stages: bool =
 
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
-    from tracking.track import TrackConfig, track_session
+    from tracking.track import TrackConfig
 
     bt = _load_bt()
     s = open_session(path)
@@ -257,22 +268,7 @@ def track_independent(path: Path, hand_budget: str | None = None, stages: bool =
         cfg = dataclasses.replace(cfg, work_width_px=WORK_WIDTH_PX)
     if hand_budget is not None:
         cfg = dataclasses.replace(cfg, hand=_hand_config(hand_budget))
-    acc: dict[str, float] = defaultdict(float)
-    snap: dict[str, float] = {}
-    stamps: list[float] = []
-
-    def progress(done: int, total: int) -> None:
-        stamps.append(time.process_time())
-        if done == 1:
-            snap.update(acc)
-
-    undo = _instrument(acc) if stages else []
-    try:
-        with tempfile.TemporaryDirectory() as td:
-            tr = track_session(s, cfg, initial_hand=gt["hand"][0], work_dir=td, progress=progress)
-    finally:
-        for owner, name, f in reversed(undo):
-            setattr(owner, name, f)
+    tr, acc, snap, stamps = _timed_track(s, cfg, gt["hand"][0], stages)
     n = len(tr)
     ev = bt.evaluate(tr.hand, tr.T_table_object, tr.obj_class, gt, float("nan"), hand_scale=tr.hand_scale)
     return {"cpu_s": stamps[-1] - stamps[0], "frames": n, "timed_frames": n - 1,
