@@ -209,6 +209,8 @@ def _track_config(ctx: _Ctx) -> TrackConfig:
         kw["user_objects"] = ctx.config.user_objects
     if ctx.config.hand_length_m is not None:
         kw["hand_length_m"] = ctx.config.hand_length_m
+    if ctx.config.track_work_width_px is not None:
+        kw["work_width_px"] = ctx.config.track_work_width_px or None
     return TrackConfig(**kw)
 
 

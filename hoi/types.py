@@ -77,6 +77,9 @@ class ProcessConfig:
         The user's hand length, wrist to middle fingertip, metres (``--hand-length MM``): the
         tracker's hand model is scaled to it and the first-frames size calibration is skipped;
         None = calibrated from the first frames.
+    track_work_width_px : int or None
+        ``TrackConfig.work_width_px`` (``--work-width PX|full``): None = the tracker's default,
+        0 = full resolution (no reduction), else a width >= 64 pixels.
     """
 
     model: str | None = None
@@ -98,6 +101,7 @@ class ProcessConfig:
     user_objects: tuple[tuple[str, str], ...] = ()
     robot_base: tuple[float, float, float] | None = None
     hand_length_m: float | None = None
+    track_work_width_px: int | None = None
 
     def __post_init__(self) -> None:
         if self.robot_base is not None:
@@ -150,6 +154,12 @@ class ProcessConfig:
                 raise ValueError(f"ProcessConfig.hand_length_m: expected 0.10-0.30 m (wrist to middle fingertip) "
                                  f"or None, got {self.hand_length_m!r}")
             object.__setattr__(self, "hand_length_m", L)
+        if self.track_work_width_px is not None:
+            w = int(self.track_work_width_px)
+            if w != 0 and w < 64:
+                raise ValueError(f"ProcessConfig.track_work_width_px: expected 0 (full resolution), >= 64 "
+                                 f"or None, got {self.track_work_width_px!r}")
+            object.__setattr__(self, "track_work_width_px", w)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -165,6 +175,7 @@ class ProcessConfig:
             "object_colour": self.object_colour,
             "user_objects": [list(o) for o in self.user_objects],
             "hand_length_m": self.hand_length_m,
+            "track_work_width_px": self.track_work_width_px,
             "robot_base": None if self.robot_base is None else list(self.robot_base),
         }
 
@@ -186,6 +197,7 @@ class ProcessConfig:
             object_colour=bool(d.get("object_colour", False)),
             user_objects=tuple((str(n), str(p)) for n, p in d.get("user_objects", ())),
             hand_length_m=d.get("hand_length_m"),
+            track_work_width_px=d.get("track_work_width_px"),
             robot_base=None if d.get("robot_base") is None else tuple(d["robot_base"]),
         )
 

@@ -232,6 +232,52 @@ def test_process_flags_reach_the_tracker_config(tmp_path, monkeypatch, capsys) -
     assert res.stage("track").status == "computed" and len(seen) == 2 and seen[1].hand_roi is None
 
 
+@pytest.mark.parametrize(("flag", "expected_cfg", "expected_tracker"), [
+    (None, None, 640), ("320", 320, 320), ("full", 0, None)])
+def test_work_width_flag_reaches_the_tracker_and_keys_the_track(tmp_path, monkeypatch, flag, expected_cfg,
+                                                                 expected_tracker) -> None:
+    """``--work-width PX|full`` on ``hoi process`` (and ``hoi track``: the shared options) sets
+    ``TrackConfig.work_width_px``; absent, the tracker's default (640) stays; another value is
+    another track."""
+    import dataclasses
+
+    from hoi import pipeline
+    from hoi.cli import build_parser
+    from hoi.commands.process import config_from_args
+    from hoi.types import ProcessConfig
+
+    argv = ["process", "S"] + ([] if flag is None else ["--work-width", flag])
+    cfg = config_from_args(build_parser().parse_args(argv))
+    assert cfg.track_work_width_px == expected_cfg
+    assert ProcessConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    seen = []
+    tracker = CountingTracker()
+
+    def capture(session, track_config, checkpoint_dir, progress=None):
+        seen.append(track_config)
+        return tracker(session, track_config, checkpoint_dir, progress)
+
+    monkeypatch.setattr(pipeline, "compute_track", capture)
+    s = write_tiny_session(tmp_path / "s")
+    res = pipeline.process_session(s, dataclasses.replace(cfg, table="auto", until="track"))
+    assert res.stage("track").status == "computed" and seen[0].work_width_px == expected_tracker
+    other = 256 if expected_cfg != 256 else 320
+    res = pipeline.process_session(s, dataclasses.replace(cfg, table="auto", until="track", track_work_width_px=other))
+    assert res.stage("track").status == "computed" and seen[1].work_width_px == other
+
+
+@pytest.mark.parametrize("bad", ["10", "wide", "-320"])
+def test_work_width_flag_rejects_bad_values(bad, capsys) -> None:
+    from hoi.cli import build_parser
+    from hoi.types import ProcessConfig
+
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args(["track", "S", "--work-width", bad])
+    assert e.value.code == 2 and "--work-width" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="track_work_width_px"):
+        ProcessConfig(track_work_width_px=32)
+
+
 # ---------------------------------------------------------------------------------------------
 # real frames (../shared/realdata): a TUM folder and a ROS2 bag
 # ---------------------------------------------------------------------------------------------

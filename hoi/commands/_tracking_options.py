@@ -7,6 +7,7 @@
 ``--object-colour``     use the object colour box as an optional cue
 ``--segmentation detect|colour``  real-recording detection (default) or the thesis's lab set-up
 ``--hand-length MM``    the user's hand length, wrist to middle fingertip, millimetres
+``--work-width PX|full``  working width of every per-frame stage (default 640; 320 for speed)
 
 Bad values are argparse usage errors (exit code 2) naming the flag, what was expected and what
 was found; a user mesh is loaded and checked while the arguments are parsed
@@ -123,6 +124,19 @@ class _ObjectAction(argparse.Action):
         setattr(namespace, self.dest, items)
 
 
+def work_width(text: str) -> int | str:
+    """argparse type: ``--work-width`` pixels (>= 64) or ``full`` (no reduction)."""
+    if str(text).strip().lower() == "full":
+        return "full"
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a width in pixels (>= 64) or 'full', got {text!r}") from None
+    if v < 64:
+        raise argparse.ArgumentTypeError(f"expected a width in pixels (>= 64) or 'full', got {text!r}")
+    return v
+
+
 def add_tracking_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the shared tracking options to a sub-command's parser."""
     parser.add_argument("--object", dest="objects", type=object_spec, action=_ObjectAction, default=[],
@@ -142,6 +156,10 @@ def add_tracking_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--segmentation", choices=SEGMENTATION_MODES, default=None,
                         help="detect: hand and objects of real recordings (default); colour: the "
                              "thesis's lab set-up (skin colour box, blue-painted object)")
+    parser.add_argument("--work-width", type=work_width, default=None, metavar="PX|full",
+                        help="frames wider than PX are reduced by an integer factor before every "
+                             "per-frame stage (default 640; 320 tracks VGA about 1.4x faster but held "
+                             "the hand less well on a real clip); full: no reduction")
 
 
 def tracking_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -167,5 +185,7 @@ def tracking_options(args: argparse.Namespace) -> dict[str, Any]:
         kw["object_colour"] = True
     if getattr(args, "segmentation", None) is not None:
         kw["segmentation"] = args.segmentation
+    if getattr(args, "work_width", None) is not None:
+        kw["work_width_px"] = None if args.work_width == "full" else int(args.work_width)
     return kw
 

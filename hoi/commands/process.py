@@ -80,7 +80,9 @@ def config_from_args(args: argparse.Namespace) -> Any:
                          hand_start_table=track.get("hand_start_table"), hand_roi=track.get("hand_roi"),
                          object_colour=track.get("object_colour", False),
                          user_objects=track.get("user_objects", ()),
-                         hand_length_m=track.get("hand_length_m"))
+                         hand_length_m=track.get("hand_length_m"),
+                         track_work_width_px=(None if "work_width_px" not in track
+                                              else int(track["work_width_px"] or 0)))
 
 
 def exit_code(summaries: list[dict[str, Any]]) -> int:
