@@ -194,6 +194,21 @@ def _cube_mesh(path: Path) -> Path:
     return path
 
 
+def _capture_track_configs(monkeypatch) -> list:
+    """Replace the pipeline's tracker by a counting one; the returned list collects its configs."""
+    from hoi import pipeline
+
+    seen: list = []
+    tracker = CountingTracker()
+
+    def capture(session, track_config, checkpoint_dir, progress=None):
+        seen.append(track_config)
+        return tracker(session, track_config, checkpoint_dir, progress)
+
+    monkeypatch.setattr(pipeline, "compute_track", capture)
+    return seen
+
+
 def test_process_flags_reach_the_tracker_config(tmp_path, monkeypatch, capsys) -> None:
     from hoi import pipeline
     from hoi.cli import build_parser
@@ -210,14 +225,7 @@ def test_process_flags_reach_the_tracker_config(tmp_path, monkeypatch, capsys) -
     assert cfg.object_colour and cfg.user_objects == (("block", str(mesh.resolve())),)
     assert ProcessConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
-    seen = []
-    tracker = CountingTracker()
-
-    def capture(session, track_config, checkpoint_dir, progress=None):
-        seen.append(track_config)
-        return tracker(session, track_config, checkpoint_dir, progress)
-
-    monkeypatch.setattr(pipeline, "compute_track", capture)
+    seen = _capture_track_configs(monkeypatch)
     s = write_tiny_session(tmp_path / "s")
     import dataclasses
 
@@ -250,14 +258,7 @@ def test_work_width_flag_reaches_the_tracker_and_keys_the_track(tmp_path, monkey
     cfg = config_from_args(build_parser().parse_args(argv))
     assert cfg.track_work_width_px == expected_cfg
     assert ProcessConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
-    seen = []
-    tracker = CountingTracker()
-
-    def capture(session, track_config, checkpoint_dir, progress=None):
-        seen.append(track_config)
-        return tracker(session, track_config, checkpoint_dir, progress)
-
-    monkeypatch.setattr(pipeline, "compute_track", capture)
+    seen = _capture_track_configs(monkeypatch)
     s = write_tiny_session(tmp_path / "s")
     res = pipeline.process_session(s, dataclasses.replace(cfg, table="auto", until="track"))
     assert res.stage("track").status == "computed" and seen[0].work_width_px == expected_tracker

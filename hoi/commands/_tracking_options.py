@@ -128,10 +128,7 @@ def work_width(text: str) -> int | str:
     """argparse type: ``--work-width`` pixels (>= 64) or ``full`` (no reduction)."""
     if str(text).strip().lower() == "full":
         return "full"
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a width in pixels (>= 64) or 'full', got {text!r}") from None
+    v = int(text) if str(text).strip().lstrip("-").isdigit() else 0
     if v < 64:
         raise argparse.ArgumentTypeError(f"expected a width in pixels (>= 64) or 'full', got {text!r}")
     return v
