@@ -166,21 +166,34 @@ def rack_posts(geom, T_table_object: np.ndarray, min_height_m: float = 0.02) -> 
         return []
     pts = getattr(geom, "surface_points_m", None)
     if pts is not None and len(pts):
-        # the mesh's surface points: the physics check's rule (the rim of the lowest centimetre,
-        # about its own centre, 6 mm inside)
-        v = np.asarray(pts, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
-        z = float(v[:, 2].min())
-        low = v[v[:, 2] < z + 0.01]
-        c = 0.5 * (low.min(axis=0) + low.max(axis=0))
-        r = max(float(np.max(np.linalg.norm(low[:, :2] - c[:2], axis=1))) - 0.006, 0.012)
+        # the mesh's surface points: the physics check's rule (rim_post_tops)
+        tops = rim_post_tops(np.asarray(pts, dtype=np.float64) @ T[:3, :3].T + T[:3, 3])
     else:
         inverted = T[2, 2] < -0.5
-        r = min(geom.top_half_widths if inverted else geom.half_widths) - 0.006
-        r = max(r, 0.012)
-        c = T[:3, 3]
-    return [(np.array([c[0] + r * math.cos(a), c[1] + r * math.sin(a), z - 0.001]),
-             RACK_POST_RADIUS_M + RACK_POST_MARGIN_M)
+        r = max(min(geom.top_half_widths if inverted else geom.half_widths) - 0.006, 0.012)
+        tops = diagonal_post_tops(T[:3, 3], r, z)
+    return [(top, RACK_POST_RADIUS_M + RACK_POST_MARGIN_M) for top in tops]
+
+
+def diagonal_post_tops(centre: np.ndarray, radius_m: float, z_m: float) -> list[np.ndarray]:
+    """Tops (table frame, m, each (3,)) of four rack posts on the table axes' diagonals,
+    ``radius_m`` from ``centre`` (x, y), 1 mm below the object's lowest point ``z_m``."""
+    return [np.array([centre[0] + radius_m * math.cos(a), centre[1] + radius_m * math.sin(a), z_m - 0.001])
             for a in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4)]
+
+
+def rim_post_tops(points_table: np.ndarray) -> list[np.ndarray]:
+    """The rack posts' tops under an object's points (table frame, m, (N, 3)): just inside the
+    rim of its lowest centimetre (6 mm, at least 12 mm from the centre), about that rim's own
+    centre (the middle of its horizontal extent: a mug's rim is centred on its body, not on the
+    box that includes its handle); one rule for the planner (:func:`rack_posts`) and the physics
+    scene (:func:`robot_transfer.mjcf.rack_supports`)."""
+    v = np.asarray(points_table, dtype=np.float64)
+    z = float(v[:, 2].min())
+    low = v[v[:, 2] < z + 0.01]
+    c = 0.5 * (low.min(axis=0) + low.max(axis=0))
+    r = max(float(np.max(np.linalg.norm(low[:, :2] - c[:2], axis=1))) - 0.006, 0.012)
+    return diagonal_post_tops(c, r, z)
 
 
 class PandaCollisionModel:

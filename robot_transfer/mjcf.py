@@ -20,7 +20,6 @@ with the table and the object, the object with everything.
 from __future__ import annotations
 
 import functools
-import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -345,15 +344,9 @@ def rack_supports(obj: ObjectMesh, T_table_object: np.ndarray, min_height_m: flo
     extent: a mug's rim is centred on its body, not on the box that includes its handle),
     their tops 1 mm below the object's lowest point.
     """
-    z = object_lowest_point(obj, T_table_object)
-    if z < min_height_m:
+    from robot_transfer.collision import rim_post_tops
+
+    if object_lowest_point(obj, T_table_object) < min_height_m:
         return []
-    v = obj.vertices @ np.asarray(T_table_object)[:3, :3].T + np.asarray(T_table_object)[:3, 3]
-    low = v[v[:, 2] < z + 0.01]
-    c = 0.5 * (low.min(axis=0) + low.max(axis=0)) if len(low) else np.asarray(T_table_object)[:3, 3]
-    r = float(np.max(np.linalg.norm(low[:, :2] - c[:2], axis=1))) - 0.006 if len(low) else 0.02
-    r = max(r, 0.012)
-    out = []
-    for a in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4):
-        out.append((np.array([c[0] + r * math.cos(a), c[1] + r * math.sin(a), z - 0.001]), 0.004))
-    return out
+    T = np.asarray(T_table_object)
+    return [(top, 0.004) for top in rim_post_tops(obj.vertices @ T[:3, :3].T + T[:3, 3])]

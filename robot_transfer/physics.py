@@ -454,9 +454,7 @@ def plan_supports(plan: RobotPlan, obj: ObjectMesh, dz: float) -> list[tuple[np.
     out: list[tuple[np.ndarray, float]] = []
     for a in plan.aps:
         if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start:
-            T = plan.T_table_object_plan[a.sample_end - 1].copy()
-            T[2, 3] += dz
-            out += rack_supports(obj, T)
+            out += rack_supports(obj, _shifted(plan.T_table_object_plan[a.sample_end - 1], dz))
     return out
 
 
@@ -482,13 +480,18 @@ def _rack_arrival(plan: RobotPlan, obj: ObjectMesh, dz: float, sim: _Sim) -> tup
     """
     m = sim.model
     ids = [g for g in range(m.ngeom) if (sim.mj.mj_id2name(m, sim.mj.mjtObj.mjOBJ_GEOM, g) or "").startswith("support")]
-    pb = next((a for a in plan.aps if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start
-               and rack_supports(obj, _shifted(plan.T_table_object_plan[a.sample_end - 1], dz))), None)
+    pb, posts = None, []
+    for a in plan.aps:
+        if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start:
+            posts = rack_supports(obj, _shifted(plan.T_table_object_plan[a.sample_end - 1], dz))
+            if posts:
+                pb = a
+                break
     if not ids or pb is None:
         return -1, lambda: None
     # the rack slides in under the object: from the first sample of its PUTBK at which the planned
     # object is above the posts' tops (RACK_ARRIVAL_CLEARANCE_M), else from the PUTBK's start
-    tops = max(float(p[2]) for p, _r in rack_supports(obj, _shifted(plan.T_table_object_plan[pb.sample_end - 1], dz)))
+    tops = max(float(p[2]) for p, _r in posts)
     rows = range(max(pb.sample_start - 1, 0), pb.sample_end)
     row = next((r for r in rows if object_lowest_point(obj, _shifted(plan.T_table_object_plan[r], dz))
                 >= tops + RACK_ARRIVAL_CLEARANCE_M), rows[0])

@@ -585,8 +585,15 @@ def rack_from(segs: Sequence[Segment], T_obs: np.ndarray, geom: ObjectGeometry) 
     :func:`collision.rack_posts` places posts under it); the rack's posts stand from that AP's
     start on (before it the object stood where the rack will be: a rack standing there from
     the start would pierce it). 0 (from the start) when no PUTBK ends on a rack."""
-    for i, sg in enumerate(segs):
-        if sg.label == "PUTBK" and sg.end > sg.start and collision.rack_posts(geom, T_obs[sg.end - 1]):
+    return _first_rack_putback([(sg.label, sg.start, sg.end) for sg in segs], T_obs, geom)
+
+
+def _first_rack_putback(spans: Sequence[tuple[str, int, int]], T_table_object: np.ndarray,
+                        geom: ObjectGeometry) -> int:
+    """Position in ``spans`` (label, first sample, end sample) of the first PUTBK whose end pose
+    (``T_table_object[end - 1]``) stands on rack posts (:func:`collision.rack_posts`); 0: none."""
+    for i, (label, start, end) in enumerate(spans):
+        if label == "PUTBK" and end > start and collision.rack_posts(geom, T_table_object[end - 1]):
             return i
     return 0
 
@@ -629,10 +636,10 @@ def _fail_on_posts(plan: RobotPlan, model: RobotModel, cfg: RetargetConfig, tabl
     pl = _Planner(model, cfg, table, rack_posts=posts)
     assert pl.coll is not None
     aps = list(plan.aps)
-    first = next((a.index for a in aps if a.label == "PUTBK" and a.ok and a.sample_end > a.sample_start
-                  and collision.rack_posts(cfg.object, plan.T_table_object_plan[a.sample_end - 1])), 0)
+    first = _first_rack_putback([(a.label if a.ok else "", a.sample_start, a.sample_end) for a in aps],
+                                plan.T_table_object_plan, cfg.object)
     for i, a in enumerate(aps):
-        if not a.ok or a.sample_end <= a.sample_start or a.index < first:
+        if not a.ok or a.sample_end <= a.sample_start or i < first:
             continue  # the rack stands from its PUTBK on
         sl = slice(a.sample_start, a.sample_end)
         hit = pl.coll.first_collision(plan.q[sl], plan.gripper_width_m[sl], None, fixtures_only=True)

@@ -3,8 +3,10 @@
 Every per-frame stage of :func:`tracking.track.track_session` (hand detection, segmentation,
 object candidates, the hand objective's region of interest, object points) works on the reduced
 frame with the camera adjusted (:func:`scale_intrinsics`), so its cost and its behaviour follow
-the working resolution, not the input's: a 640x480 frame is tracked like a 320x240 frame of the
-same field of view. Only decoding the input (and this reduction) grows with the image.
+the working resolution, not the input's: at ``TrackConfig.work_width_px`` 320 a 640x480 frame is
+tracked like a 320x240 frame of the same field of view (the default, 640, reduces only wider
+inputs, e.g. 1280x720 to 640x360). Only decoding the input (and this reduction) grows with the
+image.
 
 Sampling convention (factor ``k``): working pixel ``(j, i)`` takes the depth of input pixel
 ``(k*j + k//2, k*i + k//2)`` (one sample: no mixing of depths across an edge, no flying pixels)
