@@ -31,6 +31,20 @@ ambiguity alone causes (an activity is not identified before its distinctive APs
 per-frame perception; it is no bound for a model whose emissions carry activity-specific
 evidence beyond the AP (e.g. ``--gaussian-condition adl_ap``).
 
+``--models prefix_bound`` (not a model: a bound without an HHMM): the Bayes decision of a decoder
+that knows, at frame ``t``, the session's *true* labels up to ``t`` - the true object, the true
+earlier ADL segments, where the current ADL segment began and its APs so far (run-length
+collapsed) - and nothing after ``t``. Its lag-0 ADL decision is the ADL most frequent among the
+training users' frames with the same context (backing off to less context where the training
+users have none); offline it knows the segment's whole AP chain. Counting only, no emissions,
+no durations: ``offline - lag0`` of this decoder is the ADL gap that the grammar's shared
+prefixes leave to any decoder whose ADL evidence is the APs and the object (its AP rows are the
+true APs: 100 %). ``--models prefix_bound_lift``: the same decoder also told, from the first
+LIFT frame, whether the segment will TILT or INVRT - the one activity-dependent motion that the
+synthetic users make before an activity's distinctive AP (``hoi.synth.plan``: they lift higher
+then) - as if that cue were read perfectly: its gap bounds any decoder on these sessions that
+does not see the future.
+
 Seeds: reported 101-105 (``activity_louo.REPORTED_SEEDS``); development 1001 (the thresholds and
 lags of the grid were chosen on it; every grid point is reported on the reported seeds).
 
@@ -76,6 +90,7 @@ DEVELOPMENT_SEEDS: tuple[int, ...] = (0, 7, 1001)
 RATE_HZ = 5.0
 BIN_S = 0.2
 N_BINS = 20  # 0 .. 4 s since the segment start
+BOUNDS = ("oracle_ap", "prefix_bound", "prefix_bound_lift")  # not models: bounds (module docstring)
 
 
 def _list(conv):
@@ -140,7 +155,179 @@ class OracleAP:
         return self.model_, self._Z, np.asarray(lengths)
 
 
-def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) -> dict[str, Any]:
+class PrefixBound:
+    """The ``prefix_bound`` decoder (module docstring): counts of the ADL per causal label context.
+
+    A context is ``(object, earlier activity ADLs, the ADL segment just before, the current
+    segment's collapsed AP prefix)``; the back-off drops the earlier activities, then the segment
+    before, then the object. The lag-0 decision of a test frame is, among the ADLs the grammar
+    allows for the context, the one with the most training frames of the most specific context
+    the training users have (ties: the lower ADL index); offline the prefix is the segment's
+    whole collapsed AP chain. ``first_level`` skips the most specific contexts: the default 2
+    (object and prefix; the segment before still restricts what the grammar allows) was the
+    best on development seed 1001 (lag-0 ADL 91.7 / 93.6 % without / with the lift cue; 0: 90.5
+    / 92.7, 1: 90.9 / 93.1, 3: 89.4 / 92.0): with five training users the earlier activities
+    split the counts more than they inform.
+    """
+
+    def __init__(self, g: Grammar, *, lift_cue: bool = False, first_level: int = 2) -> None:
+        self.g = g
+        self.first_level = int(first_level)
+        self.lift_cue = bool(lift_cue)
+        self.counts_: list[dict[tuple, np.ndarray]] = []
+        self.prior_ = np.zeros(g.n_adls)
+        self._structure = g.structure()
+
+    def _keys(self, seq: Any, g: Grammar, offline: bool) -> list[tuple[tuple, ...]]:
+        """Per frame: the contexts from the most specific to the least (``offline``: whole chains).
+
+        With ``lift_cue`` the object entry is ``(object, clearance)`` from the first LIFT frame on:
+        ``clearance`` says whether the segment will TILT or INVRT (the synthetic users lift higher
+        then, ``hoi.synth.plan``): the cue as if observed perfectly."""
+        adl, ap = np.asarray(seq.adl), np.asarray(seq.ap)
+        obj = str(seq.object_class)
+        out: list[tuple[tuple, ...]] = []
+        earlier: tuple[int, ...] = ()
+        before = -1
+        t = 0
+        while t < adl.size:
+            e = t
+            while e < adl.size and adl[e] == adl[t]:
+                e += 1
+            chain: list[int] = []
+            for u in range(t, e):
+                if not chain or ap[u] != chain[-1]:
+                    chain.append(int(ap[u]))
+            clear = any(g.aps[a] in ("TILT", "INVRT") for a in chain)
+            prefix: list[int] = []
+            for u in range(t, e):
+                if not prefix or ap[u] != prefix[-1]:
+                    prefix.append(int(ap[u]))
+                p = tuple(chain if offline else prefix)
+                o: Any = obj
+                if self.lift_cue and (offline or any(g.aps[a] == "LIFT" for a in prefix)):
+                    o = (obj, clear)
+                out.append(((o, earlier, before, p), (o, before, p), (o, p), (p,)))
+            a = int(adl[t])
+            before = a
+            if a not in g.approach_adls and a not in g.retreat_adls:
+                earlier = earlier + (a,)
+            t = e
+        return out
+
+    def fit_sequences(self, train: list) -> PrefixBound:
+        self.counts_ = [{} for _ in range(2 * 4)]
+        for seq in train:
+            for off in (False, True):
+                for keys, a in zip(self._keys(seq, self.g, off), np.asarray(seq.adl)):
+                    if a < 0:
+                        continue
+                    if not off:
+                        self.prior_[a] += 1
+                    for level, k in enumerate(keys):
+                        c = self.counts_[4 * off + level].setdefault(k, np.zeros(self.g.n_adls))
+                        c[a] += 1
+        return self
+
+    def _consistent(self, key: tuple, offline: bool) -> np.ndarray:
+        """Bool (K,): ADLs the grammar allows for ``(object, _, before, prefix)`` (offline: the whole
+        chain, its end included)."""
+        obj, _, before, p = key
+        clear = None
+        if isinstance(obj, tuple):
+            obj, clear = obj
+        start_top, trans_top, start_sub, trans_sub = self._structure
+        ok = np.array([a in self.g.adls_for_object(obj) or a in self.g.approach_adls or a in self.g.retreat_adls
+                       for a in self.g.adls])
+        if clear is not None:  # activities with a TILT / INVRT step, or without
+            ok &= np.array([a in self.g.approach_adls or a in self.g.retreat_adls
+                            or bool({"TILT", "INVRT"} & set(self.g.ap_subset(a))) == clear for a in self.g.adls])
+        if before >= 0:
+            ok &= trans_top[before]
+        else:
+            ok &= start_top
+        if p:
+            ok &= start_sub[:, p[0]]
+            for a, b in zip(p[:-1], p[1:]):
+                ok &= trans_sub[:, a, b]
+            if offline:
+                ok &= trans_sub[:, p[-1], self.g.n_aps]
+        return ok
+
+    def predict(self, seq: Any, *, offline: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(adl, ambiguous)``: per frame the decided ADL and whether several ADLs were possible.
+
+        The ADLs possible are those the grammar allows for the context (object, the segment
+        before, the AP prefix; offline the whole chain); among them the one with most training
+        frames of the most specific context the training users had, backing off to less context
+        (same prefix), then to ever shorter prefixes, then to the training users' ADL frequencies.
+        ``ambiguous``: the grammar allows more than one ADL for the context.
+        """
+        keys = self._keys(seq, self.g, offline)
+        pred = np.zeros(len(keys), np.int64)
+        amb = np.zeros(len(keys), bool)
+        for i, ks in enumerate(keys):
+            ok = self._consistent(ks[0], offline)
+            if not ok.any():  # labels outside the grammar: decide without it
+                ok[:] = True
+            f0 = self.first_level
+            tables = [(self.counts_[4 + lv], k) for lv, k in enumerate(ks) if lv >= f0] if offline else []
+            p = ks[-1][0]
+            tables += [(self.counts_[lv], k[:-1] + (p[:n],)) for n in range(len(p), -1, -1)
+                       for lv, k in enumerate(ks) if lv >= f0]
+            c = self.prior_
+            for table, k in tables:
+                if k in table and (table[k] * ok).any():
+                    c = table[k]
+                    break
+            c = c * ok
+            pred[i] = int(np.argmax(c)) if c.any() else int(np.argmax(ok))
+            amb[i] = int(np.count_nonzero(ok)) > 1
+        return pred, amb
+
+
+def prefix_bound_scores(bound: PrefixBound, test: list, g: Grammar,
+                        undecided: np.ndarray | None = None) -> dict[str, Any]:
+    """:func:`fold_scores`' figures for the ``offline`` and ``lag0`` rows of :class:`PrefixBound`."""
+    _, lengths, (adl, ap) = stack_sequences(test)
+    l2 = np.asarray(lengths)
+    since = _since_start(adl, l2)
+    bins = np.minimum(since, N_BINS - 1)
+    role = np.array([0 if a in g.approach_adls else 2 if a in g.retreat_adls else 1 for a in g.adls])[adl]
+    out: dict[str, Any] = {}
+    for k, off in (("offline", True), ("lag0", False)):
+        pr = [bound.predict(s, offline=off) for s in test]
+        pa = np.concatenate([p for p, _ in pr])
+        amb = np.concatenate([a for _, a in pr])
+        ra, rp = level_report(adl, pa, l2, g.n_adls), level_report(ap, ap, l2, g.n_aps)
+        d: dict[str, Any] = {"adl": {m: ra[m] for m in ("accuracy", "edit")},
+                             "ap": {m: rp[m] for m in ("accuracy", "edit")}}
+        if not off:
+            for lvl in ("adl", "ap"):
+                d[lvl].update(latency_mean_s=0.0, latency_p90_s=0.0, latency_max_s=0.0)
+        ok_a = pa == adl
+        d["adl"]["ambiguous_frames"] = float(amb.mean())
+        d["adl_correct_by_bin"] = np.bincount(bins, ok_a, N_BINS).tolist()
+        d["ap_correct_by_bin"] = np.bincount(bins, np.ones(adl.size), N_BINS).tolist()
+        d["adl_correct_by_role"] = np.bincount(role, ok_a, 3).tolist()
+        if undecided is not None:
+            d["adl_correct_undecided"] = int(np.count_nonzero(ok_a & undecided))
+        if not off:
+            d["adl_confusion"] = np.bincount(adl * g.n_adls + pa, minlength=g.n_adls ** 2).reshape(
+                g.n_adls, g.n_adls).tolist()
+        out[k] = d
+    out["_frames_by_bin"] = np.bincount(bins, minlength=N_BINS).tolist()
+    out["_frames_by_role"] = np.bincount(role, minlength=3).tolist()
+    out["_n_frames"] = int(adl.size)
+    if undecided is not None:
+        out["_frames_undecided"] = int(np.count_nonzero(undecided))
+    return out
+
+
+def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace,
+                undecided: np.ndarray | None = None) -> dict[str, Any]:
+    """Every decoder's figures on the test sessions (``undecided``: bool per frame, see
+    :func:`undecided_frames`; its counts are added when given)."""
     X, lengths, (adl, ap) = stack_sequences(test)
     hm, Z_off, l2 = model.hhmm_observation(X, lengths)
     _, Z, _ = model.hhmm_observation(X, lengths, causal=True)
@@ -179,6 +366,8 @@ def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) ->
         d["adl_correct_by_bin"] = np.bincount(bins, ok_a, N_BINS).tolist()
         d["ap_correct_by_bin"] = np.bincount(bins, ok_p, N_BINS).tolist()
         d["adl_correct_by_role"] = np.bincount(role, ok_a, 3).tolist()
+        if undecided is not None:
+            d["adl_correct_undecided"] = int(np.count_nonzero(ok_a & undecided))
         if k == "lag0":
             d["adl_confusion"] = np.bincount(adl * g.n_adls + pa, minlength=g.n_adls ** 2).reshape(
                 g.n_adls, g.n_adls).tolist()
@@ -186,14 +375,27 @@ def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace) ->
     out["_frames_by_bin"] = np.bincount(bins, minlength=N_BINS).tolist()
     out["_frames_by_role"] = np.bincount(role, minlength=3).tolist()
     out["_n_frames"] = int(adl.size)
+    if undecided is not None:
+        out["_frames_undecided"] = int(np.count_nonzero(undecided))
     return out
+
+
+def undecided_frames(train: list, test: list, g: Grammar) -> np.ndarray:
+    """Bool per test frame (stacked): frames whose lag-0 context leaves several ADLs possible.
+
+    The context of ``prefix_bound_lift`` (true object, earlier ADLs, segment start and AP prefix,
+    the lift-height cue), fitted on ``train``: a decoder that does not see the future cannot tell
+    the ADL of these frames from their context, and the bound itself guesses there.
+    """
+    b = PrefixBound(g, lift_cue=True).fit_sequences(train)
+    return np.concatenate([b.predict(s, offline=False)[1] for s in test])
 
 
 def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
     ccfg = UserCorpusConfig(n_users=6, repetitions=1, max_chain=2, misclassification=0.10,
                             noise=TrackingNoise.tracker_like(0.015))
     seqs = synth_user_corpus(g, seed=seed, config=ccfg)
-    ecfg = ExperimentConfig.quick(experiments=("louo",), models=tuple(m for m in args.models if m != "oracle_ap") or ("hhmm",),
+    ecfg = ExperimentConfig.quick(experiments=("louo",), models=tuple(m for m in args.models if m not in BOUNDS) or ("hhmm",),
                                   seeds=(seed,),
                                   louo_rate_hz=RATE_HZ, reference_max_iter=30)
     if args.gaussian_condition != "ap":  # the HHMM's Gaussians per (ADL, AP) instead of tied across ADLs
@@ -210,13 +412,18 @@ def run_seed(seed: int, args: argparse.Namespace, g: Grammar) -> dict[str, Any]:
         for sp in leave_one_user_out(data):
             t0 = time.perf_counter()
             train, test = sp.take(data)
-            if m == "oracle_ap":
-                model: Any = OracleAP(g, feats.layout, ecfg.baseline).fit_sequences(train)
-                model.observe(test)
+            und = undecided_frames(train, test, g)
+            if m in ("prefix_bound", "prefix_bound_lift"):
+                f = prefix_bound_scores(PrefixBound(g, lift_cue=m == "prefix_bound_lift").fit_sequences(train), test, g,
+                                        und)
             else:
-                model = make_model(m, g, ecfg.baseline, layout=feats.layout, random_state=seed)
-                model.fit_sequences(train)
-            f = fold_scores(model, test, g, args)
+                if m == "oracle_ap":
+                    model: Any = OracleAP(g, feats.layout, ecfg.baseline).fit_sequences(train)
+                    model.observe(test)
+                else:
+                    model = make_model(m, g, ecfg.baseline, layout=feats.layout, random_state=seed)
+                    model.fit_sequences(train)
+                f = fold_scores(model, test, g, args, und)
             f["user"] = int(test[0].user)
             f["seconds"] = time.perf_counter() - t0
             folds.append(f)
@@ -239,6 +446,14 @@ def _fold_mean(folds: list[dict[str, Any]]) -> dict[str, Any]:
             d[f"{lvl}_accuracy_by_bin"] = (c / np.maximum(nb, 1)).tolist()
         c = np.sum([f[k]["adl_correct_by_role"] for f in folds], axis=0)
         d["adl_accuracy_by_role"] = dict(zip(("approach", "activity", "retreat"), (c / np.maximum(nr, 1)).tolist()))
+        if "adl_correct_undecided" in folds[0][k]:
+            nu = sum(f["_frames_undecided"] for f in folds)
+            nt = sum(f["_n_frames"] for f in folds)
+            c = sum(f[k]["adl_correct_undecided"] for f in folds)
+            # pooled over the folds' frames: the share of all frames that are undecided and right
+            d["adl"]["undecided_frames"] = nu / max(nt, 1)
+            d["adl"]["undecided_accuracy"] = c / max(nu, 1)
+            d["adl"]["undecided_correct_share"] = c / max(nt, 1)
         if "adl_confusion" in folds[0][k]:
             d["adl_confusion"] = np.sum([f[k]["adl_confusion"] for f in folds], axis=0).tolist()
         out[k] = d
@@ -304,7 +519,9 @@ def _write(args: argparse.Namespace, runs: list[dict[str, Any]], seconds: float,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=_list(int), default=REPORTED_SEEDS)
-    ap.add_argument("--models", type=_list(str), default=("hhmm",), help="HHMM-based kinds (default hhmm), or oracle_ap (the bound of a perfect AP recogniser)")
+    ap.add_argument("--models", type=_list(str), default=("hhmm",), help="HHMM-based kinds (default hhmm), or the bounds oracle_ap (an HHMM on the true APs) "
+                         "prefix_bound (counts of the ADL per true label prefix) and prefix_bound_lift "
+                         "(the same, told the lift-height cue)")
     ap.add_argument("--lags", type=_list(int), default=(1, 2, 3, 5, 7, 10), help="fixed lags (frames at 5 Hz)")
     ap.add_argument("--adapt-lags", type=_list(int), default=(5, 10), help="adaptive decoder's max lags (frames)")
     ap.add_argument("--thresholds", type=_list(float), default=(0.8, 0.9), help="adaptive decoder's thresholds")

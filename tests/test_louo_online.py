@@ -71,3 +71,45 @@ def test_oracle_ap_observes_the_true_aps_and_loses_adl_only_at_lag_0() -> None:
     assert out["offline"]["adl"]["accuracy"] > 0.95
     assert out["lag0"]["adl"]["accuracy"] < out["offline"]["adl"]["accuracy"] - 0.02
     assert out["lag0"]["adl"]["accuracy"] <= out["lag3"]["adl"]["accuracy"]
+
+
+def _labelled(g, object_class: str, segments: list[tuple[str, list[tuple[str, int]]]]):
+    """A LabelledSequence from ``[(ADL, [(AP, frames), ...]), ...]`` (features: zeros)."""
+    from activity.types import LabelledSequence
+
+    adl = [g.adl_index(a) for a, aps in segments for _, n in aps for _ in range(n)]
+    ap = [g.ap_index(p) for _, aps in segments for p, n in aps for _ in range(n)]
+    return LabelledSequence(X=np.zeros((len(adl), 1)), adl=np.array(adl), ap=np.array(ap), activity=segments[1][0],
+                            object_class=object_class, repetition=0, user=0, fps=5.0, name=f"s{len(adl)}")
+
+
+def test_prefix_bound_decides_by_counts_among_the_adls_the_grammar_allows() -> None:
+    """Hand-built sessions with a bottle: two POUR and one HNDOVR in training. At lag 0 the shared
+    prefix (GRMID, LIFT) goes to the majority (POUR), so the HNDOVR test session is wrong there and
+    right from MVTOU on (only HNDOVR and DRINK allow it; DRINK has no training frames, HNDOVR has);
+    offline every frame is right; with the lift cue the HNDOVR lift (no TILT / INVRT to come) is
+    right too; grasp frames stay undecided."""
+    from activity.grammar import Grammar
+
+    g = Grammar.thesis()
+    pour = ("POUR", [("GRMID", 2), ("LIFT", 2), ("TILT", 2), ("UNTLT", 1), ("PUTBK", 1), ("RELSE", 1)])
+    hand = ("HNDOVR", [("GRMID", 2), ("LIFT", 2), ("MVTOU", 2), ("RELSE", 1)])
+    appr, retr = ("APPRH", [("APPRH", 2)]), ("RETRT", [("RETRT", 2)])
+    train = [_labelled(g, "bottle", [appr, pour, retr]), _labelled(g, "bottle", [appr, pour, retr]),
+             _labelled(g, "bottle", [appr, hand, retr])]
+    test = _labelled(g, "bottle", [appr, hand, retr])
+    b = online_decoders.PrefixBound(g).fit_sequences(train)
+    pred, amb = b.predict(test, offline=False)
+    names = [g.adls[i] for i in pred]
+    assert names == ["APPRH"] * 2 + ["POUR"] * 4 + ["HNDOVR"] * 3 + ["RETRT"] * 2
+    assert amb.tolist() == [False] * 2 + [True] * 4 + [True] * 2 + [False] + [False] * 2  # MVTOU: HNDOVR or DRINK
+    off, off_amb = b.predict(test, offline=True)
+    np.testing.assert_array_equal(off, test.adl)
+    assert not off_amb.any()
+    lift = online_decoders.PrefixBound(g, lift_cue=True).fit_sequences(train)
+    pred_l, amb_l = lift.predict(test, offline=False)
+    assert [g.adls[i] for i in pred_l][2:6] == ["POUR", "POUR", "HNDOVR", "HNDOVR"]
+    assert amb_l[2:4].all() and amb_l[4:6].all()  # the cue leaves HNDOVR and SHIFT during the lift
+    out = online_decoders.prefix_bound_scores(b, [test], g, undecided=amb)
+    assert out["lag0"]["adl"]["accuracy"] == 7 / 11 and out["offline"]["adl"]["accuracy"] == 1.0
+    assert out["_frames_undecided"] == 6 and out["lag0"]["adl_correct_undecided"] == 2
