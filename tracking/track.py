@@ -125,6 +125,7 @@ from tracking.working import (
     expand_mask,
     reduce_color,
     reduce_depth,
+    scale_px,
     scale_roi,
     working_calibration,
     working_factor,
@@ -172,6 +173,12 @@ _ARM_MEMORY_S = 0.5
 _ROI_GROW = 0.25
 _ROI_MARGIN = 0.08
 _ROI_FULL_EVERY = 30
+#: Pixel quantities of the "detect" path, in input pixels (scaled to the working frame by
+#: tracking.working.scale_px): the fewest hand pixels a reach-bounded or pose-region mask needs,
+#: the fewest forearm pixels for an arm point, the growth of the tracked model's silhouette.
+_MIN_MASK_PX = 20
+_MIN_ARM_PX = 10
+_POSE_MARGIN_PX = 4
 
 
 @dataclass(frozen=True)
@@ -467,7 +474,16 @@ class _SessionTracker:
         self.split = cfg.hand_part_radius_m > 0
         self.seg_cfg = self._segmentation_config(self.intr.width)
         self.plane: Any = None
-        self.ht = HandTracker(shape, cfg.hand)
+        k = self.work_k
+        # pixel quantities of the per-frame stages are given for the input frame and scaled to the
+        # working one (tracking.working.scale_px): the reduction changes their cost, not the
+        # extent they have in the image (a hand of 240 input pixels is 60 working pixels at k = 2)
+        obj_cfg = cfg.hand.objective
+        self.ht = HandTracker(shape, replace(cfg.hand, objective=replace(
+            obj_cfg, min_skin_px=scale_px(obj_cfg.min_skin_px, k, area=True))))
+        self.min_mask_px = scale_px(_MIN_MASK_PX, k, area=True)
+        self.min_arm_px = scale_px(_MIN_ARM_PX, k, area=True)
+        self.pose_margin_px = scale_px(_POSE_MARGIN_PX, k)
         self._library: ObjectLibrary | None = None
         self.ot: ObjectTracker | PointSetTracker | None = None
         self.obj_name: str | None = cfg.obj_class
@@ -478,7 +494,12 @@ class _SessionTracker:
             self.obj_class = model.obj_class
             self.ot = ObjectTracker(model, cfg.object, self.cam_centre)
         self.detector: SessionHandDetector | None = None
-        self.cand_cfg = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
+        # object candidates of the input frame (the one-off first classification) and of the working frame
+        self.cand_cfg_input = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
+        c = self.cand_cfg_input
+        self.cand_cfg = replace(c, exclude_dilate_px=scale_px(c.exclude_dilate_px, k, minimum=0),
+                                open_px=scale_px(c.open_px, k, minimum=0),
+                                min_pixels=scale_px(c.min_pixels, k, area=True))
         self._reset_carry()
         self.detect_ms: list[float] = []
         self.refiner = None
@@ -806,7 +827,7 @@ class _SessionTracker:
         """Track the hand with the tracked object as an occluder; the frame's reasons."""
         T_obj = frames.T_table_object[i]
         model = self.ot.model if isinstance(self.ot, ObjectTracker) else None
-        obs = make_observation(depth, hand_mask, self.intr, self.T_camera_table, self.cfg.hand.objective,
+        obs = make_observation(depth, hand_mask, self.intr, self.T_camera_table, self.ht.config.objective,
                                obj=model, T_table_object=T_obj if model is not None and np.all(np.isfinite(T_obj))
                                else None)
         if obs is not None and palm_table is not None and self.ht.x is not None \
@@ -887,7 +908,7 @@ class _SessionTracker:
                 from tracking.hand_fallback import mask_near_pose
 
                 around = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,  # type: ignore[arg-type]
-                                        self.T_camera_table, self.T_table_camera)
+                                        self.T_camera_table, self.T_table_camera, margin_px=self.pose_margin_px)
                 if self.obj_mask_prev is not None and self.obj_mask_prev.shape == around.shape:
                     around &= ~self.obj_mask_prev
                 if color is None:
@@ -896,7 +917,7 @@ class _SessionTracker:
                     around &= _skin_box(color, around)
                 inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
                                            self.intr, self.T_camera_table)
-                if int(inside.sum()) >= 20:
+                if int(inside.sum()) >= self.min_mask_px:
                     dropped = det.mask & ~inside
                     det = replace(det, mask=inside, arm_mask=(det.arm_mask | dropped) & ~inside,
                                   palm_center_camera=palm_centre_near(inside, depth, self.intr, near,
@@ -908,10 +929,10 @@ class _SessionTracker:
             from tracking.hand_fallback import mask_near_pose
 
             fallback = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
-                                      self.T_camera_table, self.T_table_camera)
+                                      self.T_camera_table, self.T_table_camera, margin_px=self.pose_margin_px)
             if self.obj_mask_prev is not None and self.obj_mask_prev.shape == fallback.shape:
                 fallback &= ~self.obj_mask_prev    # the held object is not the hand
-            fallback = fallback if int(fallback.sum()) >= 20 else None
+            fallback = fallback if int(fallback.sum()) >= self.min_mask_px else None
         if det.ok:
             palm = (self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3])
         roi = self._frame_roi(i) if self.ot is not None and self.obj_centre is not None else None
@@ -973,11 +994,11 @@ class _SessionTracker:
     def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
         """Median point (table frame) of the detection's forearm pixels (None: no arm in view)."""
         vs, us = np.nonzero(det.arm_mask)
-        if len(vs) < 10:
+        if len(vs) < self.min_arm_px:
             return None
         z = depth[vs, us].astype(np.float64)
         ok = np.isfinite(z) & (z > 0)
-        if ok.sum() < 10:
+        if ok.sum() < self.min_arm_px:
             return None
         from perception.geometry import pixel_rays
 
@@ -1032,7 +1053,7 @@ class _SessionTracker:
         intr, _ = _camera(self.session.calibration, self.session.path)
         mask = expand_mask(exclude, self.work_k, depth.shape[:2])
         cands = object_candidates(depth, intr, self.T_table_camera, exclude_mask=mask, color=frame.color,
-                                  hand_point_table=palm, config=self.cand_cfg, roi=None,
+                                  hand_point_table=palm, config=self.cand_cfg_input, roi=None,
                                   support_hull_xy=self.support_hull)
         return plausible_first_objects(cands, library_extents(self.library.models.values()),
                                        min_points=self.cfg.object.min_points)

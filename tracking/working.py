@@ -48,6 +48,38 @@ def working_factor(width: int, work_width_px: int | None) -> int:
     return max(1, int(width) // int(work_width_px))
 
 
+def scale_px(n: int, k: int, *, area: bool = False, minimum: int = 1) -> int:
+    """A pixel quantity given for the input frame, in working pixels (reduction factor ``k``).
+
+    Sizes (kernel diameters, margins) shrink by ``k``, pixel counts (minimum areas) by ``k**2``,
+    so that a stage on the reduced frame keeps the extent its parameter has in the input image
+    (a 9-pixel dilation of a 640-px frame is 4.5 pixels at 320). Rounded half up
+    (areas up), at least ``minimum``; ``k == 1`` returns ``n`` unchanged.
+
+    Parameters
+    ----------
+    n : int
+        The quantity in input pixels (a size) or input pixels squared (a count, ``area=True``).
+    k : int
+        Reduction factor (>= 1).
+    area : bool
+        ``n`` is a pixel count (divided by ``k**2``, rounded up) rather than a size.
+    minimum : int
+        Smallest value returned when ``k > 1``.
+
+    Returns
+    -------
+    int
+    """
+    k = int(k)
+    if k < 1:
+        raise ValueError(f"scale_px: expected k >= 1, got {k}")
+    if k == 1:
+        return int(n)
+    v = -(-int(n) // (k * k)) if area else int(int(n) / k + 0.5)
+    return max(int(minimum), v)
+
+
 def scale_intrinsics(intrinsics: CameraIntrinsics, k: int) -> CameraIntrinsics:
     """The camera of the working image (input reduced by ``k``, sampling convention above).
 
