@@ -5,7 +5,7 @@ Usage::
     .venv/bin/python benchmarks/tracking.py [--sessions 2] [--stride 3] [--seed 9301] [--quick]
                                             [--out benchmarks/out] [--data DIR] [--no-real]
                                             [--budgets 32x25e3 ...] [--resolution 640x480]
-                                            [--frames N]
+                                            [--frames N] [--work-width PX|full]
 
 Sessions (seeds from ``--seed`` on; development used seeds 8101-8110 and 9001-9010, and the
 independent-world fixes of issue 13 used 9301, 9402 and 9503: report on 9604 or later): synthetic user ``k`` of population ``--seed``
@@ -23,7 +23,8 @@ shape** (not the rendered one), once per init:
 ``--resolution WxH`` renders the independent world (and the tracker-world peer) at that input
 size (default 320x240: the same camera field of view, so a 640x480 session shows the same scene
 with twice the pixels per side); ``--frames N`` keeps the first ``N`` frames of each session
-(after the stride; 0 = the whole session).
+(after the stride; 0 = the whole session). ``--work-width`` sets the tracker's
+``TrackConfig.work_width_px`` (``full``: None) in every row; without it, the default.
 
 ``--budgets`` adds rows ``independent/gt@PxGeE``: the ``gt`` start with the per-frame PSO budget
 ``P`` particles x ``G`` generations, early stop after ``E`` generations without improvement.
@@ -283,13 +284,17 @@ def parse_budget(text: str) -> tuple[int, int, int]:
     return int(m.group(1)), int(m.group(2)), int(m.group(3) or 0)
 
 
+#: ``--work-width``: keyword arguments of every row's TrackConfig (empty: the defaults)
+_TRACK_KW: dict = {}
+
+
 def budget_config(init: str, budget: tuple[int, int, int] | None):  # noqa: ANN201
     """``TrackConfig(init=init)``, its per-frame PSO replaced by ``budget`` when given."""
     from dataclasses import replace
 
     from tracking.track import TrackConfig
 
-    cfg = TrackConfig(init=init)          # the defaults: detect segmentation, default budget
+    cfg = TrackConfig(init=init, **_TRACK_KW)   # the defaults: detect segmentation, default budget
     if budget is None:
         return cfg
     p, g, e = budget
@@ -476,7 +481,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=parse_resolution, default=(320, 240),
                     help="rendered input size WxH (default 320x240; e.g. 640x480)")
     ap.add_argument("--frames", type=int, default=0, help="first N frames of each session (0 = whole sessions)")
+    ap.add_argument("--work-width", default=None,
+                    help="TrackConfig.work_width_px of every row: PX or 'full' (default: the tracker's default)")
     args = ap.parse_args(argv)
+    _TRACK_KW.clear()
+    if args.work_width is not None:
+        _TRACK_KW["work_width_px"] = None if args.work_width == "full" else int(args.work_width)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.quick:
         args.sessions, args.stride = 1, 4
@@ -510,6 +520,7 @@ def main(argv: list[str] | None = None) -> int:
               "sessions": [n for n, _ in plans], "stride": args.stride, "quick": bool(args.quick),
               "resolution": f"{args.resolution[0]}x{args.resolution[1]}", "frames": args.frames or None,
               "render_s": round(render_s, 1), "tracker_config": "TrackConfig() defaults, default hand shape",
+              "work_width_px": _TRACK_KW.get("work_width_px", "default"),
               "rows": rows, "goals_met_gt_init": goals, **real,
               "command": "benchmarks/tracking.py " + " ".join(argv if argv is not None else sys.argv[1:])}
     if "tracker_world/gt" in rows:

@@ -120,6 +120,20 @@ def test_cerd_clip_hand_and_object_found_with_reasons(clip: str, tmp_path: Path)
     assert back.reasons == tr.reasons and back.status == tr.status
 
 
+def test_cerd_counter_at_320_px_keeps_the_held_bottle(tmp_path: Path) -> None:
+    """At 320 px (640x360 reduced by 2) the bottle the hand holds in keyframe 3 is still an object.
+
+    The detect path's pixel sizes are scaled to the working frame (tracking.working.scale_px);
+    unscaled, the tracked model's 4-pixel silhouette growth reached twice as far into the bottle
+    at 320 px, the hand mask took its pixels and frame 3 had no object (every tracker seed)."""
+    s = open_session(CERD / "counter")
+    fit = fit_table(s[0].depth_m, s.calibration.color)
+    s = _with_table(s, fit.T_table_camera)
+    tr = track_session(s, _small(max_frames=4, work_width_px=320), work_dir=tmp_path / "chunks")
+    assert "no-object" not in tr.status[3].split("+"), (tr.status, tr.reasons)
+    assert np.all(np.isfinite(tr.T_table_object[3]))
+
+
 # --------------------------------------------------------------------------------------------
 # real single frames as 2-frame TUM folders
 

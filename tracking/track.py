@@ -37,7 +37,8 @@ frame's hand and object (``_ROI_*`` below), so their cost does not grow with the
 frames wider than ``TrackConfig.work_width_px`` (default 640; 320 for speed) are first reduced
 by an integer factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera
 adjusted), so a 1280x720 recording is tracked at 640x360 (at 320, a 640x480 one at 320x240):
-every per-frame stage after decoding costs and behaves as at that working resolution. The
+every per-frame stage after decoding costs as at that working resolution, its pixel-sized
+parameters scaled so that they cover the same part of the image (:func:`tracking.working.scale_px`). The
 one-off first-object classification is the exception: it
 decodes that frame again and finds the object's points on the input frame with the input camera
 (``"detect"``: :meth:`_SessionTracker._first_candidates_full`, the working hand / arm mask
@@ -243,11 +244,13 @@ class TrackConfig:
         ``width // work_width_px`` (:mod:`tracking.working`; at 640: 1280x720 -> 640x360, VGA
         and smaller unchanged; at 320: 640x480 -> 320x240, 848x480 -> 424x240) before
         detection, segmentation, object points and the hand objective; ``hand_roi`` stays in
-        input pixels. None: full resolution (per-frame cost grows with the image). The default
-        is 640, not 320: at 320 a VGA recording tracks about 1.4 times faster (README,
-        "Tracking"), but on the shipped real CERD counter clip (640x360) the hand's fit then
-        stays below the lost threshold in the frames where the hand is in view
-        (tests/test_tracking_real_scenes.py).
+        input pixels, and so are the pixel sizes and counts of the per-frame stages (scaled by
+        :func:`tracking.working.scale_px`). None: full resolution (per-frame cost grows with the
+        image). The default is 640, not 320: at 320 a VGA recording tracks about 1.4 times faster
+        (README, "Tracking"), and on the shipped real CERD counter clip (640x360) the hand is now
+        fitted in a visible frame about as often as at full resolution over 30 tracker seeds
+        (``benchmarks/cerd_work_width.py``), but on tracker seeds 0-4 less often (the fit there
+        is marginal at any width: confidence about 0.41 against the lost threshold 0.45).
     colour_refine : bool
         ``"colour"``: refine the colour box's hand with a per-session skin model (learned on the
         first frame, near-white skin accepted) and cut the forearm off at the wrist, the cut's
