@@ -289,27 +289,21 @@ def test_work_width_is_validated() -> None:
 
 
 def test_pixel_quantities_scale_with_the_reduction_factor() -> None:
-    """Sizes shrink by k (half up), counts by k**2 (up), k = 1 unchanged; the tracker's
-    detect-path parameters follow (the input-frame candidates keep the input's)."""
+    """Sizes shrink by k (half up), counts by k**2 (up), k = 1 unchanged; the tracker's join
+    margin follows the working factor, the objective's minimum skin stays in working pixels."""
     assert [scale_px(9, k) for k in (1, 2, 3, 4)] == [9, 5, 3, 2]
     assert [scale_px(60, k, area=True) for k in (1, 2, 3, 4)] == [60, 15, 7, 4]
     assert scale_px(3, 8) == 1 and scale_px(3, 8, minimum=0) == 0 and scale_px(1, 4, area=True) == 1
     with pytest.raises(ValueError, match="k >= 1"):
         scale_px(4, 0)
-    from perception.objects import ObjectCandidateConfig
     from tracking.hand_model import HandShape
-    from tracking.objective import HandObjectiveConfig
-    from tracking.track import TrackConfig, _SessionTracker
+    from tracking.track import _JOIN_MARGIN_PX, TrackConfig, _SessionTracker
 
     cal = Calibration(color=K640, depth=K640, T_table_camera=T_TABLE_CAMERA)
     s = Session(path="mem", format="hoi", n_frames=0, fps=30.0, timestamps_s=(), calibration=cal,
                 loader=lambda i: None)
-    base, obj = ObjectCandidateConfig(), HandObjectiveConfig()
     for work, k in ((320, 2), (None, 1), (640, 1)):
         st = _SessionTracker(s, TrackConfig(work_width_px=work), HandShape.default())
-        assert st.work_k == k
-        assert st.ht.config.objective.min_skin_px == scale_px(obj.min_skin_px, k, area=True)
-        assert st.cand_cfg.exclude_dilate_px == scale_px(base.exclude_dilate_px, k, minimum=0)
-        assert st.cand_cfg.min_pixels == scale_px(base.min_pixels, k, area=True)
-        assert st.cand_cfg_input == base
-        assert st.pose_margin_px == scale_px(4, k)
+        assert st.work_k == k and st.join_margin_px == scale_px(_JOIN_MARGIN_PX, k)
+        assert st.ht.config.objective == TrackConfig().hand.objective
+    assert scale_px(_JOIN_MARGIN_PX, 2) == _JOIN_MARGIN_PX // 2

@@ -37,8 +37,8 @@ frame's hand and object (``_ROI_*`` below), so their cost does not grow with the
 frames wider than ``TrackConfig.work_width_px`` (default 640; 320 for speed) are first reduced
 by an integer factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera
 adjusted), so a 1280x720 recording is tracked at 640x360 (at 320, a 640x480 one at 320x240):
-every per-frame stage after decoding costs as at that working resolution, its pixel-sized
-parameters scaled so that they cover the same part of the image (:func:`tracking.working.scale_px`). The
+every per-frame stage after decoding costs and behaves as at that working resolution (one
+pixel constant, ``_JOIN_MARGIN_PX``, is given in input pixels and scaled). The
 one-off first-object classification is the exception: it
 decodes that frame again and finds the object's points on the input frame with the input camera
 (``"detect"``: :meth:`_SessionTracker._first_candidates_full`, the working hand / arm mask
@@ -174,12 +174,16 @@ _ARM_MEMORY_S = 0.5
 _ROI_GROW = 0.25
 _ROI_MARGIN = 0.08
 _ROI_FULL_EVERY = 30
-#: Pixel quantities of the "detect" path, in input pixels (scaled to the working frame by
-#: tracking.working.scale_px): the fewest hand pixels a reach-bounded or pose-region mask needs,
-#: the fewest forearm pixels for an arm point, the growth of the tracked model's silhouette.
-_MIN_MASK_PX = 20
-_MIN_ARM_PX = 10
-_POSE_MARGIN_PX = 4
+#: ``"detect"``: growth (input pixels, scaled to the working frame by
+#: :func:`tracking.working.scale_px`) of the tracked model's silhouette whose depth pixels join a
+#: detected hand (:func:`tracking.hand_fallback.mask_near_pose`): it bridges the detector's and
+#: the model's outlines, so it covers the same part of the image at any working width (unscaled,
+#: at 320 px it reached into the held bottle of the CERD counter clip). The other pixel constants
+#: of this path (the fallback region's growth for the hand's motion since the last frame, the
+#: fewest mask / forearm pixels, ``HandObjectiveConfig.min_skin_px``, the object candidates'
+#: sizes) stay in working pixels: scaled as well, they changed nothing on that clip
+#: (``benchmarks/cerd_work_width.py``), and a tighter fallback region follows a moving hand less.
+_JOIN_MARGIN_PX = 4
 
 
 @dataclass(frozen=True)
@@ -244,9 +248,9 @@ class TrackConfig:
         ``width // work_width_px`` (:mod:`tracking.working`; at 640: 1280x720 -> 640x360, VGA
         and smaller unchanged; at 320: 640x480 -> 320x240, 848x480 -> 424x240) before
         detection, segmentation, object points and the hand objective; ``hand_roi`` stays in
-        input pixels, and so are the pixel sizes and counts of the per-frame stages (scaled by
-        :func:`tracking.working.scale_px`). None: full resolution (per-frame cost grows with the
-        image). The default is 640, not 320: at 320 a VGA recording tracks about 1.4 times faster
+        input pixels, and so is the silhouette growth that joins depth pixels to a detected hand
+        (``_JOIN_MARGIN_PX``, scaled by :func:`tracking.working.scale_px`). None: full
+        resolution (per-frame cost grows with the image). The default is 640, not 320: at 320 a VGA recording tracks about 1.4 times faster
         (README, "Tracking"), and on the shipped real CERD counter clip (640x360) the hand is now
         fitted in a visible frame about as often as at full resolution over 30 tracker seeds
         (``benchmarks/cerd_work_width.py``), but on tracker seeds 0-4 less often (the fit there
@@ -477,16 +481,8 @@ class _SessionTracker:
         self.split = cfg.hand_part_radius_m > 0
         self.seg_cfg = self._segmentation_config(self.intr.width)
         self.plane: Any = None
-        k = self.work_k
-        # pixel quantities of the per-frame stages are given for the input frame and scaled to the
-        # working one (tracking.working.scale_px): the reduction changes their cost, not the
-        # extent they have in the image (a hand of 240 input pixels is 60 working pixels at k = 2)
-        obj_cfg = cfg.hand.objective
-        self.ht = HandTracker(shape, replace(cfg.hand, objective=replace(
-            obj_cfg, min_skin_px=scale_px(obj_cfg.min_skin_px, k, area=True))))
-        self.min_mask_px = scale_px(_MIN_MASK_PX, k, area=True)
-        self.min_arm_px = scale_px(_MIN_ARM_PX, k, area=True)
-        self.pose_margin_px = scale_px(_POSE_MARGIN_PX, k)
+        self.ht = HandTracker(shape, cfg.hand)
+        self.join_margin_px = scale_px(_JOIN_MARGIN_PX, self.work_k)   # see _JOIN_MARGIN_PX
         self._library: ObjectLibrary | None = None
         self.ot: ObjectTracker | PointSetTracker | None = None
         self.obj_name: str | None = cfg.obj_class
@@ -497,12 +493,7 @@ class _SessionTracker:
             self.obj_class = model.obj_class
             self.ot = ObjectTracker(model, cfg.object, self.cam_centre)
         self.detector: SessionHandDetector | None = None
-        # object candidates of the input frame (the one-off first classification) and of the working frame
-        self.cand_cfg_input = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
-        c = self.cand_cfg_input
-        self.cand_cfg = replace(c, exclude_dilate_px=scale_px(c.exclude_dilate_px, k, minimum=0),
-                                open_px=scale_px(c.open_px, k, minimum=0),
-                                min_pixels=scale_px(c.min_pixels, k, area=True))
+        self.cand_cfg = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
         self._reset_carry()
         self.detect_ms: list[float] = []
         self.refiner = None
@@ -830,7 +821,7 @@ class _SessionTracker:
         """Track the hand with the tracked object as an occluder; the frame's reasons."""
         T_obj = frames.T_table_object[i]
         model = self.ot.model if isinstance(self.ot, ObjectTracker) else None
-        obs = make_observation(depth, hand_mask, self.intr, self.T_camera_table, self.ht.config.objective,
+        obs = make_observation(depth, hand_mask, self.intr, self.T_camera_table, self.cfg.hand.objective,
                                obj=model, T_table_object=T_obj if model is not None and np.all(np.isfinite(T_obj))
                                else None)
         if obs is not None and palm_table is not None and self.ht.x is not None \
@@ -911,7 +902,7 @@ class _SessionTracker:
                 from tracking.hand_fallback import mask_near_pose
 
                 around = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,  # type: ignore[arg-type]
-                                        self.T_camera_table, self.T_table_camera, margin_px=self.pose_margin_px)
+                                        self.T_camera_table, self.T_table_camera, margin_px=self.join_margin_px)
                 if self.obj_mask_prev is not None and self.obj_mask_prev.shape == around.shape:
                     around &= ~self.obj_mask_prev
                 if color is None:
@@ -920,7 +911,7 @@ class _SessionTracker:
                     around &= _skin_box(color, around)
                 inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
                                            self.intr, self.T_camera_table)
-                if int(inside.sum()) >= self.min_mask_px:
+                if int(inside.sum()) >= 20:
                     dropped = det.mask & ~inside
                     det = replace(det, mask=inside, arm_mask=(det.arm_mask | dropped) & ~inside,
                                   palm_center_camera=palm_centre_near(inside, depth, self.intr, near,
@@ -932,10 +923,10 @@ class _SessionTracker:
             from tracking.hand_fallback import mask_near_pose
 
             fallback = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
-                                      self.T_camera_table, self.T_table_camera, margin_px=self.pose_margin_px)
+                                      self.T_camera_table, self.T_table_camera)
             if self.obj_mask_prev is not None and self.obj_mask_prev.shape == fallback.shape:
                 fallback &= ~self.obj_mask_prev    # the held object is not the hand
-            fallback = fallback if int(fallback.sum()) >= self.min_mask_px else None
+            fallback = fallback if int(fallback.sum()) >= 20 else None
         if det.ok:
             palm = (self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3])
         roi = self._frame_roi(i) if self.ot is not None and self.obj_centre is not None else None
@@ -997,11 +988,11 @@ class _SessionTracker:
     def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
         """Median point (table frame) of the detection's forearm pixels (None: no arm in view)."""
         vs, us = np.nonzero(det.arm_mask)
-        if len(vs) < self.min_arm_px:
+        if len(vs) < 10:
             return None
         z = depth[vs, us].astype(np.float64)
         ok = np.isfinite(z) & (z > 0)
-        if ok.sum() < self.min_arm_px:
+        if ok.sum() < 10:
             return None
         from perception.geometry import pixel_rays
 
@@ -1056,7 +1047,7 @@ class _SessionTracker:
         intr, _ = _camera(self.session.calibration, self.session.path)
         mask = expand_mask(exclude, self.work_k, depth.shape[:2])
         cands = object_candidates(depth, intr, self.T_table_camera, exclude_mask=mask, color=frame.color,
-                                  hand_point_table=palm, config=self.cand_cfg_input, roi=None,
+                                  hand_point_table=palm, config=self.cand_cfg, roi=None,
                                   support_hull_xy=self.support_hull)
         return plausible_first_objects(cands, library_extents(self.library.models.values()),
                                        min_points=self.cfg.object.min_points)

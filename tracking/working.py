@@ -8,20 +8,17 @@ tracked like a 320x240 frame of the same field of view (the default, 640, reduce
 inputs, e.g. 1280x720 to 640x360). Only decoding the input (and this reduction) grows with the
 image.
 
-Pixel quantities (``"detect"`` path, :class:`tracking.track._SessionTracker`): the sizes and
-counts that the per-frame stages take in pixels (the growth of the tracked model's silhouette
-that joins depth pixels to the detected hand, the object candidates' exclusion dilation, opening
-and minimum cluster pixels, the hand objective's ``min_skin_px``, the fewest pixels of a
-reach-bounded hand mask or a forearm) are given for the input frame and scaled to the working
-frame by :func:`scale_px` (sizes by ``1/k``, counts by ``1/k**2``), so that the reduction changes
-what they cost, not how much of the image they cover. Unscaled, at 320 px on the shipped CERD
-counter clip (640x360) the 4-pixel silhouette growth reached twice as far into the held bottle:
-the hand mask took in bottle pixels and the bottle's candidate fell apart (no object in the
-frame where the hand holds it, in 30 of 30 tracker seeds; none at full resolution). The hand
-objective itself needs no such scaling: it renders its region of interest at its own resolution
+Pixel quantities: the stages' pixel constants are counts of working pixels, with one exception
+(``"detect"``, :data:`tracking.track._JOIN_MARGIN_PX`): the growth of the tracked model's
+silhouette whose depth pixels join a detected hand is given in input pixels and scaled by
+:func:`scale_px`, so that it covers the same part of the image at any working width. Unscaled, at
+320 px on the shipped CERD counter clip (640x360) its 4 pixels reached twice as far into the held
+bottle: the hand mask took in bottle pixels and the bottle's candidate fell apart (no object in the
+keyframe where the hand holds it, in 30 of 30 tracker seeds; none at full resolution). The hand
+objective needs no scaling: it renders its region of interest at its own resolution
 (``HandObjectiveConfig.roi_target_px``) and gives the same terms at the same pose at either
-width (tests/test_tracking_working.py; on that clip's frames 2-3, at either width's fitted pose,
-the two observations' confidences differ by at most 0.011).
+width (tests/test_tracking_working.py; on that clip's keyframes 2-3, at either width's fitted
+pose, the two observations' confidences differ by at most 0.011).
 
 Default: ``TrackConfig.work_width_px`` stays 640 (reduces only wider inputs). At 320 the real
 clip's hand is fitted as often as at full resolution over 30 tracker seeds
