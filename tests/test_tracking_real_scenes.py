@@ -123,9 +123,9 @@ def test_cerd_clip_hand_and_object_found_with_reasons(clip: str, tmp_path: Path)
 def test_cerd_counter_at_320_px_keeps_the_held_bottle(tmp_path: Path) -> None:
     """At 320 px (640x360 reduced by 2) the bottle the hand holds in keyframe 3 is still an object.
 
-    The detect path's pixel sizes are scaled to the working frame (tracking.working.scale_px);
-    unscaled, the tracked model's 4-pixel silhouette growth reached twice as far into the bottle
-    at 320 px, the hand mask took its pixels and frame 3 had no object (every tracker seed)."""
+    The object candidates' pixel sizes are scaled to the working frame (tracking.working.scale_px,
+    tracking.track._JOIN_MARGIN_PX); unscaled, the 9-pixel exclusion dilation of the hand reached
+    twice as far at 320 px and frame 3 had no object (in every tracker seed; base 7eb8554)."""
     s = open_session(CERD / "counter")
     fit = fit_table(s[0].depth_m, s.calibration.color)
     s = _with_table(s, fit.T_table_camera)

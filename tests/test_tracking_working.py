@@ -290,12 +290,14 @@ def test_work_width_is_validated() -> None:
 
 def test_pixel_quantities_scale_with_the_reduction_factor() -> None:
     """Sizes shrink by k (half up), counts by k**2 (up), k = 1 unchanged; the tracker's join
-    margin follows the working factor, the objective's minimum skin stays in working pixels."""
+    margin and working-frame object candidates follow the working factor, the input frame's
+    candidates and the objective's minimum skin do not."""
     assert [scale_px(9, k) for k in (1, 2, 3, 4)] == [9, 5, 3, 2]
     assert [scale_px(60, k, area=True) for k in (1, 2, 3, 4)] == [60, 15, 7, 4]
     assert scale_px(3, 8) == 1 and scale_px(3, 8, minimum=0) == 0 and scale_px(1, 4, area=True) == 1
     with pytest.raises(ValueError, match="k >= 1"):
         scale_px(4, 0)
+    from perception.objects import ObjectCandidateConfig
     from tracking.hand_model import HandShape
     from tracking.track import _JOIN_MARGIN_PX, TrackConfig, _SessionTracker
 
@@ -306,4 +308,9 @@ def test_pixel_quantities_scale_with_the_reduction_factor() -> None:
         st = _SessionTracker(s, TrackConfig(work_width_px=work), HandShape.default())
         assert st.work_k == k and st.join_margin_px == scale_px(_JOIN_MARGIN_PX, k)
         assert st.ht.config.objective == TrackConfig().hand.objective
+        base = st.cand_cfg_input
+        assert base == ObjectCandidateConfig()     # the input frame's (first classification)
+        assert st.cand_cfg.exclude_dilate_px == scale_px(base.exclude_dilate_px, k, minimum=0)
+        assert st.cand_cfg.open_px == scale_px(base.open_px, k, minimum=0)
+        assert st.cand_cfg.min_pixels == scale_px(base.min_pixels, k, area=True)
     assert scale_px(_JOIN_MARGIN_PX, 2) == _JOIN_MARGIN_PX // 2

@@ -37,8 +37,8 @@ frame's hand and object (``_ROI_*`` below), so their cost does not grow with the
 frames wider than ``TrackConfig.work_width_px`` (default 640; 320 for speed) are first reduced
 by an integer factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera
 adjusted), so a 1280x720 recording is tracked at 640x360 (at 320, a 640x480 one at 320x240):
-every per-frame stage after decoding costs and behaves as at that working resolution (one
-pixel constant, ``_JOIN_MARGIN_PX``, is given in input pixels and scaled). The
+every per-frame stage after decoding costs and behaves as at that working resolution (the
+pixel constants listed at ``_JOIN_MARGIN_PX`` are given in input pixels and scaled). The
 one-off first-object classification is the exception: it
 decodes that frame again and finds the object's points on the input frame with the input camera
 (``"detect"``: :meth:`_SessionTracker._first_candidates_full`, the working hand / arm mask
@@ -174,15 +174,16 @@ _ARM_MEMORY_S = 0.5
 _ROI_GROW = 0.25
 _ROI_MARGIN = 0.08
 _ROI_FULL_EVERY = 30
-#: ``"detect"``: growth (input pixels, scaled to the working frame by
-#: :func:`tracking.working.scale_px`) of the tracked model's silhouette whose depth pixels join a
-#: detected hand (:func:`tracking.hand_fallback.mask_near_pose`): it bridges the detector's and
-#: the model's outlines, so it covers the same part of the image at any working width (unscaled,
-#: at 320 px it reached into the held bottle of the CERD counter clip). The other pixel constants
-#: of this path (the fallback region's growth for the hand's motion since the last frame, the
-#: fewest mask / forearm pixels, ``HandObjectiveConfig.min_skin_px``, the object candidates'
-#: sizes) stay in working pixels: scaled as well, they changed nothing on that clip
-#: (``benchmarks/cerd_work_width.py``), and a tighter fallback region follows a moving hand less.
+#: ``"detect"``: pixel constants given in input pixels and scaled to the working frame by
+#: :func:`tracking.working.scale_px`, so that they cover the same part of the image at any
+#: working width: the growth of the tracked model's silhouette whose depth pixels join a detected
+#: hand (:func:`tracking.hand_fallback.mask_near_pose`; it bridges the detector's and the model's
+#: outlines), and the object candidates' exclusion dilation, opening and minimum cluster pixels
+#: (:class:`perception.objects.ObjectCandidateConfig`). Unscaled, at 320 px on the CERD counter
+#: clip the first took bottle pixels into the hand mask and the second erased the held bottle.
+#: The other pixel constants of this path (the fallback region's growth while the detector sees
+#: no hand, the fewest mask / forearm pixels, ``HandObjectiveConfig.min_skin_px``) stay in
+#: working pixels: scaled as well, they changed nothing on that clip (docs/proposed/s8-width.md).
 _JOIN_MARGIN_PX = 4
 
 
@@ -248,10 +249,11 @@ class TrackConfig:
         ``width // work_width_px`` (:mod:`tracking.working`; at 640: 1280x720 -> 640x360, VGA
         and smaller unchanged; at 320: 640x480 -> 320x240, 848x480 -> 424x240) before
         detection, segmentation, object points and the hand objective; ``hand_roi`` stays in
-        input pixels, and so is the silhouette growth that joins depth pixels to a detected hand
-        (``_JOIN_MARGIN_PX``, scaled by :func:`tracking.working.scale_px`). None: full
-        resolution (per-frame cost grows with the image). The default is 640, not 320: at 320 a VGA recording tracks about 1.4 times faster
-        (README, "Tracking"), and on the shipped real CERD counter clip (640x360) the hand is now
+        input pixels, and so are the silhouette growth that joins depth pixels to a detected hand
+        and the object candidates' pixel sizes (``_JOIN_MARGIN_PX``, scaled by
+        :func:`tracking.working.scale_px`). None: full resolution (per-frame cost grows with
+        the image). The default is 640, not 320: at 320 a VGA recording tracks about 1.4 times
+        faster (README, "Tracking"), and on the shipped real CERD counter clip (640x360) the hand is now
         fitted in a visible frame about as often as at full resolution over 30 tracker seeds
         (``benchmarks/cerd_work_width.py``), but on tracker seeds 0-4 less often (the fit there
         is marginal at any width: confidence about 0.41 against the lost threshold 0.45).
@@ -493,7 +495,13 @@ class _SessionTracker:
             self.obj_class = model.obj_class
             self.ot = ObjectTracker(model, cfg.object, self.cam_centre)
         self.detector: SessionHandDetector | None = None
-        self.cand_cfg = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
+        # object candidates: of the input frame (the one-off first classification), and of the
+        # working frame with their pixel sizes scaled (see _JOIN_MARGIN_PX)
+        self.cand_cfg_input = ObjectCandidateConfig(colour=ObjectColorConfig() if cfg.object_colour else None)
+        c, k = self.cand_cfg_input, self.work_k
+        self.cand_cfg = replace(c, exclude_dilate_px=scale_px(c.exclude_dilate_px, k, minimum=0),
+                                open_px=scale_px(c.open_px, k, minimum=0),
+                                min_pixels=scale_px(c.min_pixels, k, area=True))
         self._reset_carry()
         self.detect_ms: list[float] = []
         self.refiner = None
@@ -1047,7 +1055,7 @@ class _SessionTracker:
         intr, _ = _camera(self.session.calibration, self.session.path)
         mask = expand_mask(exclude, self.work_k, depth.shape[:2])
         cands = object_candidates(depth, intr, self.T_table_camera, exclude_mask=mask, color=frame.color,
-                                  hand_point_table=palm, config=self.cand_cfg, roi=None,
+                                  hand_point_table=palm, config=self.cand_cfg_input, roi=None,
                                   support_hull_xy=self.support_hull)
         return plausible_first_objects(cands, library_extents(self.library.models.values()),
                                        min_points=self.cfg.object.min_points)

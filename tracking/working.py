@@ -8,13 +8,15 @@ tracked like a 320x240 frame of the same field of view (the default, 640, reduce
 inputs, e.g. 1280x720 to 640x360). Only decoding the input (and this reduction) grows with the
 image.
 
-Pixel quantities: the stages' pixel constants are counts of working pixels, with one exception
-(``"detect"``, :data:`tracking.track._JOIN_MARGIN_PX`): the growth of the tracked model's
-silhouette whose depth pixels join a detected hand is given in input pixels and scaled by
-:func:`scale_px`, so that it covers the same part of the image at any working width. Unscaled, at
-320 px on the shipped CERD counter clip (640x360) its 4 pixels reached twice as far into the held
-bottle: the hand mask took in bottle pixels and the bottle's candidate fell apart (no object in the
-keyframe where the hand holds it, in 30 of 30 tracker seeds; none at full resolution). The hand
+Pixel quantities: the stages' pixel constants are counts of working pixels, with two exceptions
+in ``"detect"`` (:data:`tracking.track._JOIN_MARGIN_PX`), given in input pixels and scaled by
+:func:`scale_px` so that they cover the same part of the image at any working width: the growth
+of the tracked model's silhouette whose depth pixels join a detected hand, and the object
+candidates' exclusion dilation, opening and minimum cluster pixels. Unscaled, at 320 px on the
+shipped CERD counter clip (640x360) the 4-pixel growth reached twice as far into the held bottle
+(the hand mask took in bottle pixels) and the 9-pixel dilation of the hand erased the bottle's
+candidate (no object in the keyframe where the hand holds it, in 30 of 30 tracker seeds; none
+at full resolution). The hand
 objective needs no scaling: it renders its region of interest at its own resolution
 (``HandObjectiveConfig.roi_target_px``) and gives the same terms at the same pose at either
 width (tests/test_tracking_working.py; on that clip's keyframes 2-3, at either width's fitted
