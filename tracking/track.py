@@ -256,7 +256,7 @@ class TrackConfig:
         faster (README, "Tracking"), and on the shipped real CERD counter clip (640x360) the hand is now
         fitted in a visible frame about as often as at full resolution over 30 tracker seeds
         (``benchmarks/cerd_work_width.py``), but on tracker seeds 0-4 less often (the fit there
-        is marginal at any width: confidence about 0.41 against the lost threshold 0.45).
+        is marginal at any width: mean confidence about 0.42 against the lost threshold 0.45).
     colour_refine : bool
         ``"colour"``: refine the colour box's hand with a per-session skin model (learned on the
         first frame, near-white skin accepted) and cut the forearm off at the wrist, the cut's
