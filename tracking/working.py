@@ -8,6 +8,25 @@ tracked like a 320x240 frame of the same field of view (the default, 640, reduce
 inputs, e.g. 1280x720 to 640x360). Only decoding the input (and this reduction) grows with the
 image.
 
+Pixel quantities: the stages' pixel constants are counts of working pixels, with two exceptions
+in ``"detect"`` (:data:`tracking.track._JOIN_MARGIN_PX`), given in input pixels and scaled by
+:func:`scale_px` so that they cover the same part of the image at any working width: the growth
+of the tracked model's silhouette whose depth pixels join a detected hand, and the object
+candidates' exclusion dilation, opening and minimum cluster pixels. Unscaled, at 320 px on the
+shipped CERD counter clip (640x360) the 4-pixel growth reached twice as far into the held bottle
+(the hand mask took in bottle pixels) and the 9-pixel dilation of the hand erased the bottle's
+candidate (no object in the keyframe where the hand holds it, in 30 of 30 tracker seeds; none
+at full resolution). The hand
+objective needs no scaling: it renders its region of interest at its own resolution
+(``HandObjectiveConfig.roi_target_px``) and gives the same terms at the same pose at either
+width (tests/test_tracking_working.py; on that clip's keyframes 2-3, at either width's fitted
+pose, the two observations' confidences differ by at most 0.011).
+
+Default: ``TrackConfig.work_width_px`` stays 640 (reduces only wider inputs). At 320 the real
+clip's hand is fitted as often as at full resolution over 30 tracker seeds
+(``benchmarks/cerd_work_width.py``), but not on the seeds 0-4 the switch was to be judged on, so
+320 (faster on VGA input) remains an opt-in (``--work-width 320``).
+
 Sampling convention (factor ``k``): working pixel ``(j, i)`` takes the depth of input pixel
 ``(k*j + k//2, k*i + k//2)`` (one sample: no mixing of depths across an edge, no flying pixels)
 and the mean colour of the input block ``[k*j, k*j + k) x [k*i, k*i + k)`` (colour noise
@@ -46,6 +65,38 @@ def working_factor(width: int, work_width_px: int | None) -> int:
     if int(work_width_px) < 1:
         raise ValueError(f"working_factor: expected work_width_px >= 1, got {work_width_px}")
     return max(1, int(width) // int(work_width_px))
+
+
+def scale_px(n: int, k: int, *, area: bool = False, minimum: int = 1) -> int:
+    """A pixel quantity given for the input frame, in working pixels (reduction factor ``k``).
+
+    Sizes (kernel diameters, margins) shrink by ``k``, pixel counts (minimum areas) by ``k**2``,
+    so that a stage on the reduced frame keeps the extent its parameter has in the input image
+    (a 9-pixel dilation of a 640-px frame is 4.5 pixels at 320). Rounded half up
+    (areas up), at least ``minimum``; ``k == 1`` returns ``n`` unchanged.
+
+    Parameters
+    ----------
+    n : int
+        The quantity in input pixels (a size) or input pixels squared (a count, ``area=True``).
+    k : int
+        Reduction factor (>= 1).
+    area : bool
+        ``n`` is a pixel count (divided by ``k**2``, rounded up) rather than a size.
+    minimum : int
+        Smallest value returned when ``k > 1``.
+
+    Returns
+    -------
+    int
+    """
+    k = int(k)
+    if k < 1:
+        raise ValueError(f"scale_px: expected k >= 1, got {k}")
+    if k == 1:
+        return int(n)
+    v = -(-int(n) // (k * k)) if area else int(int(n) / k + 0.5)
+    return max(int(minimum), v)
 
 
 def scale_intrinsics(intrinsics: CameraIntrinsics, k: int) -> CameraIntrinsics:
