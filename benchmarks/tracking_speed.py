@@ -75,6 +75,8 @@ RESOLUTIONS = ((320, 240), (640, 480))
 #: tracker's default is 640 (VGA untouched); this benchmark's default, 320, is the setting
 #: ``tracking_speed_s7.json`` measured (then the tracker's default).
 WORK_WIDTH_PX: int | None = 320
+#: The peer checkout's ``work_width_px`` (``--peer-work-width``; default: the same as ``--work-width``).
+PEER_WORK_WIDTH_PX: int | None = 320
 LOST_MM = 100.0
 DEFAULT_BUDGETS = "64x25,32x16,32x16+r12,32x25+es3,64x25+es3,16x10"
 
@@ -357,7 +359,7 @@ def run_peer(peer: str, paths: dict, world: str = "tracker") -> dict | None:
     env = dict(os.environ, PYTHONPATH=str(Path(peer).resolve()))
     enc = {k: ([str(p) for p in v] if isinstance(v, list) else str(v)) for k, v in paths.items()}
     cmd = [sys.executable, str(Path(__file__).resolve()), "--src", str(Path(peer).resolve()), "--world", world,
-           "--work-width", str(WORK_WIDTH_PX or 0), "--worker", json.dumps(enc)]
+           "--work-width", str(PEER_WORK_WIDTH_PX or 0), "--worker", json.dumps(enc)]
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(Path(peer).resolve()))
     if p.returncode != 0:
         log.warning("peer %s failed: %s", peer, p.stderr[-2000:])
@@ -481,10 +483,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--peer-label", default=None, help="name of the peer in the figure (default main)")
     ap.add_argument("--work-width", type=int, default=320,
                     help="independent world: TrackConfig.work_width_px (0 = full resolution; default 320)")
+    ap.add_argument("--peer-work-width", type=int, default=None,
+                    help="independent world: the peer's work_width_px (0 = full resolution; default: --work-width), "
+                         "e.g. a checkout at its own default against this one at another")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    global WORK_WIDTH_PX
+    global WORK_WIDTH_PX, PEER_WORK_WIDTH_PX
     WORK_WIDTH_PX = int(args.work_width) or None
+    PEER_WORK_WIDTH_PX = WORK_WIDTH_PX if args.peer_work_width is None else (int(args.peer_work_width) or None)
     logging.basicConfig(level=logging.WARNING)
     sys.path.insert(0, str(Path(args.src).resolve()))
     sys.path.insert(1, str(ROOT))
@@ -505,6 +511,7 @@ def main(argv: list[str] | None = None) -> int:
         args.skip_speed = args.skip_budget = True
     res["world"] = args.world
     res["peer_label"] = args.peer_label
+    res["work_width_px"], res["peer_work_width_px"] = WORK_WIDTH_PX, PEER_WORK_WIDTH_PX
     if args.world == "independent":
         res.update({"sessions": args.sessions, "stride": args.stride, "world_frames": args.world_frames})
     with tempfile.TemporaryDirectory() as td:
