@@ -12,7 +12,7 @@ tracker's own renderer (:mod:`hoi.synth.render`, the ``tracker_world`` peer ther
 ``--resolution``, tracked by :func:`tracking.track.track_session` with the default configuration
 and the true first hand pose (``init="given"``), twice in the same run:
 
-- ``working``: ``work_width_px=320`` (the tracker's default when this was measured; now 640):
+- ``working``: ``work_width_px=320`` (the tracker's default; 640 between sessions 7 and 8):
   every per-frame stage at 320 px wide, the one-off first-object classification on the input
   frame;
 - ``full``: ``work_width_px=None`` (every stage at the input resolution; the peer).

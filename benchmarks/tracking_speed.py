@@ -72,8 +72,7 @@ log = logging.getLogger("benchmarks.tracking_speed")
 RESOLUTIONS = ((320, 240), (640, 480))
 
 #: ``TrackConfig.work_width_px`` of the independent-world runs (``--work-width``; 0 = None). The
-#: tracker's default is 640 (VGA untouched); this benchmark's default, 320, is the setting
-#: ``tracking_speed_s7.json`` measured (then the tracker's default).
+#: tracker's default and this benchmark's are 320 (``--peer-work-width`` runs the peer at another).
 WORK_WIDTH_PX: int | None = 320
 #: The peer checkout's ``work_width_px`` (``--peer-work-width``; default: the same as ``--work-width``).
 PEER_WORK_WIDTH_PX: int | None = 320

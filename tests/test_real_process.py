@@ -241,11 +241,11 @@ def test_process_flags_reach_the_tracker_config(tmp_path, monkeypatch, capsys) -
 
 
 @pytest.mark.parametrize(("flag", "expected_cfg", "expected_tracker"), [
-    (None, None, 640), ("320", 320, 320), ("full", 0, None)])
+    (None, None, 320), ("640", 640, 640), ("full", 0, None)])
 def test_work_width_flag_reaches_the_tracker_and_keys_the_track(tmp_path, monkeypatch, flag, expected_cfg,
                                                                  expected_tracker) -> None:
     """``--work-width PX|full`` on ``hoi process`` (and ``hoi track``: the shared options) sets
-    ``TrackConfig.work_width_px``; absent, the tracker's default (640) stays; another value is
+    ``TrackConfig.work_width_px``; absent, the tracker's default (320) stays; another value is
     another track."""
     import dataclasses
 

@@ -34,9 +34,9 @@ from it); only the reported values are withheld. ``Track.reasons`` says why, per
 
 Per-frame segmentation and object candidates work in a region of interest around the last
 frame's hand and object (``_ROI_*`` below), so their cost does not grow with the image. Input
-frames wider than ``TrackConfig.work_width_px`` (default 640; 320 for speed) are first reduced
-by an integer factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera
-adjusted), so a 1280x720 recording is tracked at 640x360 (at 320, a 640x480 one at 320x240):
+frames wider than ``TrackConfig.work_width_px`` (default 320) are first reduced by an integer
+factor (:mod:`tracking.working`: depth sampled, colour block-averaged, the camera adjusted), so
+a 640x480 recording is tracked at 320x240 and a 1280x720 one at 320x180:
 every per-frame stage after decoding costs and behaves as at that working resolution (the
 pixel constants listed at ``_JOIN_MARGIN_PX`` are given in input pixels and scaled). The
 one-off first-object classification is the exception: it
@@ -252,11 +252,11 @@ class TrackConfig:
         input pixels, and so are the silhouette growth that joins depth pixels to a detected hand
         and the object candidates' pixel sizes (``_JOIN_MARGIN_PX``, scaled by
         :func:`tracking.working.scale_px`). None: full resolution (per-frame cost grows with
-        the image). The default is 640, not 320: at 320 a VGA recording tracks about 1.4 times
-        faster (README, "Tracking"), and on the shipped real CERD counter clip (640x360) the hand is now
-        fitted in a visible frame about as often as at full resolution over 30 tracker seeds
-        (``benchmarks/cerd_work_width.py``), but on tracker seeds 0-4 less often (the fit there
-        is marginal at any width: mean confidence about 0.42 against the lost threshold 0.45).
+        the image). The default is 320: a VGA recording tracks about 1.3 times faster than at
+        full resolution (README, "Tracking"); on the shipped real CERD counter clip (640x360)
+        the hand is fitted in a visible frame in 13 of 30 tracker seeds at 320 and 8 of 30 at
+        full resolution (``benchmarks/cerd_work_width.py``; 1 and 3 of seeds 0-4: the fit is
+        marginal at any width, mean confidence about 0.42 against the lost threshold 0.45).
     colour_refine : bool
         ``"colour"``: refine the colour box's hand with a per-session skin model (learned on the
         first frame, near-white skin accepted) and cut the forearm off at the wrist, the cut's
@@ -284,7 +284,7 @@ class TrackConfig:
     hand_length_m: float | None = None
     object_max_points: int | None = 6000
     colour_refine: bool = True
-    work_width_px: int | None = 640
+    work_width_px: int | None = 320
 
     def __post_init__(self) -> None:
         users = tuple((str(n), str(p)) for n, p in self.user_objects)

@@ -22,10 +22,12 @@ objective needs no scaling: it renders its region of interest at its own resolut
 width (tests/test_tracking_working.py; on that clip's keyframes 2-3, at either width's fitted
 pose, the two observations' confidences differ by at most 0.011).
 
-Default: ``TrackConfig.work_width_px`` stays 640 (reduces only wider inputs). At 320 the real
-clip's hand is fitted as often as at full resolution over 30 tracker seeds
-(``benchmarks/cerd_work_width.py``), but not on the seeds 0-4 the switch was to be judged on, so
-320 (faster on VGA input) remains an opt-in (``--work-width 320``).
+Default: ``TrackConfig.work_width_px`` is 320 (VGA input tracked at 320x240). With the scaled
+constants the real clip's hand is fitted at least as often at 320 as at full resolution over 30
+tracker seeds (13 against 8, ``benchmarks/cerd_work_width.py``; on seeds 0-4, 1 against 3: not
+significant either way), and on the fresh independent-world seed 10040 at 640x480 it ran 11.1
+against 8.8 frames/s with the error decided by one session either way (README, "Tracking");
+``--work-width 640`` (or ``full``) restores full resolution on VGA.
 
 Sampling convention (factor ``k``): working pixel ``(j, i)`` takes the depth of input pixel
 ``(k*j + k//2, k*i + k//2)`` (one sample: no mixing of depths across an edge, no flying pixels)

@@ -7,7 +7,7 @@
 ``--object-colour``     use the object colour box as an optional cue
 ``--segmentation detect|colour``  real-recording detection (default) or the thesis's lab set-up
 ``--hand-length MM``    the user's hand length, wrist to middle fingertip, millimetres
-``--work-width PX|full``  working width of every per-frame stage (default 640; 320 for speed)
+``--work-width PX|full``  working width of every per-frame stage (default 320; 640 or full: VGA untouched)
 
 Bad values are argparse usage errors (exit code 2) naming the flag, what was expected and what
 was found; a user mesh is loaded and checked while the arguments are parsed
@@ -155,8 +155,8 @@ def add_tracking_arguments(parser: argparse.ArgumentParser) -> None:
                              "thesis's lab set-up (skin colour box, blue-painted object)")
     parser.add_argument("--work-width", type=work_width, default=None, metavar="PX|full",
                         help="frames wider than PX are reduced by an integer factor before every "
-                             "per-frame stage (default 640; 320 tracks VGA about 1.4x faster but held "
-                             "the hand less well on a real clip); full: no reduction")
+                             "per-frame stage (default 320: VGA tracked at 320x240, about 1.3x faster than "
+                             "full resolution); full: no reduction")
 
 
 def tracking_options(args: argparse.Namespace) -> dict[str, Any]:
