@@ -172,6 +172,25 @@ _ARM_MEMORY_S = 0.5
 _ROI_GROW = 0.25
 _ROI_MARGIN = 0.08
 _ROI_FULL_EVERY = 30
+#: A fit that slid up the forearm ("detect"; :func:`tracking.hand_fallback.arm_end_past_fingers`):
+#: when the depth surface under the tracked pose goes on past its stretched fingertips (by 5-25
+#: cm) and then ends, on ``_ARM_END_FRAMES`` frames in a row, the hand is looked for again at that
+#: end (the hand is the end of its arm): an automatic initialisation on the surface within a
+#: hand's reach of the end, the fingers pointing away from the slid pose. It replaces the
+#: tracked pose only when it fits at least at the lost threshold, lies further along the arm and
+#: is itself at the surface's end.
+_ARM_END_FRAMES = 2
+_ARM_END_ADVANCE_M = 0.05
+#: ... and only at the onset of a slide: within this much session time (s) of a confidently
+#: tracked frame whose pose was at its arm's end (a pose lost elsewhere for longer, e.g. on the
+#: torso or on clutter, is left to the lost-track detector and the palm-jump restart).
+_ARM_END_RECENT_S = 1.0
+#: ... and near that pose: its palm within this (m) plus half the hand speed limit times the time since.
+_ARM_END_NEAR_M = 0.10
+#: ... and not at an end more than this (m) above the slid pose's palm (table z): the upper arm's
+#: end at the shoulder, past a pose whose fingers point up the forearm (a hand raised to the face
+#: above its forearm is left as it is: conservative).
+_ARM_END_RISE_M = 0.10
 
 
 @dataclass(frozen=True)
@@ -424,6 +443,28 @@ def _skin_box(color: np.ndarray, where: np.ndarray, cr: tuple[float, float] = (1
     return out
 
 
+def _seeds_along(end_table: np.ndarray, direction: np.ndarray, reach_m: float, n_roll: int = 8) -> np.ndarray:
+    """Open-hand poses (K, 27) whose fingers point along ``direction`` (unit, table frame) and
+    reach ``end_table``: palm centres 0.5-0.9 of ``reach_m`` back from it, ``n_roll`` turns of
+    the palm about the finger direction."""
+    from tracking.hand_model import clamp_to_limits, neutral_pose
+    from tracking.hand_tracker import palm_quaternion
+
+    u = np.asarray(direction, float)
+    u = u / max(float(np.linalg.norm(u)), 1e-9)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(u, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    out = []
+    for f in (0.5, 0.7, 0.9):
+        p = np.asarray(end_table, float) - u * f * reach_m
+        for k in range(n_roll):
+            t = 2 * np.pi * k / n_roll
+            out.append(neutral_pose(p, palm_quaternion(u, np.cos(t) * e1 + np.sin(t) * e2)))
+    return clamp_to_limits(np.asarray(out))
+
+
 def _at_most(points: np.ndarray, n: int | None) -> np.ndarray:
     """At most ``n`` of the points, evenly strided (all when ``n`` is None or not exceeded)."""
     if n is None or len(points) <= n:
@@ -529,6 +570,10 @@ class _SessionTracker:
         self.arm_last: np.ndarray | None = None   # last forearm point seen (table frame; "detect")
         self.arm_last_t = -np.inf
         self.obj_mask_prev: np.ndarray | None = None   # the object's pixels in the last frame ("detect")
+        self.n_arm_end = 0                # frames in a row whose pose lay short of its arm's end ("detect")
+        self.far_persisted = False        # this frame's far detection outlasted _JUMP_PERSIST_S ("detect")
+        self.t_at_end = -np.inf           # session time of the last confident pose at its arm's end ("detect")
+        self.palm_at_end: np.ndarray | None = None   # that pose's palm centre (table frame)
 
     def _carry_arrays(self) -> dict[str, np.ndarray]:
         def pack(a: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
@@ -540,7 +585,8 @@ class _SessionTracker:
                 "carry_palm": pack(self.palm_prev, (3,)), "carry_obj_centre": pack(self.obj_centre, (3,)),
                 "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
                 "carry_far_since": np.array(self.far_since), "carry_lost_run": np.array(self.n_lost_run),
-                "carry_t_confident": np.array(self.t_confident),
+                "carry_t_confident": np.array(self.t_confident), "carry_arm_end": np.array(self.n_arm_end),
+                "carry_t_at_end": np.array(self.t_at_end), "carry_palm_at_end": pack(self.palm_at_end, (3,)),
                 "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref),
                 "carry_hand_scale": np.array(np.nan if self.ht.calibrate_enabled else self.ht.scale),
                 **({} if self.refiner is None else
@@ -560,6 +606,9 @@ class _SessionTracker:
         self.far_since = float(d.get("carry_far_since", np.nan))
         self.n_lost_run = int(d.get("carry_lost_run", 0))
         self.t_confident = float(d.get("carry_t_confident", -np.inf))
+        self.n_arm_end = int(d.get("carry_arm_end", 0))
+        self.t_at_end = float(d.get("carry_t_at_end", -np.inf))
+        self.palm_at_end = unpack(d.get("carry_palm_at_end", np.full(3, np.nan)))
         ref = float(d.get("carry_hand_conf_ref", np.nan))
         self.ht.conf_ref = ref if np.isfinite(ref) else None
         scale = float(d.get("carry_hand_scale", np.nan))   # hand size calibrated in an earlier chunk
@@ -801,6 +850,26 @@ class _SessionTracker:
             return ["object-occluded"]
         return [] if ostep.status == "ok" else [ostep.status]
 
+    def _hand_saved(self) -> tuple:
+        """What an automatic initialisation changes in the hand tracker (for :meth:`_hand_restore`)."""
+        ht = self.ht
+        return ht.x, ht.x_prev, ht.n_low, ht._blob, ht._T_obj, ht.conf_ref, ht.arm_point_table
+
+    def _hand_restore(self, saved: tuple) -> None:
+        ht = self.ht
+        ht.x, ht.x_prev, ht.n_low, ht._blob, ht._T_obj, ht.conf_ref, ht.arm_point_table = saved
+
+    def _near_pose_mask(self, depth: np.ndarray) -> np.ndarray:
+        """The depth pixels near the tracked pose, the held object's excepted
+        (:func:`tracking.hand_fallback.mask_near_pose`)."""
+        from tracking.hand_fallback import mask_near_pose
+
+        m = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
+                           self.T_camera_table, self.T_table_camera)
+        if self.obj_mask_prev is not None and self.obj_mask_prev.shape == m.shape:
+            m &= ~self.obj_mask_prev
+        return m
+
     def _track_hand(self, i: int, depth: np.ndarray, hand_mask: np.ndarray, frames: FrameRecords,
                     notes: list[str], palm_table: np.ndarray | None = None) -> list[str]:
         """Track the hand with the tracked object as an occluder; the frame's reasons."""
@@ -814,7 +883,22 @@ class _SessionTracker:
             # the detector's palm is far from the tracked one: start again there (the tracked
             # pose stays a seed) rather than drifting back over several lost frames
             jump = float(np.linalg.norm(self.ht.x[:3] - palm_table))
+            saved = self._hand_saved()
             hstep = self.ht.auto_initialise(obs, extra_seeds=self.ht.x[None], palm_table=palm_table)
+            if self.far_persisted and self.n_lost_run == 0 and hstep.confidence < self.ht.lost_threshold:
+                # a restart faster than a hand moves, only because the far detection lasted: the
+                # hand model does not fit it while the tracked hand fitted the last frame, so it
+                # is not a hand (skin-coloured clutter, the face); go on where the hand is and try
+                # the detection again after another _JUMP_PERSIST_S
+                self._hand_restore(saved)
+                near = self._near_pose_mask(depth)
+                if int(near.sum()) >= 20:
+                    self.far_since = float(self.session.timestamps_s[i])
+                    notes.append(f"hand: detected palm {jump * 100:.0f} cm from the tracked one; restart "
+                                 f"there refused (fit {hstep.confidence:.2f} < {self.ht.lost_threshold:.2f}); "
+                                 "tracked near the last pose")
+                    return self._track_hand(i, depth, near, frames, notes)
+                hstep = self.ht.auto_initialise(obs, extra_seeds=self.ht.x[None], palm_table=palm_table)
             frames.hand[i], frames.hand_confidence[i] = hstep.params, hstep.confidence
             notes.append(f"hand: detected palm {jump * 100:.0f} cm from the tracked one; re-initialised")
             return ["re-initialised"]
@@ -842,6 +926,7 @@ class _SessionTracker:
             if self.detector is not None:
                 self.detector.plane = self.plane
         detector = self._ensure_detector()
+        self.far_persisted = False   # this frame's far detection outlasted _JUMP_PERSIST_S
         color = frame.color if has_colour(frame.color) else None
         step = detector.detect(color, depth, lost=self.lost, timestamp_s=float(frame.timestamp_s))
         self.detect_ms.append(step.ms)
@@ -871,6 +956,7 @@ class _SessionTracker:
                 dist = float(np.linalg.norm(det.palm_center_camera - near))
                 dt = max(t_frame - self.t_confident, 0.0)
                 implausible = dist > _HAND_SPEED_MAX_M_S * dt   # faster than a hand moves
+                self.far_persisted = implausible and t_frame - self.far_since >= _JUMP_PERSIST_S
                 if implausible and t_frame - self.far_since < _JUMP_PERSIST_S:
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
@@ -949,6 +1035,10 @@ class _SessionTracker:
                 self.ht.reset()   # the hand left: the next sighting starts at its detected palm
             hand_reasons = ["no-hand"]
             notes.append(f"hand: {det.reason}")
+        if hand_reasons != ["no-hand"]:
+            hand_reasons = self._arm_end(i, depth, frames, notes, hand_reasons)
+        else:
+            self.n_arm_end = 0
         reasons += [r for r in hand_reasons if r not in reasons]
         self._withhold_lost_hand(i, frames, reasons, notes)
         self._hand_object_rigidity(i, frames, reasons, notes)
@@ -969,6 +1059,77 @@ class _SessionTracker:
         detector.update_skin(color, det, confident)
         self.palm_prev = palm
         return reasons, notes
+
+    def _arm_end(self, i: int, depth: np.ndarray, frames: FrameRecords, notes: list[str],
+                 hand_reasons: list[str]) -> list[str]:
+        """A pose short of its arm's end: look for the hand at the end (see ``_ARM_END_FRAMES``).
+
+        Returns the frame's hand reasons (``"re-initialised"`` added when the hand moved)."""
+        from tracking.hand_fallback import arm_end_past_fingers
+
+        x = self.ht.x
+        if x is None:
+            self.n_arm_end = 0
+            return hand_reasons
+        exclude = self.obj_mask_prev if self.obj_mask_prev is not None \
+            and self.obj_mask_prev.shape == depth.shape else None
+        args = (depth, self.intr, self.T_camera_table, self.T_table_camera)
+        T_obj = frames.T_table_object[i]
+        model = self.ot.model if isinstance(self.ot, ObjectTracker) else None
+        held = {"exclude": exclude, "obj": model if model is not None and hasattr(model, "sample_surface") else None,
+                "T_table_object": T_obj if np.all(np.isfinite(T_obj)) else None}
+        end = arm_end_past_fingers(x, self.ht.shape, *args, **held)
+        t = float(self.session.timestamps_s[i])
+        if end is None or not end.slid:
+            self.n_arm_end = 0
+            if end is not None and end.at_end and np.all(np.isfinite(frames.hand[i])) \
+                    and frames.hand_confidence[i] >= self.ht.lost_threshold:
+                self.t_at_end, self.palm_at_end = t, np.asarray(x[:3], float).copy()
+            return hand_reasons
+        self.n_arm_end += 1
+        if self.n_arm_end < _ARM_END_FRAMES or t - self.t_at_end > _ARM_END_RECENT_S \
+                or self.palm_at_end is None:
+            return hand_reasons
+        if float(end.end_table[2] - x[2]) > _ARM_END_RISE_M:
+            # an end well above the slid pose is the shoulder's more often than a raised hand's
+            notes.append("hand: the surface goes on past the fingertips upwards; not moved")
+            return hand_reasons
+        obs = make_observation(depth, end.mask, self.intr, self.T_camera_table, self.cfg.hand.objective,
+                               obj=model, T_table_object=T_obj if model is not None and np.all(np.isfinite(T_obj))
+                               else None)
+        if obs is None:
+            return hand_reasons
+        ht = self.ht
+        saved = self._hand_saved()
+        ht.arm_point_table = np.asarray(x[:3], float)      # the slid pose lies on the forearm
+        along = end.end_table - x[:3]
+        along /= max(float(np.linalg.norm(along)), 1e-9)
+        from tracking.hand_fallback import _stretched_reach
+
+        reach = _stretched_reach(ht.shape)
+        palm_guess = end.end_table - along * 0.7 * reach
+        step = ht.auto_initialise(obs, palm_table=palm_guess,
+                                  extra_seeds=_seeds_along(end.end_table, along, reach))
+        again = arm_end_past_fingers(step.params, ht.shape, *args, **held)
+        advance = float((step.params[:3] - x[:3]) @ end.direction_table)
+        # the hand cannot be far from where it last was at its arm's end
+        reach_back = float(np.linalg.norm(step.params[:3] - self.palm_at_end))
+        near_last = reach_back <= _ARM_END_NEAR_M + _HAND_SPEED_MAX_M_S * 0.5 * (t - self.t_at_end)
+        again_ok = again is not None and again.at_end
+        if step.confidence >= ht.lost_threshold and again_ok and advance >= _ARM_END_ADVANCE_M and near_last:
+            frames.hand[i], frames.hand_confidence[i] = step.params, step.confidence
+            notes.append(f"hand: the surface goes on {end.extension_m * 100:.0f} cm past the fingertips; "
+                         "re-initialised at the arm's end")
+            self.n_arm_end = 0
+            self.far_since = np.nan
+            return [r for r in hand_reasons if r != "hand-lost"] + (
+                [] if "re-initialised" in hand_reasons else ["re-initialised"])
+        self._hand_restore(saved)
+        notes.append(f"hand: the surface goes on {end.extension_m * 100:.0f} cm past the fingertips; "
+                     f"no hand found at the arm's end (fit {step.confidence:.2f}, "
+                     f"{'at its end' if again_ok else 'not at its end'}, {advance * 100:.0f} cm further, "
+                     f"{reach_back * 100:.0f} cm from the last pose at its end)")
+        return hand_reasons
 
     def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
         """Median point (table frame) of the detection's forearm pixels (None: no arm in view)."""
