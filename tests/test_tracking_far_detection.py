@@ -86,3 +86,54 @@ def test_far_detection_after_a_long_gap_restarts_the_hand(tmp_path: Path, far_on
     assert len(far_on_frame_1) == 2
     assert "ignored" not in tr.reasons[1], tr.reasons[1]
     assert "re-initialised" in tr.status[1], (tr.status[1], tr.reasons[1])
+
+
+def _long_session(tmp_path: Path, n: int, dt_s: float) -> tuple[Session, np.ndarray]:
+    """``n`` frames of a hand held still (the tracker's own renderer)."""
+    p = neutral_pose((0.12, 0.0, 0.14), (0.0, 1.0, 0.0, 0.0))
+    p[11:27] = np.tile([0.3, 0.05, 0.35, 0.2], 4)
+    hand = clamp_to_limits(p)
+    T_ct = invert(T_TABLE_CAMERA)
+    d, lab = render_depth(K, T_ct, hand_params=hand, table=True)
+    color = render_color(K, T_ct, d, lab)
+
+    def loader(i: int) -> Frame:
+        return Frame(index=i, timestamp_s=i * dt_s, color=color.copy(), depth_m=d.astype(np.float32))
+
+    s = Session(path=str(tmp_path), format="hoi", n_frames=n, fps=1.0 / dt_s,
+                timestamps_s=tuple(i * dt_s for i in range(n)),
+                calibration=Calibration(color=K, depth=K, T_table_camera=T_TABLE_CAMERA), loader=loader)
+    return s, np.repeat(hand[None], n, 0)
+
+
+def test_lasting_far_detection_the_model_cannot_fit_does_not_take_the_hand(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A far "detection" on the bare table (the hand's mask moved 50 cm) on every frame from frame
+    1 on, for longer than ``_JUMP_PERSIST_S``: the restart there is tried once it has lasted, but
+    the hand model does not fit it (below the lost threshold) while the tracked hand fits, so the
+    hand stays where it is (before issue 13's session 8 it was restarted on the table)."""
+    from tracking.track import _JUMP_PERSIST_S
+
+    real = detection.SessionHandDetector.detect
+    calls: list[int] = []
+
+    def detect(self, color, depth_m, **kw):  # noqa: ANN001, ANN202
+        step = real(self, color, depth_m, **kw)
+        calls.append(1)
+        det = step.detection
+        if len(calls) >= 2 and det.ok:
+            det = dataclasses.replace(det, palm_center_camera=det.palm_center_camera + np.array([0.5, 0.0, 0.0]),
+                                      mask=np.roll(det.mask, 120, axis=1), arm_mask=np.zeros_like(det.mask))
+            step = dataclasses.replace(step, detection=det)
+        return step
+
+    monkeypatch.setattr(detection.SessionHandDetector, "detect", detect)
+    dt = 0.1
+    n = int(_JUMP_PERSIST_S / dt) + 4
+    s, hands = _long_session(tmp_path, n, dt)
+    tr = _track(s, hands)
+    assert any("refused" in r for r in tr.reasons), tr.reasons
+    assert not any("re-initialised" in st for st in tr.status), tr.status
+    ok = np.all(np.isfinite(tr.hand), axis=1)
+    assert ok[-1], tr.reasons[-1]
+    assert np.linalg.norm(tr.hand[-1, :3] - hands[-1, :3]) < 0.05      # still on the true hand
