@@ -169,3 +169,21 @@ def test_every_grammar_activity_has_a_grasp_for_each_of_its_objects() -> None:
             needed = set(g.ap_subset(adl)) & set(GRASP_APS)
             if needed:
                 assert needed & set(o.grasps), (adl, name, sorted(needed), sorted(o.grasps))
+
+
+def test_surface_distance_bound_keeps_near_distances_and_marks_far_ones_inf() -> None:
+    """``max_distance_m``: the same distances up to the bound as the unbounded search, ``inf``
+    beyond it (what the arm-end check compares against its margins), NaN rows stay NaN."""
+    from tracking.objects import load_object, surface_distance
+
+    obj = load_object("mug")
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-0.15, 0.15, (400, 3))
+    p[7] = np.nan
+    full = surface_distance(obj, p)
+    near = surface_distance(obj, p, max_distance_m=0.01)
+    ok = np.isfinite(full)
+    assert np.isnan(near[7]) and np.isnan(full[7])
+    assert (full[ok] <= 0.01).any() and (full[ok] > 0.01).any()
+    np.testing.assert_array_equal(near[ok][full[ok] <= 0.01], full[ok][full[ok] <= 0.01])
+    assert np.all(np.isinf(near[ok][full[ok] > 0.01]))

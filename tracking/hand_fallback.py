@@ -300,7 +300,8 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
 
         Tto = np.asarray(T_table_object, float)
         q = (P[valid] - Tto[:3, 3]) @ Tto[:3, :3]            # object frame
-        dist_obj = surface_distance(obj, q)   # type: ignore[arg-type]
+        dist_obj = surface_distance(obj, q,  # type: ignore[arg-type]
+                                    max_distance_m=max(object_margin_m, mask_object_margin_m))
         vi = np.flatnonzero(valid.reshape(-1))
         on_obj = np.zeros(valid.shape, bool)
         on_obj.reshape(-1)[vi[dist_obj <= mask_object_margin_m]] = True

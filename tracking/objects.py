@@ -407,7 +407,8 @@ def _surface_tree(obj: ObjectModel, n: int) -> Any:
     return cKDTree(pts)
 
 
-def surface_distance(obj: ObjectModel, points_object: np.ndarray, *, exact: bool = False) -> np.ndarray:
+def surface_distance(obj: ObjectModel, points_object: np.ndarray, *, exact: bool = False,
+                     max_distance_m: float | None = None) -> np.ndarray:
     """Unsigned distance from points (canonical object frame) to the object's surface (m).
 
     Parameters
@@ -418,6 +419,9 @@ def surface_distance(obj: ObjectModel, points_object: np.ndarray, *, exact: bool
     exact : bool
         False (default): nearest of 20000 surface samples plus the vertices (cKDTree; error
         below about 1.5 mm for these meshes). True: exact point-to-triangle distance (Open3D).
+    max_distance_m : float, optional
+        Only distances up to this matter: farther points give ``inf`` (sampled search only; the
+        tree stops looking past it, so a window of far points costs little).
 
     Returns
     -------
@@ -436,7 +440,8 @@ def surface_distance(obj: ObjectModel, points_object: np.ndarray, *, exact: bool
         q = o3d.core.Tensor(p[ok].astype(np.float32))
         out[ok] = raycasting_scene(obj).compute_distance(q).numpy().astype(np.float64)
     else:
-        out[ok], _ = _surface_tree(obj, 20000).query(p[ok])
+        bound = np.inf if max_distance_m is None else float(max_distance_m)
+        out[ok], _ = _surface_tree(obj, 20000).query(p[ok], distance_upper_bound=bound)
     return out
 
 
