@@ -155,6 +155,50 @@ class OracleAP:
         return self.model_, self._Z, np.asarray(lengths)
 
 
+def _decision_scores(g: Grammar, adl: np.ndarray, ap: np.ndarray, pa: np.ndarray, pp: np.ndarray,
+                     l2: np.ndarray, bins: np.ndarray, role: np.ndarray, la: np.ndarray | None,
+                     lp: np.ndarray | None, undecided: np.ndarray | None, confusion: bool) -> dict[str, Any]:
+    """One decoder's figures: accuracy and edit per level, latencies (``la``/``lp``: frames per
+    frame, None offline), correct counts per time bin and role (and on ``undecided`` frames), the
+    ADL confusion when ``confusion``."""
+    ra, rp = level_report(adl, pa, l2, g.n_adls), level_report(ap, pp, l2, g.n_aps)
+    d: dict[str, Any] = {"adl": {m: ra[m] for m in ("accuracy", "edit")},
+                         "ap": {m: rp[m] for m in ("accuracy", "edit")}}
+    for lvl, lat in (("adl", la), ("ap", lp)):
+        if lat is not None:
+            d[lvl]["latency_mean_s"] = float(lat.mean() / RATE_HZ)
+            d[lvl]["latency_p90_s"] = float(np.percentile(lat, 90) / RATE_HZ)
+            d[lvl]["latency_max_s"] = float(lat.max() / RATE_HZ)
+    ok_a, ok_p = pa == adl, pp == ap
+    d["adl_correct_by_bin"] = np.bincount(bins, ok_a, N_BINS).tolist()
+    d["ap_correct_by_bin"] = np.bincount(bins, ok_p, N_BINS).tolist()
+    d["adl_correct_by_role"] = np.bincount(role, ok_a, 3).tolist()
+    if undecided is not None:
+        d["adl_correct_undecided"] = int(np.count_nonzero(ok_a & undecided))
+    if confusion:
+        d["adl_confusion"] = np.bincount(adl * g.n_adls + pa, minlength=g.n_adls ** 2).reshape(
+            g.n_adls, g.n_adls).tolist()
+    return d
+
+
+def _frame_counts(out: dict[str, Any], adl: np.ndarray, bins: np.ndarray, role: np.ndarray,
+                  undecided: np.ndarray | None) -> dict[str, Any]:
+    """``out`` with the fold's frame counts (per time bin, per role, in all, undecided)."""
+    out["_frames_by_bin"] = np.bincount(bins, minlength=N_BINS).tolist()
+    out["_frames_by_role"] = np.bincount(role, minlength=3).tolist()
+    out["_n_frames"] = int(adl.size)
+    if undecided is not None:
+        out["_frames_undecided"] = int(np.count_nonzero(undecided))
+    return out
+
+
+def _bins_roles(adl: np.ndarray, l2: np.ndarray, g: Grammar) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: the time bin since the true segment's start and the true ADL's role index."""
+    bins = np.minimum(_since_start(adl, l2), N_BINS - 1)
+    role = np.array([0 if a in g.approach_adls else 2 if a in g.retreat_adls else 1 for a in g.adls])[adl]
+    return bins, role
+
+
 class PrefixBound:
     """The ``prefix_bound`` decoder (module docstring): counts of the ADL per causal label context.
 
@@ -291,37 +335,19 @@ def prefix_bound_scores(bound: PrefixBound, test: list, g: Grammar,
     """:func:`fold_scores`' figures for the ``offline`` and ``lag0`` rows of :class:`PrefixBound`."""
     _, lengths, (adl, ap) = stack_sequences(test)
     l2 = np.asarray(lengths)
-    since = _since_start(adl, l2)
-    bins = np.minimum(since, N_BINS - 1)
-    role = np.array([0 if a in g.approach_adls else 2 if a in g.retreat_adls else 1 for a in g.adls])[adl]
+    bins, role = _bins_roles(adl, l2, g)
     out: dict[str, Any] = {}
+    zero = np.zeros(adl.size)
     for k, off in (("offline", True), ("lag0", False)):
         pr = [bound.predict(s, offline=off) for s in test]
         pa = np.concatenate([p for p, _ in pr])
         amb = np.concatenate([a for _, a in pr])
-        ra, rp = level_report(adl, pa, l2, g.n_adls), level_report(ap, ap, l2, g.n_aps)
-        d: dict[str, Any] = {"adl": {m: ra[m] for m in ("accuracy", "edit")},
-                             "ap": {m: rp[m] for m in ("accuracy", "edit")}}
-        if not off:
-            for lvl in ("adl", "ap"):
-                d[lvl].update(latency_mean_s=0.0, latency_p90_s=0.0, latency_max_s=0.0)
-        ok_a = pa == adl
+        # the AP rows are the true APs (the bound's input)
+        d = _decision_scores(g, adl, ap, pa, ap, l2, bins, role, None if off else zero, None if off else zero,
+                             undecided, confusion=not off)
         d["adl"]["ambiguous_frames"] = float(amb.mean())
-        d["adl_correct_by_bin"] = np.bincount(bins, ok_a, N_BINS).tolist()
-        d["ap_correct_by_bin"] = np.bincount(bins, np.ones(adl.size), N_BINS).tolist()
-        d["adl_correct_by_role"] = np.bincount(role, ok_a, 3).tolist()
-        if undecided is not None:
-            d["adl_correct_undecided"] = int(np.count_nonzero(ok_a & undecided))
-        if not off:
-            d["adl_confusion"] = np.bincount(adl * g.n_adls + pa, minlength=g.n_adls ** 2).reshape(
-                g.n_adls, g.n_adls).tolist()
         out[k] = d
-    out["_frames_by_bin"] = np.bincount(bins, minlength=N_BINS).tolist()
-    out["_frames_by_role"] = np.bincount(role, minlength=3).tolist()
-    out["_n_frames"] = int(adl.size)
-    if undecided is not None:
-        out["_frames_undecided"] = int(np.count_nonzero(undecided))
-    return out
+    return _frame_counts(out, adl, bins, role, undecided)
 
 
 def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace,
@@ -349,35 +375,10 @@ def fold_scores(model: Any, test: list, g: Grammar, args: argparse.Namespace,
             res = adaptive_lag_decode(hm, Z, l2, max_lag=L, threshold=tau)
             preds[f"adapt{L}_{round(100 * tau)}"] = (res.adl, res.ap, res.adl_latency.astype(float),
                                           res.ap_latency.astype(float))
-    out: dict[str, Any] = {}
-    since = _since_start(adl, l2)
-    bins = np.minimum(since, N_BINS - 1)
-    role = np.array([0 if a in g.approach_adls else 2 if a in g.retreat_adls else 1 for a in g.adls])[adl]
-    for k, (pa, pp, la, lp) in preds.items():
-        ra, rp = level_report(adl, pa, l2, g.n_adls), level_report(ap, pp, l2, g.n_aps)
-        d: dict[str, Any] = {"adl": {m: ra[m] for m in ("accuracy", "edit")},
-                             "ap": {m: rp[m] for m in ("accuracy", "edit")}}
-        for lvl, lat in (("adl", la), ("ap", lp)):
-            if lat is not None:
-                d[lvl]["latency_mean_s"] = float(lat.mean() / RATE_HZ)
-                d[lvl]["latency_p90_s"] = float(np.percentile(lat, 90) / RATE_HZ)
-                d[lvl]["latency_max_s"] = float(lat.max() / RATE_HZ)
-        ok_a, ok_p = pa == adl, pp == ap
-        d["adl_correct_by_bin"] = np.bincount(bins, ok_a, N_BINS).tolist()
-        d["ap_correct_by_bin"] = np.bincount(bins, ok_p, N_BINS).tolist()
-        d["adl_correct_by_role"] = np.bincount(role, ok_a, 3).tolist()
-        if undecided is not None:
-            d["adl_correct_undecided"] = int(np.count_nonzero(ok_a & undecided))
-        if k == "lag0":
-            d["adl_confusion"] = np.bincount(adl * g.n_adls + pa, minlength=g.n_adls ** 2).reshape(
-                g.n_adls, g.n_adls).tolist()
-        out[k] = d
-    out["_frames_by_bin"] = np.bincount(bins, minlength=N_BINS).tolist()
-    out["_frames_by_role"] = np.bincount(role, minlength=3).tolist()
-    out["_n_frames"] = int(adl.size)
-    if undecided is not None:
-        out["_frames_undecided"] = int(np.count_nonzero(undecided))
-    return out
+    bins, role = _bins_roles(adl, l2, g)
+    out: dict[str, Any] = {k: _decision_scores(g, adl, ap, pa, pp, l2, bins, role, la, lp, undecided, k == "lag0")
+                           for k, (pa, pp, la, lp) in preds.items()}
+    return _frame_counts(out, adl, bins, role, undecided)
 
 
 def undecided_frames(train: list, test: list, g: Grammar) -> np.ndarray:
