@@ -314,3 +314,33 @@ def test_pixel_quantities_scale_with_the_reduction_factor() -> None:
         assert st.cand_cfg.open_px == scale_px(base.open_px, k, minimum=0)
         assert st.cand_cfg.min_pixels == scale_px(base.min_pixels, k, area=True)
     assert scale_px(_JOIN_MARGIN_PX, 2) == _JOIN_MARGIN_PX // 2
+
+
+def test_colour_path_calls_a_block_outside_the_library_unknown_and_follows_it(tmp_path: Path) -> None:
+    """``segmentation="colour"`` classifies with the detect path's classifier: a blue block that no
+    built-in model fits is ``"unknown"`` (before session 8 it was the best-scoring class, whatever
+    the fit) and a point-set tracker follows it, its position near the block's."""
+    import trimesh
+
+    import tracking.track as tt
+    from tracking.object_classify import load_user_object
+    from tracking.types import UNKNOWN_CLASS
+
+    trimesh.creation.box(extents=(0.06, 0.045, 0.09)).export(tmp_path / "block.ply")
+    block = load_user_object("block", tmp_path / "block.ply")
+    hands = np.asarray([_hand(t) for t in range(3)])
+    pose = block.rest_T_table_object(0.30, 0.08, 0.7)
+    T_ct = invert(T_TABLE_CAMERA)
+
+    def loader(i: int) -> Frame:
+        d, lab = render_depth(K640, T_ct, hand_params=hands[i], obj=block, T_table_object=pose, table=True)
+        return Frame(index=i, timestamp_s=i / 30.0, color=render_color(K640, T_ct, d, lab), depth_m=d.astype(np.float32))
+
+    s = Session(path=str(tmp_path), format="hoi", n_frames=3, fps=30.0, timestamps_s=(0.0, 1 / 30.0, 2 / 30.0),
+                calibration=Calibration(color=K640, depth=K640, T_table_camera=T_TABLE_CAMERA), loader=loader)
+    small = HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=6))
+    tr = tt.track_session(s, tt.TrackConfig(hand=small, init="given", segmentation="colour"), initial_hand=hands[0],
+                          work_dir=tmp_path / "w")
+    assert tr.obj_class == UNKNOWN_CLASS
+    assert np.all(np.isfinite(tr.T_table_object[:, :3, 3]))
+    assert np.linalg.norm(tr.T_table_object[-1][:3, 3] - pose[:3, 3]) < 0.03

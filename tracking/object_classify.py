@@ -705,16 +705,22 @@ class PointSetTracker:
         return ObjectStep(T, float(fit), status, reason)
 
 
-def make_object_tracker(result: CandidateClass, library: ObjectLibrary, candidate: ObjectCandidate,
+def make_object_tracker(result: CandidateClass, library: ObjectLibrary, candidate: ObjectCandidate | np.ndarray,
                         *, tracker_config: ObjectTrackerConfig | None = None,
                         point_set_config: PointSetTrackerConfig | None = None,
                         camera_centre_table: np.ndarray | None = None) -> ObjectTracker | PointSetTracker:
     """The tracker for a classified candidate: a model tracker at the accepted pose, or a point set.
 
-    Both have ``update(points_table) -> ObjectStep`` and ``T_prev`` / ``T_prev2`` / ``n_missing``.
+    ``candidate``: the classified cluster, or its points (table frame, (N, 3); the point set's
+    box is then their oriented box). Both trackers have ``update(points_table) -> ObjectStep``
+    and ``T_prev`` / ``T_prev2`` / ``n_missing``.
     """
     if result.is_unknown:
-        return PointSetTracker(candidate.points_table, candidate.T_table_box, point_set_config)
+        if isinstance(candidate, ObjectCandidate):
+            return PointSetTracker(candidate.points_table, candidate.T_table_box, point_set_config)
+        pts = np.asarray(candidate, dtype=np.float64)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        return PointSetTracker(pts, oriented_box(pts)[0], point_set_config)
     ot = ObjectTracker(library[result.name], tracker_config, camera_centre_table)
     ot.reset(result.T_table_object)
     return ot

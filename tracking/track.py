@@ -20,8 +20,9 @@
   ``_PALM_JUMP_M`` from the tracked one.
 - ``"colour"`` (the thesis's lab set-up): :func:`perception.segmentation.segment_frame` (fixed
   skin colour box, blue-painted object; table plane refined once on the first frame), object
-  class chosen on the first frame with enough object points by
-  :func:`tracking.object_tracker.classify_object` unless given.
+  classified on the first frame with enough object points by the same
+  :func:`tracking.object_classify.classify_candidate` (``"unknown"`` and a point-set tracker
+  when no model fits) unless given.
 
 Both then track the object (:class:`tracking.object_tracker.ObjectTracker`) and the hand
 (:class:`tracking.hand_tracker.HandTracker`) with the tracked object rendered as an occluder.
@@ -109,10 +110,11 @@ from tracking.object_classify import (
     ClassifyConfig,
     ObjectLibrary,
     PointSetTracker,
+    classify_candidate,
     load_user_object,
     make_object_tracker,
 )
-from tracking.object_tracker import ObjectTracker, ObjectTrackerConfig, classify_object
+from tracking.object_tracker import ObjectTracker, ObjectTrackerConfig
 from tracking.objective import make_observation
 from tracking.objects import load_object
 from tracking.types import (
@@ -836,18 +838,22 @@ class _SessionTracker:
             if self.work_k > 1:   # the one-off classification sees the input frame (full resolution)
                 full = self._object_points_full(i)
                 points_table = full if len(full) >= cfg.object.min_points else points_table
-            res = classify_object(points_table, {c: load_object(c) for c in OBJECT_CLASSES},
-                                  cfg.object, camera_centre_table=self.cam_centre, prefer_upright=True)
-            self.obj_name = self.obj_class = res.obj_class
-            self.class_confidence = res.confidence
-            self.ot = ObjectTracker(load_object(res.obj_class), cfg.object, self.cam_centre)
-            self.ot.reset(res.registrations[res.obj_class].T_table_object)
+            # the detect path's classifier: the library's models (built-ins and the user's), a
+            # class only for a good fit, else "unknown" and a point-set tracker
+            res = classify_candidate(points_table, self.library, ClassifyConfig(registration=cfg.object),
+                                     camera_centre_table=self.cam_centre)
+            self.obj_name = None if res.is_unknown else res.name
+            self.obj_class, self.class_confidence = res.obj_class, res.confidence
+            self.ot = make_object_tracker(res, self.library, points_table, tracker_config=cfg.object,
+                                          camera_centre_table=self.cam_centre)
+            notes.append(f"object: {res.name} ({res.obj_class}, confidence {res.confidence:.2f})")
         if self.ot is None:
             notes.append(f"object: {len(points_table)} object points < {cfg.object.min_points}")
             return ["no-object"]
-        return self._object_step(i, self.ot.update(_at_most(points_table, self.cfg.object_max_points),
-                                                   T_table_hand=self._palm_pose_predicted()),
-                                 frames, notes)
+        pts = _at_most(points_table, self.cfg.object_max_points)
+        ostep = (self.ot.update(pts, T_table_hand=self._palm_pose_predicted()) if isinstance(self.ot, ObjectTracker)
+                 else self.ot.update(pts))
+        return self._object_step(i, ostep, frames, notes)
 
     def _object_points_full(self, i: int) -> np.ndarray:
         """``"colour"``: the object points (table frame, metres, (N, 3)) of frame ``i`` segmented
