@@ -21,7 +21,8 @@ Data (``/work/shared/realdata``; each part is skipped when absent):
 ``TrackConfig.colour_refine=False``); ``after`` is the default. Both run in the same process.
 The last printed line is JSON.
 
-Run: ``python benchmarks/real_hands.py [--frames 6] [--budget 32x12]``.
+Run: ``python benchmarks/real_hands.py [--frames 6] [--budget 32x12] [--work-width PX|full|default]
+[--name real_hands]``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,10 @@ NYU_TO_HOI = [20, 18, 16, 14, 12, 10, 8, 6, 4, 3, 2]
 SR305_K = (476.007, 476.007, 313.683, 242.755)
 
 
+#: ``--work-width``: the tracker's ``work_width_px`` for every run ("default": the tracker's own).
+WORK_WIDTH: int | None | str = "default"
+
+
 def _config(after: bool, budget: tuple[int, int], segmentation: str, lost_confidence: float = 0.3):  # noqa: ANN202
     from tracking.hand_tracker import HandTrackerConfig
     from tracking.pso import PSOConfig
@@ -55,7 +60,8 @@ def _config(after: bool, budget: tuple[int, int], segmentation: str, lost_confid
 
     hand = HandTrackerConfig(pso=PSOConfig(*budget), init_pso=PSOConfig(48, 25), lost_confidence=lost_confidence,
                              calibrate_frames=5 if after else 0)
-    return TrackConfig(hand=hand, segmentation=segmentation, colour_refine=after, chunk_frames=1000)
+    cfg = TrackConfig(hand=hand, segmentation=segmentation, colour_refine=after, chunk_frames=1000)
+    return cfg if WORK_WIDTH == "default" else dataclasses.replace(cfg, work_width_px=WORK_WIDTH)
 
 
 def _session(tmp: Path, frames: list, K, T_table_camera: np.ndarray):  # noqa: ANN001, ANN202
@@ -218,15 +224,24 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--frames", type=int, default=6, help="copies of the NYU frame (>= 6 to calibrate)")
     ap.add_argument("--budget", default="32x12", help="per-frame PSO particles x generations")
     ap.add_argument("--skip-sr305", action="store_true")
+    ap.add_argument("--work-width", default="default",
+                    help="TrackConfig.work_width_px of every run: pixels, 'full' (None) or 'default' (the tracker's)")
+    ap.add_argument("--name", default="real_hands", help="results file name")
     args = ap.parse_args(argv)
+    global WORK_WIDTH
+    WORK_WIDTH = ("default" if args.work_width == "default" else None if args.work_width == "full"
+                  else int(args.work_width))
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     logging.getLogger("tracking.hand_tracker").addHandler(_ScaleLog())
     logging.getLogger("tracking.hand_tracker").setLevel(logging.INFO)
     budget = tuple(int(v) for v in args.budget.split("x"))
+    from tracking.track import TrackConfig
+
     res = {"budget": list(budget), "nyu_frames": args.frames,
+           "work_width_px": TrackConfig().work_width_px if WORK_WIDTH == "default" else WORK_WIDTH,
            "nyu": run_nyu(args.frames, budget),
            "sr305": {"skipped": "--skip-sr305"} if args.skip_sr305 else run_sr305(budget)}
-    write_result("real_hands", res, command=["benchmarks/real_hands.py", *(argv or sys.argv[1:])])
+    write_result(args.name, res, command=["benchmarks/real_hands.py", *(argv or sys.argv[1:])])
     print(json.dumps(res, default=float))
     return res
 
