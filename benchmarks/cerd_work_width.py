@@ -34,10 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks._results import write_result  # noqa: E402
-from perception.io import open_session  # noqa: E402
-from perception.se3 import invert  # noqa: E402
-from perception.table import fit_table  # noqa: E402
-from tests.test_tracking_real_scenes import CERD, HAND_IN_VIEW, _small, _with_table  # noqa: E402
+from tests.test_tracking_real_scenes import HAND_IN_VIEW, _small, cerd_session, palm_pixel  # noqa: E402
 from tracking.track import track_session  # noqa: E402
 
 
@@ -55,24 +52,19 @@ def _width(text: str) -> int | None:
 
 def run_one(clip: str, width: int | None, seed: int, frames: int) -> dict:
     """Track ``clip`` once; per visible frame its confidence and whether the palm is on the hand."""
-    s = open_session(CERD / clip)
-    fit = fit_table(s[0].depth_m, s.calibration.color)
-    s = _with_table(s, fit.T_table_camera)
+    s, _ = cerd_session(clip)
     cfg = _small(max_frames=frames)
     cfg = dataclasses.replace(cfg, work_width_px=width, seed=seed, hand=dataclasses.replace(cfg.hand, seed=seed))
     with tempfile.TemporaryDirectory() as tmp:
         tr = track_session(s, cfg, work_dir=Path(tmp) / "chunks")
     visible, (x0, x1, y0, y1) = HAND_IN_VIEW[clip]
-    K = s.calibration.color
-    T_ct = invert(np.asarray(s.calibration.T_table_camera))
     fitted, conf = [], []
     for i in visible:
         if i >= len(tr):
             continue
         conf.append(float(tr.hand_confidence[i]))
         if np.all(np.isfinite(tr.hand[i])):
-            c = T_ct[:3, :3] @ tr.hand[i, :3] + T_ct[:3, 3]
-            u, v = K.fx * c[0] / c[2] + K.cx, K.fy * c[1] / c[2] + K.cy
+            u, v = palm_pixel(s, tr, i)
             fitted.append(bool(x0 <= u <= x1 and y0 <= v <= y1))
         else:
             fitted.append(False)

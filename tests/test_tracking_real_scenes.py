@@ -81,12 +81,25 @@ def _overlay(session: Session, track, path_prefix: str) -> None:
 HAND_IN_VIEW = {"desk": ((0, 1, 2, 3), (250, 640, 60, 360)), "counter": ((2, 3), (380, 600, 150, 360))}
 
 
+def cerd_session(clip: str) -> tuple[Session, object]:
+    """The shipped CERD clip with frame 0's table for all frames (the head moves), and that fit."""
+    s = open_session(CERD / clip)
+    fit = fit_table(s[0].depth_m, s.calibration.color)
+    return _with_table(s, fit.T_table_camera), fit
+
+
+def palm_pixel(session: Session, track, i: int) -> tuple[float, float]:  # noqa: ANN001
+    """Where frame ``i``'s tracked palm centre projects in the colour image (pixels)."""
+    K = session.calibration.color
+    T_ct = invert(np.asarray(session.calibration.T_table_camera))
+    c = T_ct[:3, :3] @ track.hand[i, :3] + T_ct[:3, 3]
+    return K.fx * c[0] / c[2] + K.cx, K.fy * c[1] / c[2] + K.cy
+
+
 @pytest.mark.parametrize("clip", ["desk", "counter"])
 def test_cerd_clip_hand_and_object_found_with_reasons(clip: str, tmp_path: Path) -> None:
-    s = open_session(CERD / clip)
-    fit = fit_table(s[0].depth_m, s.calibration.color)      # the head moves: frame 0's table for all
+    s, fit = cerd_session(clip)
     assert fit.looks_like_table, fit.reason
-    s = _with_table(s, fit.T_table_camera)
     tr = track_session(s, _small(max_frames=4), work_dir=tmp_path / "chunks")
     _overlay(s, tr, f"/tmp/hoi_track_real_{clip}")
     log.info("%s: %s; class %s (%.2f); reasons %s", clip, tr.status, tr.obj_class, tr.class_confidence, tr.reasons)
@@ -94,13 +107,10 @@ def test_cerd_clip_hand_and_object_found_with_reasons(clip: str, tmp_path: Path)
     # tracker's fit may still be below the lost threshold: then "hand-lost", never "no-hand")
     visible, (x0, x1, y0, y1) = HAND_IN_VIEW[clip]
     assert not any("no-hand" in tr.status[i] for i in visible), tr.reasons
-    K = s.calibration.color
-    T_ct = invert(np.asarray(s.calibration.T_table_camera))
     fitted = [i for i in visible if np.all(np.isfinite(tr.hand[i]))]
     assert fitted, tr.reasons
     for i in fitted:                                       # the fitted palm is on the hand
-        c = T_ct[:3, :3] @ tr.hand[i, :3] + T_ct[:3, 3]
-        u, v = K.fx * c[0] / c[2] + K.cx, K.fy * c[1] / c[2] + K.cy
+        u, v = palm_pixel(s, tr, i)
         assert x0 <= u <= x1 and y0 <= v <= y1, (i, u, v)
     # an object on the table was found and classified (or declared unknown), not forced into a class
     assert tr.obj_class in (UNKNOWN_CLASS, "bottle", "mug", "cup"), tr.obj_class
@@ -126,9 +136,7 @@ def test_cerd_counter_at_320_px_keeps_the_held_bottle(tmp_path: Path) -> None:
     The object candidates' pixel sizes are scaled to the working frame (tracking.working.scale_px,
     tracking.track._JOIN_MARGIN_PX); unscaled, the 9-pixel exclusion dilation of the hand reached
     twice as far at 320 px and frame 3 had no object (in every tracker seed; base 7eb8554)."""
-    s = open_session(CERD / "counter")
-    fit = fit_table(s[0].depth_m, s.calibration.color)
-    s = _with_table(s, fit.T_table_camera)
+    s, _ = cerd_session("counter")
     tr = track_session(s, _small(max_frames=4, work_width_px=320), work_dir=tmp_path / "chunks")
     assert "no-object" not in tr.status[3].split("+"), (tr.status, tr.reasons)
     assert np.all(np.isfinite(tr.T_table_object[3]))

@@ -20,6 +20,7 @@ from tracking.hand_tracker import HandTrackerConfig
 from tracking.objective import HandObjective, make_observation
 from tracking.pso import PSOConfig
 from tracking.render import LABEL_HAND, render_color, render_depth
+from tracking.types import ObjectModel
 from tracking.working import (
     expand_mask,
     reduce_color,
@@ -197,12 +198,13 @@ def test_expand_mask_covers_each_working_pixels_block() -> None:
         expand_mask(np.zeros((4, 4), bool), 2, (7, 9))
 
 
-def _first_object_session(tmp_path: Path, name: str, x: float, y: float, yaw: float,
+def _first_object_session(tmp_path: Path, name: str | ObjectModel, x: float, y: float, yaw: float,
                           n: int = 2) -> tuple[Session, np.ndarray, np.ndarray]:
-    """A 640x480 session (the tracker's own renderer): the object resting, the hand apart."""
+    """A 640x480 session (the tracker's own renderer): the object (a built-in's name, or a model)
+    resting, the hand apart."""
     from tracking.objects import load_object
 
-    obj = load_object(name)
+    obj = load_object(name) if isinstance(name, str) else name
     hands = np.asarray([_hand(t) for t in range(n)])
     pose = obj.rest_T_table_object(x, y, yaw)
     T_ct = invert(T_TABLE_CAMERA)
@@ -214,6 +216,23 @@ def _first_object_session(tmp_path: Path, name: str, x: float, y: float, yaw: fl
     s = Session(path=str(tmp_path), format="hoi", n_frames=n, fps=30.0, timestamps_s=tuple(i / 30.0 for i in range(n)),
                 calibration=Calibration(color=K640, depth=K640, T_table_camera=T_TABLE_CAMERA), loader=loader)
     return s, hands, pose
+
+
+def _first_object_at_widths(tmp_path: Path, calls: list, name: str, x: float, y: float, yaw: float,
+                            **cfg_kw) -> tuple[dict, dict, np.ndarray, np.ndarray]:
+    """:func:`_first_object_session` tracked at 320 px and at full resolution (small budget, true
+    first hand): the tracks, each run's sorted ``calls`` (filled by the caller's spy), the pose."""
+    import tracking.track as tt
+
+    out, shapes = {}, {}
+    for work in (320, None):
+        calls.clear()
+        s, hands, pose = _first_object_session(tmp_path / f"s{work}", name, x, y, yaw)
+        cfg = tt.TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=6)), init="given",
+                             work_width_px=work, **cfg_kw)
+        out[work] = tt.track_session(s, cfg, initial_hand=hands[0], work_dir=tmp_path / f"w{work}")
+        shapes[work] = sorted(calls)
+    return out, shapes, pose, hands
 
 
 def test_first_object_is_classified_on_the_input_frame_while_tracking_at_the_working_resolution(
@@ -233,15 +252,7 @@ def test_first_object_is_classified_on_the_input_frame_while_tracking_at_the_wor
         return orig_cands(depth, intrinsics, *a, **kw)
 
     monkeypatch.setattr(tt, "object_candidates", cands_spy)
-    out, shapes = {}, {}
-    for work in (320, None):
-        calls.clear()
-        s, hands, pose = _first_object_session(tmp_path / f"s{work}", "cup", 0.25, 0.15, 0.5)
-        cfg = tt.TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=6)), init="given",
-                             work_width_px=work)
-        tr = tt.track_session(s, cfg, initial_hand=hands[0], work_dir=tmp_path / f"w{work}")
-        out[work] = tr
-        shapes[work] = sorted(calls)
+    out, shapes, pose, hands = _first_object_at_widths(tmp_path, calls, "cup", 0.25, 0.15, 0.5)
     assert out[None].obj_class == "cup"
     assert out[320].obj_class == out[None].obj_class
     # per frame at 320x240, the input frame once (the first object)
@@ -265,14 +276,8 @@ def test_colour_segmentation_classifies_the_first_object_on_the_input_frame(tmp_
         return orig_seg(frame, calibration, *a, **kw)
 
     monkeypatch.setattr(tt, "segment_frame", seg_spy)
-    out, shapes = {}, {}
-    for work in (320, None):
-        calls.clear()
-        s, hands, pose = _first_object_session(tmp_path / f"s{work}", "mug", 0.30, 0.08, 2.0)
-        cfg = tt.TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=6)), init="given",
-                             work_width_px=work, segmentation="colour")
-        out[work] = tt.track_session(s, cfg, initial_hand=hands[0], work_dir=tmp_path / f"w{work}")
-        shapes[work] = sorted(calls)
+    out, shapes, pose, hands = _first_object_at_widths(tmp_path, calls, "mug", 0.30, 0.08, 2.0,
+                                                       segmentation="colour")
     assert out[320].obj_class == out[None].obj_class == "mug"
     assert shapes[320] == [(240, 320)] * len(hands) + [(480, 640)], shapes
     assert shapes[None] == [(480, 640)] * len(hands), shapes
@@ -328,16 +333,7 @@ def test_colour_path_calls_a_block_outside_the_library_unknown_and_follows_it(tm
 
     trimesh.creation.box(extents=(0.06, 0.045, 0.09)).export(tmp_path / "block.ply")
     block = load_user_object("block", tmp_path / "block.ply")
-    hands = np.asarray([_hand(t) for t in range(3)])
-    pose = block.rest_T_table_object(0.30, 0.08, 0.7)
-    T_ct = invert(T_TABLE_CAMERA)
-
-    def loader(i: int) -> Frame:
-        d, lab = render_depth(K640, T_ct, hand_params=hands[i], obj=block, T_table_object=pose, table=True)
-        return Frame(index=i, timestamp_s=i / 30.0, color=render_color(K640, T_ct, d, lab), depth_m=d.astype(np.float32))
-
-    s = Session(path=str(tmp_path), format="hoi", n_frames=3, fps=30.0, timestamps_s=(0.0, 1 / 30.0, 2 / 30.0),
-                calibration=Calibration(color=K640, depth=K640, T_table_camera=T_TABLE_CAMERA), loader=loader)
+    s, hands, pose = _first_object_session(tmp_path, block, 0.30, 0.08, 0.7, n=3)
     small = HandTrackerConfig(pso=PSOConfig(n_particles=16, n_generations=6))
     tr = tt.track_session(s, tt.TrackConfig(hand=small, init="given", segmentation="colour"), initial_hand=hands[0],
                           work_dir=tmp_path / "w")

@@ -40,7 +40,7 @@ from perception.types import CameraIntrinsics
 from tracking.hand_model import HandShape, forward_kinematics, keypoints
 from tracking.objective import render_spheres
 
-__all__ = ["ArmEnd", "arm_end_past_fingers", "mask_near_pose", "mask_within_reach"]
+__all__ = ["ArmEnd", "arm_end_past_fingers", "mask_near_pose", "mask_within_reach", "stretched_reach_m"]
 
 
 def mask_near_pose(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
@@ -131,10 +131,7 @@ def mask_within_reach(mask: np.ndarray, params: np.ndarray, shape: HandShape, de
                          f"got {m.shape} and {d.shape}")
     x = np.asarray(params, float)
     T = np.asarray(T_camera_table, float)
-    from tracking.hand_model import neutral_pose
-
-    stretched = keypoints(neutral_pose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))[None], shape)[0]
-    reach = float(np.max(np.linalg.norm(stretched, axis=1))) + reach_margin_m
+    reach = stretched_reach_m(shape) + reach_margin_m
     kp = keypoints(x[None], shape)[0] @ T[:3, :3].T + T[:3, 3]       # camera frame
     palm = T[:3, :3] @ x[:3] + T[:3, 3]
     wrist = kp[0]
@@ -183,7 +180,7 @@ class ArmEnd:
     slid: bool = False
 
 
-def _stretched_reach(shape: HandShape) -> float:
+def stretched_reach_m(shape: HandShape) -> float:
     """Palm centre to the farthest keypoint of the stretched hand (metres)."""
     from tracking.hand_model import neutral_pose
 
@@ -273,7 +270,7 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
     palm = x[:3]
     a = kp[9] - kp[0]
     a /= max(float(np.linalg.norm(a)), 1e-9)
-    reach = _stretched_reach(shape)
+    reach = stretched_reach_m(shape)
     # the window: the pixels whose rays pass near the axis out to the farthest extension
     far = palm + a * (reach + max_extension_m + gap_m)
     ends = np.stack([kp[0], far]) @ Tct[:3, :3].T + Tct[:3, 3]

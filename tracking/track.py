@@ -888,15 +888,16 @@ class _SessionTracker:
         ht = self.ht
         ht.x, ht.x_prev, ht.n_low, ht._blob, ht._T_obj, ht.conf_ref, ht.arm_point_table = saved
 
-    def _near_pose_mask(self, depth: np.ndarray) -> np.ndarray:
-        """The depth pixels near the tracked pose, the held object's excepted
-        (:func:`tracking.hand_fallback.mask_near_pose`)."""
+    def _near_pose_mask(self, depth: np.ndarray, margin_px: int = 4) -> np.ndarray:
+        """The depth pixels near the tracked pose, the held object's pixels of the last frame
+        excepted (:func:`tracking.hand_fallback.mask_near_pose`, silhouette grown by
+        ``margin_px`` working pixels)."""
         from tracking.hand_fallback import mask_near_pose
 
         m = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
-                           self.T_camera_table, self.T_table_camera, margin_px=self.join_margin_px)
+                           self.T_camera_table, self.T_table_camera, margin_px=margin_px)
         if self.obj_mask_prev is not None and self.obj_mask_prev.shape == m.shape:
-            m &= ~self.obj_mask_prev
+            m &= ~self.obj_mask_prev   # the held object is not the hand
         return m
 
     def _track_hand(self, i: int, depth: np.ndarray, hand_mask: np.ndarray, frames: FrameRecords,
@@ -920,7 +921,7 @@ class _SessionTracker:
                 # is not a hand (skin-coloured clutter, the face); go on where the hand is and try
                 # the detection again after another _JUMP_PERSIST_S
                 self._hand_restore(saved)
-                near = self._near_pose_mask(depth)
+                near = self._near_pose_mask(depth, self.join_margin_px)
                 if int(near.sum()) >= 20:
                     self.far_since = float(self.session.timestamps_s[i])
                     notes.append(f"hand: detected palm {jump * 100:.0f} cm from the tracked one; restart "
@@ -999,12 +1000,7 @@ class _SessionTracker:
                 # joined by the depth pixels at the tracked hand that the skin test missed (a
                 # hand over a skin-coloured table, fingers cut off by depth edges), the held
                 # object's pixels excepted
-                from tracking.hand_fallback import mask_near_pose
-
-                around = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,  # type: ignore[arg-type]
-                                        self.T_camera_table, self.T_table_camera, margin_px=self.join_margin_px)
-                if self.obj_mask_prev is not None and self.obj_mask_prev.shape == around.shape:
-                    around &= ~self.obj_mask_prev
+                around = self._near_pose_mask(depth, self.join_margin_px)
                 if color is None:
                     around[:] = False    # depth only: no colour to tell the hand from the sleeve
                 else:
@@ -1020,12 +1016,7 @@ class _SessionTracker:
             self.far_since = np.nan
         if not det.ok and tracked:
             # no hand detected while the tracked pose still fits: track in the pose's region
-            from tracking.hand_fallback import mask_near_pose
-
-            fallback = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
-                                      self.T_camera_table, self.T_table_camera)
-            if self.obj_mask_prev is not None and self.obj_mask_prev.shape == fallback.shape:
-                fallback &= ~self.obj_mask_prev    # the held object is not the hand
+            fallback = self._near_pose_mask(depth)
             fallback = fallback if int(fallback.sum()) >= 20 else None
         if det.ok:
             palm = (self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3])
@@ -1133,9 +1124,9 @@ class _SessionTracker:
         ht.arm_point_table = np.asarray(x[:3], float)      # the slid pose lies on the forearm
         along = end.end_table - x[:3]
         along /= max(float(np.linalg.norm(along)), 1e-9)
-        from tracking.hand_fallback import _stretched_reach
+        from tracking.hand_fallback import stretched_reach_m
 
-        reach = _stretched_reach(ht.shape)
+        reach = stretched_reach_m(ht.shape)
         palm_guess = end.end_table - along * 0.7 * reach
         step = ht.auto_initialise(obs, palm_table=palm_guess,
                                   extra_seeds=_seeds_along(end.end_table, along, reach))
