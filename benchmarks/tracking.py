@@ -258,7 +258,10 @@ def evaluate(hand_est: np.ndarray, T_est: np.ndarray, obj_class_est: str, gt: di
 def summarise(evals: list[dict]) -> dict:
     cat = {k: np.concatenate([np.atleast_1d(e[k]) for e in evals]) for k in evals[0] if k not in ("class_ok", "fps")}
     lost = cat["lost"]
-    r = {"frames": int(len(lost)), "sessions": len(evals)}
+    r = {"frames": int(len(lost)), "sessions": len(evals),
+         # per session (the rendered sessions' order): one capture event decides a session, so
+         # two versions are compared session by session, not only over all frames
+         "per_session_joint_mean": [round(float(np.mean(e["joint"])), 2) for e in evals]}
     for k in ("joint", "root_rel", "procrustes", "tip", "wrist", "obj_pos", "obj_rot", "obj_adds", "obj_add"):
         r[f"{k}_mean"] = round(float(np.mean(cat[k])), 2)
         r[f"{k}_p95"] = round(float(np.percentile(cat[k], 95)), 2)

@@ -29,9 +29,10 @@ Pipeline of :func:`detect_hand` for one frame:
    waist the hand is cut ``hand_length_m`` from that end), and a "hand" that runs out of the
    top of the image (a neck above the torso) is rejected.
 6. **Choice**: a hint (:class:`~perception.types.HandHint`) keeps only candidates near the given
-   palm position or overlapping the given ROI; then hand-shaped candidates come first, among
-   them arm-attached ones (on the border or sleeved) count ``attached_bonus_m`` nearer, and the
-   nearest to the camera wins.
+   palm position or overlapping the given ROI; then hand-shaped candidates come first, then
+   (without a hint) those at least ``min_hand_extent_m`` long (a palm-sized skin-coloured item
+   comes after a hand), among them arm-attached ones (on the border or sleeved) count
+   ``attached_bonus_m`` nearer, and the nearest to the camera wins.
 
 Conventions
 -----------
@@ -129,6 +130,11 @@ class HandDetectionConfig:
         A blob of skin and clipped pixels needs at least this fraction of real skin.
     attached_bonus_m : float
         In the choice by distance, an arm-attached candidate counts as this much nearer.
+    min_hand_extent_m : float
+        In the choice without a hint, candidates whose 3-D extent (4 sigma) is below this come
+        after the larger ones: a hand with its fingers is longer than a palm-sized skin-coloured
+        item on the table (a fruit, a wooden bowl). Not a rejection: a fist seen end-on or a
+        hand half hidden behind an object is still taken when nothing larger is in view.
     max_splits : int
         Times a too-large depth region is re-split with halved depth-jump tolerances.
     max_tips : int
@@ -152,7 +158,7 @@ class HandDetectionConfig:
     depth_jump_rel: float = 0.02
     skin_threshold: float = 0.5
     min_hand_area_m2: float = 0.002
-    max_hand_area_m2: float = 0.05
+    max_hand_area_m2: float = 0.025
     hand_length_m: float = 0.19
     wrist_search_m: tuple[float, float] = (0.11, 0.24)
     max_wrist_width_m: float = 0.14
@@ -168,6 +174,7 @@ class HandDetectionConfig:
     saturated_level: int = 250
     min_skin_fraction: float = 0.05
     attached_bonus_m: float = 0.05
+    min_hand_extent_m: float = 0.08
     max_splits: int = 2
     max_tips: int = 4
     min_sleeve_area_m2: float = 0.004
@@ -526,6 +533,7 @@ class _Candidate:
     cut_m: float
     wrist_width_m: float
     shaped: bool = True               # a wrist was found (or the blob is hand-short)
+    extent_m: float = 0.0             # 3-D principal-axis spread (4 sigma)
     reject: str = ""
 
 
@@ -922,6 +930,7 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
                            cut, wrist_w, shaped)
             P = pts[hand]
             spread = 4 * np.sqrt(np.linalg.eigvalsh(np.cov((P - P.mean(0)).T))[-1]) if len(P) > 3 else 0.0
+            c.extent_m = float(spread)
             if c.area_m2 < cfg.min_hand_area_m2:
                 c.reject = "too small"
             elif c.area_m2 > cfg.max_hand_area_m2:
@@ -977,7 +986,8 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
                             f"({len(cands)} elsewhere)", mode)
         best = kept[0]
     elif cands:
-        best = min(cands, key=lambda c: (not c.shaped, c.depth_m - cfg.attached_bonus_m * c.attached))
+        best = min(cands, key=lambda c: (not c.shaped, c.extent_m < cfg.min_hand_extent_m,
+                                         c.depth_m - cfg.attached_bonus_m * c.attached))
     else:
         why = ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "none large enough"
         return _no_hand(shape, "no-hand", f"no hand-like {what} in the workspace (rejected: {why})", mode)

@@ -308,3 +308,30 @@ def test_skin_prior_accepts_overexposed_skin_but_not_neutral_white() -> None:
     p = m.probability(px)[0]
     assert p[0] > 0.5 and p[3] > 0.5                        # near-white skin, normal skin
     assert p[1] < 0.5 and p[2] < 0.5                        # white paper, clipped white
+
+
+def test_a_palm_sized_skin_coloured_item_nearer_the_camera_does_not_win_over_the_hand() -> None:
+    """A skin-coloured ball (6 cm) resting on the table in front of the hand: nearer the camera,
+    so the choice by distance alone took it (``min_hand_extent_m=0``: the old choice); ranked
+    after the hand by its extent, the hand is found. A hint on the ball still finds it."""
+    from tracking.render import LABEL_HAND, render_color, render_spheres
+
+    color, depth, labels, T_ct = _scene()
+    ball_table = np.array([0.15, -0.2, 0.03])
+    c = T_ct[:3, :3] @ ball_table + T_ct[:3, 3]
+    db = render_spheres(PRIMESENSE, c[None], np.array([0.03]))
+    ball = np.isfinite(db) & ((db < depth) | ~np.isfinite(depth))
+    depth = np.where(ball, db, depth).astype(np.float32)
+    labels = labels.copy()
+    labels[ball] = 6
+    paint = np.where(np.isin(labels, (2, 4, 6)), LABEL_HAND, labels).astype(np.uint8)
+    color = render_color(PRIMESENSE, T_ct, depth, paint, board=None)
+    plane = plane_from_pose(np.linalg.inv(T_ct))
+    assert float(np.nanmedian(depth[ball])) < float(np.nanmedian(depth[labels == 2]))   # the ball is nearer
+    old = detect_hand(color, depth, PRIMESENSE, plane, config=HandDetectionConfig(min_hand_extent_m=0.0))
+    assert old.status == "ok" and (old.mask & ball).sum() > 0.8 * old.mask.sum()      # the old choice
+    det = detect_hand(color, depth, PRIMESENSE, plane)
+    assert det.status == "ok", det.reason
+    assert _iou(det.mask, labels == 2) > 0.5 and not (det.mask & ball).any()
+    hinted = detect_hand(color, depth, PRIMESENSE, plane, hint=HandHint(start_camera=tuple(c)))
+    assert hinted.status == "ok" and (hinted.mask & ball).sum() > 0.8 * hinted.mask.sum()
