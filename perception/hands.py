@@ -204,6 +204,16 @@ Y_EDGES = (0, 40, 190, 256)
 #: Generic prior support per luminance band: (Cr lo, Cr hi, Cb lo, Cb hi), inclusive. The dark
 #: band has none; the bright band reaches down to weak chroma (overexposed, near-white skin).
 PRIOR_BOXES = ((0, -1, 0, -1), (135, 180, 80, 135), (131, 180, 80, 131))
+#: Weak-chroma skin of the prior (``SkinModel(weak_chroma=True)``, the default): per luminance
+#: band, the chroma vectors ``(Cr - 128, 128 - Cb)`` whose length lies in the band's range and
+#: whose hue angle ``atan2(Cr - 128, 128 - Cb)`` lies in ``PRIOR_WEAK_HUE_DEG``. Shading scales a
+#: colour's chroma with its brightness, so very pale skin, dark skin and any skin in shadow
+#: keep the hue of skin (about 30-55 degrees, that of wood and brown too) at chroma far below
+#: the boxes' ``Cr >= 135`` (measured: pale (243, 231, 219) RGB at 70 % light, Cr 132; dark
+#: (58, 49, 42), Cr 133; at 40 % light it falls in the dark band, which the boxes leave empty).
+#: Neutral grey and white (chroma below the range) and saturated colours stay out.
+PRIOR_WEAK_HUE_DEG = (25.0, 60.0)
+PRIOR_WEAK_CHROMA = ((4.0, 20.0), (4.0, 14.0), (3.0, 14.0))
 
 
 class SkinModel:
@@ -228,10 +238,13 @@ class SkinModel:
         Prior probability of skin used in the posterior.
     smooth_bins : float
         Gaussian smoothing (bins) of fitted histograms.
+    weak_chroma : bool
+        The prior also holds weak-chroma skin (``PRIOR_WEAK_HUE_DEG``, ``PRIOR_WEAK_CHROMA``:
+        very pale and dark skin, skin in shadow); False: the boxes alone (before session 9).
     """
 
     def __init__(self, chroma_bins: int = 128, rate: float = 0.2, prior_weight: float = 0.05,
-                 skin_fraction: float = 0.3, smooth_bins: float = 1.5) -> None:
+                 skin_fraction: float = 0.3, smooth_bins: float = 1.5, weak_chroma: bool = True) -> None:
         if chroma_bins < 4 or 256 % chroma_bins:
             raise ValueError(f"SkinModel.chroma_bins: expected a divisor of 256 >= 4, got {chroma_bins}")
         for name, v in (("rate", rate), ("prior_weight", prior_weight), ("skin_fraction", skin_fraction)):
@@ -242,6 +255,7 @@ class SkinModel:
         self.prior_weight = float(prior_weight)
         self.skin_fraction = float(skin_fraction)
         self.smooth_bins = float(smooth_bins)
+        self.weak_chroma = bool(weak_chroma)
         self.skin_hist_ = self.prior_skin()
         self.background_hist_ = self.prior_background()
         self.n_updates_ = 0
@@ -260,6 +274,14 @@ class SkinModel:
             if cr1 < cr0:
                 continue
             h[b, cr0 // q: cr1 // q + 1, cb0 // q: cb1 // q + 1] = 1.0
+        if self.weak_chroma:
+            c = np.arange(self.chroma_bins) * q + (q - 1) / 2.0 - 128.0     # bin centres - 128
+            dcr, dcb = np.meshgrid(c, -c, indexing="ij")                    # (Cr - 128, 128 - Cb)
+            chroma = np.hypot(dcr, dcb)
+            hue = np.degrees(np.arctan2(dcr, dcb))
+            h0, h1 = PRIOR_WEAK_HUE_DEG
+            for b, (c0, c1) in enumerate(PRIOR_WEAK_CHROMA):
+                h[b][(chroma >= c0) & (chroma <= c1) & (hue >= h0) & (hue <= h1)] = 1.0
         return h / h.sum()
 
     def prior_background(self) -> np.ndarray:
@@ -348,7 +370,7 @@ class SkinModel:
         return {
             "skin_hist": self.skin_hist_.copy(), "background_hist": self.background_hist_.copy(),
             "params": np.array([self.chroma_bins, self.rate, self.prior_weight, self.skin_fraction,
-                                self.smooth_bins, self.n_updates_], np.float64),
+                                self.smooth_bins, self.n_updates_, float(self.weak_chroma)], np.float64),
             "y_edges": np.asarray(Y_EDGES, np.int64),
         }
 
@@ -357,7 +379,9 @@ class SkinModel:
         """Inverse of :meth:`to_arrays`."""
         try:
             p = np.asarray(arrays["params"], np.float64)
-            m = cls(int(p[0]), float(p[1]), float(p[2]), float(p[3]), float(p[4]))
+            # arrays written before session 9 have six parameters: their prior had no weak chroma
+            m = cls(int(p[0]), float(p[1]), float(p[2]), float(p[3]), float(p[4]),
+                    weak_chroma=bool(p[6]) if len(p) > 6 else False)
             sh, bg = np.asarray(arrays["skin_hist"], float), np.asarray(arrays["background_hist"], float)
             ye = tuple(int(x) for x in np.asarray(arrays["y_edges"]))
         except (KeyError, IndexError, TypeError) as exc:

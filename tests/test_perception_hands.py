@@ -335,3 +335,28 @@ def test_a_palm_sized_skin_coloured_item_nearer_the_camera_does_not_win_over_the
     assert _iou(det.mask, labels == 2) > 0.5 and not (det.mask & ball).any()
     hinted = detect_hand(color, depth, PRIMESENSE, plane, hint=HandHint(start_camera=tuple(c)))
     assert hinted.status == "ok" and (hinted.mask & ball).sum() > 0.8 * hinted.mask.sum()
+
+
+def test_skin_prior_holds_pale_and_dark_skin_in_shadow_but_not_grey() -> None:
+    """Shading scales chroma with brightness: pale (243, 231, 219) and dark (58, 49, 42),
+    (96, 65, 52) skin tones at 100 / 70 / 40 % light (the darkest tone only down to 70 %: at
+    40 % its luminance is about 20 and its chroma within 8-bit rounding of grey) keep the hue of
+    skin at a chroma below the YCrCb box;
+    the weak-chroma prior holds them, the box alone (``weak_chroma=False``) does not. Neutral
+    greys, white and saturated blue stay out of both. The flag survives a round trip, and arrays
+    written before it (six parameters) load with the box prior they were made with."""
+    tones = np.array([[243, 231, 219], [58, 49, 42], [96, 65, 52]], float)
+    skin = np.array([[np.clip(t * f, 0, 255) for k, t in enumerate(tones) for f in (1.0, 0.7, 0.4)
+                      if not (k == 1 and f < 0.7)]], np.uint8)
+    other = np.array([[[128, 128, 128], [40, 40, 40], [236, 236, 232], [90, 120, 160]]], np.uint8)
+    new, old = SkinModel(), SkinModel(weak_chroma=False)
+    p_new, p_old = new.probability(skin)[0], old.probability(skin)[0]
+    assert np.all(p_new > 0.5), p_new
+    assert np.mean(p_old > 0.5) <= 0.5, p_old            # the box misses most of them
+    assert np.all(new.probability(other)[0] < 0.5) and np.all(old.probability(other)[0] < 0.5)
+    a = new.to_arrays()
+    assert SkinModel.from_arrays(a).weak_chroma
+    a_old = {**old.to_arrays()}
+    a_old["params"] = a_old["params"][:6]
+    m = SkinModel.from_arrays(a_old)
+    assert not m.weak_chroma and np.allclose(m.probability(skin), p_old)

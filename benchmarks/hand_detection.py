@@ -1,0 +1,172 @@
+"""The hand detector's choice without a hint, on rendered sessions of a world it does not model.
+
+Usage::
+
+    python benchmarks/hand_detection.py --seed 10070 --sessions 12 --every 3 --data DIR
+
+Each session of ``hoi.synth.world`` (the person with a skinned mesh hand, arm, torso, face and
+clutter; rendered by :func:`benchmarks.tracking.render_all`, so a ``--data`` folder is shared with
+``benchmarks/tracking.py``) is detected every ``--every``-th frame with
+:func:`perception.hands.detect_hand` and no hint, at the tracker's detection width
+(``TrackConfig().detect_width_px``, the depth and colour reduced as
+:class:`tracking.detection.SessionHandDetector` does), with the generic skin prior: this is the
+choice the tracker gets on its first frame with ``--init auto``, after a loss and at every
+unhinted re-check (``recheck_s``). A detection is **right** when its palm centre lies within
+50 mm of the rendered hand's palm (100 mm also reported). What was taken instead is sorted by
+where its palm lies: on the rendered forearm (within 35 cm behind the wrist, 6 cm of its axis),
+high (more than 35 cm above the table: neck, face, torso), or elsewhere (clutter, the table edge).
+
+Three detector configurations in the same run on the same frames: ``now`` (the defaults),
+``choice_only`` (the session-9 choice with the skin prior before it, ``SkinModel(weak_chroma=False)``)
+and ``before`` (also ``min_hand_extent_m=0``, ``max_hand_area_m2=0.05``: the detector before
+session 9, the same code otherwise). Seeds: development 10050; reported on seeds not used in development.
+
+The last line printed is the results JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import logging
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+log = logging.getLogger("benchmarks.hand_detection")
+
+
+def _tracking_benchmark():  # noqa: ANN202
+    """``benchmarks/tracking.py`` as a module (its name clashes with the ``tracking`` package)."""
+    spec = importlib.util.spec_from_file_location("benchmarks_tracking", Path(__file__).with_name("tracking.py"))
+    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return mod
+
+
+def configs() -> dict:
+    """``name -> (HandDetectionConfig, SkinModel factory)`` of the configurations compared."""
+    from perception.hands import HandDetectionConfig, SkinModel
+
+    old = HandDetectionConfig(min_hand_extent_m=0.0, max_hand_area_m2=0.05)
+    return {"now": (HandDetectionConfig(), SkinModel),
+            "choice_only": (HandDetectionConfig(), lambda: SkinModel(weak_chroma=False)),
+            "before": (old, lambda: SkinModel(weak_chroma=False))}
+
+
+def where(palm: np.ndarray, true_palm: np.ndarray, kp: np.ndarray) -> str:
+    """``right`` (<= 50 mm), ``near`` (<= 100 mm), ``forearm``, ``high`` or ``elsewhere`` (table frame)."""
+    e = float(np.linalg.norm(palm - true_palm))
+    if e <= 0.05:
+        return "right"
+    if e <= 0.10:
+        return "near"
+    w, m = kp[0], kp[9]
+    u = (w - m) / max(float(np.linalg.norm(w - m)), 1e-9)
+    s = float((palm - w) @ u)
+    if 0 < s < 0.35 and float(np.linalg.norm((palm - w) - s * u)) < 0.06:
+        return "forearm"
+    return "high" if palm[2] > 0.35 else "elsewhere"
+
+
+def detect_session(path: Path, every: int, cfgs: dict) -> dict[str, list[str]]:
+    """The category of each configuration's unhinted detection on every ``every``-th frame."""
+    import cv2
+
+    from hoi.synth.render import load_ground_truth
+    from perception.hands import detect_hand
+    from perception.io import open_session
+    from perception.segmentation import plane_from_pose
+    from tracking.track import TrackConfig, _registered_depth
+
+    s = open_session(path)
+    gt = load_ground_truth(path)
+    cal = s.calibration
+    intr = cal.color  # type: ignore[union-attr]
+    T_tc = np.asarray(cal.T_table_camera, float)  # type: ignore[union-attr]
+    plane = plane_from_pose(T_tc)
+    width = TrackConfig().detect_width_px
+    f = 1.0 if width is None or width >= intr.width else width / intr.width
+    wi = intr if f == 1.0 else intr.scaled(f)
+    kps = _tracking_benchmark().true_keypoints(gt)
+    out: dict[str, list[str]] = {k: [] for k in cfgs}
+    for i in range(0, len(s), every):
+        fr = s[i]
+        d = _registered_depth(fr, cal)  # type: ignore[arg-type]
+        c = np.asarray(fr.color)
+        if f != 1.0:
+            d = cv2.resize(np.asarray(d, np.float32), (wi.width, wi.height), interpolation=cv2.INTER_NEAREST)
+            c = cv2.resize(c, (wi.width, wi.height), interpolation=cv2.INTER_AREA)
+        for name, (cfg, skin) in cfgs.items():
+            det = detect_hand(c, d, wi, plane, config=cfg, skin=skin())
+            if not det.ok:
+                out[name].append("none")
+                continue
+            palm = T_tc[:3, :3] @ det.palm_center_camera + T_tc[:3, 3]
+            out[name].append(where(palm, np.asarray(gt["hand"][i, :3], float), kps[i]))
+    return out
+
+
+CATEGORIES = ("right", "near", "forearm", "high", "elsewhere", "none")
+
+
+def summary(cats: list[str]) -> dict:
+    n = max(len(cats), 1)
+    return {"frames": len(cats), **{f"{k}_pct": round(100.0 * cats.count(k) / n, 1) for k in CATEGORIES}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=10070)
+    ap.add_argument("--sessions", type=int, default=12)
+    ap.add_argument("--stride", type=int, default=2, help="rendered every K-th planned 30 Hz frame (as tracking.py)")
+    ap.add_argument("--every", type=int, default=3, help="detect every N-th rendered frame")
+    ap.add_argument("--data", default=None, help="rendered sessions folder (shared with tracking.py)")
+    ap.add_argument("--result-name", default=None, help="results file name without .json")
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    tb = _tracking_benchmark()
+    cfgs = configs()
+    per: dict[str, dict] = {}
+    pooled: dict[str, list[str]] = {k: [] for k in cfgs}
+    with tempfile.TemporaryDirectory() as td:
+        root = Path(args.data) if args.data else Path(td)
+        plans = tb.make_plans(args.sessions, args.seed, args.stride)
+        paths = tb.render_all(root, plans, args.seed, tracker_world=False, stride=args.stride)["independent"]
+        for (name, _), path in zip(plans, paths):
+            cats = detect_session(path, args.every, cfgs)
+            per[name] = {k: summary(v) for k, v in cats.items()}
+            for k, v in cats.items():
+                pooled[k].extend(v)
+            log.info("%s: right %s", name, {k: per[name][k]["right_pct"] for k in cfgs})
+    res = {k: summary(v) for k, v in pooled.items()}
+    wins = {k: sum(per[n][k]["right_pct"] > per[n][o]["right_pct"] for n in per for o in cfgs if o != k) for k in cfgs}
+    result = {"benchmark": "hand_detection", "world": "independent (hoi.synth.world)", "seed": args.seed,
+              "sessions": list(per), "every": args.every, "stride": args.stride,
+              "detect_width_px": tb.__dict__.get("_TRACK_KW", {}).get("detect_width_px", "default"),
+              "configs": {"now": "HandDetectionConfig(), SkinModel() defaults",
+                          "choice_only": "HandDetectionConfig(), SkinModel(weak_chroma=False)",
+                          "before": "HandDetectionConfig(min_hand_extent_m=0, max_hand_area_m2=0.05), "
+                                    "SkinModel(weak_chroma=False) (the detector before session 9)"},
+              "pooled": res, "per_session": per, "sessions_more_often_right": wins}
+    if not args.no_write:
+        from benchmarks._results import write_result
+
+        write_result(args.result_name or f"hand_detection_seed{args.seed}", result,
+                     command=["benchmarks/hand_detection.py", *(argv if argv is not None else sys.argv[1:])],
+                     seeds=[args.seed + k for k in range(args.sessions)])
+    print(json.dumps({"benchmark": "hand_detection", "seed": args.seed, "pooled": res,
+                      "sessions_more_often_right": wins}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
