@@ -148,7 +148,11 @@ def main(argv: list[str] | None = None) -> int:
                 pooled[k].extend(v)
             log.info("%s: right %s", name, {k: per[name][k]["right_pct"] for k in cfgs})
     res = {k: summary(v) for k, v in pooled.items()}
-    wins = {k: sum(per[n][k]["right_pct"] > per[n][o]["right_pct"] for n in per for o in cfgs if o != k) for k in cfgs}
+    # per session against the detector before session 9: more often right, less often, the same
+    wins = {k: {"better": sum(per[n][k]["right_pct"] > per[n]["before"]["right_pct"] for n in per),
+                "worse": sum(per[n][k]["right_pct"] < per[n]["before"]["right_pct"] for n in per),
+                "same": sum(per[n][k]["right_pct"] == per[n]["before"]["right_pct"] for n in per)}
+            for k in cfgs if k != "before"}
     result = {"benchmark": "hand_detection", "world": "independent (hoi.synth.world)", "seed": args.seed,
               "sessions": list(per), "every": args.every, "stride": args.stride,
               "detect_width_px": tb.__dict__.get("_TRACK_KW", {}).get("detect_width_px", "default"),
@@ -156,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                           "choice_only": "HandDetectionConfig(), SkinModel(weak_chroma=False)",
                           "before": "HandDetectionConfig(min_hand_extent_m=0, max_hand_area_m2=0.05), "
                                     "SkinModel(weak_chroma=False) (the detector before session 9)"},
-              "pooled": res, "per_session": per, "sessions_more_often_right": wins}
+              "pooled": res, "per_session": per, "sessions_vs_before": wins}
     if not args.no_write:
         from benchmarks._results import write_result
 
@@ -164,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
                      command=["benchmarks/hand_detection.py", *(argv if argv is not None else sys.argv[1:])],
                      seeds=[args.seed + k for k in range(args.sessions)])
     print(json.dumps({"benchmark": "hand_detection", "seed": args.seed, "pooled": res,
-                      "sessions_more_often_right": wins}))
+                      "sessions_vs_before": wins}))
     return 0
 
 
