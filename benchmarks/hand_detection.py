@@ -11,7 +11,9 @@ clutter; rendered by :func:`benchmarks.tracking.render_all`, so a ``--data`` fol
 (``TrackConfig().detect_width_px``, the depth and colour reduced as
 :class:`tracking.detection.SessionHandDetector` does), with the generic skin prior: this is the
 choice the tracker gets on its first frame with ``--init auto``, after a loss and at every
-unhinted re-check (``recheck_s``). A detection is **right** when its palm centre lies within
+unhinted re-check (``recheck_s``). Each configuration is run twice: without a hint and (``+hint``) with the hint perfect
+continuity would give (the rendered palm of the previous rendered frame, as the tracker hints
+the next frame with its tracked palm). A detection is **right** when its palm centre lies within
 50 mm of the rendered hand's palm (100 mm also reported). What was taken instead is sorted by
 where its palm lies: on the rendered forearm (within 35 cm behind the wrist, 6 cm of its axis),
 high (more than 35 cm above the table: neck, face, torso), or elsewhere (clutter, the table edge).
@@ -96,7 +98,10 @@ def detect_session(path: Path, every: int, cfgs: dict) -> dict[str, list[str]]:
     f = 1.0 if width is None or width >= intr.width else width / intr.width
     wi = intr if f == 1.0 else intr.scaled(f)
     kps = _tracking_benchmark().true_keypoints(gt)
-    out: dict[str, list[str]] = {k: [] for k in cfgs}
+    from perception.types import HandHint
+
+    T_ct = np.linalg.inv(T_tc)
+    out: dict[str, list[str]] = {k: [] for name in cfgs for k in (name, f"{name}+hint")}
     for i in range(0, len(s), every):
         fr = s[i]
         d = _registered_depth(fr, cal)  # type: ignore[arg-type]
@@ -104,13 +109,17 @@ def detect_session(path: Path, every: int, cfgs: dict) -> dict[str, list[str]]:
         if f != 1.0:
             d = cv2.resize(np.asarray(d, np.float32), (wi.width, wi.height), interpolation=cv2.INTER_NEAREST)
             c = cv2.resize(c, (wi.width, wi.height), interpolation=cv2.INTER_AREA)
+        # the hinted detection with perfect continuity: the true palm of the previous rendered frame
+        prev = T_ct[:3, :3] @ np.asarray(gt["hand"][max(i - 1, 0), :3], float) + T_ct[:3, 3]
+        hint = HandHint(start_camera=tuple(float(v) for v in prev))
         for name, (cfg, skin) in cfgs.items():
-            det = detect_hand(c, d, wi, plane, config=cfg, skin=skin())
-            if not det.ok:
-                out[name].append("none")
-                continue
-            palm = T_tc[:3, :3] @ det.palm_center_camera + T_tc[:3, 3]
-            out[name].append(where(palm, np.asarray(gt["hand"][i, :3], float), kps[i]))
+            for key, h in ((name, None), (f"{name}+hint", hint)):
+                det = detect_hand(c, d, wi, plane, config=cfg, skin=skin(), hint=h)
+                if not det.ok:
+                    out[key].append("none")
+                    continue
+                palm = T_tc[:3, :3] @ det.palm_center_camera + T_tc[:3, 3]
+                out[key].append(where(palm, np.asarray(gt["hand"][i, :3], float), kps[i]))
     return out
 
 
@@ -136,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     tb = _tracking_benchmark()
     cfgs = configs()
     per: dict[str, dict] = {}
-    pooled: dict[str, list[str]] = {k: [] for k in cfgs}
+    pooled: dict[str, list[str]] = {k: [] for name in cfgs for k in (name, f"{name}+hint")}
     with tempfile.TemporaryDirectory() as td:
         root = Path(args.data) if args.data else Path(td)
         plans = tb.make_plans(args.sessions, args.seed, args.stride)
@@ -146,13 +155,16 @@ def main(argv: list[str] | None = None) -> int:
             per[name] = {k: summary(v) for k, v in cats.items()}
             for k, v in cats.items():
                 pooled[k].extend(v)
-            log.info("%s: right %s", name, {k: per[name][k]["right_pct"] for k in cfgs})
+            log.info("%s: right %s", name, {k: per[name][k]["right_pct"] for k in per[name]})
     res = {k: summary(v) for k, v in pooled.items()}
     # per session against the detector before session 9: more often right, less often, the same
-    wins = {k: {"better": sum(per[n][k]["right_pct"] > per[n]["before"]["right_pct"] for n in per),
-                "worse": sum(per[n][k]["right_pct"] < per[n]["before"]["right_pct"] for n in per),
-                "same": sum(per[n][k]["right_pct"] == per[n]["before"]["right_pct"] for n in per)}
-            for k in cfgs if k != "before"}
+    def versus(k: str, b: str) -> dict:
+        return {"better": sum(per[n][k]["right_pct"] > per[n][b]["right_pct"] for n in per),
+                "worse": sum(per[n][k]["right_pct"] < per[n][b]["right_pct"] for n in per),
+                "same": sum(per[n][k]["right_pct"] == per[n][b]["right_pct"] for n in per)}
+
+    wins = {k: versus(k, "before") for k in cfgs if k != "before"}
+    wins.update({f"{k}+hint": versus(f"{k}+hint", "before+hint") for k in cfgs if k != "before"})
     result = {"benchmark": "hand_detection", "world": "independent (hoi.synth.world)", "seed": args.seed,
               "sessions": list(per), "every": args.every, "stride": args.stride,
               "detect_width_px": tb.__dict__.get("_TRACK_KW", {}).get("detect_width_px", "default"),
