@@ -78,7 +78,7 @@ def where(palm: np.ndarray, true_palm: np.ndarray, kp: np.ndarray) -> str:
     return "high" if palm[2] > 0.35 else "elsewhere"
 
 
-def detect_session(path: Path, every: int, cfgs: dict) -> dict[str, list[str]]:
+def detect_session(path: Path, every: int, cfgs: dict, width: int | None = None) -> dict[str, list[str]]:
     """The category of each configuration's unhinted detection on every ``every``-th frame."""
     import cv2
 
@@ -94,7 +94,7 @@ def detect_session(path: Path, every: int, cfgs: dict) -> dict[str, list[str]]:
     intr = cal.color  # type: ignore[union-attr]
     T_tc = np.asarray(cal.T_table_camera, float)  # type: ignore[union-attr]
     plane = plane_from_pose(T_tc)
-    width = TrackConfig().detect_width_px
+    width = TrackConfig().detect_width_px if width is None else width
     f = 1.0 if width is None or width >= intr.width else width / intr.width
     wi = intr if f == 1.0 else intr.scaled(f)
     kps = _tracking_benchmark().true_keypoints(gt)
@@ -138,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=2, help="rendered every K-th planned 30 Hz frame (as tracking.py)")
     ap.add_argument("--every", type=int, default=3, help="detect every N-th rendered frame")
     ap.add_argument("--data", default=None, help="rendered sessions folder (shared with tracking.py)")
+    ap.add_argument("--detect-width", type=int, default=None,
+                    help="detection width in pixels (default: TrackConfig().detect_width_px)")
     ap.add_argument("--result-name", default=None, help="results file name without .json")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
@@ -151,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         plans = tb.make_plans(args.sessions, args.seed, args.stride)
         paths = tb.render_all(root, plans, args.seed, tracker_world=False, stride=args.stride)["independent"]
         for (name, _), path in zip(plans, paths):
-            cats = detect_session(path, args.every, cfgs)
+            cats = detect_session(path, args.every, cfgs, args.detect_width)
             per[name] = {k: summary(v) for k, v in cats.items()}
             for k, v in cats.items():
                 pooled[k].extend(v)
@@ -167,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     wins.update({f"{k}+hint": versus(f"{k}+hint", "before+hint") for k in cfgs if k != "before"})
     result = {"benchmark": "hand_detection", "world": "independent (hoi.synth.world)", "seed": args.seed,
               "sessions": list(per), "every": args.every, "stride": args.stride,
-              "detect_width_px": tb.__dict__.get("_TRACK_KW", {}).get("detect_width_px", "default"),
+              "detect_width_px": args.detect_width or "TrackConfig().detect_width_px",
               "configs": {"now": "HandDetectionConfig(), SkinModel() defaults",
                           "choice_only": "HandDetectionConfig(), SkinModel(weak_chroma=False)",
                           "before": "HandDetectionConfig(min_hand_extent_m=0, max_hand_area_m2=0.05), "
