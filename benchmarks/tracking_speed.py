@@ -546,12 +546,16 @@ def main(argv: list[str] | None = None) -> int:
         if d["result"].get("budget"):
             res["budget"] = d["result"]["budget"]
             res["budget_from"] = {"file": Path(args.budget_from).name, "provenance": d.get("provenance")}
-    res["figure"] = str(Path(args.figure))
+    # the figure is error and frames/s against the budget: a run without a budget sweep (or
+    # --budget-from) leaves the stored figure as it is rather than redrawing it half empty
+    draw = bool(res.get("budget") or res.get("budget_independent"))
+    res["figure"] = str(Path(args.figure)) if draw else None
     seeds = [args.seed + k for k in range(args.sessions)] if args.world == "independent" else [args.seed]
     # the result first: its provenance's "dirty" flag must not count the figure this run redraws
     write_result(args.result_name, res, args.out, command=["benchmarks/tracking_speed.py", *(argv if argv is not None else sys.argv[1:])],
                  seeds=seeds)
-    plot(res, Path(args.figure))
+    if draw:
+        plot(res, Path(args.figure))
     print(json.dumps(res))
     return 0
 
