@@ -137,3 +137,69 @@ def test_lasting_far_detection_the_model_cannot_fit_does_not_take_the_hand(
     ok = np.all(np.isfinite(tr.hand), axis=1)
     assert ok[-1], tr.reasons[-1]
     assert np.linalg.norm(tr.hand[-1, :3] - hands[-1, :3]) < 0.05      # still on the true hand
+
+
+def _gap_session(tmp_path: Path, dt_s: float) -> tuple[Session, np.ndarray]:
+    """7 frames: the hand on frame 0, gone on frames 1-4 (the table alone: the tracker loses it),
+    back at the same place on frames 5-6."""
+    p = neutral_pose((0.12, 0.0, 0.14), (0.0, 1.0, 0.0, 0.0))
+    p[11:27] = np.tile([0.3, 0.05, 0.35, 0.2], 4)
+    hand = clamp_to_limits(p)
+    T_ct = invert(T_TABLE_CAMERA)
+    d_hand, lab_hand = render_depth(K, T_ct, hand_params=hand, table=True)
+    d_none, lab_none = render_depth(K, T_ct, hand_params=None, table=True)
+    shown = [True, False, False, False, False, True, True]
+
+    def loader(i: int) -> Frame:
+        d, lab = (d_hand, lab_hand) if shown[i] else (d_none, lab_none)
+        return Frame(index=i, timestamp_s=i * dt_s, color=render_color(K, T_ct, d, lab), depth_m=d.astype(np.float32))
+
+    n = len(shown)
+    s = Session(path=str(tmp_path), format="hoi", n_frames=n, fps=1.0 / dt_s,
+                timestamps_s=tuple(i * dt_s for i in range(n)),
+                calibration=Calibration(color=K, depth=K, T_table_camera=T_TABLE_CAMERA), loader=loader)
+    return s, np.repeat(hand[None], n, 0)
+
+
+@pytest.fixture()
+def far_on_frame_5(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The detector's frame-5 hand moved 50 cm to the side (the neck, clutter: something else)."""
+    calls: list[int] = []
+    real = detection.SessionHandDetector.detect
+
+    def detect(self, color, depth_m, **kw):  # noqa: ANN001, ANN202
+        step = real(self, color, depth_m, **kw)
+        calls.append(1)
+        det = step.detection
+        if len(calls) == 6 and det.ok:
+            det = dataclasses.replace(det, palm_center_camera=det.palm_center_camera + np.array([0.5, 0.0, 0.0]),
+                                      mask=np.roll(det.mask, 120, axis=1), arm_mask=np.zeros_like(det.mask))
+            step = dataclasses.replace(step, detection=det)
+        return step
+
+    monkeypatch.setattr(detection.SessionHandDetector, "detect", detect)
+    return calls
+
+
+def test_after_a_loss_a_detection_beyond_a_hands_reach_is_ignored(tmp_path: Path, far_on_frame_5: list[int]) -> None:
+    """Lost for 4 frames at 30 Hz, the hand cannot be 50 cm from where it was last tracked: the far
+    detection of frame 5 does not restart it there (before session 9 a lost hand restarted at any
+    detection: the neck, a skin-coloured can); the true hand is found again on frame 6."""
+    s, hands = _gap_session(tmp_path, dt_s=1.0 / 30.0)
+    tr = _track(s, hands)
+    assert len(far_on_frame_5) == 7
+    assert all("hand-lost" in st or "no-hand" in st for st in tr.status[2:5]), tr.status   # lost
+    assert "from the last tracked palm" in tr.reasons[5], tr.reasons[5]
+    assert not np.all(np.isfinite(tr.hand[5])) or np.linalg.norm(tr.hand[5, :3] - hands[5, :3]) < 0.05
+    assert np.all(np.isfinite(tr.hand[6])), tr.reasons[6]
+    assert np.linalg.norm(tr.hand[6, :3] - hands[6, :3]) < 0.05, tr.reasons[6]
+
+
+def test_after_a_long_loss_a_far_detection_restarts_the_hand(tmp_path: Path, far_on_frame_5: list[int]) -> None:
+    """The same frames 0.5 s apart: lost for 2 s, the hand may be anywhere, so frame 5's far
+    detection restarts it (the bound grows with the time lost)."""
+    s, hands = _gap_session(tmp_path, dt_s=0.5)
+    tr = _track(s, hands)
+    assert "from the last tracked palm" not in tr.reasons[5], tr.reasons[5]
+    assert np.all(np.isfinite(tr.hand[5])) and np.linalg.norm(tr.hand[5, :3] - hands[5, :3]) > 0.3, \
+        (tr.status[5], tr.reasons[5])

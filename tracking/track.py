@@ -592,6 +592,7 @@ class _SessionTracker:
         self.far_since = np.nan           # session time since which detections are far from the tracked palm
         self.n_lost_run = 0               # frames in a row whose hand was withheld ("detect")
         self.t_confident = -np.inf        # session time of the last confidently tracked frame ("detect")
+        self.palm_confident: np.ndarray | None = None   # that frame's palm centre (table frame)
         self.arm_last: np.ndarray | None = None   # last forearm point seen (table frame; "detect")
         self.arm_last_t = -np.inf
         self.obj_mask_prev: np.ndarray | None = None   # the object's pixels in the last frame ("detect")
@@ -611,6 +612,7 @@ class _SessionTracker:
                 "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
                 "carry_far_since": np.array(self.far_since), "carry_lost_run": np.array(self.n_lost_run),
                 "carry_t_confident": np.array(self.t_confident), "carry_arm_end": np.array(self.n_arm_end),
+                "carry_palm_confident": pack(self.palm_confident, (3,)),
                 "carry_t_at_end": np.array(self.t_at_end), "carry_palm_at_end": pack(self.palm_at_end, (3,)),
                 "carry_hand_conf_ref": np.array(np.nan if self.ht.conf_ref is None else self.ht.conf_ref),
                 "carry_hand_scale": np.array(np.nan if self.ht.calibrate_enabled else self.ht.scale),
@@ -631,6 +633,7 @@ class _SessionTracker:
         self.far_since = float(d.get("carry_far_since", np.nan))
         self.n_lost_run = int(d.get("carry_lost_run", 0))
         self.t_confident = float(d.get("carry_t_confident", -np.inf))
+        self.palm_confident = unpack(d.get("carry_palm_confident", np.full(3, np.nan)))
         self.n_arm_end = int(d.get("carry_arm_end", 0))
         self.t_at_end = float(d.get("carry_t_at_end", -np.inf))
         self.palm_at_end = unpack(d.get("carry_palm_at_end", np.full(3, np.nan)))
@@ -1014,6 +1017,19 @@ class _SessionTracker:
                                                                       offset_m=detector.config.palm_offset_m))
         elif not tracked:
             self.far_since = np.nan
+            if det.ok and self.palm_confident is not None and np.isfinite(self.t_confident):
+                # the hand was lost: a detection farther from where it was last tracked than a
+                # hand moves in the time since is something else (the neck, clutter) while the
+                # hand is hidden; the bound grows with the time lost (0.5 s: 1.15 m)
+                palm_t = self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3]
+                dist = float(np.linalg.norm(palm_t - self.palm_confident))
+                reach = _PALM_JUMP_M + _HAND_SPEED_MAX_M_S * max(t_frame - self.t_confident, 0.0)
+                if dist > reach:
+                    notes.append(f"hand: detection {dist * 100:.0f} cm from the last tracked palm "
+                                 f"{t_frame - self.t_confident:.2f} s ago ignored (a hand reaches "
+                                 f"{reach * 100:.0f} cm)")
+                    det = replace(det, status="no-hand", reason="detection farther from the last tracked "
+                                  "palm than a hand moves")
         if not det.ok and tracked:
             # no hand detected while the tracked pose still fits: track in the pose's region
             fallback = self._near_pose_mask(depth)
@@ -1067,6 +1083,7 @@ class _SessionTracker:
         self.n_lost_run = 0 if confident else self.n_lost_run + 1
         if confident:
             self.t_confident = float(frame.timestamp_s)
+            self.palm_confident = np.asarray(frames.hand[i][:3], float).copy()
         if confident and self.ht.x is not None:
             # the next frame's hint is the tracked palm (the fitted hand), not the detection's
             # palm: a detection that slid up the forearm does not carry the hint with it
@@ -1355,6 +1372,7 @@ def track_session(
         # the given pose is the first frame's hand: a detection far from it on that frame is
         # faster than a hand moves (see _HAND_SPEED_MAX_M_S), not a reason to restart elsewhere
         tracker.t_confident = float(session.timestamps_s[0])
+        tracker.palm_confident = np.asarray(initial_hand, float)[:3].copy()  # type: ignore[index]
 
     for k in range(start_chunk, (n + S - 1) // S):
         lo, hi = k * S, min((k + 1) * S, n)
