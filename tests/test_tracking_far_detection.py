@@ -44,9 +44,9 @@ def _session(tmp_path: Path, dt_s: float) -> tuple[Session, np.ndarray]:
     return s, np.asarray(hands)
 
 
-@pytest.fixture()
-def far_on_frame_1(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """The detector's frame-1 hand moved 50 cm to the side (mask shifted with it)."""
+def _move_detection(monkeypatch: pytest.MonkeyPatch, frame: int) -> list[int]:
+    """The detector's hand on frame ``frame`` (its ``frame + 1``-th call) moved 50 cm to the side
+    (mask shifted with it); returns the list of calls."""
     calls: list[int] = []
     real = detection.SessionHandDetector.detect
 
@@ -54,7 +54,7 @@ def far_on_frame_1(monkeypatch: pytest.MonkeyPatch) -> list[int]:
         step = real(self, color, depth_m, **kw)
         calls.append(1)
         det = step.detection
-        if len(calls) == 2 and det.ok:
+        if len(calls) == frame + 1 and det.ok:
             det = dataclasses.replace(det, palm_center_camera=det.palm_center_camera + np.array([0.5, 0.0, 0.0]),
                                       mask=np.roll(det.mask, 120, axis=1), arm_mask=np.zeros_like(det.mask))
             step = dataclasses.replace(step, detection=det)
@@ -62,6 +62,12 @@ def far_on_frame_1(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 
     monkeypatch.setattr(detection.SessionHandDetector, "detect", detect)
     return calls
+
+
+@pytest.fixture()
+def far_on_frame_1(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The detector's frame-1 hand moved 50 cm to the side (mask shifted with it)."""
+    return _move_detection(monkeypatch, 1)
 
 
 def _track(session: Session, hands: np.ndarray):  # noqa: ANN202
@@ -164,21 +170,7 @@ def _gap_session(tmp_path: Path, dt_s: float) -> tuple[Session, np.ndarray]:
 @pytest.fixture()
 def far_on_frame_5(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """The detector's frame-5 hand moved 50 cm to the side (the neck, clutter: something else)."""
-    calls: list[int] = []
-    real = detection.SessionHandDetector.detect
-
-    def detect(self, color, depth_m, **kw):  # noqa: ANN001, ANN202
-        step = real(self, color, depth_m, **kw)
-        calls.append(1)
-        det = step.detection
-        if len(calls) == 6 and det.ok:
-            det = dataclasses.replace(det, palm_center_camera=det.palm_center_camera + np.array([0.5, 0.0, 0.0]),
-                                      mask=np.roll(det.mask, 120, axis=1), arm_mask=np.zeros_like(det.mask))
-            step = dataclasses.replace(step, detection=det)
-        return step
-
-    monkeypatch.setattr(detection.SessionHandDetector, "detect", detect)
-    return calls
+    return _move_detection(monkeypatch, 5)
 
 
 def test_after_a_loss_a_detection_beyond_a_hands_reach_is_ignored(tmp_path: Path, far_on_frame_5: list[int]) -> None:
