@@ -175,6 +175,7 @@ class HandDetectionConfig:
     min_skin_fraction: float = 0.05
     attached_bonus_m: float = 0.05
     min_hand_extent_m: float = 0.08
+    max_top_hand_height_m: float = 0.3
     max_splits: int = 2
     max_tips: int = 4
     min_sleeve_area_m2: float = 0.004
@@ -971,6 +972,13 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
                 # skin that continues out of the top of the image above the body it leaves
                 # (a neck, a head): a hand ends inside the image, away from its sleeve
                 c.reject = "runs out of the image at the top"
+            elif plane is not None and bdist[blob].min() <= border_px \
+                    and int(np.nonzero(blob)[0].min()) <= border_px \
+                    and float(plane.signed_distance(np.asarray(c.palm, float)[None])[0]) > cfg.max_top_hand_height_m:
+                # a skin blob that enters from the top of the image and whose "hand" end lies high
+                # above the table: a neck under a head cut off by the image (a hand reaching in
+                # from the top of a top-down view works at the table)
+                c.reject = "enters at the top, high above the table"
             log.debug("candidate: %.0f cm2 at %.2f m, attached %s, cut %.2f m (wrist %s), wrist %.3f m, "
                       "extent %.2f m%s", c.area_m2 * 1e4, c.depth_m, c.attached, cut, shaped, wrist_w,
                       spread, f" -> rejected ({c.reject})" if c.reject else "")
