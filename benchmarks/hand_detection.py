@@ -79,38 +79,34 @@ def where(palm: np.ndarray, true_palm: np.ndarray, kp: np.ndarray) -> str:
 
 
 def detect_session(path: Path, every: int, cfgs: dict, width: int | None = None) -> dict[str, list[str]]:
-    """The category of each configuration's unhinted detection on every ``every``-th frame."""
-    import cv2
-
+    """The category of each configuration's detection (without and with the hint) on every
+    ``every``-th frame."""
     from hoi.synth.render import load_ground_truth
     from perception.hands import detect_hand
     from perception.io import open_session
+    from perception.se3 import invert, transform_points
     from perception.segmentation import plane_from_pose
+    from perception.types import HandHint
+    from tracking.detection import SessionHandDetector
     from tracking.track import TrackConfig, _registered_depth
 
     s = open_session(path)
     gt = load_ground_truth(path)
     cal = s.calibration
-    intr = cal.color  # type: ignore[union-attr]
     T_tc = np.asarray(cal.T_table_camera, float)  # type: ignore[union-attr]
+    T_ct = invert(T_tc)
     plane = plane_from_pose(T_tc)
-    width = TrackConfig().detect_width_px if width is None else width
-    f = 1.0 if width is None or width >= intr.width else width / intr.width
-    wi = intr if f == 1.0 else intr.scaled(f)
+    # the tracker's reduction to the detection width (depth sampled, colour block-averaged)
+    reducer = SessionHandDetector(cal.color, plane, T_ct,  # type: ignore[union-attr]
+                                  work_width_px=TrackConfig().detect_width_px if width is None else width)
+    wi = reducer.work_intr
     kps = _tracking_benchmark().true_keypoints(gt)
-    from perception.types import HandHint
-
-    T_ct = np.linalg.inv(T_tc)
     out: dict[str, list[str]] = {k: [] for name in cfgs for k in (name, f"{name}+hint")}
     for i in range(0, len(s), every):
         fr = s[i]
-        d = _registered_depth(fr, cal)  # type: ignore[arg-type]
-        c = np.asarray(fr.color)
-        if f != 1.0:
-            d = cv2.resize(np.asarray(d, np.float32), (wi.width, wi.height), interpolation=cv2.INTER_NEAREST)
-            c = cv2.resize(c, (wi.width, wi.height), interpolation=cv2.INTER_AREA)
+        c, d = reducer._work(np.asarray(fr.color), _registered_depth(fr, cal))  # type: ignore[arg-type]
         # the hinted detection with perfect continuity: the true palm of the previous rendered frame
-        prev = T_ct[:3, :3] @ np.asarray(gt["hand"][max(i - 1, 0), :3], float) + T_ct[:3, 3]
+        prev = transform_points(T_ct, np.asarray(gt["hand"][max(i - 1, 0), :3], float))
         hint = HandHint(start_camera=tuple(float(v) for v in prev))
         for name, (cfg, skin) in cfgs.items():
             for key, h in ((name, None), (f"{name}+hint", hint)):
@@ -118,7 +114,7 @@ def detect_session(path: Path, every: int, cfgs: dict, width: int | None = None)
                 if not det.ok:
                     out[key].append("none")
                     continue
-                palm = T_tc[:3, :3] @ det.palm_center_camera + T_tc[:3, 3]
+                palm = transform_points(T_tc, det.palm_center_camera)
                 out[key].append(where(palm, np.asarray(gt["hand"][i, :3], float), kps[i]))
     return out
 

@@ -78,7 +78,7 @@ import numpy as np
 from perception.atomic import atomic_save_npz
 from perception.geometry import register_depth_to_color
 from perception.objects import ObjectCandidateConfig, object_candidates, table_support_hull
-from perception.se3 import invert
+from perception.se3 import invert, transform_points
 from perception.segmentation import (
     ObjectColorConfig,
     SegmentationConfig,
@@ -1021,7 +1021,7 @@ class _SessionTracker:
                 # the hand was lost: a detection farther from where it was last tracked than a
                 # hand moves in the time since is something else (the neck, clutter) while the
                 # hand is hidden; the bound grows with the time lost (0.5 s: 1.15 m)
-                palm_t = self.T_table_camera[:3, :3] @ det.palm_center_camera + self.T_table_camera[:3, 3]
+                palm_t = transform_points(self.T_table_camera, det.palm_center_camera)
                 dist = float(np.linalg.norm(palm_t - self.palm_confident))
                 reach = _PALM_JUMP_M + _HAND_SPEED_MAX_M_S * max(t_frame - self.t_confident, 0.0)
                 if dist > reach:
