@@ -63,13 +63,13 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from perception.types import CameraIntrinsics, HandDetection, HandHint, TablePlane
+from perception.types import CameraIntrinsics, HandCandidate, HandDetection, HandHint, TablePlane
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "HandDetectionConfig", "HandDetectionError", "SkinModel", "detect_hand", "detect_faces",
-    "depth_regions", "hint_from_detection", "palm_centre_near", "workspace_mask",
+    "depth_regions", "hand_candidates", "hint_from_detection", "palm_centre_near", "workspace_mask",
 ]
 
 
@@ -861,6 +861,96 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
         raise HandDetectionError("detect_hand: the hint has start_table but no start_camera; "
                                  "call hint.in_camera(T_camera_table) first")
     shape = depth.shape
+    found = _candidates(color, depth, intrinsics, plane, skin, cfg, hint)
+    if isinstance(found, HandDetection):
+        return found
+    cands, counts, pts = found
+    what = "skin blob" if color is not None else "depth region"
+    if hint is not None and cands:
+        kept = cands
+        if hint.start_camera is not None:
+            s = np.asarray(hint.start_camera)
+            kept = [c for c in kept if np.linalg.norm(c.palm - s) <= cfg.hint_radius_m
+                    or np.min(np.linalg.norm(pts[c.mask] - s, axis=1)) <= 0.5 * cfg.hint_radius_m]
+            kept.sort(key=lambda c: float(np.linalg.norm(c.palm - s)))
+        if hint.roi is not None:
+            x, y, w, h = hint.roi
+            box = np.zeros(shape, bool)
+            box[max(y, 0): y + h, max(x, 0): x + w] = True
+            kept = [c for c in kept if (c.mask & box).any()]
+            kept.sort(key=lambda c: -int((c.mask & box).sum()))
+        if not kept:
+            return _no_hand(shape, "no-hand", f"no hand candidate matches the hint {hint} "
+                            f"({len(cands)} elsewhere)", mode)
+        best = kept[0]
+    elif cands:
+        best = min(cands, key=lambda c: _unhinted_rank(c, cfg))
+    else:
+        why = ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "none large enough"
+        return _no_hand(shape, "no-hand", f"no hand-like {what} in the workspace (rejected: {why})", mode)
+
+    score = _candidate_score(best)
+    if score < cfg.min_score:
+        return _no_hand(shape, "no-hand", f"best {what} scores {score:.2f} < {cfg.min_score}", mode)
+    reason = (f"{mode}: {len(cands)} candidate(s); hand {best.area_m2 * 1e4:.0f} cm2 at "
+              f"{best.depth_m:.2f} m, wrist cut {best.cut_m * 100:.0f} cm from the tip, "
+              + ("arm from the border" if best.attached else "no arm in view"))
+    log.debug("detect_hand: %s", reason)
+    return HandDetection(mask=best.mask, status="ok", reason=reason, score=score,
+                         palm_center_camera=best.palm, roi=_roi_of(best.mask), arm_mask=best.arm & ~best.mask,
+                         mode=mode, attached=bool(best.attached))
+
+
+def _unhinted_rank(c: _Candidate, cfg: HandDetectionConfig) -> tuple[bool, bool, float]:
+    """Sort key of the choice without a hint (module docstring, step 6): smaller is better."""
+    return (not c.shaped, c.extent_m < cfg.min_hand_extent_m, c.depth_m - cfg.attached_bonus_m * c.attached)
+
+
+def _candidate_score(c: _Candidate) -> float:
+    """Plausibility of a candidate in [0, 1]: skin x area (full at 60 cm^2) x 0.8 without an arm."""
+    area_term = float(np.clip(c.area_m2 / 0.006, 0, 1))
+    return float(np.clip(c.skin * area_term * (1.0 if c.attached else 0.8), 0, 1))
+
+
+def hand_candidates(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                    plane: TablePlane | None = None, *, skin: SkinModel | None = None,
+                    config: HandDetectionConfig | None = None) -> list[HandCandidate]:
+    """Every hand candidate :func:`detect_hand` accepts in a frame, best first (no hint).
+
+    The candidates and their order are those of :func:`detect_hand` without a hint (its
+    result is the first one when it scores at least ``min_score``). For choices that need more
+    than one frame, e.g. the moving hand among skin-coloured things at a session's start
+    (:mod:`tracking.hand_start`).
+
+    Parameters
+    ----------
+    color, depth_m, intrinsics, plane, skin, config
+        As :func:`detect_hand`.
+
+    Returns
+    -------
+    list of HandCandidate
+        Empty when nothing hand-like is in the workspace.
+    """
+    cfg = config or HandDetectionConfig()
+    depth = _check_inputs(color, depth_m, intrinsics)
+    found = _candidates(color, depth, intrinsics, plane, skin, cfg, None)
+    if isinstance(found, HandDetection):
+        return []
+    ranked = sorted(found[0], key=lambda c: _unhinted_rank(c, cfg))
+    return [HandCandidate(palm_center_camera=np.asarray(c.palm, float), mask=c.mask, attached=bool(c.attached),
+                          depth_m=c.depth_m, area_m2=c.area_m2, extent_m=c.extent_m, score=_candidate_score(c))
+            for c in ranked]
+
+
+def _candidates(color: np.ndarray | None, depth: np.ndarray, intrinsics: CameraIntrinsics,
+                plane: TablePlane | None, skin: SkinModel | None, cfg: HandDetectionConfig,
+                hint: HandHint | None) -> HandDetection | tuple[list[_Candidate], dict[str, int], np.ndarray]:
+    """Steps 1-5 of :func:`detect_hand`: the accepted candidates, the rejections counted by
+    reason, and the frame's camera points (H, W, 3); a no-hand detection when the workspace is
+    empty. With a hint, blobs that cannot match it are skipped."""
+    mode = "depth" if color is None else "colour"
+    shape = depth.shape
     ws = workspace_mask(depth, intrinsics, plane, cfg)
     if not ws.any():
         status = "no-depth" if not np.any(np.isfinite(depth) & (depth > 0)) else "no-hand"
@@ -991,42 +1081,7 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
         for r in rejects:
             counts[r] = counts.get(r, 0) + 1
 
-    what = "skin blob" if prob is not None else "depth region"
-    if hint is not None and cands:
-        kept = cands
-        if hint.start_camera is not None:
-            s = np.asarray(hint.start_camera)
-            kept = [c for c in kept if np.linalg.norm(c.palm - s) <= cfg.hint_radius_m
-                    or np.min(np.linalg.norm(pts[c.mask] - s, axis=1)) <= 0.5 * cfg.hint_radius_m]
-            kept.sort(key=lambda c: float(np.linalg.norm(c.palm - s)))
-        if hint.roi is not None:
-            x, y, w, h = hint.roi
-            box = np.zeros(shape, bool)
-            box[max(y, 0): y + h, max(x, 0): x + w] = True
-            kept = [c for c in kept if (c.mask & box).any()]
-            kept.sort(key=lambda c: -int((c.mask & box).sum()))
-        if not kept:
-            return _no_hand(shape, "no-hand", f"no hand candidate matches the hint {hint} "
-                            f"({len(cands)} elsewhere)", mode)
-        best = kept[0]
-    elif cands:
-        best = min(cands, key=lambda c: (not c.shaped, c.extent_m < cfg.min_hand_extent_m,
-                                         c.depth_m - cfg.attached_bonus_m * c.attached))
-    else:
-        why = ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "none large enough"
-        return _no_hand(shape, "no-hand", f"no hand-like {what} in the workspace (rejected: {why})", mode)
-
-    area_term = float(np.clip(best.area_m2 / 0.006, 0, 1))
-    score = float(np.clip(best.skin * area_term * (1.0 if best.attached else 0.8), 0, 1))
-    if score < cfg.min_score:
-        return _no_hand(shape, "no-hand", f"best {what} scores {score:.2f} < {cfg.min_score}", mode)
-    reason = (f"{mode}: {len(cands)} candidate(s); hand {best.area_m2 * 1e4:.0f} cm2 at "
-              f"{best.depth_m:.2f} m, wrist cut {best.cut_m * 100:.0f} cm from the tip, "
-              + ("arm from the border" if best.attached else "no arm in view"))
-    log.debug("detect_hand: %s", reason)
-    return HandDetection(mask=best.mask, status="ok", reason=reason, score=score,
-                         palm_center_camera=best.palm, roi=_roi_of(best.mask), arm_mask=best.arm & ~best.mask,
-                         mode=mode, attached=bool(best.attached))
+    return cands, counts, pts
 
 
 def hint_from_detection(detection: HandDetection, margin: float = 0.5) -> HandHint | None:

@@ -634,6 +634,37 @@ class HandDetection:
 
 
 @dataclass(frozen=True, eq=False)
+class HandCandidate:
+    """One hand candidate of a frame (:func:`perception.hands.hand_candidates`).
+
+    Parameters
+    ----------
+    palm_center_camera : ndarray, shape (3,)
+        Palm centre in the camera frame (metres).
+    mask : ndarray of bool, shape (H, W)
+        Its hand pixels (after the wrist cut), on the image it was found in.
+    attached : bool
+        Carried by an arm from the image border or out of a sleeve.
+    depth_m : float
+        Median camera depth of its pixels (metres).
+    area_m2 : float
+        Fronto-parallel area of its pixels (square metres).
+    extent_m : float
+        3-D principal-axis spread (4 sigma, metres).
+    score : float
+        :class:`HandDetection`'s plausibility score it would get, in [0, 1].
+    """
+
+    palm_center_camera: np.ndarray
+    mask: np.ndarray
+    attached: bool
+    depth_m: float
+    area_m2: float
+    extent_m: float
+    score: float
+
+
+@dataclass(frozen=True, eq=False)
 class ObjectCandidate:
     """One object candidate: a cluster of depth points above the table (see :mod:`perception.objects`).
 

@@ -77,6 +77,7 @@ import numpy as np
 
 from perception.atomic import atomic_save_npz
 from perception.geometry import register_depth_to_color
+from perception.hands import hand_candidates
 from perception.objects import ObjectCandidateConfig, object_candidates, table_support_hull
 from perception.se3 import invert, transform_points
 from perception.segmentation import (
@@ -91,6 +92,8 @@ from perception.types import (
     Calibration,
     CameraIntrinsics,
     Frame,
+    HandDetection,
+    HandHint,
     ObjectCandidate,
     Session,
     TablePlane,
@@ -105,6 +108,7 @@ from tracking.chunks import (
 )
 from tracking.detection import SessionHandDetector, has_colour
 from tracking.hand_model import HandShape
+from tracking.hand_start import StartMotionConfig, moving_candidate
 from tracking.hand_tracker import HandTracker, HandTrackerConfig
 from tracking.object_classify import (
     ClassifyConfig,
@@ -153,8 +157,9 @@ _RELEASE_DISTANCE_M = 0.08
 #: Version of what the tracker computes: part of :meth:`TrackConfig.fingerprint`, so chunks and
 #: the pipeline's ``track.npz`` cached by a tracker that behaves differently are recomputed, not
 #: reused (an upgrade would otherwise keep tracks made by the old rules). Bump it with every change
-#: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules).
-TRACKER_VERSION = 10
+#: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules; 11:
+#: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`).
+TRACKER_VERSION = 11
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
@@ -281,6 +286,11 @@ class TrackConfig:
         mask refined at the frame's resolution, see :mod:`tracking.detection`; None = full
         resolution). At 160 a hinted 640-px frame takes about 40-100 ms of CPU (320: 50-160 ms;
         full resolution: 0.15-1.7 s).
+    start_motion : StartMotionConfig
+        ``"detect"`` with ``init="auto"`` and no user hint: before the first frame, the hand
+        candidates of the first ``start_motion.window_s`` seconds are detected and the tracker
+        starts on the one that moves when the detector's own choice stays put
+        (:mod:`tracking.hand_start`; ``window_s=0``: the detector's choice).
     work_width_px : int or None
         Working width of every per-frame stage: a wider input is reduced by the integer factor
         ``width // work_width_px`` (:mod:`tracking.working`; at 640: 1280x720 -> 640x360, VGA
@@ -317,6 +327,7 @@ class TrackConfig:
     object_colour: bool = False
     user_objects: tuple[tuple[str, str], ...] = ()
     detect_width_px: int | None = 160
+    start_motion: StartMotionConfig = field(default_factory=StartMotionConfig)
     seed: int = 0
     hand_length_m: float | None = None
     object_max_points: int | None = 6000
@@ -744,11 +755,7 @@ class _SessionTracker:
     # ------------------------------------------------------------------ per frame
     def track_frame(self, i: int, frames: FrameRecords) -> None:
         """Track frame ``i`` and write its results into ``frames``."""
-        frame = self.session[i]
-        depth = _registered_depth(frame, self.session.calibration)  # type: ignore[arg-type]
-        if self.work_k > 1:
-            depth = reduce_depth(depth, self.work_k)
-            frame = Frame(frame.index, frame.timestamp_s, reduce_color(frame.color, self.work_k), depth)
+        frame, depth = self._working_frame(i)
         if not np.any(np.isfinite(depth) & (depth > 0)):
             frames.status[i] = "no-depth"
             frames.reasons[i] = "no valid depth in the frame"
@@ -965,6 +972,58 @@ class _SessionTracker:
         return [] if hstep.status == "ok" else [hstep.status]
 
     # ---- real-scene detection
+    def _working_frame(self, i: int) -> tuple[Frame, np.ndarray]:
+        """Frame ``i`` and its registered depth at the working resolution."""
+        frame = self.session[i]
+        depth = _registered_depth(frame, self.session.calibration)  # type: ignore[arg-type]
+        if self.work_k > 1:
+            depth = reduce_depth(depth, self.work_k)
+            frame = Frame(frame.index, frame.timestamp_s, reduce_color(frame.color, self.work_k), depth)
+        return frame, depth
+
+    def start_on_moving_hand(self) -> None:
+        """Before the session's first frame (automatic start, no user hint): when the detector's
+        choice stays put over the first ``start_motion.window_s`` seconds and another hand
+        candidate moves, hint the first frame at that one (:mod:`tracking.hand_start`).
+
+        Reads the window's frames of the whole session (not only ``max_frames``), so a short
+        run starts as the full run does; the detector's skin model is not updated here."""
+        mcfg = self.cfg.start_motion
+        ts = np.asarray(self.session.timestamps_s, float)
+        within = np.flatnonzero(ts - ts[0] <= mcfg.window_s)
+        if len(within) < 2:
+            return
+        pick = np.unique(np.round(np.linspace(0, len(within) - 1, min(len(within), int(mcfg.max_frames))))
+                         .astype(int))
+        palms, cams, times = [], [], []
+        detector = None
+        for i in within[pick]:
+            frame, depth = self._working_frame(int(i))
+            if not np.any(np.isfinite(depth) & (depth > 0)):
+                continue
+            if self.plane is None:
+                self._refine_plane(depth)     # as the first frame would (kept for the session)
+            detector = self._ensure_detector()
+            detector.plane = self.plane
+            c, d = detector._work(frame.color if has_colour(frame.color) else None, depth)
+            found = hand_candidates(c, d, detector.work_intr, detector.plane, skin=detector.skin,
+                                    config=detector.config)
+            cam = np.array([h.palm_center_camera for h in found]).reshape(-1, 3)
+            if not times and (len(cam) < 2 or found[0].score < detector.config.min_score):
+                return        # one candidate, or none the detector would take: nothing to choose
+            cams.append(cam)
+            palms.append(transform_points(self.T_table_camera, cam) if len(cam) else cam)
+            times.append(float(frame.timestamp_s))
+        if detector is None or len(times) < 2:
+            return
+        choice = moving_candidate(palms, np.asarray(times), mcfg)
+        if choice.changed:
+            p = cams[0][choice.index]
+            log.info("automatic start: the detector's hand moved %.0f cm in %.1f s, candidate %d moved "
+                     "%.0f cm: starting there", 100 * choice.moved_m[0], times[-1] - times[0], choice.index,
+                     100 * choice.moved_m[choice.index])
+            detector.user_hint = HandHint(start_camera=tuple(float(v) for v in p))
+
     def _ensure_detector(self) -> SessionHandDetector:
         if self.detector is None:
             cfg = self.cfg
@@ -998,7 +1057,6 @@ class _SessionTracker:
             # fingers wider than the palm seen edge-on) is moved to the palm end near the tracked
             # palm, rather than restarting the hand there
             from perception.hands import palm_centre_near
-            from tracking.hand_fallback import mask_within_reach
 
             near = self.T_camera_table[:3, :3] @ self.ht.x[:3] + self.T_camera_table[:3, 3]  # type: ignore[index]
             if np.linalg.norm(det.palm_center_camera - near) > _PALM_JUMP_M:
@@ -1038,23 +1096,7 @@ class _SessionTracker:
                                   "tracked hand")
             else:
                 self.far_since, self.far_seen = np.nan, []
-                # the hand is bounded by the tracked hand's reach: a blob that runs up the bare
-                # forearm does not pull the fit along the arm
-                # joined by the depth pixels at the tracked hand that the skin test missed (a
-                # hand over a skin-coloured table, fingers cut off by depth edges), the held
-                # object's pixels excepted
-                around = self._near_pose_mask(depth, self.join_margin_px)
-                if color is None:
-                    around[:] = False    # depth only: no colour to tell the hand from the sleeve
-                else:
-                    around &= _skin_box(color, around)
-                inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
-                                           self.intr, self.T_camera_table)
-                if int(inside.sum()) >= 20:
-                    dropped = det.mask & ~inside
-                    det = replace(det, mask=inside, arm_mask=(det.arm_mask | dropped) & ~inside,
-                                  palm_center_camera=palm_centre_near(inside, depth, self.intr, near,
-                                                                      offset_m=detector.config.palm_offset_m))
+                det = self._joined_near(det, depth, color, near, detector)
         elif not tracked:
             self.far_since, self.far_seen = np.nan, []
             if det.ok and self.palm_confident is not None and np.isfinite(self.t_confident):
@@ -1127,8 +1169,6 @@ class _SessionTracker:
         if confident and self.ht.x is not None:
             # the next frame's hint is the tracked palm (the fitted hand), not the detection's
             # palm: a detection that slid up the forearm does not carry the hint with it
-            from perception.types import HandHint
-
             palm_cam = self.T_camera_table[:3, :3] @ self.ht.x[:3] + self.T_camera_table[:3, 3]
             h = detector.next_hint
             detector.next_hint = HandHint(start_camera=tuple(float(v) for v in palm_cam),
@@ -1136,6 +1176,32 @@ class _SessionTracker:
         detector.update_skin(color, det, confident)
         self.palm_prev = palm
         return reasons, notes
+
+    def _joined_near(self, det: HandDetection, depth: np.ndarray, color: np.ndarray | None,
+                     near: np.ndarray, detector: SessionHandDetector) -> HandDetection:
+        """A detection at the tracked hand (palm ``near``, camera frame) bounded by the tracked
+        hand's reach and joined by the depth pixels at the pose that the skin test missed."""
+        from perception.hands import palm_centre_near
+        from tracking.hand_fallback import mask_within_reach
+
+        # the hand is bounded by the tracked hand's reach: a blob that runs up the bare
+        # forearm does not pull the fit along the arm
+        # joined by the depth pixels at the tracked hand that the skin test missed (a
+        # hand over a skin-coloured table, fingers cut off by depth edges), the held
+        # object's pixels excepted
+        around = self._near_pose_mask(depth, self.join_margin_px)
+        if color is None:
+            around[:] = False    # depth only: no colour to tell the hand from the sleeve
+        else:
+            around &= _skin_box(color, around)
+        inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
+                                   self.intr, self.T_camera_table)
+        if int(inside.sum()) >= 20:
+            dropped = det.mask & ~inside
+            det = replace(det, mask=inside, arm_mask=(det.arm_mask | dropped) & ~inside,
+                          palm_center_camera=palm_centre_near(inside, depth, self.intr, near,
+                                                              offset_m=detector.config.palm_offset_m))
+        return det
 
     def _far_static(self, palm_table: np.ndarray) -> bool:
         """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one (within
@@ -1420,6 +1486,9 @@ def track_session(
         # faster than a hand moves (see _HAND_SPEED_MAX_M_S), not a reason to restart elsewhere
         tracker.t_confident = float(session.timestamps_s[0])
         tracker.palm_confident = np.asarray(initial_hand, float)[:3].copy()  # type: ignore[index]
+    elif tracker.detect and cfg.hand_start_table is None and cfg.hand_roi is None \
+            and cfg.start_motion.window_s > 0:
+        tracker.start_on_moving_hand()
 
     for k in range(start_chunk, (n + S - 1) // S):
         lo, hi = k * S, min((k + 1) * S, n)
