@@ -195,3 +195,13 @@ def test_the_tracker_starts_on_the_moving_hand(tmp_path: Path) -> None:
     for tr, hand in ((on, moving[0, :3]), (off, np.asarray(STILL))):
         assert np.all(np.isfinite(tr.hand[0])), tr.reasons[0]
         assert np.linalg.norm(tr.hand[0, :3] - hand) < 0.09, (tr.hand[0, :3], hand)   # the hands: 27 cm apart
+
+
+def test_too_few_frames_in_the_window_keep_the_detectors_choice(tmp_path: Path) -> None:
+    """Keyframes (here 3 frames in the first second): no look-ahead, the nearer still hand."""
+    s, moving = _session(tmp_path, 11)
+    s3 = Session(path=s.path, format="hoi", n_frames=3, fps=s.fps, timestamps_s=s.timestamps_s[:3],
+                 calibration=s.calibration, loader=s.loader)
+    tr = _track(s3, 1.0)
+    assert np.all(np.isfinite(tr.hand[0])), tr.reasons[0]
+    assert np.linalg.norm(tr.hand[0, :3] - np.asarray(STILL)) < 0.09

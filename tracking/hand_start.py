@@ -21,8 +21,11 @@ one that moves most.
   is taken.
 
 Measured on 48 development sessions (seeds 10060/10070/10100/10110, rendered by the
-independent renderer, 15 frames/s): the first-frame palm within 5 cm of the true one in 33
-sessions against 25 for the detector's choice (1 s window, 8 cm; 0.7-1 s and 5-10 cm: 30-34).
+independent renderer, 15 frames/s; 42 with two or more first-frame candidates): the first-frame
+palm within 5 cm of the true one in 30 of those 42 against 22 for the detector's choice (1 s
+window, 8 cm; 5 and 10 cm: 27 and 29). On fresh seeds, whole sessions: README, "Session 11".
+A window of fewer than four frames (keyframes) is not looked at: the tracker keeps the
+detector's choice.
 
 Conventions
 -----------

@@ -991,8 +991,8 @@ class _SessionTracker:
         mcfg = self.cfg.start_motion
         ts = np.asarray(self.session.timestamps_s, float)
         within = np.flatnonzero(ts - ts[0] <= mcfg.window_s)
-        if len(within) < 2:
-            return
+        if len(within) < 4:
+            return    # keyframes (e.g. 1 s apart): no motion to see (the medians of three overlap)
         pick = np.unique(np.round(np.linspace(0, len(within) - 1, min(len(within), int(mcfg.max_frames))))
                          .astype(int))
         palms, cams, times = [], [], []
