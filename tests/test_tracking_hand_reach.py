@@ -118,3 +118,44 @@ def test_skin_box_keeps_skin_and_wood_and_drops_sleeves() -> None:
     assert got["skin"] and got["shaded skin"] and got["wood"]
     assert not got["grey sleeve"] and not got["blue sleeve"] and not got["dark"]
     assert not _skin_box(img, np.zeros_like(where)).any()
+
+
+def test_facing_arm_objective_penalises_poses_that_turn_away_from_the_arm() -> None:
+    """``_FacingArm`` adds 1 to a pose whose wrist does not point at the forearm point."""
+    from tracking.hand_tracker import _FacingArm
+
+    tr = HandTracker(HandShape.default())
+    grid = np.array([_yawed(a) for a in (0.0, 90.0, 180.0, 270.0)])
+    wrist = keypoints(grid[0][None], tr.shape)[0, 0]
+    tr.arm_point_table = grid[0, :3] + 4.0 * (wrist - grid[0, :3])
+
+    def flat(X: np.ndarray) -> np.ndarray:
+        return np.full(len(np.atleast_2d(X)), 0.25)
+
+    np.testing.assert_allclose(_FacingArm(flat, tr)(grid), [0.25, 1.25, 1.25, 1.25])  # type: ignore[arg-type]
+
+
+def test_automatic_start_keeps_facing_the_arm() -> None:
+    """The image shows a hand at yaw 0; the forearm point lies behind the wrist of the hand
+    turned by 120 degrees, so the seeds that face it are turned away from the image's hand. The
+    initialisation's swarm stays on the arm's side (cosine of wrist and arm directions >= 0.25;
+    without the constraint it drifted towards the image's hand: 0.11 and 0.17 for these seeds)."""
+    from tracking.hand_tracker import HandTrackerConfig
+    from tracking.objective import make_observation
+
+    shape = HandShape.default()
+    T_ct = T_camera_table()
+    x = _yawed(0.0)
+    x[11:27] = np.tile([0.3, 0.05, 0.35, 0.2], 4)
+    depth, lab = render_depth(K, T_ct, hand_params=x, hand_shape=shape, table=True)
+    obs = make_observation(depth.astype(np.float32), lab == LABEL_HAND, K, T_ct)
+    turned = _yawed(120.0)
+    arm = turned[:3] + 4.0 * (keypoints(turned[None], shape)[0, 0] - turned[:3])
+    for seed in (0, 1):
+        tr = HandTracker(shape, HandTrackerConfig(calibrate_frames=0))
+        tr.rng = np.random.default_rng(seed)
+        tr.arm_point_table = arm
+        p = tr.auto_initialise(obs).params
+        d = keypoints(p[None], shape)[0, 0] - p[:3]
+        t = arm - p[:3]
+        assert float(d @ t / np.linalg.norm(d) / np.linalg.norm(t)) >= 0.25, seed
