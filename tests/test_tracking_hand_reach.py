@@ -159,29 +159,3 @@ def test_automatic_start_keeps_facing_the_arm() -> None:
         d = keypoints(p[None], shape)[0, 0] - p[:3]
         t = arm - p[:3]
         assert float(d @ t / np.linalg.norm(d) / np.linalg.norm(t)) >= 0.25, seed
-
-
-def test_a_few_forearm_pixels_past_the_wrist_give_the_arm_point() -> None:
-    """A skin blob that ends in a sleeve just past the wrist leaves a few forearm pixels: from
-    ``_ARM_MIN_PX`` (3) on they give the forearm point (their median, table frame)."""
-    import dataclasses
-    from types import SimpleNamespace
-
-    from perception.se3 import invert
-    from perception.types import HandDetection
-    from tracking.track import _ARM_MIN_PX, _SessionTracker
-
-    T_ct = T_camera_table()
-    depth = np.full((K.height, K.width), 0.6, np.float32)
-    arm = np.zeros(depth.shape, bool)
-    arm[200, 300:300 + _ARM_MIN_PX] = True
-    det = HandDetection(mask=np.zeros_like(arm), status="ok", reason="", score=1.0,
-                        palm_center_camera=np.zeros(3), roi=None, arm_mask=arm)
-    me = SimpleNamespace(intr=K, T_table_camera=invert(T_ct))
-    p = _SessionTracker._arm_point(me, det, depth)  # type: ignore[arg-type]
-    assert p is not None
-    cam = T_ct[:3, :3] @ p + T_ct[:3, 3]
-    np.testing.assert_allclose(cam[2], 0.6, atol=1e-6)             # on those pixels' depth
-    assert abs(K.fx * cam[0] / cam[2] + K.cx - 301) < 1e-3 and abs(K.fy * cam[1] / cam[2] + K.cy - 200) < 1e-3
-    arm[200, 300] = False                                          # one fewer: no arm point
-    assert _SessionTracker._arm_point(me, dataclasses.replace(det, arm_mask=arm), depth) is None  # type: ignore[arg-type]

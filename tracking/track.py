@@ -159,8 +159,8 @@ _RELEASE_DISTANCE_M = 0.08
 #: reused (an upgrade would otherwise keep tracks made by the old rules). Bump it with every change
 #: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules; 11:
 #: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`; 12: the
-#: automatic initialisation's swarm kept facing the forearm; 13: the forearm point from 3 pixels).
-TRACKER_VERSION = 13
+#: automatic initialisation's swarm kept facing the forearm).
+TRACKER_VERSION = 12
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
@@ -228,12 +228,6 @@ _ARM_END_NEAR_M = 0.10
 #: end at the shoulder, past a pose whose fingers point up the forearm (a hand raised to the face
 #: above its forearm is left as it is: conservative).
 _ARM_END_RISE_M = 0.10
-#: Fewest forearm pixels (working resolution) of a detection that give the forearm point the
-#: hand's (re-)initialisation faces (:meth:`tracking.hand_tracker.HandTracker._facing_arm`): a
-#: skin blob that ends in a sleeve just past the wrist leaves 3-10 pixels beyond the wrist cut at
-#: 320 px, and their median still says on which side the wrist is (10 before session 11: the
-#: first pose of 4 of 48 development starts came out turned through a half turn for lack of it).
-_ARM_MIN_PX = 3
 
 
 @dataclass(frozen=True)
@@ -1289,14 +1283,13 @@ class _SessionTracker:
         return hand_reasons
 
     def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
-        """Median point (table frame) of the detection's forearm pixels (None: fewer than
-        ``_ARM_MIN_PX`` with depth, no arm in view)."""
+        """Median point (table frame) of the detection's forearm pixels (None: no arm in view)."""
         vs, us = np.nonzero(det.arm_mask)
-        if len(vs) < _ARM_MIN_PX:
+        if len(vs) < 10:
             return None
         z = depth[vs, us].astype(np.float64)
         ok = np.isfinite(z) & (z > 0)
-        if ok.sum() < _ARM_MIN_PX:
+        if ok.sum() < 10:
             return None
         from perception.geometry import pixel_rays
 
