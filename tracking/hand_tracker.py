@@ -395,24 +395,6 @@ def init_grid(skin_points_table: np.ndarray, n_yaw: int = 8,
     return clamp_to_limits(np.asarray(out))
 
 
-class _FacingArm:
-    """An objective plus 1 for poses whose wrist does not face the tracker's forearm point
-    (cosine below ``_FACING_MIN_COS``, :meth:`HandTracker._arm_cos`): the automatic
-    initialisation's search space is the arm-facing half of the orientations."""
-
-    def __init__(self, f: HandObjective, tracker: HandTracker) -> None:
-        self.f, self.tracker = f, tracker
-
-    def __call__(self, X: np.ndarray) -> np.ndarray:
-        X = np.atleast_2d(X)
-        return self.f(X) + (self.tracker._arm_cos(X) < _FACING_MIN_COS).astype(float)
-
-
-#: Smallest cosine between a pose's palm-to-wrist and palm-to-forearm directions that counts as
-#: facing the arm (:meth:`HandTracker._facing_arm`).
-_FACING_MIN_COS = 0.3
-
-
 class HandTracker:
     """Frame-to-frame hand tracker (see module docstring).
 
@@ -546,20 +528,15 @@ class HandTracker:
                 grid = np.vstack([clamp_to_limits(at_palm), grid])
         if extra_seeds is not None:
             grid = np.vstack([np.atleast_2d(extra_seeds), grid])
-        n_grid = len(grid)
         grid = self._facing_arm(grid)
         f = HandObjective(obs, self.shape, cfg.objective)
-        # with a forearm in view that the seeds were filtered by, the swarm keeps facing it: the
-        # fingers point away from the arm (unconstrained, the swarm turned a hand whose seeds
-        # faced the arm through a half turn in 11 of 48 development starts, the palm in place)
-        search = _FacingArm(f, self) if len(grid) < n_grid else f
-        e = search(grid)
+        e = f(grid)
         order = np.argsort(e)
         best = grid[order[0]]
-        res = pso_minimise(search, best, cfg.spread(2.0), cfg.init_pso, self.rng,
+        res = pso_minimise(f, best, cfg.spread(2.0), cfg.init_pso, self.rng,
                            lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], project=_project,
                            extra_seeds=grid[order[1:cfg.init_pso.n_particles // 4]])
-        x, fx = self._refine(res.x, float(f(res.x[None])[0]), obs, f)
+        x, fx = self._refine(res.x, res.f, obs, f)
         self.x_prev = None
         self.x = x
         self.n_low = 0
@@ -571,7 +548,7 @@ class HandTracker:
         return HandStep(x.copy(), conf, "ok", "automatic initialisation", fx,
                         len(grid) + res.n_evaluations + 2)
 
-    def _facing_arm(self, grid: np.ndarray, min_cos: float = _FACING_MIN_COS) -> np.ndarray:
+    def _facing_arm(self, grid: np.ndarray, min_cos: float = 0.3) -> np.ndarray:
         """The seeds of ``grid`` (N, 27) whose wrist points towards the forearm.
 
         With ``arm_point_table`` set (a forearm point from the detector), a seed is kept when the
@@ -583,18 +560,14 @@ class HandTracker:
         a = self.arm_point_table
         if a is None or not np.all(np.isfinite(a)) or len(grid) == 0:
             return grid
-        keep = self._arm_cos(grid) >= min_cos
-        return grid[keep] if keep.sum() >= max(1, len(grid) // 4) else grid
-
-    def _arm_cos(self, X: np.ndarray) -> np.ndarray:
-        """Per pose of ``X`` (N, 27), the cosine between its palm-to-wrist direction and its
-        palm-to-``arm_point_table`` direction (set)."""
         from tracking.hand_model import keypoints
 
-        wrist = keypoints(X, self.shape)[:, 0]
-        d = wrist - X[:, :3]
-        t = np.asarray(self.arm_point_table, float)[None] - X[:, :3]
-        return np.einsum("ij,ij->i", d, t) / np.maximum(np.linalg.norm(d, axis=1) * np.linalg.norm(t, axis=1), 1e-9)
+        wrist = keypoints(grid, self.shape)[:, 0]
+        d = wrist - grid[:, :3]
+        t = np.asarray(a, float)[None] - grid[:, :3]
+        cos = np.einsum("ij,ij->i", d, t) / np.maximum(np.linalg.norm(d, axis=1) * np.linalg.norm(t, axis=1), 1e-9)
+        keep = cos >= min_cos
+        return grid[keep] if keep.sum() >= max(1, len(grid) // 4) else grid
 
     def _refine(self, x: np.ndarray, fx: float, obs: HandObservation,
                 f: HandObjective) -> tuple[np.ndarray, float]:

@@ -158,9 +158,8 @@ _RELEASE_DISTANCE_M = 0.08
 #: the pipeline's ``track.npz`` cached by a tracker that behaves differently are recomputed, not
 #: reused (an upgrade would otherwise keep tracks made by the old rules). Bump it with every change
 #: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules; 11:
-#: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`; 12: the
-#: automatic initialisation's swarm kept facing the forearm).
-TRACKER_VERSION = 12
+#: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`).
+TRACKER_VERSION = 11
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
