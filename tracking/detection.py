@@ -48,8 +48,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perception.hands import HandDetectionConfig, SkinModel, detect_hand, hint_from_detection
-from perception.types import CameraIntrinsics, HandDetection, HandHint, TablePlane
+from perception.hands import (
+    HandDetectionConfig,
+    SkinModel,
+    detect_hand,
+    hand_candidates,
+    hint_from_detection,
+)
+from perception.types import CameraIntrinsics, HandCandidate, HandDetection, HandHint, TablePlane
 
 log = logging.getLogger(__name__)
 
@@ -270,6 +276,13 @@ class SessionHandDetector:
         self.next_hint = hint_from_detection(full)
         return DetectorStep(full, hint is not None and not redetected, redetected,
                             1e3 * (time.perf_counter() - t0))
+
+    def candidates(self, color: np.ndarray | None, depth_m: np.ndarray) -> list[HandCandidate]:
+        """Every hand candidate of a frame without a hint, best first
+        (:func:`perception.hands.hand_candidates` at the working resolution with this session's
+        skin model; palm centres are metric, masks are the working image's). Changes no state."""
+        c, d = self._work(color, depth_m)
+        return hand_candidates(c, d, self.work_intr, self.plane, skin=self.skin, config=self.config)
 
     def update_skin(self, color: np.ndarray | None, detection: HandDetection, tracker_confident: bool) -> bool:
         """Blend a confident frame's hand colour into the skin model; True when it was updated."""

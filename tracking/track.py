@@ -77,7 +77,6 @@ import numpy as np
 
 from perception.atomic import atomic_save_npz
 from perception.geometry import register_depth_to_color
-from perception.hands import hand_candidates
 from perception.objects import ObjectCandidateConfig, object_candidates, table_support_hull
 from perception.se3 import invert, transform_points
 from perception.segmentation import (
@@ -92,7 +91,6 @@ from perception.types import (
     Calibration,
     CameraIntrinsics,
     Frame,
-    HandDetection,
     HandHint,
     ObjectCandidate,
     Session,
@@ -1004,10 +1002,7 @@ class _SessionTracker:
             if self.plane is None:
                 self._refine_plane(depth)     # as the first frame would (kept for the session)
             detector = self._ensure_detector()
-            detector.plane = self.plane
-            c, d = detector._work(frame.color if has_colour(frame.color) else None, depth)
-            found = hand_candidates(c, d, detector.work_intr, detector.plane, skin=detector.skin,
-                                    config=detector.config)
+            found = detector.candidates(frame.color if has_colour(frame.color) else None, depth)
             cam = np.array([h.palm_center_camera for h in found]).reshape(-1, 3)
             if not times and (len(cam) < 2 or found[0].score < detector.config.min_score):
                 return        # one candidate, or none the detector would take: nothing to choose
@@ -1057,6 +1052,7 @@ class _SessionTracker:
             # fingers wider than the palm seen edge-on) is moved to the palm end near the tracked
             # palm, rather than restarting the hand there
             from perception.hands import palm_centre_near
+            from tracking.hand_fallback import mask_within_reach
 
             near = self.T_camera_table[:3, :3] @ self.ht.x[:3] + self.T_camera_table[:3, 3]  # type: ignore[index]
             if np.linalg.norm(det.palm_center_camera - near) > _PALM_JUMP_M:
@@ -1096,7 +1092,23 @@ class _SessionTracker:
                                   "tracked hand")
             else:
                 self.far_since, self.far_seen = np.nan, []
-                det = self._joined_near(det, depth, color, near, detector)
+                # the hand is bounded by the tracked hand's reach: a blob that runs up the bare
+                # forearm does not pull the fit along the arm
+                # joined by the depth pixels at the tracked hand that the skin test missed (a
+                # hand over a skin-coloured table, fingers cut off by depth edges), the held
+                # object's pixels excepted
+                around = self._near_pose_mask(depth, self.join_margin_px)
+                if color is None:
+                    around[:] = False    # depth only: no colour to tell the hand from the sleeve
+                else:
+                    around &= _skin_box(color, around)
+                inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
+                                           self.intr, self.T_camera_table)
+                if int(inside.sum()) >= 20:
+                    dropped = det.mask & ~inside
+                    det = replace(det, mask=inside, arm_mask=(det.arm_mask | dropped) & ~inside,
+                                  palm_center_camera=palm_centre_near(inside, depth, self.intr, near,
+                                                                      offset_m=detector.config.palm_offset_m))
         elif not tracked:
             self.far_since, self.far_seen = np.nan, []
             if det.ok and self.palm_confident is not None and np.isfinite(self.t_confident):
@@ -1176,32 +1188,6 @@ class _SessionTracker:
         detector.update_skin(color, det, confident)
         self.palm_prev = palm
         return reasons, notes
-
-    def _joined_near(self, det: HandDetection, depth: np.ndarray, color: np.ndarray | None,
-                     near: np.ndarray, detector: SessionHandDetector) -> HandDetection:
-        """A detection at the tracked hand (palm ``near``, camera frame) bounded by the tracked
-        hand's reach and joined by the depth pixels at the pose that the skin test missed."""
-        from perception.hands import palm_centre_near
-        from tracking.hand_fallback import mask_within_reach
-
-        # the hand is bounded by the tracked hand's reach: a blob that runs up the bare
-        # forearm does not pull the fit along the arm
-        # joined by the depth pixels at the tracked hand that the skin test missed (a
-        # hand over a skin-coloured table, fingers cut off by depth edges), the held
-        # object's pixels excepted
-        around = self._near_pose_mask(depth, self.join_margin_px)
-        if color is None:
-            around[:] = False    # depth only: no colour to tell the hand from the sleeve
-        else:
-            around &= _skin_box(color, around)
-        inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
-                                   self.intr, self.T_camera_table)
-        if int(inside.sum()) >= 20:
-            dropped = det.mask & ~inside
-            det = replace(det, mask=inside, arm_mask=(det.arm_mask | dropped) & ~inside,
-                          palm_center_camera=palm_centre_near(inside, depth, self.intr, near,
-                                                              offset_m=detector.config.palm_offset_m))
-        return det
 
     def _far_static(self, palm_table: np.ndarray) -> bool:
         """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one (within
