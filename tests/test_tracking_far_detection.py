@@ -186,11 +186,12 @@ def test_after_a_long_loss_a_far_detection_restarts_the_hand(tmp_path: Path, far
 
 
 def _lasting_far_detection(monkeypatch: pytest.MonkeyPatch, offset_table: np.ndarray, moving: bool,
-                           model_fits: bool = True) -> None:
+                           model_fits: bool = True, then: tuple[int, np.ndarray] | None = None) -> None:
     """From frame 1 on, the detector's hand moved by ``offset_table`` (table frame, metres; with
     ``moving``, 6 cm further along x on every other frame), the mask shifted 120 px with it; with
     ``model_fits``, the hand model fits wherever a restart there is tried (a neck or a face fits a
-    hand at 0.6): only the tracker's own rules keep the hand."""
+    hand at 0.6): only the tracker's own rules keep the hand. ``then`` ``(k, offset)``: from frame
+    ``k`` on, moved by ``offset`` instead."""
     from tracking.hand_tracker import HandStep, HandTracker
 
     R_ct = invert(T_TABLE_CAMERA)[:3, :3]
@@ -202,7 +203,8 @@ def _lasting_far_detection(monkeypatch: pytest.MonkeyPatch, offset_table: np.nda
         calls.append(1)
         det = step.detection
         if len(calls) >= 2 and det.ok:
-            off = offset_table + (np.array([0.06 * (len(calls) % 2), 0.0, 0.0]) if moving else 0.0)
+            base = then[1] if then is not None and len(calls) > then[0] else offset_table
+            off = base + (np.array([0.06 * (len(calls) % 2), 0.0, 0.0]) if moving else 0.0)
             det = dataclasses.replace(det, palm_center_camera=det.palm_center_camera + R_ct @ off,
                                       mask=np.roll(det.mask, 120, axis=1), arm_mask=np.zeros_like(det.mask))
             step = dataclasses.replace(step, detection=det)
@@ -273,4 +275,21 @@ def test_lasting_still_far_detection_does_not_take_the_hand(tmp_path: Path, monk
     _lasting_far_detection(monkeypatch, np.array([0.5, 0.0, 0.0]), moving=False)
     tr, hands = _track_lasting(tmp_path)
     assert any("still for" in r for r in tr.reasons), tr.reasons
+    _assert_hand_kept(tr, hands)
+
+
+def test_far_detection_new_at_its_place_does_not_take_the_hand(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Far detections that lasted 1 s high above the table (the face, ignored), then for the last 3
+    frames one 0.5 m to the side at the hand's height (a skin-coloured thing on the table): not
+    restarted there, it has not lasted at its place (``_JUMP_HERE_MIN``; before issue 13's
+    session 12 the lasting face let it take the hand at once)."""
+    from tracking.track import _JUMP_HERE_MIN, _JUMP_PERSIST_S
+
+    n = int(_JUMP_PERSIST_S / 0.1) + 4
+    assert 3 < _JUMP_HERE_MIN
+    _lasting_far_detection(monkeypatch, np.array([0.0, 0.0, 0.5]), moving=True,
+                           then=(n - 3, np.array([0.5, 0.0, 0.0])))
+    tr, hands = _track_lasting(tmp_path)
+    assert all("far from the tracked hand" in r for r in tr.reasons[1:n - 3]), tr.reasons
+    assert all("new at its place" in r for r in tr.reasons[-3:]), tr.reasons[-3:]
     _assert_hand_kept(tr, hands)

@@ -156,8 +156,9 @@ _RELEASE_DISTANCE_M = 0.08
 #: the pipeline's ``track.npz`` cached by a tracker that behaves differently are recomputed, not
 #: reused (an upgrade would otherwise keep tracks made by the old rules). Bump it with every change
 #: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules; 11:
-#: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`).
-TRACKER_VERSION = 11
+#: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`; 12: session 12,
+#: a lasting far detection restarts the hand only where it lasted, ``_JUMP_HERE_MIN``).
+TRACKER_VERSION = 12
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
@@ -179,6 +180,12 @@ _JUMP_MAX_HEIGHT_M = 0.40
 #: thing (a skin-coloured object on the table, the neck), not a hand that the track lost.
 _JUMP_STATIC_M = 0.03
 _JUMP_STATIC_MIN = 5
+#: ... and only where the far detections lasted: at least ``_JUMP_HERE_MIN`` of the last
+#: ``_JUMP_PERSIST_S`` within ``_PALM_JUMP_M`` of this one. Far detections that lasted elsewhere
+#: (the face for a second, then a skin-coloured thing on the table) are not a hand that the
+#: track lost (48 development sessions, `gt` start: palm within 50 mm 66.8 vs 64.3 % of frames,
+#: 3 sessions better, none worse; the restarts it stopped went 28-65 cm off).
+_JUMP_HERE_MIN = 5
 _HAND_SPEED_MAX_M_S = 2.0
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
 #: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
@@ -1076,6 +1083,13 @@ class _SessionTracker:
                     notes.append(f"hand: detection {dist * 100:.0f} cm "
                                  "from the tracked palm ignored")
                     det = replace(det, status="no-hand", reason="detection far from the tracked hand")
+                elif self.far_persisted and not self._far_here(palm_far):
+                    # far detections lasted, but elsewhere: this one is new at its place
+                    self.far_persisted = False
+                    notes.append(f"hand: detection {dist * 100:.0f} cm from the tracked palm, new at its "
+                                 "place, ignored")
+                    det = replace(det, status="no-hand", reason="lasting far detections elsewhere, this one "
+                                  "new at its place")
                 elif self.far_persisted and height > _JUMP_MAX_HEIGHT_M:
                     # it lasted, but that high above the table it is the neck or the face
                     self.far_persisted = False
@@ -1188,6 +1202,12 @@ class _SessionTracker:
         detector.update_skin(color, det, confident)
         self.palm_prev = palm
         return reasons, notes
+
+    def _far_here(self, palm_table: np.ndarray) -> bool:
+        """Whether at least ``_JUMP_HERE_MIN`` far detections of the last ``_JUMP_PERSIST_S`` (this
+        one included) lie within ``_PALM_JUMP_M`` of ``palm_table`` (table frame, metres)."""
+        near = [q for _, q in self.far_seen if np.linalg.norm(q - palm_table) <= _PALM_JUMP_M]
+        return len(near) >= _JUMP_HERE_MIN
 
     def _far_static(self, palm_table: np.ndarray) -> bool:
         """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one (within
