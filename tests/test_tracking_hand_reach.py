@@ -24,9 +24,8 @@ from tracking.render import LABEL_HAND, render_depth
 from tracking.track import _skin_box
 
 
-def _hand_and_forearm(length_m: float = 0.25, up: bool = False):
-    """Depth and masks of a hand on the table plus a forearm running on from its wrist (with
-    ``up``, bent at the wrist: straight up from it, across the hand's axis)."""
+def _hand_and_forearm(length_m: float = 0.25):
+    """Depth and masks of a hand on the table plus a forearm running on from its wrist."""
     shape = HandShape.default()
     T_ct = T_camera_table()
     x = neutral_pose((0.0, 0.0, 0.06), (1.0, 0.0, 0.0, 0.0))
@@ -36,8 +35,6 @@ def _hand_and_forearm(length_m: float = 0.25, up: bool = False):
     kp = keypoints(x[None], shape)[0]
     a = kp[0] - x[:3]
     a /= np.linalg.norm(a)
-    if up:
-        a = np.array([0.0, 0.0, 1.0])
     t = np.linspace(0.0, length_m, 400)
     line = kp[0][None] + t[:, None] * a[None]                      # table frame
     cam = line @ T_ct[:3, :3].T + T_ct[:3, 3]
@@ -68,20 +65,6 @@ def test_mask_within_reach_keeps_the_hand_and_drops_the_forearm() -> None:
     assert far.sum() > 100
     assert not np.any(out & far)                                  # is gone
     assert (out & arm).sum() < 0.25 * arm.sum()
-
-
-def test_mask_within_reach_drops_a_forearm_bent_at_the_wrist() -> None:
-    """A forearm going up from the wrist runs across the hand's axis, inside the reach and not
-    past the wrist along the axis: the wrist zone drops it beyond ``wrist_radius_m`` (before
-    issue 13's session 12 it stayed, up to the reach)."""
-    shape, T_ct, x, depth, hand, arm, t_px = _hand_and_forearm(up=True)
-    out = mask_within_reach(hand | arm, x, shape, depth, K, T_ct)
-    assert (out & hand).sum() >= 0.95 * hand.sum()                # the hand stays
-    far = arm & (t_px > 0.11)                                     # 11+ cm up the bent forearm
-    assert far.sum() > 100
-    assert not np.any(out & far)
-    kept = mask_within_reach(hand | arm, x, shape, depth, K, T_ct, wrist_radius_m=None)
-    assert (kept & far).sum() > 100                               # without the zone: kept
 
 
 def test_mask_within_reach_follows_the_pose() -> None:

@@ -96,16 +96,13 @@ def mask_near_pose(params: np.ndarray, shape: HandShape, depth_m: np.ndarray, in
 
 def mask_within_reach(mask: np.ndarray, params: np.ndarray, shape: HandShape, depth_m: np.ndarray,
                       intrinsics: CameraIntrinsics, T_camera_table: np.ndarray, *, reach_margin_m: float = 0.03,
-                      wrist_margin_m: float = 0.03, wrist_zone_m: float = 0.03,
-                      wrist_radius_m: float | None = 0.09) -> np.ndarray:
+                      wrist_margin_m: float = 0.03) -> np.ndarray:
     """The pixels of ``mask`` that the hand at pose ``params`` can reach.
 
     A pixel is kept when its 3-D point lies within the model's reach of the palm centre (the
     largest palm-to-keypoint distance of ``shape`` with the fingers stretched, plus
     ``reach_margin_m``) and at most ``wrist_margin_m`` past the wrist along the palm-to-wrist
-    direction (the forearm side); near the wrist (less than ``wrist_zone_m`` from it towards the
-    palm) only within ``wrist_radius_m`` of the palm-to-wrist axis: a forearm bent away at the
-    wrist runs sideways from there, across the reach. Pixels without valid depth are dropped.
+    direction (the forearm side). Pixels without valid depth are dropped.
 
     Parameters
     ----------
@@ -121,10 +118,6 @@ def mask_within_reach(mask: np.ndarray, params: np.ndarray, shape: HandShape, de
     T_camera_table : ndarray, shape (4, 4)
     reach_margin_m, wrist_margin_m : float
         Slack for the motion since the pose was fitted (metres).
-    wrist_zone_m : float
-        Depth of the zone by the wrist (metres, towards the palm).
-    wrist_radius_m : float or None
-        Largest distance from the hand's axis there (metres; None: no limit).
 
     Returns
     -------
@@ -148,12 +141,8 @@ def mask_within_reach(mask: np.ndarray, params: np.ndarray, shape: HandShape, de
     z = d[vs, us].astype(np.float64)
     P = np.stack([(us - intrinsics.cx) / intrinsics.fx * z, (vs - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
     with np.errstate(invalid="ignore"):
-        along = (P - wrist) @ a          # > 0: past the wrist, the forearm side
         keep = np.isfinite(z) & (z > 0) & (np.linalg.norm(P - palm, axis=1) <= reach) \
-            & (along <= wrist_margin_m)
-        if wrist_radius_m is not None:
-            off_axis = np.linalg.norm((P - wrist) - along[:, None] * a, axis=1)
-            keep &= ~((along > -wrist_zone_m) & (off_axis > wrist_radius_m))
+            & ((P - wrist) @ a <= wrist_margin_m)
     out = np.zeros(m.shape, bool)
     out[vs[keep], us[keep]] = True
     return out

@@ -157,9 +157,8 @@ _RELEASE_DISTANCE_M = 0.08
 #: reused (an upgrade would otherwise keep tracks made by the old rules). Bump it with every change
 #: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules; 11:
 #: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`; 12: session 12,
-#: a lasting far detection restarts the hand only where it lasted, ``_JUMP_HERE_MIN``; 13: the
-#: wrist zone of :func:`tracking.hand_fallback.mask_within_reach`, a forearm bent at the wrist).
-TRACKER_VERSION = 13
+#: a lasting far detection restarts the hand only where it lasted, ``_JUMP_HERE_MIN``).
+TRACKER_VERSION = 12
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
