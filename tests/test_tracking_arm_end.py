@@ -160,3 +160,42 @@ def test_tracker_refinds_a_slid_hand_at_the_arms_end(tmp_path: Path, slide_on_fr
     # frame 2: slid again, then re-found at the arm's end
     assert "arm's end" in tr.reasons[2] and "re-initialised" in tr.status[2], (tr.status[2], tr.reasons[2])
     assert np.linalg.norm(tr.hand[2, :3] - TRUE[:3]) < 0.05, (tr.hand[2, :3], TRUE[:3])
+
+
+@pytest.fixture()
+def start_on_the_forearm(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """An automatic start on the forearm: the hand tracker's first two updates (frame 0, its
+    automatic initialisation, and frame 1) return the pose 14 cm up the forearm (the detector's
+    first palm on a bare forearm, as in the independent world's starts); later calls are real."""
+    calls: list[int] = []
+    real = HandTracker.update
+    slid = TRUE.copy()
+    slid[1] -= 0.14
+
+    def update(self, obs, **kw):  # noqa: ANN001, ANN202
+        step = real(self, obs, **kw)
+        calls.append(1)
+        if len(calls) <= 2 and obs is not None:
+            self.x = slid.copy()
+            return HandStep(slid.copy(), max(step.confidence, 0.5), "ok", "", step.objective, step.n_evaluations)
+        return step
+
+    monkeypatch.setattr(HandTracker, "update", update)
+    return calls
+
+
+def test_automatic_start_on_the_forearm_is_refound_at_the_arms_end(tmp_path: Path,
+                                                                   start_on_the_forearm: list[int]) -> None:
+    """No pose has been at its arm's end yet, so the usual condition (a recent pose at its end to
+    stay near) cannot hold; in an automatic start's first second the hand is looked for at the
+    end anyway (before issue 13's session 12 the start stayed on the forearm)."""
+    from tracking.track import TrackConfig, track_session
+
+    cfg = TrackConfig(hand=HandTrackerConfig(pso=PSOConfig(n_particles=24, n_generations=10), calibrate_frames=0),
+                      init="auto")
+    tr = track_session(_session(tmp_path), cfg, work_dir=None)
+    assert len(start_on_the_forearm) >= 2
+    assert np.linalg.norm(tr.hand[0, :3] - (TRUE[:3] - np.array([0.0, 0.14, 0.0]))) < 0.01, tr.reasons[0]
+    k = next((j for j in range(1, len(tr.status)) if "arm's end" in tr.reasons[j]), None)
+    assert k is not None and "re-initialised" in tr.status[k], (tr.status, tr.reasons)
+    assert np.linalg.norm(tr.hand[k, :3] - TRUE[:3]) < 0.05, (tr.hand[k, :3], TRUE[:3])

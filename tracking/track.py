@@ -157,8 +157,9 @@ _RELEASE_DISTANCE_M = 0.08
 #: reused (an upgrade would otherwise keep tracks made by the old rules). Bump it with every change
 #: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules; 11:
 #: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`; 12: session 12,
-#: a lasting far detection restarts the hand only where it lasted, ``_JUMP_HERE_MIN``).
-TRACKER_VERSION = 12
+#: a lasting far detection restarts the hand only where it lasted, ``_JUMP_HERE_MIN``; 13: the
+#: arm's-end restart also in the first second of an automatic start).
+TRACKER_VERSION = 13
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
@@ -224,7 +225,9 @@ _ARM_END_FRAMES = 2
 _ARM_END_ADVANCE_M = 0.05
 #: ... and only at the onset of a slide: within this much session time (s) of a confidently
 #: tracked frame whose pose was at its arm's end (a pose lost elsewhere for longer, e.g. on the
-#: torso or on clutter, is left to the lost-track detector and the palm-jump restart).
+#: torso or on clutter, is left to the lost-track detector and the palm-jump restart); an
+#: automatic start that has had no pose at its end yet is looked for at the end in the session's
+#: first ``_ARM_END_RECENT_S`` as well (its first palm is often the detector's on a bare forearm).
 _ARM_END_RECENT_S = 1.0
 #: ... and near that pose: its palm within this (m) plus half the hand speed limit times the time since.
 _ARM_END_NEAR_M = 0.10
@@ -1243,8 +1246,13 @@ class _SessionTracker:
                 self.t_at_end, self.palm_at_end = t, np.asarray(x[:3], float).copy()
             return hand_reasons
         self.n_arm_end += 1
-        if self.n_arm_end < _ARM_END_FRAMES or t - self.t_at_end > _ARM_END_RECENT_S \
-                or self.palm_at_end is None:
+        # an automatic start that has not yet had a pose at its arm's end may slide from its first
+        # frame (the detector's first palm on the forearm): it is looked for at the end too, in
+        # the session's first _ARM_END_RECENT_S
+        start = self.palm_at_end is None and self.cfg.init == "auto" \
+            and t - float(self.session.timestamps_s[0]) <= _ARM_END_RECENT_S
+        if self.n_arm_end < _ARM_END_FRAMES or not start and (t - self.t_at_end > _ARM_END_RECENT_S
+                                                              or self.palm_at_end is None):
             return hand_reasons
         if float(end.end_table[2] - x[2]) > _ARM_END_RISE_M:
             # an end well above the slid pose is the shoulder's more often than a raised hand's
@@ -1269,8 +1277,11 @@ class _SessionTracker:
         again = arm_end_past_fingers(step.params, ht.shape, *args, **held)
         advance = float((step.params[:3] - x[:3]) @ end.direction_table)
         # the hand cannot be far from where it last was at its arm's end
-        reach_back = float(np.linalg.norm(step.params[:3] - self.palm_at_end))
-        near_last = reach_back <= _ARM_END_NEAR_M + _HAND_SPEED_MAX_M_S * 0.5 * (t - self.t_at_end)
+        if self.palm_at_end is None:     # the start: no pose at its end yet to stay near
+            reach_back, near_last = 0.0, True
+        else:
+            reach_back = float(np.linalg.norm(step.params[:3] - self.palm_at_end))
+            near_last = reach_back <= _ARM_END_NEAR_M + _HAND_SPEED_MAX_M_S * 0.5 * (t - self.t_at_end)
         again_ok = again is not None and again.at_end
         if step.confidence >= ht.lost_threshold and again_ok and advance >= _ARM_END_ADVANCE_M and near_last:
             frames.hand[i], frames.hand_confidence[i] = step.params, step.confidence
