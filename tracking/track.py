@@ -1206,18 +1206,22 @@ class _SessionTracker:
         self.palm_prev = palm
         return reasons, notes
 
+    def _far_near(self, palm_table: np.ndarray) -> np.ndarray:
+        """Distances (m) from ``palm_table`` (table frame) of the far detections of the last
+        ``_JUMP_PERSIST_S`` (this one included) within ``_PALM_JUMP_M`` of it."""
+        d = np.array([float(np.linalg.norm(q - palm_table)) for _, q in self.far_seen])
+        return d[d <= _PALM_JUMP_M]
+
     def _far_here(self, palm_table: np.ndarray) -> bool:
-        """Whether at least ``_JUMP_HERE_MIN`` far detections of the last ``_JUMP_PERSIST_S`` (this
-        one included) lie within ``_PALM_JUMP_M`` of ``palm_table`` (table frame, metres)."""
-        near = [q for _, q in self.far_seen if np.linalg.norm(q - palm_table) <= _PALM_JUMP_M]
-        return len(near) >= _JUMP_HERE_MIN
+        """Whether at least ``_JUMP_HERE_MIN`` far detections of the last ``_JUMP_PERSIST_S`` lie
+        near ``palm_table`` (:meth:`_far_near`)."""
+        return len(self._far_near(palm_table)) >= _JUMP_HERE_MIN
 
     def _far_static(self, palm_table: np.ndarray) -> bool:
-        """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one (within
-        ``_PALM_JUMP_M``; at least ``_JUMP_STATIC_MIN``) all lie within ``_JUMP_STATIC_M`` of it."""
-        near = [q for _, q in self.far_seen if np.linalg.norm(q - palm_table) <= _PALM_JUMP_M]
-        return len(near) >= _JUMP_STATIC_MIN and max(float(np.linalg.norm(q - palm_table)) for q in near) \
-            <= _JUMP_STATIC_M
+        """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one
+        (:meth:`_far_near`; at least ``_JUMP_STATIC_MIN``) all lie within ``_JUMP_STATIC_M`` of it."""
+        near = self._far_near(palm_table)
+        return len(near) >= _JUMP_STATIC_MIN and float(near.max()) <= _JUMP_STATIC_M
 
     def _arm_end(self, i: int, depth: np.ndarray, frames: FrameRecords, notes: list[str],
                  hand_reasons: list[str]) -> list[str]:
@@ -1249,10 +1253,10 @@ class _SessionTracker:
         # an automatic start that has not yet had a pose at its arm's end may slide from its first
         # frame (the detector's first palm on the forearm): it is looked for at the end too, in
         # the session's first _ARM_END_RECENT_S
+        recent = self.palm_at_end is not None and t - self.t_at_end <= _ARM_END_RECENT_S
         start = self.palm_at_end is None and self.cfg.init == "auto" \
             and t - float(self.session.timestamps_s[0]) <= _ARM_END_RECENT_S
-        if self.n_arm_end < _ARM_END_FRAMES or not start and (t - self.t_at_end > _ARM_END_RECENT_S
-                                                              or self.palm_at_end is None):
+        if self.n_arm_end < _ARM_END_FRAMES or not (recent or start):
             return hand_reasons
         if float(end.end_table[2] - x[2]) > _ARM_END_RISE_M:
             # an end well above the slid pose is the shoulder's more often than a raised hand's
@@ -1278,10 +1282,11 @@ class _SessionTracker:
         advance = float((step.params[:3] - x[:3]) @ end.direction_table)
         # the hand cannot be far from where it last was at its arm's end
         if self.palm_at_end is None:     # the start: no pose at its end yet to stay near
-            reach_back, near_last = 0.0, True
+            near_last, back_note = True, "no pose at its end yet"
         else:
             reach_back = float(np.linalg.norm(step.params[:3] - self.palm_at_end))
             near_last = reach_back <= _ARM_END_NEAR_M + _HAND_SPEED_MAX_M_S * 0.5 * (t - self.t_at_end)
+            back_note = f"{reach_back * 100:.0f} cm from the last pose at its end"
         again_ok = again is not None and again.at_end
         if step.confidence >= ht.lost_threshold and again_ok and advance >= _ARM_END_ADVANCE_M and near_last:
             frames.hand[i], frames.hand_confidence[i] = step.params, step.confidence
@@ -1295,7 +1300,7 @@ class _SessionTracker:
         notes.append(f"hand: the surface goes on {end.extension_m * 100:.0f} cm past the fingertips; "
                      f"no hand found at the arm's end (fit {step.confidence:.2f}, "
                      f"{'at its end' if again_ok else 'not at its end'}, {advance * 100:.0f} cm further, "
-                     f"{reach_back * 100:.0f} cm from the last pose at its end)")
+                     f"{back_note})")
         return hand_reasons
 
     def _arm_point(self, det: Any, depth: np.ndarray) -> np.ndarray | None:
