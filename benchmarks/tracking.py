@@ -5,7 +5,7 @@ Usage::
     .venv/bin/python benchmarks/tracking.py [--sessions 2] [--stride 3] [--seed 9301] [--quick]
                                             [--out benchmarks/out] [--data DIR] [--no-real]
                                             [--budgets 32x25e3 ...] [--resolution 640x480]
-                                            [--frames N] [--work-width PX|full]
+                                            [--frames N] [--work-width PX|full] [--tracker-seed N]
 
 Sessions (seeds from ``--seed`` on; development used seeds 8101-8110 and 9001-9010, and the
 independent-world fixes of issue 13 used 9301, 9402 and 9503: report on 9604 or later): synthetic user ``k`` of population ``--seed``
@@ -25,6 +25,9 @@ size (default 320x240: the same camera field of view, so a 640x480 session shows
 with twice the pixels per side); ``--frames N`` keeps the first ``N`` frames of each session
 (after the stride; 0 = the whole session). ``--work-width`` sets the tracker's
 ``TrackConfig.work_width_px`` (``full``: None) in every row; without it, the default.
+``--tracker-seed N`` sets ``TrackConfig.seed`` (the PSO's random numbers; default 0): the tracker
+is chaotic, one session's error can change by tens of centimetres with the seed alone, so two
+versions are compared over several tracker seeds (``benchmarks/tracking_compare.py``).
 
 ``--budgets`` adds rows ``independent/gt@PxGeE``: the ``gt`` start with the per-frame PSO budget
 ``P`` particles x ``G`` generations, early stop after ``E`` generations without improvement.
@@ -484,12 +487,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=parse_resolution, default=(320, 240),
                     help="rendered input size WxH (default 320x240; e.g. 640x480)")
     ap.add_argument("--frames", type=int, default=0, help="first N frames of each session (0 = whole sessions)")
+    ap.add_argument("--tracker-seed", type=int, default=0,
+                    help="TrackConfig.seed of every row (default 0): the same code with another seed "
+                         "measures how much of a difference between two versions is the tracker's chance")
     ap.add_argument("--work-width", default=None,
                     help="TrackConfig.work_width_px of every row: PX or 'full' (default: the tracker's default)")
     args = ap.parse_args(argv)
     _TRACK_KW.clear()
     if args.work_width is not None:
         _TRACK_KW["work_width_px"] = None if args.work_width == "full" else int(args.work_width)
+    if args.tracker_seed != 0:
+        _TRACK_KW["seed"] = int(args.tracker_seed)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.quick:
         args.sessions, args.stride = 1, 4
@@ -524,6 +532,7 @@ def main(argv: list[str] | None = None) -> int:
               "resolution": f"{args.resolution[0]}x{args.resolution[1]}", "frames": args.frames or None,
               "render_s": round(render_s, 1), "tracker_config": "TrackConfig() defaults, default hand shape",
               "work_width_px": _TRACK_KW.get("work_width_px", "default"),
+              "tracker_seed": int(args.tracker_seed),
               "rows": rows, "goals_met_gt_init": goals, **real,
               "command": "benchmarks/tracking.py " + " ".join(argv if argv is not None else sys.argv[1:])}
     if "tracker_world/gt" in rows:
