@@ -485,6 +485,17 @@ class HandTracker:
         self.conf_ref = None
         self._calib_frames = []   # the calibration's frames must be consecutive tracking
 
+    def predicted(self) -> np.ndarray | None:
+        """This frame's pose predicted from the last two: the temporal prior's constant-velocity
+        prediction ``x + velocity_damping * (x - x_prev)`` within the joint limits (see
+        ``HandTrackerConfig.prior_velocity``); the last pose without a previous one (or with
+        ``prior_velocity`` off); None before the first pose. Shape (27,), table frame."""
+        if self.x is None:
+            return None
+        if self.x_prev is None or not self.config.prior_velocity:
+            return self.x.copy()
+        return clamp_to_limits(self.x + self.config.velocity_damping * (self.x - self.x_prev))
+
     def state(self) -> HandTrackerState:
         """What the next frame depends on (a copy), for :meth:`restore` (e.g. after a resume)."""
         return HandTrackerState(self.x, self.x_prev, self._blob, self._T_obj)
@@ -666,7 +677,7 @@ class HandTracker:
             seeds.append(library)
         self._blob = blob
         self._T_obj = obs.T_table_object
-        prior = self.x if velocity is None or not cfg.prior_velocity else clamp_to_limits(self.x + velocity)
+        prior = self.predicted()
         f = HandObjective(obs, self.shape, cfg.objective, prior=prior)
         res = pso_minimise(f, self.x, cfg.spread(), cfg.pso, self.rng,
                            lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1], velocity=velocity,

@@ -158,8 +158,9 @@ _RELEASE_DISTANCE_M = 0.08
 #: of the tracker's results (10: issue 13's session 10, the lasting-far-detection rules; 11:
 #: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`; 12: session 12,
 #: a lasting far detection restarts the hand only where it lasted, ``_JUMP_HERE_MIN``; 13: the
-#: arm's-end restart also in the first second of an automatic start).
-TRACKER_VERSION = 13
+#: arm's-end restart also in the first second of an automatic start; 14: session 13, the depth
+#: pixels joined to a detected hand are also taken at the pose predicted for the frame).
+TRACKER_VERSION = 14
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
@@ -928,17 +929,36 @@ class _SessionTracker:
         ht = self.ht
         ht.x, ht.x_prev, ht.n_low, ht._blob, ht._T_obj, ht.conf_ref, ht.arm_point_table = saved
 
-    def _near_pose_mask(self, depth: np.ndarray, margin_px: int = 4) -> np.ndarray:
-        """The depth pixels near the tracked pose, the held object's pixels of the last frame
-        excepted (:func:`tracking.hand_fallback.mask_near_pose`, silhouette grown by
-        ``margin_px`` working pixels)."""
+    def _near_pose_mask(self, depth: np.ndarray, margin_px: int = 4, params: np.ndarray | None = None) -> np.ndarray:
+        """The depth pixels near the tracked pose (or the pose ``params``, (27,)), the held
+        object's pixels of the last frame excepted (:func:`tracking.hand_fallback.mask_near_pose`,
+        silhouette grown by ``margin_px`` working pixels)."""
         from tracking.hand_fallback import mask_near_pose
 
-        m = mask_near_pose(self.ht.x, self.ht.shape, depth, self.intr,   # type: ignore[arg-type]
+        m = mask_near_pose(self.ht.x if params is None else params, self.ht.shape, depth, self.intr,  # type: ignore[arg-type]
                            self.T_camera_table, self.T_table_camera, margin_px=margin_px)
         if self.obj_mask_prev is not None and self.obj_mask_prev.shape == m.shape:
             m &= ~self.obj_mask_prev   # the held object is not the hand
         return m
+
+    def _join_mask(self, depth: np.ndarray, color: np.ndarray | None) -> np.ndarray:
+        """The depth pixels joined to a detected hand near the tracked one (working image, bool).
+
+        The pixels near the tracked pose and near the pose predicted for this frame
+        (:meth:`tracking.hand_tracker.HandTracker.predicted`: in a fast reach the hand moves
+        several centimetres a frame, past the last pose's silhouette, and fingers the skin test
+        missed would be left out of the observation while the forearm stays in it), that pass
+        the generic skin/wood colour box (:func:`_skin_box`); none without colour (depth only:
+        nothing tells the hand from the sleeve)."""
+        around = self._near_pose_mask(depth, self.join_margin_px)
+        x_pred = self.ht.predicted()
+        if x_pred is not None and not np.array_equal(x_pred, self.ht.x):
+            around |= self._near_pose_mask(depth, self.join_margin_px, params=x_pred)
+        if color is None:
+            around[:] = False
+        else:
+            around &= _skin_box(color, around)
+        return around
 
     def _track_hand(self, i: int, depth: np.ndarray, hand_mask: np.ndarray, frames: FrameRecords,
                     notes: list[str], palm_table: np.ndarray | None = None) -> list[str]:
@@ -1111,14 +1131,10 @@ class _SessionTracker:
                 self.far_since, self.far_seen = np.nan, []
                 # the hand is bounded by the tracked hand's reach: a blob that runs up the bare
                 # forearm does not pull the fit along the arm
-                # joined by the depth pixels at the tracked hand that the skin test missed (a
-                # hand over a skin-coloured table, fingers cut off by depth edges), the held
-                # object's pixels excepted
-                around = self._near_pose_mask(depth, self.join_margin_px)
-                if color is None:
-                    around[:] = False    # depth only: no colour to tell the hand from the sleeve
-                else:
-                    around &= _skin_box(color, around)
+                # joined by the depth pixels at the tracked hand and at its predicted pose that
+                # the skin test missed (a hand over a skin-coloured table, fingers cut off by
+                # depth edges, shaded fingers in a fast reach), the held object's pixels excepted
+                around = self._join_mask(depth, color)
                 inside = mask_within_reach(det.mask | around, self.ht.x, self.ht.shape, depth,  # type: ignore[arg-type]
                                            self.intr, self.T_camera_table)
                 if int(inside.sum()) >= 20:
