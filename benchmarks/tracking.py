@@ -6,6 +6,7 @@ Usage::
                                             [--out benchmarks/out] [--data DIR] [--no-real]
                                             [--budgets 32x25e3 ...] [--resolution 640x480]
                                             [--frames N] [--work-width PX|full] [--tracker-seed N]
+                                            [--inits gt,auto] [--no-tracker-world]
 
 Sessions (seeds from ``--seed`` on; development used seeds 8101-8110 and 9001-9010, and the
 independent-world fixes of issue 13 used 9301, 9402 and 9503: report on 9604 or later): synthetic user ``k`` of population ``--seed``
@@ -487,12 +488,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=parse_resolution, default=(320, 240),
                     help="rendered input size WxH (default 320x240; e.g. 640x480)")
     ap.add_argument("--frames", type=int, default=0, help="first N frames of each session (0 = whole sessions)")
+    ap.add_argument("--inits", default="gt,auto",
+                    help="comma-separated starts to run: gt (the true first pose), auto (default both)")
+    ap.add_argument("--no-tracker-world", action="store_true",
+                    help="skip the tracker-world peer (tracker_world/gt), e.g. for A/B runs of the tracker")
     ap.add_argument("--tracker-seed", type=int, default=0,
                     help="TrackConfig.seed of every row (default 0): the same code with another seed "
                          "measures how much of a difference between two versions is the tracker's chance")
     ap.add_argument("--work-width", default=None,
                     help="TrackConfig.work_width_px of every row: PX or 'full' (default: the tracker's default)")
     args = ap.parse_args(argv)
+    inits = [v.strip() for v in str(args.inits).split(",") if v.strip()]
+    if not inits or any(v not in ("gt", "auto") for v in inits):
+        ap.error(f"--inits: expected a comma-separated subset of gt,auto, got {args.inits!r}")
     _TRACK_KW.clear()
     if args.work_width is not None:
         _TRACK_KW["work_width_px"] = None if args.work_width == "full" else int(args.work_width)
@@ -507,11 +515,11 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(args.data) if args.data else Path(td)
         t0 = time.perf_counter()
         plans = make_plans(args.sessions, args.seed, args.stride)
-        paths = render_all(root, plans, args.seed, tracker_world=not args.quick, stride=args.stride,
+        paths = render_all(root, plans, args.seed, tracker_world=not (args.quick or args.no_tracker_world), stride=args.stride,
                            resolution=args.resolution, frames=args.frames)
         render_s = time.perf_counter() - t0
         dump = out / "tracks"
-        for init in ("gt", "auto"):
+        for init in inits:
             rows[f"independent/{init}"] = summarise(
                 track_all(paths["independent"], "given" if init == "gt" else "auto", dump, f"independent_{init}"))
         for b in args.budgets:
@@ -522,20 +530,21 @@ def main(argv: list[str] | None = None) -> int:
             rows["tracker_world/gt"] = summarise(track_all(paths["tracker_world"], "given", None, "tracker_world_gt"))
         rows["independent/hold_first_pose"] = summarise(hold_first_pose(paths["independent"]))
     real = {} if (args.no_real or args.quick) else {"nyu": run_nyu((64, 25)), "sr305_auto_fit": run_sr305((64, 25))}
-    gt_row = rows["independent/gt"]
-    goals = {"synthetic_joint_mean_le_10mm": gt_row["joint_mean"] <= 10.0,
-             "synthetic_joint_p95_le_20mm": gt_row["joint_p95"] <= 20.0,
-             "synthetic_object_pos_le_5mm": gt_row["obj_pos_mean"] <= 5.0,
-             "synthetic_object_rot_le_5deg": gt_row["obj_rot_mean"] <= 5.0}
+    gt_row = rows.get("independent/gt")
+    goals = {} if gt_row is None else {
+        "synthetic_joint_mean_le_10mm": gt_row["joint_mean"] <= 10.0,
+        "synthetic_joint_p95_le_20mm": gt_row["joint_p95"] <= 20.0,
+        "synthetic_object_pos_le_5mm": gt_row["obj_pos_mean"] <= 5.0,
+        "synthetic_object_rot_le_5deg": gt_row["obj_rot_mean"] <= 5.0}
     result = {"benchmark": "tracking", "world": "independent (hoi.synth.world)", "seed": args.seed,
               "sessions": [n for n, _ in plans], "stride": args.stride, "quick": bool(args.quick),
               "resolution": f"{args.resolution[0]}x{args.resolution[1]}", "frames": args.frames or None,
               "render_s": round(render_s, 1), "tracker_config": "TrackConfig() defaults, default hand shape",
               "work_width_px": _TRACK_KW.get("work_width_px", "default"),
-              "tracker_seed": int(args.tracker_seed),
+              "tracker_seed": int(args.tracker_seed), "inits": inits,
               "rows": rows, "goals_met_gt_init": goals, **real,
               "command": "benchmarks/tracking.py " + " ".join(argv if argv is not None else sys.argv[1:])}
-    if "tracker_world/gt" in rows:
+    if "tracker_world/gt" in rows and gt_row is not None:
         result["ratio_independent_over_tracker_world_joint_mean"] = round(
             gt_row["joint_mean"] / max(rows["tracker_world/gt"]["joint_mean"], 1e-9), 2)
     if not args.no_write:

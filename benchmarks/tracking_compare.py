@@ -131,8 +131,14 @@ def main(argv: list[str] | None = None) -> int:
                       "now_provenance": [d.get("provenance") for d in now],
                       "peer_provenance": [d.get("provenance") for d in peer]})
         pairs.append((now, peer))
+    # the starts every file ran (benchmarks/tracking.py --inits)
+    common = [row for row in ("independent/gt", "independent/auto")
+              if all(row in d["result"]["rows"] for now, peer in pairs for d in now + peer)]
+    if not common:
+        raise SystemExit("tracking_compare: expected the files to share a row independent/gt or independent/auto, "
+                         "found none in all of them")
     result = {"benchmark": "tracking_compare", "pairs": files,
-              "rows": {row.split("/")[1]: pooled(pairs, row) for row in ("independent/gt", "independent/auto")}}
+              "rows": {row.split("/")[1]: pooled(pairs, row) for row in common}}
     if not args.no_write:
         from benchmarks._results import write_result
 

@@ -16,12 +16,13 @@ def _module():  # noqa: ANN202
     return mod
 
 
-def _write(root: Path, name: str, per_session: list[float], *, tracker_seed: int = 0, seed: int = 7) -> str:
+def _write(root: Path, name: str, per_session: list[float], *, tracker_seed: int = 0, seed: int = 7,
+           inits: tuple[str, ...] = ("gt", "auto")) -> str:
     row = {"frames": 10 * len(per_session), "per_session_joint_mean": per_session,
            "joint_mean": sum(per_session) / len(per_session), "joint_under_50mm_pct": 50.0,
            "joint_under_20mm_pct": 20.0}
     doc = {"result": {"seed": seed, "tracker_seed": tracker_seed,
-                      "rows": {"independent/gt": row, "independent/auto": row}}}
+                      "rows": {f"independent/{i}": row for i in inits}}}
     (root / name).write_text(json.dumps(doc))
     return name
 
@@ -77,3 +78,14 @@ def test_mismatched_inputs_are_refused(results: Path) -> None:
         mod.main([f"{a}:{a},{same_seed}", "--no-write"])
     with pytest.raises(SystemExit, match="expected NOW.json"):
         mod.main([a, "--no-write"])
+
+
+def test_only_the_starts_all_files_ran_are_pooled(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    both = _write(results, "both.json", [10.0, 20.0])
+    auto = _write(results, "auto.json", [30.0, 20.0], inits=("auto",))
+    rows = _rows([f"{both}:{auto}"], capsys)
+    assert set(rows) == {"auto"}
+    assert rows["auto"]["sessions_better"] == 1 and rows["auto"]["sessions_worse"] == 0
+    gt = _write(results, "gt.json", [30.0, 20.0], inits=("gt",))
+    with pytest.raises(SystemExit, match="share a row"):
+        _module().main([f"{auto}:{gt}", "--no-write"])
