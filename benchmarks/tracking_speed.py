@@ -33,7 +33,16 @@ per frame of each stage (as above, plus ``reduce``: the working-resolution reduc
 ``hand.calibrate``: the hand-size calibration, both once per session, and ``other``: the rest
 of the frame), ``fps_cpu_steady`` without those two one-offs, and
 the joint error of ``benchmarks/tracking.py`` (:func:`evaluate`: lost frames hold the last
-estimate) per session and over all frames; the peer runs the same rendered sessions. With the
+estimate) per session and over all frames; the peer runs the same rendered sessions. These CPU
+passes read each frame when needed (``track_session(prefetch=False)``: with the read-ahead
+thread a stage's process CPU time would include the other thread's decoding); a second pass
+per resolution runs the tracker's default (the next frame decoded on a second thread,
+:mod:`perception.io.prefetch`) for ``fps_wall``: frames/s in wall-clock time on the machine's
+cores, beside ``fps_wall_one_thread`` (the wall time of the first pass), ``fps_cpu_prefetch``
+(the second pass's process CPU time, both threads), ``same_errors_prefetch`` (the two passes'
+joint errors equal) and the 1-minute load average before, between and after the passes
+(``load_1min``: wall time on a shared machine measures the neighbours too). A peer checkout
+without the read-ahead runs both passes on one thread. With the
 budget part, the error against the budget is measured on these sessions at 320x240 as well
 (``budget_independent``; the figure's left panel shows both worlds).
 
@@ -192,16 +201,19 @@ def _instrument(acc: dict[str, float]) -> list:
 def _timed_track(s, cfg, initial_hand: np.ndarray, stages: bool, **kw):
     """``track_session`` with per-stage CPU accumulators (:func:`_instrument`, when ``stages``).
 
-    Returns ``(track, acc, snap, stamps)``: the stages' CPU seconds, their values after the first
-    frame (untimed: model loading, first object) and the process time after each frame."""
+    Returns ``(track, acc, snap, stamps, walls)``: the stages' CPU seconds, their values after the
+    first frame (untimed: model loading, first object), the process time and the wall-clock time
+    (``time.perf_counter``) after each frame."""
     from tracking.track import track_session
 
     acc: dict[str, float] = defaultdict(float)
     snap: dict[str, float] = {}
     stamps: list[float] = []
+    walls: list[float] = []
 
     def progress(done: int, total: int) -> None:
         stamps.append(time.process_time())
+        walls.append(time.perf_counter())
         if done == 1:
             snap.update(acc)
 
@@ -212,7 +224,7 @@ def _timed_track(s, cfg, initial_hand: np.ndarray, stages: bool, **kw):
     finally:
         for owner, name, f in reversed(undo):
             setattr(owner, name, f)
-    return tr, acc, snap, stamps
+    return tr, acc, snap, stamps, walls
 
 
 def track_one(path: Path, segmentation: str, hand_budget: str | None = None, stages: bool = True) -> dict:
@@ -226,7 +238,7 @@ def track_one(path: Path, segmentation: str, hand_budget: str | None = None, sta
     shape = HandShape(**{k[len("hand_shape_"):]: gt[k] for k in gt if k.startswith("hand_shape_")})
     cfg = TrackConfig(hand=_hand_config(hand_budget), init="given", segmentation=segmentation,
                       obj_class=str(gt["obj_class"]))
-    tr, acc, snap, stamps = _timed_track(s, cfg, gt["hand"][0], stages, hand_shape=shape)
+    tr, acc, snap, stamps, _ = _timed_track(s, cfg, gt["hand"][0], stages, hand_shape=shape)
     n = len(tr)
     err = np.linalg.norm(keypoints(tr.hand, shape) - keypoints(gt["hand"][:n], shape), axis=2).mean(axis=1) * 1e3
     steady = (stamps[-1] - stamps[0]) / max(n - 1, 1)
@@ -252,14 +264,20 @@ def _load_bt():  # noqa: ANN202
     return bt
 
 
-def track_independent(path: Path, hand_budget: str | None = None, stages: bool = True) -> dict:
+def track_independent(path: Path, hand_budget: str | None = None, stages: bool = True,
+                      prefetch: bool = False) -> dict:
     """Track one independent-world session with the default configuration (``init="given"``,
-    default hand shape, no class given): CPU frames/s, stages, joint errors (mm, per frame)."""
+    default hand shape, no class given): CPU frames/s, stages, joint errors (mm, per frame).
+
+    ``prefetch``: decode the next frame on a second thread (``track_session(prefetch=True)``,
+    the tracker's default; where the checkout has it). The CPU-time passes run without it: the
+    process's CPU time of a stage would otherwise include the other thread's decoding."""
     import dataclasses
+    import inspect
 
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
-    from tracking.track import TrackConfig
+    from tracking.track import TrackConfig, track_session
 
     bt = _load_bt()
     s = open_session(path)
@@ -269,22 +287,29 @@ def track_independent(path: Path, hand_budget: str | None = None, stages: bool =
         cfg = dataclasses.replace(cfg, work_width_px=WORK_WIDTH_PX)
     if hand_budget is not None:
         cfg = dataclasses.replace(cfg, hand=_hand_config(hand_budget))
-    tr, acc, snap, stamps = _timed_track(s, cfg, gt["hand"][0], stages)
+    kw = {"prefetch": prefetch} if "prefetch" in inspect.signature(track_session).parameters else {}
+    tr, acc, snap, stamps, walls = _timed_track(s, cfg, gt["hand"][0], stages, **kw)
     n = len(tr)
     ev = bt.evaluate(tr.hand, tr.T_table_object, tr.obj_class, gt, float("nan"), hand_scale=tr.hand_scale)
-    return {"cpu_s": stamps[-1] - stamps[0], "frames": n, "timed_frames": n - 1,
+    return {"cpu_s": stamps[-1] - stamps[0], "wall_s": walls[-1] - walls[0], "frames": n, "timed_frames": n - 1,
             "stages_cpu_s": {k: acc[k] - snap.get(k, 0.0) for k in acc},
             "errors_mm": [float(e) for e in ev["joint"]], "lost_frames": int(ev["lost"].sum()),
             "obj_pos_mean_mm": float(ev["obj_pos"].mean()), "obj_class": str(tr.obj_class),
-            "obj_class_true": str(gt["obj_class"])}
+            "obj_class_true": str(gt["obj_class"]), "prefetch": bool(kw.get("prefetch", False))}
 
 
 def independent_runs(paths: dict[str, list[Path]], hand_budget: str | None = None, stages: bool = True) -> dict:
     """Per resolution: the sessions of :func:`track_independent` summed (see the module docstring)."""
     out: dict = {}
     for key, sess in paths.items():
+        load0 = os.getloadavg()[0]
         rs = [track_independent(p, hand_budget, stages) for p in sess]
+        load1 = os.getloadavg()[0]
+        # the wall-clock pass: the tracker's default (next frame decoded on a second thread)
+        rw = [track_independent(p, hand_budget, False, prefetch=True) for p in sess] if stages else []
+        load2 = os.getloadavg()[0]
         cpu = sum(r["cpu_s"] for r in rs)
+        wall = sum(r["wall_s"] for r in rs)
         nfr = sum(r["timed_frames"] for r in rs)
         st: dict[str, float] = defaultdict(float)
         for r in rs:
@@ -297,6 +322,14 @@ def independent_runs(paths: dict[str, list[Path]], hand_budget: str | None = Non
         one_off = sum(st.get(k, 0.0) for k in _ONE_OFF)
         out[key] = {"fps_cpu": round(nfr / max(cpu, 1e-9), 2), "ms_per_frame_cpu": round(1e3 * cpu / max(nfr, 1), 2),
                     "fps_cpu_steady": round(nfr / max(cpu - one_off, 1e-9), 2),
+                    "fps_wall_one_thread": round(nfr / max(wall, 1e-9), 2),
+                    **({"fps_wall": round(nfr / max(sum(r["wall_s"] for r in rw), 1e-9), 2),
+                        "fps_cpu_prefetch": round(nfr / max(sum(r["cpu_s"] for r in rw), 1e-9), 2),
+                        "prefetch": all(r["prefetch"] for r in rw),
+                        "same_errors_prefetch": all(np.array_equal(a["errors_mm"], b["errors_mm"], equal_nan=True)
+                                                    for a, b in zip(rs, rw, strict=True))}
+                       if rw else {}),
+                    "load_1min": [round(load0, 2), round(load1, 2), round(load2, 2)],
                     "one_off_cpu_s": round(one_off, 2),
                     "frames": int(sum(r["frames"] for r in rs)), "sessions": [p.name for p in sess],
                     "joint_mean_mm": round(float(e.mean()), 2), "joint_p95_mm": round(float(np.percentile(e, 95)), 2),

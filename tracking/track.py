@@ -77,6 +77,7 @@ import numpy as np
 
 from perception.atomic import atomic_save_npz
 from perception.geometry import register_depth_to_color
+from perception.io.prefetch import prefetching
 from perception.objects import ObjectCandidateConfig, object_candidates, table_support_hull
 from perception.se3 import invert, transform_points
 from perception.segmentation import (
@@ -1463,6 +1464,7 @@ def track_session(
     hand_shape: HandShape | None = None,
     work_dir: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
+    prefetch: bool = True,
 ) -> Track:
     """Track hand and object through a calibrated session.
 
@@ -1480,6 +1482,10 @@ def track_session(
         a session without a folder disables resuming).
     progress : callable(done, total), optional
         Called after every frame.
+    prefetch : bool
+        Decode the next frame on a background thread while this one is tracked
+        (:func:`perception.io.prefetch.prefetching`; the same frames, so the same track: on two
+        cores the decode leaves the frame's critical path). False reads each frame when needed.
 
     Returns
     -------
@@ -1499,6 +1505,14 @@ def track_session(
     n = len(session) if cfg.max_frames is None else min(len(session), int(cfg.max_frames))
     if n == 0:
         raise ValueError(f"track_session: session {session.path} has no frames")
+    with prefetching(session, enabled=prefetch, n_frames=n) as read_ahead:
+        return _track_frames(read_ahead, cfg, n, initial_hand, hand_shape, work_dir, progress)
+
+
+def _track_frames(session: Session, cfg: TrackConfig, n: int, initial_hand: np.ndarray | None,
+                  hand_shape: HandShape | None, work_dir: str | Path | None,
+                  progress: Callable[[int, int], None] | None) -> Track:
+    """:func:`track_session` after its checks: the first ``n`` frames of ``session``."""
     scale_base = 1.0   # scale of the tracker's base shape relative to the default (Track.hand_scale)
     if hand_shape is None and cfg.hand_length_m is not None:
         from tracking.hand_tracker import hand_length_m, shape_for_hand_length
