@@ -51,8 +51,6 @@ class FramePrefetcher:
     """
 
     def __init__(self, loader: Callable[[int], Frame], n_frames: int) -> None:
-        if isinstance(loader, FramePrefetcher):
-            loader = loader._loader      # one prefetcher is enough
         self._loader = loader
         self._n = int(n_frames)
         self._pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="hoi-prefetch")
