@@ -9,8 +9,9 @@ On rendered sessions of the independent world (``hoi.synth.world``, rendered by
 ``benchmarks/tracking.py``), each session's first frame is tracked with the default
 ``TrackConfig(init="auto")`` (the start on the moving hand, the detection, the automatic
 initialisation), and the hand tracker's first automatic initialisation is captured: its
-observation and the pose it found. On that same observation the hand objective
-(:class:`tracking.objective.HandObjective`, no temporal prior) scores the found pose, the rendered
+observation and the pose it found. On that same observation the objective that initialisation
+searched with (:class:`tracking.objective.HandObjective` under
+:func:`tracking.hand_tracker.init_objective_config`, no temporal prior) scores the found pose, the rendered
 hand's true parameters (the renderer's own, with the tracker's default hand shape) and the best
 pose near the truth: a PSO (64 particles x 40 generations, seeded) started at the true parameters
 with the tracker's initial spread. Joint errors are the model's keypoints against the rendered
@@ -25,7 +26,9 @@ keypoints (mm, the first frame). Each session is then one of:
 - ``objective``: wrong at the hand's place, the best pose near the truth stays within 50 mm but
   scores no better (the objective prefers the wrong pose).
 
-The peer is the truth itself on the same observation. The last line printed is the results JSON.
+The peer is the truth itself on the same observation. ``--plot SESSION PNG`` draws that
+session's start (the observation, the found pose, the truth). The last line printed is the
+results JSON.
 """
 
 from __future__ import annotations
@@ -85,13 +88,14 @@ def classify(joints_found_mm: float, palm_found_mm: float, joints_near_truth_mm:
     return "search" if e_near_truth < e_found else "objective"
 
 
-def session_start(path: Path, seed: int = 0) -> dict | None:
+def session_start(path: Path, seed: int = 0, plot: Path | None = None) -> dict | None:
     """The first automatic initialisation of one session scored as in the module docstring;
-    None when the tracker never initialised on the first frame (no hand detected)."""
+    None when the tracker never initialised on the first frame (no hand detected). ``plot``: also
+    draw the observation and the poses into that PNG (:func:`plot_start`)."""
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
     from tracking.hand_model import JOINT_LIMITS, clamp_to_limits, keypoints
-    from tracking.hand_tracker import _project
+    from tracking.hand_tracker import _project, init_objective_config
     from tracking.objective import HandObjective
     from tracking.pso import PSOConfig, pso_minimise
     from tracking.track import TrackConfig, track_session
@@ -105,7 +109,7 @@ def session_start(path: Path, seed: int = 0) -> dict | None:
         track_session(s, TrackConfig(init="auto", max_frames=1), work_dir=td, prefetch=False)
     if "obs" not in cap:
         return None
-    f = HandObjective(cap["obs"], cap["shape"], cap["config"].objective)
+    f = HandObjective(cap["obs"], cap["shape"], init_objective_config(cap["config"]))
     x_true = clamp_to_limits(np.asarray(gt["hand"][0], float))
     near = pso_minimise(f, x_true, cap["config"].spread(1.0), PSOConfig(n_particles=64, n_generations=40),
                         np.random.default_rng(seed), lower=JOINT_LIMITS[:, 0], upper=JOINT_LIMITS[:, 1],
@@ -119,7 +123,52 @@ def session_start(path: Path, seed: int = 0) -> dict | None:
            "e_found": float(e[0]), "e_true_params": float(e[1]), "e_near_truth": float(e[2])}
     row["category"] = classify(row["joints_found_mm"], row["palm_found_mm"], row["joints_near_truth_mm"],
                                row["e_found"], row["e_near_truth"])
+    if plot is not None:
+        plot_start(plot, cap["obs"], f, X, joints, e, f"{Path(path).name}: {row['category']}")
     return row
+
+
+def plot_start(out: Path, obs, f, X: np.ndarray, joints_mm: np.ndarray, e: np.ndarray,  # noqa: ANN001
+               title: str) -> None:
+    """One PNG: the observation the start saw (depth, skin mask, depth foreground of
+    :func:`tracking.objective.depth_foreground`) and, for the found pose, the true parameters and
+    the best pose near the truth, the rendered silhouette over the skin mask (red: skin only,
+    green: rendered only, yellow: both) with its joint error and objective."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tracking.objective import depth_foreground, render_spheres, sphere_centres
+
+    R = render_spheres(sphere_centres(X, f.shape), f.shape.sphere_radii(), obs.intrinsics, obs.T_camera_table)
+    fg = depth_foreground(obs, f.config.depth_silhouette_min_gap_m)
+    fig, ax = plt.subplots(2, 3, figsize=(10.5, 7.8))
+    ax[0, 0].imshow(np.where(np.isfinite(obs.depth_m), obs.depth_m, np.nan), cmap="viridis")
+    ax[0, 0].set_title("observed depth (white: invalid)")
+    ax[0, 1].imshow(obs.skin, cmap="gray")
+    ax[0, 1].set_title("skin mask")
+    ax[0, 2].imshow(fg & ~obs.skin, cmap="gray")
+    ax[0, 2].set_title("off the table, not skin")
+    for k, name in enumerate(("found", "true parameters", "best near the truth")):
+        rm = R[k] < obs.occluder_m
+        img = np.zeros(obs.skin.shape + (3,))
+        img[..., 0] = obs.skin
+        img[..., 1] = rm
+        ax[1, k].imshow(img)
+        ax[1, k].set_title(f"{name}\n{joints_mm[k]:.0f} mm off, objective {e[k]:.3f}", fontsize=9)
+    for a in ax.ravel():
+        a.set_xticks([])
+        a.set_yticks([])
+    for a in ax[0]:
+        a.title.set_fontsize(9)
+    fig.suptitle(title + " (red: skin only, green: rendered only, yellow: both)", fontsize=10)
+    fig.tight_layout(h_pad=2.5)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    tmp.replace(out)
 
 
 def summarise(rows: dict[str, dict | None]) -> dict:
@@ -142,12 +191,15 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_render_args(ap)
+    ap.add_argument("--plot", nargs=2, action="append", default=[], metavar=("SESSION", "PNG"),
+                    help="draw SESSION's start (observation, found pose, truth) into PNG; repeatable")
     args = ap.parse_args(argv)
     check_render_args(ap, args)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     rows: dict[str, dict | None] = {}
+    plots = {name: Path(png) for name, png in args.plot}
     for name, path in rendered_sessions(args):
-        rows[name] = r = session_start(path)
+        rows[name] = r = session_start(path, plot=plots.get(name))
         log.warning("%s: %s", name, "not initialised" if r is None else
                     f"{r['category']}: found {r['joints_found_mm']:.0f} mm (objective {r['e_found']:.3f}), "
                     f"near the truth {r['joints_near_truth_mm']:.0f} mm ({r['e_near_truth']:.3f}), "

@@ -38,3 +38,30 @@ def test_the_capture_restores_the_trackers_method() -> None:
         assert cap == {}
     assert HandTracker.auto_initialise is real
     assert np.isfinite(mod.RIGHT_MM)
+
+
+def test_the_start_picture_is_written_whole(tmp_path) -> None:  # noqa: ANN001
+    import benchmarks.start_objective as mod
+    from perception.se3 import invert
+    from perception.types import CameraIntrinsics
+    from tracking.hand_model import neutral_pose
+    from tracking.objective import HandObjective, make_observation
+    from tracking.render import LABEL_HAND, render_depth
+
+    K = CameraIntrinsics(300.0, 300.0, 159.5, 119.5, 320, 240)
+    a = np.deg2rad(150.0)
+    T = np.eye(4)
+    T[:3, :3] = [[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]]
+    T[:3, 3] = (0.0, 0.3, 0.5)
+    T_ct = invert(T)
+    x = neutral_pose((0.0, 0.02, 0.06), (1.0, 0.0, 0.0, 0.0))
+    d, lab = render_depth(K, T_ct, hand_params=x, table=True)
+    obs = make_observation(d.astype(np.float32), lab == LABEL_HAND, K, T_ct)
+    assert obs is not None
+    f = HandObjective(obs)
+    X = np.stack([x, x, x])
+    X[0, 0] += 0.03
+    out = tmp_path / "fig" / "start.png"
+    mod.plot_start(out, obs, f, X, np.array([30.0, 0.0, 0.0]), f(X), "test")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in out.parent.iterdir()] == ["start.png"]

@@ -254,3 +254,62 @@ def test_object_point_cap_is_even_and_bounded() -> None:
     assert _at_most(pts, None) is pts and _at_most(pts[:10], 1000).shape == (10, 3)
     with pytest.raises(ValueError, match="object_max_points"):
         TrackConfig(object_max_points=5)
+
+
+def test_depth_confirmed_silhouette_equals_brute_force_and_credits_only_agreeing_depth() -> None:
+    params = _hand()
+    cfg0 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.0)
+    cfg1 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.015)
+    obs_full, _, _ = _obs(params, cfg0)
+    # the skin test misses the fingers: keep only the half of the mask nearest the wrist
+    T_ct = invert(_T_table_camera())
+    d, lab = render_depth(K, T_ct, hand_params=params, table=True)
+    from tracking.render import LABEL_HAND
+
+    m = lab == LABEL_HAND
+    vs = np.nonzero(m)[0]
+    cut = m & (np.arange(m.shape[0])[:, None] > np.median(vs))
+    obs = make_observation(d.astype(np.float32), cut, K, T_ct, cfg0, roi=obs_full.roi)
+    assert obs is not None and 0.2 * m.sum() < cut.sum() < 0.8 * m.sum()
+    near = params.copy()
+    near[2] -= 0.04                      # 4 cm towards the table, into it: depths disagree
+    X = np.stack([params, near])
+    t0 = HandObjective(obs, config=cfg0).terms(X)
+    t1 = HandObjective(obs, config=cfg1).terms(X)
+    # brute force from the rendered images
+    shape = HandShape.default()
+    R = O.render_spheres(O.sphere_centres(X, shape), shape.sphere_radii(), obs.intrinsics, obs.T_camera_table)
+    occ, od, sk = obs.occluder_m, obs.depth_m.astype(np.float64), obs.skin
+    fg = np.isfinite(od) & (occ - od > cfg1.depth_silhouette_min_gap_m)
+    for k in range(2):
+        rm = R[k] < occ
+        with np.errstate(invalid="ignore"):
+            credit = rm & ~sk & fg & (np.abs(od - R[k]) < 0.015)
+        inter = (rm & sk).sum() + credit.sum()
+        union = (rm | sk).sum()
+        assert t1["dice"][k] == pytest.approx(2 * inter / (inter + union + 1e-6), rel=1e-9)
+        assert t0["dice"][k] == pytest.approx(2 * (rm & sk).sum() / ((rm & sk).sum() + union + 1e-6), rel=1e-9)
+    # measured: true pose 0.35 -> 0.01, 4 cm off 0.84 -> 0.82
+    # the true pose's fingers, seen in depth but not in the mask, are credited; the pose whose
+    # depths disagree is not
+    assert t1["silhouette"][0] < 0.5 * t0["silhouette"][0], (t0["silhouette"], t1["silhouette"])
+    assert t1["silhouette"][1] > t1["silhouette"][0] + 0.2
+    assert t1["silhouette"][1] == pytest.approx(t0["silhouette"][1], abs=0.05)
+
+
+def test_initialisation_searches_with_the_depth_confirmed_silhouette_but_reports_the_tracking_fit() -> None:
+    from tracking.hand_tracker import init_objective_config
+
+    cfg = HandTrackerConfig(init_pso=PSOConfig(n_particles=16, n_generations=4), init_depth_silhouette_tol_m=0.015)
+    assert init_objective_config(cfg).depth_silhouette_tol_m == 0.015
+    assert cfg.objective.depth_silhouette_tol_m == 0.0          # tracking itself: the skin mask alone
+    off = HandTrackerConfig(init_depth_silhouette_tol_m=0.0)
+    assert init_objective_config(off) is off.objective
+    with pytest.raises(ValueError, match="init_depth_silhouette_tol_m"):
+        HandTrackerConfig(init_depth_silhouette_tol_m=-0.01)
+    obs, _, _ = _obs(_hand(), HandObjectiveConfig())
+    t = HandTracker(config=cfg)
+    step = t.auto_initialise(obs)
+    plain = HandObjective(obs, t.shape, cfg.objective)
+    assert step.objective == pytest.approx(float(plain(step.params[None])[0]), rel=1e-12)
+    assert step.confidence == pytest.approx(t._confidence(plain, step.params), rel=1e-12)

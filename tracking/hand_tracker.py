@@ -37,7 +37,7 @@ at each candidate scale), and the tracker continues with the scaled model. A kno
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -119,6 +119,16 @@ class HandTrackerConfig:
         wrist to middle fingertip against the default 185 mm).
     calibrate_pso : PSOConfig
         Per frame and candidate scale, the budget of the pose refinement in the calibration.
+    init_depth_silhouette_tol_m : float
+        The automatic (re-)initialisation searches with ``objective`` widened by the
+        depth-confirmed silhouette (``HandObjectiveConfig.depth_silhouette_tol_m`` set to this):
+        without a previous pose, a skin mask that misses the fingers (shadowed, or the colour of
+        the table) otherwise makes a fist inside the mask fit better than the open hand the depth
+        camera sees. Its confidence, and the check of a re-initialisation against the tracked
+        pose, use ``objective`` itself, as tracking does. 0 (the default): the initialisation
+        searches with ``objective`` too. Opt-in, not the default: on fresh seeds (session 16,
+        R17, 15 mm) it put more frames of automatic starts within 50 mm but did not make more
+        sessions better than worse (README, "Tracking").
     """
 
     pso: PSOConfig = field(default_factory=PSOConfig)
@@ -143,6 +153,7 @@ class HandTrackerConfig:
     calibrate_frames: int = 5
     calibrate_scale_range: tuple[float, float] = (0.8, 1.25)
     calibrate_pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=16, n_generations=6))
+    init_depth_silhouette_tol_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("spread_position_m", "spread_quaternion", "spread_angle_rad"):
@@ -156,6 +167,9 @@ class HandTrackerConfig:
             raise ValueError(f"HandTrackerConfig: expected lost_relative in [0, 1], reference_rate in (0, 1] and "
                              f"replace_margin >= 0, got {self.lost_relative}, {self.reference_rate}, "
                              f"{self.replace_margin}")
+        if not self.init_depth_silhouette_tol_m >= 0:
+            raise ValueError(f"HandTrackerConfig.init_depth_silhouette_tol_m: expected >= 0, got "
+                             f"{self.init_depth_silhouette_tol_m}")
         lo, hi = self.calibrate_scale_range
         if self.calibrate_frames < 0 or not 0.5 <= lo < 1.0 < hi <= 2.0:
             raise ValueError(f"HandTrackerConfig: expected calibrate_frames >= 0 and calibrate_scale_range "
@@ -182,6 +196,14 @@ class HandStep:
     reason: str = ""
     objective: float = float("nan")
     n_evaluations: int = 0
+
+
+def init_objective_config(config: HandTrackerConfig) -> HandObjectiveConfig:
+    """The objective the automatic (re-)initialisation searches with: ``config.objective`` with
+    the depth-confirmed silhouette of ``config.init_depth_silhouette_tol_m`` (unchanged when 0)."""
+    if config.init_depth_silhouette_tol_m <= 0:
+        return config.objective
+    return replace(config.objective, depth_silhouette_tol_m=config.init_depth_silhouette_tol_m)
 
 
 def hand_length_m(shape: HandShape) -> float:
@@ -540,7 +562,7 @@ class HandTracker:
         if extra_seeds is not None:
             grid = np.vstack([np.atleast_2d(extra_seeds), grid])
         grid = self._facing_arm(grid)
-        f = HandObjective(obs, self.shape, cfg.objective)
+        f = HandObjective(obs, self.shape, self.init_objective_config)
         e = f(grid)
         order = np.argsort(e)
         best = grid[order[0]]
@@ -553,11 +575,19 @@ class HandTracker:
         self.n_low = 0
         self._blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
         self._T_obj = obs.T_table_object
+        if self.init_objective_config != cfg.objective:
+            f = HandObjective(obs, self.shape, cfg.objective)
+            fx = float(f(x[None])[0])
         conf = self._confidence(f, x)
         if self.conf_ref is None:
             self._update_reference(conf)
         return HandStep(x.copy(), conf, "ok", "automatic initialisation", fx,
                         len(grid) + res.n_evaluations + 2)
+
+    @property
+    def init_objective_config(self) -> HandObjectiveConfig:
+        """The objective of the automatic (re-)initialisation's search (:func:`init_objective_config`)."""
+        return init_objective_config(self.config)
 
     def _facing_arm(self, grid: np.ndarray, min_cos: float = 0.3) -> np.ndarray:
         """The seeds of ``grid`` (N, 27) whose wrist points towards the forearm.

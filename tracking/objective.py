@@ -14,6 +14,10 @@ region of interest (ROI, rendered at low resolution):
   visible (in front of the tracked object, which is rendered as an occluder), ``r_d`` the rendered
   depth of hand, object and table together, ``U = o_s \\vee r_m``; invalid depths count as ``d_M``.
   The depth term is divided by ``d_M`` so both image terms are in [0, 1].
+- Depth-confirmed silhouette (``HandObjectiveConfig.depth_silhouette_tol_m``): in the Dice
+  term's intersection, ``o_s`` is widened, per hypothesis, by the rendered pixels whose observed
+  surface stands off the table and object and agrees with the rendered depth within a tolerance
+  (the fingers a skin colour test misses but the depth camera sees).
 - ``P_obj``: sum over hand spheres of their penetration depth into the object (per cm) beyond a
   small tolerance, plus the same for the table plane ``z = 0``; the object's signed distance
   comes from a cached voxel grid (:class:`ObjectSDF`).
@@ -84,6 +88,16 @@ class HandObjectiveConfig:
         misses the hand's rim by a pixel or two (overexposed skin, a blocky working-resolution
         mask) costs little while a finger rendered far from any skin costs in full. 0: the plain
         Dice term.
+    depth_silhouette_tol_m : float
+        Depth-confirmed silhouette: a rendered pixel outside the observed skin counts as a full
+        intersection pixel when the observed surface there stands off the table and object (by
+        ``depth_silhouette_min_gap_m``, :func:`depth_foreground`) and the rendered depth agrees
+        with it within this tolerance (m), so fingers the skin colour test missed (thin, shadowed
+        or overexposed, the colour of a wooden table) still hold the hand model where the depth
+        camera sees them. 0: off (the skin mask alone decides the silhouette).
+    depth_silhouette_min_gap_m : float
+        How far (m, along the camera's z) an observed surface must stand in front of the table or
+        object to count as foreground for ``depth_silhouette_tol_m``.
     fast : bool
         Compute the table and object penetration terms in one compiled kernel; False: the NumPy
         reference (the same values to rounding), kept for tests.
@@ -103,13 +117,16 @@ class HandObjectiveConfig:
     roi_margin: float = 0.25
     min_skin_px: int = 60
     silhouette_soft_px: float = 0.0
+    depth_silhouette_tol_m: float = 0.0
+    depth_silhouette_min_gap_m: float = 0.005
     fast: bool = True
 
     def __post_init__(self) -> None:
         if not self.clamp_m > 0:
             raise ValueError(f"HandObjectiveConfig.clamp_m: expected > 0, got {self.clamp_m}")
         for name in ("silhouette_weight", "penetration_weight", "penetration_tolerance_m",
-                     "collision_weight", "temporal_weight", "roi_margin", "silhouette_soft_px"):
+                     "collision_weight", "temporal_weight", "roi_margin", "silhouette_soft_px",
+                     "depth_silhouette_tol_m", "depth_silhouette_min_gap_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"HandObjectiveConfig.{name}: expected >= 0, got {getattr(self, name)}")
         if int(self.roi_step) < 0 or int(self.roi_target_px) < 4:
@@ -199,11 +216,14 @@ def _render_batch(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float, 
 
 def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float, px: float, py: float,
                  obs_depth: np.ndarray, obs_skin: np.ndarray, occluder: np.ndarray,
-                 clamp: float, soft_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 clamp: float, soft_w: np.ndarray, fg: np.ndarray,
+                 fg_tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per hypothesis: (sum of clamped depth differences over U, |o_s & r_m|, |o_s | r_m|).
 
     A rendered pixel outside the observed skin adds ``soft_w`` (h, w) to the intersection (zeros:
-    the plain Dice; see ``HandObjectiveConfig.silhouette_soft_px``)."""
+    the plain Dice; see ``HandObjectiveConfig.silhouette_soft_px``), or 1 where ``fg`` (h, w) marks
+    the observed surface as standing off the table and object and the rendered depth agrees with
+    the observed one within ``fg_tol`` (m; 0: never; ``HandObjectiveConfig.depth_silhouette_tol_m``)."""
     n, s = centres.shape[0], centres.shape[1]
     h, w = obs_depth.shape
     dsum = np.zeros(n)
@@ -224,10 +244,15 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
                 os_ = obs_skin[i, j]
                 if rm or os_:
                     nu += 1.0
-                    if rm:
-                        ni += 1.0 if os_ else soft_w[i, j]
-                    rd = hz if rm else oc
                     od = obs_depth[i, j]
+                    if rm:
+                        if os_:
+                            ni += 1.0
+                        elif fg[i, j] and abs(od - hz) < fg_tol:
+                            ni += 1.0
+                        else:
+                            ni += soft_w[i, j]
+                    rd = hz if rm else oc
                     if np.isfinite(rd) and np.isfinite(od):
                         d = abs(od - rd)
                         ds += d if d < clamp else clamp
@@ -750,6 +775,19 @@ def soft_silhouette_weights(skin: np.ndarray, soft_px: float) -> np.ndarray:
     return np.where(m, 0.0, np.clip(1.0 - t / float(soft_px), 0.0, 1.0))
 
 
+def depth_foreground(observation: HandObservation, min_gap_m: float) -> np.ndarray:
+    """Low-resolution pixels whose observed surface stands off the table and the tracked object, bool (h, w).
+
+    A pixel is foreground when its observed depth is valid and at least ``min_gap_m`` nearer the
+    camera (z, metres) than the occluder (table plane and tracked object) along its ray; where no
+    occluder lies behind it (``inf``), any valid depth is foreground.
+    """
+    d = np.asarray(observation.depth_m, np.float64)
+    occ = np.asarray(observation.occluder_m, np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(d) & (d > 0) & (occ - d > float(min_gap_m))
+
+
 # adjacent finger pairs (index-middle, middle-ring, ring-little): abduction in a common
 # "towards the thumb" direction must not increase from index to little
 _ABD_IDX = np.array([12, 16, 20, 24])
@@ -785,6 +823,7 @@ class HandObjective:
         self._radii = np.ascontiguousarray(self.shape.sphere_radii(), dtype=np.float64)
         self.n_evaluations = 0
         self._soft_w = soft_silhouette_weights(observation.skin, c.silhouette_soft_px)
+        self._fg = depth_foreground(observation, c.depth_silhouette_min_gap_m)
 
     def terms(self, params: np.ndarray) -> dict[str, np.ndarray]:
         """All terms per hypothesis (unweighted): ``depth`` in [0, 1], ``silhouette`` (1 - dice),
@@ -801,7 +840,7 @@ class HandObjective:
         kernel = _score_batch_parallel if _WORKERS > 1 else _score_batch
         dsum, inter, union = kernel(
             np.ascontiguousarray(cam), radii, K.fx, K.fy, K.cx, K.cy, obs.depth_m, obs.skin, obs.occluder_m,
-            float(c.clamp_m), self._soft_w)
+            float(c.clamp_m), self._soft_w, self._fg, float(c.depth_silhouette_tol_m))
         depth = dsum / (c.clamp_m * (union + 1e-6))
         dice = 2.0 * inter / (inter + union + 1e-6)
         # penetration (cm): object and table
