@@ -139,6 +139,7 @@ def plot_start(out: Path, obs, f, X: np.ndarray, joints_mm: np.ndarray, e: np.nd
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from perception.atomic import atomic_write
     from tracking.objective import depth_foreground, render_spheres, sphere_centres
 
     R = render_spheres(sphere_centres(X, f.shape), f.shape.sphere_radii(), obs.intrinsics, obs.T_camera_table)
@@ -164,11 +165,8 @@ def plot_start(out: Path, obs, f, X: np.ndarray, joints_mm: np.ndarray, e: np.nd
         a.title.set_fontsize(9)
     fig.suptitle(title + " (red: skin only, green: rendered only, yellow: both)", fontsize=10)
     fig.tight_layout(h_pad=2.5)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=80)
+    atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=80, format="png"))
     plt.close(fig)
-    tmp.replace(out)
 
 
 def summarise(rows: dict[str, dict | None]) -> dict:

@@ -256,12 +256,10 @@ def test_object_point_cap_is_even_and_bounded() -> None:
         TrackConfig(object_max_points=5)
 
 
-def test_depth_confirmed_silhouette_equals_brute_force_and_credits_only_agreeing_depth() -> None:
-    params = _hand()
-    cfg0 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.0)
-    cfg1 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.015)
-    obs_full, _, _ = _obs(params, cfg0)
-    # the skin test misses the fingers: keep only the half of the mask nearest the wrist
+def _obs_half_mask(params: np.ndarray, cfg: HandObjectiveConfig):
+    """The observation of ``params`` whose skin mask keeps only one half of the hand (rows below
+    the median): a skin test that misses the fingers; the ROI of the full mask."""
+    obs_full, _, _ = _obs(params, cfg)
     T_ct = invert(_T_table_camera())
     d, lab = render_depth(K, T_ct, hand_params=params, table=True)
     from tracking.render import LABEL_HAND
@@ -269,8 +267,16 @@ def test_depth_confirmed_silhouette_equals_brute_force_and_credits_only_agreeing
     m = lab == LABEL_HAND
     vs = np.nonzero(m)[0]
     cut = m & (np.arange(m.shape[0])[:, None] > np.median(vs))
-    obs = make_observation(d.astype(np.float32), cut, K, T_ct, cfg0, roi=obs_full.roi)
+    obs = make_observation(d.astype(np.float32), cut, K, T_ct, cfg, roi=obs_full.roi)
     assert obs is not None and 0.2 * m.sum() < cut.sum() < 0.8 * m.sum()
+    return obs
+
+
+def test_depth_confirmed_silhouette_equals_brute_force_and_credits_only_agreeing_depth() -> None:
+    params = _hand()
+    cfg0 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.0)
+    cfg1 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.015)
+    obs = _obs_half_mask(params, cfg0)
     near = params.copy()
     near[2] -= 0.04                      # 4 cm towards the table, into it: depths disagree
     X = np.stack([params, near])
@@ -307,9 +313,11 @@ def test_initialisation_searches_with_the_depth_confirmed_silhouette_but_reports
     assert init_objective_config(off) is off.objective
     with pytest.raises(ValueError, match="init_depth_silhouette_tol_m"):
         HandTrackerConfig(init_depth_silhouette_tol_m=-0.01)
-    obs, _, _ = _obs(_hand(), HandObjectiveConfig())
+    obs = _obs_half_mask(_hand(), HandObjectiveConfig())     # the two objectives differ here
     t = HandTracker(config=cfg)
     step = t.auto_initialise(obs)
     plain = HandObjective(obs, t.shape, cfg.objective)
+    searched = HandObjective(obs, t.shape, init_objective_config(cfg))
+    assert float(searched(step.params[None])[0]) < float(plain(step.params[None])[0]) - 1e-3
     assert step.objective == pytest.approx(float(plain(step.params[None])[0]), rel=1e-12)
     assert step.confidence == pytest.approx(t._confidence(plain, step.params), rel=1e-12)

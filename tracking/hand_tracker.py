@@ -562,7 +562,8 @@ class HandTracker:
         if extra_seeds is not None:
             grid = np.vstack([np.atleast_2d(extra_seeds), grid])
         grid = self._facing_arm(grid)
-        f = HandObjective(obs, self.shape, self.init_objective_config)
+        init_cfg = init_objective_config(cfg)
+        f = HandObjective(obs, self.shape, init_cfg)
         e = f(grid)
         order = np.argsort(e)
         best = grid[order[0]]
@@ -575,7 +576,7 @@ class HandTracker:
         self.n_low = 0
         self._blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
         self._T_obj = obs.T_table_object
-        if self.init_objective_config != cfg.objective:
+        if init_cfg is not cfg.objective:   # confidence and objective under the tracking objective
             f = HandObjective(obs, self.shape, cfg.objective)
             fx = float(f(x[None])[0])
         conf = self._confidence(f, x)
@@ -583,11 +584,6 @@ class HandTracker:
             self._update_reference(conf)
         return HandStep(x.copy(), conf, "ok", "automatic initialisation", fx,
                         len(grid) + res.n_evaluations + 2)
-
-    @property
-    def init_objective_config(self) -> HandObjectiveConfig:
-        """The objective of the automatic (re-)initialisation's search (:func:`init_objective_config`)."""
-        return init_objective_config(self.config)
 
     def _facing_arm(self, grid: np.ndarray, min_cos: float = 0.3) -> np.ndarray:
         """The seeds of ``grid`` (N, 27) whose wrist points towards the forearm.

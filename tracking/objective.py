@@ -223,7 +223,8 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
     A rendered pixel outside the observed skin adds ``soft_w`` (h, w) to the intersection (zeros:
     the plain Dice; see ``HandObjectiveConfig.silhouette_soft_px``), or 1 where ``fg`` (h, w) marks
     the observed surface as standing off the table and object and the rendered depth agrees with
-    the observed one within ``fg_tol`` (m; 0: never; ``HandObjectiveConfig.depth_silhouette_tol_m``)."""
+    the observed one within ``fg_tol`` (m; 0: never, and ``fg`` is not read, so any array will do;
+    ``HandObjectiveConfig.depth_silhouette_tol_m``)."""
     n, s = centres.shape[0], centres.shape[1]
     h, w = obs_depth.shape
     dsum = np.zeros(n)
@@ -248,7 +249,7 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
                     if rm:
                         if os_:
                             ni += 1.0
-                        elif fg[i, j] and abs(od - hz) < fg_tol:
+                        elif fg_tol > 0.0 and fg[i, j] and abs(od - hz) < fg_tol:
                             ni += 1.0
                         else:
                             ni += soft_w[i, j]
@@ -757,6 +758,7 @@ def object_sdf(obj: object) -> ObjectSDF:
 
 
 _NO_GRID = np.zeros((2, 2, 2))
+_NO_FOREGROUND = np.zeros((1, 1), dtype=bool)   # the kernel does not read it with the option off
 
 
 def soft_silhouette_weights(skin: np.ndarray, soft_px: float) -> np.ndarray:
@@ -823,7 +825,8 @@ class HandObjective:
         self._radii = np.ascontiguousarray(self.shape.sphere_radii(), dtype=np.float64)
         self.n_evaluations = 0
         self._soft_w = soft_silhouette_weights(observation.skin, c.silhouette_soft_px)
-        self._fg = depth_foreground(observation, c.depth_silhouette_min_gap_m)
+        self._fg = (depth_foreground(observation, c.depth_silhouette_min_gap_m) if c.depth_silhouette_tol_m > 0
+                    else _NO_FOREGROUND)
 
     def terms(self, params: np.ndarray) -> dict[str, np.ndarray]:
         """All terms per hypothesis (unweighted): ``depth`` in [0, 1], ``silhouette`` (1 - dice),
