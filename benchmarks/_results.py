@@ -2,7 +2,7 @@
 
 Every benchmark that the README quotes writes its JSON result through :func:`write_result`, which
 adds the git commit (and whether the tree had uncommitted changes), the date, the machine, the
-command line that produced it and, where the caller passes them, the random seeds, so that a
+versions of the numerical packages (:data:`RECORDED_PACKAGES`), the command line that produced it and, where the caller passes them, the random seeds, so that a
 figure in the README can be traced to the code and the invocation that produced it
 (``tests/test_readme_figures.py`` checks the README's figures against these files).
 """
@@ -42,9 +42,29 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+#: Distributions whose versions a result records (``provenance()["packages"]``): the numerical
+#: libraries a figure can move with (a fresh install drifts within pyproject's ranges).
+RECORDED_PACKAGES = ("numpy", "scipy", "numba", "torch", "opencv-python-headless", "open3d-cpu",
+                     "scikit-learn", "trimesh", "mujoco", "coacd", "coal", "roboticstoolbox-python",
+                     "spatialmath-python", "spatialgeometry", "hmmlearn")
+
+
+def package_versions(names: Sequence[str] = RECORDED_PACKAGES) -> dict[str, str]:
+    """Installed version of each distribution in ``names`` (``"absent"`` when not installed)."""
+    from importlib import metadata
+
+    out: dict[str, str] = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
 def provenance(*, command: Sequence[str] | None = None,
                seeds: Sequence[int] | None = None) -> dict[str, Any]:
-    """Commit, dirty flag, UTC date, machine, command line and seeds of this run.
+    """Commit, dirty flag, UTC date, machine, package versions, command line and seeds of this run.
 
     Parameters
     ----------
@@ -61,6 +81,7 @@ def provenance(*, command: Sequence[str] | None = None,
         "python": platform.python_version(),
         "machine": platform.machine(),
         "cpu_model": _cpu_model(),
+        "packages": package_versions(),
         "command": [str(a) for a in (sys.argv if command is None else command)],
     }
     if seeds is not None:

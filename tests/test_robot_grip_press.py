@@ -2,10 +2,11 @@
 ``PhysicsConfig.grip_force_rate_n_s`` instead of jumping to the grasp force (robot_transfer.physics).
 
 The two development-seed demonstrations replayed here are seed 6801, demos 54 and 56 of
-``benchmarks/retarget_physics.py --per-activity 10`` (DRINK): with the jump (passes 8-11), the
-0.6 kg bottle was thrown out of the pads as the force stepped from 15 to 60 N a pad
-(GRMID ``not_grasped``), and the 13 g cup's pads bounced during PUTBK, one sank 10 mm into its hull
-and dragged it on the release (RELSE ``not_released``). Demo 23 (TLUSE, the hammer met by one pad
+``benchmarks/retarget_physics.py --per-activity 10`` (DRINK): with the jump (passes 8-11, on the
+2026-12-24 install), the 0.6 kg bottle was thrown out of the pads as the force stepped from 15 to
+60 N a pad (GRMID ``not_grasped``), and the 13 g cup's pads bounced during PUTBK, one sank 10 mm
+into its hull and dragged it on the release (RELSE ``not_released``); which demonstrations the jump
+loses moves with sub-millimetre changes (see the drink test). Demo 23 (TLUSE, the hammer met by one pad
 first) shows why the press, once blocked, goes on rising through the close: a rise that stopped
 whenever the pad pushing the hammer along moved again slid it at 1 cm/s, and the other pad arrived
 after GRTUE was judged (``not_grasped``).
@@ -116,15 +117,27 @@ def _drink(obj: str, spec: DemoSpec, aps: list[str] = DRINK_APS, activity: str =
     return plan, mesh
 
 
-@pytest.mark.parametrize(("obj", "spec", "jump_fails"), [
-    ("bottle", BOTTLE_SPEC, ("GRMID", "not_grasped")),
-    ("cup", CUP_SPEC, ("RELSE", "not_released")),
-])
-def test_a_rising_press_holds_and_releases_what_the_jump_lost(obj, spec, jump_fails) -> None:
-    """The same plan: with the force jump the demonstration fails where it did at pass 11, with the
-    default rising force every AP succeeds, and the pressing fingers stay together (fewer unstable
-    steps). The bottle holds at 750, 1500 and 3000 N/s; the cup's outcome is sensitive to the rate
-    (it fails at 750 and 3000 N/s as with the jump): for it this pins the default's behaviour."""
+#: The bottle shifted 0.5 mm along x: where the jump loses it on the 2026-12-25 install.
+BOTTLE_SHIFTED_SPEC = replace(BOTTLE_SPEC, position_xy=(BOTTLE_SPEC.position_xy[0] + 5e-4,
+                                                        BOTTLE_SPEC.position_xy[1]))
+
+
+@pytest.mark.parametrize(("obj", "spec", "jump_bounces"), [
+    ("bottle", BOTTLE_SPEC, True), ("bottle", BOTTLE_SHIFTED_SPEC, True), ("cup", CUP_SPEC, False),
+], ids=["bottle", "bottle-shifted", "cup"])
+def test_a_rising_press_holds_and_releases_the_drink_demonstrations(obj, spec, jump_bounces) -> None:
+    """The same plan, with the default rising force and with the jump: with the rise every AP
+    succeeds and the pressing fingers bounce no more than with the jump; on the 0.6 kg bottle the
+    jump from 15 to 60 N a pad makes them bounce (7 and 109 unstable steps against 0 with the rise
+    on the 2026-12-25 install), so there the rise bounces less.
+
+    At pass 11 (2026-12-24 install) the jump lost both demonstrations (the bottle thrown out of the
+    pads at GRMID, the cup dragged on the release), and this test asserted those failures. On the
+    install of 2026-12-25 (MuJoCo 4.2.0, numpy 2.4.6, scipy 1.17.1, trimesh 5.2.5, coacd 1.0.14) the
+    jump holds both; the bottle moved 0.5 mm brings its GRMID failure back while the rise holds at
+    every offset tried (-0.5 to +0.5 mm). Whether the jump loses a given demonstration is chance
+    at the sub-millimetre level, so it is measured over many demonstrations
+    (``benchmarks/retarget_physics.py``), not pinned here."""
     from robot_transfer.physics import simulate
     from robot_transfer.physics_coacd import convex_parts
 
@@ -132,11 +145,11 @@ def test_a_rising_press_holds_and_releases_what_the_jump_lost(obj, spec, jump_fa
     parts = convex_parts(mesh, threshold=0.08, max_hulls=12)
     cfg = PhysicsConfig(strip_frames=0)
     jump = simulate(plan, mesh, replace(cfg, grip_force_rate_n_s=0.0), parts=parts, render=False)
-    first = next(o for o in jump.aps if not o.ok)
-    assert (first.label, first.reason_code) == jump_fails, first.reason
     rising = simulate(plan, mesh, cfg, parts=parts, render=False)
     assert rising.ok, [(o.label, o.reason) for o in rising.aps if not o.ok]
-    assert rising.grip_unstable_steps < jump.grip_unstable_steps
+    assert rising.grip_unstable_steps <= jump.grip_unstable_steps
+    if jump_bounces:
+        assert rising.grip_unstable_steps < jump.grip_unstable_steps
     assert np.isfinite(rising.object_trajectory).all()
 
 
