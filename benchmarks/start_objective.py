@@ -124,16 +124,23 @@ def session_start(path: Path, seed: int = 0, plot: Path | None = None) -> dict |
     row["category"] = classify(row["joints_found_mm"], row["palm_found_mm"], row["joints_near_truth_mm"],
                                row["e_found"], row["e_near_truth"])
     if plot is not None:
-        plot_start(plot, cap["obs"], f, X, joints, e, f"{Path(path).name}: {row['category']}")
+        plot_start(plot, cap["obs"], f, X, joints, e, f"{Path(path).name}: {row['category']}",
+                   frame=s[0], intrinsics=s.calibration.color if s.calibration else None,
+                   keypoints_table=kp[:2])
     return row
 
 
 def plot_start(out: Path, obs, f, X: np.ndarray, joints_mm: np.ndarray, e: np.ndarray,  # noqa: ANN001
-               title: str) -> None:
+               title: str, *, frame=None, intrinsics=None,  # noqa: ANN001
+               keypoints_table: np.ndarray | None = None) -> None:
     """One PNG: the observation the start saw (depth, skin mask, depth foreground of
     :func:`tracking.objective.depth_foreground`) and, for the found pose, the true parameters and
     the best pose near the truth, the rendered silhouette over the skin mask (red: skin only,
-    green: rendered only, yellow: both) with its joint error and objective."""
+    green: rendered only, yellow: both) with its joint error and objective. With ``frame`` (the
+    session's first :class:`perception.types.Frame`) and its colour ``intrinsics``: a fourth column
+    with the whole colour frame, the observation's region of interest (white box) and
+    ``keypoints_table`` (2, 21, 3; table frame, m) of the found pose (green) and the truth (red)
+    projected, which shows where the detector looked when the truth lies outside the region."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -144,7 +151,8 @@ def plot_start(out: Path, obs, f, X: np.ndarray, joints_mm: np.ndarray, e: np.nd
 
     R = render_spheres(sphere_centres(X, f.shape), f.shape.sphere_radii(), obs.intrinsics, obs.T_camera_table)
     fg = depth_foreground(obs, f.config.depth_silhouette_min_gap_m)
-    fig, ax = plt.subplots(2, 3, figsize=(10.5, 7.8))
+    full = frame is not None and intrinsics is not None
+    fig, ax = plt.subplots(2, 4 if full else 3, figsize=(14.0 if full else 10.5, 7.8))
     ax[0, 0].imshow(np.where(np.isfinite(obs.depth_m), obs.depth_m, np.nan), cmap="viridis")
     ax[0, 0].set_title("observed depth (white: invalid)")
     ax[0, 1].imshow(obs.skin, cmap="gray")
@@ -158,6 +166,19 @@ def plot_start(out: Path, obs, f, X: np.ndarray, joints_mm: np.ndarray, e: np.nd
         img[..., 1] = rm
         ax[1, k].imshow(img)
         ax[1, k].set_title(f"{name}\n{joints_mm[k]:.0f} mm off, objective {e[k]:.3f}", fontsize=9)
+    if full:
+        from perception.geometry import project_points
+
+        ax[0, 3].imshow(frame.color)
+        u0, v0, u1, v1 = obs.roi
+        ax[0, 3].add_patch(plt.Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec="white", lw=1.5))
+        ax[0, 3].set_title("first frame: region (white), found (green), truth (red)")
+        if keypoints_table is not None:
+            T = np.asarray(obs.T_camera_table, float)
+            for kp_t, col in zip(keypoints_table, ("lime", "red"), strict=True):
+                uv = project_points(kp_t @ T[:3, :3].T + T[:3, 3], intrinsics)
+                ax[0, 3].plot(uv[:, 0], uv[:, 1], ".", color=col, ms=3)
+        ax[1, 3].axis("off")
     for a in ax.ravel():
         a.set_xticks([])
         a.set_yticks([])

@@ -65,3 +65,13 @@ def test_the_start_picture_is_written_whole(tmp_path) -> None:  # noqa: ANN001
     mod.plot_start(out, obs, f, X, np.array([30.0, 0.0, 0.0]), f(X), "test")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in out.parent.iterdir()] == ["start.png"]
+    # with the first frame: a fourth column (the whole frame, the region, the projected poses)
+    from perception.types import Frame
+    from tracking.hand_model import keypoints
+
+    frame = Frame(index=0, timestamp_s=0.0, color=np.zeros((240, 320, 3), np.uint8), depth_m=d.astype(np.float32))
+    wide = tmp_path / "fig" / "start_full.png"
+    mod.plot_start(wide, obs, f, X, np.array([30.0, 0.0, 0.0]), f(X), "test", frame=frame, intrinsics=K,
+                   keypoints_table=keypoints(X[:2]))
+    width = lambda p: int.from_bytes(p.read_bytes()[16:20], "big")  # noqa: E731 - PNG IHDR width
+    assert width(wide) > width(out)
