@@ -156,7 +156,9 @@ def test_a_rising_press_holds_and_releases_the_drink_demonstrations(obj, spec, j
 def test_a_hammer_met_by_one_pad_is_grasped_within_the_grasp(monkeypatch) -> None:
     """Dev-seed 6801 demo 23: one pad meets the hammer first and pushes it to the other. With the
     press rising on once blocked every AP succeeds; with a rise that stops whenever the fingers
-    move again (``blocked`` ignored) the other pad arrives after GRTUE is judged."""
+    move again (``blocked`` ignored) the other pad arrives after GRTUE is judged. Unlike the force
+    jump's losses (the drink test), this outcome is not sub-millimetre chance: on the 2026-12-25
+    install it holds, both ways, with the hammer moved -0.5, -0.2, +0.2 and +0.5 mm."""
     from robot_transfer import physics as ph
     from robot_transfer.physics_coacd import convex_parts
 
