@@ -170,7 +170,10 @@ def plot_start(out: Path, obs, f, X: np.ndarray, joints_mm: np.ndarray, e: np.nd
         from perception.geometry import project_points
 
         ax[0, 3].imshow(frame.color)
-        u0, v0, u1, v1 = obs.roi
+        # the region is in working-resolution pixels: the observation's camera is the working
+        # camera's ``step``-reduced crop, so the working image is intrinsics.fx / (fx * step) smaller
+        k = intrinsics.fx / (obs.intrinsics.fx * obs.step)
+        u0, v0, u1, v1 = (k * np.asarray(obs.roi, float)).tolist()
         ax[0, 3].add_patch(plt.Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec="white", lw=1.5))
         ax[0, 3].set_title("first frame: region (white), found (green), truth (red)")
         if keypoints_table is not None:
