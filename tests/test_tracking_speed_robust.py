@@ -303,6 +303,50 @@ def test_depth_confirmed_silhouette_equals_brute_force_and_credits_only_agreeing
     assert t1["silhouette"][1] == pytest.approx(t0["silhouette"][1], abs=0.05)
 
 
+def test_thin_depth_gaps_under_the_hand_cost_half_the_clamp_and_large_ones_the_full_clamp() -> None:
+    """With the depth-confirmed silhouette on, an invalid observed depth under a rendered pixel
+    costs half the clamp in a thin gap (removed by a 3x3 opening of the invalid mask: a dropped
+    finger) and the full clamp in a large invalid region (background out of range); brute force
+    from the rendered image. Off, every invalid pixel costs the full clamp."""
+    import dataclasses
+
+    import cv2
+
+    params = _hand()
+    cfg0 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.0)
+    cfg1 = HandObjectiveConfig(roi_step=2, depth_silhouette_tol_m=0.015)
+    obs = _obs_half_mask(params, cfg0)
+    shape = HandShape.default()
+    R = O.render_spheres(O.sphere_centres(params[None], shape), shape.sphere_radii(), obs.intrinsics,
+                         obs.T_camera_table)[0]
+    rm = R < obs.occluder_m
+    vs, us = np.nonzero(rm)
+    d = obs.depth_m.copy()
+    vc, uc = int(np.median(vs)), int(np.median(us))
+    d[:, uc] = np.nan                               # a one-pixel column: a thin gap
+    d[vs.min(): vs.min() + 6, us.min(): us.min() + 6] = np.nan   # a 6x6 block: a large one
+    obs = dataclasses.replace(obs, depth_m=d)
+    codes = O.foreground_codes(obs, cfg1.depth_silhouette_min_gap_m)
+    inv = ~np.isfinite(d)
+    opened = cv2.morphologyEx(inv.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
+    assert np.array_equal(codes == 2, inv & ~opened)
+    assert codes[vc, uc] == 2 and codes[vs.min() + 2, us.min() + 2] == 0
+    assert np.array_equal(codes == 1, O.depth_foreground(obs, cfg1.depth_silhouette_min_gap_m))
+    c = cfg1.clamp_m
+    sk, occ = obs.skin, obs.occluder_m
+    union = rm | sk
+    rd = np.where(rm, R, occ)
+    with np.errstate(invalid="ignore"):
+        both = np.isfinite(rd) & np.isfinite(d)
+        per = np.where(both, np.minimum(np.abs(d - rd), c), np.where(rm & (codes == 2), 0.5 * c, c))
+        per0 = np.where(both, np.minimum(np.abs(d - rd), c), c)
+    want1 = per[union].sum() / (c * (union.sum() + 1e-6))
+    want0 = per0[union].sum() / (c * (union.sum() + 1e-6))
+    assert HandObjective(obs, config=cfg1).terms(params[None])["depth"][0] == pytest.approx(want1, rel=1e-6)
+    assert HandObjective(obs, config=cfg0).terms(params[None])["depth"][0] == pytest.approx(want0, rel=1e-6)
+    assert want1 < want0
+
+
 def test_initialisation_searches_with_the_depth_confirmed_silhouette_but_reports_the_tracking_fit() -> None:
     from tracking.hand_tracker import init_objective_config
 

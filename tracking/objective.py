@@ -94,7 +94,10 @@ class HandObjectiveConfig:
         ``depth_silhouette_min_gap_m``, :func:`depth_foreground`) and the rendered depth agrees
         with it within this tolerance (m), so fingers the skin colour test missed (thin, shadowed
         or overexposed, the colour of a wooden table) still hold the hand model where the depth
-        camera sees them. 0: off (the skin mask alone decides the silhouette).
+        camera sees them; and in the depth term a rendered pixel over invalid observed depth in a
+        thin gap (:func:`foreground_codes`: the sensor drops thin fingers' depth) costs half the
+        clamp instead of the full clamp (large invalid regions, background out of range or
+        shadow, still cost it in full). 0: off (the skin mask alone decides the silhouette).
     depth_silhouette_min_gap_m : float
         How far (m, along the camera's z) an observed surface must stand in front of the table or
         object to count as foreground for ``depth_silhouette_tol_m``.
@@ -221,9 +224,11 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
     """Per hypothesis: (sum of clamped depth differences over U, |o_s & r_m|, |o_s | r_m|).
 
     A rendered pixel outside the observed skin adds ``soft_w`` (h, w) to the intersection (zeros:
-    the plain Dice; see ``HandObjectiveConfig.silhouette_soft_px``), or 1 where ``fg`` (h, w) marks
-    the observed surface as standing off the table and object and the rendered depth agrees with
-    the observed one within ``fg_tol`` (m; 0: never, and ``fg`` is not read, so any array will do;
+    the plain Dice; see ``HandObjectiveConfig.silhouette_soft_px``), or 1 where ``fg`` (h, w, uint8
+    codes of :func:`foreground_codes`) is 1 (the observed surface stands off the table and object)
+    and the rendered depth agrees with the observed one within ``fg_tol`` (m); a rendered pixel
+    over invalid observed depth adds half the clamp where ``fg`` is 2 (a thin gap), the full clamp
+    elsewhere. ``fg_tol`` 0: neither (``fg`` is not read, so any array will do;
     ``HandObjectiveConfig.depth_silhouette_tol_m``)."""
     n, s = centres.shape[0], centres.shape[1]
     h, w = obs_depth.shape
@@ -249,7 +254,7 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
                     if rm:
                         if os_:
                             ni += 1.0
-                        elif fg_tol > 0.0 and fg[i, j] and abs(od - hz) < fg_tol:
+                        elif fg_tol > 0.0 and fg[i, j] == 1 and abs(od - hz) < fg_tol:
                             ni += 1.0
                         else:
                             ni += soft_w[i, j]
@@ -257,6 +262,8 @@ def _score_batch_py(centres: np.ndarray, radii: np.ndarray, fx: float, fy: float
                     if np.isfinite(rd) and np.isfinite(od):
                         d = abs(od - rd)
                         ds += d if d < clamp else clamp
+                    elif rm and fg_tol > 0.0 and fg[i, j] == 2:
+                        ds += 0.5 * clamp
                     else:
                         ds += clamp
         dsum[k] = ds
@@ -758,7 +765,7 @@ def object_sdf(obj: object) -> ObjectSDF:
 
 
 _NO_GRID = np.zeros((2, 2, 2))
-_NO_FOREGROUND = np.zeros((1, 1), dtype=bool)   # the kernel does not read it with the option off
+_NO_FOREGROUND = np.zeros((1, 1), dtype=np.uint8)   # the kernel does not read it with the option off
 
 
 def soft_silhouette_weights(skin: np.ndarray, soft_px: float) -> np.ndarray:
@@ -788,6 +795,22 @@ def depth_foreground(observation: HandObservation, min_gap_m: float) -> np.ndarr
     occ = np.asarray(observation.occluder_m, np.float64)
     with np.errstate(invalid="ignore"):
         return np.isfinite(d) & (d > 0) & (occ - d > float(min_gap_m))
+
+
+def foreground_codes(observation: HandObservation, min_gap_m: float) -> np.ndarray:
+    """Per low-resolution pixel, uint8 (h, w): 1 where :func:`depth_foreground`, 2 where the observed
+    depth is invalid in a thin gap (an invalid pixel that a 3x3 opening of the invalid mask removes:
+    the sensor drops thin structures such as fingers, while large invalid regions are background
+    out of range or shadow), else 0."""
+    import cv2
+
+    d = np.asarray(observation.depth_m, np.float64)
+    code = depth_foreground(observation, min_gap_m).astype(np.uint8)
+    inv = ~(np.isfinite(d) & (d > 0))
+    if inv.any():
+        opened = cv2.morphologyEx(inv.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
+        code[inv & ~opened] = 2
+    return code
 
 
 # adjacent finger pairs (index-middle, middle-ring, ring-little): abduction in a common
@@ -825,7 +848,7 @@ class HandObjective:
         self._radii = np.ascontiguousarray(self.shape.sphere_radii(), dtype=np.float64)
         self.n_evaluations = 0
         self._soft_w = soft_silhouette_weights(observation.skin, c.silhouette_soft_px)
-        self._fg = (depth_foreground(observation, c.depth_silhouette_min_gap_m) if c.depth_silhouette_tol_m > 0
+        self._fg = (foreground_codes(observation, c.depth_silhouette_min_gap_m) if c.depth_silhouette_tol_m > 0
                     else _NO_FOREGROUND)
 
     def terms(self, params: np.ndarray) -> dict[str, np.ndarray]:
