@@ -126,8 +126,10 @@ class HandTrackerConfig:
         the table) otherwise makes a fist inside the mask fit better than the open hand the depth
         camera sees. Its confidence, and the check of a re-initialisation against the tracked
         pose, use ``objective`` itself, as tracking does. 0: the initialisation searches with
-        ``objective`` too. Default 15 mm since session 17 (R19, with the depth term's thin gaps at
-        half the clamp, measured on fresh seeds and the real frames: README, "Tracking").
+        ``objective`` too (the default). Opt-in: on fresh seeds (session 17, R19: 15 mm, with the
+        depth term's thin gaps at half the clamp) it put more frames of automatic starts within
+        50 mm and made the NYU start better, but lost the hand in a real CERD counter keyframe
+        that the default fits (README, "Tracking").
     """
 
     pso: PSOConfig = field(default_factory=PSOConfig)
@@ -152,7 +154,7 @@ class HandTrackerConfig:
     calibrate_frames: int = 5
     calibrate_scale_range: tuple[float, float] = (0.8, 1.25)
     calibrate_pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=16, n_generations=6))
-    init_depth_silhouette_tol_m: float = 0.015
+    init_depth_silhouette_tol_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("spread_position_m", "spread_quaternion", "spread_angle_rad"):

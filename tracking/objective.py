@@ -19,8 +19,8 @@ region of interest (ROI, rendered at low resolution):
   surface stands off the table and object and agrees with the rendered depth within a tolerance
   (the fingers a skin colour test misses but the depth camera sees); with it on, a rendered
   pixel over invalid depth in a thin gap (:func:`foreground_codes`) counts ``d_M / 2`` in the
-  depth term instead of ``d_M`` (the sensor drops thin fingers). The tracker uses it for its
-  automatic (re-)initialisation only (``HandTrackerConfig.init_depth_silhouette_tol_m``).
+  depth term instead of ``d_M`` (the sensor drops thin fingers). The tracker can use it for its
+  automatic (re-)initialisation only (``HandTrackerConfig.init_depth_silhouette_tol_m``, opt-in).
 - ``P_obj``: sum over hand spheres of their penetration depth into the object (per cm) beyond a
   small tolerance, plus the same for the table plane ``z = 0``; the object's signed distance
   comes from a cached voxel grid (:class:`ObjectSDF`).
