@@ -20,8 +20,9 @@ Pipeline of :func:`detect_hand` for one frame:
    distance) rises over the fingers to the palm and narrows at the wrist: the cut is its
    minimum between ``wrist_search_m`` (``hand_length_m`` when the profile has no clear waist).
    Pixels beyond the cut are the arm.
-5. **Rejection**: faces (OpenCV's frontal-face Haar cascade on the colour image: a candidate
-   mostly inside a face box is dropped), blobs too small or too large for a hand, and blobs
+5. **Rejection**: faces (:func:`detect_faces`, the YuNet detector shipped with hoi, run through
+   OpenCV's ``FaceDetectorYN`` on the colour image: a candidate mostly inside a face box is
+   dropped), blobs too small or too large for a hand, and blobs
    whose "wrist" is wider than an arm (walls, bodies, table edges).
    With colour, a skin blob whose depth region continues into a large non-skin piece (a sleeve,
    the body: :func:`_sleeve`) enters from there instead: a bare forearm and its hand are one
@@ -56,7 +57,9 @@ from __future__ import annotations
 
 import functools
 import logging
+import threading
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -112,9 +115,11 @@ class HandDetectionConfig:
         Pixels from the image border (at 640 px width; scaled with the image) that count as
         "on the border" (real depth often ends a few pixels short of it).
     use_faces : bool
-        Reject candidates inside Haar-cascade face boxes (colour only).
+        Reject candidates inside the boxes of :func:`detect_faces` (colour only).
     face_overlap_max : float
         Largest fraction of a candidate inside a face box.
+    face_score_min : float
+        Faces scoring below this (YuNet's score in [0, 1]) are not taken.
     hint_radius_m : float
         With a hint position, candidates whose palm lies farther than this are dropped.
     palm_offset_m : float
@@ -167,6 +172,7 @@ class HandDetectionConfig:
     border_px: int = 12
     use_faces: bool = True
     face_overlap_max: float = 0.3
+    face_score_min: float = 0.6
     hint_radius_m: float = 0.15
     palm_offset_m: float = 0.01
     morph_px: int = 5
@@ -189,6 +195,8 @@ class HandDetectionConfig:
         if not 0 <= self.min_distance_m < self.max_distance_m:
             raise ValueError(f"HandDetectionConfig: expected 0 <= min_distance_m < max_distance_m, got "
                              f"{self.min_distance_m}, {self.max_distance_m}")
+        if not 0 <= self.face_score_min <= 1:
+            raise ValueError(f"HandDetectionConfig.face_score_min: expected in [0, 1], got {self.face_score_min!r}")
         lo, hi = self.wrist_search_m
         if not 0 < lo < hi:
             raise ValueError(f"HandDetectionConfig.wrist_search_m: expected 0 < lo < hi, got {self.wrist_search_m}")
@@ -466,31 +474,73 @@ def depth_regions(depth_m: np.ndarray, valid: np.ndarray, config: HandDetectionC
     return lab.astype(np.int32), e & v
 
 
+#: The face detector shipped with hoi: YuNet (Wu, Peng and Yu, "YuNet: a tiny millisecond-level
+#: face detector", 2023), the ``yunet_n`` ONNX model of ShiqiYu/libfacedetection.train, Apache-2.0
+#: (``perception/data/face_yunet/``: the model, its licence and where it came from).
+YUNET_MODEL = Path(__file__).parent / "data" / "face_yunet" / "yunet_n_dynamic.onnx"
+#: Colour images are searched for faces at most this wide (a face at a table is tens of pixels
+#: there; YuNet finds faces from about 10 px): the cost does not grow with the input image.
+FACE_WORK_WIDTH_PX = 320
+_FACE_LOCK = threading.Lock()
+
+
 @functools.lru_cache(maxsize=1)
-def _face_cascade() -> cv2.CascadeClassifier | None:
-    data = getattr(cv2, "data", None)
-    if not hasattr(cv2, "CascadeClassifier") or data is None or not hasattr(data, "haarcascades"):
-        # OpenCV 5 wheels ship neither the cascade classifier nor its XML files
-        log.info("detect_faces: this OpenCV (%s) has no Haar cascades; faces are rejected by "
-                 "geometry only", cv2.__version__)
+def _face_detector() -> cv2.FaceDetectorYN | None:
+    if not hasattr(cv2, "FaceDetectorYN"):
+        log.warning("detect_faces: this OpenCV (%s) has no FaceDetectorYN; faces are rejected by "
+                    "geometry only", cv2.__version__)
         return None
-    path = data.haarcascades + "haarcascade_frontalface_default.xml"
-    c = cv2.CascadeClassifier(path)
-    if c.empty():
-        log.warning("detect_faces: could not load %s; faces are rejected by geometry only", path)
+    if not YUNET_MODEL.is_file():
+        log.warning("detect_faces: the face model %s is missing (a broken install); faces are "
+                    "rejected by geometry only", YUNET_MODEL)
         return None
-    return c
+    try:
+        return cv2.FaceDetectorYN.create(str(YUNET_MODEL), "", (FACE_WORK_WIDTH_PX, 240), 0.5, 0.3, 50)
+    except cv2.error as e:
+        log.warning("detect_faces: OpenCV %s could not load %s (%s); faces are rejected by geometry "
+                    "only", cv2.__version__, YUNET_MODEL, str(e).strip().splitlines()[-1])
+        return None
 
 
-def detect_faces(color: np.ndarray) -> list[tuple[int, int, int, int]]:
-    """Frontal faces ``(x, y, w, h)`` in a uint8 RGB image (OpenCV Haar cascade)."""
-    c = _face_cascade()
-    if c is None:
+def detect_faces(color: np.ndarray, score_min: float | None = None) -> list[tuple[int, int, int, int]]:
+    """Faces ``(x, y, w, h)`` (pixels of ``color``) in a uint8 RGB image.
+
+    YuNet through OpenCV's ``FaceDetectorYN`` (:data:`YUNET_MODEL`), on the image scaled down to
+    at most :data:`FACE_WORK_WIDTH_PX` wide; boxes are clipped to the image, eyes to chin (the
+    forehead and hair lie above them). An empty list when nothing scores ``score_min`` or more
+    (None: ``HandDetectionConfig.face_score_min``), or when this OpenCV cannot run the model
+    (logged once).
+
+    Raises
+    ------
+    ValueError
+        ``color`` is not a uint8 (H, W, 3) image.
+    """
+    a = np.asarray(color)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"detect_faces: expected a uint8 (H, W, 3) RGB image, got {a.dtype} {a.shape}")
+    if score_min is None:
+        score_min = HandDetectionConfig.face_score_min
+    det = _face_detector()
+    if det is None or a.shape[0] < 2 or a.shape[1] < 2:
         return []
-    gray = cv2.equalizeHist(cv2.cvtColor(np.asarray(color, np.uint8), cv2.COLOR_RGB2GRAY))
-    side = max(24, min(gray.shape) // 20)
-    found = c.detectMultiScale(gray, scaleFactor=1.1, minNeighbors=5, minSize=(side, side))
-    return [tuple(int(x) for x in f) for f in np.asarray(found).reshape(-1, 4)]
+    h, w = a.shape[:2]
+    s = min(1.0, FACE_WORK_WIDTH_PX / w)
+    size = (max(int(round(w * s)), 1), max(int(round(h * s)), 1))
+    img = cv2.cvtColor(a, cv2.COLOR_RGB2BGR)
+    if size != (w, h):
+        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    with _FACE_LOCK:                      # one detector object, its input size set per call
+        det.setInputSize(size)
+        det.setScoreThreshold(float(score_min))
+        _, found = det.detect(img)
+    out: list[tuple[int, int, int, int]] = []
+    for f in np.zeros((0, 15)) if found is None else found:
+        x0, y0 = max(int(np.floor(f[0] / s)), 0), max(int(np.floor(f[1] / s)), 0)
+        x1, y1 = min(int(np.ceil((f[0] + f[2]) / s)), w), min(int(np.ceil((f[1] + f[3]) / s)), h)
+        if x1 > x0 and y1 > y0 and f[14] >= score_min:
+            out.append((x0, y0, x1 - x0, y1 - y0))
+    return out
 
 
 def _geodesic(nodes: np.ndarray, pts: np.ndarray, sources: np.ndarray, tol_abs: float,
@@ -984,7 +1034,7 @@ def _candidates(color: np.ndarray | None, depth: np.ndarray, intrinsics: CameraI
         n_px = np.bincount(lab.ravel(), minlength=n)
         ids = [i for i in range(1, n) if area[i] >= cfg.min_hand_area_m2
                and n_skin[i] >= cfg.min_skin_fraction * n_px[i]]
-        faces = detect_faces(color) if cfg.use_faces else []
+        faces = detect_faces(color, cfg.face_score_min) if cfg.use_faces and ids else []
     else:
         prob, sk = None, None
         lab, n = regions, int(regions.max()) + 1
@@ -994,7 +1044,8 @@ def _candidates(color: np.ndarray | None, depth: np.ndarray, intrinsics: CameraI
     queue: list[tuple[np.ndarray, int]] = [(lab == i, 0) for i in ids]
     face_mask = np.zeros(shape, bool)
     for (x, y, w, h) in faces:
-        face_mask[max(y - h // 10, 0): y + h + h // 10, max(x - w // 10, 0): x + w + w // 10] = True
+        # the box runs eyes to chin: the forehead above it, a margin elsewhere
+        face_mask[max(y - h // 3, 0): y + h + h // 10, max(x - w // 10, 0): x + w + w // 10] = True
 
     cands: list[_Candidate] = []
     counts: dict[str, int] = {}

@@ -20,6 +20,7 @@ from perception.hands import (
     SkinModel,
     detect_faces,
     detect_hand,
+    hand_candidates,
 )
 from perception.segmentation import plane_from_pose
 from perception.synthetic import T_camera_table_look_at
@@ -30,8 +31,8 @@ log = logging.getLogger(__name__)
 NYU = CameraIntrinsics(588.036865, 587.075073, 320.0, 240.0, 640, 480)
 PRIMESENSE = CameraIntrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
 SR305 = CameraIntrinsics(476.007, 476.007, 313.683, 242.755, 640, 480)
-#: Face box of the NYU frame, annotated by hand from the image (x, y, w, h): OpenCV 5 wheels
-#: ship no Haar cascade, so the test cannot rely on one.
+#: Face box of the NYU frame, annotated by hand from the image (x, y, w, h), hair to chin: a
+#: reference the face detector did not make.
 NYU_FACE_BOX = (292, 62, 110, 160)
 
 
@@ -78,6 +79,88 @@ def test_nyu_hand_found_automatically_not_on_the_face(realdata: Path) -> None:
     # the forearm is cut off: the mask ends near the wrist joints (GT 11, 12), not at the border
     assert det.roi is not None and det.roi[1] + det.roi[3] < 0.5 * (gt[11, 1] + gt[12, 1]) + 25
     assert det.arm_mask.any() and not (det.arm_mask & det.mask).any()
+
+
+def _box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    ix = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / (a[2] * a[3] + b[2] * b[3] - inter)
+
+
+@pytest.mark.realdata
+def test_face_detector_finds_the_nyu_face_at_any_image_size(realdata: Path) -> None:
+    """The shipped YuNet model finds the one face of the real NYU frame (the hand-annotated box
+    runs from the hair to the chin, the detector's from the eyes: IoU about 0.5, its centre
+    inside), and the same face when the image is half or twice the size."""
+    rgb, _, _ = _nyu(realdata)
+    faces = detect_faces(rgb)
+    assert len(faces) == 1, faces
+    box = faces[0]
+    x, y, w, h = NYU_FACE_BOX
+    assert _box_iou(box, NYU_FACE_BOX) > 0.4, (box, NYU_FACE_BOX)
+    assert x < box[0] + box[2] / 2 < x + w and y < box[1] + box[3] / 2 < y + h
+    for s in (0.5, 2.0):
+        other = detect_faces(cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA))
+        assert len(other) == 1
+        assert _box_iou(tuple(int(round(v / s)) for v in other[0]), box) > 0.8, (s, other)
+    assert detect_faces(rgb, score_min=1.0) == []          # nothing scores above 1
+
+
+@pytest.mark.realdata
+def test_the_face_detector_removes_the_face_candidates_of_the_nyu_frame(realdata: Path) -> None:
+    """Without face rejection the NYU frame's face and neck are hand candidates (mostly inside
+    the annotated face box); with it (the default) none is, and the hand candidates stay."""
+    rgb, depth, _ = _nyu(realdata)
+    x, y, w, h = NYU_FACE_BOX
+
+    def in_face(c) -> float:
+        return float(c.mask[y:y + h, x:x + w].sum() / c.mask.sum())
+
+    off = hand_candidates(rgb, depth, NYU, config=HandDetectionConfig(use_faces=False))
+    on = hand_candidates(rgb, depth, NYU)
+    assert sum(in_face(c) > 0.5 for c in off) >= 2
+    assert all(in_face(c) < 0.01 for c in on)
+    kept = {tuple(np.round(c.palm_center_camera, 3)) for c in on}
+    assert kept == {tuple(np.round(c.palm_center_camera, 3)) for c in off if in_face(c) < 0.01}
+
+
+def test_no_face_in_the_shipped_cerd_frames_hands_in_view() -> None:
+    """The shipped CERD clips (egocentric, hands and objects in view, no face) give no face: the
+    detector does not take a hand for one."""
+    root = Path(__file__).resolve().parents[1] / "hoi" / "data" / "real" / "cerd_pour"
+    frames = sorted(root.glob("*/rgb/*.jpg"))
+    assert len(frames) >= 20
+    for f in frames:
+        rgb = cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)
+        assert detect_faces(rgb) == [], f
+
+
+def test_detect_faces_bad_input_and_a_blank_image() -> None:
+    with pytest.raises(ValueError, match="uint8 \\(H, W, 3\\)"):
+        detect_faces(np.zeros((48, 64, 3), np.float32))
+    with pytest.raises(ValueError, match="uint8"):
+        detect_faces(np.zeros((48, 64), np.uint8))
+    assert detect_faces(np.full((480, 640, 3), 128, np.uint8)) == []
+    assert detect_faces(np.zeros((1, 1, 3), np.uint8)) == []
+    with pytest.raises(ValueError, match="face_score_min"):
+        HandDetectionConfig(face_score_min=1.5)
+
+
+def test_a_missing_face_model_warns_and_rejects_by_geometry_only(monkeypatch, tmp_path: Path, caplog) -> None:
+    import perception.hands as H
+
+    monkeypatch.setattr(H, "YUNET_MODEL", tmp_path / "absent.onnx")
+    H._face_detector.cache_clear()
+    try:
+        with caplog.at_level(logging.WARNING, logger="perception.hands"):
+            assert detect_faces(np.zeros((48, 64, 3), np.uint8)) == []
+        assert "absent.onnx" in caplog.text and "geometry only" in caplog.text
+    finally:
+        H._face_detector.cache_clear()
+    assert H.YUNET_MODEL.name == "absent.onnx"
+    monkeypatch.undo()
+    assert H.YUNET_MODEL.is_file()                           # shipped with the package
 
 
 @pytest.mark.realdata
