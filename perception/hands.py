@@ -56,6 +56,7 @@ private helpers; splitting them would export those helpers without another user.
 from __future__ import annotations
 
 import functools
+import hashlib
 import logging
 import threading
 from dataclasses import dataclass
@@ -482,6 +483,9 @@ YUNET_MODEL = Path(__file__).parent / "data" / "face_yunet" / "yunet_n_dynamic.o
 #: there; YuNet finds faces from about 10 px): the cost does not grow with the input image.
 FACE_WORK_WIDTH_PX = 320
 _FACE_LOCK = threading.Lock()
+#: The last image's faces, keyed on its content and the score threshold: the detector is asked
+#: twice about the same frame when a hinted detection is re-checked without the hint.
+_FACE_LAST: dict[tuple[tuple[int, ...], float, bytes], list[tuple[int, int, int, int]]] = {}
 
 
 @functools.lru_cache(maxsize=1)
@@ -524,6 +528,10 @@ def detect_faces(color: np.ndarray, score_min: float | None = None) -> list[tupl
     det = _face_detector()
     if det is None or a.shape[0] < 2 or a.shape[1] < 2:
         return []
+    key = (a.shape, float(score_min), hashlib.blake2b(np.ascontiguousarray(a).data, digest_size=16).digest())
+    with _FACE_LOCK:
+        if key in _FACE_LAST:
+            return list(_FACE_LAST[key])
     h, w = a.shape[:2]
     s = min(1.0, FACE_WORK_WIDTH_PX / w)
     size = (max(int(round(w * s)), 1), max(int(round(h * s)), 1))
@@ -540,6 +548,9 @@ def detect_faces(color: np.ndarray, score_min: float | None = None) -> list[tupl
         x1, y1 = min(int(np.ceil((f[0] + f[2]) / s)), w), min(int(np.ceil((f[1] + f[3]) / s)), h)
         if x1 > x0 and y1 > y0 and f[14] >= score_min:
             out.append((x0, y0, x1 - x0, y1 - y0))
+    with _FACE_LOCK:
+        _FACE_LAST.clear()
+        _FACE_LAST[key] = list(out)
     return out
 
 

@@ -443,3 +443,34 @@ def test_skin_prior_holds_pale_and_dark_skin_in_shadow_but_not_grey() -> None:
     a_old["params"] = a_old["params"][:6]
     m = SkinModel.from_arrays(a_old)
     assert not m.weak_chroma and np.allclose(m.probability(skin), p_old)
+
+
+def test_detect_faces_remembers_the_last_image_by_content(monkeypatch) -> None:
+    """Asked twice about the same image (a hinted detection re-checked without the hint), the
+    detector runs once; a changed pixel or another threshold runs it again."""
+    import perception.hands as H
+
+    runs = []
+    real = H._face_detector()
+    if real is None:
+        pytest.skip("this OpenCV cannot run the face model")
+
+    class Counting:
+        def setInputSize(self, size):
+            real.setInputSize(size)
+
+        def setScoreThreshold(self, t):
+            real.setScoreThreshold(t)
+
+        def detect(self, img):
+            runs.append(img.shape)
+            return real.detect(img)
+
+    monkeypatch.setattr(H, "_face_detector", lambda: Counting())
+    img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    assert detect_faces(img) == detect_faces(img.copy())
+    assert len(runs) == 1
+    img[0, 0, 0] ^= 1
+    detect_faces(img)
+    detect_faces(img, score_min=0.9)
+    assert len(runs) == 3
