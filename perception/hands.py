@@ -498,12 +498,19 @@ def _face_detector() -> cv2.FaceDetectorYN | None:
         log.warning("detect_faces: the face model %s is missing (a broken install); faces are "
                     "rejected by geometry only", YUNET_MODEL)
         return None
+    lg = getattr(getattr(cv2, "utils", None), "logging", None)
+    level = lg.getLogLevel() if lg is not None else None
     try:
+        if lg is not None:      # OpenCV 5 warns that the new graph engine ignores targets
+            lg.setLogLevel(lg.LOG_LEVEL_ERROR)
         return cv2.FaceDetectorYN.create(str(YUNET_MODEL), "", (FACE_WORK_WIDTH_PX, 240), 0.5, 0.3, 50)
     except cv2.error as e:
         log.warning("detect_faces: OpenCV %s could not load %s (%s); faces are rejected by geometry "
                     "only", cv2.__version__, YUNET_MODEL, str(e).strip().splitlines()[-1])
         return None
+    finally:
+        if lg is not None and level is not None:
+            lg.setLogLevel(level)
 
 
 def detect_faces(color: np.ndarray, score_min: float | None = None) -> list[tuple[int, int, int, int]]:
