@@ -365,3 +365,36 @@ def test_initialisation_searches_with_the_depth_confirmed_silhouette_but_reports
     assert float(searched(step.params[None])[0]) < float(plain(step.params[None])[0]) - 1e-3
     assert step.objective == pytest.approx(float(plain(step.params[None])[0]), rel=1e-12)
     assert step.confidence == pytest.approx(t._confidence(plain, step.params), rel=1e-12)
+
+
+def test_initialisation_refines_the_searched_pose_under_the_tracking_objective(monkeypatch) -> None:
+    """After the widened search, the pose is refined under the tracking objective (R20): the last
+    refinement gets that objective and the searched pose, and the reported pose fits it no worse
+    than the searched one (the CERD counter keyframe R19 lost scored just under the threshold)."""
+    from tracking.hand_tracker import init_objective_config
+
+    cfg = HandTrackerConfig(init_pso=PSOConfig(n_particles=16, n_generations=4))
+    assert cfg.init_depth_silhouette_tol_m == 0.015                     # the default
+    obs = _obs_half_mask(_hand(), HandObjectiveConfig())
+    t = HandTracker(config=cfg)
+    calls: list[tuple[np.ndarray, float, object, np.ndarray, float]] = []
+    orig = HandTracker._refine
+
+    def spy(self, x, fx, o, f):
+        out = orig(self, x, fx, o, f)
+        calls.append((np.array(x), float(fx), f.config, out[0].copy(), float(out[1])))
+        return out
+
+    monkeypatch.setattr(HandTracker, "_refine", spy)
+    step = t.auto_initialise(obs)
+    assert len(calls) == 2
+    assert calls[0][2] == init_objective_config(cfg)                     # the search's refinement
+    x_in, f_in, conf_of_last, x_out, f_out = calls[1]
+    assert conf_of_last == cfg.objective                                 # then the tracking objective
+    np.testing.assert_array_equal(x_in, calls[0][3])                     # ... from the searched pose
+    plain = HandObjective(obs, t.shape, cfg.objective)
+    assert f_in == pytest.approx(float(plain(x_in[None])[0]), rel=1e-12)
+    np.testing.assert_array_equal(step.params, x_out)
+    np.testing.assert_array_equal(t.x, x_out)
+    assert step.objective == pytest.approx(f_out, rel=1e-12) and f_out <= f_in
+    assert step.objective == pytest.approx(float(plain(step.params[None])[0]), rel=1e-12)

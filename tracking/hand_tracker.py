@@ -124,12 +124,12 @@ class HandTrackerConfig:
         depth-confirmed silhouette (``HandObjectiveConfig.depth_silhouette_tol_m`` set to this):
         without a previous pose, a skin mask that misses the fingers (shadowed, or the colour of
         the table) otherwise makes a fist inside the mask fit better than the open hand the depth
-        camera sees. Its confidence, and the check of a re-initialisation against the tracked
-        pose, use ``objective`` itself, as tracking does. 0: the initialisation searches with
-        ``objective`` too (the default). Opt-in: on fresh seeds (session 17, R19: 15 mm, with the
-        depth term's thin gaps at half the clamp) it put more frames of automatic starts within
-        50 mm and made the NYU start better, but lost the hand in a real CERD counter keyframe
-        that the default fits (README, "Tracking").
+        camera sees. The pose found is then refined under ``objective`` itself, and its
+        confidence, and the check of a re-initialisation against the tracked pose, use
+        ``objective``, as tracking does. 0: the initialisation searches with ``objective`` too.
+        Default 15 mm since session 18 (R20: session 17's R19, the widened search with the depth
+        term's thin gaps at half the clamp, plus that refinement; measured on fresh seeds and the
+        real frames: README, "Tracking").
     """
 
     pso: PSOConfig = field(default_factory=PSOConfig)
@@ -154,7 +154,7 @@ class HandTrackerConfig:
     calibrate_frames: int = 5
     calibrate_scale_range: tuple[float, float] = (0.8, 1.25)
     calibrate_pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=16, n_generations=6))
-    init_depth_silhouette_tol_m: float = 0.0
+    init_depth_silhouette_tol_m: float = 0.015
 
     def __post_init__(self) -> None:
         for name in ("spread_position_m", "spread_quaternion", "spread_angle_rad"):
@@ -577,9 +577,11 @@ class HandTracker:
         self.n_low = 0
         self._blob = np.median(obs.skin_points_table, axis=0) if len(obs.skin_points_table) else None
         self._T_obj = obs.T_table_object
-        if init_cfg is not cfg.objective:   # confidence and objective under the tracking objective
+        if init_cfg is not cfg.objective:   # refined, scored and trusted under the tracking objective
             f = HandObjective(obs, self.shape, cfg.objective)
             fx = float(f(x[None])[0])
+            x, fx = self._refine(x, fx, obs, f)
+            self.x = x
         conf = self._confidence(f, x)
         if self.conf_ref is None:
             self._update_reference(conf)

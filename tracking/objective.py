@@ -20,7 +20,7 @@ region of interest (ROI, rendered at low resolution):
   (the fingers a skin colour test misses but the depth camera sees); with it on, a rendered
   pixel over invalid depth in a thin gap (:func:`foreground_codes`) counts ``d_M / 2`` in the
   depth term instead of ``d_M`` (the sensor drops thin fingers). The tracker can use it for its
-  automatic (re-)initialisation only (``HandTrackerConfig.init_depth_silhouette_tol_m``, opt-in).
+  automatic (re-)initialisation only (``HandTrackerConfig.init_depth_silhouette_tol_m``, 15 mm by default).
 - ``P_obj``: sum over hand spheres of their penetration depth into the object (per cm) beyond a
   small tolerance, plus the same for the table plane ``z = 0``; the object's signed distance
   comes from a cached voxel grid (:class:`ObjectSDF`).

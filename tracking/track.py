@@ -160,8 +160,11 @@ _RELEASE_DISTANCE_M = 0.08
 #: session 11, the automatic start on the moving hand, :mod:`tracking.hand_start`; 12: session 12,
 #: a lasting far detection restarts the hand only where it lasted, ``_JUMP_HERE_MIN``; 13: the
 #: arm's-end restart also in the first second of an automatic start; 14: session 13, the depth
-#: pixels joined to a detected hand are also taken at the pose predicted for the frame).
-TRACKER_VERSION = 14
+#: pixels joined to a detected hand are also taken at the pose predicted for the frame; 15:
+#: session 18, R20: the automatic (re-)initialisation searches with the depth-confirmed
+#: silhouette and thin depth gaps at half the clamp, then refines under the tracking objective,
+#: ``HandTrackerConfig.init_depth_silhouette_tol_m``).
+TRACKER_VERSION = 15
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
