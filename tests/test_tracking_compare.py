@@ -17,9 +17,9 @@ def _module():  # noqa: ANN202
 
 
 def _write(root: Path, name: str, per_session: list[float], *, tracker_seed: int = 0, seed: int = 7,
-           inits: tuple[str, ...] = ("gt", "auto")) -> str:
+           inits: tuple[str, ...] = ("gt", "auto"), u50: float = 50.0) -> str:
     row = {"frames": 10 * len(per_session), "per_session_joint_mean": per_session,
-           "joint_mean": sum(per_session) / len(per_session), "joint_under_50mm_pct": 50.0,
+           "joint_mean": sum(per_session) / len(per_session), "joint_under_50mm_pct": u50,
            "joint_under_20mm_pct": 20.0}
     doc = {"result": {"seed": seed, "tracker_seed": tracker_seed,
                       "rows": {f"independent/{i}": row for i in inits}}}
@@ -89,3 +89,18 @@ def test_only_the_starts_all_files_ran_are_pooled(results: Path, capsys: pytest.
     gt = _write(results, "gt.json", [30.0, 20.0], inits=("gt",))
     with pytest.raises(SystemExit, match="share a row"):
         _module().main([f"{auto}:{gt}", "--no-write"])
+
+
+def test_the_share_within_50_mm_per_tracker_seed_is_pooled_over_the_seeds(results: Path,
+                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """Per tracker seed (the files' order), the frame-weighted share within 50 mm over the render
+    seeds, and its spread: what the tracker seed alone moves."""
+    pairs = []
+    for seed, k, u in ((7, 1, (40.0, 60.0, 10.0, 30.0)), (8, 3, (80.0, 20.0, 50.0, 50.0))):
+        f = [_write(results, f"{seed}_{i}.json", [1.0] * k, tracker_seed=i % 2, seed=seed, u50=u[i])
+             for i in range(4)]
+        pairs.append(f"{f[0]},{f[1]}:{f[2]},{f[3]}")
+    gt = _rows(pairs, capsys)["gt"]
+    assert gt["now_u50_by_tracker_seed"] == [(40 * 10 + 80 * 30) / 40, (60 * 10 + 20 * 30) / 40]
+    assert gt["peer_u50_by_tracker_seed"] == [(10 * 10 + 50 * 30) / 40, (30 * 10 + 50 * 30) / 40]
+    assert gt["now_u50_tracker_seed_spread"] == 40.0 and gt["peer_u50_tracker_seed_spread"] == 5.0
