@@ -48,9 +48,9 @@ Conventions
 - Skin colour lives in YCrCb (OpenCV 8-bit ranges): a 3-D histogram over luminance bands x
   Cr x Cb; probabilities are the Bayes posterior of the skin against the background histogram.
 
-Why one module of about 1150 lines: the skin model, the faces, the workspace, the surface regions, the
-fingertip-to-wrist search and the candidate choice are the steps of one detector and share its
-private helpers; splitting them would export those helpers without another user.
+Why one module of about 1150 lines: the skin model, the faces, the workspace, the surface
+regions, the fingertip-to-wrist search and the candidate choice are the steps of one detector and
+share its private helpers; splitting them would export those helpers without another user.
 """
 
 from __future__ import annotations
