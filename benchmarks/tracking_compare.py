@@ -57,7 +57,7 @@ def pooled(pairs: list[tuple[list[dict], list[dict]]], row: str) -> dict:
     tracker seeds is below (above) the peer's by more than the larger of 1 mm and the spread
     (max - min) over the tracker seeds of either side: a change the seed alone makes is not
     counted. ``<side>_u50_by_tracker_seed``: the share of frames within 50 mm pooled over the
-    seeds per tracker seed (the files' order), and its spread (max - min): the difference the
+    seeds per tracker seed (ascending), and its spread (max - min): the difference the
     tracker seed alone makes. With two or more files on a side, ``seed_null_<side>`` compares its first two
     tracker seeds with each other, the same code against itself (sessions better / worse by more
     than 1 mm): the count a one-seed comparison would report by chance.
@@ -69,7 +69,7 @@ def pooled(pairs: list[tuple[list[dict], list[dict]]], row: str) -> dict:
     keys = {"mean": "joint_mean", "u50": "joint_under_50mm_pct", "u20": "joint_under_20mm_pct"}
     better = worse = within = 0
     null = {"now": [0, 0, 0], "peer": [0, 0, 0]}     # better, worse, sessions
-    by_seed: dict[str, list[float]] = {"now": [], "peer": []}   # frame-weighted u50 per tracker seed
+    by_seed: dict[str, dict[int, float]] = {"now": {}, "peer": {}}   # frame-weighted u50 per tracker seed
     n_sessions = 0
     for now, peer in pairs:
         rows = [d["result"]["rows"][row] for d in now + peer]
@@ -83,10 +83,9 @@ def pooled(pairs: list[tuple[list[dict], list[dict]]], row: str) -> dict:
         for side, files in (("now", now), ("peer", peer)):
             for key, col in keys.items():
                 acc[f"{side}_{key}"] += sum(d["result"]["rows"][row][col] for d in files) / len(files) * f
-            if not by_seed[side]:
-                by_seed[side] = [0.0] * len(files)
-            for j, d in enumerate(files):
-                by_seed[side][j] += d["result"]["rows"][row]["joint_under_50mm_pct"] * f
+            for d in files:
+                t = int(d["result"].get("tracker_seed", 0))
+                by_seed[side][t] = by_seed[side].get(t, 0.0) + d["result"]["rows"][row]["joint_under_50mm_pct"] * f
             if len(files) >= 2:
                 a, b = (files[j]["result"]["rows"][row]["per_session_joint_mean"] for j in (0, 1))
                 null[side][0] += sum(x < y - 1.0 for x, y in zip(a, b, strict=True))
@@ -106,8 +105,8 @@ def pooled(pairs: list[tuple[list[dict], list[dict]]], row: str) -> dict:
            "sessions_worse": int(worse), "sessions_within_seed_spread": int(within),
            "sign_test_p": round(float(p), 3),
            "tracker_seeds_now": len(pairs[0][0]), "tracker_seeds_peer": len(pairs[0][1])}
-    for side, v in by_seed.items():   # the files' order: the tracker seeds as listed
-        u = [round(x / max(n, 1), 1) for x in v]
+    for side, v in by_seed.items():   # in the order of the tracker seeds
+        u = [round(v[t] / max(n, 1), 1) for t in sorted(v)]
         res[f"{side}_u50_by_tracker_seed"] = u
         res[f"{side}_u50_tracker_seed_spread"] = round(max(u) - min(u), 1) if u else 0.0
     for side, (b_, w_, m_) in null.items():
