@@ -30,7 +30,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -p no:cacheprovider
+	$(PY) -m pytest -q -p no:cacheprovider -n 2 --dist loadfile
 
 # make bench: every benchmark whose figures README.md quotes from benchmarks/results/*.json (each
 # file records commit, machine, command line and seeds), with the README's command lines, then

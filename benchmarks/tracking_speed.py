@@ -13,10 +13,10 @@ frames) is rendered at both resolutions (the same plan and hand) and tracked by
 :func:`tracking.track.track_session` from the true first pose with the true hand shape and the
 object class given (classification, a one-off of seconds, stays out), with the thesis's colour
 segmentation and with ``"detect"`` (the default). Reported per resolution and segmentation:
-frames per second from **process CPU time** (one core; ``OMP/NUMBA`` threads pinned to 1) after
-the first frame, and CPU ms per frame of each stage (the functions are wrapped by name, so the
-numbers nest: ``object`` holds ``obj.icp``, ``obj.fitq``, ``obj.flip``, ``obj.voxel``; ``hand``
-holds ``hand.pso`` and ``hand.refine``). ``decode`` is reading the two PNGs. The peer
+frames per second from **process CPU time** (one core: ``OMP`` threads pinned to 1, the numba
+kernels serial) after the first frame, and CPU ms per frame of each stage (the functions are
+wrapped by name, so the numbers nest: ``object`` holds ``obj.icp``, ``obj.fitq``, ``obj.flip``,
+``obj.voxel``; ``hand`` holds ``hand.pso`` and ``hand.refine``). ``decode`` is reading the two PNGs. The peer
 (``--peer``, default /work/main: the code before this branch) runs the same sessions in a child
 process in the same run (``peer``); ``speedup`` is peer CPU time over ours. CPU time is used
 because the development machine is shared: wall time there measures the neighbours.
@@ -40,8 +40,11 @@ per resolution runs the tracker's default (the next frame decoded on a second th
 :mod:`perception.io.prefetch`) for ``fps_wall``: frames/s in wall-clock time on the machine's
 cores, beside ``fps_wall_one_thread`` (the wall time of the first pass), ``fps_cpu_prefetch``
 (the second pass's process CPU time, both threads), ``same_errors_prefetch`` (the two passes'
-joint errors equal) and the 1-minute load average before, between and after the passes
-(``load_1min``: wall time on a shared machine measures the neighbours too). A peer checkout
+joint errors equal); a third pass adds hypotheses scored on two threads
+(``tracking.objective.set_workers(2)``, ``hoi track --workers 2``): ``fps_wall_workers2``,
+``fps_cpu_workers2`` (all threads) and ``same_errors_workers2``; and the 1-minute load average
+before, between and after the passes (``load_1min``: wall time on a shared machine measures the
+neighbours too). A peer checkout
 without the read-ahead runs both passes on one thread. With the
 budget part, the error against the budget is measured on these sessions at 320x240 as well
 (``budget_independent``; the figure's left panel shows both worlds).
@@ -70,8 +73,12 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
+# numba's pool holds 2 threads for the two-worker pass; every other pass runs the serial kernels
+# (the tracker's only parallel kernel, ``tracking.objective._score_batch_parallel``, runs only
+# after ``set_workers(2)``)
+os.environ.setdefault("NUMBA_NUM_THREADS", "2")
 os.environ.setdefault("MPLBACKEND", "Agg")
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -265,18 +272,21 @@ def _load_bt():  # noqa: ANN202
 
 
 def track_independent(path: Path, hand_budget: str | None = None, stages: bool = True,
-                      prefetch: bool = False) -> dict:
+                      prefetch: bool = False, workers: int = 1) -> dict:
     """Track one independent-world session with the default configuration (``init="given"``,
     default hand shape, no class given): CPU frames/s, stages, joint errors (mm, per frame).
 
     ``prefetch``: decode the next frame on a second thread (``track_session(prefetch=True)``,
     the tracker's default; where the checkout has it). The CPU-time passes run without it: the
-    process's CPU time of a stage would otherwise include the other thread's decoding."""
+    process's CPU time of a stage would otherwise include the other thread's decoding.
+    ``workers``: hypotheses scored on that many threads (``tracking.objective.set_workers``, as
+    ``hoi track --workers``), reset to 1 afterwards."""
     import dataclasses
     import inspect
 
     from hoi.synth.render import load_ground_truth
     from perception.io import open_session
+    from tracking.objective import set_workers
     from tracking.track import TrackConfig, track_session
 
     bt = _load_bt()
@@ -288,7 +298,11 @@ def track_independent(path: Path, hand_budget: str | None = None, stages: bool =
     if hand_budget is not None:
         cfg = dataclasses.replace(cfg, hand=_hand_config(hand_budget))
     kw = {"prefetch": prefetch} if "prefetch" in inspect.signature(track_session).parameters else {}
-    tr, acc, snap, stamps, walls = _timed_track(s, cfg, gt["hand"][0], stages, **kw)
+    set_workers(workers)
+    try:
+        tr, acc, snap, stamps, walls = _timed_track(s, cfg, gt["hand"][0], stages, **kw)
+    finally:
+        set_workers(1)
     n = len(tr)
     ev = bt.evaluate(tr.hand, tr.T_table_object, tr.obj_class, gt, float("nan"), hand_scale=tr.hand_scale)
     return {"cpu_s": stamps[-1] - stamps[0], "wall_s": walls[-1] - walls[0], "frames": n, "timed_frames": n - 1,
@@ -308,6 +322,9 @@ def independent_runs(paths: dict[str, list[Path]], hand_budget: str | None = Non
         # the wall-clock pass: the tracker's default (next frame decoded on a second thread)
         rw = [track_independent(p, hand_budget, False, prefetch=True) for p in sess] if stages else []
         load2 = os.getloadavg()[0]
+        # and on both cores: the read-ahead and hypotheses scored on two threads (--workers 2)
+        r2 = [track_independent(p, hand_budget, False, prefetch=True, workers=2) for p in sess] if stages else []
+        load3 = os.getloadavg()[0]
         cpu = sum(r["cpu_s"] for r in rs)
         wall = sum(r["wall_s"] for r in rs)
         nfr = sum(r["timed_frames"] for r in rs)
@@ -327,9 +344,13 @@ def independent_runs(paths: dict[str, list[Path]], hand_budget: str | None = Non
                         "fps_cpu_prefetch": round(nfr / max(sum(r["cpu_s"] for r in rw), 1e-9), 2),
                         "prefetch": all(r["prefetch"] for r in rw),
                         "same_errors_prefetch": all(np.array_equal(a["errors_mm"], b["errors_mm"], equal_nan=True)
-                                                    for a, b in zip(rs, rw, strict=True))}
+                                                    for a, b in zip(rs, rw, strict=True)),
+                        "fps_wall_workers2": round(nfr / max(sum(r["wall_s"] for r in r2), 1e-9), 2),
+                        "fps_cpu_workers2": round(nfr / max(sum(r["cpu_s"] for r in r2), 1e-9), 2),
+                        "same_errors_workers2": all(np.array_equal(a["errors_mm"], b["errors_mm"], equal_nan=True)
+                                                    for a, b in zip(rs, r2, strict=True))}
                        if rw else {}),
-                    "load_1min": [round(load0, 2), round(load1, 2), round(load2, 2)],
+                    "load_1min": [round(load0, 2), round(load1, 2), round(load2, 2), round(load3, 2)],
                     "one_off_cpu_s": round(one_off, 2),
                     "frames": int(sum(r["frames"] for r in rs)), "sessions": [p.name for p in sess],
                     "joint_mean_mm": round(float(e.mean()), 2), "joint_p95_mm": round(float(np.percentile(e, 95)), 2),

@@ -240,6 +240,32 @@ def test_fused_score_kernel_matches_a_numpy_reference() -> None:
     np.testing.assert_allclose(t["dice"], 2 * inter / (inter + union + 1e-6), rtol=1e-6, atol=1e-9)
 
 
+def test_the_parallel_score_kernel_has_its_own_cache_entry_and_equals_the_serial_one() -> None:
+    # numba's disk cache keys a kernel by its function's name and bytecode, not its jit options
+    # (numba issue #6845): before the fix the parallel kernel (hoi track --workers N) loaded the
+    # serial one's cache entry and ran on one thread
+    import tracking.objective as O
+
+    bases = {k._cache._impl._filename_base for k in (O._score_batch, O._score_batch_parallel)}
+    assert len(bases) == 2, bases
+    assert O._score_batch_parallel.targetoptions.get("parallel") is True
+    assert not O._score_batch.targetoptions.get("parallel")
+    rng = np.random.default_rng(11)
+    n, s, h, w = 12, 30, 48, 64
+    centres = np.concatenate([rng.normal(0, 0.03, (n, s, 2)), np.full((n, s, 1), 0.6)], axis=2)
+    radii = np.full(s, 0.012)
+    depth = np.full((h, w), 0.6, np.float32)
+    depth[:5] = np.nan
+    skin = np.zeros((h, w), bool)
+    skin[15:35, 20:45] = True
+    occ = np.full((h, w), np.inf, np.float32)
+    fg = rng.integers(0, 3, (h, w)).astype(np.uint8)
+    args = (centres, radii, 120.0, 120.0, 32.0, 24.0, depth, skin, occ, 0.02, np.zeros((h, w)), fg, 0.015)
+    for a, b in zip(O._score_batch(*args), O._score_batch_parallel(*args), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(O._score_batch(*args)[2] > 0)
+
+
 def test_reregistration_keeps_the_tracked_way_up_of_a_flip_symmetric_object() -> None:
     from tracking.object_tracker import (
         ObjectTrackerConfig,

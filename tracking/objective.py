@@ -42,6 +42,8 @@ exclusive) and is rendered with ``k x k`` full-resolution pixels per low-resolut
 from __future__ import annotations
 
 import logging
+import types
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -316,7 +318,22 @@ def _penetration_batch(centres: np.ndarray, radii: np.ndarray, tol: float, grid:
 # about 30 % faster, identical results to rounding (tested against the renderer)
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 _score_batch = numba.njit(cache=True, fastmath=_FASTMATH)(_score_batch_py)
-_score_batch_parallel = numba.njit(cache=True, parallel=True, fastmath=_FASTMATH)(_score_batch_py)
+
+
+def _renamed(f: Callable, name: str) -> Callable:
+    """A copy of function ``f`` under another (qualified) name.
+
+    numba's on-disk cache finds a kernel by its function's module, qualified name and bytecode,
+    not by its jit options (numba issue #6845): a parallel and a serial ``njit`` of one function
+    share one cache entry, so whichever compiled first was loaded for both (the parallel kernel
+    ran serially). The copy gets a cache entry of its own."""
+    g = types.FunctionType(f.__code__, f.__globals__, name, f.__defaults__, f.__closure__)
+    g.__qualname__, g.__module__, g.__doc__ = name, f.__module__, f.__doc__
+    return g
+
+
+_score_batch_parallel = numba.njit(cache=True, parallel=True, fastmath=_FASTMATH)(
+    _renamed(_score_batch_py, "_score_batch_parallel_py"))
 
 
 def set_workers(n: int) -> None:
