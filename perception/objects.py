@@ -50,6 +50,7 @@ import logging
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from perception.geometry import backproject, pixel_rays, transform_points
@@ -267,18 +268,28 @@ def _hull_of(table_xy: np.ndarray) -> np.ndarray:
     return hull
 
 
+@numba.njit(cache=True)
+def _inside_edges(xy: np.ndarray, a: np.ndarray, nrm: np.ndarray, margin_m: float) -> np.ndarray:
+    """Whether each point's signed distance ``(p - a_k) . n_k`` to every edge k is >= -margin."""
+    out = np.ones(xy.shape[0], np.bool_)
+    for i in range(xy.shape[0]):
+        x, y = xy[i, 0], xy[i, 1]
+        for k in range(a.shape[0]):
+            if (x - a[k, 0]) * nrm[k, 0] + (y - a[k, 1]) * nrm[k, 1] < -margin_m:
+                out[i] = False
+                break
+    return out
+
+
 def _inside_hull(xy: np.ndarray, hull: np.ndarray, margin_m: float) -> np.ndarray:
     """Whether each (x, y) lies inside a counter-clockwise convex ``hull`` grown by ``margin_m``."""
     if len(hull) < 3:
         return np.zeros(len(xy), bool)
     # signed distance to each edge of the counter-clockwise hull: inside when all are >= -margin
-    a = hull
-    e = np.roll(hull, -1, axis=0) - a
+    a = np.ascontiguousarray(hull, np.float64)
+    e = np.roll(a, -1, axis=0) - a
     nrm = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.maximum(np.linalg.norm(e, axis=1), 1e-12)[:, None]
-    inside = np.ones(len(xy), bool)
-    for k in range(len(a)):  # hull edges are few (tens)
-        inside &= (xy - a[k]) @ nrm[k] >= -margin_m
-    return inside
+    return _inside_edges(np.ascontiguousarray(np.asarray(xy, np.float64).reshape(-1, 2)), a, nrm, float(margin_m))
 
 
 def _over_hull(xy: np.ndarray, table_xy: np.ndarray, margin_m: float) -> np.ndarray:

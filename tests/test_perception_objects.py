@@ -252,3 +252,28 @@ def test_tum_desk_candidates_are_the_objects_on_the_desk(realdata) -> None:
     # the chair backs in front of the desk rise above its plane but are not over the desk
     for u, v in ((480, 253), (95, 318)):
         assert at(u, v) == [], (u, v)
+
+
+def test_inside_hull_matches_cv2_point_polygon_test_and_grows_by_the_margin() -> None:
+    # the compiled half-plane test against OpenCV's point-in-polygon distance (an independent
+    # implementation): inside the hull <=> distance >= 0; grown by a margin, a point just outside
+    # an edge's middle is in, one past a corner by more than the margin on both edges is not
+    import cv2
+
+    from perception.objects import _hull_of, _inside_hull
+
+    rng = np.random.default_rng(3)
+    hull = _hull_of(rng.uniform(-0.4, 0.4, (60, 2)))
+    assert len(hull) >= 3
+    xy = rng.uniform(-0.6, 0.6, (4000, 2))
+    d = np.array([cv2.pointPolygonTest(hull.astype(np.float32).reshape(-1, 1, 2), (float(x), float(y)), True)
+                  for x, y in xy])
+    clear = np.abs(d) > 1e-4
+    np.testing.assert_array_equal(_inside_hull(xy, hull, 0.0)[clear], (d >= 0)[clear])
+    grown = _inside_hull(xy, hull, 0.05)
+    assert np.all(grown[d >= 0]) and np.all(grown[(d < 0) & (d > -0.05 + 1e-4)])
+    assert not np.any(grown[d < -0.05 * np.sqrt(2) - 1e-4])   # no point beyond the grown corners
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    got = _inside_hull(np.array([[0.5, -0.05], [1.09, 1.09], [1.11, 1.11], [0.5, 0.5]]), square, 0.1)
+    assert got.tolist() == [True, True, False, True]
+    assert _inside_hull(xy, hull[:2], 0.1).sum() == 0 and _inside_hull(np.zeros((0, 2)), hull, 0.1).shape == (0,)

@@ -179,3 +179,28 @@ def test_bad_budget_is_a_usage_error() -> None:
     with pytest.raises(SystemExit) as e:
         main(["track", "x", "--budget", "8x"])
     assert e.value.code == 2
+
+
+def test_hoi_track_gives_the_same_track_on_one_or_two_scoring_threads(tmp_path: Path) -> None:
+    import tracking.objective as O
+    from hoi.cli import main
+    from hoi.commands.track import usable_cores
+    from perception.io import write_hoi_session
+    from tracking.track import load_track
+
+    s, _, _ = _session(tmp_path)
+    root = write_hoi_session(tmp_path / "sess", fps=30.0, frames=((f.color, f.depth_m) for f in s.frames()),
+                             calibration=s.calibration)
+    hands = []
+    try:
+        for w in ("1", "2"):
+            assert main(["track", str(root), "--budget", "8x3", "--object", "mug", "--workers", w,
+                         "--out", str(tmp_path / f"w{w}")]) == 0
+            hands.append(load_track(tmp_path / f"w{w}" / "sess" / "derived" / "track.npz").hand)
+        assert O._WORKERS == min(2, O.numba.config.NUMBA_NUM_THREADS)
+    finally:
+        O.set_workers(1)
+    np.testing.assert_array_equal(hands[0], hands[1])
+    assert np.isfinite(hands[0]).any()
+    assert usable_cores() >= 1
+    assert main(["track", str(root), "--workers", "0"]) == 2

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import logging
 import types
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -337,14 +338,19 @@ _score_batch_parallel = numba.njit(cache=True, parallel=True, fastmath=_FASTMATH
 
 
 def set_workers(n: int) -> None:
-    """Evaluate hypotheses on ``n`` threads (numba); 1 = serial (the default)."""
+    """Score hypotheses on ``n`` threads (numba's pool, so at most ``NUMBA_NUM_THREADS``); 1 =
+    serial (the library's default; ``hoi track`` takes the usable cores). The scores, and so the
+    tracks, do not depend on it."""
     global _WORKERS
     n = int(n)
     if n < 1:
         raise ValueError(f"set_workers: expected n >= 1, got {n}")
-    _WORKERS = n
-    if n > 1:
-        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    _WORKERS = min(n, int(numba.config.NUMBA_NUM_THREADS))
+    if _WORKERS > 1:
+        # numba tries TBB first and warns when the installed TBB is too old, then uses OpenMP
+        warnings.filterwarnings("ignore", message="The TBB threading layer requires TBB",
+                                category=numba.NumbaWarning)
+        numba.set_num_threads(_WORKERS)
 
 
 _WORKERS = 1

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -52,8 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="PSO particles x generations per frame (default 64x25)")
     parser.add_argument("--refine-iterations", type=int, default=None, metavar="N",
                         help="Levenberg-Marquardt iterations after PSO per frame (default 6; 0 = off)")
-    parser.add_argument("--workers", type=int, default=1, metavar="N",
-                        help="threads evaluating hypotheses (default 1)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="threads scoring the PSO's hypotheses (default: the usable CPU cores, "
+                             "at most NUMBA_NUM_THREADS; the tracks do not depend on it)")
     parser.add_argument("--init", choices=("gt", "auto"), default="auto",
                         help="first-frame hand pose: ground truth of a synthetic session (gt.npz) or "
                              "automatic grid search (default auto)")
@@ -82,6 +84,14 @@ def _ground_truth_init(session_path: Path) -> tuple[np.ndarray, Any]:
     return hand0, shape
 
 
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity where the platform has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:          # not on Linux
+        return os.cpu_count() or 1
+
+
 def run(args: argparse.Namespace) -> int:
     from hoi.artifacts import claim_out_folder, derived_dir
     from hoi.calibration import session_with_calibration
@@ -98,9 +108,10 @@ def run(args: argparse.Namespace) -> int:
     out = derived_dir(path, args.out)
     session, calibration_source = session_with_calibration(path, derived=out, need_table=True)
     log.info("%s: table frame from %s", path, calibration_source)
-    if args.workers < 1:
-        raise ValueError(f"--workers: expected >= 1, got {args.workers}")
-    set_workers(args.workers)
+    workers = usable_cores() if args.workers is None else args.workers
+    if workers < 1:
+        raise ValueError(f"--workers: expected >= 1, got {workers}")
+    set_workers(workers)
     initial_hand, shape = (None, None)
     if args.init == "gt":
         initial_hand, shape = _ground_truth_init(path)
