@@ -64,14 +64,22 @@ def measured_section(markdown: str) -> tuple[int, str]:
 
 
 def _lookup(doc: Any, key: str) -> Any:
+    """``doc`` at the dotted ``key``; a dict key that itself holds dots (``hand.pso``) is matched
+    whole, the longest first."""
     cur = doc
-    for part in key.split("."):
+    parts = key.split(".")
+    i = 0
+    while i < len(parts):
+        part = parts[i]
         if isinstance(cur, list) and re.fullmatch(r"-?\d+", part):
-            cur = cur[int(part)]
-        elif isinstance(cur, dict) and part in cur:
-            cur = cur[part]
-        else:
-            raise KeyError(part)
+            cur, i = cur[int(part)], i + 1
+            continue
+        if isinstance(cur, dict):
+            j = next((j for j in range(len(parts), i, -1) if ".".join(parts[i:j]) in cur), None)
+            if j is not None:
+                cur, i = cur[".".join(parts[i:j])], j
+                continue
+        raise KeyError(part)
     return cur
 
 
@@ -264,3 +272,11 @@ def test_rounding_rule() -> None:
     assert _matches("0.24", 0.24294) and _matches("317", 316.54) and not _matches("316", 316.54)
     assert _matches("4e-16", 4.44e-16) and not _matches("4e-16", 5.6e-16)
     assert _matches("101,055", 101055) and not _matches("101,055", 101056)
+
+
+def test_lookup_matches_dict_keys_that_hold_dots() -> None:
+    doc = {"stages": {"hand": 3.0, "hand.pso": 2.0}, "rows": [{"a.b": {"c": 1}}]}
+    assert _lookup(doc, "stages.hand.pso") == 2.0 and _lookup(doc, "stages.hand") == 3.0
+    assert _lookup(doc, "rows.0.a.b.c") == 1
+    with pytest.raises(KeyError):
+        _lookup(doc, "stages.hand.refine")
