@@ -184,7 +184,7 @@ def test_bad_budget_is_a_usage_error() -> None:
 def test_hoi_track_gives_the_same_track_on_one_or_two_scoring_threads(tmp_path: Path) -> None:
     import tracking.objective as O
     from hoi.cli import main
-    from hoi.commands.track import usable_cores
+    from hoi.commands._tracking_options import usable_cores
     from perception.io import write_hoi_session
     from tracking.track import load_track
 
@@ -192,14 +192,22 @@ def test_hoi_track_gives_the_same_track_on_one_or_two_scoring_threads(tmp_path: 
     root = write_hoi_session(tmp_path / "sess", fps=30.0, frames=((f.color, f.depth_m) for f in s.frames()),
                              calibration=s.calibration)
     hands = []
+    seen = []
+    real = O.set_workers
+
+    def spy(n: int) -> None:
+        real(n)
+        seen.append(O._WORKERS)
+
+    O.set_workers = spy  # type: ignore[assignment]
     try:
         for w in ("1", "2"):
             assert main(["track", str(root), "--budget", "8x3", "--object", "mug", "--workers", w,
                          "--out", str(tmp_path / f"w{w}")]) == 0
             hands.append(load_track(tmp_path / f"w{w}" / "sess" / "derived" / "track.npz").hand)
-        assert O._WORKERS == min(2, O.numba.config.NUMBA_NUM_THREADS)
     finally:
-        O.set_workers(1)
+        O.set_workers = real  # type: ignore[assignment]
+    assert seen == [1, 1, min(2, O.numba.config.NUMBA_NUM_THREADS), 1] and O._WORKERS == 1
     np.testing.assert_array_equal(hands[0], hands[1])
     assert np.isfinite(hands[0]).any()
     assert usable_cores() >= 1

@@ -44,7 +44,8 @@ from __future__ import annotations
 import logging
 import types
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numba
@@ -354,6 +355,17 @@ def set_workers(n: int) -> None:
 
 
 _WORKERS = 1
+
+
+@contextmanager
+def scoring_threads(n: int) -> Iterator[None]:
+    """:func:`set_workers` ``n`` inside the block, the previous number again after it."""
+    prev = _WORKERS
+    set_workers(n)
+    try:
+        yield
+    finally:
+        set_workers(prev)
 
 
 # --------------------------------------------------------------------------------------------

@@ -19,11 +19,21 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from typing import Any
 
 from tracking.types import OBJECT_CLASSES
 
 SEGMENTATION_MODES = ("detect", "colour")
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity where the platform has one): the default
+    number of threads scoring the tracker's hypotheses (:func:`tracking.objective.set_workers`)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:          # not on Linux
+        return os.cpu_count() or 1
 
 
 def positive_int(text: str) -> int:

@@ -136,7 +136,12 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     batch = BatchConfig(workers=args.workers, scheduler=args.scheduler)
     summaries: list[dict[str, Any]] = []
-    with progress_for(args) as prog:
+    from hoi.commands._tracking_options import usable_cores
+    from tracking.objective import scoring_threads
+
+    # one process: the tracker scores its hypotheses on the usable cores (a Dask worker stays on
+    # one thread: the cluster runs one worker per core)
+    with scoring_threads(1 if batch.distributed else usable_cores()), progress_for(args) as prog:
         if not batch.distributed and len(args.sessions) == 1:
             from hoi.pipeline import process_session
 

@@ -23,14 +23,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hoi.commands._tracking_options import add_tracking_arguments, tracking_options
+from hoi.commands._tracking_options import add_tracking_arguments, tracking_options, usable_cores
 
 HELP = "track hand and object through a calibrated session (track.npz + features.parquet)"
 
@@ -84,21 +83,22 @@ def _ground_truth_init(session_path: Path) -> tuple[np.ndarray, Any]:
     return hand0, shape
 
 
-def usable_cores() -> int:
-    """CPU cores this process may run on (its affinity where the platform has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:          # not on Linux
-        return os.cpu_count() or 1
-
-
 def run(args: argparse.Namespace) -> int:
+    from tracking.objective import scoring_threads
+
+    workers = usable_cores() if args.workers is None else args.workers
+    if workers < 1:
+        raise ValueError(f"--workers: expected >= 1, got {workers}")
+    with scoring_threads(workers):
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from hoi.artifacts import claim_out_folder, derived_dir
     from hoi.calibration import session_with_calibration
     from hoi.report.figures import track_overlay
     from tracking.features import extract, write_features_parquet
     from tracking.hand_tracker import HandTrackerConfig
-    from tracking.objective import set_workers
     from tracking.pso import PSOConfig
     from tracking.track import TrackConfig, save_track, status_counts, track_session
 
@@ -108,10 +108,6 @@ def run(args: argparse.Namespace) -> int:
     out = derived_dir(path, args.out)
     session, calibration_source = session_with_calibration(path, derived=out, need_table=True)
     log.info("%s: table frame from %s", path, calibration_source)
-    workers = usable_cores() if args.workers is None else args.workers
-    if workers < 1:
-        raise ValueError(f"--workers: expected >= 1, got {workers}")
-    set_workers(workers)
     initial_hand, shape = (None, None)
     if args.init == "gt":
         initial_hand, shape = _ground_truth_init(path)
