@@ -9,6 +9,7 @@ end of the toolbox's ETS, which includes the gripper's tool transform for robots
 
 from __future__ import annotations
 
+import atexit
 import functools
 import logging
 import math
@@ -64,6 +65,31 @@ def offline_models() -> list[str]:
     """Names of the Robotics Toolbox models :func:`load_robot` accepts (built offline; no model
     that downloads its files, no toolbox function). Nothing is built, printed or downloaded."""
     return list(_offline_models())
+
+
+def _release_toolbox_robots() -> None:
+    """At exit: drop the toolbox robots this process built, before nanobind's shutdown check.
+
+    The toolbox caches methods of its robots by ``self`` (``BaseRobot.ets``, ``_getlink``:
+    class-level ``functools.lru_cache``), so a robot and its links' nanobind objects outlive the
+    interpreter's teardown and nanobind prints a "leaked instance" line for each at exit. Clearing
+    those caches (and this module's) and collecting frees them first."""
+    import gc
+    import sys
+
+    _load_toolbox_robot.cache_clear()
+    base = sys.modules.get("roboticstoolbox.robot.BaseRobot")
+    cls = getattr(base, "BaseRobot", None)
+    if cls is not None:
+        for klass in [cls, *cls.__subclasses__()]:
+            for v in vars(klass).values():
+                clear = getattr(v, "cache_clear", None)
+                if callable(clear):
+                    clear()
+    gc.collect()
+
+
+atexit.register(_release_toolbox_robots)
 
 
 @functools.lru_cache(maxsize=8)

@@ -276,3 +276,24 @@ def test_twisted_approach_grasps_with_the_inverted_hand() -> None:
         T_oe = _rel(plan.T_table_object_plan[k], plan.T_table_ee[k])
         signs[appr] = float(T_oe[:3, 0] @ np.array([0.0, 0.0, 1.0]))
     assert signs["APPRH"] < -0.4 and signs["APTWH"] > 0.4, signs
+
+
+def test_the_toolbox_robots_are_released_before_interpreter_exit() -> None:
+    # the toolbox caches robot methods by ``self`` at class level (BaseRobot.ets, _getlink), so a
+    # built robot outlived the interpreter's teardown and nanobind printed a "leaked instance"
+    # line per link at the exit of `hoi demo`; the exit hook drops every cached robot
+    import gc
+    import weakref
+
+    from robot_transfer import robot as R
+
+    m = R.load_robot("Panda")
+    m.robot.ets()
+    m.robot.fkine(np.zeros(7), end=m.robot.links[3])      # fills BaseRobot._getlink's cache
+    ref = weakref.ref(m.robot)
+    del m
+    gc.collect()
+    assert ref() is not None          # held by the caches
+    R._release_toolbox_robots()
+    assert ref() is None
+    assert R.load_robot("Panda").robot is not None                 # and builds again
