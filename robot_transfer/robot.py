@@ -79,13 +79,10 @@ def _release_toolbox_robots() -> None:
 
     _load_toolbox_robot.cache_clear()
     base = sys.modules.get("roboticstoolbox.robot.BaseRobot")
-    cls = getattr(base, "BaseRobot", None)
-    if cls is not None:
-        for klass in [cls, *cls.__subclasses__()]:
-            for v in vars(klass).values():
-                clear = getattr(v, "cache_clear", None)
-                if callable(clear):
-                    clear()
+    for v in vars(getattr(base, "BaseRobot", object)).values():
+        clear = getattr(v, "cache_clear", None)
+        if callable(clear):
+            clear()
     gc.collect()
 
 
