@@ -290,3 +290,84 @@ def test_reregistration_keeps_the_tracked_way_up_of_a_flip_symmetric_object() ->
     reg = register_object(P, cyl, ObjectTrackerConfig(upright_yaw_steps=6), camera_centre_table=cam,
                           use_fpfh=False, T_hint=hint)
     assert reg.T_table_object[2, 2] < -0.99
+
+
+def _reference_residuals(res, X: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """The array-expression residuals the compiled kernel replaced (session 19's code)."""
+    from tracking.objective import sphere_centres
+
+    def bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        h, w = img.shape
+        u = np.clip(u, 0.0, w - 1.0)
+        v = np.clip(v, 0.0, h - 1.0)
+        j0 = np.minimum(np.floor(u).astype(np.int64), w - 2 if w > 1 else 0)
+        i0 = np.minimum(np.floor(v).astype(np.int64), h - 2 if h > 1 else 0)
+        j1 = np.minimum(j0 + 1, w - 1)
+        i1 = np.minimum(i0 + 1, h - 1)
+        a = u - j0
+        b = v - i0
+        return ((1 - a) * (1 - b) * img[i0, j0] + a * (1 - b) * img[i0, j1]
+                + (1 - a) * b * img[i1, j0] + a * b * img[i1, j1])
+
+    cfg = res.cfg
+    C = sphere_centres(X, res.shape)
+    diff = res.points[None] - C[:, res.assign]
+    r_data = (np.linalg.norm(diff, axis=2) - res.radii[res.assign][None]) / cfg.point_sigma_m
+    T = res.obs.T_camera_table
+    cam = C @ T[:3, :3].T + T[:3, 3]
+    Ki = res.obs.intrinsics
+    z = np.maximum(cam[..., 2], 1e-3)
+    u = Ki.fx * cam[..., 0] / z + Ki.cx
+    v = Ki.fy * cam[..., 1] / z + Ki.cy
+    front = z - res.radii[None]
+    h, w = res.obs.skin.shape
+    jj = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
+    ii = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
+    hidden = res.occluder[ii, jj] < front
+    outside = (u < -0.5) | (u > w - 0.5) | (v < -0.5) | (v > h - 0.5)
+    d_px = bilinear(res.dist_px, u, v)
+    over = np.maximum(np.maximum(-u, u - (w - 1)), np.maximum(-v, v - (h - 1)))
+    d_px = d_px + np.where(outside, np.maximum(over, 0.0), 0.0)
+    d_m = np.maximum(d_px * z / Ki.fx - res.radii[None], 0.0)
+    r_sil = np.where(hidden & ~outside, 0.0, d_m) / cfg.silhouette_sigma_m
+    od = res.obs_depth[ii, jj]
+    gap = np.where(np.isfinite(od), od - front - cfg.front_margin_m, 0.0)
+    r_front = np.maximum(gap, 0.0) / cfg.silhouette_sigma_m
+    r_prior = delta * res.prior_inv_sigma
+    return r_data, np.concatenate([res.sil_scale * r_sil, res.sil_scale * r_front, r_prior], axis=1)
+
+
+def test_compiled_residuals_equal_the_array_expressions_bit_for_bit() -> None:
+    """The refinement's compiled residuals and nearest-sphere assignment give exactly the numbers of
+    the numpy expressions they replaced (so tracks do not change), with spheres behind an occluder,
+    outside the image and in front of the observed depth among the hypotheses."""
+    from tracking.objective import sphere_centres
+    from tracking.refine import _Residuals
+
+    rng = np.random.default_rng(7)
+    shape = HandShape.default()
+    p = _pose(0.7)
+    depth, skin = _frame(p)
+    obs = make_observation(depth, skin, K, T_CT)
+    occ = obs.occluder_m.copy()
+    occ[:, : occ.shape[1] // 2] = 0.05            # a near occluder over half the region
+    obs = type(obs)(**{**obs.__dict__, "occluder_m": occ})
+    res = _Residuals(obs, shape, p, RefineConfig())
+    X = clamp_to_limits(p + rng.normal(0, 1, (40, 27)) * NOISE * 3)
+    X[:5, :3] += rng.normal(0, 0.15, (5, 3))     # far off: spheres outside the region
+    X[5:8, 2] -= 0.05                            # towards the camera: in front of the depth
+    X = clamp_to_limits(X)
+    delta = rng.normal(0, 0.1, (40, 26))
+    for x in X[:6]:
+        centres = sphere_centres(x[None], shape)[0]
+        res.update_assignment(centres)
+        d = np.linalg.norm(res.points[:, None, :] - centres[None], axis=2) - res.radii[None]
+        assert np.array_equal(res.assign, np.argmin(d, axis=1))
+        got = res(X, delta)
+        want = _reference_residuals(res, X, delta)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        # the same memory layout too: the Jacobian's BLAS products round by layout
+        assert got[0].strides == want[0].strides and got[1].strides == want[1].strides
+        one = res(X[:1], delta[:1])
+        assert one[0].strides == _reference_residuals(res, X[:1], delta[:1])[0].strides
+    assert np.any(want[1][:, :48] == 0) and np.any(want[1][:, 48:96] > 0)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from perception.se3 import quat_multiply, rotvec_to_quat
@@ -160,18 +161,79 @@ def _distance_to_skin_px(skin: np.ndarray) -> np.ndarray:
     return distance_transform_edt(~skin).astype(np.float64)
 
 
-def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    h, w = img.shape
-    u = np.clip(u, 0.0, w - 1.0)
-    v = np.clip(v, 0.0, h - 1.0)
-    j0 = np.minimum(np.floor(u).astype(np.int64), w - 2 if w > 1 else 0)
-    i0 = np.minimum(np.floor(v).astype(np.int64), h - 2 if h > 1 else 0)
-    j1 = np.minimum(j0 + 1, w - 1)
-    i1 = np.minimum(i0 + 1, h - 1)
-    a = u - j0
-    b = v - i0
-    return ((1 - a) * (1 - b) * img[i0, j0] + a * (1 - b) * img[i0, j1]
-            + (1 - a) * b * img[i1, j0] + a * b * img[i1, j1])
+@numba.njit(cache=True)
+def _assign_kernel(points: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Index (M,) of the nearest sphere surface of every point (M, 3) for centres (S, 3); the
+    first of equal distances (``argmin`` of ``norm(points - centres) - radii``, the same sums)."""
+    m, n_s = points.shape[0], centres.shape[0]
+    out = np.empty(m, np.int64)
+    for i in range(m):
+        best, arg = np.inf, 0
+        for k in range(n_s):
+            dx = points[i, 0] - centres[k, 0]
+            dy = points[i, 1] - centres[k, 1]
+            dz = points[i, 2] - centres[k, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]
+            if d < best or k == 0:
+                best, arg = d, k
+        out[i] = arg
+    return out
+
+
+@numba.njit(cache=True)
+def _residuals_kernel(C: np.ndarray, cam: np.ndarray, points: np.ndarray, assign: np.ndarray, radii: np.ndarray,
+                      point_sigma: float, fx: float, fy: float, cx: float, cy: float, dist_px: np.ndarray,
+                      occluder: np.ndarray, obs_depth: np.ndarray, front_margin: float, sil_sigma: float,
+                      sil_scale: float, delta: np.ndarray, prior_inv_sigma: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`_Residuals.__call__` after the forward kinematics and the camera transform, element
+    by element in the order of the array expressions it replaced (the same floating-point result)."""
+    b, n_s = C.shape[0], C.shape[1]
+    m = points.shape[0]
+    n_d = delta.shape[1]
+    h, w = dist_px.shape
+    r_data_t = np.empty((m, b))       # returned transposed: the layout the array expressions gave
+    other = np.empty((b, 2 * n_s + n_d))
+    jmax = w - 2 if w > 1 else 0
+    imax = h - 2 if h > 1 else 0
+    for k in range(b):
+        for i in range(m):
+            s = assign[i]
+            dx = points[i, 0] - C[k, s, 0]
+            dy = points[i, 1] - C[k, s, 1]
+            dz = points[i, 2] - C[k, s, 2]
+            r_data_t[i, k] = (np.sqrt(dx * dx + dy * dy + dz * dz) - radii[s]) / point_sigma
+        for s in range(n_s):
+            z = max(cam[k, s, 2], 1e-3)
+            u = fx * cam[k, s, 0] / z + cx
+            v = fy * cam[k, s, 1] / z + cy
+            front = z - radii[s]
+            jj = min(max(np.int64(np.rint(u)), 0), w - 1)
+            ii = min(max(np.int64(np.rint(v)), 0), h - 1)
+            hidden = occluder[ii, jj] < front
+            outside = (u < -0.5) or (u > w - 0.5) or (v < -0.5) or (v > h - 0.5)
+            # bilinear distance to the skin (as _bilinear)
+            uc = min(max(u, 0.0), w - 1.0)
+            vc = min(max(v, 0.0), h - 1.0)
+            j0 = min(np.int64(np.floor(uc)), jmax)
+            i0 = min(np.int64(np.floor(vc)), imax)
+            j1 = min(j0 + 1, w - 1)
+            i1 = min(i0 + 1, h - 1)
+            a = uc - j0
+            bb = vc - i0
+            d_px = ((1 - a) * (1 - bb) * dist_px[i0, j0] + a * (1 - bb) * dist_px[i0, j1]
+                    + (1 - a) * bb * dist_px[i1, j0] + a * bb * dist_px[i1, j1])
+            over = max(max(-u, u - (w - 1)), max(-v, v - (h - 1)))
+            d_px = d_px + (max(over, 0.0) if outside else 0.0)
+            d_m = max(d_px * z / fx - radii[s], 0.0)
+            r_sil = (0.0 if hidden and not outside else d_m) / sil_sigma
+            od = obs_depth[ii, jj]
+            gap = od - front - front_margin if np.isfinite(od) else 0.0
+            other[k, s] = sil_scale * r_sil
+            other[k, n_s + s] = sil_scale * (max(gap, 0.0) / sil_sigma)
+        for j in range(n_d):
+            other[k, 2 * n_s + j] = delta[k, j] * prior_inv_sigma[j]
+    return r_data_t.T, other
 
 
 class _Residuals:
@@ -202,8 +264,7 @@ class _Residuals:
 
     def update_assignment(self, centres: np.ndarray) -> None:
         """Nearest sphere surface of every observed point for the pose of ``centres`` (48, 3)."""
-        d = np.linalg.norm(self.points[:, None, :] - centres[None], axis=2) - self.radii[None]
-        self.assign = np.argmin(d, axis=1)
+        self.assign = _assign_kernel(self.points, np.ascontiguousarray(centres, dtype=np.float64), self.radii)
 
     def __call__(self, X: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residuals of hypotheses ``X`` (B, 27) at total increments ``delta`` (B, 26).
@@ -212,33 +273,17 @@ class _Residuals:
         cfg = self.cfg
         C = sphere_centres(X, self.shape)  # (B, S, 3)
         assert self.assign is not None
-        diff = self.points[None] - C[:, self.assign]
-        r_data = (np.linalg.norm(diff, axis=2) - self.radii[self.assign][None]) / cfg.point_sigma_m
         T = self.obs.T_camera_table
         cam = C @ T[:3, :3].T + T[:3, 3]
         K = self.obs.intrinsics
-        z = np.maximum(cam[..., 2], 1e-3)
-        u = K.fx * cam[..., 0] / z + K.cx
-        v = K.fy * cam[..., 1] / z + K.cy
-        front = z - self.radii[None]
-        h, w = self.obs.skin.shape
-        jj = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
-        ii = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
-        hidden = self.occluder[ii, jj] < front  # behind the object or the table: may be unseen
-        outside = (u < -0.5) | (u > w - 0.5) | (v < -0.5) | (v > h - 0.5)
-        d_px = _bilinear(self.dist_px, u, v)
-        # beyond the image border: the distance keeps growing with the overshoot
-        over = np.maximum(np.maximum(-u, u - (w - 1)), np.maximum(-v, v - (h - 1)))
-        d_px = d_px + np.where(outside, np.maximum(over, 0.0), 0.0)
-        # a sphere whose centre is within its own radius of the silhouette is not penalised
-        d_m = np.maximum(d_px * z / K.fx - self.radii[None], 0.0)
-        r_sil = np.where(hidden & ~outside, 0.0, d_m) / cfg.silhouette_sigma_m
-        od = self.obs_depth[ii, jj]
-        gap = np.where(np.isfinite(od), od - front - cfg.front_margin_m, 0.0)
-        r_front = np.maximum(gap, 0.0) / cfg.silhouette_sigma_m
-        r_prior = delta * self.prior_inv_sigma
-        other = np.concatenate([self.sil_scale * r_sil, self.sil_scale * r_front, r_prior], axis=1)
-        return r_data, other
+        r_data, other = _residuals_kernel(C, np.ascontiguousarray(cam), self.points, self.assign, self.radii,
+                                 float(cfg.point_sigma_m), float(K.fx), float(K.fy), float(K.cx), float(K.cy),
+                                 self.dist_px, self.occluder, self.obs_depth, float(cfg.front_margin_m),
+                                 float(cfg.silhouette_sigma_m), float(self.sil_scale),
+                                 np.ascontiguousarray(np.atleast_2d(delta), dtype=np.float64), self.prior_inv_sigma)
+        # the layout of the array expressions this replaced (Fortran order for several hypotheses):
+        # the BLAS products of the Jacobian round by layout, and the tracks stay as they were
+        return (r_data.copy() if len(r_data) == 1 else r_data), other
 
 
 def _cost(r_data: np.ndarray, other: np.ndarray) -> np.ndarray:
