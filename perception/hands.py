@@ -72,7 +72,7 @@ from perception.types import CameraIntrinsics, HandCandidate, HandDetection, Han
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "HandDetectionConfig", "HandDetectionError", "SkinModel", "detect_hand", "detect_faces",
+    "FrameHands", "HandDetectionConfig", "HandDetectionError", "SkinModel", "detect_hand", "detect_faces",
     "depth_regions", "hand_candidates", "hint_from_detection", "palm_centre_near", "workspace_mask",
 ]
 
@@ -922,18 +922,71 @@ def detect_hand(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: Camer
     HandDetectionError
         Mismatched shapes or a hint with a table-frame start and no camera-frame one.
     """
-    cfg = config or HandDetectionConfig()
-    depth = _check_inputs(color, depth_m, intrinsics)
-    mode = "depth" if color is None else "colour"
-    if hint is not None and hint.start_table is not None and hint.start_camera is None:
-        raise HandDetectionError("detect_hand: the hint has start_table but no start_camera; "
-                                 "call hint.in_camera(T_camera_table) first")
-    shape = depth.shape
-    found = _candidates(color, depth, intrinsics, plane, skin, cfg, hint)
-    if isinstance(found, HandDetection):
-        return found
+    return FrameHands(color, depth_m, intrinsics, plane, skin=skin, config=config).detect(hint)
+
+
+class FrameHands:
+    """:func:`detect_hand` and :func:`hand_candidates` on one frame under any number of hints.
+
+    The steps that do not depend on the hint (workspace, depth regions, camera points, skin
+    probability and blobs, faces) run once, when the object is made; each :meth:`detect` then
+    searches the blobs for its hint. The results are those of :func:`detect_hand` and
+    :func:`hand_candidates` with the same arguments (which use this class).
+
+    Parameters
+    ----------
+    color, depth_m, intrinsics, plane, skin, config
+        As :func:`detect_hand`; the arrays must not change while the object is used.
+
+    Raises
+    ------
+    HandDetectionError
+        Mismatched shapes.
+    """
+
+    def __init__(self, color: np.ndarray | None, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                 plane: TablePlane | None = None, *, skin: SkinModel | None = None,
+                 config: HandDetectionConfig | None = None) -> None:
+        self.config = config or HandDetectionConfig()
+        self.depth = _check_inputs(color, depth_m, intrinsics)
+        self.intrinsics = intrinsics
+        self.mode = "depth" if color is None else "colour"
+        self._pre = _prelude(color, self.depth, intrinsics, plane, skin, self.config)
+
+    def detect(self, hint: HandHint | None = None) -> HandDetection:
+        """The frame's hand (:func:`detect_hand` with this ``hint``).
+
+        Raises
+        ------
+        HandDetectionError
+            A hint with a table-frame start and no camera-frame one.
+        """
+        if hint is not None and hint.start_table is not None and hint.start_camera is None:
+            raise HandDetectionError("detect_hand: the hint has start_table but no start_camera; "
+                                     "call hint.in_camera(T_camera_table) first")
+        if isinstance(self._pre, HandDetection):
+            return self._pre
+        return _choose(_candidates(self.depth, self.intrinsics, self.config, self._pre, hint), self.depth.shape,
+                       self.config, hint, self.mode, color=self._pre.prob is not None)
+
+    def candidates(self) -> list[HandCandidate]:
+        """Every hand candidate without a hint, best first (:func:`hand_candidates`)."""
+        if isinstance(self._pre, HandDetection):
+            return []
+        cfg = self.config
+        found = _candidates(self.depth, self.intrinsics, cfg, self._pre, None)
+        ranked = sorted(found[0], key=lambda c: _unhinted_rank(c, cfg))
+        return [HandCandidate(palm_center_camera=np.asarray(c.palm, float), mask=c.mask, attached=bool(c.attached),
+                              depth_m=c.depth_m, area_m2=c.area_m2, extent_m=c.extent_m,
+                              score=_candidate_score(c))
+                for c in ranked]
+
+
+def _choose(found: tuple[list[_Candidate], dict[str, int], np.ndarray], shape: tuple[int, ...],
+            cfg: HandDetectionConfig, hint: HandHint | None, mode: str, *, color: bool) -> HandDetection:
+    """Step 6 of :func:`detect_hand`: the hand among the accepted candidates."""
     cands, counts, pts = found
-    what = "skin blob" if color is not None else "depth region"
+    what = "skin blob" if color else "depth region"
     if hint is not None and cands:
         kept = cands
         if hint.start_camera is not None:
@@ -1000,23 +1053,31 @@ def hand_candidates(color: np.ndarray | None, depth_m: np.ndarray, intrinsics: C
     list of HandCandidate
         Empty when nothing hand-like is in the workspace.
     """
-    cfg = config or HandDetectionConfig()
-    depth = _check_inputs(color, depth_m, intrinsics)
-    found = _candidates(color, depth, intrinsics, plane, skin, cfg, None)
-    if isinstance(found, HandDetection):
-        return []
-    ranked = sorted(found[0], key=lambda c: _unhinted_rank(c, cfg))
-    return [HandCandidate(palm_center_camera=np.asarray(c.palm, float), mask=c.mask, attached=bool(c.attached),
-                          depth_m=c.depth_m, area_m2=c.area_m2, extent_m=c.extent_m, score=_candidate_score(c))
-            for c in ranked]
+    return FrameHands(color, depth_m, intrinsics, plane, skin=skin, config=config).candidates()
 
 
-def _candidates(color: np.ndarray | None, depth: np.ndarray, intrinsics: CameraIntrinsics,
-                plane: TablePlane | None, skin: SkinModel | None, cfg: HandDetectionConfig,
-                hint: HandHint | None) -> HandDetection | tuple[list[_Candidate], dict[str, int], np.ndarray]:
-    """Steps 1-5 of :func:`detect_hand`: the accepted candidates, the rejections counted by
-    reason, and the frame's camera points (H, W, 3); a no-hand detection when the workspace is
-    empty. With a hint, blobs that cannot match it are skipped."""
+@dataclass(frozen=True)
+class _Prelude:
+    """The hint-independent part of steps 1-5 of :func:`detect_hand` for one frame (read only)."""
+
+    regions: np.ndarray
+    pts: np.ndarray
+    px_area: np.ndarray
+    height: np.ndarray | None
+    bdist: np.ndarray
+    border_px: int
+    prob: np.ndarray | None
+    sat: np.ndarray | None
+    lab: np.ndarray
+    ids: list[int]
+    faces: list[tuple[int, int, int, int]]
+    face_mask: np.ndarray
+
+
+def _prelude(color: np.ndarray | None, depth: np.ndarray, intrinsics: CameraIntrinsics,
+             plane: TablePlane | None, skin: SkinModel | None, cfg: HandDetectionConfig) -> HandDetection | _Prelude:
+    """Workspace, depth regions, points, skin blobs and faces of a frame; a no-hand detection when
+    the workspace is empty."""
     mode = "depth" if color is None else "colour"
     shape = depth.shape
     ws = workspace_mask(depth, intrinsics, plane, cfg)
@@ -1059,11 +1120,26 @@ def _candidates(color: np.ndarray | None, depth: np.ndarray, intrinsics: CameraI
         area = np.bincount(lab.ravel(), weights=px_area.ravel(), minlength=n)
         ids = [i for i in range(1, n) if area[i] >= cfg.min_hand_area_m2]
         faces = []
-    queue: list[tuple[np.ndarray, int]] = [(lab == i, 0) for i in ids]
+        sat = None
     face_mask = np.zeros(shape, bool)
     for (x, y, w, h) in faces:
         # the box runs eyes to chin: the forehead above it, a margin elsewhere
         face_mask[max(y - h // 3, 0): y + h + h // 10, max(x - w // 10, 0): x + w + w // 10] = True
+    for a in (regions, pts, px_area, height, bdist, prob, sat, lab, face_mask):
+        if a is not None:
+            a.flags.writeable = False     # shared by every hint's search of the frame
+    return _Prelude(regions, pts, px_area, height, bdist, border_px, prob, sat, lab, ids, faces, face_mask)
+
+
+def _candidates(depth: np.ndarray, intrinsics: CameraIntrinsics, cfg: HandDetectionConfig, pre: _Prelude,
+                hint: HandHint | None) -> tuple[list[_Candidate], dict[str, int], np.ndarray]:
+    """Steps 1-5 of :func:`detect_hand` after the frame's :func:`_prelude`: the accepted
+    candidates, the rejections counted by reason, and the frame's camera points (H, W, 3). With a
+    hint, blobs that cannot match it are skipped."""
+    shape = depth.shape
+    regions, pts, px_area, height, bdist = pre.regions, pre.pts, pre.px_area, pre.height, pre.bdist
+    border_px, prob, sat, lab, faces, face_mask = pre.border_px, pre.prob, pre.sat, pre.lab, pre.faces, pre.face_mask
+    queue: list[tuple[np.ndarray, int]] = [(lab == i, 0) for i in pre.ids]
 
     cands: list[_Candidate] = []
     counts: dict[str, int] = {}

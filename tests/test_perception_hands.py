@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from perception.hands import (
+    FrameHands,
     HandDetectionConfig,
     HandDetectionError,
     SkinModel,
@@ -320,6 +321,41 @@ def test_hint_restricts_the_detection() -> None:
     assert none.status == "no-hand" and "hint" in none.reason
     with pytest.raises(HandDetectionError, match="in_camera"):
         detect_hand(color, depth, PRIMESENSE, plane, hint=HandHint(start_table=(0.0, 0.0, 0.03)))
+
+
+def test_one_frames_shared_steps_serve_every_hint(monkeypatch) -> None:
+    """FrameHands: the skin probability and blobs are computed once per frame; each hint's (and no
+    hint's) detection and the candidates equal detect_hand's / hand_candidates' with that hint, in
+    colour and depth-only mode; the shared arrays are read only."""
+    color, depth, labels, T_ct = _scene(second=True)
+    plane = plane_from_pose(np.linalg.inv(T_ct))
+    vs, us = np.nonzero(labels == 2)
+    hints = [None, HandHint(start_table=(0.0, 0.0, 0.03)).in_camera(T_ct),
+             HandHint(start_table=(0.2, -0.12, 0.03)).in_camera(T_ct),
+             HandHint(start_table=(-0.3, 0.3, 0.03)).in_camera(T_ct),
+             HandHint(roi=(int(us.min()), int(vs.min()), int(us.max() - us.min()), int(vs.max() - vs.min())))]
+    calls = []
+    prob = SkinModel.probability
+    monkeypatch.setattr(SkinModel, "probability", lambda self, c: calls.append(1) or prob(self, c))
+    for c in (color, None):
+        frame = FrameHands(c, depth, PRIMESENSE, plane)
+        n0 = len(calls)
+        got = [frame.detect(h) for h in hints]
+        assert len(calls) == n0          # nothing recomputed per hint
+        want = [detect_hand(c, depth, PRIMESENSE, plane, hint=h) for h in hints]
+        assert [g.status for g in got] == [w.status for w in want]
+        assert sum(g.ok for g in got) >= 3
+        for g, w in zip(got, want, strict=True):
+            assert g.reason == w.reason and np.array_equal(g.mask, w.mask)
+            assert np.array_equal(g.palm_center_camera, w.palm_center_camera, equal_nan=True)
+        cands, ref = frame.candidates(), hand_candidates(c, depth, PRIMESENSE, plane)
+        assert len(cands) == len(ref) >= 1
+        assert all(np.array_equal(a.mask, b.mask) and a.score == b.score for a, b in zip(cands, ref, strict=True))
+    assert len(calls) > 0
+    with pytest.raises(ValueError, match="read-only"):
+        frame._pre.pts[0, 0, 0] = 1.0
+    with pytest.raises(HandDetectionError, match="in_camera"):
+        frame.detect(HandHint(start_table=(0.0, 0.0, 0.03)))
 
 
 def test_depth_only_mode_on_a_rendered_scene() -> None:

@@ -103,6 +103,23 @@ def test_approximate_distance_matches_exact() -> None:
     assert np.isnan(surface_distance(o, np.full((2, 3), np.nan))).all()
 
 
+def test_bounded_distance_equals_the_full_search_cut_at_the_bound() -> None:
+    """``max_distance_m``: the distances up to the bound exactly as the unbounded search gives them,
+    ``inf`` past it (points far outside the object's box skip the search), NaN rows kept."""
+    rng = np.random.default_rng(3)
+    o = load_object("bottle")
+    pts = np.concatenate([o.sample_surface(200, seed=1) + rng.normal(0, 0.006, (200, 3)),
+                          rng.uniform(-0.5, 0.5, (300, 3)), np.full((2, 3), np.nan)])
+    full = surface_distance(o, pts)
+    for bound in (0.004, 0.01, 0.05):
+        got = surface_distance(o, pts, max_distance_m=bound)
+        near = full <= bound
+        assert near.sum() > 20 and (~near & np.isfinite(full)).sum() > 100
+        np.testing.assert_array_equal(got[near], full[near])
+        assert np.all(np.isinf(got[np.isfinite(full) & ~near]))
+        assert np.all(np.isnan(got[-2:]))
+
+
 def test_sample_surface_lies_on_surface_and_is_seeded() -> None:
     o = load_object("mug")
     s = o.sample_surface(500, seed=3)

@@ -49,9 +49,9 @@ import cv2
 import numpy as np
 
 from perception.hands import (
+    FrameHands,
     HandDetectionConfig,
     SkinModel,
-    detect_hand,
     hand_candidates,
     hint_from_detection,
 )
@@ -99,7 +99,8 @@ def resize_detection(det: HandDetection, shape: tuple[int, int], factor: float) 
 
 def refine_mask(detection: HandDetection, depth_m: np.ndarray, factor: float, *,
                 skin_probability: np.ndarray | None = None, skin_threshold: float = 0.5,
-                depth_band_m: float = 0.08) -> HandDetection:
+                depth_band_m: float = 0.08, color: np.ndarray | None = None,
+                skin: SkinModel | None = None) -> HandDetection:
     """Refine an upscaled detection's hand mask at the frame's resolution.
 
     Parameters
@@ -116,32 +117,54 @@ def refine_mask(detection: HandDetection, depth_m: np.ndarray, factor: float, *,
     skin_threshold : float
     depth_band_m : float
         Boundary pixels farther than this from the hand's median depth are dropped.
+    color : ndarray, uint8 (H, W, 3), optional
+        With ``skin`` instead of ``skin_probability``: the posterior is computed only about the
+        mask (the same values).
+    skin : SkinModel, optional
 
     Returns
     -------
     HandDetection
         Same detection with the refined ``mask`` (its ROI recomputed); unchanged when not ok.
+
+    Notes
+    -----
+    The work is done in the mask's bounding box grown by the band's width (plus two pixels):
+    nothing outside it can join the mask, so the result is that of the whole image at a cost
+    that does not grow with the image.
     """
     if not detection.ok or factor >= 1.0:
         return detection
-    m = detection.mask
+    H, W = detection.mask.shape
     r = max(1, int(np.ceil(1.0 / factor)))
+    vs, us = np.nonzero(detection.mask)
+    if len(vs) == 0:
+        return detection
+    g = r + 2
+    win = (slice(max(int(vs.min()) - g, 0), min(int(vs.max()) + 1 + g, H)),
+           slice(max(int(us.min()) - g, 0), min(int(us.max()) + 1 + g, W)))
+    m = detection.mask[win]
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     core = cv2.erode(m.astype(np.uint8), k).astype(bool)
     band = cv2.dilate(m.astype(np.uint8), k).astype(bool) & ~core
-    d = np.asarray(depth_m, np.float32)
+    d = np.asarray(depth_m, np.float32)[win]
     with np.errstate(invalid="ignore"):
         z = float(np.nanmedian(d[m])) if np.any(m & np.isfinite(d)) else np.nan
         ok = band & np.isfinite(d) & (np.abs(d - z) < depth_band_m)
     if skin_probability is not None:
-        ok &= skin_probability > skin_threshold
-    out = (core | ok) & ~detection.arm_mask
+        ok &= np.asarray(skin_probability)[win] > skin_threshold
+    elif color is not None and skin is not None:
+        ok &= skin.probability(np.ascontiguousarray(np.asarray(color)[win])) > skin_threshold
+    out = (core | ok) & ~detection.arm_mask[win]
     n, lab = cv2.connectedComponents(out.astype(np.uint8), connectivity=8)
     if n > 2:
         keep = np.unique(lab[core & out])
         out = np.isin(lab, keep[keep > 0])
     if out.sum() < 0.5 * m.sum():          # refinement disagrees badly: keep the coarse mask
         return detection
+    full = np.zeros((H, W), bool)
+    full[win] = out
+    out = full
     vs, us = np.nonzero(out)
     roi = (int(us.min()), int(vs.min()), int(us.max() - us.min() + 1), int(vs.max() - vs.min() + 1))
     return HandDetection(mask=out, status=detection.status, reason=detection.reason, score=detection.score,
@@ -247,15 +270,15 @@ class SessionHandDetector:
         t0 = time.perf_counter()
         c, d = self._work(color, depth_m)
         hint = self.user_hint if not self.found_once else (None if lost else self.next_hint)
-        det = detect_hand(c, d, self.work_intr, self.plane, skin=self.skin, config=self.config,
-                          hint=self._scaled_hint(hint))
+        frame = FrameHands(c, d, self.work_intr, self.plane, skin=self.skin, config=self.config)
+        det = frame.detect(self._scaled_hint(hint))
         redetected = False
         t = np.inf if timestamp_s is None else float(timestamp_s)
         if hint is None:
             self.t_unhinted = t
         # the user's hint is authoritative until the hand is first found; a temporal hint is not
         elif hint is not self.user_hint and (not det.ok or t - self.t_unhinted >= self.recheck_s):
-            free = detect_hand(c, d, self.work_intr, self.plane, skin=self.skin, config=self.config)
+            free = frame.detect(None)     # the frame's shared steps are not run again
             self.t_unhinted = t
             if not det.ok:
                 log.debug("hinted hand detection failed (%s): detecting without a hint", det.reason)
@@ -268,8 +291,7 @@ class SessionHandDetector:
             self.found_once = True
         full = resize_detection(det, depth_m.shape, self.factor)
         if full.ok and self.factor < 1.0:
-            prob = self.skin.probability(color) if color is not None else None
-            full = refine_mask(full, depth_m, self.factor, skin_probability=prob,
+            full = refine_mask(full, depth_m, self.factor, color=color, skin=self.skin,
                                skin_threshold=self.config.skin_threshold)
         # the next frame's hint (cleared by a failed frame; kept only when the tracker agrees:
         # see update_skin / forget)

@@ -761,7 +761,7 @@ class ObjectSDF:
         self.shape = tuple(int(np.ceil(x)) + 1 for x in (hi - self.lo) / self.voxel)
         axes = [self.lo[k] + self.voxel * np.arange(self.shape[k]) for k in range(3)]
         g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        d, j = tree.query(g, k=1)
+        d, j = tree.query(g, k=1, workers=-1)   # every core: the same result
         sgn = np.einsum("ij,ij->i", g - pts[j], nrm[j])
         self.grid = np.where(sgn < 0, -d, d).reshape(self.shape)
 

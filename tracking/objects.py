@@ -441,7 +441,14 @@ def surface_distance(obj: ObjectModel, points_object: np.ndarray, *, exact: bool
         out[ok] = raycasting_scene(obj).compute_distance(q).numpy().astype(np.float64)
     else:
         bound = np.inf if max_distance_m is None else float(max_distance_m)
-        out[ok], _ = _surface_tree(obj, 20000).query(p[ok], distance_upper_bound=bound)
+        tree = _surface_tree(obj, 20000)
+        if np.isfinite(bound):
+            # a point outside the samples' box grown by the bound is farther than the bound from
+            # every sample: inf without a search (the tree would return inf too)
+            ok &= np.all((p >= tree.mins - bound) & (p <= tree.maxes + bound), axis=1)
+            out[np.all(np.isfinite(p), axis=1) & ~ok] = np.inf
+        if np.any(ok):
+            out[ok], _ = tree.query(p[ok], distance_upper_bound=bound)
     return out
 
 
