@@ -53,7 +53,7 @@ import cv2
 import numba
 import numpy as np
 
-from perception.geometry import backproject, pixel_rays, transform_points
+from perception.geometry import backproject, pixel_rays, point_norms, transform_points
 from perception.segmentation import ObjectColorConfig, object_color_mask
 from perception.segmentation import clip_roi as _roi_slices
 from perception.table import table_frame_from_plane
@@ -310,7 +310,7 @@ def _workspace(pts: np.ndarray, pts_cam: np.ndarray, z: np.ndarray,
             cx, cy = cfg.centre_xy_m
             m &= (pts[..., 0] - cx) ** 2 + (pts[..., 1] - cy) ** 2 <= cfg.radius_m ** 2
         if cfg.max_distance_m is not None:
-            m &= np.linalg.norm(pts_cam, axis=-1) <= cfg.max_distance_m
+            m &= point_norms(pts_cam) <= cfg.max_distance_m
         on_table = m & (np.abs(pts[..., 2]) <= cfg.support_band_m)
         m &= (pts[..., 2] >= cfg.min_height_m) & (pts[..., 2] <= cfg.max_height_m)
     return m, on_table

@@ -153,7 +153,12 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     dtype = p.dtype if np.issubdtype(p.dtype, np.floating) else np.float64
     R = T[:3, :3].astype(dtype)
     t = T[:3, 3].astype(dtype)
-    return (p.astype(dtype, copy=False) @ R.T + t).astype(dtype, copy=False)
+    q = p.astype(dtype, copy=False)
+    if q.ndim > 2:
+        # one (N, 3) x (3, 3) product instead of one per row of an image of points: the same
+        # numbers (each is the same three-term dot product), a few times faster
+        return ((q.reshape(-1, 3) @ R.T).reshape(q.shape) + t).astype(dtype, copy=False)
+    return (q @ R.T + t).astype(dtype, copy=False)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, roll_rad: float = 0.0) -> np.ndarray:

@@ -121,3 +121,34 @@ def test_points_in_table_recovers_scene_geometry() -> None:
     assert np.all((r < 0.03 + 1e-5) & (cyl[:, 2] > -1e-5) & (cyl[:, 2] < 0.1 + 1e-5))
     with pytest.raises(ValueError, match="no table pose"):
         points_in_table(Frame(0, 0.0, c, d), Calibration(color=Kc, depth=Kc))
+
+
+def test_point_norms_are_numpys_norms_exactly() -> None:
+    from perception.geometry import point_norms
+
+    rng = np.random.default_rng(8)
+    for shape in [(3,), (50, 3), (24, 32, 3), (2, 5, 7, 3)]:
+        p = rng.normal(size=shape) * rng.uniform(1e-3, 1e3, size=shape)
+        if p.ndim > 1:
+            p[0] = [np.nan, 1.0, 2.0]
+            p[-1] = [np.inf, -1.0, 0.0]
+        np.testing.assert_array_equal(point_norms(p), np.linalg.norm(p, axis=-1))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        point_norms(np.zeros((4, 2)))
+
+
+def test_transform_points_on_an_image_of_points_equals_the_row_by_row_product() -> None:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(9)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    T[:3, 3] = rng.normal(size=3)
+    P = rng.normal(size=(40, 60, 3))
+    P[3, 4] = np.nan
+    got = transform_points(T, P)
+    want = P @ T[:3, :3].T + T[:3, 3]          # numpy's stacked product, one image row at a time
+    np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-15)
+    assert got.shape == P.shape and np.isnan(got[3, 4]).all() and np.isfinite(got[3, 5]).all()
+    np.testing.assert_array_equal(got.reshape(-1, 3), transform_points(T, P.reshape(-1, 3)))
+    assert transform_points(T, P.astype(np.float32)).dtype == np.float32

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from perception.geometry import point_norms
 from perception.types import CameraIntrinsics
 from tracking.hand_model import HandShape, forward_kinematics, keypoints
 from tracking.objective import render_spheres
@@ -287,7 +288,7 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
     z = d[v0:v1, u0:u1].astype(np.float64)
     vv, uu = np.mgrid[v0:v1, u0:u1]
     P = np.stack([(uu - intrinsics.cx) / intrinsics.fx * z, (vv - intrinsics.cy) / intrinsics.fy * z, z], -1)
-    P = P @ Ttc[:3, :3].T + Ttc[:3, 3]                    # table frame
+    P = (P.reshape(-1, 3) @ Ttc[:3, :3].T).reshape(P.shape) + Ttc[:3, 3]   # table frame (one product)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(z) & (z > 0) & (P[..., 2] > min_height_m)
     if exclude is not None:
@@ -326,7 +327,7 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
     # distance of every point to the pose's segment (wrist to the stretched reach) and axis line
     rel = P - palm
     s = rel @ a
-    radial = np.linalg.norm(rel - s[..., None] * a, axis=-1)
+    radial = point_norms(rel - s[..., None] * a)
     w = float((kp[0] - palm) @ a)
     on_pose = surf & (radial <= radius_m) & (s >= w) & (s <= reach)
     ids = np.unique(lab[on_pose])
@@ -337,7 +338,7 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
     # what lies past the fingertips: the limb cut at the stretched reach (less ``gap_m``), within
     # ``max_angle_deg`` of the finger direction seen from the palm, in pieces that start at the
     # cut near the axis (the rest of the limb beyond the fingers, not a surface beside them)
-    dist = np.linalg.norm(rel, axis=-1)
+    dist = point_norms(rel)
     cut = reach - gap_m
     with np.errstate(invalid="ignore"):
         beyond = surf & (s > cut) & (s >= np.cos(np.radians(max_angle_deg)) * dist)
@@ -373,7 +374,7 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
     far_pts = piece & (dist >= far_d - 2 * bin_m)
     end_table = P[far_pts].mean(0)
     with np.errstate(invalid="ignore"):
-        around = np.linalg.norm(P - end_table, axis=-1) <= abut_radius_m
+        around = point_norms(P - end_table) <= abut_radius_m
     n_limb = int((around & limb).sum())
     if int((around & valid & ~limb).sum()) > abut_fraction * max(n_limb, 1):
         # the end abuts another surface (the limb meets the torso at the shoulder, a hand
@@ -385,7 +386,7 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
     ids_l = np.unique(lab_l[piece & surf_loose])
     ids_l = ids_l[ids_l > 0]
     with np.errstate(invalid="ignore"):
-        ball = np.linalg.norm(P - end_table, axis=-1) <= hand_reach_m
+        ball = point_norms(P - end_table) <= hand_reach_m
     near_end = piece | (ball & (limb | np.isin(lab_l, ids_l)))
     mask = np.zeros((H, W), bool)
     mask[v0:v1, u0:u1] = near_end
