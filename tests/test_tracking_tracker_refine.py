@@ -371,3 +371,37 @@ def test_compiled_residuals_equal_the_array_expressions_bit_for_bit() -> None:
         one = res(X[:1], delta[:1])
         assert one[0].strides == _reference_residuals(res, X[:1], delta[:1])[0].strides
     assert np.any(want[1][:, :48] == 0) and np.any(want[1][:, 48:96] > 0)
+
+
+def test_compiled_increment_equals_the_array_expressions_bit_for_bit() -> None:
+    """apply_increment (compiled after the rotation vectors' quaternions) gives exactly the numbers of
+    the numpy expressions it replaced: translations, joint angles clipped at their limits, the palm
+    rotation composed and normalised with qw >= 0; one increment or a batch."""
+    from perception.se3 import quat_multiply, rotvec_to_quat
+    from tracking.hand_model import HandModelError
+
+    def reference(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        d = np.atleast_2d(np.asarray(delta, dtype=np.float64))
+        out = np.repeat(np.asarray(x, dtype=np.float64)[None], len(d), axis=0)
+        out[:, :3] += d[:, :3]
+        out[:, 3:7] = quat_multiply(rotvec_to_quat(d[:, 3:6]), out[:, 3:7])
+        out[:, 7:] += d[:, 6:]
+        out = clamp_to_limits(out)
+        return out[0] if np.ndim(delta) == 1 else out
+
+    rng = np.random.default_rng(21)
+    flips = 0
+    for t in np.linspace(0, 3, 7):
+        x = clamp_to_limits(_pose(t) + rng.normal(0, 1, 27) * NOISE)
+        for scale in (1e-4, 0.05, 1.0, 3.0):    # up to beyond the joint limits and half turns
+            D = rng.normal(0, scale, (26, 26))
+            got, want = apply_increment(x, D), reference(x, D)
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(apply_increment(x, D[0]), reference(x, D[0]))
+            flips += int(np.sum(quat_multiply(rotvec_to_quat(D[:, 3:6]), x[3:7])[:, 0] < 0))
+    assert flips > 0
+    assert np.any(want[:, 7:] == JOINT_LIMITS[7:, 0]) and np.any(want[:, 7:] == JOINT_LIMITS[7:, 1])
+    with pytest.raises(ValueError, match="26"):
+        apply_increment(x, np.zeros((2, 25)))
+    with pytest.raises(HandModelError):
+        apply_increment(np.zeros(27), np.zeros(26))

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from perception.se3 import quat_multiply, rotvec_to_quat
-from tracking.hand_model import HandShape, clamp_to_limits
+from perception.se3 import rotvec_to_quat
+from tracking.hand_model import JOINT_LIMITS, HandModelError, HandShape, clamp_to_limits
 from tracking.objective import HandObjective, HandObservation, sphere_centres
 
 log = logging.getLogger(__name__)
@@ -143,13 +143,53 @@ def apply_increment(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
     ndarray, shape (B, 27) or (27,)
         Projected onto the joint limits, unit quaternion.
     """
-    d = np.atleast_2d(np.asarray(delta, dtype=np.float64))
-    out = np.repeat(np.asarray(x, dtype=np.float64)[None], len(d), axis=0)
-    out[:, :3] += d[:, :3]
-    out[:, 3:7] = quat_multiply(rotvec_to_quat(d[:, 3:6]), out[:, 3:7])
-    out[:, 7:] += d[:, 6:]
-    out = clamp_to_limits(out)
+    d = np.ascontiguousarray(np.atleast_2d(np.asarray(delta, dtype=np.float64)))
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if d.shape[1:] != (N_DOF,) or x.shape != (27,):
+        raise ValueError(f"apply_increment: expected x (27,) and delta (B, 26), got {x.shape} and {d.shape}")
+    out, bad = _increment_kernel(x, d, np.ascontiguousarray(rotvec_to_quat(d[:, 3:6])), _LIMITS_LO, _LIMITS_HI)
+    if bad:
+        raise HandModelError("clamp_to_limits: palm quaternion with zero norm")
     return out[0] if np.ndim(delta) == 1 else out
+
+
+_LIMITS_LO = np.ascontiguousarray(JOINT_LIMITS[:, 0], dtype=np.float64)
+_LIMITS_HI = np.ascontiguousarray(JOINT_LIMITS[:, 1], dtype=np.float64)
+
+
+@numba.njit(cache=True)
+def _increment_kernel(x: np.ndarray, d: np.ndarray, dq: np.ndarray, lo: np.ndarray,
+                      hi: np.ndarray) -> tuple[np.ndarray, bool]:
+    """:func:`apply_increment` after the increments' quaternions ``dq`` (B, 4): translation and
+    joint increments added, ``dq`` times the palm quaternion (:func:`perception.se3.quat_multiply`),
+    then :func:`tracking.hand_model.clamp_to_limits`, term by term in their order (the same
+    numbers); ``True`` when a quaternion had zero norm."""
+    b = d.shape[0]
+    out = np.empty((b, 27))
+    bad = False
+    bw, bx, by, bz = x[3], x[4], x[5], x[6]
+    for k in range(b):
+        for j in range(3):
+            out[k, j] = x[j] + d[k, j]
+        aw, ax, ay, az = dq[k, 0], dq[k, 1], dq[k, 2], dq[k, 3]
+        out[k, 3] = aw * bw - ax * bx - ay * by - az * bz
+        out[k, 4] = aw * bx + ax * bw + ay * bz - az * by
+        out[k, 5] = aw * by - ax * bz + ay * bw + az * bx
+        out[k, 6] = aw * bz + ax * by - ay * bx + az * bw
+        for j in range(7, 27):
+            out[k, j] = x[j] + d[k, j - 1]
+        for j in range(27):
+            v = out[k, j]
+            v = lo[j] if v < lo[j] else v
+            out[k, j] = hi[j] if v > hi[j] else v
+        n = np.sqrt(out[k, 3] * out[k, 3] + out[k, 4] * out[k, 4] + out[k, 5] * out[k, 5] + out[k, 6] * out[k, 6])
+        if n < 1e-12:
+            bad = True
+            continue
+        sgn = -1.0 if out[k, 3] / n < 0 else 1.0
+        for j in range(3, 7):
+            out[k, j] = (out[k, j] / n) * sgn
+    return out, bad
 
 
 def _distance_to_skin_px(skin: np.ndarray) -> np.ndarray:
