@@ -46,8 +46,11 @@ joint errors equal); a third pass adds hypotheses scored on two threads
 before, between and after the passes (``load_1min``: wall time on a shared machine measures the
 neighbours too). A peer checkout
 without the read-ahead runs both passes on one thread. With the
-budget part, the error against the budget is measured on these sessions at 320x240 as well
-(``budget_independent``; the figure's left panel shows both worlds).
+budget part, the error against the budget is measured on these sessions at 320x240
+(``budget_independent``) and, unless ``--budget-resolutions`` leaves it out, at 640x480
+(``budget_independent_640x480``), CPU frames/s of one thread per configuration; the figure's left
+panel shows both worlds and both sizes, its right one the default budget's frames/s (CPU of one
+core, and wall time on two cores for the independent world).
 
 **Budget** (``budget``): ``--eval-seeds`` sessions (seeds not used in development; a bottle and a
 mug ADL in turn, whole sessions unless ``--eval-frames``) rendered at 320x240 are tracked with
@@ -372,18 +375,20 @@ def render_independent(root: Path, seed: int, sessions: int, stride: int, frames
                                       frames=frames)["independent"] for w, h in resolutions}
 
 
-def budget_runs_independent(sessions: list[Path], budgets: list[str]) -> dict:
+def budget_runs_independent(sessions: list[Path], budgets: list[str], key: str = "320x240") -> dict:
+    """Error and CPU frames/s (one thread) against the PSO budget on the independent world's
+    sessions rendered at ``key`` (``"320x240"`` or ``"640x480"``)."""
     out: dict = {}
     for b in budgets:
-        r = independent_runs({"320x240": sessions}, hand_budget=b, stages=False)["320x240"]
+        r = independent_runs({key: sessions}, hand_budget=b, stages=False)[key]
         hb = _budget(b)
         out[b] = {"joint_mean_mm": r["joint_mean_mm"], "joint_p95_mm": r["joint_p95_mm"],
                   "per_session_mean_mm": r["per_session_joint_mean_mm"], "frames": r["frames"],
                   "lost_frames": r["lost_frames"], "hypotheses_budget": hb["particles"] * (hb["generations"] + 1),
-                  "fps_cpu_320x240": r["fps_cpu"]}
-        log.warning("independent budget %s: %.1f mm mean, %.1f p95, %.1f frames/s", b, r["joint_mean_mm"],
-                    r["joint_p95_mm"], r["fps_cpu"])
-    return {"sessions": [p.name for p in sessions], "configs": out}
+                  f"fps_cpu_{key}": r["fps_cpu"]}
+        log.warning("independent budget %s at %s: %.1f mm mean, %.1f p95, %.1f frames/s", b, key,
+                    r["joint_mean_mm"], r["joint_p95_mm"], r["fps_cpu"])
+    return {"sessions": [p.name for p in sessions], "resolution": key, "configs": out}
 
 
 def speed_runs(paths: dict[str, Path]) -> dict:
@@ -458,14 +463,16 @@ def plot(res: dict, out: Path) -> Path:
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     src = res.get("budget_from", {}).get("provenance", {}).get("commit")
-    worlds = [("tracker's renderer" + (f" ({src[:7]})" if src else ""), res.get("budget", {}), "C0"),
-              ("independent world", res.get("budget_independent", {}), "C3")]
+    worlds = [("tracker's renderer, 320x240" + (f" ({src[:7]})" if src else ""), res.get("budget", {}), "C0"),
+              ("independent world, 320x240", res.get("budget_independent", {}), "C3"),
+              ("independent world, 640x480", res.get("budget_independent_640x480", {}), "C2")]
     n_sess = []
     for label, part, col in worlds:
         bud = part.get("configs", {})
         if not bud:
             continue
-        n_sess.append(f"{len(part['sessions'])} {label}")
+        n_sess.append(label)
+        label = f"{label}, {len(part['sessions'])} sessions"
         names = list(bud)
         x = [bud[n]["hypotheses_budget"] for n in names]
         ax[0].scatter(x, [bud[n]["joint_mean_mm"] for n in names], color=col, label=f"{label}: mean", zorder=3)
@@ -475,7 +482,7 @@ def plot(res: dict, out: Path) -> Path:
             ax[0].annotate(n, (xi, bud[n]["joint_mean_mm"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
     if n_sess:
         ax[0].set(xlabel="hypotheses per frame (budget; early stop uses fewer)", ylabel="keypoint error (mm)",
-                  xscale="log", yscale="log", title=f"error vs PSO budget, 320x240\n({', '.join(n_sess)} sessions)")
+                  xscale="log", yscale="log", title="error vs PSO budget")
     runs = res.get("runs", {})
     labels, ours, peer = [], [], []
     for key, segs in runs.items():
@@ -485,17 +492,19 @@ def plot(res: dict, out: Path) -> Path:
             p = (res.get("peer") or {}).get(key, {}).get(seg)
             peer.append(p["fps_cpu"] if p else np.nan)
     for key, r in res.get("independent", {}).items():
-        labels.append(f"{key}\nindependent")
-        ours.append(r["fps_cpu"])
         p = (res.get("peer_independent") or {}).get(key)
-        peer.append(p["fps_cpu"] if p else np.nan)
+        for what, name in (("fps_cpu", "CPU, 1 core"), ("fps_wall_workers2", "wall, 2 cores")):
+            if what in r:
+                labels.append(f"{key}\nindependent\n{name}")
+                ours.append(r[what])
+                peer.append(p[what] if p and what in p else np.nan)
     if labels:
         xs = np.arange(len(labels))
         ax[1].bar(xs - 0.2, peer, 0.4, label=f"peer ({res.get('peer_label') or 'main'})")
         ax[1].bar(xs + 0.2, ours, 0.4, label="this branch")
         ax[1].set_xticks(xs, labels, fontsize=7)
         ax[1].axhline(10, color="grey", ls=":", lw=1)
-        ax[1].set(ylabel="frames/s (1 core, CPU time)", title="default budget, per input size")
+        ax[1].set(ylabel="frames/s", title="default budget, per input size")
     for a in ax:
         a.legend(fontsize=7)
         a.grid(alpha=0.3)
@@ -519,6 +528,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "tracking_speed.png"))
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-budget", action="store_true")
+    ap.add_argument("--budget-resolutions", default="320x240,640x480",
+                    help="independent world: input sizes of the budget sweep (320x240 always; 640x480 too "
+                         "unless left out)")
     ap.add_argument("--combine", nargs="*", default=None,
                     help="result JSON files of earlier runs (e.g. one --skip-budget, one --skip-speed) to merge, "
                          "plot and write instead of measuring")
@@ -581,8 +593,11 @@ def main(argv: list[str] | None = None) -> int:
                             k: round(res["peer_independent"][k]["ms_per_frame_cpu"] / v["ms_per_frame_cpu"], 2)
                             for k, v in res["independent"].items()}
             if not args.skip_budget:
-                res["budget_independent"] = budget_runs_independent(ipaths["320x240"],
-                                                                    [b for b in args.budgets.split(",") if b])
+                budgets = [b for b in args.budgets.split(",") if b]
+                res["budget_independent"] = budget_runs_independent(ipaths["320x240"], budgets)
+                if "640x480" in args.budget_resolutions.split(","):
+                    res["budget_independent_640x480"] = budget_runs_independent(ipaths["640x480"], budgets,
+                                                                                "640x480")
             args.skip_speed = args.skip_budget = True   # the tracker-world runs are not repeated
         if not args.skip_speed:
             paths = render(Path(td), args.frames, args.seed)
@@ -602,7 +617,7 @@ def main(argv: list[str] | None = None) -> int:
             res["budget_from"] = {"file": Path(args.budget_from).name, "provenance": d.get("provenance")}
     # the figure is error and frames/s against the budget: a run without a budget sweep (or
     # --budget-from) leaves the stored figure as it is rather than redrawing it half empty
-    draw = bool(res.get("budget") or res.get("budget_independent"))
+    draw = bool(res.get("budget") or res.get("budget_independent") or res.get("budget_independent_640x480"))
     res["figure"] = str(Path(args.figure)) if draw else None
     seeds = [args.seed + k for k in range(args.sessions)] if args.world == "independent" else [args.seed]
     # the result first: its provenance's "dirty" flag must not count the figure this run redraws
