@@ -238,8 +238,13 @@ class SessionHandDetector:
             return color, depth
         size = (self.work_intr.width, self.work_intr.height)
         d = cv2.resize(np.asarray(depth, np.float32), size, interpolation=cv2.INTER_NEAREST)
-        c = None if color is None else cv2.resize(np.asarray(color), size, interpolation=cv2.INTER_AREA)
-        return c, d
+        return self._work_color(color), d
+
+    def _work_color(self, color: np.ndarray | None) -> np.ndarray | None:
+        if color is None or self.factor == 1.0:
+            return color
+        size = (self.work_intr.width, self.work_intr.height)
+        return cv2.resize(np.asarray(color), size, interpolation=cv2.INTER_AREA)
 
     def _scaled_hint(self, hint: HandHint | None) -> HandHint | None:
         if hint is None or hint.roi is None or self.factor == 1.0:
@@ -311,7 +316,7 @@ class SessionHandDetector:
         if (color is None or not detection.ok or detection.score < self.min_skin_update_score
                 or not tracker_confident):
             return False
-        c, _ = self._work(color, np.zeros(color.shape[:2], np.float32))
+        c = self._work_color(color)
         m, arm = detection.mask, detection.arm_mask
         if self.factor != 1.0:
             size = (self.work_intr.width, self.work_intr.height)
