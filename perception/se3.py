@@ -155,8 +155,9 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     t = T[:3, 3].astype(dtype)
     q = p.astype(dtype, copy=False)
     if q.ndim > 2:
-        # one (N, 3) x (3, 3) product instead of one per row of an image of points: the same
-        # numbers (each is the same three-term dot product), a few times faster
+        # one (N, 3) x (3, 3) product instead of one per row of an image of points, a few times
+        # faster; each is the same three-term dot product (equal to the last bit with the
+        # OpenBLAS measured here; the test allows 1e-15)
         return ((q.reshape(-1, 3) @ R.T).reshape(q.shape) + t).astype(dtype, copy=False)
     return (q @ R.T + t).astype(dtype, copy=False)
 
