@@ -967,7 +967,7 @@ class FrameHands:
         if isinstance(self._pre, HandDetection):
             return self._pre
         return _choose(_candidates(self.depth, self.intrinsics, self.config, self._pre, hint), self.depth.shape,
-                       self.config, hint, self.mode, color=self._pre.prob is not None)
+                       self.config, hint, self.mode)
 
     def candidates(self) -> list[HandCandidate]:
         """Every hand candidate without a hint, best first (:func:`hand_candidates`)."""
@@ -983,10 +983,10 @@ class FrameHands:
 
 
 def _choose(found: tuple[list[_Candidate], dict[str, int], np.ndarray], shape: tuple[int, ...],
-            cfg: HandDetectionConfig, hint: HandHint | None, mode: str, *, color: bool) -> HandDetection:
+            cfg: HandDetectionConfig, hint: HandHint | None, mode: str) -> HandDetection:
     """Step 6 of :func:`detect_hand`: the hand among the accepted candidates."""
     cands, counts, pts = found
-    what = "skin blob" if color else "depth region"
+    what = "skin blob" if mode == "colour" else "depth region"
     if hint is not None and cands:
         kept = cands
         if hint.start_camera is not None:

@@ -162,11 +162,12 @@ def refine_mask(detection: HandDetection, depth_m: np.ndarray, factor: float, *,
         out = np.isin(lab, keep[keep > 0])
     if out.sum() < 0.5 * m.sum():          # refinement disagrees badly: keep the coarse mask
         return detection
+    vs, us = np.nonzero(out)
+    v0, u0 = win[0].start, win[1].start
+    roi = (int(us.min()) + u0, int(vs.min()) + v0, int(us.max() - us.min() + 1), int(vs.max() - vs.min() + 1))
     full = np.zeros((H, W), bool)
     full[win] = out
     out = full
-    vs, us = np.nonzero(out)
-    roi = (int(us.min()), int(vs.min()), int(us.max() - us.min() + 1), int(vs.max() - vs.min() + 1))
     return HandDetection(mask=out, status=detection.status, reason=detection.reason, score=detection.score,
                          palm_center_camera=detection.palm_center_camera, roi=roi,
                          arm_mask=detection.arm_mask & ~out, mode=detection.mode, attached=detection.attached)

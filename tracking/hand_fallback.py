@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perception.geometry import point_norms
+from perception.geometry import point_norms, transform_points
 from perception.types import CameraIntrinsics
 from tracking.hand_model import HandShape, forward_kinematics, keypoints
 from tracking.objective import render_spheres
@@ -288,7 +288,7 @@ def arm_end_past_fingers(params: np.ndarray, shape: HandShape, depth_m: np.ndarr
     z = d[v0:v1, u0:u1].astype(np.float64)
     vv, uu = np.mgrid[v0:v1, u0:u1]
     P = np.stack([(uu - intrinsics.cx) / intrinsics.fx * z, (vv - intrinsics.cy) / intrinsics.fy * z, z], -1)
-    P = (P.reshape(-1, 3) @ Ttc[:3, :3].T).reshape(P.shape) + Ttc[:3, 3]   # table frame (one product)
+    P = transform_points(Ttc, P)                          # table frame
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(z) & (z > 0) & (P[..., 2] > min_height_m)
     if exclude is not None:
