@@ -120,7 +120,7 @@ def test_lasting_far_detection_the_model_cannot_fit_does_not_take_the_hand(
     hand stays where it is (before issue 13's session 8 it was restarted on the table)."""
     from tracking.track import _JUMP_PERSIST_S
 
-    # moving 6 cm back and forth (a still one is ignored before the fit is tried)
+    # moving (a still one is ignored before the fit is tried)
     _lasting_far_detection(monkeypatch, np.array([0.5, 0.0, 0.0]), moving=True, model_fits=False)
     dt = 0.1
     n = int(_JUMP_PERSIST_S / dt) + 4
@@ -186,9 +186,12 @@ def test_after_a_long_loss_a_far_detection_restarts_the_hand(tmp_path: Path, far
 
 
 def _lasting_far_detection(monkeypatch: pytest.MonkeyPatch, offset_table: np.ndarray, moving: bool,
-                           model_fits: bool = True, then: tuple[int, np.ndarray] | None = None) -> None:
+                           model_fits: bool = True, then: tuple[int, np.ndarray] | None = None,
+                           jitter_m: float = 0.0) -> None:
     """From frame 1 on, the detector's hand moved by ``offset_table`` (table frame, metres; with
-    ``moving``, 6 cm further along x on every other frame), the mask shifted 120 px with it; with
+    ``moving``, a further 1.5 cm along x on every frame: a hand moving at 15 cm/s; with
+    ``jitter_m``, that much further up on every third frame: a still blob whose palm centre jumps
+    as its segmentation changes), the mask shifted 120 px with it; with
     ``model_fits``, the hand model fits wherever a restart there is tried (a neck or a face fits a
     hand at 0.6): only the tracker's own rules keep the hand. ``then`` ``(k, offset)``: from frame
     ``k`` on, moved by ``offset`` instead."""
@@ -204,7 +207,8 @@ def _lasting_far_detection(monkeypatch: pytest.MonkeyPatch, offset_table: np.nda
         det = step.detection
         if len(calls) >= 2 and det.ok:
             base = then[1] if then is not None and len(calls) > then[0] else offset_table
-            off = base + (np.array([0.06 * (len(calls) % 2), 0.0, 0.0]) if moving else 0.0)
+            off = base + (np.array([0.015 * len(calls), 0.0, 0.0]) if moving else 0.0) \
+                + np.array([0.0, 0.0, jitter_m * (len(calls) % 3 == 0)])
             det = dataclasses.replace(det, palm_center_camera=det.palm_center_camera + R_ct @ off,
                                       mask=np.roll(det.mask, 120, axis=1), arm_mask=np.zeros_like(det.mask))
             step = dataclasses.replace(step, detection=det)
@@ -273,6 +277,22 @@ def test_lasting_still_far_detection_does_not_take_the_hand(tmp_path: Path, monk
     hand fits, though the model would fit it (before issue 13's session 10 the hand went to a
     still skin-coloured object on the table after 1 s)."""
     _lasting_far_detection(monkeypatch, np.array([0.5, 0.0, 0.0]), moving=False)
+    tr, hands = _track_lasting(tmp_path)
+    assert any("still for" in r for r in tr.reasons), tr.reasons
+    _assert_hand_kept(tr, hands)
+
+
+def test_lasting_still_far_detection_that_jitters_does_not_take_the_hand(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The still far detection, its palm centre 5 cm higher on every third frame (the palm of a
+    still skin-coloured cylinder in the independent world jumps by 3-8 cm as its blob's
+    segmentation changes): still ignored. Before issue 13's session 21 the still test took the
+    largest distance, so one such frame let the restart through (in 22 of 144 development runs a
+    well-tracked hand was restarted onto clutter or the body this way or at once after 1 s)."""
+    from tracking.track import _JUMP_STATIC_M
+
+    assert 0.05 > _JUMP_STATIC_M
+    _lasting_far_detection(monkeypatch, np.array([0.5, 0.0, 0.0]), moving=False, jitter_m=0.05)
     tr, hands = _track_lasting(tmp_path)
     assert any("still for" in r for r in tr.reasons), tr.reasons
     _assert_hand_kept(tr, hands)

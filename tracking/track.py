@@ -182,8 +182,11 @@ _JUMP_PERSIST_S = 1.0
 #: hand were 0.14-0.30 m up).
 _JUMP_MAX_HEIGHT_M = 0.40
 #: ... nor to one that has not moved: the far detections of the last ``_JUMP_PERSIST_S`` near it
-#: (at least ``_JUMP_STATIC_MIN`` of them) all within ``_JUMP_STATIC_M`` (m) of it are a still
-#: thing (a skin-coloured object on the table, the neck), not a hand that the track lost.
+#: (at least ``_JUMP_STATIC_MIN`` of them), their median distance from their median point and the
+#: drift between their earlier and later halves within ``_JUMP_STATIC_M`` (m), are a still thing
+#: (a skin-coloured object on the table, the body), not a hand that the track lost
+#: (:meth:`_SessionTracker._far_static`; medians because a still blob's palm centre jumps by 3-8 cm
+#: on single frames as its segmentation changes).
 _JUMP_STATIC_M = 0.03
 _JUMP_STATIC_MIN = 5
 #: ... and only where the far detections lasted: at least ``_JUMP_HERE_MIN`` of the last
@@ -1238,10 +1241,23 @@ class _SessionTracker:
         return len(self._far_near(palm_table)) >= _JUMP_HERE_MIN
 
     def _far_static(self, palm_table: np.ndarray) -> bool:
-        """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one
-        (:meth:`_far_near`; at least ``_JUMP_STATIC_MIN``) all lie within ``_JUMP_STATIC_M`` of it."""
-        near = self._far_near(palm_table)
-        return len(near) >= _JUMP_STATIC_MIN and float(near.max()) <= _JUMP_STATIC_M
+        """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one (those within
+        ``_PALM_JUMP_M``, at least ``_JUMP_STATIC_MIN``) stayed at one place: their median distance
+        from their median point, and the distance between the median points of their earlier and
+        later halves (in time), both within ``_JUMP_STATIC_M``.
+
+        Medians, not the largest distance: the palm centre of a still skin-coloured blob (clutter,
+        the body) jumps by a few centimetres from frame to frame as its segmentation changes, and
+        one such frame must not let a restart onto it through."""
+        q = np.array([q for _, q in self.far_seen if float(np.linalg.norm(q - palm_table)) <= _PALM_JUMP_M],
+                     float).reshape(-1, 3)
+        if len(q) < _JUMP_STATIC_MIN:
+            return False
+        centre = np.median(q, axis=0)
+        spread = float(np.median(np.linalg.norm(q - centre, axis=1)))
+        half = len(q) // 2
+        drift = float(np.linalg.norm(np.median(q[:half], axis=0) - np.median(q[-half:], axis=0)))
+        return spread <= _JUMP_STATIC_M and drift <= _JUMP_STATIC_M
 
     def _arm_end(self, i: int, depth: np.ndarray, frames: FrameRecords, notes: list[str],
                  hand_reasons: list[str]) -> list[str]:
