@@ -196,6 +196,14 @@ _JUMP_STATIC_MIN = 5
 #: 3 sessions better, none worse; the restarts it stopped went 28-65 cm off).
 _JUMP_HERE_MIN = 5
 _HAND_SPEED_MAX_M_S = 2.0
+#: A hand is not in two places: far detections seen while the hand was tracked confidently
+#: elsewhere are remembered for this long (s of session time), and while the hand is lost (for a
+#: frame or for longer) a detection at a still place among them (at least ``_JUMP_STATIC_MIN``
+#: within ``_PALM_JUMP_M``, still by :func:`_still`) is not taken for the hand: it is the body or
+#: skin-coloured clutter that the detector preferred all along (stored development runs of
+#: 10478/10490: tracks within 6 cm restarted 20-60 cm away onto the upper arm or a still object
+#: one to three frames after the tracker's confidence dipped).
+_ELSEWHERE_MEMORY_S = 3.0
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
 #: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
 _ARM_MEMORY_S = 0.5
@@ -553,6 +561,26 @@ def _checked_initial_hand(cfg: TrackConfig, initial_hand: np.ndarray | None) -> 
     return initial_hand
 
 
+def _still(seen: list[tuple[float, np.ndarray]], palm_table: np.ndarray) -> bool:
+    """Whether the detections ``seen`` ((session time, palm centre in the table frame), oldest
+    first) within ``_PALM_JUMP_M`` of ``palm_table`` (at least ``_JUMP_STATIC_MIN``) stayed at one
+    place: their median distance from their median point, and the distance between the median
+    points of their earlier and later halves (in time), both within ``_JUMP_STATIC_M``.
+
+    Medians, not the largest distance: the palm centre of a still skin-coloured blob (clutter, the
+    body) jumps by a few centimetres from frame to frame as its segmentation changes, and one such
+    frame must not make it a moving hand."""
+    q = np.array([q for _, q in seen if float(np.linalg.norm(q - palm_table)) <= _PALM_JUMP_M],
+                 float).reshape(-1, 3)
+    if len(q) < _JUMP_STATIC_MIN:
+        return False
+    centre = np.median(q, axis=0)
+    spread = float(np.median(np.linalg.norm(q - centre, axis=1)))
+    half = len(q) // 2
+    drift = float(np.linalg.norm(np.median(q[:half], axis=0) - np.median(q[-half:], axis=0)))
+    return spread <= _JUMP_STATIC_M and drift <= _JUMP_STATIC_M
+
+
 class _SessionTracker:
     """Segmentation, object and hand tracking of one session's frames, one frame at a time."""
 
@@ -636,6 +664,9 @@ class _SessionTracker:
         self.obj_conf_last = 0.0
         self.far_since = np.nan           # session time since which detections are far from the tracked palm
         self.far_seen: list[tuple[float, np.ndarray]] = []   # far detections (session time, palm table) of the last _JUMP_PERSIST_S
+        # far detections (session time, palm table) seen while the hand was tracked confidently,
+        # of the last _ELSEWHERE_MEMORY_S
+        self.seen_elsewhere: list[tuple[float, np.ndarray]] = []
         self.n_lost_run = 0               # frames in a row whose hand was withheld ("detect")
         self.t_confident = -np.inf        # session time of the last confidently tracked frame ("detect")
         self.palm_confident: np.ndarray | None = None   # that frame's palm centre (table frame)
@@ -658,6 +689,7 @@ class _SessionTracker:
                 "carry_obj_T": pack(self.obj_T_last, (4, 4)), "carry_obj_conf": np.array(self.obj_conf_last),
                 "carry_far_since": np.array(self.far_since), "carry_lost_run": np.array(self.n_lost_run),
                 "carry_far_seen": np.array([[t, *q] for t, q in self.far_seen], float).reshape(-1, 4),
+                "carry_seen_elsewhere": np.array([[t, *q] for t, q in self.seen_elsewhere], float).reshape(-1, 4),
                 "carry_t_confident": np.array(self.t_confident), "carry_arm_end": np.array(self.n_arm_end),
                 "carry_palm_confident": pack(self.palm_confident, (3,)),
                 "carry_t_at_end": np.array(self.t_at_end), "carry_palm_at_end": pack(self.palm_at_end, (3,)),
@@ -680,6 +712,8 @@ class _SessionTracker:
         self.far_since = float(d.get("carry_far_since", np.nan))
         self.far_seen = [(float(r[0]), np.asarray(r[1:4], float))
                          for r in np.asarray(d.get("carry_far_seen", np.zeros((0, 4))), float).reshape(-1, 4)]
+        self.seen_elsewhere = [(float(r[0]), np.asarray(r[1:4], float)) for r in
+                               np.asarray(d.get("carry_seen_elsewhere", np.zeros((0, 4))), float).reshape(-1, 4)]
         self.n_lost_run = int(d.get("carry_lost_run", 0))
         self.t_confident = float(d.get("carry_t_confident", -np.inf))
         self.palm_confident = unpack(d.get("carry_palm_confident", np.full(3, np.nan)))
@@ -1073,6 +1107,8 @@ class _SessionTracker:
                 self.detector.plane = self.plane
         detector = self._ensure_detector()
         self.far_persisted = False   # this frame's far detection outlasted _JUMP_PERSIST_S
+        self.seen_elsewhere = [(t, q) for t, q in self.seen_elsewhere
+                               if t >= float(frame.timestamp_s) - _ELSEWHERE_MEMORY_S]
         color = frame.color if has_colour(frame.color) else None
         step = detector.detect(color, depth, lost=self.lost, timestamp_s=float(frame.timestamp_s))
         self.detect_ms.append(step.ms)
@@ -1107,7 +1143,16 @@ class _SessionTracker:
                 height = float(palm_far[2])
                 self.far_seen = [(t, q) for t, q in self.far_seen if t >= t_frame - _JUMP_PERSIST_S]
                 self.far_seen.append((t_frame, np.asarray(palm_far, float)))
-                if implausible and t_frame - self.far_since < _JUMP_PERSIST_S:
+                if self.n_lost_run == 0:     # the hand fitted the last frame: this is not the hand
+                    self.seen_elsewhere.append((t_frame, np.asarray(palm_far, float)))
+                if not implausible and self._still_elsewhere(palm_far):
+                    # the hand is lost for a moment, and this is a still place where the detector
+                    # found a "hand" while the hand was tracked elsewhere: the body or clutter
+                    notes.append(f"hand: detection {dist * 100:.0f} cm from the tracked palm, at a still place "
+                                 "seen while the hand was tracked elsewhere, ignored")
+                    det = replace(det, status="no-hand", reason="detection at a still place seen while the "
+                                  "hand was tracked elsewhere")
+                elif implausible and t_frame - self.far_since < _JUMP_PERSIST_S:
                     # far from a hand that still fits: something else (skin-coloured clutter,
                     # the face) while the hand is hidden; track the hand where it is
                     notes.append(f"hand: detection {dist * 100:.0f} cm "
@@ -1164,6 +1209,11 @@ class _SessionTracker:
                                  f"{reach * 100:.0f} cm)")
                     det = replace(det, status="no-hand", reason="detection farther from the last tracked "
                                   "palm than a hand moves")
+                elif dist > _PALM_JUMP_M and self._still_elsewhere(palm_t):
+                    notes.append(f"hand: detection {dist * 100:.0f} cm from the last tracked palm, at a still "
+                                 "place seen while the hand was tracked elsewhere, ignored")
+                    det = replace(det, status="no-hand", reason="detection at a still place seen while the "
+                                  "hand was tracked elsewhere")
         if not det.ok and tracked:
             # no hand detected while the tracked pose still fits: track in the pose's region
             fallback = self._near_pose_mask(depth)
@@ -1242,22 +1292,14 @@ class _SessionTracker:
 
     def _far_static(self, palm_table: np.ndarray) -> bool:
         """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one (those within
-        ``_PALM_JUMP_M``, at least ``_JUMP_STATIC_MIN``) stayed at one place: their median distance
-        from their median point, and the distance between the median points of their earlier and
-        later halves (in time), both within ``_JUMP_STATIC_M``.
+        ``_PALM_JUMP_M``, at least ``_JUMP_STATIC_MIN``) stayed at one place (:func:`_still`)."""
+        return _still(self.far_seen, palm_table)
 
-        Medians, not the largest distance: the palm centre of a still skin-coloured blob (clutter,
-        the body) jumps by a few centimetres from frame to frame as its segmentation changes, and
-        one such frame must not let a restart onto it through."""
-        q = np.array([q for _, q in self.far_seen if float(np.linalg.norm(q - palm_table)) <= _PALM_JUMP_M],
-                     float).reshape(-1, 3)
-        if len(q) < _JUMP_STATIC_MIN:
-            return False
-        centre = np.median(q, axis=0)
-        spread = float(np.median(np.linalg.norm(q - centre, axis=1)))
-        half = len(q) // 2
-        drift = float(np.linalg.norm(np.median(q[:half], axis=0) - np.median(q[-half:], axis=0)))
-        return spread <= _JUMP_STATIC_M and drift <= _JUMP_STATIC_M
+    def _still_elsewhere(self, palm_table: np.ndarray) -> bool:
+        """Whether the far detections seen while the hand was tracked confidently elsewhere (the
+        last ``_ELSEWHERE_MEMORY_S``) near ``palm_table`` (within ``_PALM_JUMP_M``, at least
+        ``_JUMP_STATIC_MIN``) stayed at one place (:func:`_still`)."""
+        return _still(self.seen_elsewhere, palm_table)
 
     def _arm_end(self, i: int, depth: np.ndarray, frames: FrameRecords, notes: list[str],
                  hand_reasons: list[str]) -> list[str]:
