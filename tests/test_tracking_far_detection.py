@@ -136,13 +136,17 @@ def test_lasting_far_detection_the_model_cannot_fit_does_not_take_the_hand(
 def _gap_session(tmp_path: Path, dt_s: float) -> tuple[Session, np.ndarray]:
     """7 frames: the hand on frame 0, gone on frames 1-4 (the table alone: the tracker loses it),
     back at the same place on frames 5-6."""
+    return _shown_session(tmp_path, [True, False, False, False, False, True, True], dt_s)
+
+
+def _shown_session(tmp_path: Path, shown: list[bool], dt_s: float) -> tuple[Session, np.ndarray]:
+    """A still hand on the frames ``shown``, the table alone on the others."""
     p = neutral_pose((0.12, 0.0, 0.14), (0.0, 1.0, 0.0, 0.0))
     p[11:27] = np.tile([0.3, 0.05, 0.35, 0.2], 4)
     hand = clamp_to_limits(p)
     T_ct = invert(T_TABLE_CAMERA)
     d_hand, lab_hand = render_depth(K, T_ct, hand_params=hand, table=True)
     d_none, lab_none = render_depth(K, T_ct, hand_params=None, table=True)
-    shown = [True, False, False, False, False, True, True]
 
     def loader(i: int) -> Frame:
         d, lab = (d_hand, lab_hand) if shown[i] else (d_none, lab_none)
@@ -313,3 +317,28 @@ def test_far_detection_new_at_its_place_does_not_take_the_hand(tmp_path: Path, m
     assert all("far from the tracked hand" in r for r in tr.reasons[1:n - 3]), tr.reasons
     assert all("new at its place" in r for r in tr.reasons[-3:]), tr.reasons[-3:]
     _assert_hand_kept(tr, hands)
+
+
+def test_a_lost_hand_is_not_restarted_at_a_still_place_seen_while_it_was_tracked(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A still "hand" 30 cm to the side (the upper arm, a skin-coloured object) that the detector
+    prefers from frame 1 on, ignored while the hand is tracked; the hand gone on frame 8 (the
+    tracker loses it for that frame) and back on frame 9, when reaching the far place in the 0.2 s
+    since the last confident frame would be possible: not restarted there, a hand is not in two
+    places (before issue 13's session 21 the restart went there: in the stored development runs,
+    tracks within 6 cm restarted 20-60 cm away onto the upper arm or a still object one to three
+    frames after the tracker's confidence dipped)."""
+    from tracking.track import _HAND_SPEED_MAX_M_S, _JUMP_STATIC_MIN, _PALM_JUMP_M
+
+    dt, k = 0.1, 8
+    assert k - 1 >= _JUMP_STATIC_MIN
+    assert _PALM_JUMP_M < 0.3 <= _HAND_SPEED_MAX_M_S * 2 * dt and 0.3 > _HAND_SPEED_MAX_M_S * dt
+    _lasting_far_detection(monkeypatch, np.array([0.3, 0.0, 0.0]), moving=False)
+    s, hands = _shown_session(tmp_path, [i != k for i in range(k + 3)], dt)
+    tr = _track(s, hands)
+    assert all(np.isfinite(tr.hand[i, 0]) for i in range(k)), tr.status
+    assert not np.all(np.isfinite(tr.hand[k])), (tr.status[k], tr.reasons[k])          # lost on frame k
+    assert "seen while the hand was tracked elsewhere" in tr.reasons[k + 1], tr.reasons[k + 1]
+    assert not any("re-initialised" in st for st in tr.status), tr.status
+    assert np.all(np.isfinite(tr.hand[-1])), tr.reasons[-1]
+    assert np.linalg.norm(tr.hand[-1, :3] - hands[-1, :3]) < 0.05
