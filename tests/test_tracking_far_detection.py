@@ -291,8 +291,9 @@ def test_lasting_still_far_detection_that_jitters_does_not_take_the_hand(
     """The still far detection, its palm centre 5 cm higher on every third frame (the palm of a
     still skin-coloured cylinder in the independent world jumps by 3-8 cm as its blob's
     segmentation changes): still ignored. Before issue 13's session 21 the still test took the
-    largest distance, so one such frame let the restart through (in 22 of 144 development runs a
-    well-tracked hand was restarted onto clutter or the body this way or at once after 1 s)."""
+    largest distance, so one such frame let the restart through (of eight restarts in stored
+    development runs that took a track within 6 cm to 20-60 cm off, re-run, six went to a still
+    blob that the largest distance did not call still)."""
     from tracking.track import _JUMP_STATIC_M
 
     assert 0.05 > _JUMP_STATIC_M
