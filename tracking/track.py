@@ -163,8 +163,10 @@ _RELEASE_DISTANCE_M = 0.08
 #: pixels joined to a detected hand are also taken at the pose predicted for the frame; 15:
 #: session 18, R20: the automatic (re-)initialisation searches with the depth-confirmed
 #: silhouette and thin depth gaps at half the clamp, then refines under the tracking objective,
-#: ``HandTrackerConfig.init_depth_silhouette_tol_m``).
-TRACKER_VERSION = 15
+#: ``HandTrackerConfig.init_depth_silhouette_tol_m``; 16: session 21, R25: the still test of far
+#: detections on medians (:func:`_still`) and the places seen while the hand was tracked elsewhere,
+#: ``_ELSEWHERE_MEMORY_S``).
+TRACKER_VERSION = 16
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
 #: the session time since the last confidently tracked frame, e.g. keyframes 1 s apart; a jump
