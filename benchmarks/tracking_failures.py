@@ -18,7 +18,11 @@ clutter, the object, the table), or ``lost``. Per session, the first lasting fai
 bad frame after which at least 8 of the next 10 are bad, and whether the tracker restarted the
 hand there (status ``re-initialised``); and on the first frame, whether the palm lies within 50 mm
 of the true one and, of those, whether the joints are 50 mm or more off (the start found the hand
-but not its pose). Nothing is tracked here; the figures come from the dumps.
+but not its pose). For the ``near`` bad frames, the palm orientation's error (the angle of
+``R_true^T R_est``, degrees) and, where it exceeds 120 degrees, the palm-frame axis it turns about
+(``x`` distal: the hand turned over onto its back, palm and thumb side swapped; ``y`` across the
+palm; ``z`` the palm normal: the fingers pointing back): ``near_orientation``. Nothing is tracked
+here; the figures come from the dumps.
 The last line printed is the results JSON.
 """
 
@@ -45,8 +49,23 @@ def _where():  # noqa: ANN202
     return where
 
 
+def orientation_error(q_est: np.ndarray, q_true: np.ndarray) -> tuple[float, int]:
+    """The palm orientation's error between two quaternions ``(qw, qx, qy, qz)`` (palm frame ->
+    table frame): its angle (degrees) and the palm-frame axis (0 ``x``, 1 ``y``, 2 ``z``) with the
+    largest component of the rotation ``R_true^T R_est``'s axis."""
+    from perception.se3 import quat_to_matrix
+
+    Rd = quat_to_matrix(np.asarray(q_true, float)).T @ quat_to_matrix(np.asarray(q_est, float))
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(Rd) - 1.0) / 2.0, -1.0, 1.0))))
+    w = np.array([Rd[2, 1] - Rd[1, 2], Rd[0, 2] - Rd[2, 0], Rd[1, 0] - Rd[0, 1]])
+    if np.linalg.norm(w) < 1e-6:            # 0 or 180 degrees: the axis is R's +1 eigenvector
+        w = np.linalg.eigh((Rd + Rd.T) / 2.0)[1][:, -1]
+    return angle, int(np.argmax(np.abs(w)))
+
+
 def session_frames(path: Path, where) -> dict:  # noqa: ANN001
-    """Per frame of one track dump: bad (bool) and place (str); the first lasting failure."""
+    """Per frame of one track dump: bad (bool) and place (str); the first lasting failure; the
+    orientation errors (degrees, palm-frame axis) of the ``near`` bad frames."""
     from tracking.hand_model import HandShape, keypoints
 
     try:
@@ -64,6 +83,7 @@ def session_frames(path: Path, where) -> dict:  # noqa: ANN001
         err[ok] = np.linalg.norm(kp - kp_g[:n][ok], axis=-1).mean(-1) * 1e3
     bad = err >= 50.0
     places = []
+    near_rot: list[tuple[float, int]] = []
     for i in range(n):
         if not bad[i]:
             places.append("")
@@ -72,9 +92,11 @@ def session_frames(path: Path, where) -> dict:  # noqa: ANN001
         else:
             w = where(h[i, :3], h_true[i, :3], kp_g[i])
             places.append("near" if w in ("right", "near") else w)
+            if places[-1] == "near":
+                near_rot.append(orientation_error(h[i, 3:7], h_true[i, 3:7]))
     onset = next((i for i in range(n) if bad[i] and bad[i:i + 10].mean() >= 0.8), None)
     palm0 = float(np.linalg.norm(h[0, :3] - h_true[0, :3]) * 1e3) if n and ok[0] else np.inf
-    return {"frames": n, "bad": bad, "places": places, "onset": onset,
+    return {"frames": n, "bad": bad, "places": places, "onset": onset, "near_rot": near_rot,
             "onset_restart": onset is not None and "re-initialised" in status[onset],
             "palm0_mm": palm0, "joints0_mm": float(err[0]) if n else np.inf}
 
@@ -97,7 +119,21 @@ def summarise(sessions: dict[str, dict]) -> dict:
             "sessions_first_palm_right": sum(s["palm0_mm"] < 50.0 for s in sessions.values()),
             "sessions_first_palm_right_joints_bad": sum(s["palm0_mm"] < 50.0 and s["joints0_mm"] >= 50.0
                                                         for s in sessions.values()),
+            "near_orientation": _near_orientation([r for s in sessions.values() for r in s.get("near_rot", [])]),
             "onsets": {k: s["onset"] for k, s in sessions.items()}}
+
+
+def _near_orientation(rot: list[tuple[float, int]]) -> dict:
+    """Summary of the ``near`` bad frames' orientation errors (see the module docstring)."""
+    if not rot:
+        return {"frames": 0}
+    ang = np.array([a for a, _ in rot])
+    big = [ax for a, ax in rot if a > 120.0]
+    return {"frames": len(rot), "rot_err_deg_median": round(float(np.median(ang)), 1),
+            "pct_over_90_deg": round(100.0 * float((ang > 90.0).mean()), 1),
+            "pct_under_30_deg": round(100.0 * float((ang < 30.0).mean()), 1),
+            "pct_over_120_deg_by_axis": {name: round(100.0 * big.count(k) / len(rot), 1)
+                                         for k, name in enumerate(("x", "y", "z"))}}
 
 
 def analyse(out_dir: Path, init: str, where) -> dict[str, dict]:  # noqa: ANN001

@@ -58,3 +58,37 @@ def test_first_frame_with_the_palm_right_and_the_pose_wrong_is_counted(tmp_path:
     assert res["sessions"] == 3
     assert res["sessions_first_palm_right"] == 2
     assert res["sessions_first_palm_right_joints_bad"] == 1
+
+
+def test_near_frames_orientation_error_and_its_axis(tmp_path: Path) -> None:
+    """The palm where it is, the hand turned over about its distal axis (180 degrees about palm
+    ``x``) on 3 frames and about the palm normal on 2: near bad frames, counted by axis; the
+    angle of a known rotation comes back (brute-force check against the quaternion product)."""
+    from perception.se3 import quat_to_matrix
+
+    mod = _module()
+    hand = clamp_to_limits(neutral_pose((0.3, 0.0, 0.1), (0.0, 1.0, 0.0, 0.0)))
+    true = np.repeat(hand[None], 6, 0)
+    est = true.copy()
+    R0 = quat_to_matrix(hand[3:7])
+
+    def turned(axis: int, deg: float) -> np.ndarray:
+        from scipy.spatial.transform import Rotation
+
+        rv = np.zeros(3)
+        rv[axis] = np.radians(deg)
+        q = Rotation.from_matrix(R0 @ Rotation.from_rotvec(rv).as_matrix()).as_quat()   # x, y, z, w
+        return np.array([q[3], q[0], q[1], q[2]])
+
+    for i in range(3):
+        est[i, 3:7] = turned(0, 180.0)
+    for i in (3, 4):
+        est[i, 3:7] = turned(2, 170.0)
+    _dump(tmp_path / "tracks" / "s_independent_independent_gt.npz", est, true, ["ok"] * 6)
+    res = mod.summarise(mod.analyse(tmp_path, "gt", mod._where()))
+    o = res["near_orientation"]
+    assert res["places_pct_of_bad"]["near"] == 100.0 and o["frames"] == 5
+    assert o["pct_over_120_deg_by_axis"] == {"x": 60.0, "y": 0.0, "z": 40.0}
+    assert o["pct_over_90_deg"] == 100.0 and o["pct_under_30_deg"] == 0.0
+    angle, axis = mod.orientation_error(turned(1, 40.0), hand[3:7])
+    assert abs(angle - 40.0) < 1e-6 and axis == 1

@@ -291,9 +291,9 @@ def test_lasting_still_far_detection_that_jitters_does_not_take_the_hand(
     """The still far detection, its palm centre 5 cm higher on every third frame (the palm of a
     still skin-coloured cylinder in the independent world jumps by 3-8 cm as its blob's
     segmentation changes): still ignored. Before issue 13's session 21 the still test took the
-    largest distance, so one such frame let the restart through (of eight restarts in stored
-    development runs that took a track within 6 cm to 20-60 cm off, re-run, six went to a still
-    blob that the largest distance did not call still)."""
+    largest distance, so one such frame let the restart through (of seven restarts at a lasting
+    far detection that took a track within 6 cm to 20-60 cm off in stored development runs,
+    re-run, six went to a still blob whose palm jumped by 4-8 cm on single frames)."""
     from tracking.track import _JUMP_STATIC_M
 
     assert 0.05 > _JUMP_STATIC_M
@@ -326,9 +326,9 @@ def test_a_lost_hand_is_not_restarted_at_a_still_place_seen_while_it_was_tracked
     prefers from frame 1 on, ignored while the hand is tracked; the hand gone on frame 8 (the
     tracker loses it for that frame) and back on frame 9, when reaching the far place in the 0.2 s
     since the last confident frame would be possible: not restarted there, a hand is not in two
-    places (before issue 13's session 21 the restart went there: in the stored development runs,
-    tracks within 6 cm restarted 20-60 cm away onto the upper arm or a still object one to three
-    frames after the tracker's confidence dipped)."""
+    places (before issue 13's session 21 the restart went there: in stored development runs,
+    tracks within 6 cm restarted 20-45 cm away onto the upper arm or a still box one or two frames
+    after the tracker's confidence dipped)."""
     from tracking.track import _HAND_SPEED_MAX_M_S, _JUMP_STATIC_MIN, _PALM_JUMP_M
 
     dt, k = 0.1, 8

@@ -203,8 +203,8 @@ _HAND_SPEED_MAX_M_S = 2.0
 #: frame or for longer) a detection at a still place among them (at least ``_JUMP_STATIC_MIN``
 #: within ``_PALM_JUMP_M``, still by :func:`_still`) is not taken for the hand: it is the body or
 #: skin-coloured clutter that the detector preferred all along (stored development runs of
-#: 10478/10490: tracks within 6 cm restarted 20-60 cm away onto the upper arm or a still object
-#: one to three frames after the tracker's confidence dipped).
+#: 10478: tracks within 6 cm restarted 20-45 cm away onto the upper arm or a still box one or two
+#: frames after the tracker's confidence dipped).
 _ELSEWHERE_MEMORY_S = 3.0
 #: The forearm point of a recent detection (at most this old, seconds of session time) orients a
 #: re-initialised hand when this frame's detection has no arm (:meth:`HandTracker._facing_arm`).
