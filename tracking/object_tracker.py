@@ -618,13 +618,22 @@ def _fpfh_candidate(obs_down: np.ndarray, model: MeshLike, config: ObjectTracker
     ft = reg.compute_fpfh_feature(tgt, param)
     o3d.utility.random.seed(int(config.seed))
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-    res = reg.registration_ransac_based_on_feature_matching(
-        src, tgt, fs, ft, True, config.ransac_distance_m,
-        reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-         reg.CorrespondenceCheckerBasedOnDistance(config.ransac_distance_m)],
-        reg.RANSACConvergenceCriteria(config.ransac_max_iteration, 0.999),
-    )
+    # on one thread: Open3D's RANSAC draws its samples on all OpenMP threads, and even seeded the
+    # result then depends on the threads' schedule (issue 13, session 21: the same session tracked
+    # twice in one process re-registered differently at frame 40 and the tracks parted; with
+    # Open3D on one thread they are identical)
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        res = reg.registration_ransac_based_on_feature_matching(
+            src, tgt, fs, ft, True, config.ransac_distance_m,
+            reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+             reg.CorrespondenceCheckerBasedOnDistance(config.ransac_distance_m)],
+            reg.RANSACConvergenceCriteria(config.ransac_max_iteration, 0.999),
+        )
+    finally:
+        o3d.utility.set_max_threads(threads)
     T_obj_table = np.asarray(res.transformation)
     if not np.all(np.isfinite(T_obj_table)) or res.fitness <= 0:
         return None

@@ -165,7 +165,8 @@ _RELEASE_DISTANCE_M = 0.08
 #: silhouette and thin depth gaps at half the clamp, then refines under the tracking objective,
 #: ``HandTrackerConfig.init_depth_silhouette_tol_m``; 16: session 21, R25: the still test of far
 #: detections on medians (:func:`_still`) and the places seen while the hand was tracked elsewhere,
-#: ``_ELSEWHERE_MEMORY_S``).
+#: ``_ELSEWHERE_MEMORY_S``; and the object's FPFH + RANSAC re-registration on one Open3D thread, so
+#: a track no longer depends on the threads' schedule).
 TRACKER_VERSION = 16
 #: A detected palm this far from the tracked palm re-initialises the hand tracker ("detect": at
 #: once when the hand could have got there, the distance at most ``_HAND_SPEED_MAX_M_S`` times
