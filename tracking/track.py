@@ -188,7 +188,7 @@ _JUMP_MAX_HEIGHT_M = 0.40
 #: (at least ``_JUMP_STATIC_MIN`` of them), their median distance from their median point and the
 #: drift between their earlier and later halves within ``_JUMP_STATIC_M`` (m), are a still thing
 #: (a skin-coloured object on the table, the body), not a hand that the track lost
-#: (:meth:`_SessionTracker._far_static`; medians because a still blob's palm centre jumps by 3-8 cm
+#: (:meth:`_SessionTracker._far_static`; medians because a still blob's palm centre jumps by 4-8 cm
 #: on single frames as its segmentation changes).
 _JUMP_STATIC_M = 0.03
 _JUMP_STATIC_MIN = 5
