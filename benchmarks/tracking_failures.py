@@ -21,7 +21,9 @@ of the true one and, of those, whether the joints are 50 mm or more off (the sta
 but not its pose). For the ``near`` bad frames, the palm orientation's error (the angle of
 ``R_true^T R_est``, degrees) and, where it exceeds 120 degrees, the palm-frame axis it turns about
 (``x`` distal: the hand turned over onto its back, palm and thumb side swapped; ``y`` across the
-palm; ``z`` the palm normal: the fingers pointing back): ``near_orientation``. Nothing is tracked
+palm; ``z`` the palm normal: the fingers pointing back): ``near_orientation``; and, as a check that the two
+hands' orientation conventions agree, the median of that error over the good frames (joints
+within 20 mm): ``good_rot_err_deg_median``. Nothing is tracked
 here; the figures come from the dumps.
 The last line printed is the results JSON.
 """
@@ -51,16 +53,14 @@ def _where():  # noqa: ANN202
 
 def orientation_error(q_est: np.ndarray, q_true: np.ndarray) -> tuple[float, int]:
     """The palm orientation's error between two quaternions ``(qw, qx, qy, qz)`` (palm frame ->
-    table frame): its angle (degrees) and the palm-frame axis (0 ``x``, 1 ``y``, 2 ``z``) with the
-    largest component of the rotation ``R_true^T R_est``'s axis."""
-    from perception.se3 import quat_to_matrix
+    table frame): its angle (degrees, :func:`perception.se3.rotation_angle_deg`) and the palm-frame
+    axis (0 ``x``, 1 ``y``, 2 ``z``) with the largest component of the rotation ``R_true^T R_est``'s
+    axis (:func:`perception.se3.matrix_to_rotvec`)."""
+    from perception.se3 import matrix_to_rotvec, quat_to_matrix, rotation_angle_deg
 
-    Rd = quat_to_matrix(np.asarray(q_true, float)).T @ quat_to_matrix(np.asarray(q_est, float))
-    angle = float(np.degrees(np.arccos(np.clip((np.trace(Rd) - 1.0) / 2.0, -1.0, 1.0))))
-    w = np.array([Rd[2, 1] - Rd[1, 2], Rd[0, 2] - Rd[2, 0], Rd[1, 0] - Rd[0, 1]])
-    if np.linalg.norm(w) < 1e-6:            # 0 or 180 degrees: the axis is R's +1 eigenvector
-        w = np.linalg.eigh((Rd + Rd.T) / 2.0)[1][:, -1]
-    return angle, int(np.argmax(np.abs(w)))
+    R_true, R_est = quat_to_matrix(np.asarray(q_true, float)), quat_to_matrix(np.asarray(q_est, float))
+    axis = matrix_to_rotvec(R_true.T @ R_est)
+    return float(rotation_angle_deg(R_true, R_est)), int(np.argmax(np.abs(axis)))
 
 
 def session_frames(path: Path, where) -> dict:  # noqa: ANN001
@@ -84,6 +84,7 @@ def session_frames(path: Path, where) -> dict:  # noqa: ANN001
     bad = err >= 50.0
     places = []
     near_rot: list[tuple[float, int]] = []
+    good_rot = [orientation_error(h[i, 3:7], h_true[i, 3:7])[0] for i in np.flatnonzero(err < 20.0)]
     for i in range(n):
         if not bad[i]:
             places.append("")
@@ -96,7 +97,7 @@ def session_frames(path: Path, where) -> dict:  # noqa: ANN001
                 near_rot.append(orientation_error(h[i, 3:7], h_true[i, 3:7]))
     onset = next((i for i in range(n) if bad[i] and bad[i:i + 10].mean() >= 0.8), None)
     palm0 = float(np.linalg.norm(h[0, :3] - h_true[0, :3]) * 1e3) if n and ok[0] else np.inf
-    return {"frames": n, "bad": bad, "places": places, "onset": onset, "near_rot": near_rot,
+    return {"frames": n, "bad": bad, "places": places, "onset": onset, "near_rot": near_rot, "good_rot": good_rot,
             "onset_restart": onset is not None and "re-initialised" in status[onset],
             "palm0_mm": palm0, "joints0_mm": float(err[0]) if n else np.inf}
 
@@ -120,7 +121,13 @@ def summarise(sessions: dict[str, dict]) -> dict:
             "sessions_first_palm_right_joints_bad": sum(s["palm0_mm"] < 50.0 and s["joints0_mm"] >= 50.0
                                                         for s in sessions.values()),
             "near_orientation": _near_orientation([r for s in sessions.values() for r in s.get("near_rot", [])]),
+            "good_rot_err_deg_median": _median([a for s in sessions.values() for a in s.get("good_rot", [])]),
             "onsets": {k: s["onset"] for k, s in sessions.items()}}
+
+
+def _median(values: list[float]) -> float | None:
+    """The median rounded to 0.1, None for no values."""
+    return round(float(np.median(values)), 1) if values else None
 
 
 def _near_orientation(rot: list[tuple[float, int]]) -> dict:

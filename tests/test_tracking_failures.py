@@ -90,5 +90,6 @@ def test_near_frames_orientation_error_and_its_axis(tmp_path: Path) -> None:
     assert res["places_pct_of_bad"]["near"] == 100.0 and o["frames"] == 5
     assert o["pct_over_120_deg_by_axis"] == {"x": 60.0, "y": 0.0, "z": 40.0}
     assert o["pct_over_90_deg"] == 100.0 and o["pct_under_30_deg"] == 0.0
+    assert res["good_rot_err_deg_median"] == 0.0          # frame 5: the true pose
     angle, axis = mod.orientation_error(turned(1, 40.0), hand[3:7])
     assert abs(angle - 40.0) < 1e-6 and axis == 1

@@ -564,17 +564,24 @@ def _checked_initial_hand(cfg: TrackConfig, initial_hand: np.ndarray | None) -> 
     return initial_hand
 
 
+def _seen_near(seen: list[tuple[float, np.ndarray]], palm_table: np.ndarray) -> np.ndarray:
+    """The palm centres (N, 3) (table frame, oldest first) of the detections ``seen`` ((session
+    time, palm centre)) within ``_PALM_JUMP_M`` of ``palm_table``."""
+    return np.array([q for _, q in seen if float(np.linalg.norm(q - palm_table)) <= _PALM_JUMP_M],
+                    float).reshape(-1, 3)
+
+
 def _still(seen: list[tuple[float, np.ndarray]], palm_table: np.ndarray) -> bool:
     """Whether the detections ``seen`` ((session time, palm centre in the table frame), oldest
-    first) within ``_PALM_JUMP_M`` of ``palm_table`` (at least ``_JUMP_STATIC_MIN``) stayed at one
-    place: their median distance from their median point, and the distance between the median
-    points of their earlier and later halves (in time), both within ``_JUMP_STATIC_M``.
+    first) within ``_PALM_JUMP_M`` of ``palm_table`` (:func:`_seen_near`, at least
+    ``_JUMP_STATIC_MIN``) stayed at one place: their median distance from their median point, and
+    the distance between the median points of their earlier and later halves (in time), both
+    within ``_JUMP_STATIC_M``.
 
     Medians, not the largest distance: the palm centre of a still skin-coloured blob (clutter, the
     body) jumps by a few centimetres from frame to frame as its segmentation changes, and one such
     frame must not make it a moving hand."""
-    q = np.array([q for _, q in seen if float(np.linalg.norm(q - palm_table)) <= _PALM_JUMP_M],
-                 float).reshape(-1, 3)
+    q = _seen_near(seen, palm_table)
     if len(q) < _JUMP_STATIC_MIN:
         return False
     centre = np.median(q, axis=0)
@@ -1282,16 +1289,10 @@ class _SessionTracker:
         self.palm_prev = palm
         return reasons, notes
 
-    def _far_near(self, palm_table: np.ndarray) -> np.ndarray:
-        """Distances (m) from ``palm_table`` (table frame) of the far detections of the last
-        ``_JUMP_PERSIST_S`` (this one included) within ``_PALM_JUMP_M`` of it."""
-        d = np.array([float(np.linalg.norm(q - palm_table)) for _, q in self.far_seen])
-        return d[d <= _PALM_JUMP_M]
-
     def _far_here(self, palm_table: np.ndarray) -> bool:
-        """Whether at least ``_JUMP_HERE_MIN`` far detections of the last ``_JUMP_PERSIST_S`` lie
-        near ``palm_table`` (:meth:`_far_near`)."""
-        return len(self._far_near(palm_table)) >= _JUMP_HERE_MIN
+        """Whether at least ``_JUMP_HERE_MIN`` far detections of the last ``_JUMP_PERSIST_S`` (this
+        one included) lie within ``_PALM_JUMP_M`` of ``palm_table`` (:func:`_seen_near`)."""
+        return len(_seen_near(self.far_seen, palm_table)) >= _JUMP_HERE_MIN
 
     def _far_static(self, palm_table: np.ndarray) -> bool:
         """Whether the far detections of the last ``_JUMP_PERSIST_S`` near this one (those within
